@@ -1,0 +1,116 @@
+//! Robot models: the interface the controller needs from the rigid-body dynamics.
+//!
+//! The controller only needs the terms of the joint-space dynamics (1) of the paper,
+//!
+//! ```text
+//! M(q) q̈ + C(q, q̇) q̇ + g(q) = τ + τ_ext
+//! ```
+//!
+//! with a Christoffel-consistent Coriolis matrix (`Ṁ = C + Cᵀ`, required by the
+//! decoupling term `τ_μ`, see [`crate::hierarchy`]), and, for Cartesian tasks,
+//! the pose and the world-aligned Jacobian of named frames. [`RobotModel`] and
+//! [`FrameKinematics`] are those two interfaces; the kinematic tree of this
+//! module implements both.
+
+use nalgebra::{Isometry3, SMatrix, SVector};
+
+use crate::{Error, Real};
+
+/// The joint-space dynamics terms at one state `(q, q̇)`.
+///
+/// Units: `mass` in kg·m² (revolute) / kg (prismatic) and mixed; `coriolis` in
+/// the units of `mass` per second; `gravity` in N·m / N.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dynamics<T: Real, const N: usize> {
+    /// Mass matrix `M(q)`, symmetric positive definite.
+    pub mass: SMatrix<T, N, N>,
+    /// Coriolis/centrifugal matrix `C(q, q̇)` with `Ṁ = C + Cᵀ`.
+    pub coriolis: SMatrix<T, N, N>,
+    /// Gravity torque `g(q)`.
+    pub gravity: SVector<T, N>,
+}
+
+impl<T: Real, const N: usize> Default for Dynamics<T, N> {
+    fn default() -> Self {
+        Self {
+            mass: SMatrix::identity(),
+            coriolis: SMatrix::zeros(),
+            gravity: SVector::zeros(),
+        }
+    }
+}
+
+impl<T: Real, const N: usize> Dynamics<T, N> {
+    /// Checks that every entry is finite.
+    pub fn check_finite(&self) -> Result<(), Error> {
+        use crate::error::Quantity;
+        if !self.mass.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::MassMatrix));
+        }
+        if !self.coriolis.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::Coriolis));
+        }
+        if !self.gravity.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::Gravity));
+        }
+        Ok(())
+    }
+}
+
+/// Joint-space dynamics of a robot with `N` joints.
+///
+/// Implementations must return a Coriolis matrix with `Ṁ = C + Cᵀ` (not just
+/// any factorisation of the vector `C q̇`), and must return an error rather than
+/// non-finite values for non-finite `q`, `q̇`.
+pub trait RobotModel<T: Real, const N: usize> {
+    /// Mass matrix `M(q)`.
+    fn mass_matrix(&self, q: &SVector<T, N>, out: &mut SMatrix<T, N, N>) -> Result<(), Error>;
+
+    /// Christoffel-consistent Coriolis matrix `C(q, q̇)` (`Ṁ = C + Cᵀ`).
+    fn coriolis_matrix(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut SMatrix<T, N, N>,
+    ) -> Result<(), Error>;
+
+    /// Gravity torque `g(q)`.
+    fn gravity(&self, q: &SVector<T, N>, out: &mut SVector<T, N>) -> Result<(), Error>;
+
+    /// All three terms at once; implementations may share work between them.
+    fn dynamics(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut Dynamics<T, N>,
+    ) -> Result<(), Error> {
+        self.mass_matrix(q, &mut out.mass)?;
+        self.coriolis_matrix(q, qd, &mut out.coriolis)?;
+        self.gravity(q, &mut out.gravity)
+    }
+}
+
+/// Index of a frame (TCP, hand) attached to a body of a model.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameId(pub u8);
+
+/// Kinematics of named frames, as Cartesian tasks need them.
+pub trait FrameKinematics<T: Real, const N: usize> {
+    /// Pose of `frame` in the world frame at `q`.
+    fn frame_pose(&self, frame: FrameId, q: &SVector<T, N>) -> Result<Isometry3<T>, Error>;
+
+    /// World-aligned frame Jacobian `J(q)` (rows 0–2: linear velocity of the
+    /// frame origin in m/s per joint rate; rows 3–5: angular velocity in rad/s)
+    /// and its time derivative `J̇(q, q̇)` along `q̇`.
+    ///
+    /// `J̇` is linear in `q̇`, so with `q̇ = e_k` it yields `∂J/∂q_k`.
+    fn frame_jacobian(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        j: &mut SMatrix<T, 6, N>,
+        jdot: &mut SMatrix<T, 6, N>,
+    ) -> Result<(), Error>;
+}
