@@ -42,10 +42,11 @@
 //!   `core::error::Error` either way).
 //! - `defmt`: derives `defmt::Format` on the public types.
 
-#[cfg(feature = "std")]
+#[cfg(any(feature = "std", test))]
 extern crate std;
 
 pub mod error;
+pub mod hierarchy;
 pub mod linalg;
 pub mod model;
 pub mod task;
