@@ -36,7 +36,7 @@
 //! ```text
 //! Y_i  = M⁻¹ J̄_iᵀ,            Ẏ_i = M⁻¹ (J̄̇_iᵀ − Ṁ Y_i)
 //! Ȧ_i  = J̄̇_i Y_i + (J̄̇_i Y_i)ᵀ − Y_iᵀ Ṁ Y_i      (A_i = J̄_i M⁻¹ J̄_iᵀ = Λ_i⁻¹)
-//! Λ̇_i  = −Λ_i Ȧ_i Λ_i,         Ż_iᵀ = Ẏ_i Λ_i + Y_i Λ̇_i
+//! Λ̇_i  = −Λ_i Ȧ_i Λ_i,         Ż_iᵀ = Ẏ_i Λ_i + Y_i Λ̇_i = (Ẏ_i − Z_iᵀ Ȧ_i) Λ_i
 //! Ṗ_{i+1} = Ṗ_i − Ż_iᵀ J̄_i − Z_iᵀ J̄̇_i
 //! ```
 //!
@@ -305,19 +305,17 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         // Ṗ_{i+1}, only where a later level above the last needs it.
         if rec.need_pdot_next {
             // Ẏ = M⁻¹ (J̄̇ᵀ − Ṁ Y)
-            let mut rhs: SMatrix<T, N, M> = self.jbar_dot.transpose();
-            rhs.gemm(-T::one(), &shared.mdot, &y, T::one());
-            let ydot: SMatrix<T, N, M> = shared.chol.solve(&rhs);
+            let mdy: SMatrix<T, N, M> = shared.mdot * y;
+            let ydot: SMatrix<T, N, M> = shared.chol.solve(&(self.jbar_dot.transpose() - mdy));
             // Ȧ = J̄̇ Y + (J̄̇ Y)ᵀ − Yᵀ Ṁ Y
             let jdy: SMatrix<T, M, M> = self.jbar_dot * y;
             let mut adot: SMatrix<T, M, M> = jdy + jdy.transpose();
-            let mdy: SMatrix<T, N, M> = shared.mdot * y;
             adot.gemm_tr(-T::one(), &y, &mdy, T::one());
             symmetrize(&mut adot);
-            // Λ̇ = −Λ Ȧ Λ, Żᵀ = Ẏ Λ + Y Λ̇
-            let lambda_dot: SMatrix<T, M, M> = -(self.lambda * adot * self.lambda);
-            let mut zt_dot: SMatrix<T, N, M> = ydot * self.lambda;
-            zt_dot.gemm(T::one(), &y, &lambda_dot, T::one());
+            // Żᵀ = Ẏ Λ + Y Λ̇ with Λ̇ = −Λ Ȧ Λ, i.e. Żᵀ = (Ẏ − Zᵀ Ȧ) Λ
+            let mut t: SMatrix<T, N, M> = ydot;
+            t.gemm(-T::one(), &self.zt, &adot, T::one());
+            let zt_dot: SMatrix<T, N, M> = t * self.lambda;
             // Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇  (Ṗ_1 = 0 is already in place)
             rec.pdot.gemm(-T::one(), &zt_dot, &self.jbar, T::one());
             rec.pdot.gemm(-T::one(), &self.zt, &self.jbar_dot, T::one());

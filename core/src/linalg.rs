@@ -3,97 +3,213 @@
 //! nalgebra's `SymmetricEigen` needs `Const<M>: ToTypenum`-style bounds that
 //! cannot be stated for a generic const `M` on stable Rust, so the symmetric
 //! eigen-decomposition used by the damping designs and the conditioning
-//! diagnostic lives here: the cyclic Jacobi method with a fixed sweep cap, so
-//! the work per call is bounded (`JACOBI_MAX_SWEEPS · M(M−1)/2` rotations).
+//! diagnostic lives here: Householder reduction to tridiagonal form followed
+//! by the implicit QL method with Wilkinson-type shifts, with a fixed cap of
+//! [`QL_MAX_ITERATIONS`] iterations per eigenvalue, so the work per call is
+//! bounded (`O(M³)`, about `(4/3)M³` flops for the values alone).
 
 use nalgebra::{SMatrix, SVector};
 
 use crate::Real;
 
-/// Maximal number of Jacobi sweeps. Cyclic Jacobi converges quadratically;
-/// 12 sweeps reach machine precision for every matrix size used here.
-pub const JACOBI_MAX_SWEEPS: usize = 12;
+/// Maximal number of implicit QL iterations per eigenvalue (typically 1–3
+/// are needed; 30 is the classical safe cap).
+pub const QL_MAX_ITERATIONS: usize = 30;
 
-/// Eigen-decomposition `A = V diag(λ) Vᵀ` of a symmetric matrix by cyclic
-/// Jacobi rotations (only the upper triangle of `a` is read).
-///
-/// Returns `None` if `a` is not finite or the off-diagonal mass did not fall
-/// below `ε²‖A‖²_F` within [`JACOBI_MAX_SWEEPS`] sweeps.
-pub fn symmetric_eigen<T: Real, const M: usize>(
+/// Reduces symmetric `a` (upper triangle read) to tridiagonal form
+/// `Qᵀ A Q = T`, returning the diagonal `d`, the sub-diagonal `e`
+/// (`e[k]` couples `k` and `k+1`, `e[M−1] = 0`), and `Q` if `vectors`.
+fn tridiagonalize<T: Real, const M: usize>(
     a: &SMatrix<T, M, M>,
-) -> Option<(SVector<T, M>, SMatrix<T, M, M>)> {
+    vectors: bool,
+) -> (SVector<T, M>, SVector<T, M>, SMatrix<T, M, M>) {
     let mut a = *a;
-    // Work on the symmetrised matrix so that the lower triangle is ignored.
     for p in 0..M {
         for q in (p + 1)..M {
             a[(q, p)] = a[(p, q)];
         }
     }
-    if !a.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    let mut v = SMatrix::<T, M, M>::identity();
-    let total: T = a.iter().fold(T::zero(), |s, x| s + *x * *x);
-    let tol = T::default_epsilon() * T::default_epsilon() * total;
+    let mut qm = SMatrix::<T, M, M>::identity();
     let two = T::one() + T::one();
-    for _ in 0..JACOBI_MAX_SWEEPS {
-        let mut off = T::zero();
-        for p in 0..M {
-            for q in (p + 1)..M {
-                off += a[(p, q)] * a[(p, q)];
+    let mut v = SVector::<T, M>::zeros();
+    let mut w = SVector::<T, M>::zeros();
+    for k in 0..M.saturating_sub(2) {
+        // Householder vector v (entries k+1..M) with H x = α e_{k+1}.
+        let mut norm2 = T::zero();
+        for i in (k + 1)..M {
+            norm2 += a[(i, k)] * a[(i, k)];
+        }
+        let norm = norm2.sqrt();
+        if norm == T::zero() {
+            continue;
+        }
+        let x0 = a[(k + 1, k)];
+        let alpha = if x0 >= T::zero() { -norm } else { norm };
+        v.fill(T::zero());
+        for i in (k + 1)..M {
+            v[i] = a[(i, k)];
+        }
+        v[k + 1] = x0 - alpha;
+        let vnorm = v.norm();
+        if vnorm == T::zero() {
+            continue;
+        }
+        v /= vnorm;
+        // S ← H S H on the trailing block: S − 2 v wᵀ − 2 w vᵀ with
+        // p = S v, w = p − (vᵀ p) v.
+        w.fill(T::zero());
+        for i in (k + 1)..M {
+            let mut acc = T::zero();
+            for j in (k + 1)..M {
+                acc += a[(i, j)] * v[j];
+            }
+            w[i] = acc;
+        }
+        let kk = v.dot(&w);
+        for i in (k + 1)..M {
+            w[i] -= kk * v[i];
+        }
+        for i in (k + 1)..M {
+            for j in (k + 1)..M {
+                a[(i, j)] -= two * (v[i] * w[j] + w[i] * v[j]);
             }
         }
-        if off <= tol {
-            let vals = SVector::<T, M>::from_fn(|i, _| a[(i, i)]);
-            return Some((vals, v));
+        a[(k + 1, k)] = alpha;
+        a[(k, k + 1)] = alpha;
+        for i in (k + 2)..M {
+            a[(i, k)] = T::zero();
+            a[(k, i)] = T::zero();
         }
-        for p in 0..M {
-            for q in (p + 1)..M {
-                let apq = a[(p, q)];
-                if apq == T::zero() {
-                    continue;
+        if vectors {
+            // Q ← Q H
+            for i in 0..M {
+                let mut acc = T::zero();
+                for j in (k + 1)..M {
+                    acc += qm[(i, j)] * v[j];
                 }
-                // Rotation angle that annihilates a_pq (Golub & Van Loan, Alg. 8.4.1).
-                let theta = (a[(q, q)] - a[(p, p)]) / (two * apq);
-                let sign = if theta >= T::zero() {
-                    T::one()
-                } else {
-                    -T::one()
-                };
-                let t = sign / (theta.abs() + (theta * theta + T::one()).sqrt());
-                let c = T::one() / (t * t + T::one()).sqrt();
-                let s = t * c;
-                for k in 0..M {
-                    let akp = a[(k, p)];
-                    let akq = a[(k, q)];
-                    a[(k, p)] = c * akp - s * akq;
-                    a[(k, q)] = s * akp + c * akq;
-                }
-                for k in 0..M {
-                    let apk = a[(p, k)];
-                    let aqk = a[(q, k)];
-                    a[(p, k)] = c * apk - s * aqk;
-                    a[(q, k)] = s * apk + c * aqk;
-                }
-                for k in 0..M {
-                    let vkp = v[(k, p)];
-                    let vkq = v[(k, q)];
-                    v[(k, p)] = c * vkp - s * vkq;
-                    v[(k, q)] = s * vkp + c * vkq;
+                for j in (k + 1)..M {
+                    qm[(i, j)] -= two * acc * v[j];
                 }
             }
         }
     }
-    None
+    let d = SVector::<T, M>::from_fn(|i, _| a[(i, i)]);
+    let e = SVector::<T, M>::from_fn(|i, _| if i + 1 < M { a[(i + 1, i)] } else { T::zero() });
+    (d, e, qm)
 }
 
-/// Smallest eigenvalue of a symmetric matrix (see [`symmetric_eigen`]).
+/// Implicit QL on the tridiagonal `(d, e)`, accumulating rotations into `z`
+/// if given. Returns `false` if an eigenvalue did not converge.
+fn tridiagonal_ql<T: Real, const M: usize>(
+    d: &mut SVector<T, M>,
+    e: &mut SVector<T, M>,
+    mut z: Option<&mut SMatrix<T, M, M>>,
+) -> bool {
+    let eps = T::default_epsilon();
+    let two = T::one() + T::one();
+    for l in 0..M {
+        let mut iter = 0;
+        loop {
+            let mut m = l;
+            while m + 1 < M {
+                let dd = d[m].abs() + d[m + 1].abs();
+                if e[m].abs() <= eps * dd {
+                    break;
+                }
+                m += 1;
+            }
+            if m == l {
+                break;
+            }
+            if iter == QL_MAX_ITERATIONS {
+                return false;
+            }
+            iter += 1;
+            let mut g = (d[l + 1] - d[l]) / (two * e[l]);
+            let mut r = g.hypot(T::one());
+            let signed_r = if g >= T::zero() { r } else { -r };
+            g = d[m] - d[l] + e[l] / (g + signed_r);
+            let (mut s, mut c, mut p) = (T::one(), T::one(), T::zero());
+            let mut underflow = false;
+            let mut i = m;
+            while i > l {
+                i -= 1;
+                let f = s * e[i];
+                let b = c * e[i];
+                r = f.hypot(g);
+                e[i + 1] = r;
+                if r == T::zero() {
+                    d[i + 1] -= p;
+                    e[m] = T::zero();
+                    underflow = true;
+                    break;
+                }
+                s = f / r;
+                c = g / r;
+                g = d[i + 1] - p;
+                r = (d[i] - g) * s + two * c * b;
+                p = s * r;
+                d[i + 1] = g + p;
+                g = c * r - b;
+                if let Some(z) = z.as_deref_mut() {
+                    for k in 0..M {
+                        let zk1 = z[(k, i + 1)];
+                        let zk = z[(k, i)];
+                        z[(k, i + 1)] = s * zk + c * zk1;
+                        z[(k, i)] = c * zk - s * zk1;
+                    }
+                }
+            }
+            if underflow {
+                continue;
+            }
+            d[l] -= p;
+            e[l] = g;
+            e[m] = T::zero();
+        }
+    }
+    true
+}
+
+fn finite<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
+    a.iter().all(|v| v.is_finite())
+}
+
+/// Eigen-decomposition `A = V diag(λ) Vᵀ` of a symmetric matrix (only the
+/// upper triangle of `a` is read); `V` is orthogonal.
+///
+/// Returns `None` if `a` is not finite or an eigenvalue did not converge
+/// within [`QL_MAX_ITERATIONS`] iterations.
+pub fn symmetric_eigen<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+) -> Option<(SVector<T, M>, SMatrix<T, M, M>)> {
+    if !finite(a) {
+        return None;
+    }
+    let (mut d, mut e, mut q) = tridiagonalize(a, true);
+    tridiagonal_ql(&mut d, &mut e, Some(&mut q)).then_some((d, q))
+}
+
+/// Eigenvalues of a symmetric matrix (unordered; see [`symmetric_eigen`]).
+pub fn symmetric_eigenvalues<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+) -> Option<SVector<T, M>> {
+    if !finite(a) {
+        return None;
+    }
+    let (mut d, mut e, _) = tridiagonalize(a, false);
+    tridiagonal_ql(&mut d, &mut e, None).then_some(d)
+}
+
+/// Smallest eigenvalue of a symmetric matrix.
 pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T> {
     if M == 1 {
-        return a.get((0, 0)).copied();
+        return a.get((0, 0)).copied().filter(|v| v.is_finite());
     }
-    let (vals, _) = symmetric_eigen(a)?;
-    vals.iter().copied().reduce(|x, y| x.min(y))
+    symmetric_eigenvalues(a)?
+        .iter()
+        .copied()
+        .reduce(|x, y| x.min(y))
 }
 
 #[cfg(test)]
@@ -109,15 +225,24 @@ mod tests {
     }
 
     proptest! {
-        /// A V = V diag(λ), Vᵀ V = I for random symmetric matrices (the decomposition is exact).
+        /// A V = V diag(λ), Vᵀ V = I for random symmetric matrices (the decomposition is exact),
+        /// and the values alone agree with nalgebra's own solver.
         #[test]
-        fn jacobi_decomposes(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17)) {
+        fn eigen_decomposes(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17)) {
             fn check<const M: usize>(seed: &[f64]) {
                 let a = random_sym::<M>(seed);
                 let (l, v) = symmetric_eigen(&a).expect("converges");
                 let scale = a.norm().max(1.0);
                 assert!((a * v - v * SMatrix::from_diagonal(&l)).norm() < 1e-12 * scale);
                 assert!((v.transpose() * v - SMatrix::<f64, M, M>::identity()).norm() < 1e-12);
+                let mut ours: std::vec::Vec<f64> = symmetric_eigenvalues(&a).expect("converges").iter().copied().collect();
+                let dynamic = nalgebra::DMatrix::from_fn(M, M, |r, c| a[(r, c)]);
+                let mut theirs: std::vec::Vec<f64> = dynamic.symmetric_eigenvalues().iter().copied().collect();
+                ours.sort_by(f64::total_cmp);
+                theirs.sort_by(f64::total_cmp);
+                for (x, y) in ours.iter().zip(theirs.iter()) {
+                    assert!((x - y).abs() < 1e-12 * scale, "{x} vs {y}");
+                }
             }
             check::<1>(&seed);
             check::<2>(&seed);
