@@ -9,6 +9,14 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::{Error, Real};
 
+mod cartesian;
+mod joint;
+#[cfg(test)]
+pub(crate) mod test_model;
+
+pub use cartesian::{FramePose, FramePosition, Stack};
+pub use joint::JointTask;
+
 /// What a task evaluates to at one state: `x_i`, `J_i`, `J̇_i`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TaskEval<T: Real, const N: usize, const M: usize> {
