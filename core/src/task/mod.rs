@@ -10,12 +10,16 @@ use nalgebra::{SMatrix, SVector};
 use crate::{Error, Real};
 
 mod cartesian;
+mod damping;
 mod joint;
+mod spring;
 #[cfg(test)]
 pub(crate) mod test_model;
 
 pub use cartesian::{FramePose, FramePosition, Stack};
+pub use damping::{Damping, MAX_SWEEPS};
 pub use joint::JointTask;
+pub use spring::{LinearSpring, PoseSpring, Spring, StackSpring, UnilateralSpring};
 
 /// What a task evaluates to at one state: `x_i`, `J_i`, `J̇_i`.
 #[derive(Clone, Debug, PartialEq)]
