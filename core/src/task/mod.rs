@@ -12,6 +12,7 @@ use crate::{Error, Real};
 mod cartesian;
 mod damping;
 mod joint;
+mod manipulability;
 mod spring;
 #[cfg(test)]
 pub(crate) mod test_model;
@@ -19,6 +20,7 @@ pub(crate) mod test_model;
 pub use cartesian::{FramePose, FramePosition, Stack};
 pub use damping::{Damping, MAX_SWEEPS};
 pub use joint::JointTask;
+pub use manipulability::Manipulability;
 pub use spring::{LinearSpring, PoseSpring, Spring, StackSpring, UnilateralSpring};
 
 /// What a task evaluates to at one state: `x_i`, `J_i`, `J̇_i`.

@@ -1,0 +1,204 @@
+//! Manipulability of a frame's translation Jacobian (Table I level 5).
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+use super::{Task, TaskEval};
+use crate::error::{Field, Quantity};
+use crate::model::{FrameId, FrameKinematics};
+use crate::{Error, Real};
+
+/// Kinematic manipulability `m_kin(q) = sqrt(det(J_t J_tᵀ))` (`M = 1`,
+/// units m^R per unit of joint motion), with `J_t` the rows `rows` (`R` of the
+/// 3 linear rows, world axes) of the frame Jacobian.
+///
+/// Its Jacobian is the gradient
+///
+/// ```text
+/// ∂m/∂q_k = m · tr((J_t J_tᵀ)⁻¹ J_t (∂J_t/∂q_k)ᵀ),
+/// ```
+///
+/// with `∂J_t/∂q_k` read from `J̇(q, e_k)` of [`FrameKinematics::frame_jacobian`]
+/// (`J̇` is linear in `q̇`): one Jacobian evaluation per joint, `N + 1` model calls.
+///
+/// `J̇` of this task would need second derivatives of the kinematics, so
+/// [`Task::PROVIDES_JDOT`] is `false` and `jdot` is set to zero: the task can
+/// only be the last level, which needs no `J̇` (SPEC §2).
+///
+/// **Singular configurations.** Where `J_t J_tᵀ` is numerically singular
+/// (Cholesky fails, or a pivot `l_jj² ≤ ε · tr(J_t J_tᵀ)`), the task returns
+/// `x = 0` (the limit of `m`) and a zero gradient instead of NaN; `m` is not
+/// differentiable there.
+///
+/// Table I level 5 (planar TCP rows x, y): `Manipulability::<2>::new(tcp, [0, 1])`
+/// with a [`UnilateralSpring`](crate::task::UnilateralSpring) `K = 100`,
+/// reference `x_d = 0.2`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct Manipulability<const R: usize> {
+    frame: FrameId,
+    rows: [usize; R],
+}
+
+impl<const R: usize> Manipulability<R> {
+    /// Manipulability of `frame`'s translation Jacobian restricted to the world
+    /// axes `rows` (each `< 3`, pairwise distinct).
+    ///
+    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Task }`.
+    pub fn new(frame: FrameId, rows: [usize; R]) -> Result<Self, Error> {
+        let bad = Error::InvalidParameter {
+            level: 0,
+            field: Field::Task,
+        };
+        if R == 0 || rows.iter().any(|&r| r >= 3) {
+            return Err(bad);
+        }
+        for i in 0..R {
+            for j in 0..i {
+                if rows[i] == rows[j] {
+                    return Err(bad);
+                }
+            }
+        }
+        Ok(Self { frame, rows })
+    }
+}
+
+impl<T, Mdl, const N: usize, const R: usize> Task<T, Mdl, N, 1> for Manipulability<R>
+where
+    T: Real,
+    Mdl: FrameKinematics<T, N> + ?Sized,
+{
+    const PROVIDES_JDOT: bool = false;
+
+    fn evaluate(
+        &self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        _qd: &SVector<T, N>,
+        out: &mut TaskEval<T, N, 1>,
+    ) -> Result<(), Error> {
+        let mut j6 = SMatrix::<T, 6, N>::zeros();
+        let mut dj6 = SMatrix::<T, 6, N>::zeros();
+        let mut ek = SVector::<T, N>::zeros();
+        model.frame_jacobian(self.frame, q, &ek, &mut j6, &mut dj6)?;
+        let jt = SMatrix::<T, R, N>::from_fn(|i, c| j6[(self.rows[i], c)]);
+        if !jt.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::Jacobian));
+        }
+        out.x[0] = T::zero();
+        out.j.fill(T::zero());
+        out.jdot.fill(T::zero());
+        let a = jt * jt.transpose();
+        let Some(chol) = Cholesky::new(a) else {
+            return Ok(());
+        };
+        let tol = T::default_epsilon() * a.trace();
+        let l = chol.l_dirty();
+        let mut m = T::one();
+        for i in 0..R {
+            let lii = l[(i, i)];
+            if lii * lii <= tol {
+                return Ok(());
+            }
+            m *= lii;
+        }
+        // W = (J_t J_tᵀ)⁻¹ J_t; ∂m/∂q_k = m Σ_ij W_ij (∂J_t/∂q_k)_ij.
+        let w = chol.solve(&jt);
+        let mut djt = SMatrix::<T, R, N>::zeros();
+        let mut j_dummy = SMatrix::<T, 6, N>::zeros();
+        for k in 0..N {
+            ek[k] = T::one();
+            model.frame_jacobian(self.frame, q, &ek, &mut j_dummy, &mut dj6)?;
+            ek[k] = T::zero();
+            for i in 0..R {
+                djt.row_mut(i).copy_from(&dj6.row(self.rows[i]));
+            }
+            out.j[(0, k)] = m * w.dot(&djt);
+        }
+        out.x[0] = m;
+        if !(m.is_finite() && out.j.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite(Quantity::Jacobian));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::cartesian::tests::check_euclidean;
+    use crate::task::test_model::{planar_arm, spatial_chain};
+    use proptest::prelude::*;
+
+    #[test]
+    fn planar_start_value() {
+        let m = planar_arm();
+        let t = Manipulability::<2>::new(FrameId(0), [0, 1]).unwrap();
+        let q0 = SVector::from([0.40, -0.40, 1.7, 0.2611, 0.1244, -1.0355]);
+        let mut e = TaskEval::default();
+        t.evaluate(&m, &q0, &q0, &mut e).unwrap();
+        assert!((e.x[0] - 1.89).abs() < 5e-3, "m_kin(q0) = {}", e.x[0]);
+        assert_eq!(e.jdot, SMatrix::<f64, 1, 6>::zeros());
+        assert!(!<Manipulability<2> as Task<f64, crate::task::test_model::Chain<6, 1>, 6, 1>>::PROVIDES_JDOT);
+        check_euclidean(&t, &m, &q0, &q0, 1e-6);
+    }
+
+    #[test]
+    fn singular_gives_zero_not_nan() {
+        // Fully stretched planar arm: J_t has rank 2 still (prismatic x + revolute),
+        // but the 1-row manipulability along z is identically zero (planar motion).
+        let m = planar_arm();
+        let t = Manipulability::<1>::new(FrameId(0), [2]).unwrap();
+        let q = SVector::<f64, 6>::zeros();
+        let mut e = TaskEval::default();
+        t.evaluate(&m, &q, &q, &mut e).unwrap();
+        assert_eq!(e.x[0], 0.0);
+        assert_eq!(e.j, SMatrix::<f64, 1, 6>::zeros());
+        // 3 rows of a planar arm: det(J_t J_tᵀ) = 0.
+        let t = Manipulability::<3>::new(FrameId(0), [0, 1, 2]).unwrap();
+        t.evaluate(&m, &q, &q, &mut e).unwrap();
+        assert_eq!(e.x[0], 0.0);
+        assert!(e.j.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn constructor_errors() {
+        let bad = Error::InvalidParameter {
+            level: 0,
+            field: Field::Task,
+        };
+        assert_eq!(
+            Manipulability::<2>::new(FrameId(0), [0, 3]).unwrap_err(),
+            bad
+        );
+        assert_eq!(
+            Manipulability::<2>::new(FrameId(0), [1, 1]).unwrap_err(),
+            bad
+        );
+        assert_eq!(Manipulability::<0>::new(FrameId(0), []).unwrap_err(), bad);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Gradient against central differences of `m_kin(q)`.
+        #[test]
+        fn gradient_matches_differences(q in proptest::array::uniform7(-2.0..2.0f64)) {
+            let m = spatial_chain();
+            let q = SVector::from(q);
+            for t in [
+                Manipulability::<3>::new(FrameId(1), [0, 1, 2]).unwrap(),
+            ] {
+                check_euclidean(&t, &m, &q, &q, 1e-5);
+            }
+            let t2 = Manipulability::<2>::new(FrameId(1), [2, 0]).unwrap();
+            check_euclidean(&t2, &m, &q, &q, 1e-5);
+        }
+
+        #[test]
+        fn planar_gradient(q in proptest::array::uniform6(-2.0..2.0f64)) {
+            let m = planar_arm();
+            let t = Manipulability::<2>::new(FrameId(0), [0, 1]).unwrap();
+            check_euclidean(&t, &m, &SVector::from(q), &SVector::zeros(), 1e-5);
+        }
+    }
+}
