@@ -181,7 +181,7 @@ impl<T: Real> PoseSpring<T> {
     ///
     /// Errors: `Error::InvalidParameter { level: 0, field: Field::Stiffness }`.
     pub fn new(kt: Matrix3<T>, kr: T) -> Result<Self, Error> {
-        if !check_spd(&kt) || !(kr.is_finite() && kr > T::zero()) {
+        if !(check_spd(&kt) && kr.is_finite() && kr > T::zero()) {
             return Err(invalid_stiffness());
         }
         Ok(Self { kt, kr })
