@@ -239,6 +239,7 @@ where
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 pub(crate) mod tests {
     use super::*;
     use crate::task::test_model::{planar_arm, spatial_chain};
@@ -334,10 +335,10 @@ pub(crate) mod tests {
     fn stack_flags() {
         type S = Stack<FramePose, FramePosition<3>, 6, 3>;
         type Mdl = crate::task::test_model::Chain<7, 2>;
-        assert!(!<S as Task<f64, Mdl, 7, 9>>::EUCLIDEAN);
-        assert!(<S as Task<f64, Mdl, 7, 9>>::PROVIDES_JDOT);
+        const { assert!(!<S as Task<f64, Mdl, 7, 9>>::EUCLIDEAN) };
+        const { assert!(<S as Task<f64, Mdl, 7, 9>>::PROVIDES_JDOT) };
         type S2 = Stack<FramePosition<3>, JointTask<f64, 7, 2>, 3, 2>;
-        assert!(<S2 as Task<f64, Mdl, 7, 5>>::EUCLIDEAN);
+        const { assert!(<S2 as Task<f64, Mdl, 7, 5>>::EUCLIDEAN) };
         let s = Stack::<_, _, 2, 1>::new(
             JointTask::<f64, 7, 2>::select([4, 1]).unwrap(),
             JointTask::<f64, 7, 1>::select([6]).unwrap(),

@@ -1,16 +1,10 @@
 //! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
 
-use nalgebra::{Cholesky, SMatrix, SVector};
+use nalgebra::{Cholesky, SMatrix};
 
 use super::spring::check_spd;
 use crate::error::Field;
 use crate::{Error, Real};
-
-/// Maximum number of Jacobi sweeps of the symmetric eigen-decomposition in the
-/// modal design. Cyclic Jacobi converges quadratically (typically 5–8 sweeps
-/// for `M ≤ 20` in f64); the cap bounds the work per call to
-/// `MAX_SWEEPS · M(M−1)/2` plane rotations of `O(M)` each.
-pub const MAX_SWEEPS: usize = 30;
 
 /// Damping of one task, in the units of force per task velocity
 /// (N·s/m, N·m·s/rad, ...).
@@ -83,9 +77,12 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// If `Λ` and `K` are both diagonal the result `Dⱼⱼ = 2ζ√(Λⱼⱼ Kⱼⱼ)` is
     /// taken directly (no factorisation).
     ///
-    /// The eigen-decomposition is a cyclic Jacobi method capped at
-    /// [`MAX_SWEEPS`] sweeps (bounded work; it needs no extra trait bounds on
-    /// `M`, unlike nalgebra's `SymmetricEigen` on const dimensions).
+    /// The eigen-decomposition is the cyclic Jacobi method of
+    /// [`crate::linalg::symmetric_eigen`], capped at
+    /// [`crate::linalg::JACOBI_MAX_SWEEPS`] sweeps (bounded work; it needs no
+    /// extra trait bounds on `M`, unlike nalgebra's `SymmetricEigen` on const
+    /// dimensions). Cost: one `M×M` Cholesky, two triangular solves, the
+    /// Jacobi sweeps (dominant, `O(M³)` per sweep) and one `M×M` product.
     ///
     /// Errors: `Λ` not positive definite or non-finite inputs, or no
     /// convergence within the cap: `Error::DampingDesign { level: 0 }` (the
@@ -130,7 +127,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
             return Err(fail);
         }
         let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
-        let (k0, u) = jacobi_eigen(a).ok_or(fail)?;
+        let (k0, u) = crate::linalg::symmetric_eigen(&a).ok_or(fail)?;
         let w = l * u;
         // D = 2 W diag(ζ √k₀) Wᵀ.
         let mut ws = w;
@@ -161,71 +158,11 @@ fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
     true
 }
 
-/// Symmetric eigen-decomposition `A = U diag(λ) Uᵀ` by cyclic Jacobi rotations.
-///
-/// A rotation on `(p, q)` is skipped when `|a_pq| ≤ ε (√|a_pp a_qq| + ε‖A‖_F)`;
-/// the method has converged when a whole sweep skips every pair. Returns
-/// `None` after [`MAX_SWEEPS`] sweeps without convergence.
-pub(crate) fn jacobi_eigen<T: Real, const M: usize>(
-    mut a: SMatrix<T, M, M>,
-) -> Option<(SVector<T, M>, SMatrix<T, M, M>)> {
-    let mut v = SMatrix::<T, M, M>::identity();
-    let eps = T::default_epsilon();
-    let fro = a.norm();
-    let one = T::one();
-    let half = nalgebra::convert::<f64, T>(0.5);
-    for _ in 0..MAX_SWEEPS {
-        let mut rotated = false;
-        for p in 0..M {
-            for q in (p + 1)..M {
-                let apq = a[(p, q)];
-                let app = a[(p, p)];
-                let aqq = a[(q, q)];
-                if apq.abs() <= eps * ((app * aqq).abs().sqrt() + eps * fro) {
-                    continue;
-                }
-                rotated = true;
-                let theta = (aqq - app) * half / apq;
-                let t = {
-                    let r = one / (theta.abs() + (theta * theta + one).sqrt());
-                    if theta < T::zero() {
-                        -r
-                    } else {
-                        r
-                    }
-                };
-                let c = one / (t * t + one).sqrt();
-                let s = t * c;
-                // A ← A P (columns p, q), then A ← Pᵀ A (rows p, q).
-                for k in 0..M {
-                    let (akp, akq) = (a[(k, p)], a[(k, q)]);
-                    a[(k, p)] = c * akp - s * akq;
-                    a[(k, q)] = s * akp + c * akq;
-                }
-                for k in 0..M {
-                    let (apk, aqk) = (a[(p, k)], a[(q, k)]);
-                    a[(p, k)] = c * apk - s * aqk;
-                    a[(q, k)] = s * apk + c * aqk;
-                }
-                a[(p, q)] = T::zero();
-                a[(q, p)] = T::zero();
-                for k in 0..M {
-                    let (vkp, vkq) = (v[(k, p)], v[(k, q)]);
-                    v[(k, p)] = c * vkp - s * vkq;
-                    v[(k, q)] = s * vkp + c * vkq;
-                }
-            }
-        }
-        if !rotated {
-            return Some((a.diagonal(), v));
-        }
-    }
-    None
-}
-
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+    use nalgebra::SVector;
     use proptest::prelude::*;
 
     fn spd<const M: usize>(a: &[f64], shift: f64) -> SMatrix<f64, M, M> {
@@ -241,9 +178,9 @@ mod tests {
         let d_design = Damping::modal(zeta).unwrap();
         let mut d = SMatrix::zeros();
         d_design.matrix(lam, k, &mut d).unwrap();
-        let (el, vl) = jacobi_eigen(*lam).unwrap();
+        let (el, vl) = crate::linalg::symmetric_eigen(lam).unwrap();
         let inv_sqrt = vl * SMatrix::from_diagonal(&el.map(|x| 1.0 / x.sqrt())) * vl.transpose();
-        let (ek, vk) = jacobi_eigen(inv_sqrt * k * inv_sqrt).unwrap();
+        let (ek, vk) = crate::linalg::symmetric_eigen(&(inv_sqrt * k * inv_sqrt)).unwrap();
         let s = inv_sqrt * vk;
         let modal = s.transpose() * d * s;
         let scale = d.norm() * s.norm() * s.norm();
@@ -343,7 +280,11 @@ mod tests {
             .matrix(&lam, &k, &mut out)
             .unwrap();
         assert!(out.iter().all(|v| v.is_finite()));
-        assert!(jacobi_eigen(out).unwrap().0.iter().all(|&e| e > -1e-9));
+        assert!(crate::linalg::symmetric_eigen(&out)
+            .unwrap()
+            .0
+            .iter()
+            .all(|&e| e > -1e-9));
     }
 
     proptest! {
@@ -366,16 +307,6 @@ mod tests {
         fn modal_ratio_17(a in proptest::collection::vec(-1.0..1.0f64, 289),
                           b in proptest::collection::vec(-1.0..1.0f64, 289)) {
             check_modal(&spd::<17>(&a, 0.1), &(spd::<17>(&b, 0.1) * 50.0), 0.7);
-        }
-
-        #[test]
-        fn jacobi_reconstructs(a in proptest::collection::vec(-1.0..1.0f64, 49)) {
-            let m = SMatrix::<f64, 7, 7>::from_row_slice(&a);
-            let s = m + m.transpose();
-            let (e, v) = jacobi_eigen(s).unwrap();
-            let r = v * SMatrix::from_diagonal(&e) * v.transpose();
-            prop_assert!((r - s).abs().max() < 1e-12);
-            prop_assert!((v.transpose() * v - SMatrix::<f64, 7, 7>::identity()).abs().max() < 1e-13);
         }
     }
 }

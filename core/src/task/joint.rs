@@ -142,6 +142,7 @@ impl<T: Real, Mdl: ?Sized, const N: usize, const M: usize> Task<T, Mdl, N, M>
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

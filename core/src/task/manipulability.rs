@@ -123,6 +123,7 @@ where
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::task::cartesian::tests::check_euclidean;
@@ -138,7 +139,11 @@ mod tests {
         t.evaluate(&m, &q0, &q0, &mut e).unwrap();
         assert!((e.x[0] - 1.89).abs() < 5e-3, "m_kin(q0) = {}", e.x[0]);
         assert_eq!(e.jdot, SMatrix::<f64, 1, 6>::zeros());
-        assert!(!<Manipulability<2> as Task<f64, crate::task::test_model::Chain<6, 1>, 6, 1>>::PROVIDES_JDOT);
+        const {
+            assert!(
+                !<Manipulability<2> as Task<f64, crate::task::test_model::Chain<6, 1>, 6, 1>>::PROVIDES_JDOT
+            )
+        };
         check_euclidean(&t, &m, &q0, &q0, 1e-6);
     }
 
@@ -185,11 +190,8 @@ mod tests {
         fn gradient_matches_differences(q in proptest::array::uniform7(-2.0..2.0f64)) {
             let m = spatial_chain();
             let q = SVector::from(q);
-            for t in [
-                Manipulability::<3>::new(FrameId(1), [0, 1, 2]).unwrap(),
-            ] {
-                check_euclidean(&t, &m, &q, &q, 1e-5);
-            }
+            let t3 = Manipulability::<3>::new(FrameId(1), [0, 1, 2]).unwrap();
+            check_euclidean(&t3, &m, &q, &q, 1e-5);
             let t2 = Manipulability::<2>::new(FrameId(1), [2, 0]).unwrap();
             check_euclidean(&t2, &m, &q, &q, 1e-5);
         }

@@ -18,7 +18,7 @@ mod spring;
 pub(crate) mod test_model;
 
 pub use cartesian::{FramePose, FramePosition, Stack};
-pub use damping::{Damping, MAX_SWEEPS};
+pub use damping::Damping;
 pub use joint::JointTask;
 pub use manipulability::Manipulability;
 pub use spring::{LinearSpring, PoseSpring, Spring, StackSpring, UnilateralSpring};

@@ -111,13 +111,12 @@ pub(crate) fn spatial_chain() -> Chain<7, 2> {
     }
 }
 
+/// `(z_j, p_j, frame pose, number of joints moving the frame)`.
+type Fk<const N: usize> = ([Vector3<f64>; N], [Vector3<f64>; N], Isometry3<f64>, usize);
+
 impl<const N: usize, const F: usize> Chain<N, F> {
     /// World axes `z_j`, joint origins `p_j` and the frame pose.
-    fn fk(
-        &self,
-        frame: FrameId,
-        q: &SVector<f64, N>,
-    ) -> Result<([Vector3<f64>; N], [Vector3<f64>; N], Isometry3<f64>, usize), Error> {
+    fn fk(&self, frame: FrameId, q: &SVector<f64, N>) -> Result<Fk<N>, Error> {
         let f = self
             .frames
             .get(usize::from(frame.0))
@@ -216,6 +215,7 @@ impl<const N: usize, const F: usize> FrameKinematics<f64, N> for Chain<N, F> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
