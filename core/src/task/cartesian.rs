@@ -9,7 +9,7 @@ use crate::{Error, Real};
 
 /// Position of a frame's origin along selected world axes.
 ///
-/// `x_k = p_{axes[k]}(q)` [m] (axes 0, 1, 2 = world x, y, z), `J` = the selected
+/// `x_k = p_{axes[k]}(q)` (m) (axes 0, 1, 2 = world x, y, z), `J` = the selected
 /// rows of the linear part (rows 0–2) of the world-aligned frame Jacobian,
 /// `J̇` likewise.
 ///

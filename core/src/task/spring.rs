@@ -12,12 +12,12 @@ use crate::{Error, Real};
 
 /// A potential on the coordinates of one task.
 pub trait Spring<T: Real, const M: usize> {
-    /// Potential `V(x, x_d) ≥ 0` [J] and its gradient `G` with `V̇ = Gᵀ ẋ`
+    /// Potential `V(x, x_d) ≥ 0` (J) and its gradient `G` with `V̇ = Gᵀ ẋ`
     /// (`ẋ = J q̇`).
     ///
     /// For Euclidean coordinates `G = (∂V/∂x)ᵀ`; for poses it is the co-vector
-    /// of (linear velocity, world angular velocity), i.e. the (force [N],
-    /// torque [N·m]) exerted by the spring, with opposite sign.
+    /// of (linear velocity, world angular velocity), i.e. the (force (N),
+    /// torque (N·m)) exerted by the spring, with opposite sign.
     fn potential(&self, x: &SVector<T, M>, xd: &SVector<T, M>) -> (T, SVector<T, M>);
 
     /// Nominal stiffness matrix at zero error (used by the modal damping design).
@@ -151,8 +151,8 @@ impl<T: Real> Spring<T, 1> for UnilateralSpring<T> {
     }
 }
 
-/// Spring on a pose `x = [p; φ]` (position [m]; rotation vector `φ = log R`
-/// [rad], as produced by [`crate::task::FramePose`]).
+/// Spring on a pose `x = [p; φ]` (position (m); rotation vector `φ = log R`
+/// (rad), as produced by [`crate::task::FramePose`]).
 ///
 /// ```text
 /// V = ½ Δpᵀ K_t Δp + k_r (1 − cos θ),     Δp = p − p_d,
@@ -164,7 +164,7 @@ impl<T: Real> Spring<T, 1> for UnilateralSpring<T> {
 /// With `Ṙ = [ω]× R`: `d/dt ½ tr(I − R_dᵀ R) = −½ tr(R_dᵀ [ω]× R)
 /// = ½ ωᵀ vee(R R_dᵀ − R_d Rᵀ)`, so `V̇ = Gᵀ (ṗ, ω)` exactly: `G` is the
 /// co-vector of (linear, world angular) velocity, and `−G` the spring's
-/// (force [N], torque [N·m]). Near `θ = 0`, `V ≈ ½ k_r θ²`: the nominal
+/// (force (N), torque (N·m)). Near `θ = 0`, `V ≈ ½ k_r θ²`: the nominal
 /// stiffness is `diag(K_t, k_r I₃)`. `V` is smooth on SO(3); its only other
 /// critical set is `θ = π` (maximum of the rotational part).
 ///
@@ -228,7 +228,7 @@ impl<T: Real> Spring<T, 6> for PoseSpring<T> {
         k
     }
 
-    /// `sqrt(‖Δp‖² + θ²)` [m and rad mixed], `θ` the angle of `R_dᵀ R`.
+    /// `sqrt(‖Δp‖² + θ²)` (m and rad mixed), `θ` the angle of `R_dᵀ R`.
     fn error(&self, x: &SVector<T, 6>, xd: &SVector<T, 6>) -> T {
         let (p, r) = Self::split(x);
         let (pd, rd) = Self::split(xd);
