@@ -77,6 +77,14 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// If `Λ` and `K` are both diagonal the result `Dⱼⱼ = 2ζ√(Λⱼⱼ Kⱼⱼ)` is
     /// taken directly (no factorisation).
     ///
+    /// **Positive semi-definite `Λ`** (an over-full last level whose inertia is
+    /// `P_rᵀ M P_r`, SPEC §4): when the Cholesky factorisation of `Λ` fails, the
+    /// roles are swapped — `K = L Lᵀ`, `L⁻¹ Λ L⁻ᵀ = U diag(μ) Uᵀ` (`μⱼ = 1/k₀ⱼ`
+    /// where both exist), `Q' = Uᵀ Lᵀ`, `D = 2 Q'ᵀ diag(ζ √μⱼ) Q'`. This is the
+    /// same matrix when `Λ` is SPD, and gives zero damping in directions
+    /// without inertia. It needs `K` SPD and `Λ` PSD (eigenvalues `μⱼ`
+    /// above `−√ε max|μ|`, the rest clamped to 0).
+    ///
     /// The eigen-decomposition is the cyclic Jacobi method of
     /// [`crate::linalg::symmetric_eigen`], capped at
     /// [`crate::linalg::JACOBI_MAX_SWEEPS`] sweeps (bounded work; it needs no
@@ -84,9 +92,9 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// dimensions). Cost: one `M×M` Cholesky, two triangular solves, the
     /// Jacobi sweeps (dominant, `O(M³)` per sweep) and one `M×M` product.
     ///
-    /// Errors: `Λ` not positive definite or non-finite inputs, or no
-    /// convergence within the cap: `Error::DampingDesign { level: 0 }` (the
-    /// controller fills in the level).
+    /// Errors: `Λ` not positive definite and (`K` not positive definite or `Λ`
+    /// indefinite), non-finite inputs, or no convergence within the cap:
+    /// `Error::DampingDesign { level: 0 }` (the controller fills in the level).
     pub fn matrix(
         &self,
         lambda: &SMatrix<T, M, M>,
@@ -109,41 +117,69 @@ impl<T: Real, const M: usize> Damping<T, M> {
             out.fill(T::zero());
             for j in 0..M {
                 let (l, k) = (lambda[(j, j)], stiffness[(j, j)]);
-                if l <= T::zero() {
+                if l < T::zero() {
                     return Err(fail);
                 }
                 out[(j, j)] = two * zeta * (l * k.max(T::zero())).sqrt();
             }
             return Ok(());
         }
-        let l = Cholesky::new(*lambda).ok_or(fail)?.unpack();
-        // A = L⁻¹ K L⁻ᵀ: X = L⁻¹ K, then A = L⁻¹ Xᵀ (K symmetric).
-        let mut x = *stiffness;
-        if !l.solve_lower_triangular_mut(&mut x) {
-            return Err(fail);
+        let two_zeta = two * zeta;
+        if let Some(d) = congruence_design(lambda, stiffness, two_zeta, false) {
+            out.copy_from(&d);
+            return Ok(());
         }
-        let mut a = x.transpose();
-        if !l.solve_lower_triangular_mut(&mut a) {
-            return Err(fail);
-        }
-        let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
-        let (k0, u) = crate::linalg::symmetric_eigen(&a).ok_or(fail)?;
-        let w = l * u;
-        // D = 2 W diag(ζ √k₀) Wᵀ.
-        let mut ws = w;
-        for j in 0..M {
-            let s = two * zeta * k0[j].max(T::zero()).sqrt();
-            for i in 0..M {
-                ws[(i, j)] *= s;
-            }
-        }
-        out.gemm(T::one(), &ws, &w.transpose(), T::zero());
-        let sym = (*out + out.transpose()) * nalgebra::convert::<f64, T>(0.5);
-        out.copy_from(&sym);
-        if !out.iter().all(|v| v.is_finite()) {
-            return Err(fail);
-        }
+        // Λ only positive semi-definite (over-full last level, `P_rᵀ M P_r`):
+        // factor K instead (see the doc above).
+        let d = congruence_design(stiffness, lambda, two_zeta, true).ok_or(fail)?;
+        out.copy_from(&d);
         Ok(())
+    }
+}
+
+/// `D = c · W diag(√eⱼ) Wᵀ` with `F = L Lᵀ`, `L⁻¹ G L⁻ᵀ = U diag(e) Uᵀ`,
+/// `W = L U`. `None` if `F` is not positive definite, the eigen-decomposition
+/// does not converge, or (with `g_psd_check`) `G` has an eigenvalue below
+/// `−√ε · max|eⱼ|`. Negative `eⱼ` above that bound are clamped to 0.
+fn congruence_design<T: Real, const M: usize>(
+    f: &SMatrix<T, M, M>,
+    g: &SMatrix<T, M, M>,
+    c: T,
+    g_psd_check: bool,
+) -> Option<SMatrix<T, M, M>> {
+    let l = Cholesky::new(*f)?.unpack();
+    // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
+    let mut x = *g;
+    if !l.solve_lower_triangular_mut(&mut x) {
+        return None;
+    }
+    let mut a = x.transpose();
+    if !l.solve_lower_triangular_mut(&mut a) {
+        return None;
+    }
+    let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
+    let (e, u) = crate::linalg::symmetric_eigen(&a)?;
+    if g_psd_check {
+        let max = e.iter().fold(T::zero(), |m, v| m.max(v.abs()));
+        let min = e.iter().fold(T::zero(), |m, v| m.min(*v));
+        if min < -(T::default_epsilon().sqrt() * max) {
+            return None;
+        }
+    }
+    let w = l * u;
+    let mut ws = w;
+    for j in 0..M {
+        let s = c * e[j].max(T::zero()).sqrt();
+        for i in 0..M {
+            ws[(i, j)] *= s;
+        }
+    }
+    let d = ws * w.transpose();
+    let d = (d + d.transpose()) * nalgebra::convert::<f64, T>(0.5);
+    if d.iter().all(|v| v.is_finite()) {
+        Some(d)
+    } else {
+        None
     }
 }
 
@@ -252,9 +288,14 @@ mod tests {
         let fail = Error::DampingDesign { level: 0 };
         // Non-SPD Λ: indefinite, singular, diagonal-negative, NaN.
         assert_eq!(m.matrix(&d, &k, &mut out).unwrap_err(), fail);
+        // Singular Λ with singular K: nothing to factor.
         assert_eq!(
-            m.matrix(&SMatrix::from([[1.0, 1.0], [1.0, 1.0]]), &k, &mut out)
-                .unwrap_err(),
+            m.matrix(
+                &SMatrix::from([[1.0, 1.0], [1.0, 1.0]]),
+                &SMatrix::from([[1.0, 0.0], [0.0, 0.0]]),
+                &mut out
+            )
+            .unwrap_err(),
             fail
         );
         assert_eq!(
@@ -285,6 +326,41 @@ mod tests {
             .0
             .iter()
             .all(|&e| e > -1e-9));
+    }
+
+    /// Λ-based and K-based double diagonalization agree for SPD Λ, and the
+    /// PSD-Λ result is the limit of SPD ones.
+    #[test]
+    fn semidefinite_inertia() {
+        let lam = spd::<4>(
+            &[
+                0.3, -0.2, 0.5, 0.1, 0.9, 0.4, -0.3, 0.2, 0.1, 0.7, 0.2, -0.6, 0.4, 0.0, 0.3, 0.8,
+            ],
+            0.2,
+        );
+        let k = spd::<4>(
+            &[
+                1.0, 0.1, 0.0, 0.2, 0.3, 0.8, 0.1, 0.0, 0.0, 0.2, 1.1, 0.3, 0.1, 0.0, 0.4, 0.9,
+            ],
+            0.5,
+        ) * 50.0;
+        let a = congruence_design(&lam, &k, 1.4, false).unwrap();
+        let b = congruence_design(&k, &lam, 1.4, true).unwrap();
+        assert!((a - b).abs().max() < 1e-10 * a.norm());
+        // Rank-2 Λ = B Bᵀ (like P_rᵀ M P_r with 2 joints left).
+        let bm = SMatrix::<f64, 4, 2>::from_row_slice(&[1.0, 0.2, -0.3, 0.8, 0.5, 0.5, 0.1, -0.7]);
+        let lam = bm * bm.transpose();
+        let m = Damping::modal(0.7).unwrap();
+        let mut d = SMatrix::zeros();
+        m.matrix(&lam, &k, &mut d).unwrap();
+        let (e, _) = crate::linalg::symmetric_eigen(&d).unwrap();
+        let mut e: [f64; 4] = e.into();
+        e.sort_by(f64::total_cmp);
+        assert!(e[0].abs() < 1e-6 * e[3] && e[1].abs() < 1e-6 * e[3] && e[2] > 1e-3 * e[3]);
+        let mut d_eps = SMatrix::zeros();
+        m.matrix(&(lam + SMatrix::identity() * 1e-12), &k, &mut d_eps)
+            .unwrap();
+        assert!((d_eps - d).abs().max() < 1e-4 * d.norm());
     }
 
     proptest! {
