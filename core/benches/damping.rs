@@ -9,7 +9,9 @@ use std::hint::black_box;
 fn spd<const M: usize>(seed: u64, s: f64) -> SMatrix<f64, M, M> {
     let mut x = seed;
     let a = SMatrix::<f64, M, M>::from_fn(|_, _| {
-        x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
     });
     a * a.transpose() + SMatrix::identity() * s
@@ -22,6 +24,16 @@ fn bench_size<const M: usize>(c: &mut Criterion) {
     let mut out = SMatrix::<f64, M, M>::zeros();
     c.bench_function(&format!("modal_damping_dense_{M}x{M}_f64"), |b| {
         b.iter(|| design.matrix(black_box(&lam), black_box(&k), &mut out))
+    });
+    // Warm start: the basis of a slightly different problem (previous cycle).
+    let mut basis0 = SMatrix::<f64, M, M>::identity();
+    let lam_prev = lam + spd::<M>(3, 0.0) * 1e-3;
+    let _ = design.matrix_warm(&lam_prev, &k, &mut basis0, &mut out);
+    c.bench_function(&format!("modal_damping_warm_{M}x{M}_f64"), |b| {
+        b.iter(|| {
+            let mut basis = basis0;
+            design.matrix_warm(black_box(&lam), black_box(&k), &mut basis, &mut out)
+        })
     });
     let kd = SMatrix::<f64, M, M>::identity() * 50.0;
     c.bench_function(&format!("modal_damping_diagK_{M}x{M}_f64"), |b| {

@@ -1,6 +1,6 @@
 //! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
 
-use nalgebra::{Cholesky, SMatrix};
+use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::spring::check_spd;
 use crate::error::Field;
@@ -85,12 +85,15 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// without inertia. It needs `K` SPD and `Λ` PSD (eigenvalues `μⱼ`
     /// above `−√ε max|μ|`, the rest clamped to 0).
     ///
-    /// The eigen-decomposition is the cyclic Jacobi method of
-    /// [`crate::linalg::symmetric_eigen`], capped at
-    /// [`crate::linalg::JACOBI_MAX_SWEEPS`] sweeps (bounded work; it needs no
-    /// extra trait bounds on `M`, unlike nalgebra's `SymmetricEigen` on const
-    /// dimensions). Cost: one `M×M` Cholesky, two triangular solves, the
-    /// Jacobi sweeps (dominant, `O(M³)` per sweep) and one `M×M` product.
+    /// The eigen-decomposition is a cyclic Jacobi method (symmetric updates,
+    /// same convergence test and sweep cap [`crate::linalg::JACOBI_MAX_SWEEPS`]
+    /// as [`crate::linalg::symmetric_eigen`], plus a warm start, see
+    /// [`Damping::matrix_warm`]): bounded work, and no extra trait bounds on
+    /// `M`, unlike nalgebra's `SymmetricEigen` on const dimensions. Cost: one
+    /// `M×M` Cholesky, two triangular solves, the Jacobi sweeps (dominant,
+    /// `O(M³)` per sweep) and one `M×M` product; measured (x86-64, f64,
+    /// `benches/damping.rs`) about 1 µs for 3×3 and some tens of µs for
+    /// 12×12 and 17×17 cold.
     ///
     /// Errors: `Λ` not positive definite and (`K` not positive definite or `Λ`
     /// indefinite), non-finite inputs, or no convergence within the cap:
@@ -99,6 +102,25 @@ impl<T: Real, const M: usize> Damping<T, M> {
         &self,
         lambda: &SMatrix<T, M, M>,
         stiffness: &SMatrix<T, M, M>,
+        out: &mut SMatrix<T, M, M>,
+    ) -> Result<(), Error> {
+        let mut basis = SMatrix::identity();
+        self.matrix_warm(lambda, stiffness, &mut basis, out)
+    }
+
+    /// [`Damping::matrix`] with a warm start for the eigen-decomposition:
+    /// `basis` holds the modal basis `U` of the previous call (start with the
+    /// identity) and is overwritten with the new one. Between control cycles
+    /// `L⁻¹ K L⁻ᵀ` changes little, so the Jacobi iteration started from
+    /// `Uᵀ A U` (nearly diagonal) needs fewer sweeps. `basis` is
+    /// re-orthonormalised (modified Gram–Schmidt) on entry, and replaced by the
+    /// identity if it is degenerate or not finite, so any value is safe; the
+    /// result does not depend on it beyond rounding.
+    pub fn matrix_warm(
+        &self,
+        lambda: &SMatrix<T, M, M>,
+        stiffness: &SMatrix<T, M, M>,
+        basis: &mut SMatrix<T, M, M>,
         out: &mut SMatrix<T, M, M>,
     ) -> Result<(), Error> {
         let zeta = match self {
@@ -125,13 +147,13 @@ impl<T: Real, const M: usize> Damping<T, M> {
             return Ok(());
         }
         let two_zeta = two * zeta;
-        if let Some(d) = congruence_design(lambda, stiffness, two_zeta, false) {
+        if let Some(d) = congruence_design(lambda, stiffness, two_zeta, false, basis) {
             out.copy_from(&d);
             return Ok(());
         }
         // Λ only positive semi-definite (over-full last level, `P_rᵀ M P_r`):
         // factor K instead (see the doc above).
-        let d = congruence_design(stiffness, lambda, two_zeta, true).ok_or(fail)?;
+        let d = congruence_design(stiffness, lambda, two_zeta, true, basis).ok_or(fail)?;
         out.copy_from(&d);
         Ok(())
     }
@@ -146,6 +168,7 @@ fn congruence_design<T: Real, const M: usize>(
     g: &SMatrix<T, M, M>,
     c: T,
     g_psd_check: bool,
+    basis: &mut SMatrix<T, M, M>,
 ) -> Option<SMatrix<T, M, M>> {
     let l = Cholesky::new(*f)?.unpack();
     // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
@@ -158,7 +181,8 @@ fn congruence_design<T: Real, const M: usize>(
         return None;
     }
     let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
-    let (e, u) = crate::linalg::symmetric_eigen(&a)?;
+    let e = jacobi_warm(&a, basis)?;
+    let u = *basis;
     if g_psd_check {
         let max = e.iter().fold(T::zero(), |m, v| m.max(v.abs()));
         let min = e.iter().fold(T::zero(), |m, v| m.min(*v));
@@ -183,6 +207,98 @@ fn congruence_design<T: Real, const M: usize>(
     }
 }
 
+/// Modified Gram–Schmidt on the columns of `v`; `false` if a column
+/// collapses (norm below ½ after projection) or is not finite.
+fn orthonormalize<T: Real, const M: usize>(v: &mut SMatrix<T, M, M>) -> bool {
+    let half = nalgebra::convert::<f64, T>(0.5);
+    for j in 0..M {
+        for i in 0..j {
+            let d = v.column(i).dot(&v.column(j));
+            for k in 0..M {
+                let vki = v[(k, i)];
+                v[(k, j)] -= d * vki;
+            }
+        }
+        let n = v.column(j).norm();
+        if !(n.is_finite() && n > half) {
+            return false;
+        }
+        for k in 0..M {
+            v[(k, j)] /= n;
+        }
+    }
+    true
+}
+
+/// Eigenvalues `e` of the symmetric `a` with `a = V diag(e) Vᵀ`, by cyclic
+/// Jacobi rotations on `Vᵀ a V` starting from the orthonormalised `v`
+/// (identity if that fails), which is overwritten with `V`.
+///
+/// Converged when the off-diagonal mass is at most `ε² ‖A‖²_F`; `None` after
+/// [`crate::linalg::JACOBI_MAX_SWEEPS`] sweeps without convergence.
+fn jacobi_warm<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+    v: &mut SMatrix<T, M, M>,
+) -> Option<SVector<T, M>> {
+    if !orthonormalize(v) {
+        *v = SMatrix::identity();
+    }
+    let mut b = v.transpose() * a * *v;
+    let b_sym = (b + b.transpose()) * nalgebra::convert::<f64, T>(0.5);
+    b.copy_from(&b_sym);
+    let total = a.norm_squared();
+    let eps = T::default_epsilon();
+    let tol = eps * eps * total;
+    let one = T::one();
+    let two = one + one;
+    for _ in 0..crate::linalg::JACOBI_MAX_SWEEPS {
+        let mut off = T::zero();
+        for p in 0..M {
+            for q in (p + 1)..M {
+                off += b[(p, q)] * b[(p, q)];
+            }
+        }
+        if off <= tol {
+            return Some(b.diagonal());
+        }
+        for p in 0..M {
+            for q in (p + 1)..M {
+                let bpq = b[(p, q)];
+                if bpq == T::zero() {
+                    continue;
+                }
+                let theta = (b[(q, q)] - b[(p, p)]) / (two * bpq);
+                let r = one / (theta.abs() + (theta * theta + one).sqrt());
+                let t = if theta < T::zero() { -r } else { r };
+                let c = one / (t * t + one).sqrt();
+                let s = t * c;
+                for k in 0..M {
+                    if k == p || k == q {
+                        continue;
+                    }
+                    let (bkp, bkq) = (b[(k, p)], b[(k, q)]);
+                    let nkp = c * bkp - s * bkq;
+                    let nkq = s * bkp + c * bkq;
+                    b[(k, p)] = nkp;
+                    b[(p, k)] = nkp;
+                    b[(k, q)] = nkq;
+                    b[(q, k)] = nkq;
+                }
+                b[(p, p)] -= t * bpq;
+                b[(q, q)] += t * bpq;
+                b[(p, q)] = T::zero();
+                b[(q, p)] = T::zero();
+                for k in 0..M {
+                    let (vkp, vkq) = (v[(k, p)], v[(k, q)]);
+                    v[(k, p)] = c * vkp - s * vkq;
+                    v[(k, q)] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    None
+}
+
 fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
     for j in 0..M {
         for i in 0..M {
@@ -198,7 +314,6 @@ fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use nalgebra::SVector;
     use proptest::prelude::*;
 
     fn spd<const M: usize>(a: &[f64], shift: f64) -> SMatrix<f64, M, M> {
@@ -344,8 +459,8 @@ mod tests {
             ],
             0.5,
         ) * 50.0;
-        let a = congruence_design(&lam, &k, 1.4, false).unwrap();
-        let b = congruence_design(&k, &lam, 1.4, true).unwrap();
+        let a = congruence_design(&lam, &k, 1.4, false, &mut SMatrix::identity()).unwrap();
+        let b = congruence_design(&k, &lam, 1.4, true, &mut SMatrix::identity()).unwrap();
         assert!((a - b).abs().max() < 1e-10 * a.norm());
         // Rank-2 Λ = B Bᵀ (like P_rᵀ M P_r with 2 joints left).
         let bm = SMatrix::<f64, 4, 2>::from_row_slice(&[1.0, 0.2, -0.3, 0.8, 0.5, 0.5, 0.1, -0.7]);
@@ -377,6 +492,27 @@ mod tests {
         fn modal_ratio_12(a in proptest::collection::vec(-1.0..1.0f64, 144),
                           b in proptest::collection::vec(-1.0..1.0f64, 144)) {
             check_modal(&spd::<12>(&a, 0.1), &(spd::<12>(&b, 0.1) * 20.0), 0.7);
+        }
+
+        /// The warm start changes nothing but the work: a basis from a nearby
+        /// problem, the identity, zeros and NaN all give the cold result.
+        #[test]
+        fn warm_start_same_result(a in proptest::collection::vec(-1.0..1.0f64, 144),
+                                  b in proptest::collection::vec(-1.0..1.0f64, 144)) {
+            let lam = spd::<12>(&a, 0.1);
+            let k = spd::<12>(&b, 0.1) * 20.0;
+            let m = Damping::modal(0.7).unwrap();
+            let mut cold = SMatrix::zeros();
+            m.matrix(&lam, &k, &mut cold).unwrap();
+            let mut basis = SMatrix::identity();
+            let mut out = SMatrix::zeros();
+            m.matrix_warm(&(lam * 1.01), &k, &mut basis, &mut out).unwrap();
+            for start in [basis, SMatrix::identity(), SMatrix::zeros(), SMatrix::repeat(f64::NAN)] {
+                let mut bs = start;
+                m.matrix_warm(&lam, &k, &mut bs, &mut out).unwrap();
+                prop_assert!((out - cold).abs().max() < 1e-10 * cold.norm());
+                prop_assert!((bs.transpose() * bs - SMatrix::<f64, 12, 12>::identity()).abs().max() < 1e-12);
+            }
         }
 
         #[test]
