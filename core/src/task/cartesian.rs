@@ -73,6 +73,10 @@ where
 /// rotation vector (axis · angle, angle in `[0, π]`) of the frame orientation
 /// `R` in the world frame.
 ///
+/// `φ` jumps where the angle passes `π` (the axis flips); springs must
+/// therefore use `φ` only through `R = exp(φ)`, as [`crate::task::PoseSpring`]
+/// does, so the jump is invisible to them.
+///
 /// `J` is the full 6×N world-aligned frame Jacobian: rows 0–2 give the linear
 /// velocity `ṗ`, rows 3–5 the world angular velocity `ω` with `Ṙ = [ω]× R`.
 /// So `ẋ = J q̇` is the twist `(ṗ, ω)`, **not** `d/dt (p, φ)`: the rotational

@@ -13,6 +13,9 @@ mod cartesian;
 mod damping;
 mod joint;
 mod manipulability;
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod scenarios;
 mod spring;
 #[cfg(test)]
 pub(crate) mod test_model;

@@ -117,7 +117,7 @@ pub struct UnilateralSpring<T: Real> {
 }
 
 impl<T: Real> UnilateralSpring<T> {
-    /// Stiffness `K > 0` (finite), in the units of the task (N·m per unit²... ).
+    /// Stiffness `K > 0` (finite): J per (unit of `x`)², e.g. J for the dimensionless manipulability.
     ///
     /// Errors: `Error::InvalidParameter { level: 0, field: Field::Stiffness }`.
     pub fn new(k: T) -> Result<Self, Error> {
@@ -156,11 +156,15 @@ impl<T: Real> Spring<T, 1> for UnilateralSpring<T> {
 ///
 /// ```text
 /// V = ½ Δpᵀ K_t Δp + k_r (1 − cos θ),     Δp = p − p_d,
-/// 1 − cos θ = ½ tr(I − R_dᵀ R),           θ = angle of R_dᵀ R ∈ [0, π],
-/// G = [ K_t Δp ;  ½ k_r vee(R R_dᵀ − R_d Rᵀ) ] = [ K_t Δp ; k_r sin θ · u ],
+/// 1 − cos θ = ½ tr(I − R_dᵀ R) = 2 ‖ε‖²,  θ = angle of R_dᵀ R ∈ [0, π],
+/// G = [ K_t Δp ;  ½ k_r vee(R R_dᵀ − R_d Rᵀ) ] = [ K_t Δp ; k_r sin θ · u ]
+///   = [ K_t Δp ;  2 k_r η ε ],
 /// ```
 ///
-/// `R = exp(φ)`, `R_d = exp(φ_d)`, `u` the world-frame axis of `R R_dᵀ`.
+/// `R = exp(φ)`, `R_d = exp(φ_d)`, `u` the world-frame axis of `R R_dᵀ`,
+/// `(η, ε)` its unit quaternion `q q_d⁻¹` (the quaternion form is what is
+/// evaluated: no cancellation at small angles, and independent of the sign
+/// of the quaternion).
 /// With `Ṙ = [ω]× R`: `d/dt ½ tr(I − R_dᵀ R) = −½ tr(R_dᵀ [ω]× R)
 /// = ½ ωᵀ vee(R R_dᵀ − R_d Rᵀ)`, so `V̇ = Gᵀ (ṗ, ω)` exactly: `G` is the
 /// co-vector of (linear, world angular) velocity, and `−G` the spring's
@@ -207,12 +211,15 @@ impl<T: Real> Spring<T, 6> for PoseSpring<T> {
         let (pd, rd) = Self::split(xd);
         let dp = p - pd;
         let ft = self.kt * dp;
-        // B = R R_dᵀ (world-frame error rotation).
-        let b = (r * rd.inverse()).to_rotation_matrix().into_inner();
+        // World-frame error quaternion q_e = q q_d⁻¹ = (η, ε) of R R_dᵀ:
+        // 1 − cos θ = 2 ‖ε‖², sin θ · u = 2 η ε (both invariant under q_e → −q_e).
+        let qe = r * rd.inverse();
+        let eta = qe.scalar();
+        let eps = qe.imag();
+        let two = nalgebra::convert::<f64, T>(2.0);
         let vt = dp.dot(&ft) * half;
-        let vr = (self.kr * (nalgebra::convert::<f64, T>(3.0) - b.trace()) * half).max(T::zero());
-        let s = b - b.transpose();
-        let tr = Vector3::new(s[(2, 1)], s[(0, 2)], s[(1, 0)]) * (self.kr * half);
+        let vr = two * self.kr * eps.norm_squared();
+        let tr = eps * (two * self.kr * eta);
         (
             vt + vr,
             SVector::from([ft[0], ft[1], ft[2], tr[0], tr[1], tr[2]]),
