@@ -92,8 +92,9 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// `M`, unlike nalgebra's `SymmetricEigen` on const dimensions. Cost: one
     /// `M×M` Cholesky, two triangular solves, the Jacobi sweeps (dominant,
     /// `O(M³)` per sweep) and one `M×M` product; measured (x86-64, f64,
-    /// `benches/damping.rs`) about 1 µs for 3×3 and some tens of µs for
-    /// 12×12 and 17×17 cold.
+    /// `benches/damping.rs`, a loaded 2-core machine, so upper bounds) about
+    /// 1 µs for 3×3, 23 µs for 12×12 and 65 µs for 17×17 cold, roughly half
+    /// that with a warm start.
     ///
     /// Errors: `Λ` not positive definite and (`K` not positive definite or `Λ`
     /// indefinite), non-finite inputs, or no convergence within the cap:
