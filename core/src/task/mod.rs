@@ -9,6 +9,23 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::{Error, Real};
 
+mod cartesian;
+mod damping;
+mod joint;
+mod manipulability;
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod scenarios;
+mod spring;
+#[cfg(test)]
+pub(crate) mod test_model;
+
+pub use cartesian::{FramePose, FramePosition, Stack};
+pub use damping::Damping;
+pub use joint::JointTask;
+pub use manipulability::Manipulability;
+pub use spring::{LinearSpring, PoseSpring, Spring, StackSpring, UnilateralSpring};
+
 /// What a task evaluates to at one state: `x_i`, `J_i`, `J̇_i`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TaskEval<T: Real, const N: usize, const M: usize> {

@@ -1,0 +1,387 @@
+//! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+use super::spring::check_spd;
+use crate::error::Field;
+use crate::{Error, Real};
+
+/// Damping of one task, in the units of force per task velocity
+/// (N·s/m, N·m·s/rad, ...).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub enum Damping<T: Real, const M: usize> {
+    /// A constant symmetric positive definite `D`.
+    Constant(SMatrix<T, M, M>),
+    /// Damping ratio `ζ` in every modal direction of `Λ ẍ + D ẋ + K x`,
+    /// recomputed from the level inertia `Λ` and stiffness `K` each cycle
+    /// (see [`Damping::matrix`]).
+    Modal {
+        /// Damping ratio `ζ > 0` (dimensionless; 1 = critical).
+        zeta: T,
+    },
+}
+
+fn invalid_damping() -> Error {
+    Error::InvalidParameter {
+        level: 0,
+        field: Field::Damping,
+    }
+}
+
+impl<T: Real, const M: usize> Damping<T, M> {
+    /// Constant damping `D` (symmetric positive definite, finite).
+    ///
+    /// Table I: level 1 `Damping::<f64, 2>::isotropic(8.0)` (N·s/m), levels
+    /// 2–5 `Damping::<f64, 1>::isotropic(0.7 / 0.8 / 3.0 / 2.0)`.
+    ///
+    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Damping }`.
+    pub fn constant(d: SMatrix<T, M, M>) -> Result<Self, Error> {
+        if !check_spd(&d) {
+            return Err(invalid_damping());
+        }
+        Ok(Self::Constant(d))
+    }
+
+    /// Constant `D = d I`, `d > 0`.
+    pub fn isotropic(d: T) -> Result<Self, Error> {
+        Self::constant(SMatrix::identity() * d)
+    }
+
+    /// Modal damping with ratio `ζ > 0` (finite). Sect. V-B uses `ζ = 0.7` on
+    /// all three levels.
+    ///
+    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Damping }`.
+    pub fn modal(zeta: T) -> Result<Self, Error> {
+        if !(zeta.is_finite() && zeta > T::zero()) {
+            return Err(invalid_damping());
+        }
+        Ok(Self::Modal { zeta })
+    }
+
+    /// The damping matrix `D` for level inertia `Λ` and stiffness `K`
+    /// (both symmetric; only the lower triangle of `Λ` is read by the
+    /// Cholesky factorisation).
+    ///
+    /// `Constant`: `D` itself (`Λ`, `K` unused). `Modal`: double
+    /// diagonalization,
+    ///
+    /// ```text
+    /// Λ = L Lᵀ (Cholesky),   L⁻¹ K L⁻ᵀ = U diag(k₀) Uᵀ (symmetric eigen),
+    /// Q = Uᵀ Lᵀ:  Λ = Qᵀ Q,  K = Qᵀ diag(k₀) Q,
+    /// D = 2 Qᵀ diag(ζ √k₀ⱼ) Q = 2 (L U) diag(ζ √k₀ⱼ) (L U)ᵀ,
+    /// ```
+    ///
+    /// so in the modal coordinates `z = Q x` the loop `Λ ẍ + D ẋ + K x = 0`
+    /// decouples into `z̈ⱼ + 2 ζ √k₀ⱼ żⱼ + k₀ⱼ zⱼ = 0`. Eigenvalues `k₀ⱼ` that
+    /// come out slightly negative (positive semi-definite `K`) are clamped to 0.
+    /// If `Λ` and `K` are both diagonal the result `Dⱼⱼ = 2ζ√(Λⱼⱼ Kⱼⱼ)` is
+    /// taken directly (no factorisation).
+    ///
+    /// **Positive semi-definite `Λ`** (an over-full last level whose inertia is
+    /// `P_rᵀ M P_r`, SPEC §4): when the Cholesky factorisation of `Λ` fails, the
+    /// roles are swapped — `K = L Lᵀ`, `L⁻¹ Λ L⁻ᵀ = U diag(μ) Uᵀ` (`μⱼ = 1/k₀ⱼ`
+    /// where both exist), `Q' = Uᵀ Lᵀ`, `D = 2 Q'ᵀ diag(ζ √μⱼ) Q'`. This is the
+    /// same matrix when `Λ` is SPD, and gives zero damping in directions
+    /// without inertia. It needs `K` SPD and `Λ` PSD (eigenvalues `μⱼ`
+    /// above `−√ε max|μ|`, the rest clamped to 0).
+    ///
+    /// The eigen-decomposition is [`crate::linalg::symmetric_eigen`]
+    /// (Householder tridiagonalisation and implicit QL with a fixed iteration
+    /// cap): bounded work, and no extra trait bounds on `M`, unlike nalgebra's
+    /// `SymmetricEigen` on const dimensions. Cost: one `M×M` Cholesky, two
+    /// triangular solves, the eigen-decomposition (dominant, `O(M³)`) and one
+    /// `M×M` product (figures in the README).
+    ///
+    /// Errors: `Λ` not positive definite and (`K` not positive definite or `Λ`
+    /// indefinite), non-finite inputs, or no convergence within the cap:
+    /// `Error::DampingDesign { level: 0 }` (the controller fills in the level).
+    pub fn matrix(
+        &self,
+        lambda: &SMatrix<T, M, M>,
+        stiffness: &SMatrix<T, M, M>,
+        out: &mut SMatrix<T, M, M>,
+    ) -> Result<(), Error> {
+        let zeta = match self {
+            Damping::Constant(d) => {
+                out.copy_from(d);
+                return Ok(());
+            }
+            Damping::Modal { zeta } => *zeta,
+        };
+        let fail = Error::DampingDesign { level: 0 };
+        if !lambda.iter().chain(stiffness.iter()).all(|v| v.is_finite()) {
+            return Err(fail);
+        }
+        let two = nalgebra::convert::<f64, T>(2.0);
+        if is_diagonal(lambda) && is_diagonal(stiffness) {
+            out.fill(T::zero());
+            for j in 0..M {
+                let (l, k) = (lambda[(j, j)], stiffness[(j, j)]);
+                if l < T::zero() {
+                    return Err(fail);
+                }
+                out[(j, j)] = two * zeta * (l * k.max(T::zero())).sqrt();
+            }
+            return Ok(());
+        }
+        let two_zeta = two * zeta;
+        if let Some(d) = congruence_design(lambda, stiffness, two_zeta, false) {
+            out.copy_from(&d);
+            return Ok(());
+        }
+        // Λ only positive semi-definite (over-full last level, `P_rᵀ M P_r`):
+        // factor K instead (see the doc above).
+        let d = congruence_design(stiffness, lambda, two_zeta, true).ok_or(fail)?;
+        out.copy_from(&d);
+        Ok(())
+    }
+}
+
+/// `D = c · W diag(√eⱼ) Wᵀ` with `F = L Lᵀ`, `L⁻¹ G L⁻ᵀ = U diag(e) Uᵀ`,
+/// `W = L U`. `None` if `F` is not positive definite, the eigen-decomposition
+/// does not converge, or (with `g_psd_check`) `G` has an eigenvalue below
+/// `−√ε · max|eⱼ|`. Negative `eⱼ` above that bound are clamped to 0.
+fn congruence_design<T: Real, const M: usize>(
+    f: &SMatrix<T, M, M>,
+    g: &SMatrix<T, M, M>,
+    c: T,
+    g_psd_check: bool,
+) -> Option<SMatrix<T, M, M>> {
+    let l = Cholesky::new(*f)?.unpack();
+    // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
+    let mut x = *g;
+    if !l.solve_lower_triangular_mut(&mut x) {
+        return None;
+    }
+    let mut a = x.transpose();
+    if !l.solve_lower_triangular_mut(&mut a) {
+        return None;
+    }
+    let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
+    let (e, u) = crate::linalg::symmetric_eigen(&a)?;
+    if g_psd_check {
+        let max = e.iter().fold(T::zero(), |m, v| m.max(v.abs()));
+        let min = e.iter().fold(T::zero(), |m, v| m.min(*v));
+        if min < -(T::default_epsilon().sqrt() * max) {
+            return None;
+        }
+    }
+    let w = l * u;
+    let mut ws = w;
+    for j in 0..M {
+        let s = c * e[j].max(T::zero()).sqrt();
+        for i in 0..M {
+            ws[(i, j)] *= s;
+        }
+    }
+    let d = ws * w.transpose();
+    let d = (d + d.transpose()) * nalgebra::convert::<f64, T>(0.5);
+    if d.iter().all(|v| v.is_finite()) {
+        Some(d)
+    } else {
+        None
+    }
+}
+
+fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
+    for j in 0..M {
+        for i in 0..M {
+            if i != j && a[(i, j)] != T::zero() {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn spd<const M: usize>(a: &[f64], shift: f64) -> SMatrix<f64, M, M> {
+        let a = SMatrix::<f64, M, M>::from_row_slice(a);
+        a * a.transpose() + SMatrix::identity() * shift
+    }
+
+    /// Independent check of the modal property: with `Λ^{-½}` from a
+    /// symmetric square root (not Cholesky) and `Λ^{-½} K Λ^{-½} = V diag(k) Vᵀ`,
+    /// the modal basis `S = Λ^{-½} V` gives `Sᵀ Λ S = I`, `Sᵀ K S = diag(k)`;
+    /// then `Sᵀ D S` must be `diag(2 ζ √k)`.
+    fn check_modal<const M: usize>(lam: &SMatrix<f64, M, M>, k: &SMatrix<f64, M, M>, zeta: f64) {
+        let d_design = Damping::modal(zeta).unwrap();
+        let mut d = SMatrix::zeros();
+        d_design.matrix(lam, k, &mut d).unwrap();
+        let (el, vl) = crate::linalg::symmetric_eigen(lam).unwrap();
+        let inv_sqrt = vl * SMatrix::from_diagonal(&el.map(|x| 1.0 / x.sqrt())) * vl.transpose();
+        let (ek, vk) = crate::linalg::symmetric_eigen(&(inv_sqrt * k * inv_sqrt)).unwrap();
+        let s = inv_sqrt * vk;
+        let modal = s.transpose() * d * s;
+        let scale = d.norm() * s.norm() * s.norm();
+        for i in 0..M {
+            for j in 0..M {
+                let want = if i == j {
+                    2.0 * zeta * ek[i].sqrt()
+                } else {
+                    0.0
+                };
+                assert!(
+                    (modal[(i, j)] - want).abs() < 1e-9 * scale,
+                    "mode ({i},{j}): {} vs {want}",
+                    modal[(i, j)]
+                );
+            }
+        }
+        // D symmetric positive definite.
+        assert!((d - d.transpose()).abs().max() < 1e-12 * d.norm());
+        assert!(Cholesky::new(d).is_some());
+    }
+
+    #[test]
+    fn scalar_formula() {
+        let d = Damping::<f64, 1>::modal(0.7).unwrap();
+        let mut out = SMatrix::zeros();
+        d.matrix(&SMatrix::from([[2.5]]), &SMatrix::from([[40.0]]), &mut out)
+            .unwrap();
+        assert!((out[(0, 0)] - 2.0 * 0.7 * (2.5f64 * 40.0).sqrt()).abs() < 1e-12);
+        // f32 uses the same code path.
+        let d = Damping::<f32, 2>::modal(0.7).unwrap();
+        let mut out = SMatrix::zeros();
+        let lam = SMatrix::<f32, 2, 2>::new(2.0, 0.3, 0.3, 1.0);
+        let k = SMatrix::<f32, 2, 2>::new(20.0, 0.0, 0.0, 20.0);
+        d.matrix(&lam, &k, &mut out).unwrap();
+        assert!(out.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn diagonal_shortcut_and_constant() {
+        let lam = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from([1.0, 2.0, 3.0]));
+        let k = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from([150.0, 400.0, 400.0]));
+        check_modal(&lam, &k, 0.7);
+        let c = Damping::<f64, 2>::isotropic(8.0).unwrap();
+        let mut out = SMatrix::zeros();
+        c.matrix(&SMatrix::zeros(), &SMatrix::zeros(), &mut out)
+            .unwrap();
+        assert_eq!(out, SMatrix::<f64, 2, 2>::identity() * 8.0);
+    }
+
+    #[test]
+    fn errors() {
+        let e = Error::InvalidParameter {
+            level: 0,
+            field: Field::Damping,
+        };
+        assert_eq!(Damping::<f64, 2>::modal(0.0).unwrap_err(), e);
+        assert_eq!(Damping::<f64, 2>::modal(-0.7).unwrap_err(), e);
+        assert_eq!(Damping::<f64, 2>::modal(f64::NAN).unwrap_err(), e);
+        assert_eq!(Damping::<f64, 2>::modal(f64::INFINITY).unwrap_err(), e);
+        assert_eq!(Damping::<f64, 1>::isotropic(0.0).unwrap_err(), e);
+        let mut d = SMatrix::<f64, 2, 2>::identity();
+        d[(0, 1)] = 2.0;
+        d[(1, 0)] = 2.0; // indefinite
+        assert_eq!(Damping::constant(d).unwrap_err(), e);
+        let m = Damping::<f64, 2>::modal(0.7).unwrap();
+        let mut out = SMatrix::zeros();
+        let k = SMatrix::<f64, 2, 2>::identity();
+        let fail = Error::DampingDesign { level: 0 };
+        // Non-SPD Λ: indefinite, singular, diagonal-negative, NaN.
+        assert_eq!(m.matrix(&d, &k, &mut out).unwrap_err(), fail);
+        // Singular Λ with singular K: nothing to factor.
+        assert_eq!(
+            m.matrix(
+                &SMatrix::from([[1.0, 1.0], [1.0, 1.0]]),
+                &SMatrix::from([[1.0, 0.0], [0.0, 0.0]]),
+                &mut out
+            )
+            .unwrap_err(),
+            fail
+        );
+        assert_eq!(
+            m.matrix(&SMatrix::from([[1.0, 0.0], [0.0, -1.0]]), &k, &mut out)
+                .unwrap_err(),
+            fail
+        );
+        let mut nan = k;
+        nan[(1, 1)] = f64::NAN;
+        assert_eq!(m.matrix(&nan, &k, &mut out).unwrap_err(), fail);
+        assert_eq!(m.matrix(&k, &nan, &mut out).unwrap_err(), fail);
+    }
+
+    #[test]
+    fn semidefinite_stiffness() {
+        // K = 0 in one direction (e.g. an inactive unilateral spring): finite, PSD D.
+        let lam = spd::<3>(&[1.0, 0.2, 0.0, 0.3, 1.0, 0.1, 0.0, 0.4, 1.0], 0.1);
+        let mut k = SMatrix::<f64, 3, 3>::zeros();
+        k[(0, 0)] = 100.0;
+        let mut out = SMatrix::zeros();
+        Damping::modal(0.7)
+            .unwrap()
+            .matrix(&lam, &k, &mut out)
+            .unwrap();
+        assert!(out.iter().all(|v| v.is_finite()));
+        assert!(crate::linalg::symmetric_eigen(&out)
+            .unwrap()
+            .0
+            .iter()
+            .all(|&e| e > -1e-9));
+    }
+
+    /// Λ-based and K-based double diagonalization agree for SPD Λ, and the
+    /// PSD-Λ result is the limit of SPD ones.
+    #[test]
+    fn semidefinite_inertia() {
+        let lam = spd::<4>(
+            &[
+                0.3, -0.2, 0.5, 0.1, 0.9, 0.4, -0.3, 0.2, 0.1, 0.7, 0.2, -0.6, 0.4, 0.0, 0.3, 0.8,
+            ],
+            0.2,
+        );
+        let k = spd::<4>(
+            &[
+                1.0, 0.1, 0.0, 0.2, 0.3, 0.8, 0.1, 0.0, 0.0, 0.2, 1.1, 0.3, 0.1, 0.0, 0.4, 0.9,
+            ],
+            0.5,
+        ) * 50.0;
+        let a = congruence_design(&lam, &k, 1.4, false).unwrap();
+        let b = congruence_design(&k, &lam, 1.4, true).unwrap();
+        assert!((a - b).abs().max() < 1e-10 * a.norm());
+        // Rank-2 Λ = B Bᵀ (like P_rᵀ M P_r with 2 joints left).
+        let bm = SMatrix::<f64, 4, 2>::from_row_slice(&[1.0, 0.2, -0.3, 0.8, 0.5, 0.5, 0.1, -0.7]);
+        let lam = bm * bm.transpose();
+        let m = Damping::modal(0.7).unwrap();
+        let mut d = SMatrix::zeros();
+        m.matrix(&lam, &k, &mut d).unwrap();
+        let (e, _) = crate::linalg::symmetric_eigen(&d).unwrap();
+        let mut e: [f64; 4] = e.into();
+        e.sort_by(f64::total_cmp);
+        assert!(e[0].abs() < 1e-6 * e[3] && e[1].abs() < 1e-6 * e[3] && e[2] > 1e-3 * e[3]);
+        let mut d_eps = SMatrix::zeros();
+        m.matrix(&(lam + SMatrix::identity() * 1e-12), &k, &mut d_eps)
+            .unwrap();
+        assert!((d_eps - d).abs().max() < 1e-4 * d.norm());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn modal_ratio_3(a in proptest::array::uniform9(-1.0..1.0f64),
+                         b in proptest::array::uniform9(-1.0..1.0f64),
+                         zeta in 0.05..2.0f64) {
+            check_modal(&spd::<3>(&a, 0.05), &(spd::<3>(&b, 0.05) * 400.0), zeta);
+        }
+
+        #[test]
+        fn modal_ratio_12(a in proptest::collection::vec(-1.0..1.0f64, 144),
+                          b in proptest::collection::vec(-1.0..1.0f64, 144)) {
+            check_modal(&spd::<12>(&a, 0.1), &(spd::<12>(&b, 0.1) * 20.0), 0.7);
+        }
+
+        #[test]
+        fn modal_ratio_17(a in proptest::collection::vec(-1.0..1.0f64, 289),
+                          b in proptest::collection::vec(-1.0..1.0f64, 289)) {
+            check_modal(&spd::<17>(&a, 0.1), &(spd::<17>(&b, 0.1) * 50.0), 0.7);
+        }
+    }
+}
