@@ -44,6 +44,7 @@ extern crate std;
 
 pub mod error;
 pub mod model;
+pub mod tank;
 pub mod task;
 
 pub use error::Error;
