@@ -1,6 +1,6 @@
 //! Energy tanks (SPEC §5; paper Sect. III, eqs. (13)–(24)).
 //!
-//! A tank stores the energy `E = ½ s²` (13) [J] that the active damping of a
+//! A tank stores the energy `E = ½ s²` (13) \[J\] that the active damping of a
 //! level dissipated, and lets the level spend it on tracking the higher
 //! levels. The controller computes, before it knows the clutch `β`, the two
 //! parts of the flow towards the tank (18) (times `s`):
@@ -8,10 +8,12 @@
 //! ```text
 //! p0 = κᵀ D κ ≥ 0                   [W]   (damping of the level's own motion)
 //! p1 = ŵᵀ (D κ − ∂V/∂x̂ᵀ)            [W]   (coupling to the higher levels)
-//! p(β) = p0 + β p1                  [W]   (= x̂̇ᵀ D x̂̇ + β ŵᵀ F with x̂̇ = βŵ + κ, to first order in β)
+//! p(β) = p0 + β p1                  [W]
 //! ```
 //!
-//! so the flow is affine in `β`. The tank decides `β`, the valve `α` and the
+//! This is (18) times `s`, `x̂̇ᵀ D x̂̇ + β ŵᵀ F` with `x̂̇ = β ŵ + κ` (14) and
+//! `F = −∂V/∂x̂ᵀ − D x̂̇` (16), exactly: the `β² ŵᵀ D ŵ` terms cancel, so the
+//! flow is affine in `β`. The tank decides `β`, the valve `α` and the
 //! rate `Ė`. The same [`Tank`] serves a local tank (one level's `p0`, `p1`) and
 //! the global tank of Sect. IV (the controller sums `p0` and `p1` over the
 //! levels `i ≥ 2` and uses one `β` for all of them).
@@ -30,15 +32,15 @@
 //! A simulator evaluates this inside every integrator stage and integrates `E`
 //! itself; then the closed loop is the paper's system and (24)–(28) hold.
 //!
-//! **Smooth clutch.** With a ramp width `δ > 0` [J], `β` rises C¹ from 0 at
+//! **Smooth clutch.** With a ramp width `δ > 0` \[J\], `β` rises C¹ from 0 at
 //! `E_min` to 1 at `E_min + δ`: with `s = (E − E_min)/δ ∈ [0, 1]`,
 //! `β = s² (3 − 2s)` (a cubic smoothstep: `β(0) = 0`, `β(1) = 1`,
-//! `β'(0) = β'(1) = 0`, monotone, Lipschitz with constant `3/(2δ)` [1/J]).
+//! `β'(0) = β'(1) = 0`, monotone, Lipschitz with constant `3/(2δ)` \[1/J\]).
 //! `δ = 0` is exactly the paper's switch (15).
 //!
 //! # Discrete time ([`Tank::plan`] then [`Tank::commit`])
 //!
-//! On a robot the law runs once per control period `h > 0` [s] and the torques
+//! On a robot the law runs once per control period `h > 0` \[s\] and the torques
 //! are held in between. The tank energy is integrated by explicit Euler of (22)
 //! with the flow held over the period:
 //!
@@ -113,13 +115,13 @@ pub struct TankParams<T> {
 impl<T: Real> TankParams<T> {
     /// Validates the parameters of the tank of `level` (0 for the global tank).
     ///
-    /// - `e_init` `E^init` [J]: initial energy, `0 ≤ E^init ≤ E^max`, else
+    /// - `e_init` `E^init` \[J\]: initial energy, `0 ≤ E^init ≤ E^max`, else
     ///   [`Field::TankInit`];
-    /// - `e_min` `E^min` [J]: clutch threshold of (15), `0 ≤ E^min < E^max`,
+    /// - `e_min` `E^min` \[J\]: clutch threshold of (15), `0 ≤ E^min < E^max`,
     ///   else [`Field::TankMin`];
-    /// - `e_max` `E^max` [J]: valve limit of (21), finite and `> 0`, else
+    /// - `e_max` `E^max` \[J\]: valve limit of (21), finite and `> 0`, else
     ///   [`Field::TankMax`];
-    /// - `ramp` `δ` [J]: width of the smooth clutch, `δ ≥ 0`, else
+    /// - `ramp` `δ` \[J\]: width of the smooth clutch, `δ ≥ 0`, else
     ///   [`Field::ClutchWidth`].
     ///
     /// Checked in the order `E^max`, `E^min`, `E^init`, `δ`; NaN and ±∞ fail
@@ -153,22 +155,22 @@ impl<T: Real> TankParams<T> {
         self.level
     }
 
-    /// Initial energy `E^init` [J].
+    /// Initial energy `E^init` \[J\].
     pub fn e_init(&self) -> T {
         self.e_init
     }
 
-    /// Clutch threshold `E^min` [J] of (15).
+    /// Clutch threshold `E^min` \[J\] of (15).
     pub fn e_min(&self) -> T {
         self.e_min
     }
 
-    /// Valve limit `E^max` [J] of (21).
+    /// Valve limit `E^max` \[J\] of (21).
     pub fn e_max(&self) -> T {
         self.e_max
     }
 
-    /// Width `δ` [J] of the smooth clutch ramp (0: the paper's switch).
+    /// Width `δ` \[J\] of the smooth clutch ramp (0: the paper's switch).
     pub fn ramp(&self) -> T {
         self.ramp
     }
@@ -183,14 +185,14 @@ pub struct Flow<T> {
     pub beta: T,
     /// Valve `α ∈ [0, 1]` of (21): the fraction of the inflow dissipated.
     pub alpha: T,
-    /// Flow towards the tank `p(β) = p0 + β p1` [W] at the chosen `β`, (18).
+    /// Flow towards the tank `p(β) = p0 + β p1` \[W\] at the chosen `β`, (18).
     pub power: T,
-    /// Tank rate `Ė` [W], (22): `(1 − α) p(β)` (see the module docs for the
+    /// Tank rate `Ė` \[W\], (22): `(1 − α) p(β)` (see the module docs for the
     /// discrete-time limits).
     pub rate: T,
 }
 
-/// An energy tank: parameters and the stored energy `E` [J].
+/// An energy tank: parameters and the stored energy `E` \[J\].
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Tank<T> {
@@ -223,7 +225,7 @@ impl<T: Real> Tank<T> {
         &self.params
     }
 
-    /// The stored energy `E` [J], always in `[0, E^max]`.
+    /// The stored energy `E` \[J\], always in `[0, E^max]`.
     pub fn energy(&self) -> T {
         self.energy
     }
@@ -233,7 +235,7 @@ impl<T: Real> Tank<T> {
         self.energy = self.params.e_init;
     }
 
-    /// Sets the stored energy to `e` [J].
+    /// Sets the stored energy to `e` \[J\].
     ///
     /// NaN or ±∞ give [`Error::NonFinite`]`(`[`Quantity::ControllerState`]`)`, a
     /// value outside `[0, E^max]` gives [`Error::InvalidParameter`] with
@@ -252,7 +254,7 @@ impl<T: Real> Tank<T> {
         Ok(())
     }
 
-    /// Nominal clutch `β(E) ∈ [0, 1]` at tank energy `energy` [J]:
+    /// Nominal clutch `β(E) ∈ [0, 1]` at tank energy `energy` \[J\]:
     /// (15) for `δ = 0`, else the C¹ ramp `β = s²(3 − 2s)`,
     /// `s = (E − E^min)/δ` clamped to `[0, 1]`.
     ///
@@ -279,8 +281,8 @@ impl<T: Real> Tank<T> {
         clamp(s * s * (three - (s + s)), zero, one)
     }
 
-    /// Continuous-time law (15), (21), (22) at tank energy `energy` [J] for
-    /// the flow parts `p0`, `p1` [W]: `β = clutch(E)`, `p = p0 + β p1`,
+    /// Continuous-time law (15), (21), (22) at tank energy `energy` \[J\] for
+    /// the flow parts `p0`, `p1` \[W\]: `β = clutch(E)`, `p = p0 + β p1`,
     /// `α = 1` if `E ≥ E^max` and `p > 0` else 0, `Ė = (1 − α) p`.
     ///
     /// A pure function of its inputs (the simulator integrates `E` itself);
@@ -304,7 +306,7 @@ impl<T: Real> Tank<T> {
         }
     }
 
-    /// Discrete-time law over one control period `h` [s] from the stored
+    /// Discrete-time law over one control period `h` \[s\] from the stored
     /// energy (module docs, steps 1–4): nominal clutch, scaled down when a
     /// full step would cross `E^min`, no payout at or below `E^min`, valve
     /// opened so that the tank lands on `E^max`.
@@ -381,7 +383,7 @@ impl<T: Real> Tank<T> {
         })
     }
 
-    /// Applies a planned flow over the period `h` [s]: `E ← E + h Ė`, clamped
+    /// Applies a planned flow over the period `h` \[s\]: `E ← E + h Ė`, clamped
     /// into `[0, E^max]`, and into `[E^min, E^max]` if `E ≥ E^min` before the
     /// step (this only removes rounding for a flow from [`Tank::plan`] with
     /// the same `h`; for any other flow the clamp breaks the energy balance).
