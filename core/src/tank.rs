@@ -84,9 +84,11 @@
 //! - `α = 1 ⇒ E_{k+1} = E_k` (a full tank does not rise);
 //! - `E_k > E_min` and no crossing `⇒ β = β_n`.
 //!
-//! If instead the caller integrates `E_k + h Ė` itself, the landing values are
-//! met up to a few units of rounding of `max(E_k, E_min, E_max)` (about
-//! `4 ε E_max`, `ε` the machine epsilon).
+//! If instead the caller integrates `E_k + h Ė` itself (no clamps), the
+//! bounds hold up to rounding: `E_{k+1} ≤ E_max + τ` and, if `E_k ≥ E_min`,
+//! `E_{k+1} ≥ E_min − τ`, with `τ = 4 ε (E_max + h λ)`, `ε` the machine
+//! epsilon and `λ` the smallest positive normal number of `T` (the `h λ` part
+//! only matters when `Ė` underflows into the subnormals; tested and fuzzed).
 //!
 //! **How this differs from the continuous law.** Continuous time switches `β`
 //! and `α` exactly at the thresholds, so `E` can never cross them; sampled,
@@ -721,6 +723,18 @@ mod tests {
                 prop_assert!(p0 < zero, "{:?}", f);
             }
         }
+        // raw explicit Euler without the clamps of commit
+        let raw = e + h * f.rate;
+        let lambda: T = if core::mem::size_of::<T>() == 4 {
+            c(f64::from(f32::MIN_POSITIVE))
+        } else {
+            c(f64::MIN_POSITIVE)
+        };
+        let tau = c::<T>(4.0) * eps::<T>() * (e_max + h * lambda);
+        prop_assert!(raw <= e_max + tau, "{:?}", raw);
+        if e >= e_min {
+            prop_assert!(raw >= e_min - tau, "{:?}", raw);
+        }
         let fcopy = f;
         tank.commit(&f, h);
         prop_assert_eq!(f, fcopy);
@@ -736,7 +750,7 @@ mod tests {
             prop_assert!(e1 >= e, "paid out below E_min: {:?} -> {:?}", e, e1);
         }
         // landings: exactly on the thresholds up to rounding
-        let tol = (e_max + h * (p0.abs() + p1.abs())) * c(8.0) * eps::<T>();
+        let tol = (e_max + h * (p0.abs() + p1.abs() + lambda)) * c(8.0) * eps::<T>();
         if f.beta < beta_n && p0 >= zero {
             prop_assert!(e1 - e_min <= tol, "scaled but missed E_min: {:?}", e1);
         }

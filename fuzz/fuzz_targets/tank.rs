@@ -70,18 +70,21 @@ struct Input {
 trait F: Real + core::fmt::Debug {
     fn of(x: f64) -> Self;
     const EPS: Self;
+    const MIN_POSITIVE: Self;
 }
 impl F for f32 {
     fn of(x: f64) -> Self {
         x as f32
     }
     const EPS: Self = f32::EPSILON;
+    const MIN_POSITIVE: Self = f32::MIN_POSITIVE;
 }
 impl F for f64 {
     fn of(x: f64) -> Self {
         x
     }
     const EPS: Self = f64::EPSILON;
+    const MIN_POSITIVE: Self = f64::MIN_POSITIVE;
 }
 
 fn fin<T: F>(x: T) -> bool {
@@ -147,7 +150,7 @@ fn run<T: F>(input: &Input) {
                 assert_eq!(tank.energy(), e, "evaluate mutated");
                 let b = tank.clutch(ee);
                 assert!(b >= zero && b <= one, "clutch {b:?}");
-                assert_eq!(f.beta.to_bits_eq(b), true);
+                assert!(f.beta.to_bits_eq(b), "{f:?} vs β = {b:?}");
                 if ee > e_min {
                     // β = 1 beyond the ramp
                     if ee >= e_min + params.ramp() {
@@ -159,7 +162,7 @@ fn run<T: F>(input: &Input) {
                 }
                 if fin(p0) && fin(p1) {
                     let p = p0 + f.beta * p1;
-                    assert_eq!(f.power.to_bits_eq(p), true);
+                    assert!(f.power.to_bits_eq(p), "{f:?} vs p = {p:?}");
                     let open = ee >= e_max && p > zero;
                     assert_eq!(f.alpha, if open { one } else { zero });
                     if fin(p) {
@@ -195,6 +198,13 @@ fn run<T: F>(input: &Input) {
                     }
                 };
                 check_plan(&tank, &f, p0, p1, h);
+                // raw explicit Euler without the clamps of commit
+                let raw = e + h * f.rate;
+                let tau = T::of(4.0) * T::EPS * (e_max + h * T::MIN_POSITIVE);
+                assert!(raw <= e_max + tau, "raw {raw:?}");
+                if e >= e_min {
+                    assert!(raw >= e_min - tau, "raw {raw:?}");
+                }
                 if commit {
                     tank.commit(&f, h);
                     check_energy(&tank);
@@ -207,7 +217,8 @@ fn run<T: F>(input: &Input) {
                     } else {
                         assert!(e1 >= e, "paid out below E_min: {e:?} -> {e1:?}");
                     }
-                    let tol = (e_max + h * (p0.abs() + p1.abs())) * T::of(8.0) * T::EPS;
+                    let tol =
+                        (e_max + h * (p0.abs() + p1.abs() + T::MIN_POSITIVE)) * T::of(8.0) * T::EPS;
                     if f.beta < tank.clutch(e) && p0 >= zero {
                         assert!(e1 - e_min <= tol, "scaled but missed E_min: {e1:?}");
                     }
