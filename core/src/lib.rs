@@ -49,6 +49,7 @@ pub mod error;
 pub mod hierarchy;
 pub mod linalg;
 pub mod model;
+pub mod tank;
 pub mod task;
 
 pub use error::Error;
