@@ -14,6 +14,22 @@
 
 use nalgebra::{Isometry3, SMatrix, SVector};
 
+pub mod coriolis;
+pub mod crba;
+pub mod dynamics;
+pub mod gravity;
+pub mod justin;
+pub mod kinematics;
+pub mod planar;
+pub mod rnea;
+#[cfg(test)]
+mod tests;
+pub mod tree;
+
+pub use justin::{justin, JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND};
+pub use planar::{planar_arm, PLANAR_ARM, TCP};
+pub use tree::{BodyDesc, FrameDesc, JointKind, KinematicTree, Placement, TreeDesc};
+
 use crate::{Error, Real};
 
 /// The joint-space dynamics terms at one state `(q, q̇)`.

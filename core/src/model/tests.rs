@@ -1,0 +1,280 @@
+//! Model-independent checks of the tree algorithms, run on both built-in models.
+
+extern crate std;
+
+use std::vec::Vec;
+
+use nalgebra::{SMatrix, SVector};
+use proptest::prelude::*;
+
+use super::tree::KinematicTree;
+use super::{justin, planar_arm, Dynamics, FrameId, FrameKinematics, RobotModel};
+use super::{JUSTIN_Q0, LEFT_HAND, RIGHT_HAND, TCP};
+
+/// `‖a − b‖_max ≤ tol · (1 + ‖b‖_max)`.
+fn close<const R: usize, const C: usize>(
+    a: &SMatrix<f64, R, C>,
+    b: &SMatrix<f64, R, C>,
+    tol: f64,
+) -> Result<(), TestCaseError> {
+    let err = (a - b).amax();
+    let scale = 1.0 + b.amax();
+    prop_assert!(
+        err <= tol * scale,
+        "error {err:e} > {tol:e} * {scale}\n a = {a}\n b = {b}"
+    );
+    Ok(())
+}
+
+fn mass<const N: usize, const F: usize>(
+    m: &KinematicTree<f64, N, F>,
+    q: &SVector<f64, N>,
+) -> SMatrix<f64, N, N> {
+    let mut out = SMatrix::zeros();
+    m.mass_matrix(q, &mut out).unwrap();
+    out
+}
+
+fn dynamics<const N: usize, const F: usize>(
+    m: &KinematicTree<f64, N, F>,
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+) -> Dynamics<f64, N> {
+    let mut d = Dynamics::default();
+    m.dynamics(q, qd, &mut d).unwrap();
+    d
+}
+
+const EPS: f64 = 1e-6;
+/// Central differences with step 1e-6: truncation O(ε²) ~ 1e-12, rounding
+/// O(1e-16/ε) ~ 1e-10 relative; 1e-7 leaves a margin.
+const FD_TOL: f64 = 1e-7;
+
+pub(crate) fn check_all<const N: usize, const F: usize>(
+    m: &KinematicTree<f64, N, F>,
+    frames: &[FrameId],
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+    qdd: &SVector<f64, N>,
+) -> Result<(), TestCaseError> {
+    let d = dynamics(m, q, qd);
+    // `dynamics` agrees with the separate methods.
+    let mut c = SMatrix::zeros();
+    m.coriolis_matrix(q, qd, &mut c).unwrap();
+    let mut g = SVector::zeros();
+    m.gravity(q, &mut g).unwrap();
+    close(&mass(m, q), &d.mass, 1e-14)?;
+    close(&c, &d.coriolis, 1e-14)?;
+    close(&g, &d.gravity, 1e-14)?;
+
+    // Ṁ = C + Cᵀ against central differences of M along q̇.
+    let mdot = (mass(m, &(q + qd * EPS)) - mass(m, &(q - qd * EPS))) / (2.0 * EPS);
+    close(&(d.coriolis + d.coriolis.transpose()), &mdot, FD_TOL)?;
+
+    // C against Christoffel symbols of the first kind from differences of M.
+    let dm: [SMatrix<f64, N, N>; N] = core::array::from_fn(|k| {
+        let mut e = SVector::<f64, N>::zeros();
+        e[k] = EPS;
+        (mass(m, &(q + e)) - mass(m, &(q - e))) / (2.0 * EPS)
+    });
+    let christoffel = SMatrix::<f64, N, N>::from_fn(|i, j| {
+        (0..N)
+            .map(|k| 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]) * qd[k])
+            .sum()
+    });
+    close(&d.coriolis, &christoffel, FD_TOL)?;
+
+    // M symmetric positive definite.
+    close(&d.mass.transpose(), &d.mass, 1e-15)?;
+    // λ_min(M) > 1e-6 · trace(M) / N: M − δ I is still positive definite.
+    let delta = 1e-6 * d.mass.trace() / N as f64;
+    let shifted = d.mass - SMatrix::<f64, N, N>::identity() * delta;
+    prop_assert!(shifted.cholesky().is_some(), "M not SPD: {}", d.mass);
+
+    // RNEA = M q̈ + C q̇ + g, and forward dynamics inverts it.
+    let tau = m.inverse_dynamics(q, qd, qdd).unwrap();
+    let expect = d.mass * qdd + d.coriolis * qd + d.gravity;
+    close(&tau, &expect, 1e-11)?;
+    let qdd2 = m.forward_dynamics(q, qd, &tau, &SVector::zeros()).unwrap();
+    // Backward error: M q̈_fd reproduces M q̈.
+    close(&(d.mass * qdd2), &(d.mass * qdd), 1e-12)?;
+
+    // Frame Jacobians.
+    for &f in frames {
+        let mut j = SMatrix::<f64, 6, N>::zeros();
+        let mut jd = SMatrix::<f64, 6, N>::zeros();
+        m.frame_jacobian(f, q, qd, &mut j, &mut jd).unwrap();
+        let x0 = m.frame_pose(f, q).unwrap();
+        let mut jfd = SMatrix::<f64, 6, N>::zeros();
+        for k in 0..N {
+            let mut e = SVector::<f64, N>::zeros();
+            e[k] = EPS;
+            let xp = m.frame_pose(f, &(q + e)).unwrap();
+            let xm = m.frame_pose(f, &(q - e)).unwrap();
+            let dp = (xp.translation.vector - xm.translation.vector) / (2.0 * EPS);
+            // log(R₊ R₋ᵀ) for a tiny rotation: vee of the skew part (error O(θ³));
+            // acos-based `scaled_axis` would lose half the digits here.
+            let rel = (xp.rotation * xm.rotation.inverse()).to_rotation_matrix();
+            let r = rel.matrix();
+            let w = nalgebra::Vector3::new(
+                r[(2, 1)] - r[(1, 2)],
+                r[(0, 2)] - r[(2, 0)],
+                r[(1, 0)] - r[(0, 1)],
+            ) / (4.0 * EPS);
+            for r in 0..3 {
+                jfd[(r, k)] = dp[r];
+                jfd[(r + 3, k)] = w[r];
+            }
+        }
+        let _ = x0;
+        close(&j, &jfd, FD_TOL)?;
+        // J̇ against central differences of J along q̇.
+        let mut jp = SMatrix::<f64, 6, N>::zeros();
+        let mut jm = SMatrix::<f64, 6, N>::zeros();
+        let mut tmp = SMatrix::<f64, 6, N>::zeros();
+        m.frame_jacobian(f, &(q + qd * EPS), qd, &mut jp, &mut tmp)
+            .unwrap();
+        m.frame_jacobian(f, &(q - qd * EPS), qd, &mut jm, &mut tmp)
+            .unwrap();
+        close(&jd, &((jp - jm) / (2.0 * EPS)), FD_TOL)?;
+    }
+    Ok(())
+}
+
+/// f32 against f64. Each entry is a sum over at most N ≈ 17 bodies of products
+/// along kinematic chains of ≤ 10 transforms: about 10² rounding steps of
+/// relative size ε₃₂ ≈ 6e-8, i.e. ≲ 1e-5 of the largest entry; the test
+/// allows 1e-4 (also covering trigonometry and the f32 cancellation in C).
+pub(crate) fn check_f32<const N: usize, const F: usize>(
+    m64: &KinematicTree<f64, N, F>,
+    m32: &KinematicTree<f32, N, F>,
+    frames: &[FrameId],
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+) -> Result<(), TestCaseError> {
+    const TOL: f64 = 1e-4;
+    let q32 = q.map(|x| x as f32);
+    let qd32 = qd.map(|x| x as f32);
+    let d64 = dynamics(m64, q, qd);
+    let mut d32 = Dynamics::<f32, N>::default();
+    m32.dynamics(&q32, &qd32, &mut d32).unwrap();
+    close(&d32.mass.map(f64::from), &d64.mass, TOL)?;
+    close(&d32.coriolis.map(f64::from), &d64.coriolis, TOL)?;
+    close(&d32.gravity.map(f64::from), &d64.gravity, TOL)?;
+    for &f in frames {
+        let (mut j, mut jd) = (SMatrix::<f64, 6, N>::zeros(), SMatrix::<f64, 6, N>::zeros());
+        let (mut j3, mut jd3) = (SMatrix::<f32, 6, N>::zeros(), SMatrix::<f32, 6, N>::zeros());
+        m64.frame_jacobian(f, q, qd, &mut j, &mut jd).unwrap();
+        m32.frame_jacobian(f, &q32, &qd32, &mut j3, &mut jd3)
+            .unwrap();
+        close(&j3.map(f64::from), &j, TOL)?;
+        close(&jd3.map(f64::from), &jd, TOL)?;
+    }
+    Ok(())
+}
+
+fn vec_n<const N: usize>(v: &[f64]) -> SVector<f64, N> {
+    SVector::from_fn(|i, _| v[i])
+}
+
+fn state(n: usize) -> impl Strategy<Value = (Vec<f64>, Vec<f64>, Vec<f64>)> {
+    (
+        prop::collection::vec(-3.0..3.0f64, n),
+        prop::collection::vec(-2.0..2.0f64, n),
+        prop::collection::vec(-5.0..5.0f64, n),
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn planar_identities((q, qd, qdd) in state(6)) {
+        let m = planar_arm::<f64>().unwrap();
+        check_all(&m, &[TCP], &vec_n(&q), &vec_n(&qd), &vec_n(&qdd))?;
+    }
+
+    #[test]
+    fn justin_identities((q, qd, qdd) in state(17)) {
+        let m = justin::<f64>().unwrap();
+        check_all(&m, &[LEFT_HAND, RIGHT_HAND], &vec_n(&q), &vec_n(&qd), &vec_n(&qdd))?;
+    }
+
+    #[test]
+    fn planar_f32_matches_f64((q, qd, _qdd) in state(6)) {
+        check_f32(&planar_arm::<f64>().unwrap(), &planar_arm::<f32>().unwrap(), &[TCP], &vec_n(&q), &vec_n(&qd))?;
+    }
+
+    #[test]
+    fn justin_f32_matches_f64((q, qd, _qdd) in state(17)) {
+        check_f32(&justin::<f64>().unwrap(), &justin::<f32>().unwrap(), &[LEFT_HAND, RIGHT_HAND], &vec_n(&q), &vec_n(&qd))?;
+    }
+}
+
+#[test]
+fn justin_nominal_posture_is_regular() {
+    let m = justin::<f64>().unwrap();
+    let q = SVector::<f64, 17>::from_row_slice(&JUSTIN_Q0);
+    let qd = SVector::<f64, 17>::zeros();
+    for (f, arm) in [(LEFT_HAND, 3usize), (RIGHT_HAND, 10usize)] {
+        let mut j = SMatrix::<f64, 6, 17>::zeros();
+        let mut jd = SMatrix::<f64, 6, 17>::zeros();
+        m.frame_jacobian(f, &q, &qd, &mut j, &mut jd).unwrap();
+        let ja = j.fixed_view::<6, 7>(0, arm).into_owned();
+        let sv = ja.singular_values();
+        let pose = m.frame_pose(f, &q).unwrap();
+        std::println!(
+            "{f:?}: hand at {} singular values {}",
+            pose.translation.vector.transpose(),
+            sv.transpose()
+        );
+        assert!(sv.min() > 0.05, "arm Jacobian nearly singular: {sv}");
+        // Hands in front of the chest.
+        assert!(pose.translation.vector.x > 0.1);
+    }
+}
+
+#[test]
+fn non_finite_state_is_an_error() {
+    use crate::error::Quantity;
+    use crate::Error;
+    let m = planar_arm::<f64>().unwrap();
+    let ok = SVector::<f64, 6>::zeros();
+    let mut bad = ok;
+    bad[2] = f64::NAN;
+    let mut inf = ok;
+    inf[0] = f64::INFINITY;
+    let mut mm = SMatrix::<f64, 6, 6>::zeros();
+    let mut g = SVector::<f64, 6>::zeros();
+    let mut d = Dynamics::default();
+    let (mut j, mut jd) = (SMatrix::<f64, 6, 6>::zeros(), SMatrix::<f64, 6, 6>::zeros());
+    let pos = Err(Error::NonFinite(Quantity::Position));
+    let vel = Err(Error::NonFinite(Quantity::Velocity));
+    for b in [bad, inf] {
+        assert_eq!(m.mass_matrix(&b, &mut mm), pos);
+        assert_eq!(m.gravity(&b, &mut g), pos);
+        assert_eq!(m.coriolis_matrix(&b, &ok, &mut mm), pos);
+        assert_eq!(m.coriolis_matrix(&ok, &b, &mut mm), vel);
+        assert_eq!(m.dynamics(&b, &ok, &mut d), pos);
+        assert_eq!(m.dynamics(&ok, &b, &mut d), vel);
+        assert_eq!(m.frame_pose(TCP, &b).map(|_| ()), pos);
+        assert_eq!(m.frame_jacobian(TCP, &b, &ok, &mut j, &mut jd), pos);
+        assert_eq!(m.frame_jacobian(TCP, &ok, &b, &mut j, &mut jd), vel);
+        assert_eq!(m.inverse_dynamics(&b, &ok, &ok).map(|_| ()), pos);
+        assert_eq!(m.inverse_dynamics(&ok, &b, &ok).map(|_| ()), vel);
+        assert_eq!(m.forward_dynamics(&b, &ok, &ok, &ok).map(|_| ()), pos);
+        assert_eq!(m.forward_dynamics(&ok, &b, &ok, &ok).map(|_| ()), vel);
+        assert_eq!(
+            m.forward_dynamics(&ok, &ok, &b, &ok).map(|_| ()),
+            Err(Error::NonFinite(Quantity::Torque))
+        );
+    }
+    assert_eq!(
+        m.frame_pose(FrameId(1), &ok).map(|_| ()),
+        Err(Error::UnknownFrame)
+    );
+    assert_eq!(
+        m.frame_jacobian(FrameId(7), &ok, &ok, &mut j, &mut jd),
+        Err(Error::UnknownFrame)
+    );
+}
