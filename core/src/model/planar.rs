@@ -91,3 +91,170 @@ pub const PLANAR_ARM: TreeDesc<6, 1> = TreeDesc {
 pub fn planar_arm<T: Real>() -> Result<KinematicTree<T, 6, 1>, Error> {
     KinematicTree::new(&PLANAR_ARM)
 }
+
+#[cfg(test)]
+mod tests {
+    //! An independent closed-form model of the arm (point masses on massless
+    //! bars) to test the general tree against.
+
+    extern crate std;
+
+    use nalgebra::{SMatrix, SVector, Vector2};
+    use proptest::prelude::*;
+
+    use super::*;
+    use crate::model::{Dynamics, FrameKinematics, RobotModel};
+
+    type V6 = SVector<f64, 6>;
+    type M6 = SMatrix<f64, 6, 6>;
+    type J2 = SMatrix<f64, 2, 6>;
+
+    /// Absolute link angles `φ_k`, k = 2..6 (index 0..5 holds φ of joint k+1;
+    /// index 0 unused).
+    fn phi(q: &V6) -> [f64; 6] {
+        let mut p = [0.0; 6];
+        let mut acc = 0.0;
+        for k in 1..6 {
+            acc += q[k];
+            p[k] = acc;
+        }
+        p
+    }
+
+    /// Position and Jacobian of the point at fraction `frac` along link `k`
+    /// (k = 0: the leg; k = 1..5: the revolute links).
+    fn point(q: &V6, k: usize, frac: f64) -> (Vector2<f64>, J2, [J2; 6]) {
+        let p = phi(q);
+        let mut pos = Vector2::new(q[0], 0.0);
+        let mut j = J2::zeros();
+        j[(0, 0)] = 1.0;
+        // ∂J/∂q_l, only nonzero for revolute l.
+        let mut dj = [J2::zeros(); 6];
+        if k == 0 {
+            pos.y += frac * LEG_LENGTH;
+            return (pos, j, dj);
+        }
+        pos.y += LEG_LENGTH;
+        for s in 1..=k {
+            let len = if s == k {
+                frac * LINK_LENGTH
+            } else {
+                LINK_LENGTH
+            };
+            let (sn, cs) = p[s].sin_cos();
+            pos += Vector2::new(cs, sn) * len;
+            // segment s depends on joints 1..=s (indices)
+            for i in 1..=s {
+                j[(0, i)] -= len * sn;
+                j[(1, i)] += len * cs;
+                for l in 1..=s {
+                    dj[l][(0, i)] -= len * cs;
+                    dj[l][(1, i)] -= len * sn;
+                }
+            }
+        }
+        (pos, j, dj)
+    }
+
+    fn masses(q: &V6) -> [(Vector2<f64>, J2, [J2; 6]); 6] {
+        core::array::from_fn(|k| point(q, k, 0.5))
+    }
+
+    fn closed_mass(q: &V6) -> M6 {
+        masses(q).iter().fold(M6::zeros(), |m, (_, j, _)| {
+            m + j.transpose() * j * LINK_MASS
+        })
+    }
+
+    fn closed_dmass(q: &V6) -> [M6; 6] {
+        core::array::from_fn(|l| {
+            masses(q).iter().fold(M6::zeros(), |m, (_, j, dj)| {
+                m + (dj[l].transpose() * j + j.transpose() * dj[l]) * LINK_MASS
+            })
+        })
+    }
+
+    fn closed_coriolis(q: &V6, qd: &V6) -> M6 {
+        let dm = closed_dmass(q);
+        M6::from_fn(|i, j| {
+            (0..6)
+                .map(|k| 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]) * qd[k])
+                .sum()
+        })
+    }
+
+    fn closed_gravity(q: &V6) -> V6 {
+        masses(q).iter().fold(V6::zeros(), |g, (_, j, _)| {
+            g + j.transpose() * Vector2::new(0.0, GRAVITY) * LINK_MASS
+        })
+    }
+
+    fn rel_close<const R: usize, const C: usize>(
+        a: &SMatrix<f64, R, C>,
+        b: &SMatrix<f64, R, C>,
+        tol: f64,
+    ) -> Result<(), TestCaseError> {
+        let err = (a - b).amax();
+        prop_assert!(err <= tol * (1.0 + b.amax()), "error {err:e}\n{a}\n{b}");
+        Ok(())
+    }
+
+    fn v6(v: &[f64]) -> V6 {
+        V6::from_fn(|i, _| v[i])
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(128))]
+
+        #[test]
+        fn tree_matches_closed_form(
+            q in prop::collection::vec(-3.0..3.0f64, 6),
+            qd in prop::collection::vec(-2.0..2.0f64, 6),
+        ) {
+            let (q, qd) = (v6(&q), v6(&qd));
+            let arm = planar_arm::<f64>().unwrap();
+            let mut d = Dynamics::default();
+            arm.dynamics(&q, &qd, &mut d).unwrap();
+            rel_close(&d.mass, &closed_mass(&q), 1e-12)?;
+            rel_close(&d.coriolis, &closed_coriolis(&q, &qd), 1e-12)?;
+            rel_close(&d.gravity, &closed_gravity(&q), 1e-12)?;
+            // TCP position and translation Jacobian.
+            let (p, jt, _) = point(&q, 5, 1.0);
+            let pose = arm.frame_pose(TCP, &q).unwrap();
+            let t = pose.translation.vector;
+            prop_assert!((t.x - p.x).abs() < 1e-12 && (t.y - p.y).abs() < 1e-12 && t.z.abs() < 1e-15);
+            let mut j = SMatrix::<f64, 6, 6>::zeros();
+            let mut jd = SMatrix::<f64, 6, 6>::zeros();
+            arm.frame_jacobian(TCP, &q, &qd, &mut j, &mut jd).unwrap();
+            rel_close(&j.fixed_rows::<2>(0).into_owned(), &jt, 1e-12)?;
+            // Angular velocity about z: 0 for the slider, 1 for each revolute joint.
+            let wz = SMatrix::<f64, 1, 6>::from_row_slice(&[0.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+            rel_close(&j.fixed_rows::<1>(5).into_owned(), &wz, 1e-15)?;
+        }
+    }
+
+    #[test]
+    fn start_configuration_matches_spec() {
+        let arm = planar_arm::<f64>().unwrap();
+        let q = V6::from_row_slice(&Q0);
+        let t = arm.frame_pose(TCP, &q).unwrap();
+        let (x, y) = (t.translation.vector.x, t.translation.vector.y);
+        assert!((x - 1.34).abs() < 1e-3, "TCP x = {x}");
+        assert!((y - 1.836).abs() < 1e-3, "TCP y = {y}");
+        let sum: f64 = Q0[1..].iter().sum();
+        assert!((sum - 0.65).abs() < 1e-12);
+        // TCP orientation about z equals Σ q_2..6.
+        let (_, angle) = t.rotation.axis_angle().unwrap();
+        let angle = angle * t.rotation.axis().unwrap().z.signum();
+        assert!((angle - sum).abs() < 1e-12);
+        let mut j = SMatrix::<f64, 6, 6>::zeros();
+        let mut jd = SMatrix::<f64, 6, 6>::zeros();
+        arm.frame_jacobian(TCP, &q, &V6::zeros(), &mut j, &mut jd)
+            .unwrap();
+        let jt = j.fixed_rows::<2>(0).into_owned();
+        let mkin = (jt * jt.transpose()).determinant().sqrt();
+        assert!((mkin - 1.89).abs() < 5e-3, "m_kin = {mkin}");
+        assert_eq!(arm.frame_by_name("tcp"), Some(TCP));
+        assert_eq!(arm.total_mass(), 6.0);
+    }
+}
