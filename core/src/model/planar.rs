@@ -93,6 +93,7 @@ pub fn planar_arm<T: Real>() -> Result<KinematicTree<T, 6, 1>, Error> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
 mod tests {
     //! An independent closed-form model of the arm (point masses on massless
     //! bars) to test the general tree against.

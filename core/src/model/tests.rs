@@ -1,5 +1,7 @@
 //! Model-independent checks of the tree algorithms, run on both built-in models.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
+
 extern crate std;
 
 use std::vec::Vec;

@@ -488,6 +488,7 @@ pub(crate) fn cross_force<T: Real>(v: &Vector6<T>, f: &Vector6<T>) -> Vector6<T>
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use crate::model::{JUSTIN, PLANAR_ARM};
