@@ -39,6 +39,23 @@ fn justin_cycle<T: Real>(c: &mut Criterion, label: &str) {
             })
         },
     );
+    let mut js = [SMatrix::<T, 6, 17>::zeros(); 2];
+    let mut jds = [SMatrix::<T, 6, 17>::zeros(); 2];
+    c.bench_function(
+        &format!("justin_{label}/dynamics_and_jacobians (shared pass)"),
+        |b| {
+            b.iter(|| {
+                m.dynamics_and_jacobians(
+                    black_box(&q),
+                    black_box(&qd),
+                    &mut d,
+                    &[LEFT_HAND, RIGHT_HAND],
+                    &mut js,
+                    &mut jds,
+                )
+            })
+        },
+    );
     let mut mm = SMatrix::<T, 17, 17>::zeros();
     c.bench_function(&format!("justin_{label}/mass matrix"), |b| {
         b.iter(|| m.mass_matrix(black_box(&q), &mut mm))

@@ -22,8 +22,10 @@ use nalgebra::{
     Isometry3, Matrix3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
 };
 
+use super::dynamics::finite;
 use super::tree::{Kin, KinematicTree};
 use super::{FrameId, FrameKinematics};
+use crate::error::Quantity;
 use crate::{Error, Real};
 
 fn isometry<T: Real>(r: &Matrix3<T>, p: &Vector3<T>) -> Isometry3<T> {
@@ -113,6 +115,7 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
     fn frame_pose(&self, frame: FrameId, q: &SVector<T, N>) -> Result<Isometry3<T>, Error> {
         let k = self.kin(q, None)?;
         let (_, r, p) = self.frame_rp(&k, frame)?;
+        finite(r.iter().chain(p.iter()), Quantity::Position)?;
         Ok(isometry(&r, &p))
     }
 
@@ -125,6 +128,7 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<(), Error> {
         let k = self.kin(q, Some(qd))?;
-        self.frame_jacobian_from(&k, frame, j, jdot)
+        self.frame_jacobian_from(&k, frame, j, jdot)?;
+        finite(j.iter().chain(jdot.iter()), Quantity::Jacobian)
     }
 }

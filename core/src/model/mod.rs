@@ -11,6 +11,22 @@
 //! the pose and the world-aligned Jacobian of named frames. [`RobotModel`] and
 //! [`FrameKinematics`] are those two interfaces; the kinematic tree of this
 //! module implements both.
+//!
+//! ## The kinematic tree
+//!
+//! - [`tree`]: [`TreeDesc`] (plain `f64` data, `const`, URDF-like) and the
+//!   validated [`KinematicTree<T, N, F>`] (`N` joints, `F` named frames);
+//! - [`kinematics`]: forward kinematics, frame Jacobians and `J̇`;
+//! - [`crba`]: mass matrix (composite-rigid-body algorithm);
+//! - [`coriolis`]: Christoffel-consistent Coriolis matrix (`Ṁ = C + Cᵀ`);
+//! - [`gravity`]: gravity torque;
+//! - [`rnea`]: inverse dynamics (recursive Newton–Euler);
+//! - [`dynamics`]: [`RobotModel`] (sharing one kinematic pass between `M`,
+//!   `C`, `g`), forward dynamics, and all terms plus frame Jacobians at once;
+//! - [`planar`], [`justin`]: the two models of SPEC §6.
+//!
+//! No heap: all work arrays are const-sized on the stack (for `N = 17` about
+//! 10 KB in `f32`, 20 KB in `f64` during [`RobotModel::dynamics`]).
 
 use nalgebra::{Isometry3, SMatrix, SVector};
 

@@ -20,7 +20,8 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     /// Inverse dynamics `τ = RNEA(q, q̇, q̈) = M q̈ + C q̇ + g` (N·m / N).
     ///
     /// Errors: `Error::NonFinite` for non-finite `q` or `q̇`; a non-finite `q̈`
-    /// is reported as `Error::NonFinite(Quantity::Velocity)`.
+    /// is reported as `Error::NonFinite(Quantity::Velocity)`; an overflowing
+    /// result as `Error::NonFinite(Quantity::Torque)`.
     pub fn inverse_dynamics(
         &self,
         q: &SVector<T, N>,
@@ -45,6 +46,8 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             f[i] = inertia * ai + cross_force(&k.v[i], &(inertia * k.v[i]));
         }
         self.accumulate(&mut f);
-        Ok(SVector::from_fn(|i, _| k.s[i].dot(&f[i])))
+        let tau = SVector::<T, N>::from_fn(|i, _| k.s[i].dot(&f[i]));
+        super::dynamics::finite(tau.iter(), crate::error::Quantity::Torque)?;
+        Ok(tau)
     }
 }

@@ -60,6 +60,23 @@ pub(crate) fn check_all<const N: usize, const F: usize>(
     qdd: &SVector<f64, N>,
 ) -> Result<(), TestCaseError> {
     let d = dynamics(m, q, qd);
+    // The combined call agrees with the separate ones.
+    {
+        let mut d2 = Dynamics::default();
+        let mut js = [SMatrix::<f64, 6, N>::zeros(); 2];
+        let mut jds = [SMatrix::<f64, 6, N>::zeros(); 2];
+        let two = [frames[0], frames[frames.len() - 1]];
+        m.dynamics_and_jacobians(q, qd, &mut d2, &two, &mut js, &mut jds)
+            .unwrap();
+        prop_assert_eq!(&d2, &d);
+        for k in 0..2 {
+            let mut j = SMatrix::<f64, 6, N>::zeros();
+            let mut jd = SMatrix::<f64, 6, N>::zeros();
+            m.frame_jacobian(two[k], q, qd, &mut j, &mut jd).unwrap();
+            prop_assert_eq!(j, js[k]);
+            prop_assert_eq!(jd, jds[k]);
+        }
+    }
     // `dynamics` agrees with the separate methods.
     let mut c = SMatrix::zeros();
     m.coriolis_matrix(q, qd, &mut c).unwrap();
