@@ -23,7 +23,8 @@
 //! - [`rnea`]: inverse dynamics (recursive Newton–Euler);
 //! - [`dynamics`]: [`RobotModel`] (sharing one kinematic pass between `M`,
 //!   `C`, `g`), forward dynamics, and all terms plus frame Jacobians at once;
-//! - [`planar`], [`justin`]: the two models of SPEC §6.
+//! - [`planar`], [`justin`](mod@justin): the two models of SPEC §6;
+//! - [`urdf`]: URDF export of a description.
 //!
 //! No heap: all work arrays are const-sized on the stack (for `N = 17` about
 //! 10 KB in `f32`, 20 KB in `f64` during [`RobotModel::dynamics`]).
@@ -41,6 +42,7 @@ pub mod rnea;
 #[cfg(test)]
 mod tests;
 pub mod tree;
+pub mod urdf;
 
 pub use justin::{justin, JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND};
 pub use planar::{planar_arm, PLANAR_ARM, TCP};
