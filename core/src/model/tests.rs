@@ -123,7 +123,6 @@ pub(crate) fn check_all<const N: usize, const F: usize>(
         let mut j = SMatrix::<f64, 6, N>::zeros();
         let mut jd = SMatrix::<f64, 6, N>::zeros();
         m.frame_jacobian(f, q, qd, &mut j, &mut jd).unwrap();
-        let x0 = m.frame_pose(f, q).unwrap();
         let mut jfd = SMatrix::<f64, 6, N>::zeros();
         for k in 0..N {
             let mut e = SVector::<f64, N>::zeros();
@@ -145,7 +144,6 @@ pub(crate) fn check_all<const N: usize, const F: usize>(
                 jfd[(r + 3, k)] = w[r];
             }
         }
-        let _ = x0;
         close(&j, &jfd, FD_TOL)?;
         // J̇ against central differences of J along q̇.
         let mut jp = SMatrix::<f64, 6, N>::zeros();

@@ -175,9 +175,15 @@ fn invalid(field: Field) -> Error {
     Error::InvalidParameter { level: 0, field }
 }
 
+/// Rotation matrix from roll-pitch-yaw, with entries below 1e-15 in magnitude
+/// (the `cos(π/2) ≈ 6e-17` residue of quarter turns) set to exactly zero: the
+/// change is below f64 resolution, and in `f32` products of such residues
+/// along a chain would otherwise become subnormal numbers, which are very slow
+/// on some FPUs.
 fn rot_rpy<T: Real>(rpy: &[f64; 3]) -> Matrix3<T> {
     let r = Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]);
-    r.matrix().map(nalgebra::convert::<f64, T>)
+    r.matrix()
+        .map(|x| nalgebra::convert::<f64, T>(if x.abs() < 1e-15 { 0.0 } else { x }))
 }
 
 fn vec3<T: Real>(v: &[f64; 3]) -> Vector3<T> {
