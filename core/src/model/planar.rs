@@ -219,6 +219,17 @@ mod tests {
             rel_close(&d.mass, &closed_mass(&q), 1e-12)?;
             rel_close(&d.coriolis, &closed_coriolis(&q, &qd), 1e-12)?;
             rel_close(&d.gravity, &closed_gravity(&q), 1e-12)?;
+            // Forward kinematics of the point masses.
+            let mut coms = [nalgebra::Vector3::zeros(); 6];
+            arm.com_positions(&q, &mut coms).unwrap();
+            for (c, (p, _, _)) in coms.iter().zip(masses(&q).iter()) {
+                prop_assert!((c.x - p.x).abs() < 1e-12 && (c.y - p.y).abs() < 1e-12 && c.z == 0.0);
+            }
+            let mut poses = [nalgebra::Isometry3::identity(); 6];
+            arm.body_poses(&q, &mut poses).unwrap();
+            prop_assert!((poses[0].translation.vector.x - q[0]).abs() < 1e-15);
+            let (joint6, _, _) = point(&q, 5, 0.0);
+            prop_assert!((poses[5].translation.vector.xy() - joint6).amax() < 1e-12);
             // TCP position and translation Jacobian.
             let (p, jt, _) = point(&q, 5, 1.0);
             let pose = arm.frame_pose(TCP, &q).unwrap();

@@ -142,6 +142,24 @@ pub struct TreeDesc<const N: usize, const F: usize> {
 /// A validated kinematic tree in scalar type `T`, `N` joints (= bodies), `F` frames.
 ///
 /// Implements [`crate::model::RobotModel`] and [`crate::model::FrameKinematics`].
+///
+/// ```
+/// use nalgebra::{SMatrix, SVector};
+/// use phic::model::{justin, Dynamics, FrameKinematics, RobotModel, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND};
+///
+/// let robot = justin::<f64>()?;
+/// let q = SVector::<f64, 17>::from_row_slice(&JUSTIN_Q0);
+/// let qd = SVector::<f64, 17>::zeros();
+/// let mut d = Dynamics::default();
+/// robot.dynamics(&q, &qd, &mut d)?; // M (kg·m²), C, g (N·m)
+/// let (mut j, mut jdot) = (SMatrix::<f64, 6, 17>::zeros(), SMatrix::<f64, 6, 17>::zeros());
+/// robot.frame_jacobian(LEFT_HAND, &q, &qd, &mut j, &mut jdot)?;
+/// // Or everything at once, sharing one kinematic pass:
+/// let (mut js, mut jds) = ([SMatrix::zeros(); 2], [SMatrix::zeros(); 2]);
+/// robot.dynamics_and_jacobians(&q, &qd, &mut d, &[LEFT_HAND, RIGHT_HAND], &mut js, &mut jds)?;
+/// assert_eq!(js[0], j);
+/// # Ok::<(), phic::Error>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct KinematicTree<T: Real, const N: usize, const F: usize> {
     pub(crate) names: [&'static str; N],
