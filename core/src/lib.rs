@@ -1,9 +1,6 @@
 #![no_std]
 #![deny(missing_docs)]
-#![cfg_attr(
-    not(test),
-    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
-)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 //! # phic — passive hierarchical impedance control
 //!
 //! A `no_std`, allocation-free implementation of Dietrich et al., "Passive
