@@ -30,33 +30,34 @@ use super::tree::{Kin, KinematicTree};
 use crate::{Error, Real};
 
 /// `B(I, v) = ½ [ X + Xᵀ + (I v)×̄ ]` with `X = (v×*) I` (so that `−I (v×ₘ) = Xᵀ`).
+///
+/// `I` must be a single-body spatial inertia `[[A, m[c]×], [m[c]×ᵀ, m 1]]`, so
+/// that with `v×* = [[W, V], [0, W]]` (`W = [ω]×`, `V = [v_O]×`)
+/// `X = [[W A + V Bᵀ, W B + m V], [W Bᵀ, m W]]` (`B = m[c]×`) is formed blockwise,
+/// and the lower-right block of `B(I, v)` vanishes (`W + Wᵀ = 0`).
 pub(crate) fn coriolis_b<T: Real>(i: &Matrix6<T>, v: &Vector6<T>) -> Matrix6<T> {
     let w = half(v, true).cross_matrix();
     let v0 = half(v, false).cross_matrix();
-    // v×* = [[ωx, v0x], [0, ωx]]
-    let mut vxf = Matrix6::zeros();
-    vxf.fixed_view_mut::<3, 3>(0, 0).copy_from(&w);
-    vxf.fixed_view_mut::<3, 3>(0, 3).copy_from(&v0);
-    vxf.fixed_view_mut::<3, 3>(3, 3).copy_from(&w);
-    let x = vxf * i;
+    let a: Matrix3<T> = i.fixed_view::<3, 3>(0, 0).into_owned();
+    let b: Matrix3<T> = i.fixed_view::<3, 3>(0, 3).into_owned();
+    let m = i[(5, 5)];
+    let bt = b.transpose();
+    let x11 = w * a + v0 * bt;
+    let x12 = w * b + v0 * m;
+    let x21 = w * bt;
     let h = i * v;
     let nx: Matrix3<T> = half(&h, true).cross_matrix();
     let fx: Matrix3<T> = half(&h, false).cross_matrix();
-    // (h×̄) = [[−nx, −fx], [−fx, 0]]
-    let mut b = x + x.transpose();
-    {
-        let mut tl = b.fixed_view_mut::<3, 3>(0, 0);
-        tl -= nx;
-    }
-    {
-        let mut tr = b.fixed_view_mut::<3, 3>(0, 3);
-        tr -= fx;
-    }
-    {
-        let mut bl = b.fixed_view_mut::<3, 3>(3, 0);
-        bl -= fx;
-    }
-    b * nalgebra::convert::<f64, T>(0.5)
+    // (h×̄) = [[−[n]×, −[f]×], [−[f]×, 0]]
+    let half_t = nalgebra::convert::<f64, T>(0.5);
+    let mut out = Matrix6::zeros();
+    out.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&((x11 + x11.transpose() - nx) * half_t));
+    out.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&((x12 + x21.transpose() - fx) * half_t));
+    out.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&((x21 + x12.transpose() - fx) * half_t));
+    out
 }
 
 /// The angular (`upper = true`) or linear half of a spatial vector.
