@@ -45,10 +45,12 @@
 #[cfg(any(feature = "std", test))]
 extern crate std;
 
+pub mod controller;
 pub mod error;
 pub mod hierarchy;
 pub mod linalg;
 pub mod model;
+pub mod paper;
 pub mod tank;
 pub mod task;
 

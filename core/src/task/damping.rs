@@ -1,6 +1,6 @@
 //! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
 
-use nalgebra::{Cholesky, SMatrix, SVector};
+use nalgebra::{Cholesky, SMatrix};
 
 use super::spring::check_spd;
 use crate::error::Field;
@@ -198,6 +198,7 @@ fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+    use nalgebra::SVector;
     use proptest::prelude::*;
 
     fn spd<const M: usize>(a: &[f64], shift: f64) -> SMatrix<f64, M, M> {

@@ -1,0 +1,1189 @@
+//! The control law `τ = g + τ_μ + Σ τ_i^p` with its three policies (SPEC §4–§5).
+//!
+//! # The law
+//!
+//! Per level `i` the hierarchy ([`crate::hierarchy`]) gives `J̄_i`, `Λ_i`,
+//! `κ_i`, `w_i`; the task's spring gives the potential `V_i` and its gradient
+//! `G_i`; the damping design gives `D_i`. Then:
+//!
+//! - **Classical** (eqs. 5–6), and level 1 under every policy:
+//!   `F_i = −G_i(x_i − x_i^d) − D_i ẋ_i`.
+//! - **With a tank** (levels `i ≥ 2` under [`Policy::LocalTanks`] or
+//!   [`Policy::GlobalTank`], SPEC §5):
+//!
+//! ```text
+//! ŵ_i  = w_i + K_P,i (x_i − x̂_i)                  drift-compensated higher-level velocity
+//! p0_i = κ_iᵀ D_i κ_i,  p1_i = ŵ_iᵀ (D_i κ_i − G_i(x̂_i − x_i^d))
+//! β, α, Ė  from the tank (crate::tank), with p(β) = p0 + β p1
+//! x̂̇_i = β ŵ_i + κ_i                               (14)
+//! F_i  = −G_i(x̂_i − x_i^d) − D_i x̂̇_i               (16)
+//! ```
+//!
+//!   A local tank decides with its own `p0_i`, `p1_i`; the global tank with
+//!   `Σ p0_i`, `Σ p1_i` and one `β` for all levels `i ≥ 2`.
+//! - Every level: `τ_i^p = J̄_iᵀ F_i`; `τ = g + τ_μ + Σ_i τ_i^p`.
+//!
+//! # Two ways to run it (SPEC §5)
+//!
+//! [`Controller::evaluate`] is the continuous-time law: a pure function of
+//! `(q, q̇)` and the controller state `(x̂, E)` that returns `τ` and leaves the
+//! rates `x̂̇`, `Ė` in [`Controller::rates`]; a simulator integrates the state
+//! together with the plant ([`Controller::state`], [`Controller::set_state`]).
+//! [`Controller::step`] is the same law run once per control period `h` with
+//! the discrete-time tank ([`crate::tank::Tank::plan`]: the clutch is scaled
+//! so that no cycle overdraws a tank, the valve clamps at `E^max`), followed
+//! by the explicit Euler update `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. Both share
+//! every line of the law; they differ only in the tank call.
+//!
+//! # Energies reported ([`Diagnostics`])
+//!
+//! Per level: `T_i` (kinetic, from the hierarchy), `V_i` (at `x̂_i` where the
+//! level has a tank, else at `x_i`), the local tank energy `E_i`, the storage
+//! `S_i = T_i + V_i + E_i`, the port power `q̇ᵀ τ_i^p`, the potential rate
+//! `V̇_i = G_iᵀ x̂̇_i` (or `G_iᵀ ẋ_i`) and `Ė_i`, so that the passivity
+//! inequality (24) `V̇_i + Ė_i ≤ −q̇ᵀ τ_i^p` can be read off each cycle.
+//! Totals add the global tank. Gravity is compensated and excluded.
+//!
+//! # When a cycle fails
+//!
+//! Any error (non-finite measurement, a model or task error, a singular
+//! level, a failed damping design) leaves the controller state `(x̂, E)` and
+//! the last good [`Output`] untouched, and no torque is produced. Firmware
+//! should then command the safe fallback [`fallback_torque`] (gravity
+//! compensation plus joint damping) for that cycle and keep calling
+//! [`Controller::step`]: the controller resumes as soon as the data are valid.
+
+use core::marker::PhantomData;
+
+use nalgebra::{Cholesky, Const, SMatrix, SVector};
+
+use crate::error::{Field, Quantity};
+use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
+use crate::model::{Dynamics, RobotModel};
+use crate::tank::{Flow, Tank, TankParams};
+use crate::task::{Damping, Spring, Structure, Task};
+use crate::{Error, Real};
+
+/// Maximal number of levels of a controller (the diagnostics are stored inline).
+pub const MAX_LEVELS: usize = 8;
+
+/// Which of the paper's three controllers to run.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Policy<T> {
+    /// The classical, non-passive law (5)–(6).
+    Classical,
+    /// One tank per level `i ≥ 2` (Sect. III); each such level needs
+    /// [`TaskLevel::with_tank`].
+    LocalTanks,
+    /// One tank for all levels `i ≥ 2` (Sect. IV) with these parameters; each
+    /// such level needs a drift gain ([`TaskLevel::with_drift_gain`]).
+    GlobalTank(TankParams<T>),
+}
+
+/// How a level's clutch is decided in one evaluation.
+#[derive(Copy, Clone, Debug, PartialEq)]
+enum Clutch<T> {
+    /// No tank: classical force.
+    None,
+    /// The level's own tank decides (continuous if `period` is `None`).
+    Local { period: Option<T> },
+    /// The global tank decided this flow for all levels.
+    Global(Flow<T>),
+}
+
+/// What one level reports per cycle (units: J, W, m or rad as the task).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct LevelDiagnostics<T> {
+    /// Level kinetic energy `T_i` \[J\].
+    pub kinetic: T,
+    /// Spring potential `V_i` \[J\] (at `x̂_i` where the level has a tank).
+    pub potential: T,
+    /// Local tank energy `E_i` \[J\], if the level has a local tank.
+    pub tank: Option<T>,
+    /// Storage `S_i = T_i + V_i + E_i` \[J\].
+    pub storage: T,
+    /// Clutch `β_i` (1 without tank).
+    pub beta: T,
+    /// Valve `α_i` (0 without tank).
+    pub alpha: T,
+    /// Task error `‖x_i − x_i^d‖` as the spring measures it.
+    pub task_error: T,
+    /// Deviation `‖x̂_i − x_i‖` (0 without tank).
+    pub deviation: T,
+    /// Port power `q̇ᵀ τ_i^p` \[W\].
+    pub port_power: T,
+    /// Potential rate `V̇_i = G_iᵀ x̂̇_i` (or `G_iᵀ ẋ_i`) \[W\].
+    pub potential_rate: T,
+    /// Tank rate `Ė_i` \[W\] of a local tank (0 otherwise).
+    pub tank_rate: T,
+    /// Flow towards the tank `p_i(β) = p0_i + β p1_i` \[W\] (0 without tank).
+    pub tank_power: T,
+    /// Smallest eigenvalue of `J̄_i M⁻¹ J̄_iᵀ` (levels above the last).
+    pub conditioning: Option<T>,
+}
+
+/// What the global tank reports per cycle.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GlobalDiagnostics<T> {
+    /// Tank energy `E_g` \[J\].
+    pub energy: T,
+    /// Clutch `β` shared by the levels `i ≥ 2`.
+    pub beta: T,
+    /// Valve `α`.
+    pub alpha: T,
+    /// Total flow `Σ p_i(β)` \[W\].
+    pub power: T,
+    /// Tank rate `Ė_g` \[W\].
+    pub rate: T,
+}
+
+/// Everything a cycle reports.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Diagnostics<T> {
+    /// Per level, highest priority first; entries past [`Diagnostics::count`] are unused.
+    pub levels: [LevelDiagnostics<T>; MAX_LEVELS],
+    /// Number of levels `r`.
+    pub count: usize,
+    /// The global tank, under [`Policy::GlobalTank`].
+    pub global: Option<GlobalDiagnostics<T>>,
+    /// `Σ T_i = ½ q̇ᵀ M q̇` \[J\].
+    pub kinetic: T,
+    /// `Σ V_i` \[J\].
+    pub potential: T,
+    /// All tank energies, local and global \[J\].
+    pub tanks: T,
+    /// Total storage `S = Σ S_i (+ E_g)` \[J\] (gravity excluded).
+    pub storage: T,
+    /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
+    pub coriolis_power: T,
+}
+
+impl<T> Diagnostics<T> {
+    /// The levels in use.
+    pub fn levels(&self) -> &[LevelDiagnostics<T>] {
+        self.levels.get(..self.count).unwrap_or(&[])
+    }
+}
+
+/// The result of one cycle.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Output<T: Real, const N: usize> {
+    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N).
+    pub torque: SVector<T, N>,
+    /// The gravity compensation part `g(q)`.
+    pub gravity: SVector<T, N>,
+    /// The decoupling part `τ_μ`.
+    pub tau_mu: SVector<T, N>,
+    /// Energies, clutches, errors and conditioning.
+    pub diagnostics: Diagnostics<T>,
+}
+
+impl<T: Real, const N: usize> Default for Output<T, N> {
+    fn default() -> Self {
+        Self {
+            torque: SVector::zeros(),
+            gravity: SVector::zeros(),
+            tau_mu: SVector::zeros(),
+            diagnostics: Diagnostics {
+                levels: [LevelDiagnostics::zeroed(); MAX_LEVELS],
+                count: 0,
+                global: None,
+                kinetic: T::zero(),
+                potential: T::zero(),
+                tanks: T::zero(),
+                storage: T::zero(),
+                coriolis_power: T::zero(),
+            },
+        }
+    }
+}
+
+impl<T: Real> LevelDiagnostics<T> {
+    fn zeroed() -> Self {
+        Self {
+            kinetic: T::zero(),
+            potential: T::zero(),
+            tank: None,
+            storage: T::zero(),
+            beta: T::one(),
+            alpha: T::zero(),
+            task_error: T::zero(),
+            deviation: T::zero(),
+            port_power: T::zero(),
+            potential_rate: T::zero(),
+            tank_rate: T::zero(),
+            tank_power: T::zero(),
+            conditioning: None,
+        }
+    }
+}
+
+/// The safe fallback torque for a cycle in which the controller returned an
+/// error: gravity compensation plus joint damping, `τ = g(q) − d q̇`
+/// (`d` in N·m·s/rad; dissipative, so it never generates energy).
+pub fn fallback_torque<T: Real, const N: usize>(
+    gravity: &SVector<T, N>,
+    qd: &SVector<T, N>,
+    damping: T,
+) -> SVector<T, N> {
+    gravity - qd * damping
+}
+
+/// Shared inputs of the per-level law in one evaluation.
+pub struct LawContext<'a, T: Real, const N: usize> {
+    chol: &'a Cholesky<T, Const<N>>,
+    mass: &'a SMatrix<T, N, N>,
+}
+
+/// One level of a controller: task, spring, damping, reference, the optional
+/// tank machinery, and the hierarchy workspace of the level.
+#[derive(Clone, Debug)]
+pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
+    task: Tk,
+    spring: Sp,
+    damping: Damping<T, M>,
+    reference: SVector<T, M>,
+    drift: Option<SMatrix<T, M, M>>,
+    tank: Option<Tank<T>>,
+    xhat: SVector<T, M>,
+    index: u8,
+    uses_tank: bool,
+    level: Level<T, N, M>,
+    // Per-cycle results.
+    d: SMatrix<T, M, M>,
+    grad: SVector<T, M>,
+    potential: T,
+    what: SVector<T, M>,
+    p0: T,
+    p1: T,
+    xhat_dot: SVector<T, M>,
+    force: SVector<T, M>,
+    torque: SVector<T, N>,
+    flow: Option<Flow<T>>,
+    diag: LevelDiagnostics<T>,
+}
+
+impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
+where
+    Sp: Spring<T, M>,
+{
+    /// A level from its task, spring, damping and initial reference `x_i^d`.
+    /// Parameters are validated by [`Controller::new`], which knows the level.
+    pub fn new(task: Tk, spring: Sp, damping: Damping<T, M>, reference: SVector<T, M>) -> Self {
+        Self {
+            task,
+            spring,
+            damping,
+            reference,
+            drift: None,
+            tank: None,
+            xhat: SVector::zeros(),
+            index: 0,
+            uses_tank: false,
+            level: Level::default(),
+            d: SMatrix::zeros(),
+            grad: SVector::zeros(),
+            potential: T::zero(),
+            what: SVector::zeros(),
+            p0: T::zero(),
+            p1: T::zero(),
+            xhat_dot: SVector::zeros(),
+            force: SVector::zeros(),
+            torque: SVector::zeros(),
+            flow: None,
+            diag: LevelDiagnostics::zeroed(),
+        }
+    }
+
+    /// Sets the drift-compensation gain `K_P,i` (SPD; s⁻¹ in the units of
+    /// `x`), needed by every level `i ≥ 2` of a tank policy.
+    pub fn with_drift_gain(mut self, kp: SMatrix<T, M, M>) -> Self {
+        self.drift = Some(kp);
+        self
+    }
+
+    /// Gives the level a local tank (and, under [`Policy::LocalTanks`], the
+    /// drift gain it needs must be set too).
+    pub fn with_tank(mut self, params: TankParams<T>) -> Self {
+        self.tank = Some(Tank::new(params));
+        self
+    }
+
+    /// The task.
+    pub fn task(&self) -> &Tk {
+        &self.task
+    }
+
+    /// The spring.
+    pub fn spring(&self) -> &Sp {
+        &self.spring
+    }
+
+    /// Replaces the spring (a gain change; takes effect next cycle).
+    pub fn set_spring(&mut self, spring: Sp) {
+        self.spring = spring;
+    }
+
+    /// The damping design.
+    pub fn damping(&self) -> &Damping<T, M> {
+        &self.damping
+    }
+
+    /// Replaces the damping design (takes effect next cycle).
+    pub fn set_damping(&mut self, damping: Damping<T, M>) {
+        self.damping = damping;
+    }
+
+    /// The reference `x_i^d`.
+    pub fn reference(&self) -> &SVector<T, M> {
+        &self.reference
+    }
+
+    /// Changes the reference (a step command; any cycle). Non-finite values
+    /// are rejected and the old reference is kept.
+    pub fn set_reference(&mut self, reference: SVector<T, M>) -> Result<(), Error> {
+        if !reference.iter().all(|v| v.is_finite()) {
+            return Err(Error::InvalidParameter {
+                level: self.index,
+                field: Field::Reference,
+            });
+        }
+        self.reference = reference;
+        Ok(())
+    }
+
+    /// The deviated coordinate `x̂_i` (meaningful on tank levels).
+    pub fn xhat(&self) -> &SVector<T, M> {
+        &self.xhat
+    }
+
+    /// Sets `x̂_i` (finite).
+    pub fn set_xhat(&mut self, xhat: SVector<T, M>) -> Result<(), Error> {
+        if !xhat.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        self.xhat = xhat;
+        Ok(())
+    }
+
+    /// The local tank, if any.
+    pub fn tank(&self) -> Option<&Tank<T>> {
+        self.tank.as_ref()
+    }
+
+    /// The local tank, mutable (to inspect or reset it).
+    pub fn tank_mut(&mut self) -> Option<&mut Tank<T>> {
+        self.tank.as_mut()
+    }
+
+    /// The hierarchy quantities of this level from the last evaluation.
+    pub fn hierarchy(&self) -> &Level<T, N, M> {
+        &self.level
+    }
+
+    /// The task force `F_i` of the last evaluation.
+    pub fn force(&self) -> &SVector<T, M> {
+        &self.force
+    }
+
+    /// The projected torque `τ_i^p = J̄_iᵀ F_i` of the last evaluation.
+    pub fn projected_torque(&self) -> &SVector<T, N> {
+        &self.torque
+    }
+
+    /// The damping matrix `D_i` of the last evaluation.
+    pub fn damping_matrix(&self) -> &SMatrix<T, M, M> {
+        &self.d
+    }
+
+    /// `x̂̇_i` of the last evaluation (`ẋ_i` on levels without tank).
+    pub fn xhat_dot(&self) -> &SVector<T, M> {
+        &self.xhat_dot
+    }
+
+    /// The diagnostics of the last evaluation.
+    pub fn diagnostics(&self) -> &LevelDiagnostics<T> {
+        &self.diag
+    }
+
+    /// Inertia the modal damping design uses: `Λ_i` above the last level; on
+    /// the last level the unprojected task inertia `(J_r M⁻¹ J_rᵀ)⁻¹` (plain
+    /// `M` for a task on all joints, SPEC §4).
+    fn damping_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
+        let fail = Error::DampingDesign { level: self.index };
+        if let Some(lambda) = self.level.lambda() {
+            return Ok(*lambda);
+        }
+        if let Structure::Selection(idx) = &self.level.structure {
+            if M == N && idx.iter().enumerate().all(|(k, &j)| k == j) {
+                return Ok(SMatrix::from_fn(|r, c| ctx.mass[(r, c)]));
+            }
+        }
+        let y: SMatrix<T, N, M> = ctx.chol.solve(&self.level.task.j.transpose());
+        let a: SMatrix<T, M, M> = self.level.task.j * y;
+        let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
+        Cholesky::new(a).map(|c| c.inverse()).ok_or(fail)
+    }
+}
+
+/// The object-safe per-level interface through which [`Controller`] walks a
+/// tuple of [`TaskLevel`]s of different dimensions.
+pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
+    /// Task dimension `m_i`.
+    fn dim(&self) -> usize;
+    /// Validates the level's parameters for its place and the policy, and
+    /// configures it (called once by [`Controller::new`]).
+    fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error>;
+    /// Evaluates `x_i`, `J_i`, `J̇_i` into the hierarchy workspace.
+    fn evaluate_task(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<(), Error>;
+    /// The hierarchy view of the level.
+    fn hierarchy_level(&mut self) -> &mut dyn LevelOps<T, N>;
+    /// Spring, damping and the tank flow coefficients `(p0, p1)` (zero
+    /// without tank) after the decomposition.
+    fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error>;
+    /// Completes the law with the clutch decision; returns `τ_i^p`.
+    fn finish(
+        &mut self,
+        clutch_global: Option<Flow<T>>,
+        period: Option<T>,
+        qd: &SVector<T, N>,
+    ) -> Result<SVector<T, N>, Error>;
+    /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
+    fn reset_state(&mut self);
+    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank step.
+    fn commit(&mut self, h: T);
+    /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
+    fn state_len(&self) -> usize;
+    /// Writes the state `(x̂_i, E_i)` into `out` (length [`ControlLevel::state_len`]).
+    fn read_state(&self, out: &mut [T]);
+    /// Reads the state from `s`; the tank energy is clamped into `[0, E^max]`.
+    fn write_state(&mut self, s: &[T]) -> Result<(), Error>;
+    /// Writes the rates `(x̂̇_i, Ė_i)` of the last evaluation into `out`.
+    fn read_rates(&self, out: &mut [T]);
+    /// Clamps the tank energy in a state chunk into `[0, E^max]`.
+    fn project_state(&self, s: &mut [T]);
+    /// Diagnostics of the last evaluation.
+    fn level_diagnostics(&self) -> &LevelDiagnostics<T>;
+}
+
+fn spd_ok<T: Real, const M: usize>(k: &SMatrix<T, M, M>) -> bool {
+    if !k.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let scale = k.iter().fold(T::zero(), |m, v| m.max(v.abs()));
+    let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(16.0);
+    for i in 0..M {
+        for j in 0..i {
+            if (k[(i, j)] - k[(j, i)]).abs() > tol {
+                return false;
+            }
+        }
+    }
+    Cholesky::new(*k).is_some()
+}
+
+impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> ControlLevel<T, Mdl, N>
+    for TaskLevel<T, N, M, Tk, Sp>
+where
+    T: Real,
+    Mdl: ?Sized,
+    Tk: Task<T, Mdl, N, M>,
+    Sp: Spring<T, M>,
+{
+    fn dim(&self) -> usize {
+        M
+    }
+
+    fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error> {
+        let invalid = |field| Error::InvalidParameter {
+            level: index,
+            field,
+        };
+        self.index = index;
+        if !last && !Tk::PROVIDES_JDOT {
+            return Err(Error::MissingJacobianDerivative { level: index });
+        }
+        if !self.reference.iter().all(|v| v.is_finite()) {
+            return Err(invalid(Field::Reference));
+        }
+        self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
+        if index == 1 && self.tank.is_some() {
+            // Level 1 has no tank in the paper's design (nothing above it to track).
+            return Err(invalid(Field::TankInit));
+        }
+        if self.uses_tank {
+            if !Tk::EUCLIDEAN {
+                return Err(Error::TankOnManifold { level: index });
+            }
+            match &self.drift {
+                Some(kp) if spd_ok(kp) => {}
+                _ => return Err(invalid(Field::DriftGain)),
+            }
+            if matches!(policy, Policy::LocalTanks) && self.tank.is_none() {
+                return Err(invalid(Field::TankInit));
+            }
+        }
+        if !matches!(policy, Policy::LocalTanks) {
+            // Local tank parameters are unused by the other policies.
+            self.tank = None;
+        }
+        self.level.structure = self.task.structure();
+        if let Structure::Selection(idx) = &self.level.structure {
+            if idx.iter().any(|&k| k >= N) {
+                return Err(invalid(Field::Task));
+            }
+        }
+        Ok(())
+    }
+
+    fn evaluate_task(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<(), Error> {
+        self.task.evaluate(model, q, qd, &mut self.level.task)?;
+        if !self.level.task.x.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::TaskCoordinates));
+        }
+        Ok(())
+    }
+
+    fn hierarchy_level(&mut self) -> &mut dyn LevelOps<T, N> {
+        &mut self.level
+    }
+
+    fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
+        let stiffness = self.spring.stiffness();
+        if matches!(self.damping, Damping::Modal { .. }) {
+            let lambda = self.damping_inertia(ctx)?;
+            self.damping
+                .matrix(&lambda, &stiffness, &mut self.d)
+                .map_err(|_| Error::DampingDesign { level: self.index })?;
+        } else {
+            self.damping
+                .matrix(&SMatrix::zeros(), &stiffness, &mut self.d)
+                .map_err(|_| Error::DampingDesign { level: self.index })?;
+        }
+        let x = self.level.task.x;
+        if self.uses_tank {
+            let (v, g) = self.spring.potential(&self.xhat, &self.reference);
+            self.potential = v;
+            self.grad = g;
+            let kp = self.drift.unwrap_or_else(SMatrix::zeros);
+            self.what = self.level.w() + kp * (x - self.xhat);
+            let kappa = *self.level.kappa();
+            let dk = self.d * kappa;
+            self.p0 = kappa.dot(&dk);
+            self.p1 = self.what.dot(&(dk - self.grad));
+            Ok((self.p0, self.p1))
+        } else {
+            let (v, g) = self.spring.potential(&x, &self.reference);
+            self.potential = v;
+            self.grad = g;
+            self.p0 = T::zero();
+            self.p1 = T::zero();
+            Ok((T::zero(), T::zero()))
+        }
+    }
+
+    fn finish(
+        &mut self,
+        global: Option<Flow<T>>,
+        period: Option<T>,
+        qd: &SVector<T, N>,
+    ) -> Result<SVector<T, N>, Error> {
+        let clutch = match (self.uses_tank, global, &self.tank) {
+            (false, _, _) => Clutch::None,
+            (true, Some(flow), _) => Clutch::Global(flow),
+            (true, None, _) => Clutch::Local { period },
+        };
+        let x = self.level.task.x;
+        let (beta, flow) = match clutch {
+            Clutch::None => {
+                self.xhat_dot = *self.level.xdot();
+                (T::one(), None)
+            }
+            Clutch::Global(flow) => (flow.beta, Some(flow)),
+            Clutch::Local { period } => {
+                let tank = self.tank.as_ref().ok_or(Error::InvalidParameter {
+                    level: self.index,
+                    field: Field::TankInit,
+                })?;
+                let flow = match period {
+                    Some(h) => tank.plan(self.p0, self.p1, h)?,
+                    None => tank.evaluate(tank.energy(), self.p0, self.p1),
+                };
+                (flow.beta, Some(flow))
+            }
+        };
+        if self.uses_tank {
+            self.xhat_dot = self.what * beta + self.level.kappa();
+        }
+        self.force = -self.grad - self.d * self.xhat_dot;
+        self.torque = self.level.projected_torque(&self.force);
+        if !self.torque.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::Torque));
+        }
+        self.flow = flow;
+        let local = matches!(clutch, Clutch::Local { .. });
+        let tank_energy = if local {
+            self.tank.as_ref().map(|t| t.energy())
+        } else {
+            None
+        };
+        let kinetic = self.level.kinetic_energy();
+        self.diag = LevelDiagnostics {
+            kinetic,
+            potential: self.potential,
+            tank: tank_energy,
+            storage: kinetic + self.potential + tank_energy.unwrap_or_else(T::zero),
+            beta,
+            alpha: flow.map_or_else(T::zero, |f| f.alpha),
+            task_error: self.spring.error(&x, &self.reference),
+            deviation: if self.uses_tank {
+                (self.xhat - x).norm()
+            } else {
+                T::zero()
+            },
+            port_power: qd.dot(&self.torque),
+            potential_rate: self.grad.dot(&self.xhat_dot),
+            tank_rate: if local {
+                flow.map_or_else(T::zero, |f| f.rate)
+            } else {
+                T::zero()
+            },
+            tank_power: flow.map_or_else(T::zero, |f| f.power),
+            conditioning: self.level.conditioning(),
+        };
+        Ok(self.torque)
+    }
+
+    fn reset_state(&mut self) {
+        self.xhat = self.level.task.x;
+        if let Some(t) = self.tank.as_mut() {
+            t.reset();
+        }
+    }
+
+    fn commit(&mut self, h: T) {
+        if self.uses_tank {
+            self.xhat += self.xhat_dot * h;
+        }
+        if let (Some(tank), Some(flow)) = (self.tank.as_mut(), self.flow.as_ref()) {
+            if self.uses_tank {
+                tank.commit(flow, h);
+            }
+        }
+    }
+
+    fn state_len(&self) -> usize {
+        if self.uses_tank {
+            M + usize::from(self.tank.is_some())
+        } else {
+            0
+        }
+    }
+
+    fn read_state(&self, out: &mut [T]) {
+        if !self.uses_tank {
+            return;
+        }
+        for (o, v) in out.iter_mut().zip(self.xhat.iter()) {
+            *o = *v;
+        }
+        if let (Some(t), Some(o)) = (self.tank.as_ref(), out.get_mut(M)) {
+            *o = t.energy();
+        }
+    }
+
+    fn write_state(&mut self, s: &[T]) -> Result<(), Error> {
+        if !self.uses_tank {
+            return Ok(());
+        }
+        if !s.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        let mut xhat = self.xhat;
+        for (x, v) in xhat.iter_mut().zip(s.iter()) {
+            *x = *v;
+        }
+        if let (Some(t), Some(e)) = (self.tank.as_mut(), s.get(M)) {
+            let clamped = e.max(T::zero()).min(t.params().e_max());
+            t.set_energy(clamped)?;
+        }
+        self.xhat = xhat;
+        Ok(())
+    }
+
+    fn read_rates(&self, out: &mut [T]) {
+        if !self.uses_tank {
+            return;
+        }
+        for (o, v) in out.iter_mut().zip(self.xhat_dot.iter()) {
+            *o = *v;
+        }
+        if let Some(o) = out.get_mut(M).filter(|_| self.tank.is_some()) {
+            *o = self.diag.tank_rate;
+        }
+    }
+
+    fn project_state(&self, s: &mut [T]) {
+        if let (Some(t), Some(e), true) = (self.tank.as_ref(), s.get_mut(M), self.uses_tank) {
+            *e = e.max(T::zero()).min(t.params().e_max());
+        }
+    }
+
+    fn level_diagnostics(&self) -> &LevelDiagnostics<T> {
+        &self.diag
+    }
+}
+
+impl<T, const N: usize, const M: usize, Tk, Sp> AsLevel<T, N> for TaskLevel<T, N, M, Tk, Sp>
+where
+    T: Real,
+{
+    const DIM: usize = M;
+    fn as_level(&mut self) -> &mut dyn LevelOps<T, N> {
+        &mut self.level
+    }
+}
+
+/// A tuple `(L1, L2, …)` of up to [`MAX_LEVELS`] controller levels, highest
+/// priority first.
+pub trait ControlLevels<T: Real, Mdl: ?Sized, const N: usize>: LevelSet<T, N> {
+    /// Level `i` (0-based).
+    fn control(&mut self, i: usize) -> Option<&mut dyn ControlLevel<T, Mdl, N>>;
+    /// Level `i` (0-based), shared.
+    fn control_ref(&self, i: usize) -> Option<&dyn ControlLevel<T, Mdl, N>>;
+}
+
+macro_rules! control_levels_tuple {
+    ($($name:ident $idx:tt),+) => {
+        impl<T: Real, Mdl: ?Sized, const N: usize, $($name),+> ControlLevels<T, Mdl, N> for ($($name,)+)
+        where
+            $($name: ControlLevel<T, Mdl, N> + AsLevel<T, N>),+
+        {
+            fn control(&mut self, i: usize) -> Option<&mut dyn ControlLevel<T, Mdl, N>> {
+                match i {
+                    $($idx => Some(&mut self.$idx),)+
+                    _ => None,
+                }
+            }
+            fn control_ref(&self, i: usize) -> Option<&dyn ControlLevel<T, Mdl, N>> {
+                match i {
+                    $($idx => Some(&self.$idx),)+
+                    _ => None,
+                }
+            }
+        }
+    };
+}
+
+control_levels_tuple!(A 0);
+control_levels_tuple!(A 0, B 1);
+control_levels_tuple!(A 0, B 1, C 2);
+control_levels_tuple!(A 0, B 1, C 2, D 3);
+control_levels_tuple!(A 0, B 1, C 2, D 3, E 4);
+control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5);
+control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5, G 6);
+control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5, G 6, H 7);
+
+/// The hierarchical impedance controller: one of the paper's three policies on
+/// a tuple of levels `L`, for a robot model `Mdl` with `N` joints.
+#[derive(Clone, Debug)]
+pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
+    levels: L,
+    policy: Policy<T>,
+    global: Option<Tank<T>>,
+    global_flow: Option<Flow<T>>,
+    period: T,
+    hierarchy: Hierarchy<T, N>,
+    dynamics: Dynamics<T, N>,
+    output: Output<T, N>,
+    _model: PhantomData<fn(&Mdl)>,
+}
+
+impl<T, Mdl, L, const N: usize> Controller<T, Mdl, L, N>
+where
+    T: Real,
+    Mdl: RobotModel<T, N> + ?Sized,
+    L: ControlLevels<T, Mdl, N>,
+{
+    /// Builds and validates a controller with control period `h` \[s\]
+    /// (used by [`Controller::step`]).
+    ///
+    /// `Σ m_i ≥ n` is checked at compile time. Errors name the level and the
+    /// field: a level above the last without `J̇`, a tank level on a manifold
+    /// task, a missing or non-SPD drift gain, a missing local tank, a tank on
+    /// level 1, a non-finite reference, `h ≤ 0`.
+    ///
+    /// Call [`Controller::reset`] before the first cycle to start `x̂_i` at `x_i(q)`.
+    pub fn new(mut levels: L, policy: Policy<T>, period: T) -> Result<Self, Error> {
+        const {
+            assert!(
+                L::DIM >= N,
+                "Σ m_i < n: some joints would be neither controlled nor damped"
+            );
+            assert!(L::COUNT >= 1 && L::COUNT <= MAX_LEVELS);
+        }
+        if !(period.is_finite() && period > T::zero()) {
+            return Err(Error::InvalidParameter {
+                level: 0,
+                field: Field::Period,
+            });
+        }
+        let count = L::COUNT;
+        for i in 0..count {
+            let index = u8::try_from(i + 1).unwrap_or(u8::MAX);
+            if let Some(l) = levels.control(i) {
+                l.configure(index, i + 1 == count, &policy)?;
+            }
+        }
+        let global = match policy {
+            Policy::GlobalTank(p) => Some(Tank::new(p)),
+            _ => None,
+        };
+        Ok(Self {
+            levels,
+            policy,
+            global,
+            global_flow: None,
+            period,
+            hierarchy: Hierarchy::new(),
+            dynamics: Dynamics::default(),
+            output: Output::default(),
+            _model: PhantomData,
+        })
+    }
+
+    /// The levels (typed: `controller.levels().1.reference()`).
+    pub fn levels(&self) -> &L {
+        &self.levels
+    }
+
+    /// The levels, mutable: change references or gains at any cycle.
+    pub fn levels_mut(&mut self) -> &mut L {
+        &mut self.levels
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &Policy<T> {
+        &self.policy
+    }
+
+    /// The control period `h` \[s\].
+    pub fn period(&self) -> T {
+        self.period
+    }
+
+    /// The global tank, under [`Policy::GlobalTank`].
+    pub fn global_tank(&self) -> Option<&Tank<T>> {
+        self.global.as_ref()
+    }
+
+    /// The global tank, mutable.
+    pub fn global_tank_mut(&mut self) -> Option<&mut Tank<T>> {
+        self.global.as_mut()
+    }
+
+    /// `M`, `C`, `g` of the last evaluation.
+    pub fn dynamics(&self) -> &Dynamics<T, N> {
+        &self.dynamics
+    }
+
+    /// The hierarchy workspace of the last evaluation (`τ_μ`, Cholesky of `M`).
+    pub fn hierarchy(&self) -> &Hierarchy<T, N> {
+        &self.hierarchy
+    }
+
+    /// The output of the last successful cycle.
+    pub fn output(&self) -> &Output<T, N> {
+        &self.output
+    }
+
+    /// Restarts the internal state at configuration `q`: `x̂_i = x_i(q)`,
+    /// every tank back to `E^init`.
+    pub fn reset(&mut self, model: &Mdl, q: &SVector<T, N>) -> Result<(), Error> {
+        check_finite(q, Quantity::Position)?;
+        let zero = SVector::zeros();
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                l.evaluate_task(model, q, &zero)?;
+            }
+        }
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                l.reset_state();
+            }
+        }
+        if let Some(g) = self.global.as_mut() {
+            g.reset();
+        }
+        Ok(())
+    }
+
+    /// The continuous-time law at `(q, q̇)` and the current state `(x̂, E)`:
+    /// returns `τ`; the rates are then in [`Controller::rates`]. The state is
+    /// not changed.
+    pub fn evaluate(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<&Output<T, N>, Error> {
+        self.law(model, q, qd, None)?;
+        Ok(&self.output)
+    }
+
+    /// One control period as firmware runs it: the law with the discrete-time
+    /// tanks over `h`, then `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. On error nothing
+    /// changes; command [`fallback_torque`] for that cycle.
+    pub fn step(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<&Output<T, N>, Error> {
+        let h = self.period;
+        self.law(model, q, qd, Some(h))?;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                l.commit(h);
+            }
+        }
+        if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
+            g.commit(flow, h);
+        }
+        Ok(&self.output)
+    }
+
+    fn law(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        period: Option<T>,
+    ) -> Result<(), Error> {
+        check_finite(q, Quantity::Position)?;
+        check_finite(qd, Quantity::Velocity)?;
+        model.dynamics(q, qd, &mut self.dynamics)?;
+        self.dynamics.check_finite()?;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                l.evaluate_task(model, q, qd)?;
+            }
+        }
+        self.hierarchy
+            .decompose(&mut self.levels, &self.dynamics, qd)?;
+
+        let ctx = LawContext {
+            chol: self.hierarchy.mass_cholesky(),
+            mass: &self.dynamics.mass,
+        };
+        let (mut p0, mut p1) = (T::zero(), T::zero());
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                let (a, b) = l.prepare(&ctx)?;
+                p0 += a;
+                p1 += b;
+            }
+        }
+        let global_flow = match self.global.as_ref() {
+            Some(g) => Some(match period {
+                Some(h) => g.plan(p0, p1, h)?,
+                None => g.evaluate(g.energy(), p0, p1),
+            }),
+            None => None,
+        };
+        let mut torque = self.dynamics.gravity + self.hierarchy.tau_mu();
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                torque += l.finish(global_flow, period, qd)?;
+            }
+        }
+        check_finite(&torque, Quantity::Torque)?;
+
+        // Diagnostics.
+        let mut d = Diagnostics {
+            levels: [LevelDiagnostics::zeroed(); MAX_LEVELS],
+            count: L::COUNT,
+            global: None,
+            kinetic: T::zero(),
+            potential: T::zero(),
+            tanks: T::zero(),
+            storage: T::zero(),
+            coriolis_power: qd.dot(self.hierarchy.tau_mu()),
+        };
+        for (i, slot) in d.levels.iter_mut().enumerate().take(L::COUNT) {
+            if let Some(l) = self.levels.control_ref(i) {
+                *slot = *l.level_diagnostics();
+                d.kinetic += slot.kinetic;
+                d.potential += slot.potential;
+                d.tanks += slot.tank.unwrap_or_else(T::zero);
+                d.storage += slot.storage;
+            }
+        }
+        if let (Some(g), Some(flow)) = (self.global.as_ref(), global_flow) {
+            d.global = Some(GlobalDiagnostics {
+                energy: g.energy(),
+                beta: flow.beta,
+                alpha: flow.alpha,
+                power: flow.power,
+                rate: flow.rate,
+            });
+            d.tanks += g.energy();
+            d.storage += g.energy();
+        }
+        self.global_flow = global_flow;
+        self.output = Output {
+            torque,
+            gravity: self.dynamics.gravity,
+            tau_mu: *self.hierarchy.tau_mu(),
+            diagnostics: d,
+        };
+        Ok(())
+    }
+
+    /// Number of entries of the controller state: `x̂_i` of every tank level,
+    /// then the local tank energies (in level order) or `E_g` last.
+    pub fn state_len(&self) -> usize {
+        let mut n = usize::from(self.global.is_some());
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control_ref(i) {
+                n += l.state_len();
+            }
+        }
+        n
+    }
+
+    /// Writes the controller state into `out` (length [`Controller::state_len`]).
+    ///
+    /// Layout: per tank level `i` (in order) `x̂_i` followed by `E_i` for a
+    /// local tank; then `E_g` for the global tank.
+    pub fn state(&self, out: &mut [T]) -> Result<(), Error> {
+        self.check_len(out.len())?;
+        let mut at = 0;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control_ref(i) {
+                let n = l.state_len();
+                if let Some(chunk) = out.get_mut(at..at + n) {
+                    l.read_state(chunk);
+                }
+                at += n;
+            }
+        }
+        if let (Some(g), Some(o)) = (self.global.as_ref(), out.get_mut(at)) {
+            *o = g.energy();
+        }
+        Ok(())
+    }
+
+    /// Sets the controller state from `s` (layout of [`Controller::state`]).
+    /// Non-finite values are rejected and nothing changes.
+    ///
+    /// Tank energies outside `[0, E^max]` are clamped for the evaluation, which
+    /// gives the same rates as the unclamped value (at or above `E^max` the
+    /// valve is open for inflow, at or below `0 ≤ E^min` the clutch is
+    /// disengaged). An integrator stage may step past the limits by its
+    /// truncation error; after each *accepted* step the integrator must apply
+    /// [`Controller::project_state`] to its own state, or the energy it
+    /// overshot past `E^max` would later be paid out although the tank never
+    /// held it.
+    pub fn set_state(&mut self, s: &[T]) -> Result<(), Error> {
+        self.check_len(s.len())?;
+        if !s.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        let mut at = 0;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                let n = l.state_len();
+                if let Some(chunk) = s.get(at..at + n) {
+                    l.write_state(chunk)?;
+                }
+                at += n;
+            }
+        }
+        if let (Some(g), Some(e)) = (self.global.as_mut(), s.get(at)) {
+            let clamped = e.max(T::zero()).min(g.params().e_max());
+            g.set_energy(clamped)?;
+        }
+        Ok(())
+    }
+
+    /// Projects an integrated state onto the admissible set: every tank energy
+    /// clamped into `[0, E^max]` — in continuous time the valve (21) makes
+    /// `E ≤ E^max` exact and the clutch (15) keeps `E ≥ 0`, so the clamp only
+    /// removes the integrator's overshoot at those switches (and dissipates it,
+    /// as the valve would). Call it after every accepted integration step.
+    pub fn project_state(&self, s: &mut [T]) -> Result<(), Error> {
+        self.check_len(s.len())?;
+        let mut at = 0;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control_ref(i) {
+                let n = l.state_len();
+                if let Some(chunk) = s.get_mut(at..at + n) {
+                    l.project_state(chunk);
+                }
+                at += n;
+            }
+        }
+        if let (Some(g), Some(e)) = (self.global.as_ref(), s.get_mut(at)) {
+            *e = e.max(T::zero()).min(g.params().e_max());
+        }
+        Ok(())
+    }
+
+    /// Writes the rates `(x̂̇, Ė)` of the last evaluation into `out` (layout of
+    /// [`Controller::state`]).
+    pub fn rates(&self, out: &mut [T]) -> Result<(), Error> {
+        self.check_len(out.len())?;
+        let mut at = 0;
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control_ref(i) {
+                let n = l.state_len();
+                if let Some(chunk) = out.get_mut(at..at + n) {
+                    l.read_rates(chunk);
+                }
+                at += n;
+            }
+        }
+        if let (Some(flow), Some(o)) = (self.global_flow.as_ref(), out.get_mut(at)) {
+            *o = flow.rate;
+        }
+        Ok(())
+    }
+
+    fn check_len(&self, len: usize) -> Result<(), Error> {
+        if len == self.state_len() {
+            Ok(())
+        } else {
+            Err(Error::InvalidParameter {
+                level: 0,
+                field: Field::Dimensions,
+            })
+        }
+    }
+}
+
+fn check_finite<T: Real, const N: usize>(v: &SVector<T, N>, what: Quantity) -> Result<(), Error> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite(what))
+    }
+}
+
+#[cfg(test)]
+#[path = "controller_tests.rs"]
+mod tests;

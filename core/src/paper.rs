@@ -1,0 +1,390 @@
+//! The paper's two set-ups as ready-made controllers (SPEC §7): the planar
+//! 5-level simulation of Table I and the Justin-like 3-level experiment of
+//! Sect. V-B. Every number lives in the `Default` of the parameter structs;
+//! the simulator overrides them from its scenario files, firmware uses them
+//! as they are.
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::controller::{Controller, Policy, TaskLevel};
+use crate::model::{planar, FrameKinematics, KinematicTree, LEFT_HAND, RIGHT_HAND, TCP};
+use crate::tank::TankParams;
+use crate::task::{
+    Damping, FramePose, FramePosition, JointTask, LinearSpring, Manipulability, PoseSpring, Stack,
+    StackSpring, UnilateralSpring,
+};
+use crate::{Error, Real};
+
+/// Which of the three controllers to build.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Kind {
+    /// Classical law (5)–(6).
+    Classical,
+    /// Local tanks on levels 2..r.
+    LocalTanks,
+    /// One global tank.
+    GlobalTank,
+}
+
+/// Tank parameters as plain numbers \[J\].
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TankSpec {
+    /// `E^init`.
+    pub init: f64,
+    /// `E^min`.
+    pub min: f64,
+    /// `E^max`.
+    pub max: f64,
+}
+
+impl TankSpec {
+    fn params<T: Real>(&self, level: u8, ramp: f64) -> Result<TankParams<T>, Error> {
+        TankParams::new(level, c(self.init), c(self.min), c(self.max), c(ramp))
+    }
+}
+
+fn c<T: Real>(v: f64) -> T {
+    nalgebra::convert(v)
+}
+
+fn policy<T: Real>(kind: Kind, global: &TankSpec, ramp: f64) -> Result<Policy<T>, Error> {
+    Ok(match kind {
+        Kind::Classical => Policy::Classical,
+        Kind::LocalTanks => Policy::LocalTanks,
+        Kind::GlobalTank => Policy::GlobalTank(global.params(0, ramp)?),
+    })
+}
+
+/// Table I (planar arm, 5 levels).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct PlanarParams {
+    /// Level 1 goal: TCP `x, y` \[m\].
+    pub tcp_goal: [f64; 2],
+    /// Level 2 goal: `Σ_{i=2..6} q_i` \[rad\].
+    pub orientation_goal: f64,
+    /// Level 3 goal: `q_2` \[rad\].
+    pub q2_goal: f64,
+    /// Level 4 goal: `q_1` \[m\].
+    pub q1_goal: f64,
+    /// Level 5: manipulability kept above this value (unilateral spring).
+    pub manipulability_min: f64,
+    /// Stiffness `K_i` of levels 1–5 (N/m, N·m/rad, N/m, —).
+    pub stiffness: [f64; 5],
+    /// Damping `D_i` of levels 1–5.
+    pub damping: [f64; 5],
+    /// Drift gains `K_P,i` of levels 2–5 \[1/s\].
+    pub drift_gain: [f64; 4],
+    /// Local tanks of levels 2–5.
+    pub tanks: [TankSpec; 4],
+    /// The global tank.
+    pub global_tank: TankSpec,
+    /// Smooth clutch width `δ` \[J\] (0: the paper's switch).
+    pub clutch_ramp: f64,
+}
+
+impl Default for PlanarParams {
+    /// Table I of the paper.
+    fn default() -> Self {
+        Self {
+            tcp_goal: [1.60, 1.80],
+            orientation_goal: 1.20,
+            q2_goal: -0.55,
+            q1_goal: 0.50,
+            manipulability_min: 0.2,
+            stiffness: [20.0, 10.0, 40.0, 50.0, 100.0],
+            damping: [8.0, 0.7, 0.8, 3.0, 2.0],
+            drift_gain: [10.0; 4],
+            tanks: [
+                TankSpec {
+                    init: 0.378,
+                    min: 0.038,
+                    max: 0.378,
+                },
+                TankSpec {
+                    init: 0.456,
+                    min: 0.046,
+                    max: 0.456,
+                },
+                TankSpec {
+                    init: 0.063,
+                    min: 0.006,
+                    max: 0.063,
+                },
+                TankSpec {
+                    init: 0.013,
+                    min: 0.001,
+                    max: 0.013,
+                },
+            ],
+            global_tank: TankSpec {
+                init: 0.910,
+                min: 0.091,
+                max: 0.910,
+            },
+            clutch_ramp: 0.0,
+        }
+    }
+}
+
+/// The planar arm's levels (Table I).
+pub type PlanarLevels<T> = (
+    TaskLevel<T, 6, 2, FramePosition<2>, LinearSpring<T, 2>>,
+    TaskLevel<T, 6, 1, JointTask<T, 6, 1>, LinearSpring<T, 1>>,
+    TaskLevel<T, 6, 1, JointTask<T, 6, 1>, LinearSpring<T, 1>>,
+    TaskLevel<T, 6, 1, JointTask<T, 6, 1>, LinearSpring<T, 1>>,
+    TaskLevel<T, 6, 1, Manipulability<2>, UnilateralSpring<T>>,
+);
+
+/// The planar arm model.
+pub type PlanarModel<T> = KinematicTree<T, 6, 1>;
+
+/// The Table I controller.
+pub type PlanarController<T> = Controller<T, PlanarModel<T>, PlanarLevels<T>, 6>;
+
+/// The initial configuration of the planar scenario (SPEC §6).
+pub fn planar_q0<T: Real>() -> SVector<T, 6> {
+    SVector::from_fn(|i, _| c(planar::Q0[i]))
+}
+
+fn with<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
+    level: TaskLevel<T, 6, M, Tk, Sp>,
+    tank: Option<TankParams<T>>,
+) -> TaskLevel<T, 6, M, Tk, Sp> {
+    match tank {
+        Some(t) => level.with_tank(t),
+        None => level,
+    }
+}
+
+fn scalar_level<T: Real, Tk>(
+    task: Tk,
+    k: f64,
+    d: f64,
+    goal: f64,
+    kp: f64,
+) -> Result<TaskLevel<T, 6, 1, Tk, LinearSpring<T, 1>>, Error> {
+    Ok(TaskLevel::new(
+        task,
+        LinearSpring::isotropic(c(k))?,
+        Damping::isotropic(c(d))?,
+        SVector::<T, 1>::new(c(goal)),
+    )
+    .with_drift_gain(SMatrix::<T, 1, 1>::new(c(kp))))
+}
+
+/// Builds the Table I controller with period `h` \[s\].
+pub fn planar_controller<T: Real>(
+    p: &PlanarParams,
+    kind: Kind,
+    period: T,
+) -> Result<PlanarController<T>, Error> {
+    let r = p.clutch_ramp;
+    let local = kind == Kind::LocalTanks;
+    let tank = |i: usize| -> Result<Option<TankParams<T>>, Error> {
+        match (local, p.tanks.get(i)) {
+            (true, Some(t)) => t.params(u8::try_from(i + 2).unwrap_or(0), r).map(Some),
+            _ => Ok(None),
+        }
+    };
+    let l1 = TaskLevel::new(
+        FramePosition::<2>::new(TCP, [0, 1])?,
+        LinearSpring::isotropic(c(p.stiffness[0]))?,
+        Damping::isotropic(c(p.damping[0]))?,
+        SVector::from([c(p.tcp_goal[0]), c(p.tcp_goal[1])]),
+    );
+    let sum = JointTask::linear(SMatrix::<T, 1, 6>::from_fn(|_, j| {
+        if j == 0 {
+            T::zero()
+        } else {
+            T::one()
+        }
+    }))?;
+    let l2 = with(
+        scalar_level(
+            sum,
+            p.stiffness[1],
+            p.damping[1],
+            p.orientation_goal,
+            p.drift_gain[0],
+        )?,
+        tank(0)?,
+    );
+    let l3 = with(
+        scalar_level(
+            JointTask::select([1])?,
+            p.stiffness[2],
+            p.damping[2],
+            p.q2_goal,
+            p.drift_gain[1],
+        )?,
+        tank(1)?,
+    );
+    let l4 = with(
+        scalar_level(
+            JointTask::select([0])?,
+            p.stiffness[3],
+            p.damping[3],
+            p.q1_goal,
+            p.drift_gain[2],
+        )?,
+        tank(2)?,
+    );
+    let l5 = TaskLevel::new(
+        Manipulability::<2>::new(TCP, [0, 1])?,
+        UnilateralSpring::new(c(p.stiffness[4]))?,
+        Damping::isotropic(c(p.damping[4]))?,
+        SVector::<T, 1>::new(c(p.manipulability_min)),
+    )
+    .with_drift_gain(SMatrix::<T, 1, 1>::new(c(p.drift_gain[3])));
+    let l5 = with(l5, tank(3)?);
+    Controller::new(
+        (l1, l2, l3, l4, l5),
+        policy(kind, &p.global_tank, r)?,
+        period,
+    )
+}
+
+/// Sect. V-B (Justin-like upper body, 3 levels).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct JustinParams {
+    /// Level 1 translational stiffness of each hand \[N/m\].
+    pub hand_translation_stiffness: f64,
+    /// Level 1 rotational stiffness of each hand \[N·m/rad\].
+    pub hand_rotation_stiffness: f64,
+    /// Torso stiffness (vertical axis, two horizontal axes) \[N·m/rad\], levels 2 and 3.
+    pub torso_stiffness: [f64; 3],
+    /// Stiffness of each arm joint on level 3 \[N·m/rad\].
+    pub arm_stiffness: f64,
+    /// Modal damping ratio `ζ` on all levels.
+    pub damping_ratio: f64,
+    /// Drift gains `K_P,2`, `K_P,3` \[1/s\] (times the identity).
+    pub drift_gain: [f64; 2],
+    /// Local tanks of levels 2 and 3, (29)–(30).
+    pub tanks: [TankSpec; 2],
+    /// The global tank (31).
+    pub global_tank: TankSpec,
+    /// Smooth clutch width `δ` \[J\].
+    pub clutch_ramp: f64,
+}
+
+impl Default for JustinParams {
+    /// Sect. V-B of the paper.
+    fn default() -> Self {
+        Self {
+            hand_translation_stiffness: 400.0,
+            hand_rotation_stiffness: 20.0,
+            torso_stiffness: [150.0, 400.0, 400.0],
+            arm_stiffness: 50.0,
+            damping_ratio: 0.7,
+            drift_gain: [5.0, 5.0],
+            tanks: [
+                TankSpec {
+                    init: 0.0,
+                    min: 2.0,
+                    max: 5.0,
+                },
+                TankSpec {
+                    init: 0.0,
+                    min: 1.0,
+                    max: 10.0,
+                },
+            ],
+            global_tank: TankSpec {
+                init: 0.0,
+                min: 3.0,
+                max: 15.0,
+            },
+            clutch_ramp: 0.0,
+        }
+    }
+}
+
+/// Level 1 task of the Justin-like set-up: both hands' poses (`m_1 = 12`).
+pub type HandsTask = Stack<FramePose, FramePose, 6, 6>;
+/// Level 1 spring: an SO(3) pose spring per hand.
+pub type HandsSpring<T> = StackSpring<PoseSpring<T>, PoseSpring<T>, 6, 6>;
+
+/// The Justin-like levels (Sect. V-B).
+pub type JustinLevels<T> = (
+    TaskLevel<T, 17, 12, HandsTask, HandsSpring<T>>,
+    TaskLevel<T, 17, 3, JointTask<T, 17, 3>, LinearSpring<T, 3>>,
+    TaskLevel<T, 17, 17, JointTask<T, 17, 17>, LinearSpring<T, 17>>,
+);
+
+/// The Justin-like model.
+pub type JustinModel<T> = KinematicTree<T, 17, 2>;
+
+/// The Sect. V-B controller.
+pub type JustinController<T> = Controller<T, JustinModel<T>, JustinLevels<T>, 17>;
+
+/// The initial configuration of the Justin-like scenario.
+pub fn justin_q0<T: Real>() -> SVector<T, 17> {
+    SVector::from_fn(|i, _| c(crate::model::JUSTIN_Q0[i]))
+}
+
+/// Level 1 coordinates `[p_left; φ_left; p_right; φ_right]` (positions in m,
+/// rotation vectors in rad) of the hands at `q`: the reference that holds them.
+pub fn hand_poses<T: Real>(
+    model: &JustinModel<T>,
+    q: &SVector<T, 17>,
+) -> Result<SVector<T, 12>, Error> {
+    let mut x = SVector::<T, 12>::zeros();
+    for (k, frame) in [LEFT_HAND, RIGHT_HAND].into_iter().enumerate() {
+        let pose = model.frame_pose(frame, q)?;
+        let phi = pose.rotation.scaled_axis();
+        for i in 0..3 {
+            x[6 * k + i] = pose.translation.vector[i];
+            x[6 * k + 3 + i] = phi[i];
+        }
+    }
+    Ok(x)
+}
+
+/// Builds the Sect. V-B controller with period `h` \[s\]; all references hold
+/// configuration `q_ref` (hands at their poses there, torso and all joints at
+/// `q_ref`): change them with `set_reference` for the step commands.
+pub fn justin_controller<T: Real>(
+    p: &JustinParams,
+    kind: Kind,
+    model: &JustinModel<T>,
+    q_ref: &SVector<T, 17>,
+    period: T,
+) -> Result<JustinController<T>, Error> {
+    let r = p.clutch_ramp;
+    let zeta = Damping::modal(c(p.damping_ratio))?;
+    let hand = || {
+        PoseSpring::isotropic(
+            c(p.hand_translation_stiffness),
+            c(p.hand_rotation_stiffness),
+        )
+    };
+    let l1 = TaskLevel::new(
+        Stack::new(FramePose::new(LEFT_HAND), FramePose::new(RIGHT_HAND)),
+        StackSpring::new(hand()?, hand()?),
+        zeta,
+        hand_poses(model, q_ref)?,
+    );
+    let torso = SVector::<T, 3>::from_fn(|i, _| c(p.torso_stiffness[i]));
+    let mut l2 = TaskLevel::new(
+        JointTask::select([0, 1, 2])?,
+        LinearSpring::diagonal(torso)?,
+        Damping::modal(c(p.damping_ratio))?,
+        SVector::from_fn(|i, _| q_ref[i]),
+    )
+    .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[0]));
+    let all = SVector::<T, 17>::from_fn(|i, _| if i < 3 { torso[i] } else { c(p.arm_stiffness) });
+    let mut l3 = TaskLevel::new(
+        JointTask::identity(),
+        LinearSpring::diagonal(all)?,
+        Damping::modal(c(p.damping_ratio))?,
+        *q_ref,
+    )
+    .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[1]));
+    if kind == Kind::LocalTanks {
+        l2 = l2.with_tank(p.tanks[0].params(2, r)?);
+        l3 = l3.with_tank(p.tanks[1].params(3, r)?);
+    }
+    Controller::new((l1, l2, l3), policy(kind, &p.global_tank, r)?, period)
+}
