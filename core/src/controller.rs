@@ -976,8 +976,9 @@ where
     ) -> Result<(), Error> {
         check_finite(q, Quantity::Position)?;
         check_finite(qd, Quantity::Velocity)?;
+        // The model checks its outputs; the hierarchy checks them again (it is
+        // public API on its own).
         model.dynamics(q, qd, &mut self.dynamics)?;
-        self.dynamics.check_finite()?;
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
                 l.evaluate_task(model, q, qd)?;

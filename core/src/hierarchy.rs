@@ -188,13 +188,8 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     }
 
     fn check_inputs(&self, level: u8) -> Result<(), Error> {
-        if !self
-            .task
-            .j
-            .iter()
-            .chain(self.task.jdot.iter())
-            .all(|v| v.is_finite())
-        {
+        let j = self.task.j.as_slice().iter();
+        if !j.chain(self.task.jdot.as_slice()).all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
         if let Structure::Selection(idx) = self.structure {

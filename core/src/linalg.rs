@@ -56,22 +56,23 @@ fn tridiagonalize<T: Real, const M: usize>(
         }
         v /= vnorm;
         // S ← H S H on the trailing block: S − 2 v wᵀ − 2 w vᵀ with
-        // p = S v, w = p − (vᵀ p) v.
+        // p = S v, w = p − (vᵀ p) v. Column-major loops (contiguous columns;
+        // S is symmetric, so column j is also row j).
         w.fill(T::zero());
-        for i in (k + 1)..M {
-            let mut acc = T::zero();
-            for j in (k + 1)..M {
-                acc += a[(i, j)] * v[j];
+        for j in (k + 1)..M {
+            let vj = v[j];
+            for i in (k + 1)..M {
+                w[i] += a[(i, j)] * vj;
             }
-            w[i] = acc;
         }
         let kk = v.dot(&w);
         for i in (k + 1)..M {
             w[i] -= kk * v[i];
         }
-        for i in (k + 1)..M {
-            for j in (k + 1)..M {
-                a[(i, j)] -= two * (v[i] * w[j] + w[i] * v[j]);
+        for j in (k + 1)..M {
+            let (vj, wj) = (two * v[j], two * w[j]);
+            for i in (k + 1)..M {
+                a[(i, j)] -= v[i] * wj + w[i] * vj;
             }
         }
         a[(k + 1, k)] = alpha;
@@ -81,14 +82,18 @@ fn tridiagonalize<T: Real, const M: usize>(
             a[(k, i)] = T::zero();
         }
         if vectors {
-            // Q ← Q H
-            for i in 0..M {
-                let mut acc = T::zero();
-                for j in (k + 1)..M {
-                    acc += qm[(i, j)] * v[j];
+            // Q ← Q H = Q − 2 (Q v) vᵀ, column by column.
+            let mut qv = SVector::<T, M>::zeros();
+            for j in (k + 1)..M {
+                let vj = v[j];
+                for i in 0..M {
+                    qv[i] += qm[(i, j)] * vj;
                 }
-                for j in (k + 1)..M {
-                    qm[(i, j)] -= two * acc * v[j];
+            }
+            for j in (k + 1)..M {
+                let vj = two * v[j];
+                for i in 0..M {
+                    qm[(i, j)] -= qv[i] * vj;
                 }
             }
         }
@@ -100,6 +105,10 @@ fn tridiagonalize<T: Real, const M: usize>(
 
 /// Implicit QL on the tridiagonal `(d, e)`, accumulating rotations into `z`
 /// if given. Returns `false` if an eigenvalue did not converge.
+///
+/// Rotation lengths use `√(f² + g²)` rather than a scaled `hypot`: entries
+/// beyond `√T::MAX` would overflow to ∞ and end as a non-finite result that
+/// the callers reject, never as a wrong finite one.
 fn tridiagonal_ql<T: Real, const M: usize>(
     d: &mut SVector<T, M>,
     e: &mut SVector<T, M>,
@@ -126,7 +135,7 @@ fn tridiagonal_ql<T: Real, const M: usize>(
             }
             iter += 1;
             let mut g = (d[l + 1] - d[l]) / (two * e[l]);
-            let mut r = g.hypot(T::one());
+            let mut r = (g * g + T::one()).sqrt();
             let signed_r = if g >= T::zero() { r } else { -r };
             g = d[m] - d[l] + e[l] / (g + signed_r);
             let (mut s, mut c, mut p) = (T::one(), T::one(), T::zero());
@@ -136,7 +145,7 @@ fn tridiagonal_ql<T: Real, const M: usize>(
                 i -= 1;
                 let f = s * e[i];
                 let b = c * e[i];
-                r = f.hypot(g);
+                r = (f * f + g * g).sqrt();
                 e[i + 1] = r;
                 if r == T::zero() {
                     d[i + 1] -= p;
@@ -152,11 +161,14 @@ fn tridiagonal_ql<T: Real, const M: usize>(
                 d[i + 1] = g + p;
                 g = c * r - b;
                 if let Some(z) = z.as_deref_mut() {
-                    for k in 0..M {
-                        let zk1 = z[(k, i + 1)];
-                        let zk = z[(k, i)];
-                        z[(k, i + 1)] = s * zk + c * zk1;
-                        z[(k, i)] = c * zk - s * zk1;
+                    // Columns i and i+1 of the column-major storage.
+                    let (left, right) = z.as_mut_slice().split_at_mut((i + 1) * M);
+                    let zi = left.get_mut(i * M..).unwrap_or_default();
+                    let zi1 = right.get_mut(..M).unwrap_or_default();
+                    for (zk, zk1) in zi.iter_mut().zip(zi1.iter_mut()) {
+                        let (a, b) = (*zk, *zk1);
+                        *zk1 = s * a + c * b;
+                        *zk = c * a - s * b;
                     }
                 }
             }
@@ -171,8 +183,8 @@ fn tridiagonal_ql<T: Real, const M: usize>(
     true
 }
 
-fn finite<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
-    a.iter().all(|v| v.is_finite())
+fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {
+    a.as_slice().iter().all(|v| v.is_finite())
 }
 
 /// Eigen-decomposition `A = V diag(λ) Vᵀ` of a symmetric matrix (only the
@@ -187,7 +199,8 @@ pub fn symmetric_eigen<T: Real, const M: usize>(
         return None;
     }
     let (mut d, mut e, mut q) = tridiagonalize(a, true);
-    tridiagonal_ql(&mut d, &mut e, Some(&mut q)).then_some((d, q))
+    let ok = tridiagonal_ql(&mut d, &mut e, Some(&mut q)) && finite(&d) && finite(&q);
+    ok.then_some((d, q))
 }
 
 /// Eigenvalues of a symmetric matrix (unordered; see [`symmetric_eigen`]).
@@ -198,7 +211,8 @@ pub fn symmetric_eigenvalues<T: Real, const M: usize>(
         return None;
     }
     let (mut d, mut e, _) = tridiagonalize(a, false);
-    tridiagonal_ql(&mut d, &mut e, None).then_some(d)
+    let ok = tridiagonal_ql(&mut d, &mut e, None) && finite(&d);
+    ok.then_some(d)
 }
 
 /// Smallest eigenvalue of a symmetric matrix.

@@ -20,7 +20,7 @@ use crate::{Error, Real};
 impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree<T, N, F> {
     fn mass_matrix(&self, q: &SVector<T, N>, out: &mut SMatrix<T, N, N>) -> Result<(), Error> {
         self.crba_mass_matrix(q, out)?;
-        finite(out.iter(), Quantity::MassMatrix)
+        finite(out.as_slice().iter(), Quantity::MassMatrix)
     }
 
     fn coriolis_matrix(
@@ -30,12 +30,12 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
         out: &mut SMatrix<T, N, N>,
     ) -> Result<(), Error> {
         self.coriolis_matrix_of(q, qd, out)?;
-        finite(out.iter(), Quantity::Coriolis)
+        finite(out.as_slice().iter(), Quantity::Coriolis)
     }
 
     fn gravity(&self, q: &SVector<T, N>, out: &mut SVector<T, N>) -> Result<(), Error> {
         self.gravity_torque(q, out)?;
-        finite(out.iter(), Quantity::Gravity)
+        finite(out.as_slice().iter(), Quantity::Gravity)
     }
 
     fn dynamics(

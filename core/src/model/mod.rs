@@ -78,13 +78,13 @@ impl<T: Real, const N: usize> Dynamics<T, N> {
     /// Checks that every entry is finite.
     pub fn check_finite(&self) -> Result<(), Error> {
         use crate::error::Quantity;
-        if !self.mass.iter().all(|v| v.is_finite()) {
+        if !self.mass.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::MassMatrix));
         }
-        if !self.coriolis.iter().all(|v| v.is_finite()) {
+        if !self.coriolis.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Coriolis));
         }
-        if !self.gravity.iter().all(|v| v.is_finite()) {
+        if !self.gravity.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Gravity));
         }
         Ok(())

@@ -125,6 +125,14 @@ impl<T: Real, const M: usize> Damping<T, M> {
             return Ok(());
         }
         let two_zeta = two * zeta;
+        // D = 2ζ (Λ # K) is symmetric in Λ and K (the matrix geometric
+        // mean), so with a diagonal K (every spring of the paper) factor K:
+        // its square root is free and no triangular solves are needed.
+        if is_diagonal(stiffness) && stiffness.diagonal().iter().all(|k| *k > T::zero()) {
+            let d = congruence_design(stiffness, lambda, two_zeta, true).ok_or(fail)?;
+            out.copy_from(&d);
+            return Ok(());
+        }
         if let Some(d) = congruence_design(lambda, stiffness, two_zeta, false) {
             out.copy_from(&d);
             return Ok(());
@@ -147,16 +155,28 @@ fn congruence_design<T: Real, const M: usize>(
     c: T,
     g_psd_check: bool,
 ) -> Option<SMatrix<T, M, M>> {
-    let l = Cholesky::new(*f)?.unpack();
-    // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
-    let mut x = *g;
-    if !l.solve_lower_triangular_mut(&mut x) {
-        return None;
-    }
-    let mut a = x.transpose();
-    if !l.solve_lower_triangular_mut(&mut a) {
-        return None;
-    }
+    let diagonal = is_diagonal(f);
+    let (l, a) = if diagonal {
+        // F = diag(l)², A = diag(l)⁻¹ G diag(l)⁻¹: a scaling, no solves.
+        if !f.diagonal().iter().all(|v| *v > T::zero()) {
+            return None;
+        }
+        let l = f.map_diagonal(|v| v.sqrt());
+        let a = SMatrix::<T, M, M>::from_fn(|i, j| g[(i, j)] / (l[i] * l[j]));
+        (SMatrix::from_diagonal(&l), a)
+    } else {
+        let l = Cholesky::new(*f)?.unpack();
+        // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
+        let mut x = *g;
+        if !l.solve_lower_triangular_mut(&mut x) {
+            return None;
+        }
+        let mut a = x.transpose();
+        if !l.solve_lower_triangular_mut(&mut a) {
+            return None;
+        }
+        (l, a)
+    };
     let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
     let (e, u) = crate::linalg::symmetric_eigen(&a)?;
     if g_psd_check {
@@ -166,7 +186,11 @@ fn congruence_design<T: Real, const M: usize>(
             return None;
         }
     }
-    let w = l * u;
+    let w = if diagonal {
+        SMatrix::<T, M, M>::from_fn(|i, j| l[(i, i)] * u[(i, j)])
+    } else {
+        l * u
+    };
     let mut ws = w;
     for j in 0..M {
         let s = c * e[j].max(T::zero()).sqrt();
@@ -176,7 +200,7 @@ fn congruence_design<T: Real, const M: usize>(
     }
     let d = ws * w.transpose();
     let d = (d + d.transpose()) * nalgebra::convert::<f64, T>(0.5);
-    if d.iter().all(|v| v.is_finite()) {
+    if d.as_slice().iter().all(|v| v.is_finite()) {
         Some(d)
     } else {
         None
@@ -377,6 +401,16 @@ mod tests {
         fn modal_ratio_12(a in proptest::collection::vec(-1.0..1.0f64, 144),
                           b in proptest::collection::vec(-1.0..1.0f64, 144)) {
             check_modal(&spd::<12>(&a, 0.1), &(spd::<12>(&b, 0.1) * 20.0), 0.7);
+        }
+
+        /// The diagonal-stiffness path (K factored instead of Λ) keeps the modal property.
+        #[test]
+        fn modal_ratio_diagonal_stiffness(a in proptest::collection::vec(-1.0..1.0f64, 289),
+                                          k in proptest::collection::vec(1.0..500.0f64, 17)) {
+            let kd = SMatrix::<f64, 17, 17>::from_diagonal(&nalgebra::SVector::<f64, 17>::from_column_slice(&k));
+            check_modal(&spd::<17>(&a, 0.1), &kd, 0.7);
+            let k12 = SMatrix::<f64, 12, 12>::from_diagonal(&nalgebra::SVector::<f64, 12>::from_column_slice(&k[..12]));
+            check_modal(&spd::<12>(&a[..144], 0.1), &k12, 0.3);
         }
 
         #[test]
