@@ -171,6 +171,7 @@ impl<T> Diagnostics<T> {
 
 /// The result of one cycle.
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Output<T: Real, const N: usize> {
     /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N).
     pub torque: SVector<T, N>,

@@ -62,6 +62,7 @@ use crate::{Error, Real};
 ///
 /// `M` is the task dimension `m_i`, `N` the number of joints.
 #[derive(Clone, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Level<T: Real, const N: usize, const M: usize> {
     /// Task evaluation `x_i`, `J_i`, `J̇_i` (input, filled before [`Hierarchy::decompose`]).
     pub task: TaskEval<T, N, M>,

@@ -55,6 +55,7 @@ use crate::{Error, Real};
 /// Units: `mass` in kg·m² (revolute) / kg (prismatic) and mixed; `coriolis` in
 /// the units of `mass` per second; `gravity` in N·m / N.
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Dynamics<T: Real, const N: usize> {
     /// Mass matrix `M(q)`, symmetric positive definite.
     pub mass: SMatrix<T, N, N>,

@@ -16,6 +16,7 @@ use crate::{Error, Real};
 /// Planar TCP of Table I level 1: `FramePosition::<2>::new(tcp, [0, 1])`.
 /// A full 3-D position: `FramePosition::<3>::new(frame, [0, 1, 2])`.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct FramePosition<const M: usize> {
     frame: FrameId,
     axes: [usize; M],
@@ -84,6 +85,7 @@ where
 /// them must be a potential on SO(3) whose gradient is a co-vector of `ω`
 /// (see [`crate::task::PoseSpring`]).
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct FramePose {
     frame: FrameId,
 }
@@ -176,6 +178,7 @@ fn check_finite<T: Real, const N: usize, const M: usize>(
 /// Task::<f64, (), 3, 3>::evaluate(&s, &(), &q, &q, &mut out).unwrap();
 /// ```
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Stack<A, B, const MA: usize, const MB: usize> {
     /// The upper block (rows `0 .. MA`).
     pub a: A,

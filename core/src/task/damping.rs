@@ -9,6 +9,7 @@ use crate::{Error, Real};
 /// Damping of one task, in the units of force per task velocity
 /// (N·s/m, N·m·s/rad, ...).
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Damping<T: Real, const M: usize> {
     /// A constant symmetric positive definite `D`.
     Constant(SMatrix<T, M, M>),

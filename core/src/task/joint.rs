@@ -22,6 +22,7 @@ use crate::{Error, Real};
 ///
 /// It works with any model type (the model is not consulted).
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct JointTask<T: Real, const N: usize, const M: usize> {
     a: SMatrix<T, M, N>,
     selection: Option<[usize; M]>,

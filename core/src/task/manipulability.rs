@@ -33,6 +33,7 @@ use crate::{Error, Real};
 /// with a [`UnilateralSpring`](crate::task::UnilateralSpring) `K = 100`,
 /// reference `x_d = 0.2`.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Manipulability<const R: usize> {
     frame: FrameId,
     rows: [usize; R],

@@ -28,6 +28,7 @@ pub use spring::{LinearSpring, PoseSpring, Spring, StackSpring, UnilateralSpring
 
 /// What a task evaluates to at one state: `x_i`, `J_i`, `J̇_i`.
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct TaskEval<T: Real, const N: usize, const M: usize> {
     /// Task coordinates `x_i` (units of the task: m, rad, or none).
     pub x: SVector<T, M>,
@@ -49,6 +50,7 @@ impl<T: Real, const N: usize, const M: usize> Default for TaskEval<T, N, M> {
 
 /// Known structure of a task Jacobian, which the hierarchy uses to skip work.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Structure<const M: usize> {
     /// No structure assumed.
     Dense,

@@ -63,6 +63,7 @@ pub(crate) fn check_spd<T: Real, const M: usize>(k: &SMatrix<T, M, M>) -> bool {
 /// `LinearSpring::diagonal(SVector::from([150.0, 400.0, 400.0]))` (N·m/rad),
 /// level 3 `diagonal` of the torso values followed by fourteen 50 N·m/rad.
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LinearSpring<T: Real, const M: usize> {
     k: SMatrix<T, M, M>,
 }
@@ -112,6 +113,7 @@ impl<T: Real, const M: usize> Spring<T, M> for LinearSpring<T, M> {
 /// stiffness is `K`. Table I level 5 (manipulability `> 0.2`):
 /// `UnilateralSpring::new(100.0)` with reference `x_d = 0.2`.
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct UnilateralSpring<T: Real> {
     k: T,
 }
@@ -174,6 +176,7 @@ impl<T: Real> Spring<T, 1> for UnilateralSpring<T> {
 ///
 /// Sect. V-B per hand: `PoseSpring::isotropic(400.0, 20.0)`.
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PoseSpring<T: Real> {
     kt: Matrix3<T>,
     kr: T,
@@ -251,6 +254,7 @@ impl<T: Real> Spring<T, 6> for PoseSpring<T> {
 /// Justin level 1: `StackSpring::<_, _, 6, 6>::new(left, right)` with two
 /// `PoseSpring::isotropic(400.0, 20.0)`, used as `Spring<T, 12>`.
 #[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct StackSpring<A, B, const MA: usize, const MB: usize> {
     /// Spring on rows `0 .. MA`.
     pub a: A,
