@@ -12,9 +12,49 @@
 //! (null-space hierarchy with dynamic decoupling) without generating energy,
 //! thanks to energy tanks on the lower-priority levels.
 //!
-//! Data flows one way: [`model`] (rigid-body terms `M`, `C`, `g`) →
-//! [`hierarchy`] (projectors, `J̄_i`, `Λ_i`, `τ_μ`) → [`task`] forces and
-//! [`tank`]s → [`controller`].
+//! Data flows one way, and each equation of the SPEC lives in one module:
+//!
+//! | module | what it holds | SPEC |
+//! |---|---|---|
+//! | [`model`] | robot-model traits; kinematic tree with CRBA, Coriolis matrix, RNEA; planar and Justin-like models | §1, §6 |
+//! | [`hierarchy`] | projectors `P_i`, `J̄_i`, `Λ_i`, `Z_i`, `κ_i`, `w_i`, `T_i`, exact `J̄̇_i`, `τ_μ` | §2, §3 |
+//! | [`task`] | tasks (`x_i`, `J_i`, `J̇_i`), springs (potentials), damping designs | §4 |
+//! | [`tank`] | clutch `β`, valve `α`, continuous and discrete tank law | §5 |
+//! | [`controller`] | `τ = g + τ_μ + Σ τ_i^p`, the three policies, diagnostics | §4, §5 |
+//! | [`paper`] | Table I and Sect. V-B as ready-made controllers | §7 |
+//! | [`linalg`] | bounded symmetric eigen-decomposition | — |
+//! | [`error`] | the one error type | — |
+//!
+//! ## Example: the paper's planar set-up at 1 kHz
+//!
+//! ```
+//! use phic::controller::fallback_torque;
+//! use phic::model::planar_arm;
+//! use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
+//! use nalgebra::SVector;
+//!
+//! # fn main() -> Result<(), phic::Error> {
+//! let model = planar_arm::<f32>()?;
+//! let mut controller = planar_controller::<f32>(&PlanarParams::default(), Kind::LocalTanks, 1e-3)?;
+//! let q = planar_q0::<f32>();
+//! let qd = SVector::<f32, 6>::zeros();
+//! controller.reset(&model, &q)?; // x̂_i = x_i(q), tanks at E^init
+//! // Once per control period, with the measured q, q̇:
+//! let torque = match controller.step(&model, &q, &qd) {
+//!     Ok(out) => {
+//!         let d = &out.diagnostics;
+//!         assert!(d.levels()[1].tank.is_some()); // level 2 has a local tank
+//!         out.torque
+//!     }
+//!     // Bad data or a singular hierarchy: state untouched, hold a safe torque.
+//!     Err(_) => fallback_torque(&controller.dynamics().gravity, &qd, 1.0),
+//! };
+//! assert!(torque.iter().all(|t| t.is_finite()));
+//! // A step command on level 3 (q_2), any cycle:
+//! controller.levels_mut().2.set_reference(SVector::from([-0.3]))?;
+//! # Ok(())
+//! # }
+//! ```
 //!
 //! ## Why const generics and a tuple of levels
 //!
@@ -38,9 +78,18 @@
 //!
 //! ## Features
 //!
-//! - `std`: nothing but the `std` link (the error type implements
+//! Gated here and nowhere else:
+//!
+//! - `std`: links `std` (nothing else changes; the error type implements
 //!   `core::error::Error` either way).
-//! - `defmt`: derives `defmt::Format` on the public types.
+//! - `defmt`: derives `defmt::Format` on the public types (errors,
+//!   parameters, diagnostics, outputs, tasks, springs, levels).
+//!
+//! ## Guarantees
+//!
+//! No heap, no panics on data (bad input gives an [`Error`] and leaves the
+//! controller state as it was), bounded work per cycle (every iteration has a
+//! fixed cap), no `unsafe`.
 
 #[cfg(any(feature = "std", test))]
 extern crate std;
