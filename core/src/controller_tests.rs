@@ -116,3 +116,1105 @@ fn planar_energy_reference_figures() {
     let (total, _) = rises(Kind::GlobalTank);
     assert!(total < 1e-9, "global tank: total rise {total}");
 }
+
+// ---------------------------------------------------------------------------
+// Property tests of the law (SPEC §2–§5): passivity (24), decoupling,
+// parameter validation, loop robustness, discrete tanks, f32 against f64.
+// ---------------------------------------------------------------------------
+
+use super::{fallback_torque, Controller, Policy, TaskLevel};
+use crate::error::{Field, Quantity};
+use crate::model::{RobotModel, TCP};
+use crate::tank::TankParams;
+use crate::task::{
+    Damping, FramePose, FramePosition, JointTask, LinearSpring, Manipulability, PoseSpring, Spring,
+    Task, TaskEval, UnilateralSpring,
+};
+use crate::Error;
+use nalgebra::SMatrix;
+use proptest::prelude::*;
+
+const H: f64 = 1e-3;
+const KINDS: [Kind; 3] = [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank];
+
+/// SplitMix64 numbers, driven by a proptest seed.
+struct Rng(u64);
+
+impl Rng {
+    fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in `[-a, a)`.
+    fn sym(&mut self, a: f64) -> f64 {
+        a * (2.0 * self.unit() - 1.0)
+    }
+    fn index(&mut self, n: usize) -> usize {
+        ((self.unit() * n as f64) as usize).min(n - 1)
+    }
+    /// A tank energy that is often on a switch: empty, at / just around
+    /// `E^min`, full, just below full, or anywhere.
+    fn energy(&mut self, p: &TankParams<f64>) -> f64 {
+        let (lo, hi) = (p.e_min(), p.e_max());
+        match self.index(8) {
+            0 => 0.0,
+            1 => lo,
+            2 => lo * (1.0 - 1e-9),
+            3 => lo * (1.0 + 1e-9) + 1e-12,
+            4 => hi,
+            5 => hi * (1.0 - 1e-12),
+            _ => hi * self.unit(),
+        }
+    }
+}
+
+/// Where a level's entries sit in the flat state / rate vector: `x̂_i` offset
+/// and the local tank offset; plus the global tank offset.
+type Layout = (Vec<Option<(usize, Option<usize>)>>, Option<usize>);
+
+fn layout(dims: &[usize], kind: Kind) -> Layout {
+    let mut at = 0;
+    let mut v = vec![None];
+    for &m in &dims[1..] {
+        match kind {
+            Kind::Classical => v.push(None),
+            Kind::LocalTanks => {
+                v.push(Some((at, Some(at + m))));
+                at += m + 1;
+            }
+            Kind::GlobalTank => {
+                v.push(Some((at, None)));
+                at += m;
+            }
+        }
+    }
+    (v, (kind == Kind::GlobalTank).then_some(at))
+}
+
+const PLANAR_DIMS: [usize; 5] = [2, 1, 1, 1, 1];
+const JUSTIN_DIMS: [usize; 3] = [12, 3, 17];
+
+/// `(V̇_i, q̇ᵀ τ_i^p)` of one level, `V̇_i` by a central finite difference that
+/// does not use the controller's gradient: along `x̂_i ± ε x̂̇_i` on a tank level
+/// (`x̂̇_i` from `rates()`), along `x_i(q ± ε q̇)` otherwise. The port power is
+/// `(J̄_i q̇)ᵀ F_i`.
+fn level_terms<Mdl, const N: usize, const M: usize, Tk, Sp>(
+    lvl: &TaskLevel<f64, N, M, Tk, Sp>,
+    model: &Mdl,
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+    xhat_rate: Option<&[f64]>,
+) -> (f64, f64)
+where
+    Mdl: ?Sized,
+    Tk: Task<f64, Mdl, N, M>,
+    Sp: Spring<f64, M>,
+{
+    let eps = 1e-6;
+    let xd = lvl.reference();
+    let vdot = match xhat_rate {
+        Some(r) => {
+            let r = SVector::<f64, M>::from_fn(|k, _| r[k]);
+            let xh = lvl.xhat();
+            let vp = lvl.spring().potential(&(xh + r * eps), xd).0;
+            let vm = lvl.spring().potential(&(xh - r * eps), xd).0;
+            (vp - vm) / (2.0 * eps)
+        }
+        None => {
+            let mut e = TaskEval::default();
+            lvl.task()
+                .evaluate(model, &(q + qd * eps), qd, &mut e)
+                .expect("task +");
+            let vp = lvl.spring().potential(&e.x, xd).0;
+            lvl.task()
+                .evaluate(model, &(q - qd * eps), qd, &mut e)
+                .expect("task -");
+            let vm = lvl.spring().potential(&e.x, xd).0;
+            (vp - vm) / (2.0 * eps)
+        }
+    };
+    let port = (lvl.hierarchy().jbar() * qd).dot(lvl.force());
+    (vdot, port)
+}
+
+/// Per level `(V̇_i, q̇ᵀτ_i^p, Ė_i local)` for a tuple of levels.
+macro_rules! all_terms {
+    ($ctl:expr, $model:expr, $q:expr, $qd:expr, $rates:expr, $lay:expr; $($i:tt),+) => {
+        vec![$({
+            let slot = $lay.0[$i];
+            let r = slot.map(|(o, _)| &$rates[o..]);
+            let (v, p) = level_terms(&$ctl.levels().$i, $model, $q, $qd, r);
+            let e = slot.and_then(|(_, e)| e).map_or(0.0, |e| $rates[e]);
+            (v, p, e)
+        }),+]
+    };
+}
+
+type PlanarModelF = paper::PlanarModel<f64>;
+type PlanarCtl = paper::PlanarController<f64>;
+type JustinModelF = paper::JustinModel<f64>;
+type JustinCtl = paper::JustinController<f64>;
+
+fn planar_model() -> PlanarModelF {
+    crate::model::planar_arm::<f64>().expect("planar model")
+}
+
+fn justin_model() -> JustinModelF {
+    crate::model::justin::<f64>().expect("justin model")
+}
+
+fn planar(kind: Kind) -> PlanarCtl {
+    paper::planar_controller::<f64>(&paper::PlanarParams::default(), kind, H).expect("planar")
+}
+
+fn justin(kind: Kind, model: &JustinModelF) -> JustinCtl {
+    paper::justin_controller::<f64>(
+        &paper::JustinParams::default(),
+        kind,
+        model,
+        &paper::justin_q0(),
+        H,
+    )
+    .expect("justin")
+}
+
+/// Random references, state `(q, q̇)` near the §6 start, `x̂` near `x(q)` and
+/// tank energies on and around their switches. Returns `(q, q̇)`.
+fn planar_random(
+    rng: &mut Rng,
+    model: &PlanarModelF,
+    ctl: &mut PlanarCtl,
+    kind: Kind,
+    qd_scale: f64,
+) -> (SVector<f64, 6>, SVector<f64, 6>) {
+    let q = paper::planar_q0::<f64>() + SVector::from_fn(|_, _| rng.sym(0.4));
+    let qd = SVector::<f64, 6>::from_fn(|_, _| rng.sym(qd_scale));
+    let l = ctl.levels_mut();
+    l.0.set_reference(SVector::from([1.6 + rng.sym(0.5), 1.8 + rng.sym(0.5)]))
+        .expect("ref");
+    l.1.set_reference(SVector::from([1.2 + rng.sym(1.0)]))
+        .expect("ref");
+    l.2.set_reference(SVector::from([-0.55 + rng.sym(1.0)]))
+        .expect("ref");
+    l.3.set_reference(SVector::from([0.5 + rng.sym(0.5)]))
+        .expect("ref");
+    l.4.set_reference(SVector::from([0.2 + rng.sym(0.2)]))
+        .expect("ref");
+    ctl.reset(model, &q).expect("reset");
+    let mut s = vec![0.0; ctl.state_len()];
+    ctl.state(&mut s).expect("state");
+    let lay = layout(&PLANAR_DIMS, kind);
+    let params: Vec<TankParams<f64>> = [
+        ctl.levels().1.tank(),
+        ctl.levels().2.tank(),
+        ctl.levels().3.tank(),
+        ctl.levels().4.tank(),
+    ]
+    .iter()
+    .filter_map(|t| t.map(|t| *t.params()))
+    .collect();
+    let mut k = 0;
+    for (i, slot) in lay.0.iter().enumerate() {
+        if let Some((o, e)) = slot {
+            let scale = if i == 4 { 0.05 } else { 0.3 };
+            for j in 0..PLANAR_DIMS[i] {
+                s[o + j] += rng.sym(scale);
+            }
+            if let Some(e) = e {
+                s[*e] = rng.energy(&params[k]);
+                k += 1;
+            }
+        }
+    }
+    if let (Some(g), Some(t)) = (lay.1, ctl.global_tank()) {
+        s[g] = rng.energy(&t.params().clone());
+    }
+    ctl.set_state(&s).expect("set state");
+    (q, qd)
+}
+
+fn justin_random(
+    rng: &mut Rng,
+    model: &JustinModelF,
+    ctl: &mut JustinCtl,
+    kind: Kind,
+    qd_scale: f64,
+) -> (SVector<f64, 17>, SVector<f64, 17>) {
+    let q0 = paper::justin_q0::<f64>();
+    let q = q0 + SVector::from_fn(|_, _| rng.sym(0.3));
+    let qd = SVector::<f64, 17>::from_fn(|_, _| rng.sym(qd_scale));
+    let hands =
+        paper::hand_poses(model, &(q0 + SVector::from_fn(|_, _| rng.sym(0.2)))).expect("hands");
+    let l = ctl.levels_mut();
+    l.0.set_reference(hands).expect("ref");
+    l.1.set_reference(SVector::from_fn(|i, _| q0[i] + rng.sym(0.3)))
+        .expect("ref");
+    l.2.set_reference(SVector::from_fn(|i, _| q0[i] + rng.sym(0.3)))
+        .expect("ref");
+    ctl.reset(model, &q).expect("reset");
+    let mut s = vec![0.0; ctl.state_len()];
+    ctl.state(&mut s).expect("state");
+    let lay = layout(&JUSTIN_DIMS, kind);
+    let params: Vec<TankParams<f64>> = [ctl.levels().1.tank(), ctl.levels().2.tank()]
+        .iter()
+        .filter_map(|t| t.map(|t| *t.params()))
+        .collect();
+    let mut k = 0;
+    for (i, slot) in lay.0.iter().enumerate() {
+        if let Some((o, e)) = slot {
+            for j in 0..JUSTIN_DIMS[i] {
+                s[o + j] += rng.sym(0.2);
+            }
+            if let Some(e) = e {
+                s[*e] = rng.energy(&params[k]);
+                k += 1;
+            }
+        }
+    }
+    if let (Some(g), Some(t)) = (lay.1, ctl.global_tank()) {
+        s[g] = rng.energy(&t.params().clone());
+    }
+    ctl.set_state(&s).expect("set state");
+    (q, qd)
+}
+
+/// Rounding allowance of a power balance with terms `terms`.
+fn tol(terms: &[f64]) -> f64 {
+    1e-6 * (1.0 + terms.iter().map(|t| t.abs()).sum::<f64>())
+}
+
+/// Per level `(V̇_i, q̇ᵀτ_i^p, Ė_i local)`, and `Ė_g`.
+type Balance = (Vec<(f64, f64, f64)>, f64);
+
+/// Evaluates at a random state; returns per level `(V̇, port, Ė_local)` and `Ė_g`.
+fn planar_balance(seed: u64, kind: Kind) -> Option<Balance> {
+    let model = planar_model();
+    let mut ctl = planar(kind);
+    let mut rng = Rng(seed);
+    let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
+    ctl.evaluate(&model, &q, &qd).ok()?;
+    let mut rates = vec![0.0; ctl.state_len()];
+    ctl.rates(&mut rates).expect("rates");
+    let lay = layout(&PLANAR_DIMS, kind);
+    let terms = all_terms!(ctl, &model, &q, &qd, rates, lay; 0, 1, 2, 3, 4);
+    Some((terms, lay.1.map_or(0.0, |g| rates[g])))
+}
+
+fn justin_balance(seed: u64, kind: Kind) -> Option<Balance> {
+    let model = justin_model();
+    let mut ctl = justin(kind, &model);
+    let mut rng = Rng(seed);
+    let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
+    ctl.evaluate(&model, &q, &qd).ok()?;
+    let mut rates = vec![0.0; ctl.state_len()];
+    ctl.rates(&mut rates).expect("rates");
+    let lay = layout(&JUSTIN_DIMS, kind);
+    let terms = all_terms!(ctl, &model, &q, &qd, rates, lay; 0, 1, 2);
+    Some((terms, lay.1.map_or(0.0, |g| rates[g])))
+}
+
+/// (24) per level: `V̇_i + Ė_i + q̇ᵀτ_i^p ≤ 0` up to rounding.
+fn check_local(terms: &[(f64, f64, f64)]) -> Result<(), TestCaseError> {
+    for (i, &(v, p, e)) in terms.iter().enumerate() {
+        prop_assert!(
+            v + e + p <= tol(&[v, e, p]),
+            "level {}: V̇ {v} + Ė {e} > −q̇ᵀτ^p = {}",
+            i + 1,
+            -p
+        );
+    }
+    Ok(())
+}
+
+/// Global tank: level 1 alone, and `Σ_{i≥2} (V̇_i + q̇ᵀτ_i^p) + Ė_g ≤ 0`.
+fn check_global(terms: &[(f64, f64, f64)], eg: f64) -> Result<(), TestCaseError> {
+    check_local(&terms[..1])?;
+    let lower: Vec<f64> = terms[1..].iter().flat_map(|&(v, p, _)| [v, p]).collect();
+    let sum: f64 = lower.iter().sum::<f64>() + eg;
+    let mut all = lower.clone();
+    all.push(eg);
+    prop_assert!(sum <= tol(&all), "Σ V̇ + Ė_g + Σ q̇ᵀτ^p = {sum} > 0");
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+
+    /// (24) with local tanks, every level, planar set-up.
+    #[test]
+    fn passivity_local_tanks_planar(seed in any::<u64>()) {
+        let r = planar_balance(seed, Kind::LocalTanks);
+        prop_assume!(r.is_some());
+        let (terms, _) = r.expect("some");
+        check_local(&terms)?;
+    }
+
+    /// (24) with local tanks, every level, Justin-like set-up.
+    #[test]
+    fn passivity_local_tanks_justin(seed in any::<u64>()) {
+        let r = justin_balance(seed, Kind::LocalTanks);
+        prop_assume!(r.is_some());
+        let (terms, _) = r.expect("some");
+        check_local(&terms)?;
+    }
+
+    /// The global-tank counterpart on the levels `i ≥ 2` together.
+    #[test]
+    fn passivity_global_tank(seed in any::<u64>()) {
+        let r = planar_balance(seed, Kind::GlobalTank);
+        prop_assume!(r.is_some());
+        let (terms, eg) = r.expect("some");
+        check_global(&terms, eg)?;
+        let r = justin_balance(seed, Kind::GlobalTank);
+        prop_assume!(r.is_some());
+        let (terms, eg) = r.expect("some");
+        check_global(&terms, eg)?;
+    }
+}
+
+/// The check above can fail: the classical law violates (24) on some level
+/// at some states of a fixed random set (planar and Justin).
+#[test]
+fn classical_law_violates_level_passivity() {
+    let violated = |terms: &[(f64, f64, f64)]| {
+        terms
+            .iter()
+            .any(|&(v, p, e)| v + e + p > 1e-3 + tol(&[v, e, p]))
+    };
+    let planar_hits = (0..100u64)
+        .filter_map(|s| planar_balance(s, Kind::Classical))
+        .filter(|(t, _)| violated(t))
+        .count();
+    let justin_hits = (0..40u64)
+        .filter_map(|s| justin_balance(s, Kind::Classical))
+        .filter(|(t, _)| violated(t))
+        .count();
+    assert!(planar_hits > 0, "no classical violation found (planar)");
+    assert!(justin_hits > 0, "no classical violation found (Justin)");
+    // And the tank controllers are passive at exactly those states.
+    for s in 0..100u64 {
+        if let Some((t, _)) = planar_balance(s, Kind::LocalTanks) {
+            assert!(!violated(&t), "local tanks violate (24) at seed {s}");
+        }
+    }
+}
+
+// --- Decoupling in closed loop ----------------------------------------------
+
+/// For a level above the last, with `q̈` from the rigid-body model under the
+/// controller's torque: `(‖Λ_i v̇_i + μ_ii v_i − F_i‖, scale, v̇_i)`, where
+/// `v̇_i = J̄_i q̈ + J̄̇_i q̇` and `μ_ii = Z_i C Z_iᵀ − Λ_i J̄̇_i Z_iᵀ`.
+fn decoupling<const N: usize, const M: usize, Tk, Sp>(
+    lvl: &TaskLevel<f64, N, M, Tk, Sp>,
+    c: &SMatrix<f64, N, N>,
+    qd: &SVector<f64, N>,
+    qdd: &SVector<f64, N>,
+) -> (f64, f64, Vec<f64>)
+where
+    Sp: Spring<f64, M>,
+{
+    let h = lvl.hierarchy();
+    let lambda = h.lambda().expect("level above the last");
+    let zt = h.zt().expect("level above the last");
+    let vdot = h.jbar() * qdd + h.jbar_dot() * qd;
+    let mu = zt.transpose() * c * zt - lambda * h.jbar_dot() * zt;
+    let a = lambda * vdot;
+    let b = mu * h.kappa();
+    let res = (a + b - lvl.force()).norm();
+    let scale = a.norm() + b.norm() + lvl.force().norm();
+    (res, scale, vdot.iter().copied().collect())
+}
+
+macro_rules! above_last {
+    ($ctl:expr, $qd:expr, $qdd:expr; $($i:tt),+) => {
+        vec![$(decoupling(&$ctl.levels().$i, &$ctl.dynamics().coriolis, $qd, $qdd)),+]
+    };
+}
+
+/// Changes reference, stiffness and damping of planar level `k` (1-based, ≥ 2).
+fn planar_perturb(ctl: &mut PlanarCtl, k: usize, rng: &mut Rng) {
+    let l = ctl.levels_mut();
+    let dr = SVector::from([rng.sym(0.5)]);
+    let s = 0.5 + 3.0 * rng.unit();
+    match k {
+        2 => {
+            l.1.set_reference(l.1.reference() + dr).expect("ref");
+            l.1.set_spring(LinearSpring::isotropic(10.0 * s).expect("k"));
+            l.1.set_damping(Damping::isotropic(0.7 * s).expect("d"));
+        }
+        3 => {
+            l.2.set_reference(l.2.reference() + dr).expect("ref");
+            l.2.set_spring(LinearSpring::isotropic(40.0 * s).expect("k"));
+            l.2.set_damping(Damping::isotropic(0.8 * s).expect("d"));
+        }
+        4 => {
+            l.3.set_reference(l.3.reference() + dr).expect("ref");
+            l.3.set_spring(LinearSpring::isotropic(50.0 * s).expect("k"));
+            l.3.set_damping(Damping::isotropic(3.0 * s).expect("d"));
+        }
+        _ => {
+            l.4.set_reference(l.4.reference() + dr * 0.2).expect("ref");
+            l.4.set_spring(UnilateralSpring::new(100.0 * s).expect("k"));
+            l.4.set_damping(Damping::isotropic(2.0 * s).expect("d"));
+        }
+    }
+}
+
+fn justin_perturb(ctl: &mut JustinCtl, k: usize, rng: &mut Rng) {
+    let l = ctl.levels_mut();
+    let zeta = 0.2 + rng.unit();
+    if k == 2 {
+        let dr = SVector::<f64, 3>::from_fn(|_, _| rng.sym(0.3));
+        let kk = SVector::<f64, 3>::from_fn(|_, _| 50.0 + 500.0 * rng.unit());
+        l.1.set_reference(l.1.reference() + dr).expect("ref");
+        l.1.set_spring(LinearSpring::diagonal(kk).expect("k"));
+        l.1.set_damping(Damping::modal(zeta).expect("zeta"));
+    } else {
+        let dr = SVector::<f64, 17>::from_fn(|_, _| rng.sym(0.3));
+        let kk = SVector::<f64, 17>::from_fn(|_, _| 10.0 + 300.0 * rng.unit());
+        l.2.set_reference(l.2.reference() + dr).expect("ref");
+        l.2.set_spring(LinearSpring::diagonal(kk).expect("k"));
+        l.2.set_damping(Damping::modal(zeta).expect("zeta"));
+    }
+}
+
+fn check_decoupled(d: &[(f64, f64, Vec<f64>)]) -> Result<(), TestCaseError> {
+    for (i, (res, scale, _)) in d.iter().enumerate() {
+        prop_assert!(
+            *res <= 1e-8 * (1.0 + scale),
+            "level {}: Λv̇ + μ_ii v − F = {res} (scale {scale})",
+            i + 1
+        );
+    }
+    Ok(())
+}
+
+fn check_unchanged(
+    a: &[(f64, f64, Vec<f64>)],
+    b: &[(f64, f64, Vec<f64>)],
+    k: usize,
+) -> Result<(), TestCaseError> {
+    for i in 0..(k - 1).min(a.len()) {
+        let (va, vb) = (&a[i].2, &b[i].2);
+        let norm = va.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let diff = va
+            .iter()
+            .zip(vb)
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum::<f64>()
+            .sqrt();
+        prop_assert!(
+            diff <= 1e-8 * (1.0 + norm),
+            "changing level {k} changed v̇ of level {} by {diff} (‖v̇‖ {norm})",
+            i + 1
+        );
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 32, .. ProptestConfig::default() })]
+
+    /// Closed loop with the planar rigid-body model, all policies: every level
+    /// above the last obeys `Λ_i v̇_i + μ_ii v_i = F_i`, and changing a lower
+    /// level's reference and gains leaves every higher level's `v̇_i` unchanged.
+    #[test]
+    fn decoupling_planar(seed in any::<u64>()) {
+        let model = planar_model();
+        let zero = SVector::<f64, 6>::zeros();
+        for kind in KINDS {
+            let mut rng = Rng(seed);
+            let mut ctl = planar(kind);
+            let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
+            let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };
+            let qdd = model.forward_dynamics(&q, &qd, &o.torque, &zero).expect("fd");
+            let base = above_last!(ctl, &qd, &qdd; 0, 1, 2, 3);
+            check_decoupled(&base)?;
+            for k in 2..=5 {
+                let mut other = ctl.clone();
+                planar_perturb(&mut other, k, &mut rng);
+                let tau = other.evaluate(&model, &q, &qd).expect("evaluate").torque;
+                let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
+                let d = above_last!(other, &qd, &qdd; 0, 1, 2, 3);
+                check_decoupled(&d)?;
+                check_unchanged(&base, &d, k)?;
+            }
+        }
+    }
+
+    /// The same on the Justin-like model (17 joints, over-full last level).
+    #[test]
+    fn decoupling_justin(seed in any::<u64>()) {
+        let model = justin_model();
+        let zero = SVector::<f64, 17>::zeros();
+        for kind in KINDS {
+            let mut rng = Rng(seed);
+            let mut ctl = justin(kind, &model);
+            let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
+            let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };
+            let qdd = model.forward_dynamics(&q, &qd, &o.torque, &zero).expect("fd");
+            let base = above_last!(ctl, &qd, &qdd; 0, 1);
+            check_decoupled(&base)?;
+            for k in 2..=3 {
+                let mut other = ctl.clone();
+                justin_perturb(&mut other, k, &mut rng);
+                let tau = other.evaluate(&model, &q, &qd).expect("evaluate").torque;
+                let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
+                let d = above_last!(other, &qd, &qdd; 0, 1);
+                check_decoupled(&d)?;
+                check_unchanged(&base, &d, k)?;
+            }
+        }
+    }
+}
+
+// --- Parameter validation ---------------------------------------------------
+
+type Tcp = TaskLevel<f64, 6, 2, FramePosition<2>, LinearSpring<f64, 2>>;
+type J1 = TaskLevel<f64, 6, 1, JointTask<f64, 6, 1>, LinearSpring<f64, 1>>;
+type J6 = TaskLevel<f64, 6, 6, JointTask<f64, 6, 6>, LinearSpring<f64, 6>>;
+
+fn tank(level: u8) -> TankParams<f64> {
+    TankParams::new(level, 0.3, 0.03, 0.3, 0.0).expect("tank")
+}
+
+fn tcp() -> Tcp {
+    TaskLevel::new(
+        FramePosition::<2>::new(TCP, [0, 1]).expect("task"),
+        LinearSpring::isotropic(20.0).expect("k"),
+        Damping::isotropic(8.0).expect("d"),
+        SVector::from([1.6, 1.8]),
+    )
+}
+
+/// A `q_2` level without drift gain or tank.
+fn j1_bare() -> J1 {
+    TaskLevel::new(
+        JointTask::select([1]).expect("task"),
+        LinearSpring::isotropic(40.0).expect("k"),
+        Damping::isotropic(0.8).expect("d"),
+        SVector::from([-0.55]),
+    )
+}
+
+fn j1(level: u8) -> J1 {
+    j1_bare()
+        .with_drift_gain(SMatrix::from([[10.0]]))
+        .with_tank(tank(level))
+}
+
+fn j6_bare() -> J6 {
+    TaskLevel::new(
+        JointTask::identity(),
+        LinearSpring::isotropic(5.0).expect("k"),
+        Damping::isotropic(1.0).expect("d"),
+        paper::planar_q0(),
+    )
+}
+
+fn j6(level: u8) -> J6 {
+    j6_bare()
+        .with_drift_gain(SMatrix::identity() * 10.0)
+        .with_tank(tank(level))
+}
+
+fn build<L>(levels: L, policy: Policy<f64>) -> Result<(), Error>
+where
+    L: super::ControlLevels<f64, PlanarModelF, 6>,
+{
+    Controller::<f64, PlanarModelF, L, 6>::new(levels, policy, H).map(|_| ())
+}
+
+fn invalid(level: u8, field: Field) -> Result<(), Error> {
+    Err(Error::InvalidParameter { level, field })
+}
+
+#[test]
+fn parameter_errors_name_level_and_field() {
+    let global = Policy::GlobalTank(tank(0));
+    let local = Policy::LocalTanks;
+    // A well-formed three-level controller builds under every policy.
+    for p in [Policy::Classical, local, global] {
+        assert_eq!(build((tcp(), j1(2), j6(3)), p), Ok(()));
+    }
+    // Period.
+    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        for kind in KINDS {
+            let r = paper::planar_controller::<f64>(&paper::PlanarParams::default(), kind, h);
+            assert_eq!(r.map(|_| ()), invalid(0, Field::Period), "h = {h}");
+        }
+    }
+    // Missing drift gain on a tank level, named by level.
+    let no_drift = j6_bare().with_tank(tank(3));
+    assert_eq!(
+        build((tcp(), j1(2), no_drift.clone()), local),
+        invalid(3, Field::DriftGain)
+    );
+    assert_eq!(
+        build((tcp(), j1_bare(), j6(3)), global),
+        invalid(2, Field::DriftGain)
+    );
+    // ... not needed by the classical law.
+    assert_eq!(
+        build((tcp(), j1_bare(), no_drift), Policy::Classical),
+        Ok(())
+    );
+    // Missing local tank.
+    let no_tank = j1_bare().with_drift_gain(SMatrix::from([[10.0]]));
+    assert_eq!(
+        build((tcp(), no_tank.clone(), j6(3)), local),
+        invalid(2, Field::TankInit)
+    );
+    assert_eq!(build((tcp(), no_tank, j6(3)), global), Ok(()));
+    // A tank on level 1, under any policy.
+    for p in [Policy::Classical, local, global] {
+        assert_eq!(
+            build((tcp().with_tank(tank(1)), j1(2), j6(3)), p),
+            invalid(1, Field::TankInit)
+        );
+    }
+    // Drift gain not SPD: negative, asymmetric, NaN.
+    let mut asym = SMatrix::<f64, 6, 6>::identity() * 10.0;
+    asym[(0, 1)] = 3.0;
+    for kp in [
+        SMatrix::<f64, 6, 6>::identity() * -1.0,
+        asym,
+        SMatrix::<f64, 6, 6>::identity() * f64::NAN,
+        SMatrix::<f64, 6, 6>::zeros(),
+    ] {
+        let l3 = j6_bare().with_drift_gain(kp).with_tank(tank(3));
+        assert_eq!(
+            build((tcp(), j1(2), l3.clone()), local),
+            invalid(3, Field::DriftGain)
+        );
+        assert_eq!(
+            build((tcp(), j1(2), l3), global),
+            invalid(3, Field::DriftGain)
+        );
+    }
+    // Non-finite reference.
+    let mut bad = j1(2);
+    bad.reference = SVector::from([f64::NAN]);
+    assert_eq!(
+        build((tcp(), bad, j6(3)), Policy::Classical),
+        invalid(2, Field::Reference)
+    );
+    let l1 = TaskLevel::new(
+        FramePosition::<2>::new(TCP, [0, 1]).expect("task"),
+        LinearSpring::isotropic(20.0).expect("k"),
+        Damping::isotropic(8.0).expect("d"),
+        SVector::from([1.6, f64::INFINITY]),
+    );
+    assert_eq!(
+        build((l1, j1(2), j6(3)), local),
+        invalid(1, Field::Reference)
+    );
+    // A pose task (SO(3), not Euclidean) on a tank level.
+    let pose = || {
+        TaskLevel::new(
+            FramePose::new(TCP),
+            PoseSpring::isotropic(100.0, 10.0).expect("k"),
+            Damping::isotropic(1.0).expect("d"),
+            SVector::<f64, 6>::zeros(),
+        )
+        .with_drift_gain(SMatrix::identity() * 10.0)
+        .with_tank(tank(2))
+    };
+    assert_eq!(
+        build((tcp(), pose(), j6(3)), local),
+        Err(Error::TankOnManifold { level: 2 })
+    );
+    assert_eq!(
+        build((tcp(), pose(), j6(3)), global),
+        Err(Error::TankOnManifold { level: 2 })
+    );
+    assert_eq!(build((tcp(), pose(), j6(3)), Policy::Classical), Ok(()));
+    // Manipulability (no J̇) above the last level, and as the last level.
+    let manip = || {
+        TaskLevel::new(
+            Manipulability::<2>::new(TCP, [0, 1]).expect("task"),
+            UnilateralSpring::new(100.0).expect("k"),
+            Damping::isotropic(2.0).expect("d"),
+            SVector::from([0.2]),
+        )
+        .with_drift_gain(SMatrix::from([[10.0]]))
+        .with_tank(tank(2))
+    };
+    for p in [Policy::Classical, local, global] {
+        assert_eq!(
+            build((tcp(), manip(), j6(3)), p),
+            Err(Error::MissingJacobianDerivative { level: 2 })
+        );
+        assert_eq!(
+            build((tcp(), j1(2), manip(), j6(4)), p),
+            Err(Error::MissingJacobianDerivative { level: 3 })
+        );
+    }
+    // Last level: fine (the Table I set-up itself).
+    for p in [Policy::Classical, local, global] {
+        assert_eq!(build((tcp(), j1(2), j6(3), manip()), p), Ok(()));
+    }
+}
+
+/// `set_reference` rejects non-finite values, names the level, keeps the old one.
+#[test]
+fn set_reference_rejects_non_finite() {
+    let mut ctl = planar(Kind::LocalTanks);
+    let old = *ctl.levels().2.reference();
+    assert_eq!(
+        ctl.levels_mut().2.set_reference(SVector::from([f64::NAN])),
+        invalid(3, Field::Reference)
+    );
+    assert_eq!(*ctl.levels().2.reference(), old);
+}
+
+// --- Loop robustness --------------------------------------------------------
+
+fn snapshot<Mdl, L, const N: usize>(ctl: &Controller<f64, Mdl, L, N>) -> Vec<f64>
+where
+    Mdl: RobotModel<f64, N> + ?Sized,
+    L: super::ControlLevels<f64, Mdl, N>,
+{
+    let mut s = vec![0.0; ctl.state_len()];
+    ctl.state(&mut s).expect("state");
+    s
+}
+
+/// NaN/∞ measurements and a singular level 1 give typed errors, leave state
+/// and output untouched, and the next good sample works again.
+#[test]
+fn bad_samples_leave_the_controller_untouched() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd0 = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    for kind in KINDS {
+        let mut ctl = planar(kind);
+        ctl.reset(&model, &q0).expect("reset");
+        for _ in 0..5 {
+            ctl.step(&model, &q0, &qd0).expect("step");
+        }
+        let (s0, o0) = (snapshot(&ctl), *ctl.output());
+        let mut cases: Vec<(SVector<f64, 6>, SVector<f64, 6>, Error)> = Vec::new();
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for j in [0, 3, 5] {
+                let mut q = q0;
+                q[j] = bad;
+                cases.push((q, qd0, Error::NonFinite(Quantity::Position)));
+                let mut qd = qd0;
+                qd[j] = bad;
+                cases.push((q0, qd, Error::NonFinite(Quantity::Velocity)));
+            }
+        }
+        // Arm stretched straight up (perpendicular to the slider): all TCP
+        // Jacobian columns are parallel to x, rank 1, level 1 singular.
+        let straight = SVector::from([0.4, core::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0]);
+        cases.push((straight, qd0, Error::SingularLevel { level: 1 }));
+        // Bent at joint 3 but links 3–6 aligned: the TCP, Σq and q_2 levels
+        // leave no way to move the slider, so level 4 (q_1) is singular.
+        let mut aligned = straight;
+        aligned[2] = 0.3;
+        cases.push((aligned, qd0, Error::SingularLevel { level: 4 }));
+        for (q, qd, want) in cases {
+            assert_eq!(ctl.step(&model, &q, &qd).map(|_| ()), Err(want));
+            assert_eq!(snapshot(&ctl), s0, "{kind:?}: state changed by {want:?}");
+            assert_eq!(*ctl.output(), o0, "{kind:?}: output changed by {want:?}");
+            assert_eq!(ctl.evaluate(&model, &q, &qd).map(|_| ()), Err(want));
+            assert_eq!(snapshot(&ctl), s0);
+        }
+        // Near (not at) those poses the levels are merely ill-conditioned.
+        let mut near = aligned;
+        near[4] = 0.2;
+        assert!(ctl.step(&model, &near, &qd0).is_ok());
+        if kind != Kind::Classical {
+            assert_ne!(snapshot(&ctl), s0);
+        }
+        // And a good sample resumes.
+        let o = *ctl.step(&model, &q0, &qd0).expect("resume");
+        assert!(o.torque.iter().all(|t| t.is_finite()));
+    }
+    // Justin-like: non-finite input.
+    let model = justin_model();
+    let mut ctl = justin(Kind::LocalTanks, &model);
+    let q0 = paper::justin_q0::<f64>();
+    ctl.reset(&model, &q0).expect("reset");
+    let qd = SVector::<f64, 17>::from_element(0.1);
+    ctl.step(&model, &q0, &qd).expect("step");
+    let (s0, o0) = (snapshot(&ctl), *ctl.output());
+    let mut q = q0;
+    q[10] = f64::NAN;
+    assert_eq!(
+        ctl.step(&model, &q, &qd).map(|_| ()),
+        Err(Error::NonFinite(Quantity::Position))
+    );
+    assert_eq!((snapshot(&ctl), *ctl.output()), (s0, o0));
+    ctl.step(&model, &q0, &qd).expect("resume");
+}
+
+#[test]
+fn fallback_torque_is_gravity_plus_joint_damping() {
+    let g = SVector::<f64, 3>::new(1.0, -2.0, 3.0);
+    let qd = SVector::<f64, 3>::new(0.5, 1.0, -4.0);
+    let tau = fallback_torque(&g, &qd, 2.0);
+    assert_eq!(tau, SVector::<f64, 3>::new(0.0, -4.0, 11.0));
+    // It never generates energy: q̇ᵀ (τ − g) = −d ‖q̇‖² ≤ 0.
+    assert!((qd.dot(&(tau - g)) + 2.0 * qd.norm_squared()).abs() < 1e-12);
+    assert_eq!(fallback_torque(&g, &qd, 0.0), g);
+}
+
+// --- Discrete tanks over adversarial sequences ------------------------------
+
+/// One step's checks of the tank invariants; `prev` are the tank energies
+/// before the step (level tanks, then the global tank).
+fn tank_checks(
+    energies: &[(f64, TankParams<f64>)],
+    prev: &[f64],
+    diag: &super::Diagnostics<f64>,
+) -> Result<(), TestCaseError> {
+    for (k, ((e, p), e0)) in energies.iter().zip(prev).enumerate() {
+        prop_assert!(e.is_finite(), "tank {k}: E = {e}");
+        prop_assert!(
+            *e >= 0.0 && *e <= p.e_max(),
+            "tank {k}: E = {e} ∉ [0, {}]",
+            p.e_max()
+        );
+        if *e0 >= p.e_min() {
+            prop_assert!(
+                *e >= p.e_min(),
+                "tank {k}: E fell from {e0} to {e} < E_min {}",
+                p.e_min()
+            );
+        }
+    }
+    for l in diag.levels() {
+        prop_assert!((0.0..=1.0).contains(&l.beta), "β = {}", l.beta);
+        prop_assert!((0.0..=1.0).contains(&l.alpha), "α = {}", l.alpha);
+    }
+    if let Some(g) = diag.global {
+        prop_assert!((0.0..=1.0).contains(&g.beta) && (0.0..=1.0).contains(&g.alpha));
+    }
+    Ok(())
+}
+
+fn planar_energies(ctl: &PlanarCtl) -> Vec<(f64, TankParams<f64>)> {
+    let l = ctl.levels();
+    [
+        l.1.tank(),
+        l.2.tank(),
+        l.3.tank(),
+        l.4.tank(),
+        ctl.global_tank(),
+    ]
+    .iter()
+    .filter_map(|t| t.map(|t| (t.energy(), *t.params())))
+    .collect()
+}
+
+fn justin_energies(ctl: &JustinCtl) -> Vec<(f64, TankParams<f64>)> {
+    let l = ctl.levels();
+    [l.1.tank(), l.2.tank(), ctl.global_tank()]
+        .iter()
+        .filter_map(|t| t.map(|t| (t.energy(), *t.params())))
+        .collect()
+}
+
+/// An adversarial sample: mostly a random walk, sometimes a jump, a huge
+/// velocity or a non-finite entry.
+fn adversarial<const N: usize>(
+    rng: &mut Rng,
+    q: &mut SVector<f64, N>,
+    qd: &mut SVector<f64, N>,
+    q0: &SVector<f64, N>,
+) {
+    match rng.index(20) {
+        0 => *q = q0 + SVector::from_fn(|_, _| rng.sym(0.6)),
+        1 => *qd = SVector::from_fn(|_, _| rng.sym(50.0)),
+        2 => qd[rng.index(N)] = f64::NAN,
+        3 => q[rng.index(N)] = f64::INFINITY,
+        4 => *qd = SVector::zeros(),
+        _ => {
+            for i in 0..N {
+                if !q[i].is_finite() {
+                    q[i] = q0[i];
+                }
+                if !qd[i].is_finite() {
+                    qd[i] = 0.0;
+                }
+                qd[i] = (qd[i] + rng.sym(0.5)).clamp(-5.0, 5.0);
+                q[i] += H * 20.0 * qd[i];
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 32, .. ProptestConfig::default() })]
+
+    /// `step` over random/adversarial sequences with tanks: energies stay in
+    /// `[0, E_max]`, finite, never fall below `E_min` once there; β, α ∈ [0, 1];
+    /// a failed step changes nothing.
+    #[test]
+    fn discrete_tanks_keep_their_promises_planar(seed in any::<u64>()) {
+        let model = planar_model();
+        let q0 = paper::planar_q0::<f64>();
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let mut rng = Rng(seed);
+            let mut ctl = planar(kind);
+            let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 2.0);
+            for _ in 0..300 {
+                adversarial(&mut rng, &mut q, &mut qd, &q0);
+                if rng.index(30) == 0 {
+                    let l = ctl.levels_mut();
+                    l.1.set_reference(SVector::from([rng.sym(3.0)])).expect("ref");
+                    l.3.set_reference(SVector::from([rng.sym(2.0)])).expect("ref");
+                }
+                let prev: Vec<f64> = planar_energies(&ctl).iter().map(|e| e.0).collect();
+                let s0 = snapshot(&ctl);
+                match ctl.step(&model, &q, &qd) {
+                    Ok(o) => {
+                        prop_assert!(o.torque.iter().all(|t| t.is_finite()));
+                        let d = o.diagnostics;
+                        tank_checks(&planar_energies(&ctl), &prev, &d)?;
+                    }
+                    Err(_) => prop_assert_eq!(snapshot(&ctl), s0),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn discrete_tanks_keep_their_promises_justin(seed in any::<u64>()) {
+        let model = justin_model();
+        let q0 = paper::justin_q0::<f64>();
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let mut rng = Rng(seed);
+            let mut ctl = justin(kind, &model);
+            let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 2.0);
+            for _ in 0..60 {
+                adversarial(&mut rng, &mut q, &mut qd, &q0);
+                let prev: Vec<f64> = justin_energies(&ctl).iter().map(|e| e.0).collect();
+                let s0 = snapshot(&ctl);
+                match ctl.step(&model, &q, &qd) {
+                    Ok(o) => {
+                        prop_assert!(o.torque.iter().all(|t| t.is_finite()));
+                        let d = o.diagnostics;
+                        tank_checks(&justin_energies(&ctl), &prev, &d)?;
+                    }
+                    Err(_) => prop_assert_eq!(snapshot(&ctl), s0),
+                }
+            }
+        }
+    }
+}
+
+// --- f32 against f64 --------------------------------------------------------
+
+fn max_rel<const N: usize>(a: &SVector<f32, N>, b: &SVector<f64, N>) -> f64 {
+    let scale = 1.0 + b.amax();
+    a.iter()
+        .zip(b.iter())
+        .map(|(x, y)| (f64::from(*x) - y).abs())
+        .fold(0.0, f64::max)
+        / scale
+}
+
+/// Runs both controllers over `steps` samples of `traj`; with `sync` the f64
+/// state is copied into the f32 controller before every step (one-step
+/// agreement), else each runs from its own reset. Returns the largest torque
+/// error relative to `1 + ‖τ‖∞`.
+fn compare_f32<M64, M32, L64, L32, const N: usize>(
+    (c64, m64): (&mut Controller<f64, M64, L64, N>, &M64),
+    (c32, m32): (&mut Controller<f32, M32, L32, N>, &M32),
+    traj: impl Fn(f64) -> (SVector<f64, N>, SVector<f64, N>),
+    sync: bool,
+) -> f64
+where
+    M64: RobotModel<f64, N>,
+    M32: RobotModel<f32, N>,
+    L64: super::ControlLevels<f64, M64, N>,
+    L32: super::ControlLevels<f32, M32, N>,
+{
+    let (q0, _) = traj(0.0);
+    c64.reset(m64, &q0).expect("reset");
+    c32.reset(m32, &q0.cast()).expect("reset");
+    let mut worst: f64 = 0.0;
+    for k in 0..300 {
+        let (q, qd) = traj(k as f64 * H);
+        if sync {
+            let s: Vec<f32> = snapshot(c64).iter().map(|&v| v as f32).collect();
+            c32.set_state(&s).expect("sync");
+        }
+        let a = c64.step(m64, &q, &qd).expect("f64").torque;
+        let b = c32.step(m32, &q.cast(), &qd.cast()).expect("f32").torque;
+        worst = worst.max(max_rel(&b, &a));
+    }
+    worst
+}
+
+/// The f32 controller agrees with the f64 one along a smooth motion (same
+/// measurements): torque error relative to `1 + ‖τ‖∞` below 1e-4 (measured
+/// about 1.5e-5 on both set-ups), per step from the same state and free-running from their
+/// own resets, with the smooth clutch (δ > 0). With the paper's switch
+/// (δ = 0) the torque jumps with `E` at `E^min`, and the discrete tank
+/// chatters there with period 2 (β alternating between 0 and the scaled
+/// value), so one rounding step of `E` flips β and the comparison is
+/// ill-posed (measured: 6.6e-2 relative on the planar set-up).
+#[test]
+fn f32_step_agrees_with_f64() {
+    const PLANAR_TOL: f64 = 1e-4;
+    const JUSTIN_TOL: f64 = 1e-4;
+    let m64 = planar_model();
+    let m32 = crate::model::planar_arm::<f32>().expect("model");
+    let q0 = paper::planar_q0::<f64>();
+    let traj = |t: f64| {
+        let qd = SVector::<f64, 6>::from_fn(|i, _| 0.5 * (3.0 * t + i as f64).sin());
+        let q = q0
+            + SVector::from_fn(|i, _| 0.5 * (i as f64).cos() - 0.5 * (3.0 * t + i as f64).cos())
+                / 3.0;
+        (q, qd)
+    };
+    for (ramp, sync) in [(5e-4, true), (5e-4, false)] {
+        let p = paper::PlanarParams {
+            clutch_ramp: ramp,
+            ..paper::PlanarParams::default()
+        };
+        for kind in KINDS {
+            let mut c64 = paper::planar_controller::<f64>(&p, kind, H).expect("f64");
+            let mut c32 = paper::planar_controller::<f32>(&p, kind, 1e-3).expect("f32");
+            let worst = compare_f32((&mut c64, &m64), (&mut c32, &m32), traj, sync);
+            std::println!("planar {kind:?} δ={ramp} sync={sync}: f32 vs f64 {worst:.2e}");
+            assert!(worst < PLANAR_TOL, "planar {kind:?} δ={ramp}: {worst}");
+        }
+    }
+    let m64 = justin_model();
+    let m32 = crate::model::justin::<f32>().expect("model");
+    let q0 = paper::justin_q0::<f64>();
+    let traj = |t: f64| {
+        let qd = SVector::<f64, 17>::from_fn(|i, _| 0.3 * (2.0 * t + i as f64).sin());
+        let q = q0
+            + SVector::from_fn(|i, _| 0.5 * (i as f64).cos() - 0.5 * (2.0 * t + i as f64).cos())
+                * 0.3;
+        (q, qd)
+    };
+    for (ramp, sync) in [(0.2, true), (0.2, false)] {
+        let p = paper::JustinParams {
+            clutch_ramp: ramp,
+            ..paper::JustinParams::default()
+        };
+        for kind in KINDS {
+            let mut c64 = paper::justin_controller::<f64>(&p, kind, &m64, &q0, H).expect("f64");
+            let mut c32 =
+                paper::justin_controller::<f32>(&p, kind, &m32, &q0.cast(), 1e-3).expect("f32");
+            // A step command on level 2 so that every level is loaded.
+            let r2 = SVector::<f64, 3>::new(q0[0] + 0.2, q0[1] - 0.1, q0[2] + 0.1);
+            c64.levels_mut().1.set_reference(r2).expect("ref");
+            c32.levels_mut().1.set_reference(r2.cast()).expect("ref");
+            let worst = compare_f32((&mut c64, &m64), (&mut c32, &m32), traj, sync);
+            std::println!("justin {kind:?} δ={ramp} sync={sync}: f32 vs f64 {worst:.2e}");
+            assert!(worst < JUSTIN_TOL, "justin {kind:?} δ={ramp}: {worst}");
+        }
+    }
+}
