@@ -5,7 +5,7 @@
 set -euo pipefail
 
 SECONDS_PER_TARGET="${1:-60}"
-TARGETS=(tank)
+TARGETS=(tank controller)
 
 cd "$(dirname "$0")"
 

@@ -1,0 +1,271 @@
+//! Fuzzes `phic::controller` on the planar Table I set-up: arbitrary policies,
+//! clutch ramps and periods, then arbitrary sequences of `step` (states with
+//! NaN, ±∞ and huge values), reference changes, `set_state` and `reset`, in
+//! f32 and f64. Asserts the loop's promises, not only the absence of panics:
+//! on `Ok` a finite torque, tank energies in `[0, E^max]` that never fall below
+//! `E^min` once there, `β, α ∈ [0, 1]`; on `Err` state and output unchanged.
+#![no_main]
+
+use arbitrary::Arbitrary;
+use libfuzzer_sys::fuzz_target;
+use nalgebra::SVector;
+use phic::error::Field;
+use phic::model::planar_arm;
+use phic::paper::{self, Kind, PlanarController, PlanarModel, PlanarParams};
+use phic::{Error, Real};
+
+/// A scalar: raw bits, a decimal `m · 10^e`, or a small offset `k / 32`.
+#[derive(Arbitrary, Debug, Clone, Copy)]
+enum Val {
+    Raw(f64),
+    Dec(i16, i8),
+    Small(i8),
+    Zero,
+}
+
+impl Val {
+    fn get(self) -> f64 {
+        match self {
+            Val::Raw(x) => x,
+            Val::Dec(m, e) => f64::from(m) / 1000.0 * 10f64.powi(i32::from(e % 40)),
+            Val::Small(k) => f64::from(k) / 32.0,
+            Val::Zero => 0.0,
+        }
+    }
+}
+
+#[derive(Arbitrary, Debug)]
+enum Op {
+    /// One `step`; `q` relative to the §6 start unless `absolute`.
+    Step {
+        q: [Val; 6],
+        qd: [Val; 6],
+        absolute: bool,
+        repeat: u8,
+    },
+    /// `set_reference` on level `level % 5 + 1` (first entries of `v`).
+    Reference { level: u8, v: [Val; 2] },
+    /// `set_state` from arbitrary values (NaN rejected, energies clamped).
+    SetState { v: Vec<Val> },
+    /// `reset` at a configuration relative to the start.
+    Reset { q: [Val; 6] },
+}
+
+#[derive(Arbitrary, Debug)]
+struct Input {
+    policy: u8,
+    single: bool,
+    ramp: Val,
+    period: Option<Val>,
+    ops: Vec<Op>,
+}
+
+fn c<T: Real>(v: f64) -> T {
+    nalgebra::convert(v)
+}
+
+fn vec6<T: Real>(v: &[Val; 6], base: Option<&[f64; 6]>) -> SVector<T, 6> {
+    SVector::from_fn(|i, _| c(v[i].get() + base.map_or(0.0, |b| b[i])))
+}
+
+/// Tank energies with their parameters: local tanks of levels 2–5, then the global one.
+fn tanks<T: Real>(ctl: &PlanarController<T>) -> Vec<(T, T, T)> {
+    let l = ctl.levels();
+    [
+        l.1.tank(),
+        l.2.tank(),
+        l.3.tank(),
+        l.4.tank(),
+        ctl.global_tank(),
+    ]
+    .iter()
+    .filter_map(|t| t.map(|t| (t.energy(), t.params().e_min(), t.params().e_max())))
+    .collect()
+}
+
+fn snapshot<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
+    let mut s = vec![T::zero(); ctl.state_len()];
+    assert!(ctl.state(&mut s).is_ok());
+    s
+}
+
+fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)]) {
+    let now = tanks(ctl);
+    assert_eq!(now.len(), before.len());
+    for ((e, e_min, e_max), (e0, _, _)) in now.iter().zip(before) {
+        assert!(e.is_finite(), "tank energy {e:?}");
+        assert!(
+            *e >= T::zero() && *e <= *e_max,
+            "tank energy {e:?} ∉ [0, {e_max:?}]"
+        );
+        if *e0 >= *e_min {
+            assert!(
+                *e >= *e_min,
+                "tank fell from {e0:?} to {e:?} < E_min {e_min:?}"
+            );
+        }
+    }
+}
+
+fn unit<T: Real>(x: T) -> bool {
+    x >= T::zero() && x <= T::one()
+}
+
+fn run<T: Real>(input: &Input) {
+    let Ok(model) = planar_arm::<T>() else {
+        panic!("planar model")
+    };
+    let kind = match input.policy % 3 {
+        0 => Kind::Classical,
+        1 => Kind::LocalTanks,
+        _ => Kind::GlobalTank,
+    };
+    let params = PlanarParams {
+        clutch_ramp: input.ramp.get(),
+        ..PlanarParams::default()
+    };
+    let h = input.period.map_or(1e-3, Val::get);
+    let mut ctl = match paper::planar_controller::<T>(&params, kind, c(h)) {
+        Ok(ctl) => ctl,
+        Err(Error::InvalidParameter {
+            field: Field::Period,
+            ..
+        }) => {
+            let hh: T = c(h);
+            assert!(
+                !(hh.is_finite() && hh > T::zero()),
+                "valid period {h} rejected"
+            );
+            return;
+        }
+        Err(Error::InvalidParameter {
+            field: Field::ClutchWidth,
+            ..
+        }) => return,
+        Err(e) => panic!("unexpected construction error {e:?}"),
+    };
+    let q0 = phic::model::planar::Q0;
+    if ctl.reset(&model, &paper::planar_q0()).is_err() {
+        panic!("reset at the start failed");
+    }
+    for op in &input.ops {
+        match op {
+            Op::Step {
+                q,
+                qd,
+                absolute,
+                repeat,
+            } => {
+                let q: SVector<T, 6> = vec6(q, (!absolute).then_some(&q0));
+                let qd: SVector<T, 6> = vec6(qd, None);
+                for _ in 0..=(repeat % 8) {
+                    let before = tanks(&ctl);
+                    let s0 = snapshot(&ctl);
+                    let o0 = *ctl.output();
+                    match step(&mut ctl, &model, &q, &qd) {
+                        Ok(()) => check_tanks(&ctl, &before),
+                        Err(_) => {
+                            assert_eq!(snapshot(&ctl), s0, "state changed by a failed step");
+                            assert!(
+                                same_output(&o0, ctl.output()),
+                                "output changed by a failed step"
+                            );
+                            break;
+                        }
+                    }
+                }
+            }
+            Op::Reference { level, v } => {
+                let (a, b): (T, T) = (c(v[0].get()), c(v[1].get()));
+                let finite = a.is_finite() && b.is_finite();
+                let l = ctl.levels_mut();
+                let ok = match level % 5 {
+                    0 => l.0.set_reference(SVector::from([a, b])).is_ok(),
+                    1 => l.1.set_reference(SVector::from([a])).is_ok(),
+                    2 => l.2.set_reference(SVector::from([a])).is_ok(),
+                    3 => l.3.set_reference(SVector::from([a])).is_ok(),
+                    _ => l.4.set_reference(SVector::from([a])).is_ok(),
+                };
+                let finite = if level % 5 == 0 {
+                    finite
+                } else {
+                    a.is_finite()
+                };
+                assert_eq!(ok, finite, "set_reference accepted {a:?}, {b:?}: {ok}");
+            }
+            Op::SetState { v } => {
+                let n = ctl.state_len();
+                let s: Vec<T> = (0..n)
+                    .map(|i| c(v.get(i).copied().unwrap_or(Val::Zero).get()))
+                    .collect();
+                let s0 = snapshot(&ctl);
+                match ctl.set_state(&s) {
+                    Ok(()) => {
+                        for (e, _, e_max) in tanks(&ctl) {
+                            assert!(e >= T::zero() && e <= e_max);
+                        }
+                    }
+                    Err(_) => assert_eq!(snapshot(&ctl), s0, "state changed by a failed set_state"),
+                }
+            }
+            Op::Reset { q } => {
+                let q: SVector<T, 6> = vec6(q, Some(&q0));
+                let s0 = snapshot(&ctl);
+                if ctl.reset(&model, &q).is_err() {
+                    assert_eq!(snapshot(&ctl), s0, "state changed by a failed reset");
+                }
+            }
+        }
+    }
+}
+
+/// Bitwise comparison (NaN-safe) of two outputs.
+fn same_output<T: Real>(
+    a: &phic::controller::Output<T, 6>,
+    b: &phic::controller::Output<T, 6>,
+) -> bool {
+    format!("{a:?}") == format!("{b:?}")
+}
+
+fn step<T: Real>(
+    ctl: &mut PlanarController<T>,
+    model: &PlanarModel<T>,
+    q: &SVector<T, 6>,
+    qd: &SVector<T, 6>,
+) -> Result<(), Error> {
+    let o = ctl.step(model, q, qd)?;
+    assert!(
+        o.torque.iter().all(|t| t.is_finite()),
+        "non-finite torque {:?}",
+        o.torque
+    );
+    let d = &o.diagnostics;
+    for l in d.levels() {
+        assert!(
+            unit(l.beta) && unit(l.alpha),
+            "β {:?}, α {:?}",
+            l.beta,
+            l.alpha
+        );
+        if let Some(e) = l.tank {
+            assert!(e.is_finite());
+        }
+    }
+    if let Some(g) = d.global {
+        assert!(
+            unit(g.beta) && unit(g.alpha),
+            "global β {:?}, α {:?}",
+            g.beta,
+            g.alpha
+        );
+    }
+    Ok(())
+}
+
+fuzz_target!(|input: Input| {
+    if input.single {
+        run::<f32>(&input);
+    } else {
+        run::<f64>(&input);
+    }
+});
