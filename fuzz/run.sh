@@ -9,6 +9,10 @@ TARGETS=(tank controller)
 
 cd "$(dirname "$0")"
 
+# cargo-fuzz needs a nightly compiler (sanitizer flags).
+if ! cargo +nightly --version >/dev/null 2>&1; then
+    rustup toolchain install nightly --profile minimal
+fi
 if ! cargo +nightly fuzz --version >/dev/null 2>&1; then
     cargo install cargo-fuzz --locked
 fi
