@@ -106,7 +106,84 @@ pub mod task;
 pub use error::Error;
 
 /// The scalar type of all computations: `f32` or `f64`.
-pub trait Real: nalgebra::RealField + Copy + Default {}
+pub trait Real: nalgebra::RealField + Copy + Default {
+    /// `(sin x, cos x)` of a joint angle, the one transcendental function of
+    /// every kinematic pass.
+    ///
+    /// For `f64` this is `libm`'s `sin_cos`. For `f32` it is a
+    /// single-precision routine ([`sin_cos_f32`]): `libm`'s `sinf`/`cosf`
+    /// work in `f64` internally, which a Cortex-M4F emulates in software
+    /// (about 2 000 instructions per call there).
+    fn joint_sin_cos(self) -> (Self, Self) {
+        self.sin_cos()
+    }
+}
 
-impl Real for f32 {}
+impl Real for f32 {
+    fn joint_sin_cos(self) -> (f32, f32) {
+        sin_cos_f32(self)
+    }
+}
 impl Real for f64 {}
+
+/// `(sin x, cos x)` in single precision: Cody–Waite reduction by `π/2`
+/// (three-part constant, exact for `|x| < 2¹⁵`), then Taylor polynomials of
+/// degree 9 (sin) and 10 (cos) on `|r| ≤ π/4`, whose truncation error
+/// (< 2·10⁻⁹) is below `f32` rounding; the result is within a few ulp of the
+/// correctly rounded value. Larger or non-finite `x` fall back to `libm`.
+pub fn sin_cos_f32(x: f32) -> (f32, f32) {
+    const TWO_OVER_PI: f32 = core::f32::consts::FRAC_2_PI;
+    const P1: f32 = 1.570_312_5;
+    const P2: f32 = 4.837_513e-4;
+    const P3: f32 = 7.549_79e-8;
+    if !(x.abs() < 32_768.0) {
+        return (libm::sinf(x), libm::cosf(x));
+    }
+    let k = libm::roundf(x * TWO_OVER_PI);
+    let r = ((x - k * P1) - k * P2) - k * P3;
+    let r2 = r * r;
+    let s = r
+        * (1.0
+            + r2 * (-1.0 / 6.0
+                + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5_040.0 + r2 * (1.0 / 362_880.0)))));
+    let c = 1.0
+        + r2 * (-0.5
+            + r2 * (1.0 / 24.0
+                + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40_320.0 + r2 * (-1.0 / 3_628_800.0)))));
+    // k is an integer below 2¹⁵ in magnitude, so the cast is exact.
+    match (k as i32) & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The single-precision `sin_cos` is within 3 ulp-scale (2.5e-7 absolute)
+    /// of the `f64` values over the whole reduced range and beyond.
+    #[test]
+    fn sin_cos_f32_matches_f64() {
+        let mut worst: f64 = 0.0;
+        for i in -2_000_000..=2_000_000 {
+            let x = i as f32 * 1e-4 * 1.618_034;
+            let (s, c) = super::sin_cos_f32(x);
+            let xd = f64::from(x);
+            worst = worst
+                .max((f64::from(s) - xd.sin()).abs())
+                .max((f64::from(c) - xd.cos()).abs());
+        }
+        assert!(worst < 2.5e-7, "max error {worst}");
+        for x in [0.0f32, -0.0, 1e-30, 40_000.0, f32::NAN, f32::INFINITY] {
+            let (s, c) = super::sin_cos_f32(x);
+            assert_eq!(s.is_nan(), !x.is_finite());
+            if x.is_finite() {
+                assert!(
+                    (f64::from(s) - f64::from(x).sin()).abs() < 1e-6
+                        && (f64::from(c) - f64::from(x).cos()).abs() < 1e-6
+                );
+            }
+        }
+    }
+}

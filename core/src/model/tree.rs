@@ -484,7 +484,7 @@ pub(crate) struct Kin<T: Real, const N: usize> {
 /// Rotation by `angle` about the unit `axis` (Rodrigues):
 /// `R = I + sin θ [a]× + (1 − cos θ) [a]×²`.
 pub(crate) fn axis_rotation<T: Real>(axis: &Vector3<T>, angle: T) -> Matrix3<T> {
-    let (s, c) = angle.sin_cos();
+    let (s, c) = angle.joint_sin_cos();
     let k = axis.cross_matrix();
     Matrix3::identity() + k * s + k * k * (T::one() - c)
 }
