@@ -1,8 +1,5 @@
-//! `phic-sim`: host-side simulation of the phic controllers.
-//!
-//! Not implemented yet: this binary only says so and exits with an error.
+//! `phic-sim`: host-side simulation of the phic controllers (see `phic-sim --help`).
 
-fn main() {
-    eprintln!("phic-sim: the simulator is not implemented yet");
-    std::process::exit(2);
+fn main() -> std::process::ExitCode {
+    phic_sim::cli::main()
 }
