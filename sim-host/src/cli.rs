@@ -35,7 +35,7 @@ pub struct Cli {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct Overrides {
     /// Simulated time [s] (planar default 10 s).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// TOML file overriding fields of the embedded scenario.
     #[arg(long, value_name = "FILE")]
@@ -46,7 +46,7 @@ pub struct Overrides {
     #[arg(long)]
     pub mode: Option<Mode>,
     /// Control rate [Hz] (default 1000).
-    #[arg(long, value_name = "HZ")]
+    #[arg(long, value_name = "HZ", allow_hyphen_values = true)]
     pub rate: Option<f64>,
     /// Derive the tanks from a classical run (25 % of each level's largest
     /// T_i + V_i; E^min = 10 % of that; global tank = the sums).
