@@ -446,6 +446,9 @@ fn arm(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Resu
     Ok(())
 }
 
+/// A plotted quantity: title, unit, value.
+type Quantity = (&'static str, &'static str, Box<dyn Fn(&Sample) -> f64>);
+
 fn justin(runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     let n = runs.len();
     let marks = runs
@@ -483,7 +486,7 @@ fn justin(runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     both!(dir, "fig8_deviations", (1000, 900), files, |root| {
         let area = title_area(&root, "Fig. 8 — deviations and level-3 task error")?;
         let cells = area.split_evenly((3, 1));
-        let quantity: [(&str, &str, Box<dyn Fn(&Sample) -> f64>); 3] = [
+        let quantity: [Quantity; 3] = [
             (
                 "‖x̂_2 − x_2‖ (torso)",
                 "[rad]",

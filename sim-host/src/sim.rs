@@ -212,13 +212,17 @@ pub fn free_motion_energy_error<const N: usize, const F: usize>(
 /// The controller type on a simulator model.
 pub type Ctl<L, const N: usize, const F: usize> = Controller<f64, Tree<N, F>, L, N>;
 
+/// An observer of the control instants.
+pub type Observer<'a, L, const N: usize, const F: usize> =
+    dyn FnMut(&Observation<N>, &Ctl<L, N, F>) + 'a;
+
 /// Hooks called during a run.
 pub struct Hooks<'a, L, const N: usize, const F: usize> {
     /// Called at every control instant before the law: change references
     /// here; return `true` when a reference changed (starts a new segment).
     pub events: &'a mut dyn FnMut(f64, &mut Ctl<L, N, F>) -> Result<bool>,
     /// Called at every control instant after the law.
-    pub observer: Option<&'a mut dyn FnMut(&Observation<N>, &Ctl<L, N, F>)>,
+    pub observer: Option<&'a mut Observer<'a, L, N, F>>,
     /// Called with the number of completed steps.
     pub progress: Option<&'a dyn Fn(u64)>,
 }

@@ -1,7 +1,7 @@
 //! Sect. V-A (Table I, planar arm) in continuous time: the paper's claims on
 //! energy and hierarchy (SPEC §7), measured against the integrator's error.
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::SVector;
 use phic::paper::{Kind, PlanarController};
 use phic_sim::output::{figures, Figures};
 use phic_sim::run::{self, Run};
