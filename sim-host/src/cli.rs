@@ -16,7 +16,7 @@ use serde_json::{json, Value};
 use crate::output::{self, tanks_json};
 use crate::plot;
 use crate::run::{self, kind_name, Run, KINDS};
-use crate::scenario::{Mode, Scenario, Tank};
+use crate::scenario::{Gravity, Mode, Scenario, Tank};
 
 /// Host-side simulator of phic (passive hierarchical impedance control,
 /// Dietrich et al., RA-L 2017): runs the paper's experiments and writes CSV
@@ -48,6 +48,11 @@ pub struct Overrides {
     /// Control rate [Hz] (default 1000).
     #[arg(long, value_name = "HZ", allow_hyphen_values = true)]
     pub rate: Option<f64>,
+    /// Gravity compensation: `exact` (inside the plant; the paper's energies
+    /// exclude gravity) or `sampled` (sampled mode holds the full τ_k with
+    /// g(q_k), adding its own order-h energy error).
+    #[arg(long)]
+    pub gravity: Option<Gravity>,
     /// Derive the tanks from a classical run (25 % of each level's largest
     /// T_i + V_i; E^min = 10 % of that; global tank = the sums).
     #[arg(long)]
@@ -190,6 +195,9 @@ fn load(name: &str, o: &Overrides) -> Result<Scenario> {
     }
     if let Some(r) = o.rate {
         sc.rate = r;
+    }
+    if let Some(g) = o.gravity {
+        sc.gravity = g;
     }
     if o.derive_tanks {
         sc.derive_tanks = true;

@@ -56,3 +56,18 @@ fn sampling_energy_shrinks_with_the_period() {
     assert!(g1.energy_generated < 0.01 * classical.energy_generated);
     assert!(l1.energy_generated < 0.02 * classical.energy_generated);
 }
+
+#[test]
+fn sampled_gravity_adds_its_own_error() {
+    // Holding g(q_k) instead of compensating inside the plant is another
+    // order-h error source; it must not break the run, and it is reported.
+    let mut sc = Scenario::load("planar", None, &["gravity=\"sampled\"".into()]).expect("scenario");
+    sc.mode = Mode::Sampled;
+    sc.duration = 2.0;
+    let f = figures(&run::run(&sc, Kind::LocalTanks, false).expect("run"));
+    println!(
+        "local tanks, sampled gravity: {:?}",
+        f.level_energy_generated
+    );
+    assert!(f.final_task_error[0] < 1e-2);
+}
