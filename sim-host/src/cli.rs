@@ -54,7 +54,7 @@ pub struct Overrides {
     #[arg(long)]
     pub gravity: Option<Gravity>,
     /// Derive the tanks from a classical run (25 % of each level's largest
-    /// T_i + V_i; E^min = 10 % of that; global tank = the sums).
+    /// T_i + V_i as E^init = E^max, E^min = 10 % of E^init; global tank = the sums).
     #[arg(long)]
     pub derive_tanks: bool,
     /// Override any scenario field, e.g. `--set planar.q2_goal=-0.5`

@@ -170,10 +170,13 @@ fn panel<DB: DrawingBackend>(
             .draw_series(LineSeries::new(vec![(m, lo), (m, hi)], BLACK.mix(0.4)))
             .map_err(err)?;
     }
-    for l in lines {
+    // Earlier lines wider, so coinciding curves stay visible.
+    let count = lines.len();
+    for (k, l) in lines.iter().enumerate() {
         let c = l.color;
+        let w = (count - k + 1).max(2) as u32;
         chart
-            .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(2)))
+            .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(w)))
             .map_err(err)?
             .label(l.name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
@@ -285,7 +288,7 @@ fn planar(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> R
         "level 2: |Σq − 1.2| [rad]",
         "level 3: |q_2 − q_2d| [rad]",
         "level 4: |q_1 − q_1d| [m]",
-        "level 5: manipulability deficit",
+        "level 5: manipulability deficit max(0, 0.2 − m_kin) (0 while m_kin > 0.2)",
     ];
     both!(
         dir,
@@ -293,7 +296,7 @@ fn planar(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> R
         (1000, 230 * r as u32 + 40),
         files,
         |root| {
-            let area = title_area(&root, "Fig. 5 — task errors ‖x_i − x_i^d‖ per level")?;
+            let area = title_area(&root, "Fig. 5 — task errors ‖x_i − x_i^d‖ per level (curves coincide where the tanks never empty)")?;
             for (i, a) in area.split_evenly((r, 1)).iter().enumerate() {
                 let lines: Vec<Line> = runs
                     .iter()
