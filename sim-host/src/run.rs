@@ -132,7 +132,8 @@ fn bar(steps: u64, label: String, show: bool) -> Option<ProgressBar> {
     if !show {
         return None;
     }
-    let pb = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr());
+    // Hidden at first: shown once the run has taken a second (see `run`).
+    let pb = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::hidden());
     if let Ok(style) =
         ProgressStyle::with_template("{msg:>28} [{bar:40}] {percent:>3}% ({elapsed})")
     {
@@ -151,9 +152,15 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
         format!("{} {}", sc.scenario, kind_name(kind)),
         progress,
     );
+    let started = std::time::Instant::now();
+    let shown = std::cell::Cell::new(false);
     let tick = |k: u64| {
         if let Some(pb) = pb.as_ref() {
             if k % 100 == 0 || k == steps {
+                if !shown.get() && started.elapsed().as_secs_f64() > 1.0 {
+                    pb.set_draw_target(ProgressDrawTarget::stderr());
+                    shown.set(true);
+                }
                 pb.set_position(k);
             }
         }
