@@ -216,3 +216,17 @@ pub fn summary(sc: &Scenario, runs: &[Run], derived: Option<Value>, tanks_used: 
         "controllers": controllers,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::max_rise;
+
+    #[test]
+    fn max_rise_restarts_at_segments() {
+        // 3 → 1 → 2: rise 1; then a reference step jumps to 5 (new segment)
+        // and falls: the jump is not counted.
+        let s = [(0, 3.0), (0, 1.0), (0, 2.0), (1, 5.0), (1, 4.0), (1, 4.5)];
+        assert!((max_rise(s) - 1.0).abs() < 1e-12);
+        assert_eq!(max_rise([(0, 2.0), (0, 1.0), (0, 0.5)]), 0.0);
+    }
+}
