@@ -136,7 +136,7 @@ pub fn sin_cos_f32(x: f32) -> (f32, f32) {
     const P1: f32 = 1.570_312_5;
     const P2: f32 = 4.837_513e-4;
     const P3: f32 = 7.549_79e-8;
-    if !(x.abs() < 32_768.0) {
+    if !x.is_finite() || x.abs() >= 32_768.0 {
         return (libm::sinf(x), libm::cosf(x));
     }
     let k = libm::roundf(x * TWO_OVER_PI);
