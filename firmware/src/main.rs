@@ -1,0 +1,302 @@
+//! phic on a Cortex-M4F: runs the planar (Table I, 5 levels) and the
+//! Justin-like (Sect. V-B, 3 levels) local-tank controllers in f32 on recorded
+//! closed-loop state sequences, compares the torques with the host's f32 and
+//! f64 results (`data/*.bin`, written by `refgen`), measures instructions,
+//! stack and exits through semihosting: status 0 only if every check passed.
+//!
+//! Logging: plain semihosting prints (`hprintln!`), see README.
+//!
+//! Instruction counting: QEMU runs with `-icount shift=0`, so the virtual clock
+//! advances exactly 1 ns per executed instruction. SysTick on the processor
+//! clock (25 MHz on MPS2, one tick per 40 ns) then counts one tick per
+//! [`INSTR_PER_TICK`] instructions; [`calibrate`] checks that factor against a
+//! loop of known length at start-up (a failed check fails the run).
+#![no_std]
+#![no_main]
+
+mod stack;
+
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use nalgebra::SVector;
+use panic_semihosting as _;
+use phic::model::{justin, planar_arm};
+use phic::paper::{
+    justin_controller, justin_q0, planar_controller, JustinParams, Kind, PlanarParams,
+};
+
+static PLANAR: &[u8] = include_bytes!("../data/planar.bin");
+static JUSTIN: &[u8] = include_bytes!("../data/justin.bin");
+
+/// Instructions per SysTick tick under `-icount shift=0` (1 ns each) with the
+/// 25 MHz MPS2 system clock.
+const INSTR_PER_TICK: u32 = 40;
+/// Torque tolerance against the host f32 run: `‖Δτ‖∞ ≤ TOL_F32 · max(1, ‖τ‖∞)`.
+const TOL_F32: f32 = 1e-4;
+/// Torque tolerance against the host f64 run (see README for the derivation).
+const TOL_F64: f32 = 1e-3;
+
+/// Budgets of one scenario.
+struct Budget {
+    instructions: u32,
+    ram: usize,
+}
+const PLANAR_BUDGET: Budget = Budget { instructions: 60_000, ram: 16 * 1024 };
+const JUSTIN_BUDGET: Budget = Budget { instructions: 500_000, ram: 64 * 1024 };
+
+/// Little-endian reader over the reference data (format: see refgen).
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn bytes<const K: usize>(&mut self) -> [u8; K] {
+        let mut out = [0u8; K];
+        if let Some(s) = self.b.get(self.at..self.at + K) {
+            out.copy_from_slice(s);
+        } else {
+            panic!("reference data truncated at byte {}", self.at);
+        }
+        self.at += K;
+        out
+    }
+    fn u32(&mut self) -> usize {
+        u32::from_le_bytes(self.bytes()) as usize
+    }
+    fn f32(&mut self) -> f32 {
+        f32::from_le_bytes(self.bytes())
+    }
+    fn f64(&mut self) -> f64 {
+        f64::from_le_bytes(self.bytes())
+    }
+    fn vec<const N: usize>(&mut self) -> SVector<f32, N> {
+        SVector::from_fn(|_, _| self.f32())
+    }
+}
+
+/// What one scenario measured.
+#[derive(Default)]
+struct Figures {
+    steps: usize,
+    max_instr: u32,
+    sum_instr: u64,
+    err32: f32,
+    err64: f32,
+    tank_err32: f32,
+    failures: usize,
+}
+
+/// Reads SysTick (counts down, 24 bit).
+fn now() -> u32 {
+    SYST::get_current()
+}
+
+fn ticks_since(start: u32) -> u32 {
+    start.wrapping_sub(now()) & 0x00FF_FFFF
+}
+
+/// The control-law interface the replay needs, for both scenarios.
+trait Scenario<const N: usize> {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, N>);
+    /// One `step`; returns the torque and the total tank energy.
+    fn step(&mut self, q: &SVector<f32, N>, qd: &SVector<f32, N>) -> (SVector<f32, N>, f32, [f32; 4]);
+    fn state_len(&self) -> usize;
+}
+
+fn rel_err<const N: usize>(a: &SVector<f32, N>, b: &SVector<f32, N>) -> f32 {
+    let scale = b.iter().fold(1.0f32, |m, x| m.max(x.abs()));
+    (a - b).amax() / scale
+}
+
+/// Replays every segment of `data` through `s`, checking and timing each step.
+fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> Figures {
+    let mut r = Reader { b: data, at: 0 };
+    assert!(&r.bytes::<4>() == b"PHIC", "{name}: bad magic");
+    assert!(r.u32() == 1, "{name}: version");
+    assert!(r.u32() == N, "{name}: dof");
+    let state_len = r.u32();
+    assert!(state_len == s.state_len() && state_len <= 64, "{name}: state length");
+    let ref_len = r.u32();
+    assert!(ref_len <= 16, "{name}: reference length");
+    let segments = r.u32();
+    let mut f = Figures::default();
+    for seg in 0..segments {
+        let steps = r.u32();
+        let mut refs = [0f32; 16];
+        refs.iter_mut().take(ref_len).for_each(|x| *x = r.f32());
+        let mut state = [0f32; 64];
+        state.iter_mut().take(state_len).for_each(|x| *x = r.f32());
+        let mut started = false;
+        for k in 0..steps {
+            let q = r.vec::<N>();
+            let qd = r.vec::<N>();
+            let t32 = r.vec::<N>();
+            let t64 = SVector::<f32, N>::from_fn(|_, _| r.f64() as f32);
+            let e32 = r.f32();
+            let _e64 = r.f64();
+            if !started {
+                s.start(&refs[..ref_len], &state[..state_len], &q);
+                started = true;
+            }
+            let t0 = now();
+            let (tau, tanks, diag) = s.step(&q, &qd);
+            let ticks = ticks_since(t0);
+            let instr = ticks * INSTR_PER_TICK;
+            f.max_instr = f.max_instr.max(instr);
+            f.sum_instr += u64::from(instr);
+            f.steps += 1;
+            let (d32, d64) = (rel_err(&tau, &t32), rel_err(&tau, &t64));
+            let de = (tanks - e32).abs() / e32.abs().max(1.0);
+            f.err32 = f.err32.max(d32);
+            f.err64 = f.err64.max(d64);
+            f.tank_err32 = f.tank_err32.max(de);
+            let bad = !(d32 <= TOL_F32 && d64 <= TOL_F64 && de <= TOL_F32);
+            if bad {
+                f.failures += 1;
+            }
+            if k % 25 == 0 || k + 1 == steps || bad {
+                hprintln!(
+                    "{} seg {} step {:3}: tau[0..3] = {:9.4} {:9.4} {:9.4}  |tau|inf = {:8.3}  E = {:.4} J  beta = {:.2} {:.2}  V = {:.4} J  err32 {:.1e} err64 {:.1e}  {} instr{}",
+                    name, seg, k, tau[0], tau[1], tau[2], tau.amax(), tanks, diag[0], diag[1], diag[2],
+                    d32, d64, instr, if bad { "  <-- FAIL" } else { "" }
+                );
+            }
+        }
+    }
+    f
+}
+
+// ------------------------------------------------------------------ planar
+
+struct Planar {
+    model: phic::paper::PlanarModel<f32>,
+    ctrl: phic::paper::PlanarController<f32>,
+}
+
+impl Scenario<6> for Planar {
+    fn start(&mut self, _refs: &[f32], state: &[f32], q: &SVector<f32, 6>) {
+        self.ctrl.reset(&self.model, q).expect("reset");
+        self.ctrl.set_state(state).expect("set_state");
+    }
+    fn step(&mut self, q: &SVector<f32, 6>, qd: &SVector<f32, 6>) -> (SVector<f32, 6>, f32, [f32; 4]) {
+        let o = self.ctrl.step(&self.model, q, qd).expect("step");
+        let l = o.diagnostics.levels();
+        (o.torque, o.diagnostics.tanks, [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0])
+    }
+    fn state_len(&self) -> usize {
+        self.ctrl.state_len()
+    }
+}
+
+// ------------------------------------------------------------------ Justin
+
+struct Justin {
+    model: phic::paper::JustinModel<f32>,
+    ctrl: phic::paper::JustinController<f32>,
+}
+
+impl Scenario<17> for Justin {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, 17>) {
+        let l = self.ctrl.levels_mut();
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i])).expect("reference 1");
+        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i])).expect("reference 2");
+        self.ctrl.reset(&self.model, q).expect("reset");
+        self.ctrl.set_state(state).expect("set_state");
+    }
+    fn step(&mut self, q: &SVector<f32, 17>, qd: &SVector<f32, 17>) -> (SVector<f32, 17>, f32, [f32; 4]) {
+        let o = self.ctrl.step(&self.model, q, qd).expect("step");
+        let l = o.diagnostics.levels();
+        (o.torque, o.diagnostics.tanks, [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0])
+    }
+    fn state_len(&self) -> usize {
+        self.ctrl.state_len()
+    }
+}
+
+/// Builds, replays and reports one scenario; its model and controller live in
+/// this function's frame, so the stack high-water includes them.
+#[inline(never)]
+fn run_planar() -> (Figures, usize, usize) {
+    let mut s = Planar {
+        model: planar_arm().expect("planar model"),
+        ctrl: planar_controller(&PlanarParams::default(), Kind::LocalTanks, 1e-3).expect("planar controller"),
+    };
+    let f = replay("planar", PLANAR, &mut s);
+    (f, core::mem::size_of::<Planar>(), 0)
+}
+
+#[inline(never)]
+fn run_justin() -> (Figures, usize, usize) {
+    let model = justin().expect("justin model");
+    let ctrl = justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &justin_q0(), 1e-3)
+        .expect("justin controller");
+    let mut s = Justin { model, ctrl };
+    let f = replay("justin", JUSTIN, &mut s);
+    (f, core::mem::size_of::<Justin>(), 0)
+}
+
+/// Checks [`INSTR_PER_TICK`]: `asm::delay(n)` runs the two-instruction loop
+/// `subs r, #1; bne` `n + 1` times (cortex-m 0.7 source), so
+/// `delay(2n)` executes exactly `2n` instructions more than `delay(n)`.
+/// Returns (measured, expected).
+fn calibrate() -> (u32, u32) {
+    const N: u32 = 400_000;
+    let t = now();
+    cortex_m::asm::delay(N);
+    let a = ticks_since(t);
+    let t = now();
+    cortex_m::asm::delay(2 * N);
+    let b = ticks_since(t);
+    (b.wrapping_sub(a) * INSTR_PER_TICK, 2 * N)
+}
+
+fn report(name: &str, f: &Figures, stack: usize, obj: usize, statics: usize, b: &Budget) -> bool {
+    let mean = if f.steps > 0 { f.sum_instr / f.steps as u64 } else { 0 };
+    let ram = stack + statics;
+    hprintln!(
+        "{}: {} steps; instructions/step max {} mean {} (budget {}); stack high-water {} B (incl. {} B model+controller on the stack) + static {} B = {} B RAM (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}), tank energy vs f32 {:.2e}; {} failed steps",
+        name, f.steps, f.max_instr, mean, b.instructions, stack, obj, statics, ram, b.ram,
+        f.err32, TOL_F32, f.err64, TOL_F64, f.tank_err32, f.failures
+    );
+    let ok = f.failures == 0 && f.steps > 0 && f.max_instr < b.instructions && ram < b.ram;
+    hprintln!("{}: {}", name, if ok { "PASS" } else { "FAIL" });
+    ok
+}
+
+#[entry]
+fn main() -> ! {
+    let mut p = cortex_m::Peripherals::take().expect("peripherals");
+    p.SYST.set_clock_source(SystClkSource::Core);
+    p.SYST.set_reload(0x00FF_FFFF);
+    p.SYST.clear_current();
+    p.SYST.enable_counter();
+
+    let statics = stack::static_ram();
+    let (measured, expected) = calibrate();
+    let cal_ok = measured.abs_diff(expected) <= expected / 100;
+    hprintln!(
+        "calibration: delay loop of {} instructions measured as {} ({})",
+        expected, measured, if cal_ok { "ok" } else { "MISMATCH" }
+    );
+
+    stack::paint();
+    let base = stack::high_water();
+    let (fp, op, _) = run_planar();
+    let sp = stack::high_water();
+    let planar_ok = report("planar", &fp, sp, op, statics, &PLANAR_BUDGET);
+
+    stack::paint();
+    let (fj, oj, _) = run_justin();
+    let sj = stack::high_water();
+    let justin_ok = report("justin", &fj, sj, oj, statics, &JUSTIN_BUDGET);
+    hprintln!("stack used before the scenarios: {} B (included above)", base);
+
+    let ok = cal_ok && planar_ok && justin_ok;
+    hprintln!("firmware: {}", if ok { "ALL CHECKS PASSED" } else { "CHECKS FAILED" });
+    debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
+    loop {
+        cortex_m::asm::nop();
+    }
+}
