@@ -14,6 +14,7 @@
 #![no_std]
 #![no_main]
 
+mod profile;
 mod stack;
 
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
@@ -86,6 +87,10 @@ struct Figures {
     err64: f32,
     tank_err32: f32,
     failures: usize,
+    /// Stack high-water of the step [B], measured from the stack top.
+    stack: usize,
+    /// Stack depth at the entry of `replay` (main and the scenario's frames) [B].
+    entry_depth: usize,
 }
 
 /// Reads SysTick (counts down, 24 bit).
@@ -111,6 +116,7 @@ fn rel_err<const N: usize>(a: &SVector<f32, N>, b: &SVector<f32, N>) -> f32 {
 }
 
 /// Replays every segment of `data` through `s`, checking and timing each step.
+#[inline(never)]
 fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> Figures {
     let mut r = Reader { b: data, at: 0 };
     assert!(&r.bytes::<4>() == b"PHIC", "{name}: bad magic");
@@ -121,7 +127,10 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
     let ref_len = r.u32();
     assert!(ref_len <= 16, "{name}: reference length");
     let segments = r.u32();
-    let mut f = Figures::default();
+    let mut f = Figures {
+        entry_depth: stack::top() - cortex_m::register::msp::read() as usize,
+        ..Figures::default()
+    };
     for seg in 0..segments {
         let steps = r.u32();
         let mut refs = [0f32; 16];
@@ -140,9 +149,19 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
                 s.start(&refs[..ref_len], &state[..state_len], &q);
                 started = true;
             }
+            // Stack: paint before the step, scan right after it (depth from
+            // the stack top: main, the scenario's frame holding model and
+            // controller, the replay loop and the step; printing excluded).
+            let probe = k % 10 == 0;
+            if probe {
+                stack::paint();
+            }
             let t0 = now();
             let (tau, tanks, diag) = s.step(&q, &qd);
             let ticks = ticks_since(t0);
+            if probe {
+                f.stack = f.stack.max(stack::high_water());
+            }
             let instr = ticks * INSTR_PER_TICK;
             f.max_instr = f.max_instr.max(instr);
             f.sum_instr += u64::from(instr);
@@ -157,15 +176,34 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
                 f.failures += 1;
             }
             if k % 25 == 0 || k + 1 == steps || bad {
-                hprintln!(
-                    "{} seg {} step {:3}: tau[0..3] = {:9.4} {:9.4} {:9.4}  |tau|inf = {:8.3}  E = {:.4} J  beta = {:.2} {:.2}  V = {:.4} J  err32 {:.1e} err64 {:.1e}  {} instr{}",
-                    name, seg, k, tau[0], tau[1], tau[2], tau.amax(), tanks, diag[0], diag[1], diag[2],
-                    d32, d64, instr, if bad { "  <-- FAIL" } else { "" }
-                );
+                print_step(name, seg, k, &tau, tanks, &diag, d32, d64, instr, bad);
             }
         }
     }
     f
+}
+
+/// One line per printed cycle (kept out of `replay` so that the formatting
+/// machinery's stack frame is not part of the step's stack figure).
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn print_step<const N: usize>(
+    name: &str,
+    seg: usize,
+    k: usize,
+    tau: &SVector<f32, N>,
+    tanks: f32,
+    diag: &[f32; 4],
+    d32: f32,
+    d64: f32,
+    instr: u32,
+    bad: bool,
+) {
+    hprintln!(
+        "{} seg {} step {:3}: tau[0..3] = {:9.4} {:9.4} {:9.4}  |tau|inf = {:8.3}  E = {:.4} J  beta2,3 = {:.2} {:.2}  V = {:.4} J  err32 {:.1e} err64 {:.1e}  {} instr{}",
+        name, seg, k, tau[0], tau[1], tau[2], tau.amax(), tanks, diag[0], diag[1], diag[2],
+        d32, d64, instr, if bad { "  <-- FAIL" } else { "" }
+    );
 }
 
 // ------------------------------------------------------------------ planar
@@ -215,26 +253,41 @@ impl Scenario<17> for Justin {
     }
 }
 
-/// Builds, replays and reports one scenario; its model and controller live in
-/// this function's frame, so the stack high-water includes them.
+/// Builds and replays one scenario. Model and controller are placed in
+/// `.bss` with `cortex_m::singleton!` (constructed on the stack once, then
+/// moved), so they count in the static RAM figure and not in the stack
+/// high-water of the step; returns their size.
 #[inline(never)]
-fn run_planar() -> (Figures, usize, usize) {
-    let mut s = Planar {
+fn init_planar() -> &'static mut Planar {
+    cortex_m::singleton!(: Planar = Planar {
         model: planar_arm().expect("planar model"),
-        ctrl: planar_controller(&PlanarParams::default(), Kind::LocalTanks, 1e-3).expect("planar controller"),
-    };
-    let f = replay("planar", PLANAR, &mut s);
-    (f, core::mem::size_of::<Planar>(), 0)
+        ctrl: planar_controller(&PlanarParams::default(), Kind::LocalTanks, 1e-3)
+            .expect("planar controller"),
+    })
+    .expect("run once")
 }
 
 #[inline(never)]
-fn run_justin() -> (Figures, usize, usize) {
-    let model = justin().expect("justin model");
-    let ctrl = justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &justin_q0(), 1e-3)
-        .expect("justin controller");
-    let mut s = Justin { model, ctrl };
-    let f = replay("justin", JUSTIN, &mut s);
-    (f, core::mem::size_of::<Justin>(), 0)
+fn init_justin() -> &'static mut Justin {
+    cortex_m::singleton!(: Justin = {
+        let model = justin().expect("justin model");
+        let ctrl = justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &justin_q0(), 1e-3)
+            .expect("justin controller");
+        Justin { model, ctrl }
+    })
+    .expect("run once")
+}
+
+/// The construction (in `init_*`, whose frames are gone by then) is kept out
+/// of the frames that are live during the steps.
+fn run_planar() -> (Figures, usize) {
+    let f = replay("planar", PLANAR, init_planar());
+    (f, core::mem::size_of::<(core::mem::MaybeUninit<Planar>, bool)>())
+}
+
+fn run_justin() -> (Figures, usize) {
+    let f = replay("justin", JUSTIN, init_justin());
+    (f, core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>())
 }
 
 /// Checks [`INSTR_PER_TICK`]: `asm::delay(n)` runs the two-instruction loop
@@ -252,16 +305,27 @@ fn calibrate() -> (u32, u32) {
     (b.wrapping_sub(a) * INSTR_PER_TICK, 2 * N)
 }
 
-fn report(name: &str, f: &Figures, stack: usize, obj: usize, statics: usize, b: &Budget) -> bool {
+/// Prints a scenario's figures and checks its budgets. RAM of a scenario =
+/// the static RAM of a firmware running only it (`.data` + `.bss` less the
+/// other scenario's singleton) + the stack high-water of its step.
+fn report(name: &str, f: &Figures, obj: usize, statics: usize, b: &Budget) -> bool {
     let mean = if f.steps > 0 { f.sum_instr / f.steps as u64 } else { 0 };
-    let ram = stack + statics;
+    let ram = f.stack + statics;
     hprintln!(
-        "{}: {} steps; instructions/step max {} mean {} (budget {}); stack high-water {} B (incl. {} B model+controller on the stack) + static {} B = {} B RAM (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}), tank energy vs f32 {:.2e}; {} failed steps",
-        name, f.steps, f.max_instr, mean, b.instructions, stack, obj, statics, ram, b.ram,
+        "{}: {} steps; instructions/step max {} mean {} (budget {}); RAM: stack high-water {} B (of which {} B above the replay loop) + static {} B (of which model+controller {} B) = {} B (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}); max rel tank-energy diff vs host f32 {:.2e}; {} failed steps",
+        name, f.steps, f.max_instr, mean, b.instructions, f.stack, f.entry_depth, statics, obj, ram, b.ram,
         f.err32, TOL_F32, f.err64, TOL_F64, f.tank_err32, f.failures
     );
-    let ok = f.failures == 0 && f.steps > 0 && f.max_instr < b.instructions && ram < b.ram;
-    hprintln!("{}: {}", name, if ok { "PASS" } else { "FAIL" });
+    let checks = f.failures == 0 && f.steps > 0;
+    let ok = checks && f.max_instr < b.instructions && ram < b.ram;
+    hprintln!(
+        "{}: cross-checks {}, instructions {}, RAM {} => {}",
+        name,
+        if checks { "ok" } else { "FAILED" },
+        if f.max_instr < b.instructions { "within budget" } else { "OVER BUDGET" },
+        if ram < b.ram { "within budget" } else { "OVER BUDGET" },
+        if ok { "PASS" } else { "FAIL" }
+    );
     ok
 }
 
@@ -281,17 +345,21 @@ fn main() -> ! {
         expected, measured, if cal_ok { "ok" } else { "MISMATCH" }
     );
 
-    stack::paint();
-    let base = stack::high_water();
-    let (fp, op, _) = run_planar();
-    let sp = stack::high_water();
-    let planar_ok = report("planar", &fp, sp, op, statics, &PLANAR_BUDGET);
+    let (fp, op) = run_planar();
+    let (fj, oj) = run_justin();
+    hprintln!(
+        "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, rest {} B",
+        statics, op, oj, statics - op - oj
+    );
+    let planar_ok = report("planar", &fp, op, statics - oj, &PLANAR_BUDGET);
+    let justin_ok = report("justin", &fj, oj, statics - op, &JUSTIN_BUDGET);
 
-    stack::paint();
-    let (fj, oj, _) = run_justin();
-    let sj = stack::high_water();
-    let justin_ok = report("justin", &fj, sj, oj, statics, &JUSTIN_BUDGET);
-    hprintln!("stack used before the scenarios: {} B (included above)", base);
+    // Where the time and the stack go (printed, not checked).
+    profile::libm();
+    let qp = phic::paper::planar_q0::<f32>();
+    profile::planar(&qp, &SVector::from_fn(|i, _| 0.1 * (i as f32 + 1.0)));
+    let qj = justin_q0::<f32>();
+    profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
     let ok = cal_ok && planar_ok && justin_ok;
     hprintln!("firmware: {}", if ok { "ALL CHECKS PASSED" } else { "CHECKS FAILED" });

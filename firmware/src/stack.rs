@@ -10,6 +10,9 @@
 const PATTERN: u32 = 0xDEAD_BEEF;
 /// Left unpainted below the current stack pointer (the painter's own frame).
 const MARGIN: usize = 256;
+/// Painted at most this far below the stack pointer (keeps a paint cheap
+/// enough to repeat before measured steps; far above any use seen).
+const DEPTH: usize = 512 * 1024;
 
 extern "C" {
     // Provided by cortex-m-rt's link.x.
@@ -30,7 +33,7 @@ pub fn top() -> usize {
 #[inline(never)]
 pub fn paint() {
     let sp = cortex_m::register::msp::read() as usize;
-    let mut p = bottom();
+    let mut p = bottom().max(sp.saturating_sub(DEPTH));
     while p + MARGIN < sp {
         // SAFETY: `p` is word aligned, in RAM between the end of the static
         // data and the live stack (MARGIN bytes below the stack pointer), a
@@ -45,7 +48,7 @@ pub fn paint() {
 #[inline(never)]
 pub fn high_water() -> usize {
     let sp = cortex_m::register::msp::read() as usize;
-    let mut p = bottom();
+    let mut p = bottom().max(sp.saturating_sub(DEPTH));
     // SAFETY: as in `paint`: aligned words of the free stack region.
     while p < sp && unsafe { core::ptr::read_volatile(p as *const u32) } == PATTERN {
         p += 4;
