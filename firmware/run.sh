@@ -37,6 +37,9 @@ elf="$CARGO_TARGET_DIR/thumbv7em-none-eabihf/release/phic-firmware"
 python3 "$here/elfsize.py" "$elf"
 echo "size: of which reference data (rodata): $(( $(stat -c %s "$here/data/planar.bin") + $(stat -c %s "$here/data/justin.bin") )) B"
 
+echo "== type-check with phic's defmt feature (defmt::Format derives on the target)"
+(cd "$here" && cargo check --release --quiet --features defmt)
+
 echo "== QEMU mps2-an386 (Cortex-M4F), -icount shift=0"
 status=0
 timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \

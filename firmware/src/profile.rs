@@ -8,7 +8,7 @@ use core::hint::black_box;
 use cortex_m_semihosting::hprintln;
 use nalgebra::{ComplexField, SMatrix, SVector};
 use phic::model::{Dynamics, FrameKinematics, RobotModel, LEFT_HAND, TCP};
-use phic::task::Damping;
+use phic::task::{Damping, FramePose, FramePosition, Manipulability, Stack, Task, TaskEval};
 
 use crate::{now, stack, ticks_since, INSTR_PER_TICK};
 
@@ -57,10 +57,22 @@ pub fn planar(q: &SVector<f32, 6>, qd: &SVector<f32, 6>) {
         model.dynamics(q, qd, &mut d).expect("dynamics");
         black_box(&d);
     }));
+    let ev = d.mass.symmetric_eigenvalues();
+    hprintln!("profile: planar: condition number of M at this state: {:.1}", ev.max() / ev.min());
     let (mut j, mut jd) = (SMatrix::<f32, 6, 6>::zeros(), SMatrix::<f32, 6, 6>::zeros());
     line("planar: frame_jacobian (TCP, J and Jdot)", measure(|| {
         model.frame_jacobian(TCP, q, qd, &mut j, &mut jd).expect("jacobian");
         black_box((&j, &jd));
+    }));
+    let mut e1 = TaskEval::<f32, 6, 2>::default();
+    line("planar: level 1 task (TCP x, y) evaluate", measure(|| {
+        FramePosition::<2>::new(TCP, [0, 1]).expect("task").evaluate(&model, q, qd, &mut e1).expect("eval");
+        black_box(&e1);
+    }));
+    let mut e5 = TaskEval::<f32, 6, 1>::default();
+    line("planar: level 5 task (manipulability) evaluate", measure(|| {
+        Manipulability::<2>::new(TCP, [0, 1]).expect("task").evaluate(&model, q, qd, &mut e5).expect("eval");
+        black_box(&e5);
     }));
     let mut c = phic::paper::planar_controller::<f32>(
         &phic::paper::PlanarParams::default(),
@@ -90,12 +102,21 @@ pub fn justin(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
         model.frame_jacobian(LEFT_HAND, q, qd, &mut j, &mut jd).expect("jacobian");
         black_box((&j, &jd));
     }));
+    let mut e1 = TaskEval::<f32, 17, 12>::default();
+    line("justin: level 1 task (both hand poses) evaluate", measure(|| {
+        Stack::new(FramePose::new(LEFT_HAND), FramePose::new(phic::model::RIGHT_HAND))
+            .evaluate(&model, q, qd, &mut e1)
+            .expect("eval");
+        black_box(&e1);
+    }));
     line("justin: Cholesky of M (17x17, nalgebra)", measure(|| {
         black_box(d.mass.cholesky());
     }));
     line("justin: symmetric eigen of M (17x17, nalgebra)", measure(|| {
         black_box(d.mass.symmetric_eigen());
     }));
+    let ev = d.mass.symmetric_eigenvalues();
+    hprintln!("profile: justin: condition number of M at this state: {:.1}", ev.max() / ev.min());
     let q0 = phic::paper::justin_q0::<f32>();
     let mut c = phic::paper::justin_controller::<f32>(
         &phic::paper::JustinParams::default(),
