@@ -43,8 +43,14 @@ struct Budget {
     instructions: u32,
     ram: usize,
 }
-const PLANAR_BUDGET: Budget = Budget { instructions: 60_000, ram: 16 * 1024 };
-const JUSTIN_BUDGET: Budget = Budget { instructions: 500_000, ram: 64 * 1024 };
+const PLANAR_BUDGET: Budget = Budget {
+    instructions: 60_000,
+    ram: 16 * 1024,
+};
+const JUSTIN_BUDGET: Budget = Budget {
+    instructions: 500_000,
+    ram: 64 * 1024,
+};
 
 /// Little-endian reader over the reference data (format: see refgen).
 struct Reader<'a> {
@@ -106,7 +112,11 @@ fn ticks_since(start: u32) -> u32 {
 trait Scenario<const N: usize> {
     fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, N>);
     /// One `step`; returns the torque and the total tank energy.
-    fn step(&mut self, q: &SVector<f32, N>, qd: &SVector<f32, N>) -> (SVector<f32, N>, f32, [f32; 4]);
+    fn step(
+        &mut self,
+        q: &SVector<f32, N>,
+        qd: &SVector<f32, N>,
+    ) -> (SVector<f32, N>, f32, [f32; 4]);
     fn state_len(&self) -> usize;
 }
 
@@ -123,7 +133,10 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
     assert!(r.u32() == 1, "{name}: version");
     assert!(r.u32() == N, "{name}: dof");
     let state_len = r.u32();
-    assert!(state_len == s.state_len() && state_len <= 64, "{name}: state length");
+    assert!(
+        state_len == s.state_len() && state_len <= 64,
+        "{name}: state length"
+    );
     let ref_len = r.u32();
     assert!(ref_len <= 16, "{name}: reference length");
     let segments = r.u32();
@@ -218,10 +231,18 @@ impl Scenario<6> for Planar {
         self.ctrl.reset(&self.model, q).expect("reset");
         self.ctrl.set_state(state).expect("set_state");
     }
-    fn step(&mut self, q: &SVector<f32, 6>, qd: &SVector<f32, 6>) -> (SVector<f32, 6>, f32, [f32; 4]) {
+    fn step(
+        &mut self,
+        q: &SVector<f32, 6>,
+        qd: &SVector<f32, 6>,
+    ) -> (SVector<f32, 6>, f32, [f32; 4]) {
         let o = self.ctrl.step(&self.model, q, qd).expect("step");
         let l = o.diagnostics.levels();
-        (o.torque, o.diagnostics.tanks, [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0])
+        (
+            o.torque,
+            o.diagnostics.tanks,
+            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
+        )
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
@@ -238,15 +259,25 @@ struct Justin {
 impl Scenario<17> for Justin {
     fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, 17>) {
         let l = self.ctrl.levels_mut();
-        l.0.set_reference(SVector::from_fn(|i, _| refs[i])).expect("reference 1");
-        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i])).expect("reference 2");
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i]))
+            .expect("reference 1");
+        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i]))
+            .expect("reference 2");
         self.ctrl.reset(&self.model, q).expect("reset");
         self.ctrl.set_state(state).expect("set_state");
     }
-    fn step(&mut self, q: &SVector<f32, 17>, qd: &SVector<f32, 17>) -> (SVector<f32, 17>, f32, [f32; 4]) {
+    fn step(
+        &mut self,
+        q: &SVector<f32, 17>,
+        qd: &SVector<f32, 17>,
+    ) -> (SVector<f32, 17>, f32, [f32; 4]) {
         let o = self.ctrl.step(&self.model, q, qd).expect("step");
         let l = o.diagnostics.levels();
-        (o.torque, o.diagnostics.tanks, [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0])
+        (
+            o.torque,
+            o.diagnostics.tanks,
+            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
+        )
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
@@ -282,12 +313,18 @@ fn init_justin() -> &'static mut Justin {
 /// of the frames that are live during the steps.
 fn run_planar() -> (Figures, usize) {
     let f = replay("planar", PLANAR, init_planar());
-    (f, core::mem::size_of::<(core::mem::MaybeUninit<Planar>, bool)>())
+    (
+        f,
+        core::mem::size_of::<(core::mem::MaybeUninit<Planar>, bool)>(),
+    )
 }
 
 fn run_justin() -> (Figures, usize) {
     let f = replay("justin", JUSTIN, init_justin());
-    (f, core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>())
+    (
+        f,
+        core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>(),
+    )
 }
 
 /// Checks [`INSTR_PER_TICK`]: `asm::delay(n)` runs the two-instruction loop
@@ -309,7 +346,11 @@ fn calibrate() -> (u32, u32) {
 /// the static RAM of a firmware running only it (`.data` + `.bss` less the
 /// other scenario's singleton) + the stack high-water of its step.
 fn report(name: &str, f: &Figures, obj: usize, statics: usize, b: &Budget) -> bool {
-    let mean = if f.steps > 0 { f.sum_instr / f.steps as u64 } else { 0 };
+    let mean = if f.steps > 0 {
+        f.sum_instr / f.steps as u64
+    } else {
+        0
+    };
     let ram = f.stack + statics;
     hprintln!(
         "{}: {} steps; instructions/step max {} mean {} (budget {}); RAM: stack high-water {} B (of which {} B above the replay loop) + static {} B (of which model+controller {} B) = {} B (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}); max rel tank-energy diff vs host f32 {:.2e}; {} failed steps",
@@ -322,8 +363,16 @@ fn report(name: &str, f: &Figures, obj: usize, statics: usize, b: &Budget) -> bo
         "{}: cross-checks {}, instructions {}, RAM {} => {}",
         name,
         if checks { "ok" } else { "FAILED" },
-        if f.max_instr < b.instructions { "within budget" } else { "OVER BUDGET" },
-        if ram < b.ram { "within budget" } else { "OVER BUDGET" },
+        if f.max_instr < b.instructions {
+            "within budget"
+        } else {
+            "OVER BUDGET"
+        },
+        if ram < b.ram {
+            "within budget"
+        } else {
+            "OVER BUDGET"
+        },
         if ok { "PASS" } else { "FAIL" }
     );
     ok
@@ -342,19 +391,25 @@ fn main() -> ! {
     let cal_ok = measured.abs_diff(expected) <= expected / 100;
     hprintln!(
         "calibration: delay loop of {} instructions measured as {} ({})",
-        expected, measured, if cal_ok { "ok" } else { "MISMATCH" }
+        expected,
+        measured,
+        if cal_ok { "ok" } else { "MISMATCH" }
     );
 
     let (fp, op) = run_planar();
     let (fj, oj) = run_justin();
     hprintln!(
         "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, rest {} B",
-        statics, op, oj, statics - op - oj
+        statics,
+        op,
+        oj,
+        statics - op - oj
     );
     let planar_ok = report("planar", &fp, op, statics - oj, &PLANAR_BUDGET);
     let justin_ok = report("justin", &fj, oj, statics - op, &JUSTIN_BUDGET);
 
     // Where the time and the stack go (printed, not checked).
+    profile::sizes();
     profile::libm();
     let qp = phic::paper::planar_q0::<f32>();
     profile::planar(&qp, &SVector::from_fn(|i, _| 0.1 * (i as f32 + 1.0)));
@@ -362,8 +417,19 @@ fn main() -> ! {
     profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
     let ok = cal_ok && planar_ok && justin_ok;
-    hprintln!("firmware: {}", if ok { "ALL CHECKS PASSED" } else { "CHECKS FAILED" });
-    debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
+    hprintln!(
+        "firmware: {}",
+        if ok {
+            "ALL CHECKS PASSED"
+        } else {
+            "CHECKS FAILED"
+        }
+    );
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
     loop {
         cortex_m::asm::nop();
     }

@@ -21,7 +21,11 @@
 //!
 //! Usage: `phic-refgen [OUT_DIR]` (default `data` relative to the working directory).
 
-use std::{fs, io::Write, path::PathBuf};
+use std::{
+    fs,
+    io::Write,
+    path::{Path, PathBuf},
+};
 
 use nalgebra::SVector;
 use phic::model::{justin, planar_arm, KinematicTree};
@@ -100,19 +104,23 @@ fn drain_window<const N: usize>(cycles: &[Cycle<N>]) -> usize {
             .min_by(|&a, &b| cycles[a].tank_rate.total_cmp(&cycles[b].tank_rate))
             .unwrap_or(after)
     });
-    k.saturating_sub(STEPS / 5).clamp(after, cycles.len() - STEPS)
+    k.saturating_sub(STEPS / 5)
+        .clamp(after, cycles.len() - STEPS)
 }
 
 struct Writer(Vec<u8>);
 impl Writer {
     fn u32(&mut self, v: usize) {
-        self.0.extend_from_slice(&u32::try_from(v).expect("u32").to_le_bytes());
+        self.0
+            .extend_from_slice(&u32::try_from(v).expect("u32").to_le_bytes());
     }
     fn f32s(&mut self, v: &[f32]) {
-        v.iter().for_each(|x| self.0.extend_from_slice(&x.to_le_bytes()));
+        v.iter()
+            .for_each(|x| self.0.extend_from_slice(&x.to_le_bytes()));
     }
     fn f64s(&mut self, v: &[f64]) {
-        v.iter().for_each(|x| self.0.extend_from_slice(&x.to_le_bytes()));
+        v.iter()
+            .for_each(|x| self.0.extend_from_slice(&x.to_le_bytes()));
     }
 }
 
@@ -130,7 +138,7 @@ fn write_scenario<const N: usize>(
     ref_len: usize,
     r32: &mut dyn Replay<N>,
     r64: &mut dyn Replay<N>,
-    out: &PathBuf,
+    out: &Path,
 ) {
     let mut w = Writer(Vec::new());
     w.0.extend_from_slice(b"PHIC");
@@ -187,8 +195,12 @@ impl<T: phic::Real + From<f32> + Into<f64>> PlanarReplay<T> {
     fn new() -> Self {
         Self {
             model: planar_arm().expect("model"),
-            ctrl: planar_controller(&PlanarParams::default(), Kind::LocalTanks, nalgebra::convert(H))
-                .expect("controller"),
+            ctrl: planar_controller(
+                &PlanarParams::default(),
+                Kind::LocalTanks,
+                nalgebra::convert(H),
+            )
+            .expect("controller"),
         }
     }
 }
@@ -204,7 +216,10 @@ impl<T: phic::Real + From<f32> + Into<f64>> Replay<6> for PlanarReplay<T> {
         let q = SVector::<T, 6>::from_fn(|i, _| q[i].into());
         let qd = SVector::<T, 6>::from_fn(|i, _| qd[i].into());
         let o = self.ctrl.step(&self.model, &q, &qd).expect("step");
-        (o.torque.iter().map(|&x| x.into()).collect(), o.diagnostics.tanks.into())
+        (
+            o.torque.iter().map(|&x| x.into()).collect(),
+            o.diagnostics.tanks.into(),
+        )
     }
 }
 
@@ -212,10 +227,10 @@ fn tank_rate(d: &phic::controller::Diagnostics<f64>) -> f64 {
     d.levels().iter().map(|l| l.tank_rate).sum()
 }
 
-fn planar(out: &PathBuf) {
+fn planar(out: &Path) {
     let model = planar_arm::<f64>().expect("model");
-    let mut ctrl =
-        planar_controller::<f64>(&PlanarParams::default(), Kind::LocalTanks, H).expect("controller");
+    let mut ctrl = planar_controller::<f64>(&PlanarParams::default(), Kind::LocalTanks, H)
+        .expect("controller");
     let (mut q, mut qd) = (planar_q0::<f64>(), SVector::<f64, 6>::zeros());
     ctrl.reset(&model, &q).expect("reset");
     let n = ctrl.state_len();
@@ -225,13 +240,32 @@ fn planar(out: &PathBuf) {
         ctrl.state(&mut s).expect("state");
         let o = ctrl.step(&model, &q, &qd).expect("step");
         let tau = o.torque;
-        cycles.push(Cycle { q, qd, ctrl_state: s, tank_rate: tank_rate(&o.diagnostics) });
+        cycles.push(Cycle {
+            q,
+            qd,
+            ctrl_state: s,
+            tank_rate: tank_rate(&o.diagnostics),
+        });
         rk4(&model, &mut q, &mut qd, &tau, H);
     }
     let drain = drain_window(&cycles);
-    println!("refgen: planar: drain segment starts at cycle {drain} (t = {:.3} s)", drain as f64 * H);
-    let segs: Vec<Segment<6>> = [0, drain].iter().map(|&k| cut(&cycles, k, vec![])).collect();
-    write_scenario("planar", &segs, n, 0, &mut PlanarReplay::<f32>::new(), &mut PlanarReplay::<f64>::new(), out);
+    println!(
+        "refgen: planar: drain segment starts at cycle {drain} (t = {:.3} s)",
+        drain as f64 * H
+    );
+    let segs: Vec<Segment<6>> = [0, drain]
+        .iter()
+        .map(|&k| cut(&cycles, k, vec![]))
+        .collect();
+    write_scenario(
+        "planar",
+        &segs,
+        n,
+        0,
+        &mut PlanarReplay::<f32>::new(),
+        &mut PlanarReplay::<f64>::new(),
+        out,
+    );
 }
 
 fn cut<const N: usize>(cycles: &[Cycle<N>], k: usize, refs: Vec<f32>) -> Segment<N> {
@@ -268,8 +302,10 @@ impl<T: phic::Real + From<f32> + Into<f64>> JustinReplay<T> {
 impl<T: phic::Real + From<f32> + Into<f64>> Replay<17> for JustinReplay<T> {
     fn start(&mut self, refs: &[f32], state: &[f32], q: &[f32; 17]) {
         let l = self.ctrl.levels_mut();
-        l.0.set_reference(SVector::from_fn(|i, _| refs[i].into())).expect("ref 1");
-        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i].into())).expect("ref 2");
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i].into()))
+            .expect("ref 1");
+        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i].into()))
+            .expect("ref 2");
         let q = SVector::<T, 17>::from_fn(|i, _| q[i].into());
         self.ctrl.reset(&self.model, &q).expect("reset");
         let s: Vec<T> = state.iter().map(|&x| x.into()).collect();
@@ -279,22 +315,35 @@ impl<T: phic::Real + From<f32> + Into<f64>> Replay<17> for JustinReplay<T> {
         let q = SVector::<T, 17>::from_fn(|i, _| q[i].into());
         let qd = SVector::<T, 17>::from_fn(|i, _| qd[i].into());
         let o = self.ctrl.step(&self.model, &q, &qd).expect("step");
-        (o.torque.iter().map(|&x| x.into()).collect(), o.diagnostics.tanks.into())
+        (
+            o.torque.iter().map(|&x| x.into()).collect(),
+            o.diagnostics.tanks.into(),
+        )
     }
 }
 
-fn justin_scenario(out: &PathBuf) {
+fn justin_scenario(out: &Path) {
     let model = justin::<f64>().expect("model");
     let q0 = justin_q0::<f64>();
-    let mut ctrl =
-        justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &q0, H).expect("controller");
+    let mut ctrl = justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &q0, H)
+        .expect("controller");
     let target = q0 + SVector::<f64, 17>::from(JUSTIN_STEP);
     let hands = hand_poses(&model, &target).expect("hand poses");
     // Rounded to f32 once: the closed loop, the host replays and the firmware use these values.
-    let refs: Vec<f32> = hands.iter().chain(target.iter().take(3)).map(|&x| x as f32).collect();
+    let refs: Vec<f32> = hands
+        .iter()
+        .chain(target.iter().take(3))
+        .map(|&x| x as f32)
+        .collect();
     let r64: Vec<f64> = refs.iter().map(|&x| f64::from(x)).collect();
-    ctrl.levels_mut().0.set_reference(SVector::from_fn(|i, _| r64[i])).expect("ref 1");
-    ctrl.levels_mut().1.set_reference(SVector::from_fn(|i, _| r64[12 + i])).expect("ref 2");
+    ctrl.levels_mut()
+        .0
+        .set_reference(SVector::from_fn(|i, _| r64[i]))
+        .expect("ref 1");
+    ctrl.levels_mut()
+        .1
+        .set_reference(SVector::from_fn(|i, _| r64[12 + i]))
+        .expect("ref 2");
     let (mut q, mut qd) = (q0, SVector::<f64, 17>::zeros());
     ctrl.reset(&model, &q).expect("reset");
     let n = ctrl.state_len();
@@ -304,13 +353,32 @@ fn justin_scenario(out: &PathBuf) {
         ctrl.state(&mut s).expect("state");
         let o = ctrl.step(&model, &q, &qd).expect("step");
         let tau = o.torque;
-        cycles.push(Cycle { q, qd, ctrl_state: s, tank_rate: tank_rate(&o.diagnostics) });
+        cycles.push(Cycle {
+            q,
+            qd,
+            ctrl_state: s,
+            tank_rate: tank_rate(&o.diagnostics),
+        });
         rk4(&model, &mut q, &mut qd, &tau, H);
     }
     let drain = drain_window(&cycles);
-    println!("refgen: justin: drain segment starts at cycle {drain} (t = {:.3} s)", drain as f64 * H);
-    let segs: Vec<Segment<17>> = [0, drain].iter().map(|&k| cut(&cycles, k, refs.clone())).collect();
-    write_scenario("justin", &segs, n, 15, &mut JustinReplay::<f32>::new(), &mut JustinReplay::<f64>::new(), out);
+    println!(
+        "refgen: justin: drain segment starts at cycle {drain} (t = {:.3} s)",
+        drain as f64 * H
+    );
+    let segs: Vec<Segment<17>> = [0, drain]
+        .iter()
+        .map(|&k| cut(&cycles, k, refs.clone()))
+        .collect();
+    write_scenario(
+        "justin",
+        &segs,
+        n,
+        15,
+        &mut JustinReplay::<f32>::new(),
+        &mut JustinReplay::<f64>::new(),
+        out,
+    );
 }
 
 fn main() {
