@@ -34,16 +34,34 @@ echo "refgen: regenerated data equals the committed data/*.bin"
 echo "== firmware build (thumbv7em-none-eabihf, release)"
 (cd "$here" && cargo build --release --quiet)
 elf="$CARGO_TARGET_DIR/thumbv7em-none-eabihf/release/phic-firmware"
-python3 "$here/elfsize.py" "$elf"
+fw="$gen/phic-firmware.elf"   # a copy: the optional defmt build below replaces $elf
+cp "$elf" "$fw"
+python3 "$here/elfsize.py" "$fw"
 echo "size: of which reference data (rodata): $(( $(stat -c %s "$here/data/planar.bin") + $(stat -c %s "$here/data/justin.bin") )) B"
 
 echo "== type-check with phic's defmt feature (defmt::Format derives on the target)"
 (cd "$here" && cargo check --release --quiet --features defmt)
 
+if [ "${PHIC_FW_DEFMT:-0}" = 1 ]; then
+    # Optional (not in CI by default: one more firmware build and the
+    # defmt-print host tool): the same run with the diagnostics logged as
+    # defmt frames on semihosting stdout, decoded on the host; the text
+    # report goes to stderr in that build.
+    echo "== optional: defmt log (PHIC_FW_DEFMT=1)"
+    command -v defmt-print >/dev/null || cargo install defmt-print --locked
+    (cd "$here" && cargo build --release --quiet --features defmt)
+    cp "$elf" "$gen/phic-firmware.defmt"
+    timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
+        -monitor none -serial none -semihosting-config enable=on,target=native \
+        -icount shift=0 -kernel "$gen/phic-firmware.defmt" 2>"$gen/defmt-text.log" \
+        | defmt-print -e "$gen/phic-firmware.defmt" | head -n 12 || true
+    echo "(defmt build's text report: $(grep -c . "$gen/defmt-text.log") lines on stderr)"
+fi
+
 echo "== QEMU mps2-an386 (Cortex-M4F), -icount shift=0"
 status=0
 timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
     -monitor none -serial none -semihosting-config enable=on,target=native \
-    -icount shift=0 -kernel "$elf" || status=$?
+    -icount shift=0 -kernel "$fw" || status=$?
 echo "run.sh: firmware exit status $status, $(( SECONDS - start )) s in all"
 exit $status

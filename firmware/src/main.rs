@@ -14,12 +14,26 @@
 #![no_std]
 #![no_main]
 
+/// Text output: semihosting stdout, or stderr when the defmt log (feature
+/// `defmt`) owns stdout — defmt frames and text must not share a stream.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        #[cfg(not(feature = "defmt"))]
+        cortex_m_semihosting::hprintln!($($t)*);
+        #[cfg(feature = "defmt")]
+        cortex_m_semihosting::heprintln!($($t)*);
+    }};
+}
+
+#[cfg(feature = "defmt")]
+use defmt_semihosting as _;
+
 mod profile;
 mod stack;
 
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::debug;
 use nalgebra::SVector;
 use panic_semihosting as _;
 use phic::model::{justin, planar_arm};
@@ -118,6 +132,8 @@ trait Scenario<const N: usize> {
         qd: &SVector<f32, N>,
     ) -> (SVector<f32, N>, f32, [f32; 4]);
     fn state_len(&self) -> usize;
+    /// Logs the last output's diagnostics as a defmt frame (feature `defmt`).
+    fn log(&self, seg: usize, k: usize);
 }
 
 fn rel_err<const N: usize>(a: &SVector<f32, N>, b: &SVector<f32, N>) -> f32 {
@@ -189,6 +205,7 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
                 f.failures += 1;
             }
             if k % 25 == 0 || k + 1 == steps || bad {
+                s.log(seg, k);
                 print_step(name, seg, k, &tau, tanks, &diag, d32, d64, instr, bad);
             }
         }
@@ -212,7 +229,7 @@ fn print_step<const N: usize>(
     instr: u32,
     bad: bool,
 ) {
-    hprintln!(
+    say!(
         "{} seg {} step {:3}: tau[0..3] = {:9.4} {:9.4} {:9.4}  |tau|inf = {:8.3}  E = {:.4} J  beta2,3 = {:.2} {:.2}  V = {:.4} J  err32 {:.1e} err64 {:.1e}  {} instr{}",
         name, seg, k, tau[0], tau[1], tau[2], tau.amax(), tanks, diag[0], diag[1], diag[2],
         d32, d64, instr, if bad { "  <-- FAIL" } else { "" }
@@ -246,6 +263,20 @@ impl Scenario<6> for Planar {
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
+    }
+    fn log(&self, _seg: usize, _k: usize) {
+        #[cfg(feature = "defmt")]
+        {
+            let o = self.ctrl.output();
+            defmt::info!(
+                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
+                "planar",
+                _seg,
+                _k,
+                o.torque.as_slice(),
+                o.diagnostics
+            );
+        }
     }
 }
 
@@ -281,6 +312,20 @@ impl Scenario<17> for Justin {
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
+    }
+    fn log(&self, _seg: usize, _k: usize) {
+        #[cfg(feature = "defmt")]
+        {
+            let o = self.ctrl.output();
+            defmt::info!(
+                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
+                "justin",
+                _seg,
+                _k,
+                o.torque.as_slice(),
+                o.diagnostics
+            );
+        }
     }
 }
 
@@ -352,14 +397,14 @@ fn report(name: &str, f: &Figures, obj: usize, statics: usize, b: &Budget) -> bo
         0
     };
     let ram = f.stack + statics;
-    hprintln!(
+    say!(
         "{}: {} steps; instructions/step max {} mean {} (budget {}); RAM: stack high-water {} B (of which {} B above the replay loop) + static {} B (of which model+controller {} B) = {} B (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}); max rel tank-energy diff vs host f32 {:.2e}; {} failed steps",
         name, f.steps, f.max_instr, mean, b.instructions, f.stack, f.entry_depth, statics, obj, ram, b.ram,
         f.err32, TOL_F32, f.err64, TOL_F64, f.tank_err32, f.failures
     );
     let checks = f.failures == 0 && f.steps > 0;
     let ok = checks && f.max_instr < b.instructions && ram < b.ram;
-    hprintln!(
+    say!(
         "{}: cross-checks {}, instructions {}, RAM {} => {}",
         name,
         if checks { "ok" } else { "FAILED" },
@@ -389,7 +434,7 @@ fn main() -> ! {
     let statics = stack::static_ram();
     let (measured, expected) = calibrate();
     let cal_ok = measured.abs_diff(expected) <= expected / 100;
-    hprintln!(
+    say!(
         "calibration: delay loop of {} instructions measured as {} ({})",
         expected,
         measured,
@@ -398,7 +443,7 @@ fn main() -> ! {
 
     let (fp, op) = run_planar();
     let (fj, oj) = run_justin();
-    hprintln!(
+    say!(
         "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, rest {} B",
         statics,
         op,
@@ -417,7 +462,7 @@ fn main() -> ! {
     profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
     let ok = cal_ok && planar_ok && justin_ok;
-    hprintln!(
+    say!(
         "firmware: {}",
         if ok {
             "ALL CHECKS PASSED"

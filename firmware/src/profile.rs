@@ -5,7 +5,7 @@
 
 use core::hint::black_box;
 
-use cortex_m_semihosting::hprintln;
+
 use nalgebra::{ComplexField, SMatrix, SVector};
 use phic::model::{Dynamics, FrameKinematics, RobotModel, LEFT_HAND, TCP};
 use phic::task::{Damping, FramePose, FramePosition, Manipulability, Stack, Task, TaskEval};
@@ -23,7 +23,7 @@ fn measure(f: impl FnOnce()) -> (u32, usize) {
 }
 
 fn line(what: &str, (i, s): (u32, usize)) {
-    hprintln!("profile: {:<58} {:>8} instr {:>7} B stack", what, i, s);
+    say!("profile: {:<58} {:>8} instr {:>7} B stack", what, i, s);
 }
 
 /// libm's f32 functions as nalgebra (simba) calls them.
@@ -70,7 +70,7 @@ pub fn planar(q: &SVector<f32, 6>, qd: &SVector<f32, 6>) {
         }),
     );
     let ev = d.mass.symmetric_eigenvalues();
-    hprintln!(
+    say!(
         "profile: planar: condition number of M at this state: {:.1}",
         ev.max() / ev.min()
     );
@@ -177,7 +177,7 @@ pub fn justin(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
         }),
     );
     let ev = d.mass.symmetric_eigenvalues();
-    hprintln!(
+    say!(
         "profile: justin: condition number of M at this state: {:.1}",
         ev.max() / ev.min()
     );
@@ -216,7 +216,7 @@ pub fn justin(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
 pub fn sizes() {
     use core::mem::size_of;
     use phic::paper::*;
-    hprintln!(
+    say!(
         "profile: sizes [B]: planar model {}, controller {} (levels {}, hierarchy {}, dynamics {}, output {})",
         size_of::<PlanarModel<f32>>(),
         size_of::<PlanarController<f32>>(),
@@ -225,7 +225,7 @@ pub fn sizes() {
         size_of::<Dynamics<f32, 6>>(),
         size_of::<phic::controller::Output<f32, 6>>()
     );
-    hprintln!(
+    say!(
         "profile: sizes [B]: Justin model {}, controller {} (levels {}, hierarchy {}, dynamics {}, output {})",
         size_of::<JustinModel<f32>>(),
         size_of::<JustinController<f32>>(),
