@@ -42,26 +42,38 @@ echo "size: of which reference data (rodata): $(( $(stat -c %s "$here/data/plana
 echo "== type-check with phic's defmt feature (defmt::Format derives on the target)"
 (cd "$here" && cargo check --release --quiet --features defmt)
 
-if [ "${PHIC_FW_DEFMT:-0}" = 1 ]; then
-    # Optional (not in CI by default: one more firmware build and the
-    # defmt-print host tool): the same run with the diagnostics logged as
-    # defmt frames on semihosting stdout, decoded on the host; the text
-    # report goes to stderr in that build.
-    echo "== optional: defmt log (PHIC_FW_DEFMT=1)"
-    command -v defmt-print >/dev/null || cargo install defmt-print --locked
-    (cd "$here" && cargo build --release --quiet --features defmt)
-    cp "$elf" "$gen/phic-firmware.defmt"
-    timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
-        -monitor none -serial none -semihosting-config enable=on,target=native \
-        -icount shift=0 -kernel "$gen/phic-firmware.defmt" 2>"$gen/defmt-text.log" \
-        | defmt-print -e "$gen/phic-firmware.defmt" | head -n 12 || true
-    echo "(defmt build's text report: $(grep -c . "$gen/defmt-text.log") lines on stderr)"
-fi
-
 echo "== QEMU mps2-an386 (Cortex-M4F), -icount shift=0"
 status=0
 timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
     -monitor none -serial none -semihosting-config enable=on,target=native \
     -icount shift=0 -kernel "$fw" || status=$?
-echo "run.sh: firmware exit status $status, $(( SECONDS - start )) s in all"
+echo "run.sh: firmware exit status $status"
+
+if [ "${PHIC_FW_DEFMT:-1}" = 1 ]; then
+    # The same firmware built with the `defmt` feature: the controller
+    # diagnostics (phic's `defmt::Format` impls) go out as defmt frames on
+    # semihosting stdout and are decoded on the host by defmt-print; the text
+    # report goes to stderr in that build. Skip with PHIC_FW_DEFMT=0.
+    echo "== defmt log (feature defmt, decoded by defmt-print)"
+    if ! command -v defmt-print >/dev/null; then
+        echo "run.sh: installing defmt-print"
+        cargo install defmt-print --locked --quiet
+    fi
+    (cd "$here" && cargo build --release --quiet --features defmt)
+    cp "$elf" "$gen/phic-firmware.defmt"
+    dstatus=0
+    timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
+        -monitor none -serial none -semihosting-config enable=on,target=native \
+        -icount shift=0 -kernel "$gen/phic-firmware.defmt" \
+        >"$gen/defmt.frames" 2>"$gen/defmt-text.log" || dstatus=$?
+    defmt-print -e "$gen/phic-firmware.defmt" <"$gen/defmt.frames" >"$gen/defmt.log"
+    frames=$(grep -c "^INFO" "$gen/defmt.log" || true)
+    head -n 2 "$gen/defmt.log" | cut -c1-300
+    echo "defmt: $frames log frames decoded; the defmt build exited with $dstatus (text report: $(grep -c . "$gen/defmt-text.log") lines on stderr)"
+    if [ "$frames" -lt 1 ] || [ "$dstatus" != "$status" ]; then
+        echo "run.sh: FAIL: defmt log not decoded, or the defmt build disagrees with the text build"
+        status=1
+    fi
+fi
+echo "run.sh: exit status $status, $(( SECONDS - start )) s in all"
 exit $status
