@@ -1,0 +1,481 @@
+//! phic on a Cortex-M4F: runs the planar (Table I, 5 levels) and the
+//! Justin-like (Sect. V-B, 3 levels) local-tank controllers in f32 on recorded
+//! closed-loop state sequences, compares the torques with the host's f32 and
+//! f64 results (`data/*.bin`, written by `refgen`), measures instructions,
+//! stack and exits through semihosting: status 0 only if every check passed.
+//!
+//! Logging: plain semihosting prints (`hprintln!`), see README.
+//!
+//! Instruction counting: QEMU runs with `-icount shift=0`, so the virtual clock
+//! advances exactly 1 ns per executed instruction. SysTick on the processor
+//! clock (25 MHz on MPS2, one tick per 40 ns) then counts one tick per
+//! [`INSTR_PER_TICK`] instructions; [`calibrate`] checks that factor against a
+//! loop of known length at start-up (a failed check fails the run).
+#![no_std]
+#![no_main]
+
+/// Text output: semihosting stdout, or stderr when the defmt log (feature
+/// `defmt`) owns stdout — defmt frames and text must not share a stream.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        #[cfg(not(feature = "defmt"))]
+        cortex_m_semihosting::hprintln!($($t)*);
+        #[cfg(feature = "defmt")]
+        cortex_m_semihosting::heprintln!($($t)*);
+    }};
+}
+
+#[cfg(feature = "defmt")]
+use defmt_semihosting as _;
+
+mod profile;
+mod stack;
+
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::debug;
+use nalgebra::SVector;
+use panic_semihosting as _;
+use phic::model::{justin, planar_arm};
+use phic::paper::{
+    justin_controller, justin_q0, planar_controller, JustinParams, Kind, PlanarParams,
+};
+
+static PLANAR: &[u8] = include_bytes!("../data/planar.bin");
+static JUSTIN: &[u8] = include_bytes!("../data/justin.bin");
+
+/// Instructions per SysTick tick under `-icount shift=0` (1 ns each) with the
+/// 25 MHz MPS2 system clock.
+const INSTR_PER_TICK: u32 = 40;
+/// Torque tolerance against the host f32 run: `‖Δτ‖∞ ≤ TOL_F32 · max(1, ‖τ‖∞)`.
+const TOL_F32: f32 = 1e-4;
+/// Torque tolerance against the host f64 run (see README for the derivation).
+const TOL_F64: f32 = 1e-3;
+
+/// Budgets of one scenario.
+struct Budget {
+    instructions: u32,
+    ram: usize,
+}
+const PLANAR_BUDGET: Budget = Budget {
+    instructions: 60_000,
+    ram: 16 * 1024,
+};
+const JUSTIN_BUDGET: Budget = Budget {
+    instructions: 500_000,
+    ram: 64 * 1024,
+};
+
+/// Little-endian reader over the reference data (format: see refgen).
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn bytes<const K: usize>(&mut self) -> [u8; K] {
+        let mut out = [0u8; K];
+        if let Some(s) = self.b.get(self.at..self.at + K) {
+            out.copy_from_slice(s);
+        } else {
+            panic!("reference data truncated at byte {}", self.at);
+        }
+        self.at += K;
+        out
+    }
+    fn u32(&mut self) -> usize {
+        u32::from_le_bytes(self.bytes()) as usize
+    }
+    fn f32(&mut self) -> f32 {
+        f32::from_le_bytes(self.bytes())
+    }
+    fn f64(&mut self) -> f64 {
+        f64::from_le_bytes(self.bytes())
+    }
+    fn vec<const N: usize>(&mut self) -> SVector<f32, N> {
+        SVector::from_fn(|_, _| self.f32())
+    }
+}
+
+/// What one scenario measured.
+#[derive(Default)]
+struct Figures {
+    steps: usize,
+    max_instr: u32,
+    sum_instr: u64,
+    err32: f32,
+    err64: f32,
+    tank_err32: f32,
+    failures: usize,
+    /// Stack high-water of the step [B], measured from the stack top.
+    stack: usize,
+    /// Stack depth at the entry of `replay` (main and the scenario's frames) [B].
+    entry_depth: usize,
+}
+
+/// Reads SysTick (counts down, 24 bit).
+fn now() -> u32 {
+    SYST::get_current()
+}
+
+fn ticks_since(start: u32) -> u32 {
+    start.wrapping_sub(now()) & 0x00FF_FFFF
+}
+
+/// The control-law interface the replay needs, for both scenarios.
+trait Scenario<const N: usize> {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, N>);
+    /// One `step`; returns the torque and the total tank energy.
+    fn step(
+        &mut self,
+        q: &SVector<f32, N>,
+        qd: &SVector<f32, N>,
+    ) -> (SVector<f32, N>, f32, [f32; 4]);
+    fn state_len(&self) -> usize;
+    /// Logs the last output's diagnostics as a defmt frame (feature `defmt`).
+    fn log(&self, seg: usize, k: usize);
+}
+
+fn rel_err<const N: usize>(a: &SVector<f32, N>, b: &SVector<f32, N>) -> f32 {
+    let scale = b.iter().fold(1.0f32, |m, x| m.max(x.abs()));
+    (a - b).amax() / scale
+}
+
+/// Replays every segment of `data` through `s`, checking and timing each step.
+#[inline(never)]
+fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> Figures {
+    let mut r = Reader { b: data, at: 0 };
+    assert!(&r.bytes::<4>() == b"PHIC", "{name}: bad magic");
+    assert!(r.u32() == 1, "{name}: version");
+    assert!(r.u32() == N, "{name}: dof");
+    let state_len = r.u32();
+    assert!(
+        state_len == s.state_len() && state_len <= 64,
+        "{name}: state length"
+    );
+    let ref_len = r.u32();
+    assert!(ref_len <= 16, "{name}: reference length");
+    let segments = r.u32();
+    let mut f = Figures {
+        entry_depth: stack::top() - cortex_m::register::msp::read() as usize,
+        ..Figures::default()
+    };
+    for seg in 0..segments {
+        let steps = r.u32();
+        let mut refs = [0f32; 16];
+        refs.iter_mut().take(ref_len).for_each(|x| *x = r.f32());
+        let mut state = [0f32; 64];
+        state.iter_mut().take(state_len).for_each(|x| *x = r.f32());
+        let mut started = false;
+        for k in 0..steps {
+            let q = r.vec::<N>();
+            let qd = r.vec::<N>();
+            let t32 = r.vec::<N>();
+            let t64 = SVector::<f32, N>::from_fn(|_, _| r.f64() as f32);
+            let e32 = r.f32();
+            let _e64 = r.f64();
+            if !started {
+                s.start(&refs[..ref_len], &state[..state_len], &q);
+                started = true;
+            }
+            // Stack: paint before the step, scan right after it (depth from
+            // the stack top: main, the scenario's frame holding model and
+            // controller, the replay loop and the step; printing excluded).
+            let probe = k % 10 == 0;
+            if probe {
+                stack::paint();
+            }
+            let t0 = now();
+            let (tau, tanks, diag) = s.step(&q, &qd);
+            let ticks = ticks_since(t0);
+            if probe {
+                f.stack = f.stack.max(stack::high_water());
+            }
+            let instr = ticks * INSTR_PER_TICK;
+            f.max_instr = f.max_instr.max(instr);
+            f.sum_instr += u64::from(instr);
+            f.steps += 1;
+            let (d32, d64) = (rel_err(&tau, &t32), rel_err(&tau, &t64));
+            let de = (tanks - e32).abs() / e32.abs().max(1.0);
+            f.err32 = f.err32.max(d32);
+            f.err64 = f.err64.max(d64);
+            f.tank_err32 = f.tank_err32.max(de);
+            let bad = !(d32 <= TOL_F32 && d64 <= TOL_F64 && de <= TOL_F32);
+            if bad {
+                f.failures += 1;
+            }
+            if k % 25 == 0 || k + 1 == steps || bad {
+                s.log(seg, k);
+                print_step(name, seg, k, &tau, tanks, &diag, d32, d64, instr, bad);
+            }
+        }
+    }
+    f
+}
+
+/// One line per printed cycle (kept out of `replay` so that the formatting
+/// machinery's stack frame is not part of the step's stack figure).
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn print_step<const N: usize>(
+    name: &str,
+    seg: usize,
+    k: usize,
+    tau: &SVector<f32, N>,
+    tanks: f32,
+    diag: &[f32; 4],
+    d32: f32,
+    d64: f32,
+    instr: u32,
+    bad: bool,
+) {
+    say!(
+        "{} seg {} step {:3}: tau[0..3] = {:9.4} {:9.4} {:9.4}  |tau|inf = {:8.3}  E = {:.4} J  beta2,3 = {:.2} {:.2}  V = {:.4} J  err32 {:.1e} err64 {:.1e}  {} instr{}",
+        name, seg, k, tau[0], tau[1], tau[2], tau.amax(), tanks, diag[0], diag[1], diag[2],
+        d32, d64, instr, if bad { "  <-- FAIL" } else { "" }
+    );
+}
+
+// ------------------------------------------------------------------ planar
+
+struct Planar {
+    model: phic::paper::PlanarModel<f32>,
+    ctrl: phic::paper::PlanarController<f32>,
+}
+
+impl Scenario<6> for Planar {
+    fn start(&mut self, _refs: &[f32], state: &[f32], q: &SVector<f32, 6>) {
+        self.ctrl.reset(&self.model, q).expect("reset");
+        self.ctrl.set_state(state).expect("set_state");
+    }
+    fn step(
+        &mut self,
+        q: &SVector<f32, 6>,
+        qd: &SVector<f32, 6>,
+    ) -> (SVector<f32, 6>, f32, [f32; 4]) {
+        let o = self.ctrl.step(&self.model, q, qd).expect("step");
+        let l = o.diagnostics.levels();
+        (
+            o.torque,
+            o.diagnostics.tanks,
+            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
+        )
+    }
+    fn state_len(&self) -> usize {
+        self.ctrl.state_len()
+    }
+    fn log(&self, _seg: usize, _k: usize) {
+        #[cfg(feature = "defmt")]
+        {
+            let o = self.ctrl.output();
+            defmt::info!(
+                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
+                "planar",
+                _seg,
+                _k,
+                o.torque.as_slice(),
+                o.diagnostics
+            );
+        }
+    }
+}
+
+// ------------------------------------------------------------------ Justin
+
+struct Justin {
+    model: phic::paper::JustinModel<f32>,
+    ctrl: phic::paper::JustinController<f32>,
+}
+
+impl Scenario<17> for Justin {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, 17>) {
+        let l = self.ctrl.levels_mut();
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i]))
+            .expect("reference 1");
+        l.1.set_reference(SVector::from_fn(|i, _| refs[12 + i]))
+            .expect("reference 2");
+        self.ctrl.reset(&self.model, q).expect("reset");
+        self.ctrl.set_state(state).expect("set_state");
+    }
+    fn step(
+        &mut self,
+        q: &SVector<f32, 17>,
+        qd: &SVector<f32, 17>,
+    ) -> (SVector<f32, 17>, f32, [f32; 4]) {
+        let o = self.ctrl.step(&self.model, q, qd).expect("step");
+        let l = o.diagnostics.levels();
+        (
+            o.torque,
+            o.diagnostics.tanks,
+            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
+        )
+    }
+    fn state_len(&self) -> usize {
+        self.ctrl.state_len()
+    }
+    fn log(&self, _seg: usize, _k: usize) {
+        #[cfg(feature = "defmt")]
+        {
+            let o = self.ctrl.output();
+            defmt::info!(
+                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
+                "justin",
+                _seg,
+                _k,
+                o.torque.as_slice(),
+                o.diagnostics
+            );
+        }
+    }
+}
+
+/// Builds and replays one scenario. Model and controller are placed in
+/// `.bss` with `cortex_m::singleton!` (constructed on the stack once, then
+/// moved), so they count in the static RAM figure and not in the stack
+/// high-water of the step; returns their size.
+#[inline(never)]
+fn init_planar() -> &'static mut Planar {
+    cortex_m::singleton!(: Planar = Planar {
+        model: planar_arm().expect("planar model"),
+        ctrl: planar_controller(&PlanarParams::default(), Kind::LocalTanks, 1e-3)
+            .expect("planar controller"),
+    })
+    .expect("run once")
+}
+
+#[inline(never)]
+fn init_justin() -> &'static mut Justin {
+    cortex_m::singleton!(: Justin = {
+        let model = justin().expect("justin model");
+        let ctrl = justin_controller(&JustinParams::default(), Kind::LocalTanks, &model, &justin_q0(), 1e-3)
+            .expect("justin controller");
+        Justin { model, ctrl }
+    })
+    .expect("run once")
+}
+
+/// The construction (in `init_*`, whose frames are gone by then) is kept out
+/// of the frames that are live during the steps.
+fn run_planar() -> (Figures, usize) {
+    let f = replay("planar", PLANAR, init_planar());
+    (
+        f,
+        core::mem::size_of::<(core::mem::MaybeUninit<Planar>, bool)>(),
+    )
+}
+
+fn run_justin() -> (Figures, usize) {
+    let f = replay("justin", JUSTIN, init_justin());
+    (
+        f,
+        core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>(),
+    )
+}
+
+/// Checks [`INSTR_PER_TICK`]: `asm::delay(n)` runs the two-instruction loop
+/// `subs r, #1; bne` `n + 1` times (cortex-m 0.7 source), so
+/// `delay(2n)` executes exactly `2n` instructions more than `delay(n)`.
+/// Returns (measured, expected).
+fn calibrate() -> (u32, u32) {
+    const N: u32 = 400_000;
+    let t = now();
+    cortex_m::asm::delay(N);
+    let a = ticks_since(t);
+    let t = now();
+    cortex_m::asm::delay(2 * N);
+    let b = ticks_since(t);
+    (b.wrapping_sub(a) * INSTR_PER_TICK, 2 * N)
+}
+
+/// Prints a scenario's figures and checks its budgets. RAM of a scenario =
+/// the static RAM of a firmware running only it (`.data` + `.bss` less the
+/// other scenario's singleton) + the stack high-water of its step.
+fn report(name: &str, f: &Figures, obj: usize, statics: usize, b: &Budget) -> bool {
+    let mean = if f.steps > 0 {
+        f.sum_instr / f.steps as u64
+    } else {
+        0
+    };
+    let ram = f.stack + statics;
+    say!(
+        "{}: {} steps; instructions/step max {} mean {} (budget {}); RAM: stack high-water {} B (of which {} B above the replay loop) + static {} B (of which model+controller {} B) = {} B (budget {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}); max rel tank-energy diff vs host f32 {:.2e}; {} failed steps",
+        name, f.steps, f.max_instr, mean, b.instructions, f.stack, f.entry_depth, statics, obj, ram, b.ram,
+        f.err32, TOL_F32, f.err64, TOL_F64, f.tank_err32, f.failures
+    );
+    let checks = f.failures == 0 && f.steps > 0;
+    let ok = checks && f.max_instr < b.instructions && ram < b.ram;
+    say!(
+        "{}: cross-checks {}, instructions {}, RAM {} => {}",
+        name,
+        if checks { "ok" } else { "FAILED" },
+        if f.max_instr < b.instructions {
+            "within budget"
+        } else {
+            "OVER BUDGET"
+        },
+        if ram < b.ram {
+            "within budget"
+        } else {
+            "OVER BUDGET"
+        },
+        if ok { "PASS" } else { "FAIL" }
+    );
+    ok
+}
+
+#[entry]
+fn main() -> ! {
+    let mut p = cortex_m::Peripherals::take().expect("peripherals");
+    p.SYST.set_clock_source(SystClkSource::Core);
+    p.SYST.set_reload(0x00FF_FFFF);
+    p.SYST.clear_current();
+    p.SYST.enable_counter();
+
+    let statics = stack::static_ram();
+    let (measured, expected) = calibrate();
+    let cal_ok = measured.abs_diff(expected) <= expected / 100;
+    say!(
+        "calibration: delay loop of {} instructions measured as {} ({})",
+        expected,
+        measured,
+        if cal_ok { "ok" } else { "MISMATCH" }
+    );
+
+    let (fp, op) = run_planar();
+    let (fj, oj) = run_justin();
+    say!(
+        "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, rest {} B",
+        statics,
+        op,
+        oj,
+        statics - op - oj
+    );
+    let planar_ok = report("planar", &fp, op, statics - oj, &PLANAR_BUDGET);
+    let justin_ok = report("justin", &fj, oj, statics - op, &JUSTIN_BUDGET);
+
+    // Where the time and the stack go (printed, not checked).
+    profile::sizes();
+    profile::libm();
+    let qp = phic::paper::planar_q0::<f32>();
+    profile::planar(&qp, &SVector::from_fn(|i, _| 0.1 * (i as f32 + 1.0)));
+    let qj = justin_q0::<f32>();
+    profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
+
+    let ok = cal_ok && planar_ok && justin_ok;
+    say!(
+        "firmware: {}",
+        if ok {
+            "ALL CHECKS PASSED"
+        } else {
+            "CHECKS FAILED"
+        }
+    );
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    loop {
+        cortex_m::asm::nop();
+    }
+}
