@@ -131,4 +131,63 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         self.frame_jacobian_from(&k, frame, j, jdot)?;
         finite(j.iter().chain(jdot.iter()), Quantity::Jacobian)
     }
+
+    fn frame_pose_jacobian(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        j: &mut SMatrix<T, 6, N>,
+        jdot: &mut SMatrix<T, 6, N>,
+    ) -> Result<Isometry3<T>, Error> {
+        let k = self.kin(q, Some(qd))?;
+        let (_, r, p) = self.frame_rp(&k, frame)?;
+        finite(r.iter().chain(p.iter()), Quantity::Position)?;
+        self.frame_jacobian_from(&k, frame, j, jdot)?;
+        finite(j.iter().chain(jdot.iter()), Quantity::Jacobian)?;
+        Ok(isometry(&r, &p))
+    }
+
+    /// One kinematic pass: with the world-aligned columns `J_j = (v_j, ω_j)`
+    /// (`ω_j = 0` for prismatic joints, zero columns off the path to the
+    /// frame), and joints on the path ordered from the base (parents precede
+    /// children),
+    ///
+    /// ```text
+    /// ∂J_j/∂q_k = (ω_k × v_j, ω_k × ω_j)   for k ≤ j  (k moves joint j's axis and the frame)
+    /// ∂J_j/∂q_k = (ω_j × v_k, 0)           for k > j  (k moves only the frame origin)
+    /// ```
+    ///
+    /// (from `v_j = z_j × (p − o_j)`, `∂p/∂q_k = v_k` and the Jacobi identity).
+    fn frame_jacobian_partials(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        j: &mut SMatrix<T, 6, N>,
+        partials: &mut [SMatrix<T, 6, N>; N],
+    ) -> Result<(), Error> {
+        let mut unused = SMatrix::<T, 6, N>::zeros();
+        self.frame_jacobian(frame, q, &SVector::zeros(), j, &mut unused)?;
+        let col = |c: usize| {
+            let v = Vector3::new(j[(0, c)], j[(1, c)], j[(2, c)]);
+            let w = Vector3::new(j[(3, c)], j[(4, c)], j[(5, c)]);
+            (v, w)
+        };
+        for (k, dj) in partials.iter_mut().enumerate() {
+            let (vk, wk) = col(k);
+            for c in 0..N {
+                let (vc, wc) = col(c);
+                let (dv, dw) = if k <= c {
+                    (wk.cross(&vc), wk.cross(&wc))
+                } else {
+                    (wc.cross(&vk), Vector3::zeros())
+                };
+                for r in 0..3 {
+                    dj[(r, c)] = dv[r];
+                    dj[(r + 3, c)] = dw[r];
+                }
+            }
+        }
+        Ok(())
+    }
 }

@@ -148,4 +148,44 @@ pub trait FrameKinematics<T: Real, const N: usize> {
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<(), Error>;
+
+    /// Pose, Jacobian and `J̇` of `frame` at once (what a Cartesian task
+    /// needs each cycle); the default calls [`FrameKinematics::frame_pose`]
+    /// and [`FrameKinematics::frame_jacobian`], models may share one pass.
+    fn frame_pose_jacobian(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        j: &mut SMatrix<T, 6, N>,
+        jdot: &mut SMatrix<T, 6, N>,
+    ) -> Result<Isometry3<T>, Error> {
+        let pose = self.frame_pose(frame, q)?;
+        self.frame_jacobian(frame, q, qd, j, jdot)?;
+        Ok(pose)
+    }
+
+    /// The frame Jacobian `J(q)` and all its partial derivatives
+    /// `partials[k] = ∂J/∂q_k` (used by gradient tasks such as the
+    /// manipulability measure).
+    ///
+    /// The default makes `N + 1` calls of [`FrameKinematics::frame_jacobian`]
+    /// (`∂J/∂q_k = J̇(q, e_k)`); models with more structure override it.
+    fn frame_jacobian_partials(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        j: &mut SMatrix<T, 6, N>,
+        partials: &mut [SMatrix<T, 6, N>; N],
+    ) -> Result<(), Error> {
+        let mut e = SVector::<T, N>::zeros();
+        let mut unused = SMatrix::<T, 6, N>::zeros();
+        self.frame_jacobian(frame, q, &e, j, &mut unused)?;
+        for (k, dj) in partials.iter_mut().enumerate() {
+            e[k] = T::one();
+            self.frame_jacobian(frame, q, &e, &mut unused, dj)?;
+            e[k] = T::zero();
+        }
+        Ok(())
+    }
 }

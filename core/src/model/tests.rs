@@ -217,6 +217,37 @@ proptest! {
         check_all(&m, &[LEFT_HAND, RIGHT_HAND], &vec_n(&q), &vec_n(&qd), &vec_n(&qdd))?;
     }
 
+    /// The tree's one-pass `∂J/∂q_k` equals `J̇(q, e_k)` (the trait's default), and
+    /// its shared pose-and-Jacobian pass equals the separate calls.
+    #[test]
+    fn jacobian_partials_match_jdot_along_unit_rates((q, _qd, q17) in state(6).prop_flat_map(|s| (Just(s.0), Just(s.1), prop::collection::vec(-2.0..2.0f64, 17)))) {
+        fn check<const N: usize, const F: usize>(m: &KinematicTree<f64, N, F>, frames: &[FrameId], q: &SVector<f64, N>) -> Result<(), TestCaseError> {
+            for &f in frames {
+                let mut j = SMatrix::<f64, 6, N>::zeros();
+                let mut parts = [SMatrix::<f64, 6, N>::zeros(); N];
+                m.frame_jacobian_partials(f, q, &mut j, &mut parts).unwrap();
+                // The shared pass gives the separate calls' pose and Jacobian.
+                let (mut j1, mut jd1) = (SMatrix::zeros(), SMatrix::zeros());
+                let qd = q.map(|v| 0.5 - v);
+                let pose = m.frame_pose_jacobian(f, q, &qd, &mut j1, &mut jd1).unwrap();
+                let (mut j0, mut jd0) = (SMatrix::zeros(), SMatrix::zeros());
+                m.frame_jacobian(f, q, &qd, &mut j0, &mut jd0).unwrap();
+                prop_assert!(pose == m.frame_pose(f, q).unwrap() && j1 == j0 && jd1 == jd0);
+                for (k, dj) in parts.iter().enumerate() {
+                    let mut e = SVector::<f64, N>::zeros();
+                    e[k] = 1.0;
+                    let (mut j2, mut jd) = (SMatrix::zeros(), SMatrix::zeros());
+                    m.frame_jacobian(f, q, &e, &mut j2, &mut jd).unwrap();
+                    prop_assert!((j - j2).amax() < 1e-12);
+                    prop_assert!((dj - jd).amax() < 1e-10 * (1.0 + jd.amax()), "∂J/∂q_{k}: {dj} vs {jd}");
+                }
+            }
+            Ok(())
+        }
+        check(&planar_arm::<f64>().unwrap(), &[TCP], &vec_n(&q))?;
+        check(&justin::<f64>().unwrap(), &[LEFT_HAND, RIGHT_HAND], &vec_n(&q17))?;
+    }
+
     #[test]
     fn planar_f32_matches_f64((q, qd, _qdd) in state(6)) {
         check_f32(&planar_arm::<f64>().unwrap(), &planar_arm::<f32>().unwrap(), &[TCP], &vec_n(&q), &vec_n(&qd))?;

@@ -57,10 +57,9 @@ where
         qd: &SVector<T, N>,
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error> {
-        let pose = model.frame_pose(self.frame, q)?;
         let mut j = SMatrix::<T, 6, N>::zeros();
         let mut jd = SMatrix::<T, 6, N>::zeros();
-        model.frame_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
+        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
         for (k, &a) in self.axes.iter().enumerate() {
             out.x[k] = pose.translation.vector[a];
             out.j.row_mut(k).copy_from(&j.row(a));
@@ -117,8 +116,7 @@ where
         qd: &SVector<T, N>,
         out: &mut TaskEval<T, N, 6>,
     ) -> Result<(), Error> {
-        let pose = model.frame_pose(self.frame, q)?;
-        model.frame_jacobian(self.frame, q, qd, &mut out.j, &mut out.jdot)?;
+        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut out.j, &mut out.jdot)?;
         let phi = pose.rotation.scaled_axis();
         for k in 0..3 {
             out.x[k] = pose.translation.vector[k];

@@ -17,8 +17,8 @@ use crate::{Error, Real};
 /// ∂m/∂q_k = m · tr((J_t J_tᵀ)⁻¹ J_t (∂J_t/∂q_k)ᵀ),
 /// ```
 ///
-/// with `∂J_t/∂q_k` read from `J̇(q, e_k)` of [`FrameKinematics::frame_jacobian`]
-/// (`J̇` is linear in `q̇`): one Jacobian evaluation per joint, `N + 1` model calls.
+/// with `∂J_t/∂q_k` from [`FrameKinematics::frame_jacobian_partials`] (one
+/// kinematic pass on the kinematic tree; `N + 1` Jacobian calls by default).
 ///
 /// `J̇` of this task would need second derivatives of the kinematics, so
 /// [`Task::PROVIDES_JDOT`] is `false` and `jdot` is set to zero: the task can
@@ -78,9 +78,8 @@ where
         out: &mut TaskEval<T, N, 1>,
     ) -> Result<(), Error> {
         let mut j6 = SMatrix::<T, 6, N>::zeros();
-        let mut dj6 = SMatrix::<T, 6, N>::zeros();
-        let mut ek = SVector::<T, N>::zeros();
-        model.frame_jacobian(self.frame, q, &ek, &mut j6, &mut dj6)?;
+        let mut partials = [SMatrix::<T, 6, N>::zeros(); N];
+        model.frame_jacobian_partials(self.frame, q, &mut j6, &mut partials)?;
         let jt = SMatrix::<T, R, N>::from_fn(|i, c| j6[(self.rows[i], c)]);
         if !jt.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Jacobian));
@@ -104,15 +103,8 @@ where
         }
         // W = (J_t J_tᵀ)⁻¹ J_t; ∂m/∂q_k = m Σ_ij W_ij (∂J_t/∂q_k)_ij.
         let w = chol.solve(&jt);
-        let mut djt = SMatrix::<T, R, N>::zeros();
-        let mut j_dummy = SMatrix::<T, 6, N>::zeros();
-        for k in 0..N {
-            ek[k] = T::one();
-            model.frame_jacobian(self.frame, q, &ek, &mut j_dummy, &mut dj6)?;
-            ek[k] = T::zero();
-            for i in 0..R {
-                djt.row_mut(i).copy_from(&dj6.row(self.rows[i]));
-            }
+        for (k, dj6) in partials.iter().enumerate() {
+            let djt = SMatrix::<T, R, N>::from_fn(|i, c| dj6[(self.rows[i], c)]);
             out.j[(0, k)] = m * w.dot(&djt);
         }
         out.x[0] = m;
