@@ -5,7 +5,6 @@
 
 use core::hint::black_box;
 
-
 use nalgebra::{ComplexField, SMatrix, SVector};
 use phic::model::{Dynamics, FrameKinematics, RobotModel, LEFT_HAND, TCP};
 use phic::task::{Damping, FramePose, FramePosition, Manipulability, Stack, Task, TaskEval};
