@@ -61,7 +61,7 @@ use crate::error::{Field, Quantity};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
 use crate::model::{Dynamics, RobotModel};
 use crate::tank::{Flow, Tank, TankParams};
-use crate::task::{Damping, Spring, Structure, Task};
+use crate::task::{check_spd, Damping, Spring, Structure, Task};
 use crate::{Error, Real};
 
 /// Maximal number of levels of a controller (the diagnostics are stored inline).
@@ -476,22 +476,6 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
     fn level_diagnostics(&self) -> &LevelDiagnostics<T>;
 }
 
-fn spd_ok<T: Real, const M: usize>(k: &SMatrix<T, M, M>) -> bool {
-    if !k.iter().all(|v| v.is_finite()) {
-        return false;
-    }
-    let scale = k.iter().fold(T::zero(), |m, v| m.max(v.abs()));
-    let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(16.0);
-    for i in 0..M {
-        for j in 0..i {
-            if (k[(i, j)] - k[(j, i)]).abs() > tol {
-                return false;
-            }
-        }
-    }
-    Cholesky::new(*k).is_some()
-}
-
 impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> ControlLevel<T, Mdl, N>
     for TaskLevel<T, N, M, Tk, Sp>
 where
@@ -526,7 +510,7 @@ where
                 return Err(Error::TankOnManifold { level: index });
             }
             match &self.drift {
-                Some(kp) if spd_ok(kp) => {}
+                Some(kp) if check_spd(kp) => {}
                 _ => return Err(invalid(Field::DriftGain)),
             }
             if matches!(policy, Policy::LocalTanks) && self.tank.is_none() {

@@ -17,6 +17,7 @@ mod manipulability;
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod scenarios;
 mod spring;
+pub(crate) use spring::check_spd;
 #[cfg(test)]
 pub(crate) mod test_model;
 
