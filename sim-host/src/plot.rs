@@ -175,8 +175,14 @@ fn panel<DB: DrawingBackend>(
     for (k, l) in lines.iter().enumerate() {
         let c = l.color;
         let w = (count - k + 1).max(2) as u32;
+        // Wide polylines get miter spikes at the sharp corners of step
+        // responses; separate segments have no joins.
+        let segments = l
+            .points
+            .windows(2)
+            .map(|p| PathElement::new(p.to_vec(), c.stroke_width(w)));
         chart
-            .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(w)))
+            .draw_series(segments)
             .map_err(err)?
             .label(l.name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
