@@ -54,6 +54,7 @@
 //! [`Controller::step`]: the controller resumes as soon as the data are valid.
 
 use core::marker::PhantomData;
+use core::ops::Range;
 
 use nalgebra::{Cholesky, Const, SMatrix, SVector};
 
@@ -1043,13 +1044,19 @@ where
     /// Number of entries of the controller state: `x̂_i` of every tank level,
     /// then the local tank energies (in level order) or `E_g` last.
     pub fn state_len(&self) -> usize {
-        let mut n = usize::from(self.global.is_some());
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control_ref(i) {
-                n += l.state_len();
-            }
+        self.layout().1 + usize::from(self.global.is_some())
+    }
+
+    /// Where each level's entries lie in the flat state, and where `E_g` goes.
+    fn layout(&self) -> ([Range<usize>; MAX_LEVELS], usize) {
+        let mut chunks: [Range<usize>; MAX_LEVELS] = Default::default();
+        let mut at = 0;
+        for (i, chunk) in chunks.iter_mut().enumerate().take(L::COUNT) {
+            let n = self.levels.control_ref(i).map_or(0, |l| l.state_len());
+            *chunk = at..at + n;
+            at += n;
         }
-        n
+        (chunks, at)
     }
 
     /// Writes the controller state into `out` (length [`Controller::state_len`]).
@@ -1058,14 +1065,10 @@ where
     /// local tank; then `E_g` for the global tank.
     pub fn state(&self, out: &mut [T]) -> Result<(), Error> {
         self.check_len(out.len())?;
-        let mut at = 0;
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control_ref(i) {
-                let n = l.state_len();
-                if let Some(chunk) = out.get_mut(at..at + n) {
-                    l.read_state(chunk);
-                }
-                at += n;
+        let (chunks, at) = self.layout();
+        for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
+            if let (Some(l), Some(chunk)) = (self.levels.control_ref(i), out.get_mut(r)) {
+                l.read_state(chunk);
             }
         }
         if let (Some(g), Some(o)) = (self.global.as_ref(), out.get_mut(at)) {
@@ -1090,14 +1093,10 @@ where
         if !s.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
-        let mut at = 0;
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control(i) {
-                let n = l.state_len();
-                if let Some(chunk) = s.get(at..at + n) {
-                    l.write_state(chunk)?;
-                }
-                at += n;
+        let (chunks, at) = self.layout();
+        for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
+            if let (Some(l), Some(chunk)) = (self.levels.control(i), s.get(r)) {
+                l.write_state(chunk)?;
             }
         }
         if let (Some(g), Some(e)) = (self.global.as_mut(), s.get(at)) {
@@ -1114,14 +1113,10 @@ where
     /// as the valve would). Call it after every accepted integration step.
     pub fn project_state(&self, s: &mut [T]) -> Result<(), Error> {
         self.check_len(s.len())?;
-        let mut at = 0;
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control_ref(i) {
-                let n = l.state_len();
-                if let Some(chunk) = s.get_mut(at..at + n) {
-                    l.project_state(chunk);
-                }
-                at += n;
+        let (chunks, at) = self.layout();
+        for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
+            if let (Some(l), Some(chunk)) = (self.levels.control_ref(i), s.get_mut(r)) {
+                l.project_state(chunk);
             }
         }
         if let (Some(g), Some(e)) = (self.global.as_ref(), s.get_mut(at)) {
@@ -1134,14 +1129,10 @@ where
     /// [`Controller::state`]).
     pub fn rates(&self, out: &mut [T]) -> Result<(), Error> {
         self.check_len(out.len())?;
-        let mut at = 0;
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control_ref(i) {
-                let n = l.state_len();
-                if let Some(chunk) = out.get_mut(at..at + n) {
-                    l.read_rates(chunk);
-                }
-                at += n;
+        let (chunks, at) = self.layout();
+        for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
+            if let (Some(l), Some(chunk)) = (self.levels.control_ref(i), out.get_mut(r)) {
+                l.read_rates(chunk);
             }
         }
         if let (Some(flow), Some(o)) = (self.global_flow.as_ref(), out.get_mut(at)) {
