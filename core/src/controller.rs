@@ -56,7 +56,7 @@
 use core::marker::PhantomData;
 use core::ops::Range;
 
-use nalgebra::{Cholesky, Const, SMatrix, SVector};
+use nalgebra::{SMatrix, SVector};
 
 use crate::error::{Field, Quantity};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
@@ -237,8 +237,10 @@ pub fn fallback_torque<T: Real, const N: usize>(
 
 /// Shared inputs of the per-level law in one evaluation.
 pub struct LawContext<'a, T: Real, const N: usize> {
-    chol: &'a Cholesky<T, Const<N>>,
+    chol: &'a crate::linalg::Cholesky<T, N>,
     mass: &'a SMatrix<T, N, N>,
+    /// Joints the levels above the last leave free, `n − Σ_{i<r} m_i`.
+    free: usize,
 }
 
 /// One level of a controller: task, spring, damping, reference, the optional
@@ -348,7 +350,7 @@ where
     /// Changes the reference (a step command; any cycle). Non-finite values
     /// are rejected and the old reference is kept.
     pub fn set_reference(&mut self, reference: SVector<T, M>) -> Result<(), Error> {
-        if !reference.iter().all(|v| v.is_finite()) {
+        if !reference.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::InvalidParameter {
                 level: self.index,
                 field: Field::Reference,
@@ -365,7 +367,7 @@ where
 
     /// Sets `x̂_i` (finite).
     pub fn set_xhat(&mut self, xhat: SVector<T, M>) -> Result<(), Error> {
-        if !xhat.iter().all(|v| v.is_finite()) {
+        if !xhat.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         self.xhat = xhat;
@@ -413,22 +415,49 @@ where
     }
 
     /// Inertia the modal damping design uses: `Λ_i` above the last level; on
-    /// the last level the unprojected task inertia `(J_r M⁻¹ J_rᵀ)⁻¹` (plain
-    /// `M` for a task on all joints, SPEC §4).
+    /// a last level that is not a task on all joints the unprojected task
+    /// inertia `(J_r M⁻¹ J_rᵀ)⁻¹` (see [`Self::remaining_inertia_factor`]
+    /// for the other case).
     fn damping_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
         let fail = Error::DampingDesign { level: self.index };
         if let Some(lambda) = self.level.lambda() {
             return Ok(*lambda);
         }
-        if let Structure::Selection(idx) = &self.level.structure {
-            if M == N && idx.iter().enumerate().all(|(k, &j)| k == j) {
-                return Ok(SMatrix::from_fn(|r, c| ctx.mass[(r, c)]));
-            }
-        }
-        let y: SMatrix<T, N, M> = ctx.chol.solve(&self.level.task.j.transpose());
+        let y: SMatrix<T, N, M> = ctx.chol.solve_tr(&self.level.task.j);
         let a: SMatrix<T, M, M> = self.level.task.j * y;
         let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
-        Cholesky::new(a).map(|c| c.inverse()).ok_or(fail)
+        crate::linalg::Cholesky::new(&a)
+            .map(|c| c.inverse())
+            .ok_or(fail)
+    }
+
+    /// For a last level that is a task on all joints (`x_r = q`, the
+    /// Justin-like level 3), the inertia of what the levels above leave
+    /// free: `P_rᵀ M P_r = M P_r` (SPEC §4; `M Z_iᵀ = J̄_iᵀ Λ_i` makes the
+    /// two equal), of rank `n − Σ_{i<r} m_i`, as a factor `F Fᵀ`
+    /// ([`crate::linalg::psd_factor`]) for [`Damping::matrix_from_factor`].
+    /// Damping then acts only where the level can move, and the design costs
+    /// `O(rank · n²)` instead of an `n × n` eigen-decomposition. `None` for
+    /// every other level.
+    #[allow(clippy::type_complexity)]
+    fn remaining_inertia_factor(
+        &self,
+        ctx: &LawContext<'_, T, N>,
+    ) -> Result<Option<(SMatrix<T, M, M>, usize)>, Error> {
+        let all_joints = match &self.level.structure {
+            Structure::Selection(idx) => M == N && idx.iter().enumerate().all(|(k, &j)| k == j),
+            Structure::Dense => false,
+        };
+        if !(self.level.is_last() && all_joints) {
+            return Ok(None);
+        }
+        let mut mp = ctx.mass * self.level.p();
+        let h = nalgebra::convert::<f64, T>(0.5);
+        mp = (mp + mp.transpose()) * h;
+        let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free)
+            .ok_or(Error::DampingDesign { level: self.index })?;
+        let f = SMatrix::<T, M, M>::from_fn(|r, c| f.get((r, c)).copied().unwrap_or_else(T::zero));
+        Ok(Some((f, rank)))
     }
 }
 
@@ -498,7 +527,7 @@ where
         if !last && !Tk::PROVIDES_JDOT {
             return Err(Error::MissingJacobianDerivative { level: index });
         }
-        if !self.reference.iter().all(|v| v.is_finite()) {
+        if !self.reference.as_slice().iter().all(|v| v.is_finite()) {
             return Err(invalid(Field::Reference));
         }
         self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
@@ -538,7 +567,7 @@ where
         qd: &SVector<T, N>,
     ) -> Result<(), Error> {
         self.task.evaluate(model, q, qd, &mut self.level.task)?;
-        if !self.level.task.x.iter().all(|v| v.is_finite()) {
+        if !self.level.task.x.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::TaskCoordinates));
         }
         Ok(())
@@ -551,10 +580,17 @@ where
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
         let stiffness = self.spring.stiffness();
         if matches!(self.damping, Damping::Modal { .. }) {
-            let lambda = self.damping_inertia(ctx)?;
-            self.damping
-                .matrix(&lambda, &stiffness, &mut self.d)
-                .map_err(|_| Error::DampingDesign { level: self.index })?;
+            let design = match self.remaining_inertia_factor(ctx)? {
+                Some((f, rank)) => {
+                    self.damping
+                        .matrix_from_factor(&f, rank, &stiffness, &mut self.d)
+                }
+                None => {
+                    let lambda = self.damping_inertia(ctx)?;
+                    self.damping.matrix(&lambda, &stiffness, &mut self.d)
+                }
+            };
+            design.map_err(|_| Error::DampingDesign { level: self.index })?;
         } else {
             self.damping
                 .matrix(&SMatrix::zeros(), &stiffness, &mut self.d)
@@ -617,7 +653,7 @@ where
         }
         self.force = -self.grad - self.d * self.xhat_dot;
         self.torque = self.level.projected_torque(&self.force);
-        if !self.torque.iter().all(|v| v.is_finite()) {
+        if !self.torque.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Torque));
         }
         self.flow = flow;
@@ -684,7 +720,7 @@ where
         if !self.uses_tank {
             return;
         }
-        for (o, v) in out.iter_mut().zip(self.xhat.iter()) {
+        for (o, v) in out.iter_mut().zip(self.xhat.as_slice().iter()) {
             *o = *v;
         }
         if let (Some(t), Some(o)) = (self.tank.as_ref(), out.get_mut(M)) {
@@ -715,7 +751,7 @@ where
         if !self.uses_tank {
             return;
         }
-        for (o, v) in out.iter_mut().zip(self.xhat_dot.iter()) {
+        for (o, v) in out.iter_mut().zip(self.xhat_dot.as_slice().iter()) {
             *o = *v;
         }
         if let Some(o) = out.get_mut(M).filter(|_| self.tank.is_some()) {
@@ -973,9 +1009,14 @@ where
         self.hierarchy
             .decompose(&mut self.levels, &self.dynamics, qd)?;
 
+        let last_dim = match L::COUNT.checked_sub(1) {
+            Some(i) => self.levels.control_ref(i).map_or(0, |l| l.dim()),
+            None => 0,
+        };
         let ctx = LawContext {
             chol: self.hierarchy.mass_cholesky(),
             mass: &self.dynamics.mass,
+            free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());
         for i in 0..L::COUNT {
@@ -1154,7 +1195,7 @@ where
 }
 
 fn check_finite<T: Real, const N: usize>(v: &SVector<T, N>, what: Quantity) -> Result<(), Error> {
-    if v.iter().all(|x| x.is_finite()) {
+    if v.as_slice().iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
         Err(Error::NonFinite(what))

@@ -49,10 +49,10 @@
 //! and `J̇_i = 0`; `M⁻¹` is never formed (Cholesky solves); symmetric results
 //! are symmetrised once.
 
-use nalgebra::{Cholesky, Const, SMatrix, SVector};
+use nalgebra::{SMatrix, SVector};
 
 use crate::error::Quantity;
-use crate::linalg;
+use crate::linalg::{self, Cholesky};
 use crate::model::Dynamics;
 use crate::task::{Structure, TaskEval};
 use crate::{Error, Real};
@@ -255,7 +255,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         self.p = rec.p;
         self.compute_jbar(rec);
         // Y = M⁻¹ J̄ᵀ, A = J̄ Y (symmetric), Λ = A⁻¹.
-        let y: SMatrix<T, N, M> = shared.chol.solve(&self.jbar.transpose());
+        let y: SMatrix<T, N, M> = shared.chol.solve_tr(&self.jbar);
         let mut a: SMatrix<T, M, M> = self.jbar * y;
         symmetrize(&mut a);
         // Singular when the projection has left only rounding-level mobility:
@@ -271,10 +271,10 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             return Err(Error::SingularLevel { level });
         }
         self.conditioning = Some(conditioning);
-        let chol_a = Cholesky::new(a).ok_or(Error::SingularLevel { level })?;
+        let chol_a = Cholesky::new(&a).ok_or(Error::SingularLevel { level })?;
         let mut lambda = chol_a.inverse();
         symmetrize(&mut lambda);
-        if !lambda.iter().all(|v| v.is_finite()) {
+        if !lambda.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::SingularLevel { level });
         }
         self.lambda = lambda;
@@ -300,21 +300,69 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
         // Ṗ_{i+1}, only where a later level above the last needs it.
         if rec.need_pdot_next {
-            // Ẏ = M⁻¹ (J̄̇ᵀ − Ṁ Y)
+            // B = J̄̇ᵀ − Ṁ Y, so that Ẏ = M⁻¹ B.
             let mdy: SMatrix<T, N, M> = shared.mdot * y;
-            let ydot: SMatrix<T, N, M> = shared.chol.solve(&(self.jbar_dot.transpose() - mdy));
+            let b: SMatrix<T, N, M> = self.jbar_dot.transpose() - mdy;
             // Ȧ = J̄̇ Y + (J̄̇ Y)ᵀ − Yᵀ Ṁ Y
             let jdy: SMatrix<T, M, M> = self.jbar_dot * y;
             let mut adot: SMatrix<T, M, M> = jdy + jdy.transpose();
             adot.gemm_tr(-T::one(), &y, &mdy, T::one());
             symmetrize(&mut adot);
-            // Żᵀ = Ẏ Λ + Y Λ̇ with Λ̇ = −Λ Ȧ Λ, i.e. Żᵀ = (Ẏ − Zᵀ Ȧ) Λ
-            let mut t: SMatrix<T, N, M> = ydot;
-            t.gemm(-T::one(), &self.zt, &adot, T::one());
-            let zt_dot: SMatrix<T, N, M> = t * self.lambda;
-            // Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇  (Ṗ_1 = 0 is already in place)
-            rec.pdot.gemm(-T::one(), &zt_dot, &self.jbar, T::one());
-            rec.pdot.gemm(-T::one(), &self.zt, &self.jbar_dot, T::one());
+            // The row-restricted path pays off only when the rows are few
+            // against the level's size (multiply-add counts of the two paths).
+            let rows_path = rec.pdot_rows.filter(|&count| {
+                let chunks = count.div_ceil(4);
+                4 * chunks * (N * N + 3 * N * M + 2 * M * M) < 3 * N * N * M + 2 * N * M * M
+            });
+            match rows_path {
+                None => {
+                    let mut ydot = b;
+                    shared.chol.solve_mut(&mut ydot);
+                    // Żᵀ = Ẏ Λ + Y Λ̇ with Λ̇ = −Λ Ȧ Λ, i.e. Żᵀ = (Ẏ − Zᵀ Ȧ) Λ
+                    let mut t: SMatrix<T, N, M> = ydot;
+                    t.gemm(-T::one(), &self.zt, &adot, T::one());
+                    let zt_dot: SMatrix<T, N, M> = t * self.lambda;
+                    // Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇  (Ṗ_1 = 0 is already in place)
+                    rec.pdot.gemm(-T::one(), &zt_dot, &self.jbar, T::one());
+                    rec.pdot.gemm(-T::one(), &self.zt, &self.jbar_dot, T::one());
+                }
+                Some(count) => {
+                    // Only the rows the next (selection) level reads, four at
+                    // a time: rows of M⁻¹ by a right solve, then the same
+                    // formulas restricted to those rows.
+                    let rows = rec.rows.get(..count).unwrap_or(&[]);
+                    for chunk in rows.chunks(4) {
+                        let pick = |r: usize| chunk.get(r).copied();
+                        let mut minv = SMatrix::<T, 4, N>::from_fn(|r, c| {
+                            if pick(r) == Some(c) {
+                                T::one()
+                            } else {
+                                T::zero()
+                            }
+                        });
+                        shared.chol.right_solve_mut(&mut minv);
+                        let zt_rows = SMatrix::<T, 4, M>::from_fn(|r, c| {
+                            pick(r)
+                                .and_then(|k| self.zt.get((k, c)).copied())
+                                .unwrap_or_else(T::zero)
+                        });
+                        let mut t: SMatrix<T, 4, M> = minv * b;
+                        t.gemm(-T::one(), &zt_rows, &adot, T::one());
+                        let zt_dot: SMatrix<T, 4, M> = t * self.lambda;
+                        let mut pd: SMatrix<T, 4, N> = zt_dot * self.jbar;
+                        pd.gemm(T::one(), &zt_rows, &self.jbar_dot, T::one());
+                        for (r, &k) in chunk.iter().enumerate() {
+                            for c in 0..N {
+                                if let (Some(dst), Some(v)) =
+                                    (rec.pdot.get_mut((k, c)), pd.get((r, c)))
+                                {
+                                    *dst -= *v;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
         }
         // P_{i+1} = P_i − Zᵀ J̄
         rec.p.gemm(-T::one(), &self.zt, &self.jbar, T::one());
@@ -347,11 +395,11 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
 /// `tr(J M⁻¹ Jᵀ) = ‖L⁻¹ Jᵀ‖²_F` with `M = L Lᵀ`.
 fn unprojected_mobility<T: Real, const N: usize, const M: usize>(
-    chol: &Cholesky<T, Const<N>>,
+    chol: &Cholesky<T, N>,
     j: &SMatrix<T, M, N>,
 ) -> T {
     let mut x: SMatrix<T, N, M> = j.transpose();
-    chol.l_dirty().solve_lower_triangular_mut(&mut x);
+    chol.solve_lower_mut(&mut x);
     x.norm_squared()
 }
 
@@ -373,7 +421,7 @@ fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
 /// Quantities shared by all levels within one decomposition.
 #[derive(Clone, Debug)]
 pub struct Shared<T: Real, const N: usize> {
-    chol: Cholesky<T, Const<N>>,
+    chol: Cholesky<T, N>,
     mass: SMatrix<T, N, N>,
     coriolis: SMatrix<T, N, N>,
     mdot: SMatrix<T, N, N>,
@@ -390,6 +438,10 @@ pub struct Recursion<T: Real, const N: usize> {
     tau_mu: SVector<T, N>,
     first: bool,
     need_pdot_next: bool,
+    /// `Some(count)`: only rows `rows[..count]` of `Ṗ_{i+1}` are needed (the
+    /// next level is the last one that needs `Ṗ` and selects those joints).
+    pdot_rows: Option<usize>,
+    rows: [usize; N],
 }
 
 /// Object-safe view of one level, through which [`Hierarchy::decompose`]
@@ -398,6 +450,9 @@ pub struct Recursion<T: Real, const N: usize> {
 pub trait LevelOps<T: Real, const N: usize> {
     /// Task dimension `m_i`.
     fn dim(&self) -> usize;
+    /// For a joint-selection task, writes the selected joints into `out` and
+    /// returns how many; `None` otherwise.
+    fn selected_joints(&self, out: &mut [usize; N]) -> Option<usize>;
     /// One step of the recursion for level `level` (counted from 1).
     fn step(
         &mut self,
@@ -411,6 +466,18 @@ pub trait LevelOps<T: Real, const N: usize> {
 impl<T: Real, const N: usize, const M: usize> LevelOps<T, N> for Level<T, N, M> {
     fn dim(&self) -> usize {
         M
+    }
+
+    fn selected_joints(&self, out: &mut [usize; N]) -> Option<usize> {
+        match &self.structure {
+            Structure::Selection(idx) if M <= N => {
+                for (o, k) in out.iter_mut().zip(idx.iter()) {
+                    *o = *k;
+                }
+                Some(M)
+            }
+            _ => None,
+        }
     }
 
     fn step(
@@ -503,7 +570,7 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
         let eye = SMatrix::<T, N, N>::identity();
         Self {
             shared: Shared {
-                chol: Cholesky::new_unchecked(eye),
+                chol: Cholesky::default(),
                 mass: eye,
                 coriolis: SMatrix::zeros(),
                 mdot: SMatrix::zeros(),
@@ -517,6 +584,8 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
                 tau_mu: SVector::zeros(),
                 first: true,
                 need_pdot_next: false,
+                pdot_rows: None,
+                rows: [0; N],
             },
         }
     }
@@ -541,12 +610,12 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
                 joints: u16::try_from(N).unwrap_or(u16::MAX),
             });
         }
-        if !qd.iter().all(|v| v.is_finite()) {
+        if !qd.as_slice().iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite(Quantity::Velocity));
         }
         dynamics.check_finite()?;
         let m = &dynamics.mass;
-        let scale = m.iter().fold(T::zero(), |s, v| s.max(v.abs()));
+        let scale = m.as_slice().iter().fold(T::zero(), |s, v| s.max(v.abs()));
         let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(64.0);
         for r in 0..N {
             for c in (r + 1)..N {
@@ -555,7 +624,7 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
                 }
             }
         }
-        let chol = Cholesky::new(*m).ok_or(Error::MassMatrixNotPositiveDefinite)?;
+        let chol = Cholesky::new(m).ok_or(Error::MassMatrixNotPositiveDefinite)?;
         self.shared.chol = chol;
         self.shared.mass = *m;
         self.shared.coriolis = dynamics.coriolis;
@@ -570,11 +639,19 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
         rec.tau_mu.fill(T::zero());
         rec.first = true;
         for i in 0..count {
+            rec.need_pdot_next = i + 2 < count;
+            // The next level is the last that needs Ṗ (the one after it is
+            // the last level): a selection there needs only its rows.
+            rec.pdot_rows = None;
+            if rec.need_pdot_next && i + 3 == count {
+                if let Some(next) = levels.level(i + 1) {
+                    rec.pdot_rows = next.selected_joints(&mut rec.rows);
+                }
+            }
             let Some(level) = levels.level(i) else {
                 break;
             };
             let last = i + 1 == count;
-            rec.need_pdot_next = i + 2 < count;
             let index = u8::try_from(i + 1).unwrap_or(u8::MAX);
             level.step(index, last, &self.shared, rec)?;
         }
@@ -588,7 +665,7 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
 
     /// The Cholesky factorisation of `M` of the last decomposition
     /// (for forward dynamics and tests).
-    pub fn mass_cholesky(&self) -> &Cholesky<T, Const<N>> {
+    pub fn mass_cholesky(&self) -> &Cholesky<T, N> {
         &self.shared.chol
     }
 }

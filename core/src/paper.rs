@@ -345,6 +345,10 @@ pub fn hand_poses<T: Real>(
 /// Builds the Sect. V-B controller with period `h` \[s\]; all references hold
 /// configuration `q_ref` (hands at their poses there, torso and all joints at
 /// `q_ref`): change them with `set_reference` for the step commands.
+///
+/// Modal damping `ζ` on every level; on level 3 (all 17 joints, 2 of them
+/// left free by levels 1–2) the design uses the inertia of what is left,
+/// `P_3ᵀ M P_3` (rank 2, SPEC §4), so it damps where the level can move.
 pub fn justin_controller<T: Real>(
     p: &JustinParams,
     kind: Kind,

@@ -494,6 +494,8 @@ fn main() -> ! {
     profile::planar(&qp, &SVector::from_fn(|i, _| 0.1 * (i as f32 + 1.0)));
     let qj = justin_q0::<f32>();
     profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
+    profile::kernels(&qj);
+    profile::hierarchy(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
     let ok = cal_ok && planar_ok && justin_ok;
     say!(

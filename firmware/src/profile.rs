@@ -234,3 +234,144 @@ pub fn sizes() {
         size_of::<phic::controller::Output<f32, 17>>()
     );
 }
+
+/// Dense kernels at the Justin sizes (temporary exploration).
+#[inline(never)]
+pub fn kernels(q: &SVector<f32, 17>) {
+    use phic::model::RobotModel;
+    let mut mm = SMatrix::<f32, 17, 17>::zeros();
+    phic::model::justin::<f32>()
+        .expect("m")
+        .mass_matrix(q, &mut mm)
+        .expect("m");
+    let m = &mm;
+    let a = SMatrix::<f32, 17, 12>::from_fn(|i, j| (i as f32 * 0.3 + j as f32 * 0.7).sin());
+    let b = SMatrix::<f32, 12, 17>::from_fn(|i, j| (i as f32 * 0.5 - j as f32 * 0.2).cos());
+    let (a, b) = (black_box(a), black_box(b));
+    line(
+        "kern: 17x12 * 12x17 (3468 FMA)",
+        measure(|| {
+            black_box(a * b);
+        }),
+    );
+    line(
+        "kern: 12x17 * 17x12 (2448 FMA)",
+        measure(|| {
+            black_box(b * a);
+        }),
+    );
+    let chol = black_box(m).cholesky().expect("spd");
+    line(
+        "kern: chol.solve 17x17, 12 rhs (3468 FMA)",
+        measure(|| {
+            black_box(chol.solve(&a));
+        }),
+    );
+    line(
+        "kern: cholesky 17 (819 FMA)",
+        measure(|| {
+            black_box(black_box(m).cholesky());
+        }),
+    );
+    let pc = phic::linalg::Cholesky::new(m).expect("spd");
+    line(
+        "kern: phic chol.solve 17x17, 12 rhs",
+        measure(|| {
+            black_box(pc.solve(&a));
+        }),
+    );
+    let v1 = black_box(SVector::<f32, 17>::from_fn(|i, _| i as f32));
+    line(
+        "kern: phic chol.solve 1 rhs",
+        measure(|| {
+            black_box(pc.solve(&v1));
+        }),
+    );
+    let mut a2 = a;
+    line(
+        "kern: phic chol.solve_lower_mut 12 rhs",
+        measure(|| {
+            pc.solve_lower_mut(&mut a2);
+            black_box(&a2);
+        }),
+    );
+    line(
+        "kern: phic cholesky 17",
+        measure(|| {
+            black_box(phic::linalg::Cholesky::new(black_box(m)));
+        }),
+    );
+    let s12 = black_box(b * a);
+    line(
+        "kern: phic eigen 17",
+        measure(|| {
+            black_box(phic::linalg::symmetric_eigen(black_box(m)));
+        }),
+    );
+    line(
+        "kern: phic eigen 12",
+        measure(|| {
+            black_box(phic::linalg::symmetric_eigen(&s12));
+        }),
+    );
+    line(
+        "kern: phic min_eigenvalue 12",
+        measure(|| {
+            black_box(phic::linalg::min_eigenvalue(&s12));
+        }),
+    );
+    line(
+        "kern: phic eigenvalues 12",
+        measure(|| {
+            black_box(phic::linalg::symmetric_eigenvalues(&s12));
+        }),
+    );
+    let k = SMatrix::<f32, 17, 17>::from_diagonal_element(500.0);
+    let dm = Damping::<f32, 17>::modal(0.7).expect("d");
+    let mut out = SMatrix::<f32, 17, 17>::zeros();
+    line(
+        "kern: modal damping 17 (diag K)",
+        measure(|| {
+            dm.matrix(black_box(m), &k, &mut out).expect("x");
+            black_box(&out);
+        }),
+    );
+}
+
+/// The hierarchy alone at the Justin sizes (temporary exploration).
+#[inline(never)]
+pub fn hierarchy(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
+    use phic::hierarchy::{Hierarchy, Level};
+    use phic::task::{JointTask, Structure};
+    let model = phic::model::justin::<f32>().expect("model");
+    let mut d = Dynamics::<f32, 17>::default();
+    model.dynamics(q, qd, &mut d).expect("dynamics");
+    let mut l1 = Level::<f32, 17, 12>::new(Structure::Dense);
+    Stack::new(
+        FramePose::new(LEFT_HAND),
+        FramePose::new(phic::model::RIGHT_HAND),
+    )
+    .evaluate(&model, q, qd, &mut l1.task)
+    .expect("eval");
+    let t2 = JointTask::<f32, 17, 3>::select([0, 1, 2]).expect("t");
+    let mut l2 =
+        Level::<f32, 17, 3>::new(Task::<f32, phic::paper::JustinModel<f32>, 17, 3>::structure(&t2));
+    Task::<f32, phic::paper::JustinModel<f32>, 17, 3>::evaluate(&t2, &model, q, qd, &mut l2.task)
+        .expect("e");
+    let t3 = JointTask::<f32, 17, 17>::identity();
+    let mut l3 = Level::<f32, 17, 17>::new(
+        Task::<f32, phic::paper::JustinModel<f32>, 17, 17>::structure(&t3),
+    );
+    Task::<f32, phic::paper::JustinModel<f32>, 17, 17>::evaluate(&t3, &model, q, qd, &mut l3.task)
+        .expect("e");
+    let _ = Structure::<1>::Dense;
+    let mut h = Hierarchy::<f32, 17>::new();
+    let mut levels = (l1, l2, l3);
+    line(
+        "justin: hierarchy decompose (12, 3, 17)",
+        measure(|| {
+            h.decompose(&mut levels, &d, qd).expect("decompose");
+            black_box(&h);
+        }),
+    );
+}

@@ -110,7 +110,12 @@ impl<T: Real, const M: usize> Damping<T, M> {
             Damping::Modal { zeta } => *zeta,
         };
         let fail = Error::DampingDesign { level: 0 };
-        if !lambda.iter().chain(stiffness.iter()).all(|v| v.is_finite()) {
+        if !lambda
+            .as_slice()
+            .iter()
+            .chain(stiffness.as_slice().iter())
+            .all(|v| v.is_finite())
+        {
             return Err(fail);
         }
         let two = nalgebra::convert::<f64, T>(2.0);
@@ -143,6 +148,111 @@ impl<T: Real, const M: usize> Damping<T, M> {
         let d = congruence_design(stiffness, lambda, two_zeta, true).ok_or(fail)?;
         out.copy_from(&d);
         Ok(())
+    }
+}
+
+impl<T: Real, const M: usize> Damping<T, M> {
+    /// The damping matrix for a positive *semi*-definite inertia given by a
+    /// factor `Λ = F Fᵀ` whose columns from `rank` on are zero (for instance
+    /// from [`crate::linalg::psd_factor`]) and a positive definite stiffness
+    /// `K` — the design for what an over-full last level has left
+    /// (`P_rᵀ M P_r`, rank `n − Σ_{i<r} m_i`, SPEC §4).
+    ///
+    /// `Constant`: `D` itself. `Modal`:
+    ///
+    /// ```text
+    /// G = L_K⁻¹ F  (K = L_K L_Kᵀ; a scaling for diagonal K),
+    /// S = Gᵀ G = Fᵀ K⁻¹ F = V diag(s) Vᵀ   (rank × rank),
+    /// D = 2ζ F S^{-½} Fᵀ = 2ζ Σⱼ sⱼ^{-½} (F vⱼ)(F vⱼ)ᵀ,
+    /// ```
+    ///
+    /// the matrix geometric mean `2ζ Λ # K`: `D K⁻¹ D = 4ζ² Λ`, and for a
+    /// positive definite `Λ` the same matrix as [`Damping::matrix`] (in the
+    /// modal coordinates of `(Λ, K)` each mode gets `2ζ√kⱼ`); directions
+    /// without inertia get no damping. Work: `O(rank · M²)` plus a
+    /// `rank × rank` eigen-decomposition — for the Justin-like level 3
+    /// (`M = 17`, rank 2) about 1/10 of the full `17 × 17` design. Modes with
+    /// `sⱼ ≤ M ε · max s` (a column of `F` that is rounding) are left out.
+    ///
+    /// Errors: non-finite inputs, `rank > M`, `K` not positive definite, or
+    /// no convergence: `Error::DampingDesign { level: 0 }`.
+    pub fn matrix_from_factor(
+        &self,
+        f: &SMatrix<T, M, M>,
+        rank: usize,
+        stiffness: &SMatrix<T, M, M>,
+        out: &mut SMatrix<T, M, M>,
+    ) -> Result<(), Error> {
+        let zeta = match self {
+            Damping::Constant(d) => {
+                out.copy_from(d);
+                return Ok(());
+            }
+            Damping::Modal { zeta } => *zeta,
+        };
+        let fail = Error::DampingDesign { level: 0 };
+        let finite = |a: &SMatrix<T, M, M>| a.as_slice().iter().all(|v| v.is_finite());
+        if rank > M || !finite(f) || !finite(stiffness) {
+            return Err(fail);
+        }
+        let mut g = *f;
+        if is_diagonal(stiffness) {
+            for (i, k) in stiffness.diagonal().as_slice().iter().enumerate() {
+                if *k <= T::zero() {
+                    return Err(fail);
+                }
+                let inv = T::one() / k.sqrt();
+                for col in g.data.0.iter_mut().take(rank) {
+                    if let Some(v) = col.get_mut(i) {
+                        *v *= inv;
+                    }
+                }
+            }
+        } else {
+            crate::linalg::Cholesky::new(stiffness)
+                .ok_or(fail)?
+                .solve_lower_mut(&mut g);
+        }
+        // S = Gᵀ G on the leading rank × rank block, the identity elsewhere
+        // (decoupled: its modes have no F component and add nothing below).
+        let gc = &g.data.0;
+        let s = SMatrix::<T, M, M>::from_fn(|i, j| match (gc.get(i), gc.get(j)) {
+            (Some(a), Some(b)) if i < rank && j < rank => {
+                a.iter().zip(b).fold(T::zero(), |acc, (x, y)| acc + *x * *y)
+            }
+            _ if i == j => T::one(),
+            _ => T::zero(),
+        });
+        let (e, v) = crate::linalg::symmetric_eigen(&s).ok_or(fail)?;
+        let max = e.as_slice().iter().fold(T::zero(), |m, x| m.max(*x));
+        let floor = nalgebra::convert::<f64, T>(M as f64) * T::default_epsilon() * max;
+        let two_zeta = nalgebra::convert::<f64, T>(2.0) * zeta;
+        out.fill(T::zero());
+        for (s_j, v_j) in e.as_slice().iter().zip(v.data.0.iter()) {
+            let block = v_j.iter().take(rank);
+            if *s_j <= floor || block.clone().all(|x| *x == T::zero()) {
+                continue;
+            }
+            // h = F v_j (only the first rank columns of F are nonzero).
+            let mut h = [T::zero(); M];
+            for (f_i, v_ij) in f.data.0.iter().zip(block) {
+                for (hk, fk) in h.iter_mut().zip(f_i) {
+                    *hk += *v_ij * *fk;
+                }
+            }
+            let w = two_zeta / s_j.sqrt();
+            for (col, hc) in out.data.0.iter_mut().zip(h.iter()) {
+                let wc = w * *hc;
+                for (o, hr) in col.iter_mut().zip(h.iter()) {
+                    *o += wc * *hr;
+                }
+            }
+        }
+        if finite(out) {
+            Ok(())
+        } else {
+            Err(fail)
+        }
     }
 }
 
@@ -382,10 +492,16 @@ mod tests {
         let mut e: [f64; 4] = e.into();
         e.sort_by(f64::total_cmp);
         assert!(e[0].abs() < 1e-6 * e[3] && e[1].abs() < 1e-6 * e[3] && e[2] > 1e-3 * e[3]);
+        // The limit of SPD inertias (the difference is O(√δ)).
         let mut d_eps = SMatrix::zeros();
-        m.matrix(&(lam + SMatrix::identity() * 1e-12), &k, &mut d_eps)
+        m.matrix(&(lam + SMatrix::identity() * 1e-10), &k, &mut d_eps)
             .unwrap();
-        assert!((d_eps - d).abs().max() < 1e-4 * d.norm());
+        assert!((d_eps - d).abs().max() < 1e-4 * d.norm(), "continuity");
+        // And the factored design from Λ = B Bᵀ gives the same matrix.
+        let f = SMatrix::<f64, 4, 4>::from_fn(|i, j| if j < 2 { bm[(i, j)] } else { 0.0 });
+        let mut d_f = SMatrix::zeros();
+        m.matrix_from_factor(&f, 2, &k, &mut d_f).unwrap();
+        assert!((d_f - d).abs().max() < 1e-9 * d.norm());
     }
 
     proptest! {
@@ -412,6 +528,40 @@ mod tests {
             check_modal(&spd::<17>(&a, 0.1), &kd, 0.7);
             let k12 = SMatrix::<f64, 12, 12>::from_diagonal(&nalgebra::SVector::<f64, 12>::from_column_slice(&k[..12]));
             check_modal(&spd::<12>(&a[..144], 0.1), &k12, 0.3);
+        }
+
+        /// The factored design: for a full-rank factor it is the same matrix
+        /// as `matrix` (general and diagonal K); for a rank-deficient
+        /// `Λ = F Fᵀ` it solves the geometric-mean equation `D K⁻¹ D = 4ζ² Λ`,
+        /// is symmetric positive semi-definite and vanishes on `ker Λ`.
+        #[test]
+        fn factored_design(a in proptest::collection::vec(-1.0..1.0f64, 289),
+                           b in proptest::collection::vec(-1.0..1.0f64, 289),
+                           k in proptest::collection::vec(1.0..500.0f64, 17),
+                           rank in 1usize..6) {
+            let m = Damping::<f64, 17>::modal(0.7).unwrap();
+            let lam = spd::<17>(&a, 0.1);
+            let f = lam.cholesky().unwrap().unpack();
+            let kd = SMatrix::<f64, 17, 17>::from_diagonal(&SVector::<f64, 17>::from_column_slice(&k));
+            for stiffness in [kd, spd::<17>(&b, 0.1) * 50.0] {
+                let (mut d1, mut d2) = (SMatrix::zeros(), SMatrix::zeros());
+                m.matrix(&lam, &stiffness, &mut d1).unwrap();
+                m.matrix_from_factor(&f, 17, &stiffness, &mut d2).unwrap();
+                prop_assert!((d1 - d2).norm() < 1e-8 * d1.norm(), "{}", (d1 - d2).norm() / d1.norm());
+                // Rank-deficient inertia from the first `rank` columns.
+                let fr = SMatrix::<f64, 17, 17>::from_fn(|i, j| if j < rank { f[(i, j)] } else { 0.0 });
+                let lam_r = fr * fr.transpose();
+                let mut d = SMatrix::zeros();
+                m.matrix_from_factor(&fr, rank, &stiffness, &mut d).unwrap();
+                let kinv = stiffness.try_inverse().unwrap();
+                let lhs = d * kinv * d;
+                prop_assert!((lhs - lam_r * (4.0 * 0.49)).norm() < 1e-8 * lam_r.norm() * 2.0);
+                prop_assert!((d - d.transpose()).norm() < 1e-12 * d.norm());
+                let ev = d.symmetric_eigenvalues();
+                prop_assert!(ev.min() > -1e-9 * d.norm());
+                let rank_d = ev.iter().filter(|e| **e > 1e-9 * d.norm()).count();
+                prop_assert_eq!(rank_d, rank);
+            }
         }
 
         #[test]
