@@ -22,81 +22,121 @@
 //! C_ij = 0                               otherwise.
 //! ```
 //!
+//! ## Compact form of `B`
+//!
+//! With `I = [[J, [h]×], [[h]×ᵀ, m 1]]` (see [`super::crba`]),
+//! `v = (ω, u)` (`u = v_O`), `X = (v×*) I` and the momentum
+//! `I v = (n, f) = (J ω + h × u, m u + ω × h)`, the blocks of `X + Xᵀ` are
+//!
+//! ```text
+//! upper left:   P = Y + Yᵀ − h uᵀ − u hᵀ + 2 (u · h) 1,     Y = [ω]× J
+//! off-diagonal: X₁₂ + X₂₁ᵀ = [ω]×[h]× − [h]×[ω]× + m [u]× = [ω × h + m u]× = [f]×
+//! lower right:  m ([ω]× + [ω]×ᵀ) = 0
+//! ```
+//!
+//! and `(n, f)×̄ = [[−[n]×, −[f]×], [−[f]×, 0]]`, so the off-diagonal `[f]×`
+//! cancels in the upper right block:
+//!
+//! ```text
+//! B = [[ ½ (P − [n]×),  0 ],
+//!      [ −[f]×,         0 ]].
+//! ```
+//!
+//! `B` is linear in the pair `(P, I v)`, so the composite `B^C_i` is the same
+//! expression in the subtree sums `P^C_i` (symmetric, 6 numbers) and
+//! `(n, f)^C_i` (the subtree momentum, 6 numbers). For joint `i` with
+//! `S_i = (ω_s, u_s)`:
+//!
+//! ```text
+//! B^C_i S_i   = ( ½ (P ω_s − n × ω_s),  ω_s × f ),
+//! B^Cᵀ_i S_i  = ( ½ (P ω_s + n × ω_s) + f × u_s,  0 ),
+//! C_ij = a_i · Ṡ_j + b_i · ω_j,    a_i = I^C_i S_i,   b_i = ½ (P ω_s + n × ω_s) + f × u_s,
+//! C_ji = S_j · (I^C_i Ṡ_i + B^C_i S_i).
+//! ```
+//!
 //! Units: those of `M` per second.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::tree::{Kin, KinematicTree};
+use super::spatial::{Inertia, Sv, Sym3};
+use super::tree::{KinematicTree, Link};
 use crate::{Error, Real};
 
-/// `B(I, v) = ½ [ X + Xᵀ + (I v)×̄ ]` with `X = (v×*) I` (so that `−I (v×ₘ) = Xᵀ`).
-///
-/// `I` must be a single-body spatial inertia `[[A, m[c]×], [m[c]×ᵀ, m 1]]`, so
-/// that with `v×* = [[W, V], [0, W]]` (`W = [ω]×`, `V = [v_O]×`)
-/// `X = [[W A + V Bᵀ, W B + m V], [W Bᵀ, m W]]` (`B = m[c]×`) is formed blockwise,
-/// and the lower-right block of `B(I, v)` vanishes (`W + Wᵀ = 0`).
-pub(crate) fn coriolis_b<T: Real>(i: &Matrix6<T>, v: &Vector6<T>) -> Matrix6<T> {
-    let w = half(v, true).cross_matrix();
-    let v0 = half(v, false).cross_matrix();
-    let a: Matrix3<T> = i.fixed_view::<3, 3>(0, 0).into_owned();
-    let b: Matrix3<T> = i.fixed_view::<3, 3>(0, 3).into_owned();
-    let m = i[(5, 5)];
-    let bt = b.transpose();
-    let x11 = w * a + v0 * bt;
-    let x12 = w * b + v0 * m;
-    let x21 = w * bt;
-    let h = i * v;
-    let nx: Matrix3<T> = half(&h, true).cross_matrix();
-    let fx: Matrix3<T> = half(&h, false).cross_matrix();
-    // (h×̄) = [[−[n]×, −[f]×], [−[f]×, 0]]
-    let half_t = nalgebra::convert::<f64, T>(0.5);
-    let mut out = Matrix6::zeros();
-    out.fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&((x11 + x11.transpose() - nx) * half_t));
-    out.fixed_view_mut::<3, 3>(0, 3)
-        .copy_from(&((x12 + x21.transpose() - fx) * half_t));
-    out.fixed_view_mut::<3, 3>(3, 0)
-        .copy_from(&((x21 + x12.transpose() - fx) * half_t));
-    out
+/// The per-body (after the subtree sums: per-subtree) terms of `M`, `C` and
+/// `g`: the spatial inertia, the momentum `(n, f) = I v` and the symmetric
+/// block `P` of `X + Xᵀ` (see the module documentation): 22 numbers.
+#[derive(Copy, Clone, Debug)]
+pub(crate) struct BodyTerms<T: Real> {
+    pub inertia: Inertia<T>,
+    pub momentum: Sv<T>,
+    pub p: Sym3<T>,
 }
 
-/// The angular (`upper = true`) or linear half of a spatial vector.
-fn half<T: Real>(v: &Vector6<T>, upper: bool) -> Vector3<T> {
-    if upper {
-        Vector3::new(v[0], v[1], v[2])
-    } else {
-        Vector3::new(v[3], v[4], v[5])
+impl<T: Real> BodyTerms<T> {
+    /// Zero terms.
+    pub fn zero() -> Self {
+        Self {
+            inertia: Inertia::zero(),
+            momentum: Sv::zero(),
+            p: Sym3::zero(),
+        }
+    }
+
+    /// The terms (into `out`) of a body of inertia `inertia` moving with velocity `v`:
+    /// `(n, f) = I v`, `P = Y + Yᵀ − h uᵀ − u hᵀ + 2 (u · h) 1`, `Y = [ω]× J`.
+    pub fn moving(inertia: Inertia<T>, v: &Sv<T>, out: &mut Self) {
+        let momentum = inertia.apply(v);
+        let (w, u, h, j) = (&v.a, &v.l, &inertia.h, &inertia.j);
+        let y = Matrix3::from_columns(&[
+            w.cross(&Vector3::new(j.xx, j.xy, j.xz)),
+            w.cross(&Vector3::new(j.xy, j.yy, j.yz)),
+            w.cross(&Vector3::new(j.xz, j.yz, j.zz)),
+        ]);
+        let uh = u.dot(h);
+        let d = uh + uh;
+        let s = Sym3::sym_part2(&y);
+        let p = Sym3 {
+            xx: s.xx + d - (h.x * u.x + u.x * h.x),
+            yy: s.yy + d - (h.y * u.y + u.y * h.y),
+            zz: s.zz + d - (h.z * u.z + u.z * h.z),
+            xy: s.xy - (h.x * u.y + u.x * h.y),
+            xz: s.xz - (h.x * u.z + u.x * h.z),
+            yz: s.yz - (h.y * u.z + u.y * h.z),
+        };
+        *out = Self {
+            inertia,
+            momentum,
+            p,
+        };
+    }
+
+    /// For joint motion `s = S_i` and `sdot = Ṡ_i` of the subtree these
+    /// (composite) terms belong to: `b_i` (the angular part of `B^Cᵀ_i S_i`,
+    /// whose linear part vanishes) and `I^C_i Ṡ_i + B^C_i S_i`.
+    pub fn coriolis_vectors(&self, s: &Sv<T>, sdot: &Sv<T>) -> (Vector3<T>, Sv<T>) {
+        let half = nalgebra::convert::<f64, T>(0.5);
+        let (n, f) = (&self.momentum.a, &self.momentum.l);
+        let pw = self.p.mul(&s.a);
+        let nw = n.cross(&s.a);
+        let b = (pw + nw) * half + f.cross(&s.l);
+        let ia = self.inertia.apply(sdot);
+        let fi = Sv {
+            a: ia.a + (pw - nw) * half,
+            l: ia.l + s.a.cross(f),
+        };
+        (b, fi)
+    }
+}
+
+impl<T: Real> core::ops::AddAssign<&Self> for BodyTerms<T> {
+    fn add_assign(&mut self, o: &Self) {
+        self.inertia += &o.inertia;
+        self.momentum += &o.momentum;
+        self.p += &o.p;
     }
 }
 
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
-    /// Coriolis matrix from the kinematic pass (with velocities), the body
-    /// inertias and the composite inertias.
-    pub(crate) fn coriolis(
-        &self,
-        k: &Kin<T, N>,
-        inertias: &[Matrix6<T>; N],
-        ic: &[Matrix6<T>; N],
-        out: &mut SMatrix<T, N, N>,
-    ) {
-        let mut bc: [Matrix6<T>; N] = core::array::from_fn(|i| coriolis_b(&inertias[i], &k.v[i]));
-        self.accumulate(&mut bc);
-        out.fill(T::zero());
-        for i in 0..N {
-            let a = ic[i] * k.s[i];
-            let b = bc[i].tr_mul(&k.s[i]);
-            let fi = ic[i] * k.sdot[i] + bc[i] * k.s[i];
-            for j in 0..=i {
-                if self.support[i][j] {
-                    out[(i, j)] = a.dot(&k.sdot[j]) + b.dot(&k.s[j]);
-                    if j != i {
-                        out[(j, i)] = k.s[j].dot(&fi);
-                    }
-                }
-            }
-        }
-    }
-
     /// Christoffel-consistent Coriolis matrix `C(q, q̇)` (`Ṁ = C + Cᵀ`).
     ///
     /// Errors: `Error::NonFinite` for non-finite `q` or `q̇`.
@@ -106,10 +146,9 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         qd: &SVector<T, N>,
         out: &mut SMatrix<T, N, N>,
     ) -> Result<(), Error> {
-        let k = self.kin(q, Some(qd))?;
-        let inertias = self.spatial_inertias(&k);
-        let ic = self.composite(&inertias);
-        self.coriolis(&k, &inertias, &ic, out);
+        let mut links = [Link::zero(); N];
+        self.links(q, Some(qd), &mut links)?;
+        self.joint_space(&links, None, Some(out), None);
         Ok(())
     }
 }

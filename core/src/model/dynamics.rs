@@ -1,8 +1,20 @@
 //! [`RobotModel`] for the kinematic tree, and forward dynamics.
 //!
-//! [`RobotModel::dynamics`] shares one kinematic pass and one set of composite
-//! inertias between `M` ([`super::crba`]), `C` ([`super::coriolis`]) and `g`
-//! ([`super::gravity`]). Forward dynamics solves
+//! [`RobotModel::dynamics`] shares one kinematic pass and one set of subtree
+//! sums between `M` ([`super::crba`]), `C` ([`super::coriolis`]) and `g`
+//! ([`super::gravity`]):
+//!
+//! 1. forward recursion: pose, `S_i`, `v_i`, `Ṡ_i` of every body
+//!    (`KinematicTree::links`);
+//! 2. per body the compact terms `BodyTerms` (spatial inertia `m, h, J`,
+//!    momentum `(n, f)`, the symmetric block `P`: 22 numbers), summed in place
+//!    over the subtrees;
+//! 3. per body `i` the vectors `a_i = I^C_i S_i`, `b_i`, `I^C_i Ṡ_i + B^C_i S_i`
+//!    and `g_i`, then for each ancestor `j ⪯ i` the entries `M_ij = M_ji`,
+//!    `C_ij`, `C_ji` (6-dot products).
+//!
+//! Work arrays: one `Link` (30 numbers) and one `BodyTerms` per body, no
+//! 6×6 matrices (about 3.5 KB for `N = 17` in `f32`). Forward dynamics solves
 //!
 //! ```text
 //! q̈ = M(q)⁻¹ ( τ + τ_ext − C(q, q̇) q̇ − g(q) )
@@ -12,7 +24,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::tree::KinematicTree;
+use super::coriolis::BodyTerms;
+use super::tree::{KinematicTree, Link};
 use super::{Dynamics, FrameId, RobotModel};
 use crate::error::Quantity;
 use crate::{Error, Real};
@@ -44,23 +57,39 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
         qd: &SVector<T, N>,
         out: &mut Dynamics<T, N>,
     ) -> Result<(), Error> {
-        let k = self.kin(q, Some(qd))?;
-        let inertias = self.spatial_inertias(&k);
-        let ic = self.composite(&inertias);
-        self.crba(&k, &ic, &mut out.mass);
-        self.coriolis(&k, &inertias, &ic, &mut out.coriolis);
-        self.gravity_from(&k, &mut out.gravity);
+        let mut links = [Link::zero(); N];
+        self.links(q, Some(qd), &mut links)?;
+        self.joint_space(
+            &links,
+            Some(&mut out.mass),
+            Some(&mut out.coriolis),
+            Some(&mut out.gravity),
+        );
         out.check_finite()
     }
+}
+
+/// `m[(r, c)] = v` (nothing out of range).
+fn set<T: Real, const N: usize>(m: &mut SMatrix<T, N, N>, r: usize, c: usize, v: T) {
+    if let Some(x) = m.get_mut((r, c)) {
+        *x = v;
+    }
+}
+
+/// Whether every value is finite, without a branch per value: `Σ v · 0` is
+/// `0` while all `v` are finite and NaN from the first `±∞` or NaN on
+/// (`∞ · 0 = NaN`), and a sum of zeros cannot overflow.
+pub(crate) fn all_finite<'a, T: Real>(values: impl Iterator<Item = &'a T>) -> bool {
+    values.fold(T::zero(), |acc, &v| acc + v * T::zero()) == T::zero()
 }
 
 /// `Ok` if every value is finite, else `Error::NonFinite(quantity)` (finite but
 /// huge inputs can overflow; no NaN or infinity ever leaves the model).
 pub(crate) fn finite<'a, T: Real>(
-    mut values: impl Iterator<Item = &'a T>,
+    values: impl Iterator<Item = &'a T>,
     quantity: Quantity,
 ) -> Result<(), Error> {
-    if values.all(|v| v.is_finite()) {
+    if all_finite(values) {
         Ok(())
     } else {
         Err(Error::NonFinite(quantity))
@@ -114,17 +143,78 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         jac: &mut [SMatrix<T, 6, N>; K],
         jac_dot: &mut [SMatrix<T, 6, N>; K],
     ) -> Result<(), Error> {
-        let k = self.kin(q, Some(qd))?;
-        let inertias = self.spatial_inertias(&k);
-        let ic = self.composite(&inertias);
-        self.crba(&k, &ic, &mut out.mass);
-        self.coriolis(&k, &inertias, &ic, &mut out.coriolis);
-        self.gravity_from(&k, &mut out.gravity);
+        let mut links = [Link::zero(); N];
+        self.links(q, Some(qd), &mut links)?;
+        self.joint_space(
+            &links,
+            Some(&mut out.mass),
+            Some(&mut out.coriolis),
+            Some(&mut out.gravity),
+        );
         out.check_finite()?;
         for ((f, j), jd) in frames.iter().zip(jac.iter_mut()).zip(jac_dot.iter_mut()) {
-            self.frame_jacobian_from(&k, *f, j, jd)?;
-            finite(j.iter().chain(jd.iter()), Quantity::Jacobian)?;
+            self.frame_jacobian_from(&links, *f, j, jd)?;
+            finite(
+                j.as_slice().iter().chain(jd.as_slice().iter()),
+                Quantity::Jacobian,
+            )?;
         }
         Ok(())
+    }
+
+    /// Steps 2 and 3 of the module documentation from the links of step 1
+    /// (with velocities if `coriolis` is wanted): writes whichever of `M`,
+    /// `C`, `g` is given.
+    pub(crate) fn joint_space(
+        &self,
+        links: &[Link<T>; N],
+        mut mass: Option<&mut SMatrix<T, N, N>>,
+        mut coriolis: Option<&mut SMatrix<T, N, N>>,
+        mut gravity: Option<&mut SVector<T, N>>,
+    ) {
+        let moving = coriolis.is_some();
+        let pairs = moving || mass.is_some();
+        let mut terms = [BodyTerms::zero(); N];
+        for ((t, l), b) in terms.iter_mut().zip(links.iter()).zip(self.bodies.iter()) {
+            let inertia = Self::body_inertia(b, l);
+            if moving {
+                BodyTerms::moving(inertia, &l.v, t);
+            } else {
+                t.inertia = inertia;
+            }
+        }
+        self.accumulate(&mut terms);
+        if let Some(m) = mass.as_deref_mut() {
+            m.as_mut_slice().fill(T::zero());
+        }
+        if let Some(c) = coriolis.as_deref_mut() {
+            c.as_mut_slice().fill(T::zero());
+        }
+        for (i, (t, l)) in terms.iter().zip(links.iter()).enumerate() {
+            if let Some(g) = gravity.as_deref_mut().and_then(|g| g.get_mut(i)) {
+                *g = self.gravity_entry(&t.inertia, &l.s);
+            }
+            if !pairs {
+                continue;
+            }
+            let a = t.inertia.apply(&l.s);
+            let cv = moving.then(|| t.coriolis_vectors(&l.s, &l.sdot));
+            for j in self.ancestors(i) {
+                let Some(lj) = links.get(j) else {
+                    continue;
+                };
+                if let Some(m) = mass.as_deref_mut() {
+                    let mij = lj.s.dot(&a);
+                    set(m, i, j, mij);
+                    set(m, j, i, mij);
+                }
+                if let (Some(c), Some((b, fi))) = (coriolis.as_deref_mut(), cv.as_ref()) {
+                    set(c, i, j, a.dot(&lj.sdot) + b.dot(&lj.s.a));
+                    if j != i {
+                        set(c, j, i, lj.s.dot(fi));
+                    }
+                }
+            }
+        }
     }
 }

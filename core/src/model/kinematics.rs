@@ -23,7 +23,8 @@ use nalgebra::{
 };
 
 use super::dynamics::finite;
-use super::tree::{Kin, KinematicTree};
+use super::spatial::Sv;
+use super::tree::{Frame, KinematicTree, Link};
 use super::{FrameId, FrameKinematics};
 use crate::error::Quantity;
 use crate::{Error, Real};
@@ -36,86 +37,163 @@ fn isometry<T: Real>(r: &Matrix3<T>, p: &Vector3<T>) -> Isometry3<T> {
     )
 }
 
+/// Writes `(top, bottom)` into column `c` of a 6-row matrix (nothing if `c ≥ N`).
+fn put_col<T: Real, const N: usize>(
+    m: &mut SMatrix<T, 6, N>,
+    c: usize,
+    top: &Vector3<T>,
+    bottom: &Vector3<T>,
+) {
+    if let Some(col) = m.as_mut_slice().get_mut(6 * c..6 * c + 6) {
+        for (d, s) in col.iter_mut().zip(top.iter().chain(bottom.iter())) {
+            *d = *s;
+        }
+    }
+}
+
+/// Column `c` of a 6-row matrix as `(rows 0–2, rows 3–5)` (`None` if `c ≥ N`).
+fn get_col<T: Real, const N: usize>(
+    m: &SMatrix<T, 6, N>,
+    c: usize,
+) -> Option<(Vector3<T>, Vector3<T>)> {
+    match m.as_slice().get(6 * c..6 * c + 6)? {
+        &[a, b, c, d, e, f] => Some((Vector3::new(a, b, c), Vector3::new(d, e, f))),
+        _ => None,
+    }
+}
+
+fn zero_col<T: Real>() -> (Vector3<T>, Vector3<T>) {
+    (Vector3::zeros(), Vector3::zeros())
+}
+
+/// Linear rows of the Jacobian column of a joint with motion `s` for the
+/// frame origin `p`: `v_j + ω_j × p`.
+fn jac_lin<T: Real>(s: &Sv<T>, p: &Vector3<T>) -> Vector3<T> {
+    s.l + s.a.cross(p)
+}
+
+/// Linear rows of the `J̇` column: `v̇_j + ω̇_j × p + ω_j × ṗ`.
+fn jacdot_lin<T: Real>(s: &Sv<T>, sd: &Sv<T>, p: &Vector3<T>, pdot: &Vector3<T>) -> Vector3<T> {
+    sd.l + sd.a.cross(p) + s.a.cross(pdot)
+}
+
+/// Frame orientation (frame → world), origin and origin velocity
+/// `ṗ_f = v_b + ω_b × p_f` from the link of its body.
+fn frame_state<T: Real>(f: &Frame<T>, lb: &Link<T>) -> (Matrix3<T>, Vector3<T>, Vector3<T>) {
+    let p = lb.pos + lb.rot * f.trans;
+    let pdot = lb.v.l + lb.v.a.cross(&p);
+    (lb.rot * f.rot, p, pdot)
+}
+
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     /// World poses of all body frames at `q` (forward kinematics).
     ///
     /// Errors: `Error::NonFinite(Quantity::Position)` for a non-finite `q`.
     pub fn body_poses(&self, q: &SVector<T, N>, out: &mut [Isometry3<T>; N]) -> Result<(), Error> {
-        let k = self.kin(q, None)?;
-        for (o, (r, p)) in out.iter_mut().zip(k.rot.iter().zip(k.pos.iter())) {
-            *o = isometry(r, p);
+        let mut links = [Link::zero(); N];
+        self.links(q, None, &mut links)?;
+        for ((o, l), b) in out.iter_mut().zip(links.iter()).zip(self.bodies.iter()) {
+            *o = isometry(&(l.rot * b.axis_frame.transpose()), &l.pos);
         }
         Ok(())
     }
 
     /// World positions of the body centres of mass at `q` (m).
     pub fn com_positions(&self, q: &SVector<T, N>, out: &mut [Vector3<T>; N]) -> Result<(), Error> {
-        let k = self.kin(q, None)?;
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = self.com_world(&k, i);
+        let mut links = [Link::zero(); N];
+        self.links(q, None, &mut links)?;
+        for ((o, l), b) in out.iter_mut().zip(links.iter()).zip(self.bodies.iter()) {
+            *o = l.pos + l.rot * b.com;
         }
         Ok(())
     }
 
-    /// Orientation (frame → world) and origin (m) of frame `frame` from a kinematic pass.
-    pub(crate) fn frame_rp(
-        &self,
-        k: &Kin<T, N>,
-        frame: FrameId,
-    ) -> Result<(usize, Matrix3<T>, Vector3<T>), Error> {
-        let f = usize::from(frame.0);
-        let b = *self.frame_body.get(f).ok_or(Error::UnknownFrame)?;
-        let (rb, pb) = match (k.rot.get(b), k.pos.get(b)) {
-            (Some(r), Some(p)) => (*r, *p),
-            _ => return Err(Error::UnknownFrame),
-        };
-        let (fr, ft) = match (self.frame_rot.get(f), self.frame_trans.get(f)) {
-            (Some(r), Some(t)) => (*r, *t),
-            _ => return Err(Error::UnknownFrame),
-        };
-        Ok((b, rb * fr, pb + rb * ft))
+    fn frame_of(&self, frame: FrameId) -> Result<&Frame<T>, Error> {
+        self.frames
+            .get(usize::from(frame.0))
+            .ok_or(Error::UnknownFrame)
     }
 
-    /// Frame Jacobian and `J̇` from a kinematic pass with velocities.
+    /// Frame Jacobian and `J̇` from the links of a full forward pass (as
+    /// [`Self::frame_walk`] computes them, bit for bit).
     pub(crate) fn frame_jacobian_from(
         &self,
-        k: &Kin<T, N>,
+        links: &[Link<T>; N],
         frame: FrameId,
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<(), Error> {
-        let (b, _, p) = self.frame_rp(k, frame)?;
-        let support = self.support.get(b).ok_or(Error::UnknownFrame)?;
-        let vb = k.v.get(b).ok_or(Error::UnknownFrame)?;
-        let wb = Vector3::new(vb[0], vb[1], vb[2]);
-        let pdot = Vector3::new(vb[3], vb[4], vb[5]) + wb.cross(&p);
-        j.fill(T::zero());
-        jdot.fill(T::zero());
-        for c in 0..N {
-            if support[c] {
-                let s = &k.s[c];
-                let sd = &k.sdot[c];
-                let w = Vector3::new(s[0], s[1], s[2]);
-                let lin = Vector3::new(s[3], s[4], s[5]) + w.cross(&p);
-                let wd = Vector3::new(sd[0], sd[1], sd[2]);
-                let lind = Vector3::new(sd[3], sd[4], sd[5]) + wd.cross(&p) + w.cross(&pdot);
-                for r in 0..3 {
-                    j[(r, c)] = lin[r];
-                    j[(r + 3, c)] = w[r];
-                    jdot[(r, c)] = lind[r];
-                    jdot[(r + 3, c)] = wd[r];
+        let f = self.frame_of(frame)?;
+        let lb = links.get(f.body).ok_or(Error::UnknownFrame)?;
+        let support = self.support.get(f.body).ok_or(Error::UnknownFrame)?;
+        let (_, p, pdot) = frame_state(f, lb);
+        j.as_mut_slice().fill(T::zero());
+        jdot.as_mut_slice().fill(T::zero());
+        for (c, (l, _)) in links
+            .iter()
+            .zip(support.iter())
+            .enumerate()
+            .filter(|(_, (_, &on))| on)
+        {
+            put_col(j, c, &jac_lin(&l.s, &p), &l.s.a);
+            put_col(jdot, c, &jacdot_lin(&l.s, &l.sdot, &p, &pdot), &l.sdot.a);
+        }
+        Ok(())
+    }
+
+    /// Pose of `frame` and (into `j`) its Jacobian, plus `J̇` if `jdot` is
+    /// given, by one walk along the chain of the frame's body
+    /// ([`Self::walk`]): the walk stores `S_j` and `Ṡ_j` in the columns, and
+    /// once the frame origin `p` and its velocity `ṗ` are known they become
+    /// `J_j = (v_j + ω_j × p, ω_j)`, `J̇_j = (v̇_j + ω̇_j × p + ω_j × ṗ, ω̇_j)`.
+    /// No per-body storage beyond the outputs.
+    pub(crate) fn frame_walk(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        qd: Option<&SVector<T, N>>,
+        j: &mut SMatrix<T, 6, N>,
+        mut jdot: Option<&mut SMatrix<T, 6, N>>,
+    ) -> Result<(Matrix3<T>, Vector3<T>), Error> {
+        let f = self.frame_of(frame)?;
+        j.as_mut_slice().fill(T::zero());
+        if let Some(jd) = jdot.as_deref_mut() {
+            jd.as_mut_slice().fill(T::zero());
+        }
+        let lb = self.walk(f.body, q, qd, |c, l| {
+            put_col(j, c, &l.s.l, &l.s.a);
+            if let Some(jd) = jdot.as_deref_mut() {
+                put_col(jd, c, &l.sdot.l, &l.sdot.a);
+            }
+        })?;
+        let (r, p, pdot) = frame_state(f, &lb);
+        let support = self.support.get(f.body).ok_or(Error::UnknownFrame)?;
+        for (c, _) in support.iter().enumerate().filter(|(_, &on)| on) {
+            let Some((l, a)) = get_col(j, c) else {
+                continue;
+            };
+            let s = Sv { a, l };
+            put_col(j, c, &jac_lin(&s, &p), &s.a);
+            if let Some(jd) = jdot.as_deref_mut() {
+                if let Some((l, a)) = get_col(jd, c) {
+                    let sd = Sv { a, l };
+                    put_col(jd, c, &jacdot_lin(&s, &sd, &p, &pdot), &sd.a);
                 }
             }
         }
-        Ok(())
+        Ok((r, p))
     }
 }
 
 impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for KinematicTree<T, N, F> {
     fn frame_pose(&self, frame: FrameId, q: &SVector<T, N>) -> Result<Isometry3<T>, Error> {
-        let k = self.kin(q, None)?;
-        let (_, r, p) = self.frame_rp(&k, frame)?;
-        finite(r.iter().chain(p.iter()), Quantity::Position)?;
+        let f = self.frame_of(frame)?;
+        let lb = self.walk(f.body, q, None, |_, _| {})?;
+        let (r, p, _) = frame_state(f, &lb);
+        finite(
+            r.as_slice().iter().chain(p.as_slice().iter()),
+            Quantity::Position,
+        )?;
         Ok(isometry(&r, &p))
     }
 
@@ -127,9 +205,11 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<(), Error> {
-        let k = self.kin(q, Some(qd))?;
-        self.frame_jacobian_from(&k, frame, j, jdot)?;
-        finite(j.iter().chain(jdot.iter()), Quantity::Jacobian)
+        self.frame_walk(frame, q, Some(qd), j, Some(&mut *jdot))?;
+        finite(
+            j.as_slice().iter().chain(jdot.as_slice().iter()),
+            Quantity::Jacobian,
+        )
     }
 
     fn frame_pose_jacobian(
@@ -140,18 +220,22 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<Isometry3<T>, Error> {
-        let k = self.kin(q, Some(qd))?;
-        let (_, r, p) = self.frame_rp(&k, frame)?;
-        finite(r.iter().chain(p.iter()), Quantity::Position)?;
-        self.frame_jacobian_from(&k, frame, j, jdot)?;
-        finite(j.iter().chain(jdot.iter()), Quantity::Jacobian)?;
+        let (r, p) = self.frame_walk(frame, q, Some(qd), j, Some(&mut *jdot))?;
+        finite(
+            r.as_slice().iter().chain(p.as_slice().iter()),
+            Quantity::Position,
+        )?;
+        finite(
+            j.as_slice().iter().chain(jdot.as_slice().iter()),
+            Quantity::Jacobian,
+        )?;
         Ok(isometry(&r, &p))
     }
 
-    /// One kinematic pass: with the world-aligned columns `J_j = (v_j, ω_j)`
-    /// (`ω_j = 0` for prismatic joints, zero columns off the path to the
-    /// frame), and joints on the path ordered from the base (parents precede
-    /// children),
+    /// One walk along the chain for `J` (no `J̇`): with the world-aligned
+    /// columns `J_j = (v_j, ω_j)` (`ω_j = 0` for prismatic joints, zero
+    /// columns off the path to the frame), and joints on the path ordered
+    /// from the base (parents precede children),
     ///
     /// ```text
     /// ∂J_j/∂q_k = (ω_k × v_j, ω_k × ω_j)   for k ≤ j  (k moves joint j's axis and the frame)
@@ -166,28 +250,62 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         j: &mut SMatrix<T, 6, N>,
         partials: &mut [SMatrix<T, 6, N>; N],
     ) -> Result<(), Error> {
-        let mut unused = SMatrix::<T, 6, N>::zeros();
-        self.frame_jacobian(frame, q, &SVector::zeros(), j, &mut unused)?;
-        let col = |c: usize| {
-            let v = Vector3::new(j[(0, c)], j[(1, c)], j[(2, c)]);
-            let w = Vector3::new(j[(3, c)], j[(4, c)], j[(5, c)]);
-            (v, w)
-        };
+        self.frame_walk(frame, q, None, j, None)?;
+        finite(j.as_slice().iter(), Quantity::Jacobian)?;
         for (k, dj) in partials.iter_mut().enumerate() {
-            let (vk, wk) = col(k);
+            let (vk, wk) = get_col(j, k).unwrap_or_else(zero_col);
             for c in 0..N {
-                let (vc, wc) = col(c);
+                let (vc, wc) = get_col(j, c).unwrap_or_else(zero_col);
                 let (dv, dw) = if k <= c {
                     (wk.cross(&vc), wk.cross(&wc))
                 } else {
                     (wc.cross(&vk), Vector3::zeros())
                 };
-                for r in 0..3 {
-                    dj[(r, c)] = dv[r];
-                    dj[(r + 3, c)] = dw[r];
-                }
+                put_col(dj, c, &dv, &dw);
             }
         }
         Ok(())
+    }
+
+    /// With the partials of [`FrameKinematics::frame_jacobian_partials`]
+    /// (columns `W_c = (W^v_c, W^ω_c)` of `W`, `J_c = (v_c, ω_c)`) and the
+    /// cyclic property of the triple product,
+    ///
+    /// ```text
+    /// out_k = ω_k · Σ_{c ≥ k} (v_c × W^v_c + ω_c × W^ω_c)  +  v_k · Σ_{c < k} W^v_c × ω_c,
+    /// ```
+    ///
+    /// one walk for `J`, then a backward and a forward sweep: `O(N)`, no
+    /// `N` matrices of partials.
+    fn frame_jacobian_gradient(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        weights: &mut dyn FnMut(&SMatrix<T, 6, N>) -> Option<SMatrix<T, 6, N>>,
+        out: &mut SVector<T, N>,
+    ) -> Result<bool, Error> {
+        let mut j = SMatrix::<T, 6, N>::zeros();
+        self.frame_walk(frame, q, None, &mut j, None)?;
+        finite(j.as_slice().iter(), Quantity::Jacobian)?;
+        let Some(w) = weights(&j) else {
+            return Ok(false);
+        };
+        let mut suffix = Vector3::zeros();
+        for (k, o) in out.as_mut_slice().iter_mut().enumerate().rev() {
+            let (Some((v, om)), Some((wv, ww))) = (get_col(&j, k), get_col(&w, k)) else {
+                continue;
+            };
+            suffix += v.cross(&wv) + om.cross(&ww);
+            *o = om.dot(&suffix);
+        }
+        let mut prefix = Vector3::zeros();
+        for (k, o) in out.as_mut_slice().iter_mut().enumerate() {
+            let (Some((v, om)), Some((wv, _))) = (get_col(&j, k), get_col(&w, k)) else {
+                continue;
+            };
+            *o += v.dot(&prefix);
+            prefix += wv.cross(&om);
+        }
+        Ok(true)
     }
 }

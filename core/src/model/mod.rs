@@ -15,7 +15,8 @@
 //! ## The kinematic tree
 //!
 //! - [`tree`]: [`TreeDesc`] (plain `f64` data, `const`, URDF-like) and the
-//!   validated [`KinematicTree<T, N, F>`] (`N` joints, `F` named frames);
+//!   validated [`KinematicTree<T, N, F>`] (`N` joints, `F` named frames), with
+//!   the forward recursion of the kinematic pass;
 //! - [`kinematics`]: forward kinematics, frame Jacobians and `J̇`;
 //! - [`crba`]: mass matrix (composite-rigid-body algorithm);
 //! - [`coriolis`]: Christoffel-consistent Coriolis matrix (`Ṁ = C + Cᵀ`);
@@ -26,8 +27,11 @@
 //! - [`planar`], [`justin`](mod@justin): the two models of SPEC §6;
 //! - [`urdf`]: URDF export of a description.
 //!
-//! No heap: all work arrays are const-sized on the stack (for `N = 17` about
-//! 10 KB in `f32`, 20 KB in `f64` during [`RobotModel::dynamics`]).
+//! No heap: all work arrays are const-sized on the stack. Spatial inertias
+//! are kept in a compact form (mass, first moment, rotational inertia: 10
+//! numbers) and no 6×6 matrix is formed; [`RobotModel::dynamics`] holds 52
+//! numbers per body (about 3.5 KB for `N = 17` in `f32`), a frame Jacobian
+//! walks the frame's chain with no per-body storage.
 
 use nalgebra::{Isometry3, SMatrix, SVector};
 
@@ -39,6 +43,7 @@ pub mod justin;
 pub mod kinematics;
 pub mod planar;
 pub mod rnea;
+mod spatial;
 #[cfg(test)]
 mod tests;
 pub mod tree;
@@ -79,13 +84,13 @@ impl<T: Real, const N: usize> Dynamics<T, N> {
     /// Checks that every entry is finite.
     pub fn check_finite(&self) -> Result<(), Error> {
         use crate::error::Quantity;
-        if !self.mass.as_slice().iter().all(|v| v.is_finite()) {
+        if !dynamics::all_finite(self.mass.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::MassMatrix));
         }
-        if !self.coriolis.as_slice().iter().all(|v| v.is_finite()) {
+        if !dynamics::all_finite(self.coriolis.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::Coriolis));
         }
-        if !self.gravity.as_slice().iter().all(|v| v.is_finite()) {
+        if !dynamics::all_finite(self.gravity.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::Gravity));
         }
         Ok(())
@@ -187,5 +192,39 @@ pub trait FrameKinematics<T: Real, const N: usize> {
             e[k] = T::zero();
         }
         Ok(())
+    }
+
+    /// The frame Jacobian `J(q)` and the chain rule through it: with the
+    /// weights `W = weights(J)` (e.g. `W = ∂φ/∂J` of a scalar function `φ(J)`
+    /// such as the manipulability), the gradient of `⟨W, J(q)⟩` at fixed `W`,
+    ///
+    /// ```text
+    /// out_k = Σ_{r,c} W_rc (∂J/∂q_k)_rc.
+    /// ```
+    ///
+    /// `weights` sees `J` once; when it returns `None` (e.g. `φ` is not
+    /// differentiable there) `out` is not written and the result is
+    /// `Ok(false)`, otherwise `Ok(true)`.
+    ///
+    /// The default contracts [`FrameKinematics::frame_jacobian_partials`]
+    /// (`N` matrices of partials on the stack); models with more structure
+    /// override it.
+    fn frame_jacobian_gradient(
+        &self,
+        frame: FrameId,
+        q: &SVector<T, N>,
+        weights: &mut dyn FnMut(&SMatrix<T, 6, N>) -> Option<SMatrix<T, 6, N>>,
+        out: &mut SVector<T, N>,
+    ) -> Result<bool, Error> {
+        let mut j = SMatrix::<T, 6, N>::zeros();
+        let mut partials = [SMatrix::<T, 6, N>::zeros(); N];
+        self.frame_jacobian_partials(frame, q, &mut j, &mut partials)?;
+        let Some(w) = weights(&j) else {
+            return Ok(false);
+        };
+        for (o, dj) in out.as_mut_slice().iter_mut().zip(partials.iter()) {
+            *o = w.dot(dj);
+        }
+        Ok(true)
     }
 }

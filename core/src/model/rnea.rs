@@ -11,9 +11,10 @@
 //!
 //! so that `τ = M(q) q̈ + C(q, q̇) q̇ + g(q)` (N·m / N).
 
-use nalgebra::{SVector, Vector6};
+use nalgebra::{SVector, Vector3};
 
-use super::tree::{cross_force, KinematicTree};
+use super::spatial::Sv;
+use super::tree::{KinematicTree, Link};
 use crate::{Error, Real};
 
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
@@ -31,23 +32,43 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         if !qdd.iter().all(|x| x.is_finite()) {
             return Err(Error::NonFinite(crate::error::Quantity::Velocity));
         }
-        let k = self.kin(q, Some(qd))?;
-        let g = self.gravity;
-        let a_world = Vector6::new(T::zero(), T::zero(), T::zero(), -g.x, -g.y, -g.z);
-        let mut a = [Vector6::zeros(); N];
-        let mut f = [Vector6::zeros(); N];
-        for i in 0..N {
-            let a_p = self.parent[i]
-                .and_then(|p| a.get(p).copied())
+        let mut links = [Link::zero(); N];
+        self.links(q, Some(qd), &mut links)?;
+        let a_world = Sv {
+            a: Vector3::zeros(),
+            l: -self.gravity,
+        };
+        let mut acc = [Sv::zero(); N];
+        let mut f = [Sv::zero(); N];
+        for (i, ((l, b), (&qddi, &qdi))) in links
+            .iter()
+            .zip(self.bodies.iter())
+            .zip(qdd.as_slice().iter().zip(qd.as_slice().iter()))
+            .enumerate()
+        {
+            let a_p = b
+                .parent
+                .and_then(|p| acc.get(p).copied())
                 .unwrap_or(a_world);
-            let ai = a_p + k.s[i] * qdd[i] + k.sdot[i] * qd[i];
-            a[i] = ai;
-            let inertia = self.spatial_inertia(&k, i);
-            f[i] = inertia * ai + cross_force(&k.v[i], &(inertia * k.v[i]));
+            let ai = a_p.add_scaled(&l.s, qddi).add_scaled(&l.sdot, qdi);
+            let inertia = Self::body_inertia(b, l);
+            let mut fi = inertia.apply(&ai);
+            fi += &l.v.cross_force(&inertia.apply(&l.v));
+            if let (Some(a), Some(fs)) = (acc.get_mut(i), f.get_mut(i)) {
+                *a = ai;
+                *fs = fi;
+            }
         }
         self.accumulate(&mut f);
-        let tau = SVector::<T, N>::from_fn(|i, _| k.s[i].dot(&f[i]));
-        super::dynamics::finite(tau.iter(), crate::error::Quantity::Torque)?;
+        let mut tau = SVector::<T, N>::zeros();
+        for (t, (l, fc)) in tau
+            .as_mut_slice()
+            .iter_mut()
+            .zip(links.iter().zip(f.iter()))
+        {
+            *t = l.s.dot(fc);
+        }
+        super::dynamics::finite(tau.as_slice().iter(), crate::error::Quantity::Torque)?;
         Ok(tau)
     }
 }

@@ -6,12 +6,12 @@ extern crate std;
 
 use std::vec::Vec;
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{Isometry3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 
-use super::tree::KinematicTree;
+use super::tree::{JointKind, KinematicTree, Placement, TreeDesc};
 use super::{justin, planar_arm, Dynamics, FrameId, FrameKinematics, RobotModel};
-use super::{JUSTIN_Q0, LEFT_HAND, RIGHT_HAND, TCP};
+use super::{JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND, TCP};
 
 /// `‖a − b‖_max ≤ tol · (1 + ‖b‖_max)`.
 fn close<const R: usize, const C: usize>(
@@ -190,6 +190,23 @@ pub(crate) fn check_f32<const N: usize, const F: usize>(
     Ok(())
 }
 
+/// The Justin-like tree with some axes skewed (root included, both hand
+/// bodies) and one skewed prismatic joint.
+fn skewed() -> TreeDesc<17, 2> {
+    let unit = |v: [f64; 3]| {
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        [v[0] / n, v[1] / n, v[2] / n]
+    };
+    let mut d = JUSTIN;
+    d.bodies[0].axis = unit([0.1, -0.2, 1.0]);
+    d.bodies[4].axis = unit([0.3, -0.5, 0.81]);
+    d.bodies[9].axis = unit([-0.7, 0.2, 0.4]);
+    d.bodies[12].joint = JointKind::Prismatic;
+    d.bodies[12].axis = unit([0.6, 0.0, 0.8]);
+    d.bodies[16].axis = unit([0.0, 0.9, -0.3]);
+    d
+}
+
 fn vec_n<const N: usize>(v: &[f64]) -> SVector<f64, N> {
     SVector::from_fn(|i, _| v[i])
 }
@@ -241,11 +258,71 @@ proptest! {
                     prop_assert!((j - j2).amax() < 1e-12);
                     prop_assert!((dj - jd).amax() < 1e-10 * (1.0 + jd.amax()), "∂J/∂q_{k}: {dj} vs {jd}");
                 }
+                // The O(N) gradient of ⟨W, J⟩ equals the contraction of the partials.
+                let w = SMatrix::<f64, 6, N>::from_fn(|r, c| (0.37 * (r * N + c) as f64).sin());
+                let mut grad = SVector::<f64, N>::zeros();
+                let mut seen = SMatrix::<f64, 6, N>::zeros();
+                let done = m.frame_jacobian_gradient(f, q, &mut |jj| { seen = *jj; Some(w) }, &mut grad).unwrap();
+                prop_assert!(done && seen == j);
+                let expect = SVector::<f64, N>::from_fn(|k, _| w.dot(&parts[k]));
+                close(&grad, &expect, 1e-12)?;
+                let mut untouched = SVector::<f64, N>::repeat(7.0);
+                prop_assert!(!m.frame_jacobian_gradient(f, q, &mut |_| None, &mut untouched).unwrap());
+                prop_assert!(untouched.iter().all(|&x| x == 7.0));
             }
             Ok(())
         }
         check(&planar_arm::<f64>().unwrap(), &[TCP], &vec_n(&q))?;
         check(&justin::<f64>().unwrap(), &[LEFT_HAND, RIGHT_HAND], &vec_n(&q17))?;
+        check(&KinematicTree::<f64, 17, 2>::new(&skewed()).unwrap(), &[LEFT_HAND, RIGHT_HAND], &vec_n(&q17))?;
+    }
+
+    /// All identities on a tree with skewed revolute and prismatic axes
+    /// (the built-in models only use coordinate axes).
+    #[test]
+    fn skewed_axes_identities((q, qd, qdd) in state(17)) {
+        let m = KinematicTree::<f64, 17, 2>::new(&skewed()).unwrap();
+        check_all(&m, &[LEFT_HAND, RIGHT_HAND], &vec_n(&q), &vec_n(&qd), &vec_n(&qdd))?;
+        let m32 = KinematicTree::<f32, 17, 2>::new(&skewed()).unwrap();
+        check_f32(&m, &m32, &[LEFT_HAND, RIGHT_HAND], &vec_n(&q), &vec_n(&qd))?;
+        // Body and frame poses against a forward kinematics written with
+        // isometries straight from the description.
+        let d = skewed();
+        let q = vec_n::<17>(&q);
+        let mut poses = [Isometry3::identity(); 17];
+        m.body_poses(&q, &mut poses).unwrap();
+        let mut coms = [Vector3::zeros(); 17];
+        m.com_positions(&q, &mut coms).unwrap();
+        let iso = |p: &Placement| {
+            Isometry3::from_parts(
+                Translation3::from(Vector3::from(p.xyz)),
+                UnitQuaternion::from_euler_angles(p.rpy[0], p.rpy[1], p.rpy[2]),
+            )
+        };
+        let mut expect: Vec<Isometry3<f64>> = Vec::new();
+        for (i, b) in d.bodies.iter().enumerate() {
+            let parent = b.parent.map_or(Isometry3::identity(), |p| expect[p]);
+            let axis = Vector3::from(b.axis);
+            let motion = match b.joint {
+                JointKind::Revolute => Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_scaled_axis(axis * q[i]),
+                ),
+                JointKind::Prismatic => Isometry3::from_parts(
+                    Translation3::from(axis * q[i]),
+                    UnitQuaternion::identity(),
+                ),
+            };
+            expect.push(parent * iso(&b.origin) * motion);
+            let e = expect[i];
+            prop_assert!((e.to_homogeneous() - poses[i].to_homogeneous()).amax() < 1e-12, "body {i}");
+            prop_assert!((e * nalgebra::Point3::from(Vector3::from(b.com)) - nalgebra::Point3::from(coms[i])).amax() < 1e-12);
+        }
+        for (k, f) in d.frames.iter().enumerate() {
+            let e = expect[f.body] * iso(&f.origin);
+            let got = m.frame_pose(FrameId(k as u8), &q).unwrap();
+            prop_assert!((e.to_homogeneous() - got.to_homogeneous()).amax() < 1e-12, "frame {k}");
+        }
     }
 
     #[test]

@@ -22,9 +22,15 @@
 //!   (Plücker coordinates at the world origin, angular part first):
 //!   motion `v = (ω, v_O)`, force `f = (n_O, f)`, where `v_O` is the velocity of
 //!   the body point that coincides with the world origin.
+//! - Internally each body is described in its *axis frame*, the body frame
+//!   turned by a constant rotation `Q` with `Q e_z = axis` (see `Body`), so
+//!   every joint moves about or along the local `z`; the public poses
+//!   ([`KinematicTree::body_poses`]) are those of the body frames.
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, SVector, Vector3, Vector6};
+use nalgebra::{Matrix3, Rotation3, SVector, Vector3};
 
+use super::dynamics::all_finite;
+use super::spatial::{Inertia, Sv, Sym3};
 use crate::error::{Field, Quantity};
 use crate::{Error, Real};
 
@@ -162,24 +168,80 @@ pub struct TreeDesc<const N: usize, const F: usize> {
 /// ```
 #[derive(Clone, Debug)]
 pub struct KinematicTree<T: Real, const N: usize, const F: usize> {
-    pub(crate) names: [&'static str; N],
-    pub(crate) parent: [Option<usize>; N],
-    pub(crate) kind: [JointKind; N],
-    pub(crate) axis: [Vector3<T>; N],
-    pub(crate) place_rot: [Matrix3<T>; N],
-    pub(crate) place_trans: [Vector3<T>; N],
-    pub(crate) mass: [T; N],
-    pub(crate) com: [Vector3<T>; N],
-    pub(crate) inertia: [Matrix3<T>; N],
+    pub(crate) bodies: [Body<T>; N],
     /// `support[i][j]`: body `j` is body `i` or one of its ancestors.
     pub(crate) support: [[bool; N]; N],
-    pub(crate) frame_names: [&'static str; F],
-    pub(crate) frame_body: [usize; F],
-    pub(crate) frame_rot: [Matrix3<T>; F],
-    pub(crate) frame_trans: [Vector3<T>; F],
+    pub(crate) frames: [Frame<T>; F],
     pub(crate) gravity: Vector3<T>,
 }
 
+/// One body and its joint, as the algorithms use them.
+///
+/// Each body carries an *axis frame*: its body frame turned by a constant
+/// rotation `Q` with `Q e_z = axis` (`Q = 1` for a `z` axis, a signed
+/// permutation for the other coordinate axes). All constants are stored in
+/// axis frames, so every joint moves about or along its local `z`: the joint
+/// rotation is `Rz(q)` (a mix of two columns, no Rodrigues matrix) and the
+/// world joint axis is the third column of the world orientation.
+#[derive(Clone, Debug)]
+pub(crate) struct Body<T: Real> {
+    pub name: &'static str,
+    pub parent: Option<usize>,
+    pub kind: JointKind,
+    /// Joint frame orientation in the parent's axis frame (the world for a
+    /// root), `Q_pᵀ R_origin Q`.
+    pub rot: Matrix3<T>,
+    /// Joint frame origin in the parent's axis frame, `Q_pᵀ xyz` (m).
+    pub trans: Vector3<T>,
+    /// Mass (kg).
+    pub mass: T,
+    /// Centre of mass in the axis frame, `Qᵀ c` (m).
+    pub com: Vector3<T>,
+    /// Rotational inertia about the centre of mass in axis-frame axes,
+    /// `Qᵀ I_c Q` (kg·m²).
+    pub inertia: Sym3<T>,
+    /// `Q`: axis frame → body frame.
+    pub axis_frame: Matrix3<T>,
+}
+
+/// A named frame, placed in the axis frame of its body.
+#[derive(Clone, Debug)]
+pub(crate) struct Frame<T: Real> {
+    pub name: &'static str,
+    pub body: usize,
+    /// Orientation in the body's axis frame, `Qᵀ R` (frame → axis frame).
+    pub rot: Matrix3<T>,
+    /// Origin in the body's axis frame, `Qᵀ xyz` (m).
+    pub trans: Vector3<T>,
+}
+
+/// One body after the forward recursion, world coordinates.
+#[derive(Copy, Clone, Debug)]
+pub(crate) struct Link<T: Real> {
+    /// Orientation of the body's axis frame (axis frame → world).
+    pub rot: Matrix3<T>,
+    /// Body origin `p_i` (m).
+    pub pos: Vector3<T>,
+    /// Body spatial velocity `v_i = v_parent + S_i q̇_i` (zero without `q̇`).
+    pub v: Sv<T>,
+    /// Joint motion subspace `S_i`.
+    pub s: Sv<T>,
+    /// `Ṡ_i = v_i ×ₘ S_i` (zero without `q̇`).
+    pub sdot: Sv<T>,
+}
+
+impl<T: Real> Link<T> {
+    /// A placeholder (all entries zero).
+    pub fn zero() -> Self {
+        Self {
+            rot: Matrix3::zeros(),
+            pos: Vector3::zeros(),
+            v: Sv::zero(),
+            s: Sv::zero(),
+            sdot: Sv::zero(),
+        }
+    }
+}
 /// Relative tolerance of the unit-axis check.
 const AXIS_TOL: f64 = 1e-6;
 /// Relative tolerance of the symmetry, semi-definiteness and triangle checks.
@@ -191,25 +253,6 @@ fn finite3(v: &[f64; 3]) -> bool {
 
 fn invalid(field: Field) -> Error {
     Error::InvalidParameter { level: 0, field }
-}
-
-/// Rotation matrix from roll-pitch-yaw, with entries below 1e-15 in magnitude
-/// (the `cos(π/2) ≈ 6e-17` residue of quarter turns) set to exactly zero: the
-/// change is below f64 resolution, and in `f32` products of such residues
-/// along a chain would otherwise become subnormal numbers, which are very slow
-/// on some FPUs.
-fn rot_rpy<T: Real>(rpy: &[f64; 3]) -> Matrix3<T> {
-    let r = Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]);
-    r.matrix()
-        .map(|x| nalgebra::convert::<f64, T>(if x.abs() < 1e-15 { 0.0 } else { x }))
-}
-
-fn vec3<T: Real>(v: &[f64; 3]) -> Vector3<T> {
-    Vector3::new(
-        nalgebra::convert(v[0]),
-        nalgebra::convert(v[1]),
-        nalgebra::convert(v[2]),
-    )
 }
 
 fn check_placement(p: &Placement) -> Result<(), Error> {
@@ -252,6 +295,41 @@ fn check_inertia(b: &BodyDesc) -> Result<(), Error> {
     Ok(())
 }
 
+/// Sets entries below 1e-15 in magnitude (rounding residues of quarter turns
+/// such as `cos(π/2) ≈ 6e-17`) to exactly zero: the change is below f64
+/// resolution, and in `f32` products of such residues along a chain would
+/// otherwise become subnormal numbers, which are very slow on some FPUs.
+fn clean<T: Real>(m: &Matrix3<f64>) -> Matrix3<T> {
+    m.map(|x| nalgebra::convert::<f64, T>(if x.abs() < 1e-15 { 0.0 } else { x }))
+}
+
+/// Rotation matrix from roll-pitch-yaw (f64, residues cleaned as in [`clean`]).
+fn rot_rpy(rpy: &[f64; 3]) -> Matrix3<f64> {
+    let r = Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]);
+    r.matrix().map(|x| if x.abs() < 1e-15 { 0.0 } else { x })
+}
+
+/// A rotation `Q = [x, y, a]` taking `e_z` to the unit axis `a`: `x` is the
+/// coordinate axis least aligned with `a` (first of x, y, z on ties) made
+/// orthogonal to it, `y = a × x`. Exact for the coordinate axes (`Q = 1` for
+/// `a = e_z`).
+fn axis_frame(a: &Vector3<f64>) -> Matrix3<f64> {
+    let m = a.abs();
+    let e = if m.x <= m.y && m.x <= m.z {
+        Vector3::x()
+    } else if m.y <= m.z {
+        Vector3::y()
+    } else {
+        Vector3::z()
+    };
+    let x = (e - a * e.dot(a)).normalize();
+    Matrix3::from_columns(&[x, a.cross(&x), *a])
+}
+
+fn vec3<T: Real>(v: &Vector3<f64>) -> Vector3<T> {
+    v.map(nalgebra::convert::<f64, T>)
+}
+
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     /// Validates `desc` and converts it to scalar type `T`.
     ///
@@ -291,72 +369,89 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             return Err(invalid(Field::Geometry));
         }
 
-        let parent: [Option<usize>; N] = core::array::from_fn(|i| desc.bodies[i].parent);
         let mut support = [[false; N]; N];
-        for i in 0..N {
-            support[i][i] = true;
-            if let Some(p) = parent[i] {
-                // p < i was checked above, so row p is complete.
-                let row = support[p];
-                for j in 0..N {
-                    support[i][j] |= row[j];
+        for (i, b) in desc.bodies.iter().enumerate() {
+            // parent < i was checked above, so the parent's row is complete.
+            let parent_row = b.parent.and_then(|p| support.get(p).copied());
+            if let Some(row) = support.get_mut(i) {
+                if let Some(pr) = parent_row {
+                    *row = pr;
+                }
+                if let Some(own) = row.get_mut(i) {
+                    *own = true;
                 }
             }
         }
+        // Axis frames (f64): Q_i e_z = axis_i.
+        let q: [Matrix3<f64>; N] = desc.bodies.map(|b| {
+            let a = Vector3::from(b.axis);
+            axis_frame(&(a / a.norm()))
+        });
+        let q_of = |i: Option<usize>| {
+            i.and_then(|i| q.get(i).copied())
+                .unwrap_or_else(Matrix3::identity)
+        };
+        let mut i = 0;
+        let bodies = desc.bodies.map(|b| {
+            let (qp, qi) = (q_of(b.parent), q_of(Some(i)));
+            i += 1;
+            let ic = Matrix3::from_fn(|r, c| 0.5 * (b.inertia[r][c] + b.inertia[c][r]));
+            Body {
+                name: b.name,
+                parent: b.parent,
+                kind: b.joint,
+                rot: clean(&(qp.transpose() * rot_rpy(&b.origin.rpy) * qi)),
+                trans: vec3(&(qp.transpose() * Vector3::from(b.origin.xyz))),
+                mass: nalgebra::convert(b.mass),
+                com: vec3(&(qi.transpose() * Vector3::from(b.com))),
+                inertia: Sym3::from_upper(&clean(&(qi.transpose() * ic * qi))),
+                axis_frame: clean(&qi),
+            }
+        });
+        let frames = desc.frames.map(|f| {
+            let qb = q_of(Some(f.body));
+            Frame {
+                name: f.name,
+                body: f.body,
+                rot: clean(&(qb.transpose() * rot_rpy(&f.origin.rpy))),
+                trans: vec3(&(qb.transpose() * Vector3::from(f.origin.xyz))),
+            }
+        });
         Ok(Self {
-            names: core::array::from_fn(|i| desc.bodies[i].name),
-            parent,
-            kind: core::array::from_fn(|i| desc.bodies[i].joint),
-            axis: core::array::from_fn(|i| {
-                let a = desc.bodies[i].axis;
-                let n = nalgebra::ComplexField::sqrt(a.iter().map(|x| x * x).sum::<f64>());
-                vec3(&[a[0] / n, a[1] / n, a[2] / n])
-            }),
-            place_rot: core::array::from_fn(|i| rot_rpy(&desc.bodies[i].origin.rpy)),
-            place_trans: core::array::from_fn(|i| vec3(&desc.bodies[i].origin.xyz)),
-            mass: core::array::from_fn(|i| nalgebra::convert(desc.bodies[i].mass)),
-            com: core::array::from_fn(|i| vec3(&desc.bodies[i].com)),
-            inertia: core::array::from_fn(|i| {
-                let m = desc.bodies[i].inertia;
-                // Symmetrise exactly (the check allowed a tiny asymmetry).
-                Matrix3::from_fn(|r, c| nalgebra::convert(0.5 * (m[r][c] + m[c][r])))
-            }),
+            bodies,
             support,
-            frame_names: core::array::from_fn(|k| desc.frames[k].name),
-            frame_body: core::array::from_fn(|k| desc.frames[k].body),
-            frame_rot: core::array::from_fn(|k| rot_rpy(&desc.frames[k].origin.rpy)),
-            frame_trans: core::array::from_fn(|k| vec3(&desc.frames[k].origin.xyz)),
-            gravity: vec3(&desc.gravity),
+            frames,
+            gravity: vec3(&Vector3::from(desc.gravity)),
         })
     }
 
     /// Name of body `i` (`None` if out of range).
     pub fn body_name(&self, i: usize) -> Option<&'static str> {
-        self.names.get(i).copied()
+        self.bodies.get(i).map(|b| b.name)
     }
 
     /// Parent of body `i` (`Some(None)` for a root body, `None` if out of range).
     pub fn parent(&self, i: usize) -> Option<Option<usize>> {
-        self.parent.get(i).copied()
+        self.bodies.get(i).map(|b| b.parent)
     }
 
     /// Joint kind of body `i` (`None` if out of range).
     pub fn joint_kind(&self, i: usize) -> Option<JointKind> {
-        self.kind.get(i).copied()
+        self.bodies.get(i).map(|b| b.kind)
     }
 
     /// The frame called `name`, if any.
     pub fn frame_by_name(&self, name: &str) -> Option<crate::model::FrameId> {
-        self.frame_names
+        self.frames
             .iter()
-            .position(|n| *n == name)
+            .position(|f| f.name == name)
             .and_then(|k| u8::try_from(k).ok())
             .map(crate::model::FrameId)
     }
 
     /// Name of frame `id` (`None` if out of range).
     pub fn frame_name(&self, id: crate::model::FrameId) -> Option<&'static str> {
-        self.frame_names.get(usize::from(id.0)).copied()
+        self.frames.get(usize::from(id.0)).map(|f| f.name)
     }
 
     /// Gravitational acceleration in the world frame (m/s²).
@@ -366,149 +461,167 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
 
     /// Total mass (kg).
     pub fn total_mass(&self) -> T {
-        self.mass.iter().fold(T::zero(), |a, &m| a + m)
+        self.bodies.iter().fold(T::zero(), |a, b| a + b.mass)
     }
 
-    /// The kinematic pass shared by all algorithms (see [`Kin`]).
+    /// `Error::NonFinite` for a non-finite `q` (`Position`) or `q̇` (`Velocity`).
+    fn check_state(q: &SVector<T, N>, qd: Option<&SVector<T, N>>) -> Result<(), Error> {
+        if !all_finite(q.as_slice().iter()) {
+            return Err(Error::NonFinite(Quantity::Position));
+        }
+        if !qd.is_none_or(|qd| all_finite(qd.as_slice().iter())) {
+            return Err(Error::NonFinite(Quantity::Velocity));
+        }
+        Ok(())
+    }
+
+    /// One step of the forward recursion: body `body` from its parent's link
+    /// (`None`: attached to the world, at rest) and its joint position `q`
+    /// and rate `q̇` (`None`: velocities and `Ṡ` zero).
     ///
-    /// Without `qd` the velocities and `Ṡ` are zero. Errors on non-finite input.
-    pub(crate) fn kin(
+    /// ```text
+    /// R_j = R_p A,   p_j = p_p + R_p t,   z = R_j e_z          (joint frame, world axis)
+    /// revolute:  R = R_j Rz(q),  p = p_j,      S = (z, p × z)
+    /// prismatic: R = R_j,        p = p_j + z q, S = (0, z)
+    /// v = v_p + S q̇,   Ṡ = v ×ₘ S   (S is fixed in the body and in its parent)
+    /// ```
+    pub(crate) fn link(
+        body: &Body<T>,
+        parent: Option<&Link<T>>,
+        q: T,
+        qd: Option<T>,
+        out: &mut Link<T>,
+    ) {
+        let (rj, pj, vp) = match parent {
+            Some(p) => (p.rot * body.rot, p.pos + p.rot * body.trans, p.v),
+            None => (body.rot, body.trans, Sv::zero()),
+        };
+        let z = Vector3::new(rj.m13, rj.m23, rj.m33);
+        let (rot, pos, s) = match body.kind {
+            JointKind::Revolute => {
+                let (sn, cs) = q.joint_sin_cos();
+                let x = Vector3::new(rj.m11, rj.m21, rj.m31);
+                let y = Vector3::new(rj.m12, rj.m22, rj.m32);
+                let rot = Matrix3::from_columns(&[x * cs + y * sn, y * cs - x * sn, z]);
+                let s = Sv {
+                    a: z,
+                    l: pj.cross(&z),
+                };
+                (rot, pj, s)
+            }
+            JointKind::Prismatic => {
+                let s = Sv {
+                    a: Vector3::zeros(),
+                    l: z,
+                };
+                (rj, pj + z * q, s)
+            }
+        };
+        let (v, sdot) = match qd {
+            Some(qd) => {
+                let v = vp.add_scaled(&s, qd);
+                (v, v.cross_motion(&s))
+            }
+            None => (Sv::zero(), Sv::zero()),
+        };
+        *out = Link {
+            rot,
+            pos,
+            v,
+            s,
+            sdot,
+        };
+    }
+
+    /// The forward recursion over all bodies (see [`Self::link`]).
+    ///
+    /// Errors on non-finite input.
+    pub(crate) fn links(
         &self,
         q: &SVector<T, N>,
         qd: Option<&SVector<T, N>>,
-    ) -> Result<Kin<T, N>, Error> {
-        if !q.iter().all(|x| x.is_finite()) {
-            return Err(Error::NonFinite(Quantity::Position));
-        }
-        if let Some(qd) = qd {
-            if !qd.iter().all(|x| x.is_finite()) {
-                return Err(Error::NonFinite(Quantity::Velocity));
+        out: &mut [Link<T>; N],
+    ) -> Result<(), Error> {
+        Self::check_state(q, qd)?;
+        for (i, (body, &qi)) in self.bodies.iter().zip(q.as_slice().iter()).enumerate() {
+            let qdi = qd.and_then(|v| v.get(i).copied());
+            let Some((done, rest)) = out.split_at_mut_checked(i) else {
+                continue;
+            };
+            if let Some(slot) = rest.first_mut() {
+                let parent = body.parent.and_then(|p| done.get(p));
+                Self::link(body, parent, qi, qdi, slot);
             }
         }
-        let mut k = Kin {
-            rot: [Matrix3::identity(); N],
-            pos: [Vector3::zeros(); N],
-            s: [Vector6::zeros(); N],
-            v: [Vector6::zeros(); N],
-            sdot: [Vector6::zeros(); N],
-        };
-        for i in 0..N {
-            let (r_p, p_p, v_p) = match self.parent[i]
-                .and_then(|p| Some((*k.rot.get(p)?, *k.pos.get(p)?, *k.v.get(p)?)))
-            {
-                Some(x) => x,
-                None => (Matrix3::identity(), Vector3::zeros(), Vector6::zeros()),
-            };
-            let r_j = r_p * self.place_rot[i];
-            let p_j = p_p + r_p * self.place_trans[i];
-            let z = r_j * self.axis[i];
-            let qi = q[i];
-            let (r_b, p_b, s) = match self.kind[i] {
-                JointKind::Revolute => {
-                    let r = r_j * axis_rotation(&self.axis[i], qi);
-                    let s = Vector6::new(z.x, z.y, z.z, T::zero(), T::zero(), T::zero());
-                    let lin = p_j.cross(&z);
-                    let mut s = s;
-                    s.fixed_rows_mut::<3>(3).copy_from(&lin);
-                    (r, p_j, s)
-                }
-                JointKind::Prismatic => {
-                    let s = Vector6::new(T::zero(), T::zero(), T::zero(), z.x, z.y, z.z);
-                    (r_j, p_j + z * qi, s)
-                }
-            };
-            k.rot[i] = r_b;
-            k.pos[i] = p_b;
-            k.s[i] = s;
-            if let Some(qd) = qd {
-                let v = v_p + s * qd[i];
-                k.v[i] = v;
-                // S_i is fixed in body i (and in its parent): Ṡ_i = v_i ×ₘ S_i.
-                k.sdot[i] = cross_motion(&v, &s);
+        Ok(())
+    }
+
+    /// The forward recursion along the chain from the root to body `b` only
+    /// (the bodies `j ⪯ b`, in index order, each the parent of the next),
+    /// calling `visit(j, link_j)` on each; returns the link of `b`.
+    ///
+    /// Computes exactly what [`Self::links`] computes for those bodies, with
+    /// no per-body storage. Errors on non-finite input or `b ≥ N`
+    /// (`Error::UnknownFrame`).
+    pub(crate) fn walk(
+        &self,
+        b: usize,
+        q: &SVector<T, N>,
+        qd: Option<&SVector<T, N>>,
+        mut visit: impl FnMut(usize, &Link<T>),
+    ) -> Result<Link<T>, Error> {
+        Self::check_state(q, qd)?;
+        let support = self.support.get(b).ok_or(Error::UnknownFrame)?;
+        // Two buffers, parent and child, swapped by reference at each step.
+        let (mut parent, mut child) = (Link::zero(), Link::zero());
+        let (mut par, mut cur) = (&mut parent, &mut child);
+        let mut started = false;
+        for (i, ((body, &on), &qi)) in self
+            .bodies
+            .iter()
+            .zip(support.iter())
+            .zip(q.as_slice().iter())
+            .enumerate()
+        {
+            if on {
+                let qdi = qd.and_then(|v| v.get(i).copied());
+                Self::link(body, started.then_some(&*par), qi, qdi, cur);
+                visit(i, cur);
+                core::mem::swap(&mut par, &mut cur);
+                started = true;
             }
         }
-        Ok(k)
+        if started {
+            Ok(*par)
+        } else {
+            Err(Error::UnknownFrame)
+        }
     }
 
-    /// Spatial inertia of body `i` in world coordinates at the world origin,
-    /// `I = [[I_c + m [c]×[c]×ᵀ, m [c]×], [m [c]×ᵀ, m 1]]` with `c` the world
-    /// centre of mass and `I_c = R I_c,body Rᵀ`.
-    pub(crate) fn spatial_inertia(&self, k: &Kin<T, N>, i: usize) -> Matrix6<T> {
-        let r = &k.rot[i];
-        let m = self.mass[i];
-        let c = k.pos[i] + r * self.com[i];
-        let ic = r * self.inertia[i] * r.transpose();
-        let cx = c.cross_matrix();
-        let mut out = Matrix6::zeros();
-        out.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(ic + cx * cx.transpose() * m));
-        out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(cx * m));
-        out.fixed_view_mut::<3, 3>(3, 0)
-            .copy_from(&(cx.transpose() * m));
-        out.fixed_view_mut::<3, 3>(3, 3)
-            .copy_from(&(Matrix3::identity() * m));
-        out
+    /// Body `i` and its ancestors, from `i` towards the root (at most `N`
+    /// items: parents have smaller indices).
+    pub(crate) fn ancestors(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        core::iter::successors(Some(i), move |&j| self.bodies.get(j).and_then(|b| b.parent))
     }
 
-    /// World centre of mass of body `i` (m).
-    pub(crate) fn com_world(&self, k: &Kin<T, N>, i: usize) -> Vector3<T> {
-        k.pos[i] + k.rot[i] * self.com[i]
+    /// World spatial inertia of `body` at `link`: centre of mass
+    /// `c = p + R c_axis`, `I_c = R I_c,axis Rᵀ` (see [`Inertia::of_body`]).
+    pub(crate) fn body_inertia(body: &Body<T>, link: &Link<T>) -> Inertia<T> {
+        let c = link.pos + link.rot * body.com;
+        Inertia::of_body(body.mass, &c, &body.inertia.rotated(&link.rot))
     }
 
     /// Adds `x[i]` into `x[parent(i)]` for `i = N−1 … 0` (subtree sums).
-    pub(crate) fn accumulate<X: Copy + core::ops::AddAssign>(&self, x: &mut [X; N]) {
-        for i in (0..N).rev() {
-            let xi = x[i];
-            if let Some(slot) = self.parent[i].and_then(|p| x.get_mut(p)) {
+    pub(crate) fn accumulate<X: for<'a> core::ops::AddAssign<&'a X>>(&self, x: &mut [X; N]) {
+        for (i, body) in self.bodies.iter().enumerate().rev() {
+            let (Some(p), Some((done, rest))) = (body.parent, x.split_at_mut_checked(i)) else {
+                continue;
+            };
+            if let (Some(slot), Some(xi)) = (done.get_mut(p), rest.first()) {
                 *slot += xi;
             }
         }
     }
-}
-
-/// Results of the kinematic pass, all in world coordinates.
-#[derive(Clone, Debug)]
-pub(crate) struct Kin<T: Real, const N: usize> {
-    /// Body orientation `R_i` (body → world).
-    pub rot: [Matrix3<T>; N],
-    /// Body origin `p_i` (m).
-    pub pos: [Vector3<T>; N],
-    /// Joint motion subspace `S_i` (spatial, at the world origin).
-    pub s: [Vector6<T>; N],
-    /// Body spatial velocity `v_i = Σ_{j ⪯ i} S_j q̇_j`.
-    pub v: [Vector6<T>; N],
-    /// `Ṡ_i = v_i ×ₘ S_i`.
-    pub sdot: [Vector6<T>; N],
-}
-
-/// Rotation by `angle` about the unit `axis` (Rodrigues):
-/// `R = I + sin θ [a]× + (1 − cos θ) [a]×²`.
-pub(crate) fn axis_rotation<T: Real>(axis: &Vector3<T>, angle: T) -> Matrix3<T> {
-    let (s, c) = angle.joint_sin_cos();
-    let k = axis.cross_matrix();
-    Matrix3::identity() + k * s + k * k * (T::one() - c)
-}
-
-/// Spatial motion cross product `v ×ₘ u = (ω × u_ω, v_O × u_ω + ω × u_O)`.
-pub(crate) fn cross_motion<T: Real>(v: &Vector6<T>, u: &Vector6<T>) -> Vector6<T> {
-    let w = v.fixed_rows::<3>(0);
-    let v0 = v.fixed_rows::<3>(3);
-    let uw = u.fixed_rows::<3>(0);
-    let u0 = u.fixed_rows::<3>(3);
-    let a = w.cross(&uw);
-    let b = v0.cross(&uw) + w.cross(&u0);
-    Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
-}
-
-/// Spatial force cross product `v ×* f = (ω × n + v_O × f, ω × f)`.
-pub(crate) fn cross_force<T: Real>(v: &Vector6<T>, f: &Vector6<T>) -> Vector6<T> {
-    let w = v.fixed_rows::<3>(0);
-    let v0 = v.fixed_rows::<3>(3);
-    let n = f.fixed_rows::<3>(0);
-    let f0 = f.fixed_rows::<3>(3);
-    let a = w.cross(&n) + v0.cross(&f0);
-    let b = w.cross(&f0);
-    Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
 }
 
 #[cfg(test)]
