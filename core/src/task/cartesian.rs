@@ -4,6 +4,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::{Structure, Task, TaskEval};
 use crate::error::{Field, Quantity};
+use crate::model::dynamics::all_finite;
 use crate::model::{FrameId, FrameKinematics};
 use crate::{Error, Real};
 
@@ -129,10 +130,10 @@ where
 fn check_finite<T: Real, const N: usize, const M: usize>(
     out: &TaskEval<T, N, M>,
 ) -> Result<(), Error> {
-    if !out.x.iter().all(|v| v.is_finite()) {
+    if !all_finite(out.x.as_slice().iter()) {
         return Err(Error::NonFinite(Quantity::TaskCoordinates));
     }
-    if !out.j.iter().chain(out.jdot.iter()).all(|v| v.is_finite()) {
+    if !all_finite(out.j.as_slice().iter().chain(out.jdot.as_slice().iter())) {
         return Err(Error::NonFinite(Quantity::Jacobian));
     }
     Ok(())

@@ -4,6 +4,7 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::{Task, TaskEval};
 use crate::error::{Field, Quantity};
+use crate::model::dynamics::all_finite;
 use crate::model::{FrameId, FrameKinematics};
 use crate::{Error, Real};
 
@@ -17,8 +18,10 @@ use crate::{Error, Real};
 /// ∂m/∂q_k = m · tr((J_t J_tᵀ)⁻¹ J_t (∂J_t/∂q_k)ᵀ),
 /// ```
 ///
-/// with `∂J_t/∂q_k` from [`FrameKinematics::frame_jacobian_partials`] (one
-/// kinematic pass on the kinematic tree; `N + 1` Jacobian calls by default).
+/// contracted through [`FrameKinematics::frame_jacobian_gradient`] with the
+/// weight `W = (J_t J_tᵀ)⁻¹ J_t` (on the kinematic tree one walk along the
+/// frame's chain and `O(N)` work; by default through the `N` partials
+/// `∂J/∂q_k` of [`FrameKinematics::frame_jacobian_partials`]).
 ///
 /// `J̇` of this task would need second derivatives of the kinematics, so
 /// [`Task::PROVIDES_JDOT`] is `false` and `jdot` is set to zero: the task can
@@ -77,38 +80,58 @@ where
         _qd: &SVector<T, N>,
         out: &mut TaskEval<T, N, 1>,
     ) -> Result<(), Error> {
-        let mut j6 = SMatrix::<T, 6, N>::zeros();
-        let mut partials = [SMatrix::<T, 6, N>::zeros(); N];
-        model.frame_jacobian_partials(self.frame, q, &mut j6, &mut partials)?;
-        let jt = SMatrix::<T, R, N>::from_fn(|i, c| j6[(self.rows[i], c)]);
-        if !jt.iter().all(|v| v.is_finite()) {
+        out.x[0] = T::zero();
+        out.j.as_mut_slice().fill(T::zero());
+        out.jdot.as_mut_slice().fill(T::zero());
+        let rows = &self.rows;
+        let mut non_finite = false;
+        let mut m = T::zero();
+        // W = (J_t J_tᵀ)⁻¹ J_t, placed in the rows `rows` of a 6×N weight, so
+        // that ∂m/∂q_k = m Σ_ij W_ij (∂J_t/∂q_k)_ij = m ⟨W, ∂J/∂q_k⟩.
+        let mut weights = |j6: &SMatrix<T, 6, N>| -> Option<SMatrix<T, 6, N>> {
+            let mut jt = SMatrix::<T, R, N>::zeros();
+            for (mut dst, &r) in jt.row_iter_mut().zip(rows.iter()) {
+                if let Some(src) = j6.row_iter().nth(r) {
+                    dst.copy_from(&src);
+                }
+            }
+            if !all_finite(jt.as_slice().iter()) {
+                non_finite = true;
+                return None;
+            }
+            let a = jt * jt.transpose();
+            let chol = Cholesky::new(a)?;
+            let tol = T::default_epsilon() * a.trace();
+            let mut det_root = T::one();
+            for &lii in chol.l_dirty().diagonal().iter() {
+                if lii * lii <= tol {
+                    return None;
+                }
+                det_root *= lii;
+            }
+            m = det_root;
+            let w = chol.solve(&jt);
+            let mut w6 = SMatrix::<T, 6, N>::zeros();
+            for (src, &r) in w.row_iter().zip(rows.iter()) {
+                if let Some(mut dst) = w6.row_iter_mut().nth(r) {
+                    dst.copy_from(&src);
+                }
+            }
+            Some(w6)
+        };
+        let mut grad = SVector::<T, N>::zeros();
+        let regular = model.frame_jacobian_gradient(self.frame, q, &mut weights, &mut grad)?;
+        if non_finite {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
-        out.x[0] = T::zero();
-        out.j.fill(T::zero());
-        out.jdot.fill(T::zero());
-        let a = jt * jt.transpose();
-        let Some(chol) = Cholesky::new(a) else {
+        if !regular {
             return Ok(());
-        };
-        let tol = T::default_epsilon() * a.trace();
-        let l = chol.l_dirty();
-        let mut m = T::one();
-        for i in 0..R {
-            let lii = l[(i, i)];
-            if lii * lii <= tol {
-                return Ok(());
-            }
-            m *= lii;
         }
-        // W = (J_t J_tᵀ)⁻¹ J_t; ∂m/∂q_k = m Σ_ij W_ij (∂J_t/∂q_k)_ij.
-        let w = chol.solve(&jt);
-        for (k, dj6) in partials.iter().enumerate() {
-            let djt = SMatrix::<T, R, N>::from_fn(|i, c| dj6[(self.rows[i], c)]);
-            out.j[(0, k)] = m * w.dot(&djt);
+        for (o, g) in out.j.as_mut_slice().iter_mut().zip(grad.as_slice().iter()) {
+            *o = m * *g;
         }
         out.x[0] = m;
-        if !(m.is_finite() && out.j.iter().all(|v| v.is_finite())) {
+        if !(m.is_finite() && all_finite(out.j.as_slice().iter())) {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
         Ok(())
