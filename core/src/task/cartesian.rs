@@ -127,6 +127,40 @@ where
     }
 }
 
+/// Rows `0 .. K` of `src` into rows `at .. at + K` of `dst` (rows past the
+/// end of `dst` are dropped).
+fn copy_rows<T: Real, const N: usize, const K: usize, const M: usize>(
+    src: &TaskEval<T, N, K>,
+    dst: &mut TaskEval<T, N, M>,
+    at: usize,
+) {
+    for (d, s) in dst
+        .x
+        .as_mut_slice()
+        .iter_mut()
+        .skip(at)
+        .zip(src.x.as_slice())
+    {
+        *d = *s;
+    }
+    if K == 0 || M == 0 {
+        return; // (`chunks_exact` needs nonzero lengths.)
+    }
+    // Column-major storage: column c of a K-row matrix is src[c K .. (c + 1) K].
+    let pairs = [(&src.j, &mut dst.j), (&src.jdot, &mut dst.jdot)];
+    for (s, d) in pairs {
+        for (sc, dc) in s
+            .as_slice()
+            .chunks_exact(K)
+            .zip(d.as_mut_slice().chunks_exact_mut(M))
+        {
+            for (dv, sv) in dc.iter_mut().skip(at).zip(sc) {
+                *dv = *sv;
+            }
+        }
+    }
+}
+
 fn check_finite<T: Real, const N: usize, const M: usize>(
     out: &TaskEval<T, N, M>,
 ) -> Result<(), Error> {
@@ -226,19 +260,16 @@ where
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error> {
         const { assert!(MA + MB == M, "Stack: MA + MB must equal M") };
-        let mut ea = TaskEval::<T, N, MA>::default();
-        self.a.evaluate(model, q, qd, &mut ea)?;
-        let mut eb = TaskEval::<T, N, MB>::default();
-        self.b.evaluate(model, q, qd, &mut eb)?;
-        for k in 0..MA {
-            out.x[k] = ea.x[k];
-            out.j.row_mut(k).copy_from(&ea.j.row(k));
-            out.jdot.row_mut(k).copy_from(&ea.jdot.row(k));
+        // One block at a time, so that only one temporary is alive.
+        {
+            let mut ea = TaskEval::<T, N, MA>::default();
+            self.a.evaluate(model, q, qd, &mut ea)?;
+            copy_rows(&ea, out, 0);
         }
-        for k in 0..MB {
-            out.x[MA + k] = eb.x[k];
-            out.j.row_mut(MA + k).copy_from(&eb.j.row(k));
-            out.jdot.row_mut(MA + k).copy_from(&eb.jdot.row(k));
+        {
+            let mut eb = TaskEval::<T, N, MB>::default();
+            self.b.evaluate(model, q, qd, &mut eb)?;
+            copy_rows(&eb, out, MA);
         }
         Ok(())
     }
