@@ -176,6 +176,12 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         let pairs = moving || mass.is_some();
         let mut terms = [BodyTerms::zero(); N];
         for ((t, l), b) in terms.iter_mut().zip(links.iter()).zip(self.bodies.iter()) {
+            if !pairs {
+                // g alone needs only the mass and the first moment.
+                t.inertia.m = b.mass;
+                t.inertia.h = (l.pos + l.rot * b.com) * b.mass;
+                continue;
+            }
             let inertia = Self::body_inertia(b, l);
             if moving {
                 BodyTerms::moving(inertia, &l.v, t);
