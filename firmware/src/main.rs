@@ -57,9 +57,9 @@ struct Budget {
     instructions: u32,
     ram: usize,
 }
-/// The budgets the project set (issue "Prove it runs on an MCU"). Enforced
-/// with the feature `strict-budgets` (`PHIC_FW_STRICT=1 bash run.sh`); the
-/// core does not meet all of them yet (README, "Running on a microcontroller").
+/// The budgets the project set (issue "Prove it runs on an MCU"); met, and
+/// always enforced since the ceilings below lie within them (the feature
+/// `strict-budgets` checks them on their own).
 const PLANAR_BUDGET: Budget = Budget {
     instructions: 60_000,
     ram: 16 * 1024,
@@ -68,16 +68,16 @@ const JUSTIN_BUDGET: Budget = Budget {
     instructions: 500_000,
     ram: 64 * 1024,
 };
-/// Regression ceilings, always enforced: the measured figures (66 k / 13.8 KB
-/// planar, 0.84 M / 80 KB Justin-like) plus about 10 %. A change that makes a
-/// step slower or bigger than this fails the check.
+/// Regression ceilings, always enforced: the measured figures (32 k / 9.6 KB
+/// planar, 0.45 M / 63.4 KiB Justin-like) plus about 10 %, capped at the
+/// budgets. A change that makes a step slower or bigger than this fails.
 const PLANAR_CEILING: Budget = Budget {
-    instructions: 73_000,
-    ram: 16 * 1024,
+    instructions: 36_000,
+    ram: 11 * 1024,
 };
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 920_000,
-    ram: 88 * 1024,
+    instructions: 500_000,
+    ram: 64 * 1024,
 };
 
 /// Little-endian reader over the reference data (format: see refgen).

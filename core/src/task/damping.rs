@@ -266,29 +266,33 @@ fn congruence_design<T: Real, const M: usize>(
     c: T,
     g_psd_check: bool,
 ) -> Option<SMatrix<T, M, M>> {
+    // Few M × M temporaries: this runs on the control stack of a small core.
     let diagonal = is_diagonal(f);
-    let (l, a) = if diagonal {
+    let l: SMatrix<T, M, M>;
+    let mut a = *g;
+    if diagonal {
         // F = diag(l)², A = diag(l)⁻¹ G diag(l)⁻¹: a scaling, no solves.
-        if !f.diagonal().iter().all(|v| *v > T::zero()) {
+        if !f.diagonal().as_slice().iter().all(|v| *v > T::zero()) {
             return None;
         }
-        let l = f.map_diagonal(|v| v.sqrt());
-        let a = SMatrix::<T, M, M>::from_fn(|i, j| g[(i, j)] / (l[i] * l[j]));
-        (SMatrix::from_diagonal(&l), a)
+        l = SMatrix::from_diagonal(&f.map_diagonal(|v| v.sqrt()));
+        for j in 0..M {
+            for i in 0..M {
+                a[(i, j)] /= l[(i, i)] * l[(j, j)];
+            }
+        }
     } else {
-        let l = Cholesky::new(*f)?.unpack();
         // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
-        let mut x = *g;
-        if !l.solve_lower_triangular_mut(&mut x) {
-            return None;
-        }
-        let mut a = x.transpose();
+        l = Cholesky::new(*f)?.unpack();
         if !l.solve_lower_triangular_mut(&mut a) {
             return None;
         }
-        (l, a)
-    };
-    let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
+        a.transpose_mut();
+        if !l.solve_lower_triangular_mut(&mut a) {
+            return None;
+        }
+    }
+    symmetrize(&mut a);
     let (e, u) = crate::linalg::symmetric_eigen(&a)?;
     if g_psd_check {
         let max = e.iter().fold(T::zero(), |m, v| m.max(v.abs()));
@@ -297,24 +301,38 @@ fn congruence_design<T: Real, const M: usize>(
             return None;
         }
     }
-    let w = if diagonal {
-        SMatrix::<T, M, M>::from_fn(|i, j| l[(i, i)] * u[(i, j)])
+    // W = L U (into `a`), then D = Σⱼ c √eⱼ wⱼ wⱼᵀ.
+    if diagonal {
+        for j in 0..M {
+            for i in 0..M {
+                a[(i, j)] = l[(i, i)] * u[(i, j)];
+            }
+        }
     } else {
-        l * u
-    };
-    let mut ws = w;
-    for j in 0..M {
-        let s = c * e[j].max(T::zero()).sqrt();
-        for i in 0..M {
-            ws[(i, j)] *= s;
+        l.mul_to(&u, &mut a);
+    }
+    let mut d = SMatrix::<T, M, M>::zeros();
+    for (w_j, e_j) in a.data.0.iter().zip(e.as_slice()) {
+        let s = c * e_j.max(T::zero()).sqrt();
+        for (col, w_cj) in d.data.0.iter_mut().zip(w_j.iter()) {
+            let sw = s * *w_cj;
+            for (o, w_rj) in col.iter_mut().zip(w_j.iter()) {
+                *o += sw * *w_rj;
+            }
         }
     }
-    let d = ws * w.transpose();
-    let d = (d + d.transpose()) * nalgebra::convert::<f64, T>(0.5);
-    if d.as_slice().iter().all(|v| v.is_finite()) {
-        Some(d)
-    } else {
-        None
+    symmetrize(&mut d);
+    d.as_slice().iter().all(|v| v.is_finite()).then_some(d)
+}
+
+fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
+    let h = nalgebra::convert::<f64, T>(0.5);
+    for r in 0..M {
+        for c in (r + 1)..M {
+            let s = (a[(r, c)] + a[(c, r)]) * h;
+            a[(r, c)] = s;
+            a[(c, r)] = s;
+        }
     }
 }
 
