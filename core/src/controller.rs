@@ -414,15 +414,13 @@ where
         &self.diag
     }
 
-    /// Inertia the modal damping design uses: `Λ_i` above the last level; on
-    /// a last level that is not a task on all joints the unprojected task
-    /// inertia `(J_r M⁻¹ J_rᵀ)⁻¹` (see [`Self::remaining_inertia_factor`]
-    /// for the other case).
-    fn damping_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
+    /// The unprojected task inertia `(J_r M⁻¹ J_rᵀ)⁻¹` the modal design uses
+    /// on a last level that is not a task on all joints (see
+    /// [`Self::modal_from_remaining`] for that case; levels above the last
+    /// use `Λ_i`).
+    #[inline(never)]
+    fn task_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
         let fail = Error::DampingDesign { level: self.index };
-        if let Some(lambda) = self.level.lambda() {
-            return Ok(*lambda);
-        }
         let y: SMatrix<T, N, M> = ctx.chol.solve_tr(&self.level.task.j);
         let a: SMatrix<T, M, M> = self.level.task.j * y;
         let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
@@ -432,32 +430,60 @@ where
     }
 
     /// For a last level that is a task on all joints (`x_r = q`, the
-    /// Justin-like level 3), the inertia of what the levels above leave
-    /// free: `P_rᵀ M P_r = M P_r` (SPEC §4; `M Z_iᵀ = J̄_iᵀ Λ_i` makes the
-    /// two equal), of rank `n − Σ_{i<r} m_i`, as a factor `F Fᵀ`
-    /// ([`crate::linalg::psd_factor`]) for [`Damping::matrix_from_factor`].
-    /// Damping then acts only where the level can move, and the design costs
-    /// `O(rank · n²)` instead of an `n × n` eigen-decomposition. `None` for
-    /// every other level.
-    #[allow(clippy::type_complexity)]
-    fn remaining_inertia_factor(
-        &self,
+    /// Justin-like level 3), the modal design on the inertia of what the
+    /// levels above leave free: `P_rᵀ M P_r = M P_r` (SPEC §4;
+    /// `M Z_iᵀ = J̄_iᵀ Λ_i` makes the two equal), of rank `n − Σ_{i<r} m_i`,
+    /// as a factor `F Fᵀ` ([`crate::linalg::psd_factor`]) for
+    /// [`Damping::matrix_from_factor`]. Damping then acts only where the level
+    /// can move, and the design costs `O(rank · n²)` instead of an `n × n`
+    /// eigen-decomposition. Returns `false` (nothing done) for every other
+    /// level.
+    ///
+    /// This and [`Self::modal_from_inertia`] are kept out of line: one of
+    /// them runs per cycle, and inlined into the caller their `M × M`
+    /// temporaries would add up on the control stack.
+    #[inline(never)]
+    fn modal_from_remaining(
+        &mut self,
         ctx: &LawContext<'_, T, N>,
-    ) -> Result<Option<(SMatrix<T, M, M>, usize)>, Error> {
+        stiffness: &SMatrix<T, M, M>,
+    ) -> Result<bool, Error> {
         let all_joints = match &self.level.structure {
             Structure::Selection(idx) => M == N && idx.iter().enumerate().all(|(k, &j)| k == j),
             Structure::Dense => false,
         };
         if !(self.level.is_last() && all_joints) {
-            return Ok(None);
+            return Ok(false);
         }
-        let mut mp = ctx.mass * self.level.p();
+        let fail = Error::DampingDesign { level: self.index };
+        let mp = ctx.mass * self.level.p();
         let h = nalgebra::convert::<f64, T>(0.5);
-        mp = (mp + mp.transpose()) * h;
-        let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free)
-            .ok_or(Error::DampingDesign { level: self.index })?;
-        let f = SMatrix::<T, M, M>::from_fn(|r, c| f.get((r, c)).copied().unwrap_or_else(T::zero));
-        Ok(Some((f, rank)))
+        let mp = SMatrix::<T, M, M>::from_fn(|r, c| match (mp.get((r, c)), mp.get((c, r))) {
+            (Some(a), Some(b)) => (*a + *b) * h,
+            _ => T::zero(),
+        });
+        let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free).ok_or(fail)?;
+        self.damping
+            .matrix_from_factor(&f, rank, stiffness, &mut self.d)
+            .map_err(|_| fail)?;
+        Ok(true)
+    }
+
+    /// The modal design on `Λ_i` (or [`Self::task_inertia`] on the last level).
+    #[inline(never)]
+    fn modal_from_inertia(
+        &mut self,
+        ctx: &LawContext<'_, T, N>,
+        stiffness: &SMatrix<T, M, M>,
+    ) -> Result<(), Error> {
+        let design = match self.level.lambda() {
+            Some(lambda) => self.damping.matrix(lambda, stiffness, &mut self.d),
+            None => {
+                let lambda = self.task_inertia(ctx)?;
+                self.damping.matrix(&lambda, stiffness, &mut self.d)
+            }
+        };
+        design.map_err(|_| Error::DampingDesign { level: self.index })
     }
 }
 
@@ -580,17 +606,9 @@ where
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
         let stiffness = self.spring.stiffness();
         if matches!(self.damping, Damping::Modal { .. }) {
-            let design = match self.remaining_inertia_factor(ctx)? {
-                Some((f, rank)) => {
-                    self.damping
-                        .matrix_from_factor(&f, rank, &stiffness, &mut self.d)
-                }
-                None => {
-                    let lambda = self.damping_inertia(ctx)?;
-                    self.damping.matrix(&lambda, &stiffness, &mut self.d)
-                }
-            };
-            design.map_err(|_| Error::DampingDesign { level: self.index })?;
+            if !self.modal_from_remaining(ctx, &stiffness)? {
+                self.modal_from_inertia(ctx, &stiffness)?;
+            }
         } else {
             self.damping
                 .matrix(&SMatrix::zeros(), &stiffness, &mut self.d)

@@ -624,13 +624,23 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
                 }
             }
         }
-        let chol = Cholesky::new(m).ok_or(Error::MassMatrixNotPositiveDefinite)?;
-        self.shared.chol = chol;
-        self.shared.mass = *m;
-        self.shared.coriolis = dynamics.coriolis;
-        self.shared.mdot = dynamics.coriolis + dynamics.coriolis.transpose();
+        if !self.shared.chol.factor(m) {
+            return Err(Error::MassMatrixNotPositiveDefinite);
+        }
+        self.shared.mass.copy_from(m);
+        let c = &dynamics.coriolis;
+        self.shared.coriolis.copy_from(c);
+        // Ṁ = C + Cᵀ, in place (no N × N temporaries on the control stack).
+        for (j, col) in self.shared.mdot.data.0.iter_mut().enumerate() {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = match (c.get((i, j)), c.get((j, i))) {
+                    (Some(a), Some(b)) => *a + *b,
+                    _ => T::zero(),
+                };
+            }
+        }
         self.shared.qd = *qd;
-        self.shared.cqd = dynamics.coriolis * qd;
+        self.shared.cqd = c * qd;
 
         let rec = &mut self.rec;
         rec.p = SMatrix::identity();

@@ -68,15 +68,26 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
     /// `None` if a pivot `w_jj` is not positive and finite, i.e. `a` is not
     /// positive definite (to rounding) or not finite.
     pub fn new(a: &SMatrix<T, N, N>) -> Option<Self> {
-        let mut l = *a;
-        let mut inv_diag = SVector::<T, N>::zeros();
-        let cols = &mut l.data.0;
-        for (j, inv) in inv_diag.iter_mut().enumerate() {
-            let (head, tail) = cols.split_at_mut_checked(j + 1)?;
-            let col_j = head.last_mut()?;
-            let pivot = *col_j.get(j)?;
+        let mut c = Self::default();
+        c.factor(a).then_some(c)
+    }
+
+    /// Factors `a` in place (as [`Cholesky::new`], without a second copy of
+    /// the factor on the stack). On `false` the contents are unspecified and
+    /// must not be used until a successful factorisation.
+    pub fn factor(&mut self, a: &SMatrix<T, N, N>) -> bool {
+        self.l.copy_from(a);
+        let cols = &mut self.l.data.0;
+        for (j, inv) in self.inv_diag.iter_mut().enumerate() {
+            let Some((head, tail)) = cols.split_at_mut_checked(j + 1) else {
+                return false;
+            };
+            let Some(col_j) = head.last_mut() else {
+                return false;
+            };
+            let pivot = col_j.get(j).copied().unwrap_or_else(T::zero);
             if !(pivot > T::zero() && pivot.is_finite()) {
-                return None;
+                return false;
             }
             let d = pivot.sqrt();
             *inv = T::one() / d;
@@ -88,8 +99,7 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
         for (j, col) in cols.iter_mut().enumerate() {
             col.iter_mut().take(j).for_each(|v| *v = T::zero());
         }
-        let finite = l.as_slice().iter().all(|v| v.is_finite());
-        finite.then_some(Self { l, inv_diag })
+        self.l.as_slice().iter().all(|v| v.is_finite())
     }
 
     /// The factor `L`.

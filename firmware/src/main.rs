@@ -68,15 +68,15 @@ const JUSTIN_BUDGET: Budget = Budget {
     instructions: 500_000,
     ram: 64 * 1024,
 };
-/// Regression ceilings, always enforced: the measured figures (32 k / 9.6 KB
-/// planar, 0.45 M / 63.4 KiB Justin-like) plus about 10 %, capped at the
+/// Regression ceilings, always enforced: the measured figures (29.7 k / 9.0
+/// KB planar, 0.43 M / 57.8 KiB Justin-like) plus about 10 %, capped at the
 /// budgets. A change that makes a step slower or bigger than this fails.
 const PLANAR_CEILING: Budget = Budget {
-    instructions: 36_000,
-    ram: 11 * 1024,
+    instructions: 33_000,
+    ram: 10 * 1024,
 };
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 500_000,
+    instructions: 470_000,
     ram: 64 * 1024,
 };
 
