@@ -238,7 +238,10 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
     fn common_velocities(&mut self, shared: &Shared<T, N>) {
         self.xdot = match &self.structure {
-            Structure::Selection(idx) => SVector::from_fn(|r, _| shared.qd[idx[r]]),
+            Structure::Selection(idx) => SVector::from_fn(|r, _| {
+                let k = idx.get(r).copied().unwrap_or(N);
+                shared.qd.get(k).copied().unwrap_or_else(T::zero)
+            }),
             Structure::Dense => self.task.j * shared.qd,
         };
         self.kappa = self.jbar * shared.qd;

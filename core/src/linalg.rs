@@ -345,6 +345,7 @@ fn tridiagonal_ql<T: Real, const M: usize>(
     e: &mut SVector<T, M>,
     mut z: Option<&mut SMatrix<T, M, M>>,
 ) -> bool {
+    let (d, e) = (d.as_mut_slice(), e.as_mut_slice());
     let eps = T::default_epsilon();
     let two = T::one() + T::one();
     for l in 0..M {
@@ -352,8 +353,8 @@ fn tridiagonal_ql<T: Real, const M: usize>(
         loop {
             let mut m = l;
             while m + 1 < M {
-                let dd = d[m].abs() + d[m + 1].abs();
-                if e[m].abs() <= eps * dd {
+                let dd = at(d, m).abs() + at(d, m + 1).abs();
+                if at(e, m).abs() <= eps * dd {
                     break;
                 }
                 m += 1;
@@ -365,35 +366,38 @@ fn tridiagonal_ql<T: Real, const M: usize>(
                 return false;
             }
             iter += 1;
-            let mut g = (d[l + 1] - d[l]) / (two * e[l]);
+            let mut g = (at(d, l + 1) - at(d, l)) / (two * at(e, l));
             let mut r = (g * g + T::one()).sqrt();
             let signed_r = if g >= T::zero() { r } else { -r };
-            g = d[m] - d[l] + e[l] / (g + signed_r);
+            g = at(d, m) - at(d, l) + at(e, l) / (g + signed_r);
             let (mut s, mut c, mut p) = (T::one(), T::one(), T::zero());
             let mut underflow = false;
             let mut i = m;
             while i > l {
                 i -= 1;
-                let f = s * e[i];
-                let b = c * e[i];
+                let f = s * at(e, i);
+                let b = c * at(e, i);
                 r = (f * f + g * g).sqrt();
-                e[i + 1] = r;
+                put(e, i + 1, r);
                 if r == T::zero() {
-                    d[i + 1] -= p;
-                    e[m] = T::zero();
+                    put(d, i + 1, at(d, i + 1) - p);
+                    put(e, m, T::zero());
                     underflow = true;
                     break;
                 }
                 s = f / r;
                 c = g / r;
-                g = d[i + 1] - p;
-                r = (d[i] - g) * s + two * c * b;
+                g = at(d, i + 1) - p;
+                r = (at(d, i) - g) * s + two * c * b;
                 p = s * r;
-                d[i + 1] = g + p;
+                put(d, i + 1, g + p);
                 g = c * r - b;
                 if let Some(z) = z.as_deref_mut() {
                     // Columns i and i+1 of the column-major storage.
-                    let (left, right) = z.as_mut_slice().split_at_mut((i + 1) * M);
+                    let Some((left, right)) = z.as_mut_slice().split_at_mut_checked((i + 1) * M)
+                    else {
+                        return false;
+                    };
                     let zi = left.get_mut(i * M..).unwrap_or_default();
                     let zi1 = right.get_mut(..M).unwrap_or_default();
                     for (zk, zk1) in zi.iter_mut().zip(zi1.iter_mut()) {
@@ -406,12 +410,24 @@ fn tridiagonal_ql<T: Real, const M: usize>(
             if underflow {
                 continue;
             }
-            d[l] -= p;
-            e[l] = g;
-            e[m] = T::zero();
+            put(d, l, at(d, l) - p);
+            put(e, l, g);
+            put(e, m, T::zero());
         }
     }
     true
+}
+
+/// `v[i]`, or zero past the end (never, for the loop bounds used here).
+fn at<T: Real>(v: &[T], i: usize) -> T {
+    v.get(i).copied().unwrap_or_else(T::zero)
+}
+
+/// `v[i] = x` (no-op past the end).
+fn put<T: Real>(v: &mut [T], i: usize, x: T) {
+    if let Some(s) = v.get_mut(i) {
+        *s = x;
+    }
 }
 
 fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {

@@ -145,7 +145,7 @@ pub type PlanarController<T> = Controller<T, PlanarModel<T>, PlanarLevels<T>, 6>
 
 /// The initial configuration of the planar scenario (SPEC §6).
 pub fn planar_q0<T: Real>() -> SVector<T, 6> {
-    SVector::from_fn(|i, _| c(planar::Q0[i]))
+    SVector::from_iterator(planar::Q0.iter().map(|v| c(*v)))
 }
 
 fn with<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
@@ -321,7 +321,7 @@ pub type JustinController<T> = Controller<T, JustinModel<T>, JustinLevels<T>, 17
 
 /// The initial configuration of the Justin-like scenario.
 pub fn justin_q0<T: Real>() -> SVector<T, 17> {
-    SVector::from_fn(|i, _| c(crate::model::JUSTIN_Q0[i]))
+    SVector::from_iterator(crate::model::JUSTIN_Q0.iter().map(|v| c(*v)))
 }
 
 /// Level 1 coordinates `[p_left; φ_left; p_right; φ_right]` (positions in m,
@@ -334,10 +334,9 @@ pub fn hand_poses<T: Real>(
     for (k, frame) in [LEFT_HAND, RIGHT_HAND].into_iter().enumerate() {
         let pose = model.frame_pose(frame, q)?;
         let phi = pose.rotation.scaled_axis();
-        for i in 0..3 {
-            x[6 * k + i] = pose.translation.vector[i];
-            x[6 * k + 3 + i] = phi[i];
-        }
+        let p = pose.translation.vector;
+        x.fixed_rows_mut::<3>(6 * k).copy_from(&p);
+        x.fixed_rows_mut::<3>(6 * k + 3).copy_from(&phi);
     }
     Ok(x)
 }
@@ -370,7 +369,7 @@ pub fn justin_controller<T: Real>(
         zeta,
         hand_poses(model, q_ref)?,
     );
-    let torso = SVector::<T, 3>::from_fn(|i, _| c(p.torso_stiffness[i]));
+    let torso = SVector::<T, 3>::from_iterator(p.torso_stiffness.iter().map(|v| c(*v)));
     let mut l2 = TaskLevel::new(
         JointTask::select([0, 1, 2])?,
         LinearSpring::diagonal(torso)?,
@@ -378,7 +377,9 @@ pub fn justin_controller<T: Real>(
         SVector::from_fn(|i, _| q_ref[i]),
     )
     .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[0]));
-    let all = SVector::<T, 17>::from_fn(|i, _| if i < 3 { torso[i] } else { c(p.arm_stiffness) });
+    let all = SVector::<T, 17>::from_fn(|i, _| {
+        torso.get(i).copied().unwrap_or_else(|| c(p.arm_stiffness))
+    });
     let mut l3 = TaskLevel::new(
         JointTask::identity(),
         LinearSpring::diagonal(all)?,

@@ -187,9 +187,11 @@ pub trait FrameKinematics<T: Real, const N: usize> {
         let mut unused = SMatrix::<T, 6, N>::zeros();
         self.frame_jacobian(frame, q, &e, j, &mut unused)?;
         for (k, dj) in partials.iter_mut().enumerate() {
-            e[k] = T::one();
+            if let Some(ek) = e.get_mut(k) {
+                *ek = T::one();
+            }
             self.frame_jacobian(frame, q, &e, &mut unused, dj)?;
-            e[k] = T::zero();
+            e.fill(T::zero());
         }
         Ok(())
     }

@@ -263,8 +263,17 @@ fn check_placement(p: &Placement) -> Result<(), Error> {
     }
 }
 
+/// Entry `(r, c)` of a body description's inertia (NaN out of range, which
+/// the checks reject).
+fn inertia_entry(i: &[[f64; 3]; 3], r: usize, c: usize) -> f64 {
+    i.get(r)
+        .and_then(|row| row.get(c))
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
 fn check_inertia(b: &BodyDesc) -> Result<(), Error> {
-    let i = Matrix3::from_fn(|r, c| b.inertia[r][c]);
+    let i = Matrix3::from_fn(|r, c| inertia_entry(&b.inertia, r, c));
     if !b.mass.is_finite() || b.mass < 0.0 || !i.iter().all(|x| x.is_finite()) {
         return Err(invalid(Field::Inertia));
     }
@@ -288,7 +297,7 @@ fn check_inertia(b: &BodyDesc) -> Result<(), Error> {
         return Err(invalid(Field::Inertia));
     }
     // Principal moments of a physical body satisfy the triangle inequality.
-    let (a, b2, c) = (ev[0], ev[1], ev[2]);
+    let [a, b2, c]: [f64; 3] = ev.into();
     if a + b2 < c - tol || a + c < b2 - tol || b2 + c < a - tol {
         return Err(invalid(Field::Inertia));
     }
@@ -395,7 +404,9 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         let bodies = desc.bodies.map(|b| {
             let (qp, qi) = (q_of(b.parent), q_of(Some(i)));
             i += 1;
-            let ic = Matrix3::from_fn(|r, c| 0.5 * (b.inertia[r][c] + b.inertia[c][r]));
+            let ic = Matrix3::from_fn(|r, c| {
+                0.5 * (inertia_entry(&b.inertia, r, c) + inertia_entry(&b.inertia, c, r))
+            });
             Body {
                 name: b.name,
                 parent: b.parent,

@@ -62,7 +62,9 @@ where
         let mut jd = SMatrix::<T, 6, N>::zeros();
         let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
         for (k, &a) in self.axes.iter().enumerate() {
-            out.x[k] = pose.translation.vector[a];
+            if let (Some(x), Some(p)) = (out.x.get_mut(k), pose.translation.vector.get(a)) {
+                *x = *p;
+            }
             out.j.row_mut(k).copy_from(&j.row(a));
             out.jdot.row_mut(k).copy_from(&jd.row(a));
         }
@@ -119,10 +121,10 @@ where
     ) -> Result<(), Error> {
         let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut out.j, &mut out.jdot)?;
         let phi = pose.rotation.scaled_axis();
-        for k in 0..3 {
-            out.x[k] = pose.translation.vector[k];
-            out.x[k + 3] = phi[k];
-        }
+        out.x
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&pose.translation.vector);
+        out.x.fixed_rows_mut::<3>(3).copy_from(&phi);
         check_finite(out)
     }
 }
@@ -244,7 +246,8 @@ where
             (Structure::Selection(ia), Structure::Selection(ib)) => {
                 let mut idx = [0usize; M];
                 for (k, slot) in idx.iter_mut().enumerate() {
-                    *slot = if k < MA { ia[k] } else { ib[k - MA] };
+                    let from = if k < MA { ia.get(k) } else { ib.get(k - MA) };
+                    *slot = from.copied().unwrap_or(usize::MAX);
                 }
                 Structure::Selection(idx)
             }

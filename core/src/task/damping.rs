@@ -276,9 +276,10 @@ fn congruence_design<T: Real, const M: usize>(
             return None;
         }
         l = SMatrix::from_diagonal(&f.map_diagonal(|v| v.sqrt()));
-        for j in 0..M {
-            for i in 0..M {
-                a[(i, j)] /= l[(i, i)] * l[(j, j)];
+        let ld = l.diagonal();
+        for (col, lj) in a.data.0.iter_mut().zip(ld.as_slice()) {
+            for (v, li) in col.iter_mut().zip(ld.as_slice()) {
+                *v /= *li * *lj;
             }
         }
     } else {
@@ -303,9 +304,10 @@ fn congruence_design<T: Real, const M: usize>(
     }
     // W = L U (into `a`), then D = Σⱼ c √eⱼ wⱼ wⱼᵀ.
     if diagonal {
-        for j in 0..M {
-            for i in 0..M {
-                a[(i, j)] = l[(i, i)] * u[(i, j)];
+        let ld = l.diagonal();
+        for (col, u_j) in a.data.0.iter_mut().zip(u.data.0.iter()) {
+            for ((v, li), uij) in col.iter_mut().zip(ld.as_slice()).zip(u_j) {
+                *v = *li * *uij;
             }
         }
     } else {

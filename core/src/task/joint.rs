@@ -37,10 +37,10 @@ impl<T: Real, const N: usize, const M: usize> JointTask<T, N, M> {
     pub fn select(idx: [usize; M]) -> Result<Self, Error> {
         let mut a = SMatrix::<T, M, N>::zeros();
         for (k, &i) in idx.iter().enumerate() {
-            if i >= N {
-                return Err(invalid());
+            match a.get_mut((k, i)) {
+                Some(v) => *v = T::one(),
+                None => return Err(invalid()),
             }
-            a[(k, i)] = T::one();
         }
         Ok(Self {
             a,
@@ -55,10 +55,7 @@ impl<T: Real, const N: usize, const M: usize> JointTask<T, N, M> {
         for (k, i) in idx.iter_mut().enumerate() {
             *i = k;
         }
-        let mut a = SMatrix::<T, M, N>::zeros();
-        for k in 0..M {
-            a[(k, k)] = T::one();
-        }
+        let a = SMatrix::<T, M, N>::identity();
         Self {
             a,
             selection: Some(idx),
@@ -130,8 +127,8 @@ impl<T: Real, Mdl: ?Sized, const N: usize, const M: usize> Task<T, Mdl, N, M>
     ) -> Result<(), Error> {
         match &self.selection {
             Some(idx) => {
-                for (k, &i) in idx.iter().enumerate() {
-                    out.x[k] = q[i];
+                for (x, &i) in out.x.iter_mut().zip(idx.iter()) {
+                    *x = q.get(i).copied().unwrap_or_else(T::zero);
                 }
             }
             None => out.x.gemv(T::one(), &self.a, q, T::zero()),

@@ -55,9 +55,9 @@ impl<const R: usize> Manipulability<R> {
         if R == 0 || rows.iter().any(|&r| r >= 3) {
             return Err(bad);
         }
-        for i in 0..R {
-            for j in 0..i {
-                if rows[i] == rows[j] {
+        for (i, a) in rows.iter().enumerate() {
+            for b in rows.iter().take(i) {
+                if a == b {
                     return Err(bad);
                 }
             }
@@ -80,7 +80,7 @@ where
         _qd: &SVector<T, N>,
         out: &mut TaskEval<T, N, 1>,
     ) -> Result<(), Error> {
-        out.x[0] = T::zero();
+        out.x.fill(T::zero());
         out.j.as_mut_slice().fill(T::zero());
         out.jdot.as_mut_slice().fill(T::zero());
         let rows = &self.rows;
@@ -130,7 +130,7 @@ where
         for (o, g) in out.j.as_mut_slice().iter_mut().zip(grad.as_slice().iter()) {
             *o = m * *g;
         }
-        out.x[0] = m;
+        out.x.fill(m);
         if !(m.is_finite() && all_finite(out.j.as_slice().iter())) {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }

@@ -225,16 +225,15 @@ impl<T: Real> Spring<T, 6> for PoseSpring<T> {
         let tr = eps * (two * self.kr * eta);
         (
             vt + vr,
-            SVector::from([ft[0], ft[1], ft[2], tr[0], tr[1], tr[2]]),
+            SVector::from_iterator(ft.iter().chain(tr.iter()).copied()),
         )
     }
 
     fn stiffness(&self) -> SMatrix<T, 6, 6> {
         let mut k = SMatrix::<T, 6, 6>::zeros();
         k.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.kt);
-        for i in 3..6 {
-            k[(i, i)] = self.kr;
-        }
+        k.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(Matrix3::identity() * self.kr));
         k
     }
 
@@ -284,7 +283,7 @@ where
         const { assert!(MA + MB == M, "StackSpring: MA + MB must equal M") };
         let (va, ga) = self.a.potential(&head(x, 0), &head(xd, 0));
         let (vb, gb) = self.b.potential(&head(x, MA), &head(xd, MA));
-        let g = SVector::from_fn(|i, _| if i < MA { ga[i] } else { gb[i - MA] });
+        let g = SVector::from_iterator(ga.iter().chain(gb.iter()).copied());
         (va + vb, g)
     }
 
@@ -292,16 +291,8 @@ where
         const { assert!(MA + MB == M, "StackSpring: MA + MB must equal M") };
         let mut k = SMatrix::<T, M, M>::zeros();
         let (ka, kb) = (self.a.stiffness(), self.b.stiffness());
-        for i in 0..MA {
-            for j in 0..MA {
-                k[(i, j)] = ka[(i, j)];
-            }
-        }
-        for i in 0..MB {
-            for j in 0..MB {
-                k[(MA + i, MA + j)] = kb[(i, j)];
-            }
-        }
+        k.fixed_view_mut::<MA, MA>(0, 0).copy_from(&ka);
+        k.fixed_view_mut::<MB, MB>(MA, MA).copy_from(&kb);
         k
     }
 
