@@ -32,9 +32,7 @@ done
 echo "refgen: regenerated data equals the committed data/*.bin"
 
 echo "== firmware build (thumbv7em-none-eabihf, release)"
-features=()
-if [ "${PHIC_FW_STRICT:-0}" = 1 ]; then features=(--features strict-budgets); fi
-(cd "$here" && cargo build --release --quiet "${features[@]}")
+(cd "$here" && cargo build --release --quiet)
 elf="$CARGO_TARGET_DIR/thumbv7em-none-eabihf/release/phic-firmware"
 fw="$gen/phic-firmware.elf"   # a copy: the optional defmt build below replaces $elf
 cp "$elf" "$fw"
@@ -61,7 +59,7 @@ if [ "${PHIC_FW_DEFMT:-1}" = 1 ]; then
         echo "run.sh: installing defmt-print"
         cargo install defmt-print --locked --quiet
     fi
-    (cd "$here" && cargo build --release --quiet --features defmt "${features[@]}")
+    (cd "$here" && cargo build --release --quiet --features defmt)
     cp "$elf" "$gen/phic-firmware.defmt"
     dstatus=0
     timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \

@@ -57,9 +57,8 @@ struct Budget {
     instructions: u32,
     ram: usize,
 }
-/// The budgets the project set (issue "Prove it runs on an MCU"); met, and
-/// always enforced since the ceilings below lie within them (the feature
-/// `strict-budgets` checks them on their own).
+/// The budgets the project set (issue "Prove it runs on an MCU"), always
+/// enforced.
 const PLANAR_BUDGET: Budget = Budget {
     instructions: 60_000,
     ram: 16 * 1024,
@@ -428,16 +427,15 @@ fn report(
     let (bi, br) = within(b);
     let (ci, cr) = within(ceiling);
     let verdict = |ok: bool| if ok { "within" } else { "OVER" };
-    let ok = checks && ci && cr && (!cfg!(feature = "strict-budgets") || (bi && br));
+    let ok = checks && ci && cr && bi && br;
     say!(
-        "{}: cross-checks {}, instructions {} budget / {} ceiling, RAM {} budget / {} ceiling{} => {}",
+        "{}: cross-checks {}, instructions {} budget / {} ceiling, RAM {} budget / {} ceiling (both enforced) => {}",
         name,
         if checks { "ok" } else { "FAILED" },
         verdict(bi),
         verdict(ci),
         verdict(br),
         verdict(cr),
-        if cfg!(feature = "strict-budgets") { " (budgets enforced)" } else { " (ceilings enforced, budgets reported)" },
         if ok { "PASS" } else { "FAIL" }
     );
     ok
