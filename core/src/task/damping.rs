@@ -48,6 +48,18 @@ impl<T: Real, const M: usize> Damping<T, M> {
         Self::constant(SMatrix::identity() * d)
     }
 
+    /// `Some(ζ)` for the modal design; for a constant `D`, writes it into
+    /// `out` and returns `None` (both designs start this way).
+    fn modal_ratio(&self, out: &mut SMatrix<T, M, M>) -> Option<T> {
+        match self {
+            Damping::Constant(d) => {
+                out.copy_from(d);
+                None
+            }
+            Damping::Modal { zeta } => Some(*zeta),
+        }
+    }
+
     /// Modal damping with ratio `ζ > 0` (finite). Sect. V-B uses `ζ = 0.7` on
     /// all three levels.
     ///
@@ -102,12 +114,8 @@ impl<T: Real, const M: usize> Damping<T, M> {
         stiffness: &SMatrix<T, M, M>,
         out: &mut SMatrix<T, M, M>,
     ) -> Result<(), Error> {
-        let zeta = match self {
-            Damping::Constant(d) => {
-                out.copy_from(d);
-                return Ok(());
-            }
-            Damping::Modal { zeta } => *zeta,
+        let Some(zeta) = self.modal_ratio(out) else {
+            return Ok(());
         };
         let fail = Error::DampingDesign { level: 0 };
         if !lambda
@@ -183,12 +191,8 @@ impl<T: Real, const M: usize> Damping<T, M> {
         stiffness: &SMatrix<T, M, M>,
         out: &mut SMatrix<T, M, M>,
     ) -> Result<(), Error> {
-        let zeta = match self {
-            Damping::Constant(d) => {
-                out.copy_from(d);
-                return Ok(());
-            }
-            Damping::Modal { zeta } => *zeta,
+        let Some(zeta) = self.modal_ratio(out) else {
+            return Ok(());
         };
         let fail = Error::DampingDesign { level: 0 };
         let finite = |a: &SMatrix<T, M, M>| a.as_slice().iter().all(|v| v.is_finite());
