@@ -350,7 +350,7 @@ where
     /// Changes the reference (a step command; any cycle). Non-finite values
     /// are rejected and the old reference is kept.
     pub fn set_reference(&mut self, reference: SVector<T, M>) -> Result<(), Error> {
-        if !reference.as_slice().iter().all(|v| v.is_finite()) {
+        if !crate::linalg::finite(&reference) {
             return Err(Error::InvalidParameter {
                 level: self.index,
                 field: Field::Reference,
@@ -367,7 +367,7 @@ where
 
     /// Sets `x̂_i` (finite).
     pub fn set_xhat(&mut self, xhat: SVector<T, M>) -> Result<(), Error> {
-        if !xhat.as_slice().iter().all(|v| v.is_finite()) {
+        if !crate::linalg::finite(&xhat) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         self.xhat = xhat;
@@ -422,8 +422,8 @@ where
     fn task_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
         let fail = Error::DampingDesign { level: self.index };
         let y: SMatrix<T, N, M> = ctx.chol.solve_tr(&self.level.task.j);
-        let a: SMatrix<T, M, M> = self.level.task.j * y;
-        let a = (a + a.transpose()) * nalgebra::convert::<f64, T>(0.5);
+        let mut a: SMatrix<T, M, M> = self.level.task.j * y;
+        crate::linalg::symmetrize(&mut a);
         crate::linalg::Cholesky::new(&a)
             .map(|c| c.inverse())
             .ok_or(fail)
@@ -457,11 +457,9 @@ where
         }
         let fail = Error::DampingDesign { level: self.index };
         let mp = ctx.mass * self.level.p();
-        let h = nalgebra::convert::<f64, T>(0.5);
-        let mp = SMatrix::<T, M, M>::from_fn(|r, c| match (mp.get((r, c)), mp.get((c, r))) {
-            (Some(a), Some(b)) => (*a + *b) * h,
-            _ => T::zero(),
-        });
+        let mut mp =
+            SMatrix::<T, M, M>::from_fn(|r, c| mp.get((r, c)).copied().unwrap_or_else(T::zero));
+        crate::linalg::symmetrize(&mut mp);
         let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free).ok_or(fail)?;
         self.damping
             .matrix_from_factor(&f, rank, stiffness, &mut self.d)
@@ -553,7 +551,7 @@ where
         if !last && !Tk::PROVIDES_JDOT {
             return Err(Error::MissingJacobianDerivative { level: index });
         }
-        if !self.reference.as_slice().iter().all(|v| v.is_finite()) {
+        if !crate::linalg::finite(&self.reference) {
             return Err(invalid(Field::Reference));
         }
         self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
@@ -593,7 +591,7 @@ where
         qd: &SVector<T, N>,
     ) -> Result<(), Error> {
         self.task.evaluate(model, q, qd, &mut self.level.task)?;
-        if !self.level.task.x.as_slice().iter().all(|v| v.is_finite()) {
+        if !crate::linalg::finite(&self.level.task.x) {
             return Err(Error::NonFinite(Quantity::TaskCoordinates));
         }
         Ok(())
@@ -671,7 +669,7 @@ where
         }
         self.force = -self.grad - self.d * self.xhat_dot;
         self.torque = self.level.projected_torque(&self.force);
-        if !self.torque.as_slice().iter().all(|v| v.is_finite()) {
+        if !crate::linalg::finite(&self.torque) {
             return Err(Error::NonFinite(Quantity::Torque));
         }
         self.flow = flow;
@@ -750,7 +748,7 @@ where
         if !self.uses_tank {
             return Ok(());
         }
-        if !s.iter().all(|v| v.is_finite()) {
+        if !crate::linalg::all_finite(s) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         let mut xhat = self.xhat;
@@ -1149,7 +1147,7 @@ where
     /// held it.
     pub fn set_state(&mut self, s: &[T]) -> Result<(), Error> {
         self.check_len(s.len())?;
-        if !s.iter().all(|v| v.is_finite()) {
+        if !crate::linalg::all_finite(s) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         let (chunks, at) = self.layout();
@@ -1213,7 +1211,7 @@ where
 }
 
 fn check_finite<T: Real, const N: usize>(v: &SVector<T, N>, what: Quantity) -> Result<(), Error> {
-    if v.as_slice().iter().all(|x| x.is_finite()) {
+    if crate::linalg::finite(v) {
         Ok(())
     } else {
         Err(Error::NonFinite(what))

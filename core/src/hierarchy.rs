@@ -52,7 +52,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::error::Quantity;
-use crate::linalg::{self, Cholesky};
+use crate::linalg::{self, all_finite, finite, symmetrize, Cholesky};
 use crate::model::Dynamics;
 use crate::task::{Structure, TaskEval};
 use crate::{Error, Real};
@@ -190,7 +190,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
     fn check_inputs(&self, level: u8) -> Result<(), Error> {
         let j = self.task.j.as_slice().iter();
-        if !j.chain(self.task.jdot.as_slice()).all(|v| v.is_finite()) {
+        if !all_finite(j.chain(self.task.jdot.as_slice())) {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
         if let Structure::Selection(idx) = self.structure {
@@ -277,7 +277,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         let chol_a = Cholesky::new(&a).ok_or(Error::SingularLevel { level })?;
         let mut lambda = chol_a.inverse();
         symmetrize(&mut lambda);
-        if !lambda.as_slice().iter().all(|v| v.is_finite()) {
+        if !finite(&lambda) {
             return Err(Error::SingularLevel { level });
         }
         self.lambda = lambda;
@@ -408,17 +408,6 @@ fn unprojected_mobility<T: Real, const N: usize, const M: usize>(
 
 fn half<T: Real>() -> T {
     T::one() / (T::one() + T::one())
-}
-
-fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
-    let h = half::<T>();
-    for r in 0..M {
-        for c in (r + 1)..M {
-            let s = (a[(r, c)] + a[(c, r)]) * h;
-            a[(r, c)] = s;
-            a[(c, r)] = s;
-        }
-    }
 }
 
 /// Quantities shared by all levels within one decomposition.
@@ -613,7 +602,7 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
                 joints: u16::try_from(N).unwrap_or(u16::MAX),
             });
         }
-        if !qd.as_slice().iter().all(|v| v.is_finite()) {
+        if !finite(qd) {
             return Err(Error::NonFinite(Quantity::Velocity));
         }
         dynamics.check_finite()?;

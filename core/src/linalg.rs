@@ -99,7 +99,7 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
         for (j, col) in cols.iter_mut().enumerate() {
             col.iter_mut().take(j).for_each(|v| *v = T::zero());
         }
-        self.l.as_slice().iter().all(|v| v.is_finite())
+        finite(&self.l)
     }
 
     /// The factor `L`.
@@ -202,7 +202,7 @@ pub fn psd_factor<T: Real, const N: usize>(
     a: &SMatrix<T, N, N>,
     rank: usize,
 ) -> Option<(SMatrix<T, N, N>, usize)> {
-    if !a.as_slice().iter().all(|v| v.is_finite()) {
+    if !finite(a) {
         return None;
     }
     let n = nalgebra::convert::<f64, T>(N as f64);
@@ -239,10 +239,7 @@ pub fn psd_factor<T: Real, const N: usize>(
         }
         used += 1;
     }
-    f.as_slice()
-        .iter()
-        .all(|v| v.is_finite())
-        .then_some((f, used))
+    finite(&f).then_some((f, used))
 }
 
 /// Maximal number of implicit QL iterations per eigenvalue (typically 1–3
@@ -430,8 +427,37 @@ fn put<T: Real>(v: &mut [T], i: usize, x: T) {
     }
 }
 
-fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {
-    a.as_slice().iter().all(|v| v.is_finite())
+/// Whether every value is finite, without a branch per value: `Σ v · 0` is
+/// `0` while all `v` are finite and NaN from the first `±∞` or NaN on
+/// (`∞ · 0 = NaN`), and a sum of zeros cannot overflow.
+pub(crate) fn all_finite<'a, T: Real>(values: impl IntoIterator<Item = &'a T>) -> bool {
+    values
+        .into_iter()
+        .fold(T::zero(), |acc, &v| acc + v * T::zero())
+        == T::zero()
+}
+
+/// Whether every entry of `a` is finite.
+pub(crate) fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {
+    all_finite(a.as_slice())
+}
+
+/// `A ← (A + Aᵀ) / 2`, in place.
+pub(crate) fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
+    let h = nalgebra::convert::<f64, T>(0.5);
+    for r in 0..M {
+        for c in (r + 1)..M {
+            let (Some(x), Some(y)) = (a.get((r, c)).copied(), a.get((c, r)).copied()) else {
+                continue;
+            };
+            let s = (x + y) * h;
+            for (i, j) in [(r, c), (c, r)] {
+                if let Some(v) = a.get_mut((i, j)) {
+                    *v = s;
+                }
+            }
+        }
+    }
 }
 
 /// Eigen-decomposition `A = V diag(λ) Vᵀ` of a symmetric matrix (only the

@@ -68,7 +68,7 @@ const JUSTIN_BUDGET: Budget = Budget {
     ram: 64 * 1024,
 };
 /// Regression ceilings, always enforced: the measured figures (29.7 k / 9.0
-/// KB planar, 0.43 M / 57.8 KiB Justin-like) plus about 10 %, capped at the
+/// KB planar, 0.42 M / 56.7 KiB Justin-like) plus about 10 %, capped at the
 /// budgets. A change that makes a step slower or bigger than this fails.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 33_000,

@@ -76,20 +76,13 @@ fn set<T: Real, const N: usize>(m: &mut SMatrix<T, N, N>, r: usize, c: usize, v:
     }
 }
 
-/// Whether every value is finite, without a branch per value: `Σ v · 0` is
-/// `0` while all `v` are finite and NaN from the first `±∞` or NaN on
-/// (`∞ · 0 = NaN`), and a sum of zeros cannot overflow.
-pub(crate) fn all_finite<'a, T: Real>(values: impl Iterator<Item = &'a T>) -> bool {
-    values.fold(T::zero(), |acc, &v| acc + v * T::zero()) == T::zero()
-}
-
 /// `Ok` if every value is finite, else `Error::NonFinite(quantity)` (finite but
 /// huge inputs can overflow; no NaN or infinity ever leaves the model).
 pub(crate) fn finite<'a, T: Real>(
     values: impl Iterator<Item = &'a T>,
     quantity: Quantity,
 ) -> Result<(), Error> {
-    if all_finite(values) {
+    if crate::linalg::all_finite(values) {
         Ok(())
     } else {
         Err(Error::NonFinite(quantity))

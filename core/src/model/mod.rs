@@ -84,13 +84,13 @@ impl<T: Real, const N: usize> Dynamics<T, N> {
     /// Checks that every entry is finite.
     pub fn check_finite(&self) -> Result<(), Error> {
         use crate::error::Quantity;
-        if !dynamics::all_finite(self.mass.as_slice().iter()) {
+        if !crate::linalg::all_finite(self.mass.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::MassMatrix));
         }
-        if !dynamics::all_finite(self.coriolis.as_slice().iter()) {
+        if !crate::linalg::all_finite(self.coriolis.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::Coriolis));
         }
-        if !dynamics::all_finite(self.gravity.as_slice().iter()) {
+        if !crate::linalg::all_finite(self.gravity.as_slice().iter()) {
             return Err(Error::NonFinite(Quantity::Gravity));
         }
         Ok(())

@@ -29,9 +29,9 @@
 
 use nalgebra::{Matrix3, Rotation3, SVector, Vector3};
 
-use super::dynamics::all_finite;
 use super::spatial::{Inertia, Sv, Sym3};
 use crate::error::{Field, Quantity};
+use crate::linalg::all_finite;
 use crate::{Error, Real};
 
 /// The kind of a joint.

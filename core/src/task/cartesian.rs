@@ -4,7 +4,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::{Structure, Task, TaskEval};
 use crate::error::{Field, Quantity};
-use crate::model::dynamics::all_finite;
+use crate::linalg::all_finite;
 use crate::model::{FrameId, FrameKinematics};
 use crate::{Error, Real};
 

@@ -1,9 +1,10 @@
 //! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
 
-use nalgebra::{Cholesky, SMatrix};
+use nalgebra::SMatrix;
 
 use super::spring::check_spd;
 use crate::error::Field;
+use crate::linalg::{finite, symmetrize, Cholesky};
 use crate::{Error, Real};
 
 /// Damping of one task, in the units of force per task velocity
@@ -118,12 +119,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
             return Ok(());
         };
         let fail = Error::DampingDesign { level: 0 };
-        if !lambda
-            .as_slice()
-            .iter()
-            .chain(stiffness.as_slice().iter())
-            .all(|v| v.is_finite())
-        {
+        if !(finite(lambda) && finite(stiffness)) {
             return Err(fail);
         }
         let two = nalgebra::convert::<f64, T>(2.0);
@@ -195,7 +191,6 @@ impl<T: Real, const M: usize> Damping<T, M> {
             return Ok(());
         };
         let fail = Error::DampingDesign { level: 0 };
-        let finite = |a: &SMatrix<T, M, M>| a.as_slice().iter().all(|v| v.is_finite());
         if rank > M || !finite(f) || !finite(stiffness) {
             return Err(fail);
         }
@@ -213,7 +208,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
                 }
             }
         } else {
-            crate::linalg::Cholesky::new(stiffness)
+            Cholesky::new(stiffness)
                 .ok_or(fail)?
                 .solve_lower_mut(&mut g);
         }
@@ -288,14 +283,11 @@ fn congruence_design<T: Real, const M: usize>(
         }
     } else {
         // A = L⁻¹ G L⁻ᵀ: X = L⁻¹ G, then A = L⁻¹ Xᵀ (G symmetric).
-        l = Cholesky::new(*f)?.unpack();
-        if !l.solve_lower_triangular_mut(&mut a) {
-            return None;
-        }
+        let c = Cholesky::new(f)?;
+        c.solve_lower_mut(&mut a);
         a.transpose_mut();
-        if !l.solve_lower_triangular_mut(&mut a) {
-            return None;
-        }
+        c.solve_lower_mut(&mut a);
+        l = *c.l();
     }
     symmetrize(&mut a);
     let (e, u) = crate::linalg::symmetric_eigen(&a)?;
@@ -328,18 +320,7 @@ fn congruence_design<T: Real, const M: usize>(
         }
     }
     symmetrize(&mut d);
-    d.as_slice().iter().all(|v| v.is_finite()).then_some(d)
-}
-
-fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
-    let h = nalgebra::convert::<f64, T>(0.5);
-    for r in 0..M {
-        for c in (r + 1)..M {
-            let s = (a[(r, c)] + a[(c, r)]) * h;
-            a[(r, c)] = s;
-            a[(c, r)] = s;
-        }
-    }
+    finite(&d).then_some(d)
 }
 
 fn is_diagonal<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> bool {
@@ -395,7 +376,7 @@ mod tests {
         }
         // D symmetric positive definite.
         assert!((d - d.transpose()).abs().max() < 1e-12 * d.norm());
-        assert!(Cholesky::new(d).is_some());
+        assert!(Cholesky::new(&d).is_some());
     }
 
     #[test]
