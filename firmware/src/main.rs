@@ -36,6 +36,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::debug;
 use nalgebra::SVector;
 use panic_semihosting as _;
+use phic::controller::Output;
 use phic::model::{justin, planar_arm};
 use phic::paper::{
     justin_controller, justin_q0, planar_controller, JustinParams, Kind, PlanarParams,
@@ -249,6 +250,31 @@ fn print_step<const N: usize>(
     );
 }
 
+/// What the replay records of one step: torque, total tank energy, and
+/// `[β_2, β_3, V, 0]`.
+fn summary<const N: usize>(o: &Output<f32, N>) -> (SVector<f32, N>, f32, [f32; 4]) {
+    let l = o.diagnostics.levels();
+    let beta = |i: usize| l.get(i).map_or(0.0, |d| d.beta);
+    (
+        o.torque,
+        o.diagnostics.tanks,
+        [beta(1), beta(2), o.diagnostics.potential, 0.0],
+    )
+}
+
+/// The controller output as a defmt frame (feature `defmt`; nothing otherwise).
+fn log_output<const N: usize>(_name: &str, _seg: usize, _k: usize, _o: &Output<f32, N>) {
+    #[cfg(feature = "defmt")]
+    defmt::info!(
+        "{=str} seg {} step {}: tau = {}, diagnostics = {}",
+        _name,
+        _seg,
+        _k,
+        _o.torque.as_slice(),
+        _o.diagnostics
+    );
+}
+
 // ------------------------------------------------------------------ planar
 
 struct Planar {
@@ -266,30 +292,13 @@ impl Scenario<6> for Planar {
         q: &SVector<f32, 6>,
         qd: &SVector<f32, 6>,
     ) -> (SVector<f32, 6>, f32, [f32; 4]) {
-        let o = self.ctrl.step(&self.model, q, qd).expect("step");
-        let l = o.diagnostics.levels();
-        (
-            o.torque,
-            o.diagnostics.tanks,
-            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
-        )
+        summary(self.ctrl.step(&self.model, q, qd).expect("step"))
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
     }
     fn log(&self, _seg: usize, _k: usize) {
-        #[cfg(feature = "defmt")]
-        {
-            let o = self.ctrl.output();
-            defmt::info!(
-                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
-                "planar",
-                _seg,
-                _k,
-                o.torque.as_slice(),
-                o.diagnostics
-            );
-        }
+        log_output("planar", _seg, _k, self.ctrl.output());
     }
 }
 
@@ -315,30 +324,13 @@ impl Scenario<17> for Justin {
         q: &SVector<f32, 17>,
         qd: &SVector<f32, 17>,
     ) -> (SVector<f32, 17>, f32, [f32; 4]) {
-        let o = self.ctrl.step(&self.model, q, qd).expect("step");
-        let l = o.diagnostics.levels();
-        (
-            o.torque,
-            o.diagnostics.tanks,
-            [l[1].beta, l[2].beta, o.diagnostics.potential, 0.0],
-        )
+        summary(self.ctrl.step(&self.model, q, qd).expect("step"))
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
     }
     fn log(&self, _seg: usize, _k: usize) {
-        #[cfg(feature = "defmt")]
-        {
-            let o = self.ctrl.output();
-            defmt::info!(
-                "{=str} seg {} step {}: tau = {}, diagnostics = {}",
-                "justin",
-                _seg,
-                _k,
-                o.torque.as_slice(),
-                o.diagnostics
-            );
-        }
+        log_output("justin", _seg, _k, self.ctrl.output());
     }
 }
 
