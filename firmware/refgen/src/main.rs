@@ -28,6 +28,7 @@ use std::{
 };
 
 use nalgebra::SVector;
+use phic::controller::{ControlLevels, Controller};
 use phic::model::{justin, planar_arm, KinematicTree};
 use phic::paper::{
     hand_poses, justin_controller, justin_q0, planar_controller, planar_q0, JustinController,
@@ -227,18 +228,25 @@ fn tank_rate(d: &phic::controller::Diagnostics<f64>) -> f64 {
     d.levels().iter().map(|l| l.tank_rate).sum()
 }
 
-fn planar(out: &Path) {
-    let model = planar_arm::<f64>().expect("model");
-    let mut ctrl = planar_controller::<f64>(&PlanarParams::default(), Kind::LocalTanks, H)
-        .expect("controller");
-    let (mut q, mut qd) = (planar_q0::<f64>(), SVector::<f64, 6>::zeros());
-    ctrl.reset(&model, &q).expect("reset");
+/// The sampled closed loop from `q0` at rest: `Controller::step` once per
+/// `H`, torque held, plant integrated with RK4 over `H`; records every cycle.
+fn closed_loop<L, const N: usize, const F: usize>(
+    model: &KinematicTree<f64, N, F>,
+    ctrl: &mut Controller<f64, KinematicTree<f64, N, F>, L, N>,
+    q0: SVector<f64, N>,
+    count: usize,
+) -> Vec<Cycle<N>>
+where
+    L: ControlLevels<f64, KinematicTree<f64, N, F>, N>,
+{
+    let (mut q, mut qd) = (q0, SVector::<f64, N>::zeros());
+    ctrl.reset(model, &q).expect("reset");
     let n = ctrl.state_len();
     let mut cycles = Vec::new();
-    for _ in 0..3000 {
+    for _ in 0..count {
         let mut s = vec![0.0; n];
         ctrl.state(&mut s).expect("state");
-        let o = ctrl.step(&model, &q, &qd).expect("step");
+        let o = ctrl.step(model, &q, &qd).expect("step");
         let tau = o.torque;
         cycles.push(Cycle {
             q,
@@ -246,8 +254,17 @@ fn planar(out: &Path) {
             ctrl_state: s,
             tank_rate: tank_rate(&o.diagnostics),
         });
-        rk4(&model, &mut q, &mut qd, &tau, H);
+        rk4(model, &mut q, &mut qd, &tau, H);
     }
+    cycles
+}
+
+fn planar(out: &Path) {
+    let model = planar_arm::<f64>().expect("model");
+    let mut ctrl = planar_controller::<f64>(&PlanarParams::default(), Kind::LocalTanks, H)
+        .expect("controller");
+    let cycles = closed_loop(&model, &mut ctrl, planar_q0::<f64>(), 3000);
+    let n = ctrl.state_len();
     let drain = drain_window(&cycles);
     println!(
         "refgen: planar: drain segment starts at cycle {drain} (t = {:.3} s)",
@@ -344,23 +361,8 @@ fn justin_scenario(out: &Path) {
         .1
         .set_reference(SVector::from_fn(|i, _| r64[12 + i]))
         .expect("ref 2");
-    let (mut q, mut qd) = (q0, SVector::<f64, 17>::zeros());
-    ctrl.reset(&model, &q).expect("reset");
+    let cycles = closed_loop(&model, &mut ctrl, q0, 2000);
     let n = ctrl.state_len();
-    let mut cycles = Vec::new();
-    for _ in 0..2000 {
-        let mut s = vec![0.0; n];
-        ctrl.state(&mut s).expect("state");
-        let o = ctrl.step(&model, &q, &qd).expect("step");
-        let tau = o.torque;
-        cycles.push(Cycle {
-            q,
-            qd,
-            ctrl_state: s,
-            tank_rate: tank_rate(&o.diagnostics),
-        });
-        rk4(&model, &mut q, &mut qd, &tau, H);
-    }
     let drain = drain_window(&cycles);
     println!(
         "refgen: justin: drain segment starts at cycle {drain} (t = {:.3} s)",
