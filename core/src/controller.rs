@@ -58,7 +58,7 @@ use core::ops::Range;
 
 use nalgebra::{SMatrix, SVector};
 
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
 use crate::model::{Dynamics, RobotModel};
 use crate::tank::{Flow, Tank, TankParams};
@@ -225,14 +225,32 @@ impl<T: Real> LevelDiagnostics<T> {
 }
 
 /// The safe fallback torque for a cycle in which the controller returned an
-/// error: gravity compensation plus joint damping, `τ = g(q) − d q̇`
+/// error: gravity compensation plus joint damping, `τ_j = g_j − d q̇_j`
 /// (`d` in N·m·s/rad; dissipative, so it never generates energy).
+///
+/// It is what reaches the motors when everything else failed, so it is
+/// finite for any input: a non-finite `g_j` or `q̇_j` contributes nothing to
+/// joint `j`, and a non-finite or negative `d` is taken as 0. Prefer
+/// [`Controller::fallback_torque`], which uses the gravity of the last good
+/// cycle ([`Controller::dynamics`] may be partly written after a model
+/// error).
 pub fn fallback_torque<T: Real, const N: usize>(
     gravity: &SVector<T, N>,
     qd: &SVector<T, N>,
     damping: T,
 ) -> SVector<T, N> {
-    gravity - qd * damping
+    let finite_or_zero = |x: T| if x.is_finite() { x } else { T::zero() };
+    let d = if damping.is_finite() && damping > T::zero() {
+        damping
+    } else {
+        T::zero()
+    };
+    SVector::from_fn(|j, _| {
+        let g = gravity.get(j).copied().map_or_else(T::zero, finite_or_zero);
+        let v = qd.get(j).copied().map_or_else(T::zero, finite_or_zero);
+        // g and d·v are finite; only their sum could overflow.
+        finite_or_zero(g - d * v)
+    })
 }
 
 /// Shared inputs of the per-level law in one evaluation.
@@ -352,7 +370,7 @@ where
     pub fn set_reference(&mut self, reference: SVector<T, M>) -> Result<(), Error> {
         if !crate::linalg::finite(&reference) {
             return Err(Error::InvalidParameter {
-                level: self.index,
+                site: Site::Level(self.index),
                 field: Field::Reference,
             });
         }
@@ -544,7 +562,7 @@ where
 
     fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error> {
         let invalid = |field| Error::InvalidParameter {
-            level: index,
+            site: Site::Level(index),
             field,
         };
         self.index = index;
@@ -555,9 +573,11 @@ where
             return Err(invalid(Field::Reference));
         }
         self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
-        if index == 1 && self.tank.is_some() {
-            // Level 1 has no tank in the paper's design (nothing above it to track).
-            return Err(invalid(Field::TankInit));
+        if self.tank.is_some() && (index == 1 || !matches!(policy, Policy::LocalTanks)) {
+            // Level 1 has no tank in the paper's design (nothing above it to
+            // track), and the other policies would not use it: a tank the
+            // user believes in but that does nothing is refused.
+            return Err(invalid(Field::LocalTank));
         }
         if self.uses_tank {
             if !Tk::EUCLIDEAN {
@@ -568,12 +588,8 @@ where
                 _ => return Err(invalid(Field::DriftGain)),
             }
             if matches!(policy, Policy::LocalTanks) && self.tank.is_none() {
-                return Err(invalid(Field::TankInit));
+                return Err(invalid(Field::LocalTank));
             }
-        }
-        if !matches!(policy, Policy::LocalTanks) {
-            // Local tank parameters are unused by the other policies.
-            self.tank = None;
         }
         self.level.structure = self.task.structure();
         if let Structure::Selection(idx) = &self.level.structure {
@@ -654,8 +670,8 @@ where
             Clutch::Global(flow) => (flow.beta, Some(flow)),
             Clutch::Local { period } => {
                 let tank = self.tank.as_ref().ok_or(Error::InvalidParameter {
-                    level: self.index,
-                    field: Field::TankInit,
+                    site: Site::Level(self.index),
+                    field: Field::LocalTank,
                 })?;
                 let flow = match period {
                     Some(h) => tank.plan(self.p0, self.p1, h)?,
@@ -700,7 +716,13 @@ where
             } else {
                 T::zero()
             },
-            tank_power: flow.map_or_else(T::zero, |f| f.power),
+            // This level's own flow p_i(β) = p0_i + β p1_i (under the global
+            // tank, `flow.power` is the sum over the levels).
+            tank_power: match clutch {
+                Clutch::None => T::zero(),
+                Clutch::Global(_) => self.p0 + beta * self.p1,
+                Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
+            },
             conditioning: self.level.conditioning(),
         };
         Ok(self.torque)
@@ -848,6 +870,10 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     hierarchy: Hierarchy<T, N>,
     dynamics: Dynamics<T, N>,
     output: Output<T, N>,
+    /// The per-level results (rates, flows) belong to a successful
+    /// evaluation at the current state: false after a failed evaluation, a
+    /// state change or a reset, until the next successful one.
+    evaluated: bool,
     _model: PhantomData<fn(&Mdl)>,
 }
 
@@ -876,7 +902,7 @@ where
         }
         if !(period.is_finite() && period > T::zero()) {
             return Err(Error::InvalidParameter {
-                level: 0,
+                site: Site::Controller,
                 field: Field::Period,
             });
         }
@@ -900,6 +926,7 @@ where
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
+            evaluated: false,
             _model: PhantomData,
         })
     }
@@ -953,6 +980,7 @@ where
     /// every tank back to `E^init`.
     pub fn reset(&mut self, model: &Mdl, q: &SVector<T, N>) -> Result<(), Error> {
         check_finite(q, Quantity::Position)?;
+        self.evaluated = false;
         let zero = SVector::zeros();
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
@@ -985,7 +1013,7 @@ where
 
     /// One control period as firmware runs it: the law with the discrete-time
     /// tanks over `h`, then `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. On error nothing
-    /// changes; command [`fallback_torque`] for that cycle.
+    /// changes; command [`Controller::fallback_torque`] for that cycle.
     pub fn step(
         &mut self,
         model: &Mdl,
@@ -1012,6 +1040,7 @@ where
         qd: &SVector<T, N>,
         period: Option<T>,
     ) -> Result<(), Error> {
+        self.evaluated = false;
         check_finite(q, Quantity::Position)?;
         check_finite(qd, Quantity::Velocity)?;
         // The model checks its outputs; the hierarchy checks them again (it is
@@ -1095,7 +1124,16 @@ where
             tau_mu: *self.hierarchy.tau_mu(),
             diagnostics: d,
         };
+        self.evaluated = true;
         Ok(())
+    }
+
+    /// The safe torque for a cycle in which [`Controller::step`] or
+    /// [`Controller::evaluate`] failed: [`fallback_torque`] with the gravity
+    /// `g(q)` of the last successful cycle (zero before the first one) and
+    /// joint damping `d` \[N·m·s/rad\]. Finite for any `q̇` and `d`.
+    pub fn fallback_torque(&self, qd: &SVector<T, N>, damping: T) -> SVector<T, N> {
+        fallback_torque(&self.output.gravity, qd, damping)
     }
 
     /// Number of entries of the controller state: `x̂_i` of every tank level,
@@ -1151,6 +1189,7 @@ where
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         let (chunks, at) = self.layout();
+        self.evaluated = false;
         for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
             if let (Some(l), Some(chunk)) = (self.levels.control(i), s.get(r)) {
                 l.write_state(chunk)?;
@@ -1184,8 +1223,20 @@ where
 
     /// Writes the rates `(x̂̇, Ė)` of the last evaluation into `out` (layout of
     /// [`Controller::state`]).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::NotEvaluated`] unless the last [`Controller::evaluate`] (or
+    /// [`Controller::step`], whose rates are those applied over its period)
+    /// succeeded and the state was neither set ([`Controller::set_state`])
+    /// nor reset ([`Controller::reset`]) since: the rates of a failed
+    /// evaluation would be a mix of old and new values. `out` is then left
+    /// as it was.
     pub fn rates(&self, out: &mut [T]) -> Result<(), Error> {
         self.check_len(out.len())?;
+        if !self.evaluated {
+            return Err(Error::NotEvaluated);
+        }
         let (chunks, at) = self.layout();
         for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
             if let (Some(l), Some(chunk)) = (self.levels.control_ref(i), out.get_mut(r)) {
@@ -1203,7 +1254,7 @@ where
             Ok(())
         } else {
             Err(Error::InvalidParameter {
-                level: 0,
+                site: Site::Controller,
                 field: Field::Dimensions,
             })
         }

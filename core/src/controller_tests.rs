@@ -32,8 +32,9 @@ fn simulate_planar(kind: Kind, duration: f64, h: f64) -> Vec<(f64, f64, Vec<f64>
         let mut ds = vec![0.0; s.len()];
         ctl.rates(&mut ds).expect("rates");
         // Plant with gravity removed (exact compensation).
-        let qdd = model
-            .forward_dynamics(q, qd, &(tau + o.gravity), &zero)
+        let mut qdd = SVector::zeros();
+        model
+            .forward_dynamics(q, qd, &(tau + o.gravity), &zero, &mut qdd)
             .expect("fd");
         (qdd, ds, diag)
     };
@@ -123,7 +124,7 @@ fn planar_energy_reference_figures() {
 // ---------------------------------------------------------------------------
 
 use super::{fallback_torque, Controller, Policy, TaskLevel};
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::model::{RobotModel, TCP};
 use crate::tank::TankParams;
 use crate::task::{
@@ -167,6 +168,8 @@ impl Rng {
             3 => lo * (1.0 + 1e-9) + 1e-12,
             4 => hi,
             5 => hi * (1.0 - 1e-12),
+            // inside the smooth clutch's ramp (at E^min without one)
+            6 => lo + p.ramp() * self.unit(),
             _ => hi * self.unit(),
         }
     }
@@ -268,12 +271,31 @@ fn justin_model() -> JustinModelF {
 }
 
 fn planar(kind: Kind) -> PlanarCtl {
-    paper::planar_controller::<f64>(&paper::PlanarParams::default(), kind, H).expect("planar")
+    planar_ramp(kind, 0.0)
+}
+
+/// The Table I controller with a smooth clutch of width `ramp` \[J\]
+/// (at most 0.012 J: level 5's `E^max − E^min`).
+fn planar_ramp(kind: Kind, ramp: f64) -> PlanarCtl {
+    let p = paper::PlanarParams {
+        clutch_ramp: ramp,
+        ..Default::default()
+    };
+    paper::planar_controller::<f64>(&p, kind, H).expect("planar")
 }
 
 fn justin(kind: Kind, model: &JustinModelF) -> JustinCtl {
+    justin_ramp(kind, model, 0.0)
+}
+
+/// The Sect. V-B controller with a smooth clutch of width `ramp` \[J\] (at
+/// most 3 J: level 2's `E^max − E^min`).
+fn justin_ramp(kind: Kind, model: &JustinModelF, ramp: f64) -> JustinCtl {
     paper::justin_controller::<f64>(
-        &paper::JustinParams::default(),
+        &paper::JustinParams {
+            clutch_ramp: ramp,
+            ..Default::default()
+        },
         kind,
         model,
         &paper::justin_q0(),
@@ -391,9 +413,13 @@ fn tol(terms: &[f64]) -> f64 {
 type Balance = (Vec<(f64, f64, f64)>, f64);
 
 /// Evaluates at a random state; returns per level `(V̇, port, Ė_local)` and `Ė_g`.
+/// One seed in three uses the paper's switch, the others a smooth clutch, so
+/// that `β` takes values inside `(0, 1)` too (the law is passive for every
+/// `β ∈ [0, 1]`).
 fn planar_balance(seed: u64, kind: Kind) -> Option<Balance> {
     let model = planar_model();
-    let mut ctl = planar(kind);
+    let ramp = [0.0, 0.004, 0.012][(seed % 3) as usize];
+    let mut ctl = planar_ramp(kind, ramp);
     let mut rng = Rng(seed);
     let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
     ctl.evaluate(&model, &q, &qd).ok()?;
@@ -406,7 +432,8 @@ fn planar_balance(seed: u64, kind: Kind) -> Option<Balance> {
 
 fn justin_balance(seed: u64, kind: Kind) -> Option<Balance> {
     let model = justin_model();
-    let mut ctl = justin(kind, &model);
+    let ramp = [0.0, 0.5, 3.0][(seed % 3) as usize];
+    let mut ctl = justin_ramp(kind, &model, ramp);
     let mut rng = Rng(seed);
     let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
     ctl.evaluate(&model, &q, &qd).ok()?;
@@ -631,14 +658,16 @@ proptest! {
             let mut ctl = planar(kind);
             let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
             let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };
-            let qdd = model.forward_dynamics(&q, &qd, &o.torque, &zero).expect("fd");
+            let mut qdd = SVector::zeros();
+            model.forward_dynamics(&q, &qd, &o.torque, &zero, &mut qdd).expect("fd");
             let base = above_last!(ctl, &qd, &qdd; 0, 1, 2, 3);
             check_decoupled(&base)?;
             for k in 2..=5 {
                 let mut other = ctl.clone();
                 planar_perturb(&mut other, k, &mut rng);
                 let tau = other.evaluate(&model, &q, &qd).expect("evaluate").torque;
-                let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
+                let mut qdd = SVector::zeros();
+            model.forward_dynamics(&q, &qd, &tau, &zero, &mut qdd).expect("fd");
                 let d = above_last!(other, &qd, &qdd; 0, 1, 2, 3);
                 check_decoupled(&d)?;
                 check_unchanged(&base, &d, k)?;
@@ -656,14 +685,16 @@ proptest! {
             let mut ctl = justin(kind, &model);
             let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
             let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };
-            let qdd = model.forward_dynamics(&q, &qd, &o.torque, &zero).expect("fd");
+            let mut qdd = SVector::zeros();
+            model.forward_dynamics(&q, &qd, &o.torque, &zero, &mut qdd).expect("fd");
             let base = above_last!(ctl, &qd, &qdd; 0, 1);
             check_decoupled(&base)?;
             for k in 2..=3 {
                 let mut other = ctl.clone();
                 justin_perturb(&mut other, k, &mut rng);
                 let tau = other.evaluate(&model, &q, &qd).expect("evaluate").torque;
-                let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
+                let mut qdd = SVector::zeros();
+            model.forward_dynamics(&q, &qd, &tau, &zero, &mut qdd).expect("fd");
                 let d = above_last!(other, &qd, &qdd; 0, 1);
                 check_decoupled(&d)?;
                 check_unchanged(&base, &d, k)?;
@@ -678,8 +709,21 @@ type Tcp = TaskLevel<f64, 6, 2, FramePosition<2>, LinearSpring<f64, 2>>;
 type J1 = TaskLevel<f64, 6, 1, JointTask<f64, 6, 1>, LinearSpring<f64, 1>>;
 type J6 = TaskLevel<f64, 6, 6, JointTask<f64, 6, 6>, LinearSpring<f64, 6>>;
 
-fn tank(level: u8) -> TankParams<f64> {
-    TankParams::new(level, 0.3, 0.03, 0.3, 0.0).expect("tank")
+fn tank() -> TankParams<f64> {
+    TankParams::new(0.3, 0.03, 0.3, 0.0).expect("tank")
+}
+
+/// `level` with a local tank under [`Policy::LocalTanks`] (the only policy
+/// that accepts one).
+fn tanked<const M: usize, Tk, Sp: crate::task::Spring<f64, M>>(
+    level: TaskLevel<f64, 6, M, Tk, Sp>,
+    policy: &Policy<f64>,
+) -> TaskLevel<f64, 6, M, Tk, Sp> {
+    if matches!(policy, Policy::LocalTanks) {
+        level.with_tank(tank())
+    } else {
+        level
+    }
 }
 
 fn tcp() -> Tcp {
@@ -701,10 +745,8 @@ fn j1_bare() -> J1 {
     )
 }
 
-fn j1(level: u8) -> J1 {
-    j1_bare()
-        .with_drift_gain(SMatrix::from([[10.0]]))
-        .with_tank(tank(level))
+fn j1(policy: &Policy<f64>) -> J1 {
+    tanked(j1_bare().with_drift_gain(SMatrix::from([[10.0]])), policy)
 }
 
 fn j6_bare() -> J6 {
@@ -716,10 +758,11 @@ fn j6_bare() -> J6 {
     )
 }
 
-fn j6(level: u8) -> J6 {
-    j6_bare()
-        .with_drift_gain(SMatrix::identity() * 10.0)
-        .with_tank(tank(level))
+fn j6(policy: &Policy<f64>) -> J6 {
+    tanked(
+        j6_bare().with_drift_gain(SMatrix::identity() * 10.0),
+        policy,
+    )
 }
 
 fn build<L>(levels: L, policy: Policy<f64>) -> Result<(), Error>
@@ -730,51 +773,66 @@ where
 }
 
 fn invalid(level: u8, field: Field) -> Result<(), Error> {
-    Err(Error::InvalidParameter { level, field })
+    Err(Error::InvalidParameter {
+        site: Site::Level(level),
+        field,
+    })
 }
 
 #[test]
 fn parameter_errors_name_level_and_field() {
-    let global = Policy::GlobalTank(tank(0));
+    let global = Policy::GlobalTank(tank());
     let local = Policy::LocalTanks;
     // A well-formed three-level controller builds under every policy.
     for p in [Policy::Classical, local, global] {
-        assert_eq!(build((tcp(), j1(2), j6(3)), p), Ok(()));
+        assert_eq!(build((tcp(), j1(&p), j6(&p)), p), Ok(()));
     }
     // Period.
     for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
         for kind in KINDS {
             let r = paper::planar_controller::<f64>(&paper::PlanarParams::default(), kind, h);
-            assert_eq!(r.map(|_| ()), invalid(0, Field::Period), "h = {h}");
+            let period = Err(Error::InvalidParameter {
+                site: Site::Controller,
+                field: Field::Period,
+            });
+            assert_eq!(r.map(|_| ()), period, "h = {h}");
         }
     }
     // Missing drift gain on a tank level, named by level.
-    let no_drift = j6_bare().with_tank(tank(3));
+    let no_drift = j6_bare().with_tank(tank());
     assert_eq!(
-        build((tcp(), j1(2), no_drift.clone()), local),
+        build((tcp(), j1(&local), no_drift), local),
         invalid(3, Field::DriftGain)
     );
     assert_eq!(
-        build((tcp(), j1_bare(), j6(3)), global),
+        build((tcp(), j1_bare(), j6(&global)), global),
         invalid(2, Field::DriftGain)
     );
     // ... not needed by the classical law.
     assert_eq!(
-        build((tcp(), j1_bare(), no_drift), Policy::Classical),
+        build((tcp(), j1_bare(), j6_bare()), Policy::Classical),
         Ok(())
     );
     // Missing local tank.
     let no_tank = j1_bare().with_drift_gain(SMatrix::from([[10.0]]));
     assert_eq!(
-        build((tcp(), no_tank.clone(), j6(3)), local),
-        invalid(2, Field::TankInit)
+        build((tcp(), no_tank.clone(), j6(&local)), local),
+        invalid(2, Field::LocalTank)
     );
-    assert_eq!(build((tcp(), no_tank, j6(3)), global), Ok(()));
+    assert_eq!(build((tcp(), no_tank, j6(&global)), global), Ok(()));
     // A tank on level 1, under any policy.
     for p in [Policy::Classical, local, global] {
         assert_eq!(
-            build((tcp().with_tank(tank(1)), j1(2), j6(3)), p),
-            invalid(1, Field::TankInit)
+            build((tcp().with_tank(tank()), j1(&p), j6(&p)), p),
+            invalid(1, Field::LocalTank)
+        );
+    }
+    // A local tank under a policy that would not use it is refused, not
+    // silently dropped (issue: API traps).
+    for p in [Policy::Classical, global] {
+        assert_eq!(
+            build((tcp(), j1(&local), j6(&p)), p),
+            invalid(2, Field::LocalTank)
         );
     }
     // Drift gain not SPD: negative, asymmetric, NaN.
@@ -786,21 +844,21 @@ fn parameter_errors_name_level_and_field() {
         SMatrix::<f64, 6, 6>::identity() * f64::NAN,
         SMatrix::<f64, 6, 6>::zeros(),
     ] {
-        let l3 = j6_bare().with_drift_gain(kp).with_tank(tank(3));
+        let l3 = j6_bare().with_drift_gain(kp);
         assert_eq!(
-            build((tcp(), j1(2), l3.clone()), local),
+            build((tcp(), j1(&local), tanked(l3.clone(), &local)), local),
             invalid(3, Field::DriftGain)
         );
         assert_eq!(
-            build((tcp(), j1(2), l3), global),
+            build((tcp(), j1(&global), l3), global),
             invalid(3, Field::DriftGain)
         );
     }
     // Non-finite reference.
-    let mut bad = j1(2);
+    let mut bad = j1(&Policy::Classical);
     bad.reference = SVector::from([f64::NAN]);
     assert_eq!(
-        build((tcp(), bad, j6(3)), Policy::Classical),
+        build((tcp(), bad, j6(&Policy::Classical)), Policy::Classical),
         invalid(2, Field::Reference)
     );
     let l1 = TaskLevel::new(
@@ -810,53 +868,61 @@ fn parameter_errors_name_level_and_field() {
         SVector::from([1.6, f64::INFINITY]),
     );
     assert_eq!(
-        build((l1, j1(2), j6(3)), local),
+        build((l1, j1(&local), j6(&local)), local),
         invalid(1, Field::Reference)
     );
     // A pose task (SO(3), not Euclidean) on a tank level.
-    let pose = || {
-        TaskLevel::new(
-            FramePose::new(TCP),
-            PoseSpring::isotropic(100.0, 10.0).expect("k"),
-            Damping::isotropic(1.0).expect("d"),
-            SVector::<f64, 6>::zeros(),
+    let pose = |p: &Policy<f64>| {
+        tanked(
+            TaskLevel::new(
+                FramePose::new(TCP),
+                PoseSpring::isotropic(100.0, 10.0).expect("k"),
+                Damping::isotropic(1.0).expect("d"),
+                SVector::<f64, 6>::zeros(),
+            )
+            .with_drift_gain(SMatrix::identity() * 10.0),
+            p,
         )
-        .with_drift_gain(SMatrix::identity() * 10.0)
-        .with_tank(tank(2))
     };
     assert_eq!(
-        build((tcp(), pose(), j6(3)), local),
+        build((tcp(), pose(&local), j6(&local)), local),
         Err(Error::TankOnManifold { level: 2 })
     );
     assert_eq!(
-        build((tcp(), pose(), j6(3)), global),
+        build((tcp(), pose(&global), j6(&global)), global),
         Err(Error::TankOnManifold { level: 2 })
     );
-    assert_eq!(build((tcp(), pose(), j6(3)), Policy::Classical), Ok(()));
+    let classical = Policy::Classical;
+    assert_eq!(
+        build((tcp(), pose(&classical), j6(&classical)), classical),
+        Ok(())
+    );
     // Manipulability (no J̇) above the last level, and as the last level.
-    let manip = || {
-        TaskLevel::new(
-            Manipulability::<2>::new(TCP, [0, 1]).expect("task"),
-            UnilateralSpring::new(100.0).expect("k"),
-            Damping::isotropic(2.0).expect("d"),
-            SVector::from([0.2]),
+    let manip = |p: &Policy<f64>| {
+        tanked(
+            TaskLevel::new(
+                Manipulability::<2>::new(TCP, [0, 1]).expect("task"),
+                UnilateralSpring::new(100.0).expect("k"),
+                Damping::isotropic(2.0).expect("d"),
+                SVector::from([0.2]),
+            )
+            .with_drift_gain(SMatrix::from([[10.0]])),
+            p,
         )
-        .with_drift_gain(SMatrix::from([[10.0]]))
-        .with_tank(tank(2))
     };
     for p in [Policy::Classical, local, global] {
         assert_eq!(
-            build((tcp(), manip(), j6(3)), p),
+            build((tcp(), manip(&p), j6(&p)), p),
             Err(Error::MissingJacobianDerivative { level: 2 })
         );
         assert_eq!(
-            build((tcp(), j1(2), manip(), j6(4)), p),
+            build((tcp(), j1(&p), manip(&p), j6(&p)), p),
             Err(Error::MissingJacobianDerivative { level: 3 })
         );
     }
     // Last level: fine (the Table I set-up itself).
     for p in [Policy::Classical, local, global] {
-        assert_eq!(build((tcp(), j1(2), j6(3), manip()), p), Ok(()));
+        assert_eq!(build((tcp(), j1(&p), j6(&p), manip(&p)), p), Ok(()));
     }
 }
 

@@ -6,9 +6,48 @@
 
 use core::fmt;
 
+/// Where a parameter that failed validation belongs (see [`Error::InvalidParameter`]).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Site {
+    /// A part checked on its own, before a controller placed it (a spring,
+    /// a damping design, a task, tank parameters): the caller knows where
+    /// it goes. [`Error::at_level`] places it.
+    Part,
+    /// Level `i` of a controller, counted from 1 (highest priority).
+    Level(u8),
+    /// The global tank of [`crate::controller::Policy::GlobalTank`].
+    GlobalTank,
+    /// The controller as a whole (its period, the length of a state vector).
+    Controller,
+    /// Body (and joint) `k` of a kinematic tree, counted from 0 in the order
+    /// of the description.
+    Body(u16),
+    /// A frame of a kinematic tree, counted from 0.
+    Frame(u16),
+    /// A kinematic tree as a whole (its gravity vector).
+    Model,
+}
+
+impl fmt::Display for Site {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Site::Part => f.write_str("a part not yet placed in a controller"),
+            Site::Level(i) => write!(f, "level {i}"),
+            Site::GlobalTank => f.write_str("the global tank"),
+            Site::Controller => f.write_str("the controller"),
+            Site::Body(k) => write!(f, "body {k}"),
+            Site::Frame(k) => write!(f, "frame {k}"),
+            Site::Model => f.write_str("the model"),
+        }
+    }
+}
+
 /// A field of a parameter set that failed validation (see [`Error::InvalidParameter`]).
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Field {
     /// Lower tank threshold `E^min` (must satisfy `0 ≤ E^min < E^max`).
     TankMin,
@@ -16,7 +55,8 @@ pub enum Field {
     TankMax,
     /// Initial tank energy `E^init` (must satisfy `0 ≤ E^init ≤ E^max`).
     TankInit,
-    /// Width `δ` of the smooth clutch ramp (must be `≥ 0`).
+    /// Width `δ` of the smooth clutch ramp (must satisfy `0 ≤ δ ≤ E^max − E^min`:
+    /// a wider ramp would keep `β < 1` even with a full tank).
     ClutchWidth,
     /// Spring stiffness `K_i` (symmetric positive (semi-)definite, finite).
     Stiffness,
@@ -40,11 +80,16 @@ pub enum Field {
     Geometry,
     /// The number of levels or their dimensions.
     Dimensions,
+    /// A local tank where none may be: on level 1, or under a policy other
+    /// than [`crate::controller::Policy::LocalTanks`] (missing under it:
+    /// also this field).
+    LocalTank,
 }
 
 /// Which input of a computation was not finite.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Quantity {
     /// Joint positions `q`.
     Position,
@@ -71,6 +116,7 @@ pub enum Quantity {
 /// Levels are numbered from 1 (highest priority) as in the paper.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Error {
     /// An input was NaN or infinite.
     NonFinite(Quantity),
@@ -92,8 +138,8 @@ pub enum Error {
     },
     /// A parameter failed validation at construction.
     InvalidParameter {
-        /// The level it belongs to (0 for parameters that belong to no level).
-        level: u8,
+        /// Where it belongs.
+        site: Site,
         /// The offending field.
         field: Field,
     },
@@ -115,6 +161,9 @@ pub enum Error {
     },
     /// A frame or body index is out of range for the model.
     UnknownFrame,
+    /// Results of an evaluation were requested ([`crate::controller::Controller::rates`]),
+    /// but the last evaluation failed, or the state changed since.
+    NotEvaluated,
 }
 
 impl fmt::Display for Error {
@@ -132,8 +181,8 @@ impl fmt::Display for Error {
                 f,
                 "task dimensions add up to {task_dims} < {joints} joints: some joints stay uncontrolled"
             ),
-            Error::InvalidParameter { level, field } => {
-                write!(f, "invalid parameter {field:?} on level {level}")
+            Error::InvalidParameter { site, field } => {
+                write!(f, "invalid {} of {site}", field.describe())
             }
             Error::MissingJacobianDerivative { level } => write!(
                 f,
@@ -147,8 +196,67 @@ impl fmt::Display for Error {
                 write!(f, "modal damping design did not converge on level {level}")
             }
             Error::UnknownFrame => f.write_str("frame or body index out of range"),
+            Error::NotEvaluated => f.write_str(
+                "no successful evaluation at the current state (the last one failed, or the state changed since)",
+            ),
         }
     }
 }
 
 impl core::error::Error for Error {}
+
+impl Error {
+    /// Places an error of a part built on its own ([`Site::Part`], or a
+    /// [`Error::DampingDesign`] of level 0) on level `level`; other errors
+    /// pass unchanged. Builders that know where a part goes (the presets of
+    /// [`crate::paper`]) use it so that errors name the level.
+    pub fn at_level(self, level: u8) -> Self {
+        match self {
+            Error::InvalidParameter {
+                site: Site::Part,
+                field,
+            } => Error::InvalidParameter {
+                site: Site::Level(level),
+                field,
+            },
+            Error::DampingDesign { level: 0 } => Error::DampingDesign { level },
+            other => other,
+        }
+    }
+
+    /// Places an error of a part ([`Site::Part`]) on `site`; other errors
+    /// pass unchanged.
+    pub fn at(self, site: Site) -> Self {
+        match self {
+            Error::InvalidParameter {
+                site: Site::Part,
+                field,
+            } => Error::InvalidParameter { site, field },
+            other => other,
+        }
+    }
+}
+
+impl Field {
+    /// What the field is, in words (with its symbol).
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Field::TankMin => "tank threshold E^min (0 ≤ E^min < E^max)",
+            Field::TankMax => "tank limit E^max (finite, > 0)",
+            Field::TankInit => "tank energy E^init (0 ≤ E^init ≤ E^max)",
+            Field::ClutchWidth => "clutch ramp width δ (0 ≤ δ ≤ E^max − E^min)",
+            Field::Stiffness => "stiffness K (finite, symmetric positive definite)",
+            Field::Damping => "damping D (finite, symmetric positive definite) or ratio ζ > 0",
+            Field::DriftGain => "drift gain K_P (finite, symmetric positive definite)",
+            Field::Period => "control period h (finite, > 0)",
+            Field::Reference => "reference x^d (finite)",
+            Field::Task => "task description",
+            Field::JointAxis => "joint axis (unit vector)",
+            Field::Parent => "parent index (must precede the body)",
+            Field::Inertia => "mass or rotational inertia",
+            Field::Geometry => "placement, centre of mass or gravity vector",
+            Field::Dimensions => "dimensions",
+            Field::LocalTank => "local tank (only under Policy::LocalTanks, never on level 1)",
+        }
+    }
+}

@@ -196,7 +196,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         if let Structure::Selection(idx) = self.structure {
             if idx.iter().any(|&k| k >= N) {
                 return Err(Error::InvalidParameter {
-                    level,
+                    site: crate::error::Site::Level(level),
                     field: crate::error::Field::Task,
                 });
             }

@@ -33,7 +33,6 @@
 //! ## Example: the paper's planar set-up at 1 kHz
 //!
 //! ```
-//! use phic::controller::fallback_torque;
 //! use phic::model::planar_arm;
 //! use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
 //! use nalgebra::SVector;
@@ -52,7 +51,8 @@
 //!         out.torque
 //!     }
 //!     // Bad data or a singular hierarchy: state untouched, hold a safe torque.
-//!     Err(_) => fallback_torque(&controller.dynamics().gravity, &qd, 1.0),
+//!     // (gravity of the last good cycle, joint damping 1 N·m·s/rad).
+//!     Err(_) => controller.fallback_torque(&qd, 1.0),
 //! };
 //! assert!(torque.iter().all(|t| t.is_finite()));
 //! // A step command on level 3 (q_2), any cycle:

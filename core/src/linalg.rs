@@ -197,7 +197,12 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
 /// rounding), so `r ≤ rank`; it returns `(F, r)`. Rows keep their order (no
 /// permutation is stored). `a` must be symmetric (both triangles are read).
 ///
-/// `None` if `a` is not finite or has a diagonal entry below `−N ε tr(A)`.
+/// Negative diagonal entries of the size of rounding are never pivots. `a`
+/// usually comes from a product (`M P_r`), whose rounding error scales with
+/// the factors' norms, not with `tr(A)`: in `f32` a locked direction of the
+/// remaining inertia can read `−1.3·10⁻⁶` against `tr = 1.2`. So only a
+/// diagonal entry below `−√ε max_i a_ii` marks `a` as indefinite: `None`
+/// then, and if `a` is not finite.
 pub fn psd_factor<T: Real, const N: usize>(
     a: &SMatrix<T, N, N>,
     rank: usize,
@@ -207,7 +212,10 @@ pub fn psd_factor<T: Real, const N: usize>(
     }
     let n = nalgebra::convert::<f64, T>(N as f64);
     let tol = n * T::default_epsilon() * a.trace().abs();
-    if a.diagonal().as_slice().iter().any(|d| *d < -tol) {
+    let diag = a.diagonal();
+    let max = diag.as_slice().iter().fold(T::zero(), |m, d| m.max(*d));
+    let indefinite = -T::default_epsilon().sqrt() * max;
+    if diag.as_slice().iter().any(|d| *d < indefinite) {
         return None;
     }
     let mut w = *a;
@@ -696,7 +704,7 @@ mod tests {
 
     proptest! {
         /// The bisection's smallest eigenvalue agrees with nalgebra's solver
-        /// to a few ε of the spectrum's width, also for indefinite and
+        /// to a few ε of the matrix norm, also for indefinite and
         /// nearly singular matrices.
         #[test]
         fn min_eigenvalue_by_bisection(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17), shift in -1.0f64..1.0) {
@@ -706,9 +714,12 @@ mod tests {
                 // Shift so that the smallest eigenvalue is `shift` · 1e-6 (nearly singular) or exactly as drawn.
                 for a in [b, b - SMatrix::<f64, M, M>::identity() * (theirs0 - shift * 1e-6)] {
                     let ev = nalgebra::DMatrix::from_fn(M, M, |r, c| a[(r, c)]).symmetric_eigenvalues();
-                    let width = ev.max() - ev.min();
+                    // Both solvers err by a few ε of ‖A‖ (not of the
+                    // spectrum's width: a shifted matrix keeps its width
+                    // but not its norm).
+                    let norm = ev.max().abs().max(ev.min().abs());
                     let ours = min_eigenvalue(&a).expect("finite");
-                    assert!((ours - ev.min()).abs() <= 8.0 * f64::EPSILON * width.max(1.0) * M as f64,
+                    assert!((ours - ev.min()).abs() <= 8.0 * f64::EPSILON * norm.max(1.0) * M as f64,
                         "{ours} vs {}", ev.min());
                 }
             }

@@ -7,6 +7,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::controller::{Controller, Policy, TaskLevel};
+use crate::error::Site;
 use crate::model::{planar, FrameKinematics, KinematicTree, LEFT_HAND, RIGHT_HAND, TCP};
 use crate::tank::TankParams;
 use crate::task::{
@@ -40,8 +41,10 @@ pub struct TankSpec {
 }
 
 impl TankSpec {
-    fn params<T: Real>(&self, level: u8, ramp: f64) -> Result<TankParams<T>, Error> {
-        TankParams::new(level, c(self.init), c(self.min), c(self.max), c(ramp))
+    /// The validated parameters with clutch ramp `ramp` \[J\] (errors:
+    /// [`TankParams::new`], not yet placed on a level).
+    pub fn params<T: Real>(&self, ramp: f64) -> Result<TankParams<T>, Error> {
+        TankParams::new(c(self.init), c(self.min), c(self.max), c(ramp))
     }
 }
 
@@ -53,7 +56,9 @@ fn policy<T: Real>(kind: Kind, global: &TankSpec, ramp: f64) -> Result<Policy<T>
     Ok(match kind {
         Kind::Classical => Policy::Classical,
         Kind::LocalTanks => Policy::LocalTanks,
-        Kind::GlobalTank => Policy::GlobalTank(global.params(0, ramp)?),
+        Kind::GlobalTank => {
+            Policy::GlobalTank(global.params(ramp).map_err(|e| e.at(Site::GlobalTank))?)
+        }
     })
 }
 
@@ -148,6 +153,7 @@ pub fn planar_q0<T: Real>() -> SVector<T, 6> {
     SVector::from_iterator(planar::Q0.iter().map(|v| c(*v)))
 }
 
+/// `level` with the local tank `tank`, if any.
 fn with<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
     level: TaskLevel<T, 6, M, Tk, Sp>,
     tank: Option<TankParams<T>>,
@@ -158,87 +164,102 @@ fn with<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
     }
 }
 
+/// A scalar level with a linear spring `k`, damping `d`, goal and drift gain
+/// `kp`, and its local tank `tank` (under [`Kind::LocalTanks`]); errors are
+/// placed on level `index`.
+#[allow(clippy::too_many_arguments)]
 fn scalar_level<T: Real, Tk>(
-    task: Tk,
+    index: u8,
+    task: Result<Tk, Error>,
     k: f64,
     d: f64,
     goal: f64,
     kp: f64,
+    tank: Option<&TankSpec>,
+    ramp: f64,
 ) -> Result<TaskLevel<T, 6, 1, Tk, LinearSpring<T, 1>>, Error> {
-    Ok(TaskLevel::new(
-        task,
-        LinearSpring::isotropic(c(k))?,
-        Damping::isotropic(c(d))?,
-        SVector::<T, 1>::new(c(goal)),
-    )
-    .with_drift_gain(SMatrix::<T, 1, 1>::new(c(kp))))
+    let build = || -> Result<_, Error> {
+        let level = TaskLevel::new(
+            task?,
+            LinearSpring::isotropic(c(k))?,
+            Damping::isotropic(c(d))?,
+            SVector::<T, 1>::new(c(goal)),
+        )
+        .with_drift_gain(SMatrix::<T, 1, 1>::new(c(kp)));
+        Ok(with(level, tank.map(|t| t.params(ramp)).transpose()?))
+    };
+    build().map_err(|e| e.at_level(index))
 }
 
 /// Builds the Table I controller with period `h` \[s\].
+///
+/// Errors name the level of the offending value (`p.stiffness[2]` is level 3,
+/// `p.tanks[0]` level 2) or [`Site::GlobalTank`].
 pub fn planar_controller<T: Real>(
     p: &PlanarParams,
     kind: Kind,
     period: T,
 ) -> Result<PlanarController<T>, Error> {
     let r = p.clutch_ramp;
-    let local = kind == Kind::LocalTanks;
-    let tank = |i: usize| -> Result<Option<TankParams<T>>, Error> {
-        match (local, p.tanks.get(i)) {
-            (true, Some(t)) => t.params(u8::try_from(i + 2).unwrap_or(0), r).map(Some),
-            _ => Ok(None),
-        }
-    };
-    let l1 = TaskLevel::new(
-        FramePosition::<2>::new(TCP, [0, 1])?,
-        LinearSpring::isotropic(c(p.stiffness[0]))?,
-        Damping::isotropic(c(p.damping[0]))?,
-        SVector::from([c(p.tcp_goal[0]), c(p.tcp_goal[1])]),
-    );
+    // p.tanks[i] belongs to level i + 2 (local tanks only).
+    let tank = |i: usize| p.tanks.get(i).filter(|_| kind == Kind::LocalTanks);
+    let l1 = (|| -> Result<_, Error> {
+        Ok(TaskLevel::new(
+            FramePosition::<2>::new(TCP, [0, 1])?,
+            LinearSpring::isotropic(c(p.stiffness[0]))?,
+            Damping::isotropic(c(p.damping[0]))?,
+            SVector::from([c(p.tcp_goal[0]), c(p.tcp_goal[1])]),
+        ))
+    })()
+    .map_err(|e| e.at_level(1))?;
     let sum = JointTask::linear(SMatrix::<T, 1, 6>::from_fn(|_, j| {
         if j == 0 {
             T::zero()
         } else {
             T::one()
         }
-    }))?;
-    let l2 = with(
-        scalar_level(
-            sum,
-            p.stiffness[1],
-            p.damping[1],
-            p.orientation_goal,
-            p.drift_gain[0],
-        )?,
-        tank(0)?,
-    );
-    let l3 = with(
-        scalar_level(
-            JointTask::select([1])?,
-            p.stiffness[2],
-            p.damping[2],
-            p.q2_goal,
-            p.drift_gain[1],
-        )?,
-        tank(1)?,
-    );
-    let l4 = with(
-        scalar_level(
-            JointTask::select([0])?,
-            p.stiffness[3],
-            p.damping[3],
-            p.q1_goal,
-            p.drift_gain[2],
-        )?,
-        tank(2)?,
-    );
-    let l5 = TaskLevel::new(
-        Manipulability::<2>::new(TCP, [0, 1])?,
-        UnilateralSpring::new(c(p.stiffness[4]))?,
-        Damping::isotropic(c(p.damping[4]))?,
-        SVector::<T, 1>::new(c(p.manipulability_min)),
-    )
-    .with_drift_gain(SMatrix::<T, 1, 1>::new(c(p.drift_gain[3])));
-    let l5 = with(l5, tank(3)?);
+    }));
+    let l2 = scalar_level(
+        2,
+        sum,
+        p.stiffness[1],
+        p.damping[1],
+        p.orientation_goal,
+        p.drift_gain[0],
+        tank(0),
+        r,
+    )?;
+    let l3 = scalar_level(
+        3,
+        JointTask::select([1]),
+        p.stiffness[2],
+        p.damping[2],
+        p.q2_goal,
+        p.drift_gain[1],
+        tank(1),
+        r,
+    )?;
+    let l4 = scalar_level(
+        4,
+        JointTask::select([0]),
+        p.stiffness[3],
+        p.damping[3],
+        p.q1_goal,
+        p.drift_gain[2],
+        tank(2),
+        r,
+    )?;
+    let l5 = (|| -> Result<_, Error> {
+        let level = TaskLevel::new(
+            Manipulability::<2>::new(TCP, [0, 1])?,
+            UnilateralSpring::new(c(p.stiffness[4]))?,
+            Damping::isotropic(c(p.damping[4]))?,
+            SVector::<T, 1>::new(c(p.manipulability_min)),
+        )
+        .with_drift_gain(SMatrix::<T, 1, 1>::new(c(p.drift_gain[3])));
+        Ok(with(level, tank(3).map(|t| t.params(r)).transpose()?))
+    })()
+    .map_err(|e| e.at_level(5))?;
     Controller::new(
         (l1, l2, l3, l4, l5),
         policy(kind, &p.global_tank, r)?,
@@ -356,40 +377,54 @@ pub fn justin_controller<T: Real>(
     period: T,
 ) -> Result<JustinController<T>, Error> {
     let r = p.clutch_ramp;
-    let zeta = Damping::modal(c(p.damping_ratio))?;
+    let zeta = c::<T>(p.damping_ratio);
     let hand = || {
         PoseSpring::isotropic(
             c(p.hand_translation_stiffness),
             c(p.hand_rotation_stiffness),
         )
     };
-    let l1 = TaskLevel::new(
-        Stack::new(FramePose::new(LEFT_HAND), FramePose::new(RIGHT_HAND)),
-        StackSpring::new(hand()?, hand()?),
-        zeta,
-        hand_poses(model, q_ref)?,
-    );
+    let l1 = (|| -> Result<_, Error> {
+        Ok(TaskLevel::new(
+            Stack::new(FramePose::new(LEFT_HAND), FramePose::new(RIGHT_HAND)),
+            StackSpring::new(hand()?, hand()?),
+            Damping::modal(zeta)?,
+            hand_poses(model, q_ref)?,
+        ))
+    })()
+    .map_err(|e| e.at_level(1))?;
     let torso = SVector::<T, 3>::from_iterator(p.torso_stiffness.iter().map(|v| c(*v)));
-    let mut l2 = TaskLevel::new(
-        JointTask::select([0, 1, 2])?,
-        LinearSpring::diagonal(torso)?,
-        Damping::modal(c(p.damping_ratio))?,
-        SVector::from_fn(|i, _| q_ref[i]),
-    )
-    .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[0]));
+    let local = |i: usize| p.tanks.get(i).filter(|_| kind == Kind::LocalTanks);
+    let l2 = (|| -> Result<_, Error> {
+        let level = TaskLevel::new(
+            JointTask::select([0, 1, 2])?,
+            LinearSpring::diagonal(torso)?,
+            Damping::modal(zeta)?,
+            SVector::from_fn(|i, _| q_ref[i]),
+        )
+        .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[0]));
+        Ok(match local(0) {
+            Some(t) => level.with_tank(t.params(r)?),
+            None => level,
+        })
+    })()
+    .map_err(|e| e.at_level(2))?;
     let all = SVector::<T, 17>::from_fn(|i, _| {
         torso.get(i).copied().unwrap_or_else(|| c(p.arm_stiffness))
     });
-    let mut l3 = TaskLevel::new(
-        JointTask::identity(),
-        LinearSpring::diagonal(all)?,
-        Damping::modal(c(p.damping_ratio))?,
-        *q_ref,
-    )
-    .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[1]));
-    if kind == Kind::LocalTanks {
-        l2 = l2.with_tank(p.tanks[0].params(2, r)?);
-        l3 = l3.with_tank(p.tanks[1].params(3, r)?);
-    }
+    let l3 = (|| -> Result<_, Error> {
+        let level = TaskLevel::new(
+            JointTask::identity(),
+            LinearSpring::diagonal(all)?,
+            Damping::modal(zeta)?,
+            *q_ref,
+        )
+        .with_drift_gain(SMatrix::identity() * c::<T>(p.drift_gain[1]));
+        Ok(match local(1) {
+            Some(t) => level.with_tank(t.params(r)?),
+            None => level,
+        })
+    })()
+    .map_err(|e| e.at_level(3))?;
     Controller::new((l1, l2, l3), policy(kind, &p.global_tank, r)?, period)
 }

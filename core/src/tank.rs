@@ -99,15 +99,17 @@
 
 use core::cmp::Ordering;
 
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::{Error, Real};
 
 /// Validated tank parameters: `0 ≤ E_min < E_max`, `0 ≤ E_init ≤ E_max`,
-/// `δ ≥ 0`, all finite (energies in J).
+/// `0 ≤ δ ≤ E_max − E_min`, all finite (energies in J).
+///
+/// The parameters do not know which level (or the global tank) they belong
+/// to: the controller does, and names it in its errors.
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct TankParams<T> {
-    level: u8,
     e_init: T,
     e_min: T,
     e_max: T,
@@ -115,7 +117,7 @@ pub struct TankParams<T> {
 }
 
 impl<T: Real> TankParams<T> {
-    /// Validates the parameters of the tank of `level` (0 for the global tank).
+    /// Validates the parameters of a tank.
     ///
     /// - `e_init` `E^init` \[J\]: initial energy, `0 ≤ E^init ≤ E^max`, else
     ///   [`Field::TankInit`];
@@ -123,14 +125,26 @@ impl<T: Real> TankParams<T> {
     ///   else [`Field::TankMin`];
     /// - `e_max` `E^max` \[J\]: valve limit of (21), finite and `> 0`, else
     ///   [`Field::TankMax`];
-    /// - `ramp` `δ` \[J\]: width of the smooth clutch, `δ ≥ 0`, else
-    ///   [`Field::ClutchWidth`].
+    /// - `ramp` `δ` \[J\]: width of the smooth clutch,
+    ///   `0 ≤ δ ≤ E^max − E^min`, else [`Field::ClutchWidth`]. The clutch
+    ///   reaches `β = 1` at `E^min + δ`; a wider ramp would keep `β < 1` even
+    ///   with a full tank, so the level could never track the higher levels
+    ///   fully (with `δ = 5 J` on the planar tanks of 0.01–0.5 J, `β` stays
+    ///   below 4·10⁻⁴: levels 4 and 5 are switched off and the arm drifts into
+    ///   an algorithmic singularity).
     ///
     /// Checked in the order `E^max`, `E^min`, `E^init`, `δ`; NaN and ±∞ fail
-    /// the check of their own field.
-    pub fn new(level: u8, e_init: T, e_min: T, e_max: T, ramp: T) -> Result<Self, Error> {
+    /// the check of their own field. Errors are
+    /// [`Error::InvalidParameter`] with [`Site::Part`]: the controller (or
+    /// [`Error::at`]) names the level or the global tank.
+    pub fn new(e_init: T, e_min: T, e_max: T, ramp: T) -> Result<Self, Error> {
         let zero = T::zero();
-        let bad = |field| Err(Error::InvalidParameter { level, field });
+        let bad = |field| {
+            Err(Error::InvalidParameter {
+                site: Site::Part,
+                field,
+            })
+        };
         if !(e_max.is_finite() && e_max > zero) {
             return bad(Field::TankMax);
         }
@@ -140,21 +154,15 @@ impl<T: Real> TankParams<T> {
         if !(e_init.is_finite() && e_init >= zero && e_init <= e_max) {
             return bad(Field::TankInit);
         }
-        if !(ramp.is_finite() && ramp >= zero) {
+        if !(ramp.is_finite() && ramp >= zero && ramp <= e_max - e_min) {
             return bad(Field::ClutchWidth);
         }
         Ok(Self {
-            level,
             e_init,
             e_min,
             e_max,
             ramp,
         })
-    }
-
-    /// The level the tank belongs to (0: global tank), as given to [`TankParams::new`].
-    pub fn level(&self) -> u8 {
-        self.level
     }
 
     /// Initial energy `E^init` \[J\].
@@ -248,7 +256,7 @@ impl<T: Real> Tank<T> {
         }
         if !(e >= T::zero() && e <= self.params.e_max) {
             return Err(Error::InvalidParameter {
-                level: self.params.level,
+                site: Site::Part,
                 field: Field::TankInit,
             });
         }
@@ -326,7 +334,7 @@ impl<T: Real> Tank<T> {
         let one = T::one();
         if !(h.is_finite() && h > zero) {
             return Err(Error::InvalidParameter {
-                level: 0,
+                site: Site::Controller,
                 field: Field::Period,
             });
         }
@@ -430,18 +438,21 @@ mod tests {
         e_max: f64,
         ramp: f64,
     ) -> Result<TankParams<T>, Error> {
-        TankParams::new(3, c(e_init), c(e_min), c(e_max), c(ramp))
+        TankParams::new(c(e_init), c(e_min), c(e_max), c(ramp))
     }
 
     fn invalid(field: Field) -> Result<(), Error> {
-        Err(Error::InvalidParameter { level: 3, field })
+        Err(Error::InvalidParameter {
+            site: Site::Part,
+            field,
+        })
     }
 
     fn validation<T: Real + Debug>() {
         let ok = |r: Result<TankParams<T>, Error>| r.map(|_| ());
         assert_eq!(ok(params::<T>(1.0, 0.5, 2.0, 0.1)), Ok(()));
         assert_eq!(ok(params::<T>(0.0, 0.0, 2.0, 0.0)), Ok(()));
-        assert_eq!(ok(params::<T>(2.0, 0.5, 2.0, 10.0)), Ok(()));
+        assert_eq!(ok(params::<T>(2.0, 0.5, 2.0, 1.5)), Ok(()));
         // E_min > E_max, E_min = E_max, E_min < 0.
         assert_eq!(ok(params::<T>(1.0, 3.0, 2.0, 0.0)), invalid(Field::TankMin));
         assert_eq!(ok(params::<T>(1.0, 2.0, 2.0, 0.0)), invalid(Field::TankMin));
@@ -469,6 +480,16 @@ mod tests {
             ok(params::<T>(1.0, 0.5, 2.0, -0.1)),
             invalid(Field::ClutchWidth)
         );
+        // δ > E_max − E_min: β could never reach 1 (issue: clutch ramp 5 J on
+        // the planar tanks switched levels 4 and 5 off).
+        assert_eq!(
+            ok(params::<T>(1.0, 0.5, 2.0, 1.5 + 1e-3)),
+            invalid(Field::ClutchWidth)
+        );
+        assert_eq!(
+            ok(params::<T>(0.063, 0.006, 0.063, 5.0)),
+            invalid(Field::ClutchWidth)
+        );
         // Non-finite anywhere.
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
             assert_eq!(
@@ -483,7 +504,6 @@ mod tests {
             );
         }
         let p = params::<T>(1.0, 0.5, 2.0, 0.25).unwrap();
-        assert_eq!(p.level(), 3);
         assert_eq!(p.e_init(), c(1.0));
         assert_eq!(p.e_min(), c(0.5));
         assert_eq!(p.e_max(), c(2.0));
@@ -493,7 +513,7 @@ mod tests {
     fn period_and_inputs<T: Real + Debug>() {
         let tank = Tank::new(params::<T>(1.0, 0.5, 2.0, 0.0).unwrap());
         let period = Err(Error::InvalidParameter {
-            level: 0,
+            site: Site::Controller,
             field: Field::Period,
         });
         for h in [0.0, -1e-3, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
@@ -518,7 +538,7 @@ mod tests {
         assert_eq!(tank.energy(), c(2.0));
         assert_eq!(tank.set_energy(c(0.0)), Ok(()));
         let range = Err(Error::InvalidParameter {
-            level: 3,
+            site: Site::Part,
             field: Field::TankInit,
         });
         assert_eq!(tank.set_energy(c(2.0001)), range);
@@ -573,7 +593,7 @@ mod tests {
     }
 
     fn clutch_smooth<T: Real + Debug>() {
-        for (e_min, ramp) in [(0.5, 0.25), (0.0, 1.0), (1.0, 1e-3), (0.1, 5.0)] {
+        for (e_min, ramp) in [(0.5, 0.25), (0.0, 1.0), (1.0, 1e-3), (0.1, 1.9)] {
             let tank = Tank::new(params::<T>(0.0, e_min, 2.0, ramp).unwrap());
             let e_min_t: T = c(e_min);
             let ramp_t: T = c(ramp);
@@ -631,9 +651,11 @@ mod tests {
             prop_oneof![3 => 0.1f64..10.0, 1 => (0.1f64..1.0, -20i32..20).prop_map(|(m, e)| m * 10f64.powi(e))],
             prop_oneof![1 => Just(0.0), 3 => 0.0f64..1.0],
             prop_oneof![1 => Just(0.0), 1 => Just(1.0), 3 => 0.0f64..1.0],
-            prop_oneof![1 => Just(0.0), 2 => 0.0f64..2.0],
+            prop_oneof![1 => Just(0.0), 2 => 0.0f64..1.2],
         )
-            .prop_map(|(e_max, fmin, finit, framp)| (finit * e_max, fmin * e_max, e_max, framp * e_max))
+            .prop_map(|(e_max, fmin, finit, framp)| {
+                (finit * e_max, fmin * e_max, e_max, framp * (e_max - fmin * e_max))
+            })
     }
 
     fn evaluate_law<T: Real + Debug>() {

@@ -5,7 +5,7 @@
 
 use arbitrary::Arbitrary;
 use libfuzzer_sys::fuzz_target;
-use phic::error::{Field, Quantity};
+use phic::error::{Field, Quantity, Site};
 use phic::tank::{Flow, Tank, TankParams};
 use phic::{Error, Real};
 
@@ -57,7 +57,6 @@ enum Op {
 
 #[derive(Arbitrary, Debug)]
 struct Input {
-    level: u8,
     /// Take `e_init`, `e_min`, `ramp` as fractions of `e_max` (mostly valid).
     relative: bool,
     e_init: Val,
@@ -91,9 +90,14 @@ fn fin<T: F>(x: T) -> bool {
     x.is_finite()
 }
 
-fn expected_params<T: F>(level: u8, i: T, lo: T, hi: T, d: T) -> Result<(), Error> {
+fn expected_params<T: F>(i: T, lo: T, hi: T, d: T) -> Result<(), Error> {
     let z = T::zero();
-    let bad = |field| Err(Error::InvalidParameter { level, field });
+    let bad = |field| {
+        Err(Error::InvalidParameter {
+            site: Site::Part,
+            field,
+        })
+    };
     if !(fin(hi) && hi > z) {
         return bad(Field::TankMax);
     }
@@ -103,7 +107,7 @@ fn expected_params<T: F>(level: u8, i: T, lo: T, hi: T, d: T) -> Result<(), Erro
     if !(fin(i) && i >= z && i <= hi) {
         return bad(Field::TankInit);
     }
-    if !(fin(d) && d >= z) {
+    if !(fin(d) && d >= z && d <= hi - lo) {
         return bad(Field::ClutchWidth);
     }
     Ok(())
@@ -126,14 +130,11 @@ fn run<T: F>(input: &Input) {
         let frac = |x: f64| if x.is_finite() { x.abs().fract() } else { x };
         i = frac(i) * hi;
         lo = frac(lo) * hi;
-        d = frac(d) * hi;
+        d = frac(d) * (hi - lo);
     }
     let (i, lo, hi, d) = (T::of(i), T::of(lo), T::of(hi), T::of(d));
-    let params = TankParams::new(input.level, i, lo, hi, d);
-    assert_eq!(
-        params.map(|_| ()),
-        expected_params(input.level, i, lo, hi, d)
-    );
+    let params = TankParams::new(i, lo, hi, d);
+    assert_eq!(params.map(|_| ()), expected_params(i, lo, hi, d));
     let Ok(params) = params else { return };
     let (zero, one) = (T::zero(), T::one());
     let (e_min, e_max) = (params.e_min(), params.e_max());
@@ -178,7 +179,7 @@ fn run<T: F>(input: &Input) {
                     assert_eq!(
                         r,
                         Err(Error::InvalidParameter {
-                            level: 0,
+                            site: Site::Controller,
                             field: Field::Period
                         })
                     );

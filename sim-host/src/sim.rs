@@ -162,6 +162,19 @@ impl<const N: usize, const F: usize> Plant<N, F> {
     }
 }
 
+/// The plant's acceleration `q̈ = M⁻¹ (τ + τ_ext − C q̇ − g)` as a value.
+pub fn acceleration<const N: usize, const F: usize>(
+    model: &Tree<N, F>,
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+    tau: &SVector<f64, N>,
+    tau_ext: &SVector<f64, N>,
+) -> Result<SVector<f64, N>, phic::Error> {
+    let mut qdd = SVector::zeros();
+    model.forward_dynamics(q, qd, tau, tau_ext, &mut qdd)?;
+    Ok(qdd)
+}
+
 fn rk4_plant<const N: usize>(
     q: &mut SVector<f64, N>,
     qd: &mut SVector<f64, N>,
@@ -201,8 +214,7 @@ pub fn free_motion_energy_error<const N: usize, const F: usize>(
     let mut worst: f64 = 0.0;
     for _ in 0..steps {
         rk4_plant(&mut q, &mut qd, h, |_, q, qd| {
-            free.forward_dynamics(q, qd, &zero, &zero)
-                .map_err(|e| anyhow!("{e}"))
+            acceleration(free, q, qd, &zero, &zero).map_err(|e| anyhow!("{e}"))
         })?;
         worst = worst.max((energy(&q, &qd)? - e0).abs() / e0);
     }
@@ -277,10 +289,8 @@ where
                         // and "exact" compensation coincide.
                         let tau_plant = tau - o.gravity;
                         let ext = external::<N>(&opts.pulses, tt);
-                        let qdd = plant
-                            .free
-                            .forward_dynamics(q, qd, &tau_plant, &ext)
-                            .map_err(err(tt))?;
+                        let qdd =
+                            acceleration(&plant.free, q, qd, &tau_plant, &ext).map_err(err(tt))?;
                         let mut ds = vec![0.0; s.len()];
                         ctl.rates(&mut ds).map_err(err(tt))?;
                         Ok((qdd, ds, tau))
@@ -332,9 +342,9 @@ where
                 let ext0 = external::<N>(&opts.pulses, t);
                 if let Some(obs) = observer.as_mut() {
                     let qdd = if exact {
-                        plant.free.forward_dynamics(&q, &qd, &held, &ext0)
+                        acceleration(&plant.free, &q, &qd, &held, &ext0)
                     } else {
-                        model.forward_dynamics(&q, &qd, &held, &ext0)
+                        acceleration(model, &q, &qd, &held, &ext0)
                     }
                     .map_err(err(t))?;
                     let tau = if exact { held + o.gravity } else { held };
@@ -359,9 +369,9 @@ where
                     rk4_plant(&mut q, &mut qd, hs, |dt, q, qd| {
                         let ext = external::<N>(&opts.pulses, t0 + dt);
                         if exact {
-                            plant.free.forward_dynamics(q, qd, &held, &ext)
+                            acceleration(&plant.free, q, qd, &held, &ext)
                         } else {
-                            model.forward_dynamics(q, qd, &held, &ext)
+                            acceleration(model, q, qd, &held, &ext)
                         }
                         .map_err(err(t0 + dt))
                     })?;

@@ -90,18 +90,25 @@ pub(crate) fn finite<'a, T: Real>(
 }
 
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
-    /// Forward dynamics `q̈ = M⁻¹ (τ + τ_ext − C q̇ − g)` (rad/s², m/s²).
+    /// Forward dynamics `q̈ = M⁻¹ (τ + τ_ext − C q̇ − g)` (rad/s², m/s²) into
+    /// `qdd`.
+    ///
+    /// Like every model computation it writes its result into an
+    /// out-parameter (the last argument) and returns only success, so a
+    /// misplaced `&mut` cannot be taken for an input.
     ///
     /// Errors: `Error::NonFinite` for non-finite `q`, `q̇`;
     /// `Error::NonFinite(Quantity::Torque)` for non-finite `τ`, `τ_ext`;
-    /// `Error::MassMatrixNotPositiveDefinite` when the Cholesky factorisation fails.
+    /// `Error::MassMatrixNotPositiveDefinite` when the Cholesky factorisation
+    /// fails or its solution is not finite. On error `qdd` is unchanged.
     pub fn forward_dynamics(
         &self,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
         tau_ext: &SVector<T, N>,
-    ) -> Result<SVector<T, N>, Error> {
+        qdd: &mut SVector<T, N>,
+    ) -> Result<(), Error> {
         if !tau.iter().chain(tau_ext.iter()).all(|x| x.is_finite()) {
             return Err(Error::NonFinite(crate::error::Quantity::Torque));
         }
@@ -112,9 +119,10 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             .mass
             .cholesky()
             .ok_or(Error::MassMatrixNotPositiveDefinite)?;
-        let qdd = chol.solve(&rhs);
-        if qdd.iter().all(|x| x.is_finite()) {
-            Ok(qdd)
+        let a = chol.solve(&rhs);
+        if a.iter().all(|x| x.is_finite()) {
+            *qdd = a;
+            Ok(())
         } else {
             Err(Error::MassMatrixNotPositiveDefinite)
         }

@@ -18,17 +18,20 @@ use super::tree::{KinematicTree, Link};
 use crate::{Error, Real};
 
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
-    /// Inverse dynamics `τ = RNEA(q, q̇, q̈) = M q̈ + C q̇ + g` (N·m / N).
+    /// Inverse dynamics `τ = RNEA(q, q̇, q̈) = M q̈ + C q̇ + g` (N·m / N) into
+    /// `out`.
     ///
     /// Errors: `Error::NonFinite` for non-finite `q` or `q̇`; a non-finite `q̈`
     /// is reported as `Error::NonFinite(Quantity::Velocity)`; an overflowing
-    /// result as `Error::NonFinite(Quantity::Torque)`.
+    /// result as `Error::NonFinite(Quantity::Torque)`. On error `out` is
+    /// unchanged.
     pub fn inverse_dynamics(
         &self,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         qdd: &SVector<T, N>,
-    ) -> Result<SVector<T, N>, Error> {
+        out: &mut SVector<T, N>,
+    ) -> Result<(), Error> {
         if !qdd.iter().all(|x| x.is_finite()) {
             return Err(Error::NonFinite(crate::error::Quantity::Velocity));
         }
@@ -69,6 +72,7 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             *t = l.s.dot(fc);
         }
         super::dynamics::finite(tau.as_slice().iter(), crate::error::Quantity::Torque)?;
-        Ok(tau)
+        *out = tau;
+        Ok(())
     }
 }

@@ -111,10 +111,13 @@ pub(crate) fn check_all<const N: usize, const F: usize>(
     prop_assert!(shifted.cholesky().is_some(), "M not SPD: {}", d.mass);
 
     // RNEA = M q̈ + C q̇ + g, and forward dynamics inverts it.
-    let tau = m.inverse_dynamics(q, qd, qdd).unwrap();
+    let mut tau = SVector::zeros();
+    m.inverse_dynamics(q, qd, qdd, &mut tau).unwrap();
     let expect = d.mass * qdd + d.coriolis * qd + d.gravity;
     close(&tau, &expect, 1e-11)?;
-    let qdd2 = m.forward_dynamics(q, qd, &tau, &SVector::zeros()).unwrap();
+    let mut qdd2 = SVector::zeros();
+    m.forward_dynamics(q, qd, &tau, &SVector::zeros(), &mut qdd2)
+        .unwrap();
     // Backward error: M q̈_fd reproduces M q̈.
     close(&(d.mass * qdd2), &(d.mass * qdd), 1e-12)?;
 
@@ -385,14 +388,16 @@ fn non_finite_state_is_an_error() {
         assert_eq!(m.frame_pose(TCP, &b).map(|_| ()), pos);
         assert_eq!(m.frame_jacobian(TCP, &b, &ok, &mut j, &mut jd), pos);
         assert_eq!(m.frame_jacobian(TCP, &ok, &b, &mut j, &mut jd), vel);
-        assert_eq!(m.inverse_dynamics(&b, &ok, &ok).map(|_| ()), pos);
-        assert_eq!(m.inverse_dynamics(&ok, &b, &ok).map(|_| ()), vel);
-        assert_eq!(m.forward_dynamics(&b, &ok, &ok, &ok).map(|_| ()), pos);
-        assert_eq!(m.forward_dynamics(&ok, &b, &ok, &ok).map(|_| ()), vel);
+        let mut out = ok;
+        assert_eq!(m.inverse_dynamics(&b, &ok, &ok, &mut out), pos);
+        assert_eq!(m.inverse_dynamics(&ok, &b, &ok, &mut out), vel);
+        assert_eq!(m.forward_dynamics(&b, &ok, &ok, &ok, &mut out), pos);
+        assert_eq!(m.forward_dynamics(&ok, &b, &ok, &ok, &mut out), vel);
         assert_eq!(
-            m.forward_dynamics(&ok, &ok, &b, &ok).map(|_| ()),
+            m.forward_dynamics(&ok, &ok, &b, &ok, &mut out),
             Err(Error::NonFinite(Quantity::Torque))
         );
+        assert_eq!(out, ok, "outputs unchanged on error");
     }
     assert_eq!(
         m.frame_pose(FrameId(1), &ok).map(|_| ()),

@@ -30,7 +30,7 @@
 use nalgebra::{Matrix3, Rotation3, SVector, Vector3};
 
 use super::spatial::{Inertia, Sv, Sym3};
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::linalg::all_finite;
 use crate::{Error, Real};
 
@@ -251,15 +251,20 @@ fn finite3(v: &[f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
-fn invalid(field: Field) -> Error {
-    Error::InvalidParameter { level: 0, field }
+fn invalid(site: Site, field: Field) -> Error {
+    Error::InvalidParameter { site, field }
+}
+
+/// The site of body (or frame) index `i`.
+fn index16(i: usize) -> u16 {
+    u16::try_from(i).unwrap_or(u16::MAX)
 }
 
 fn check_placement(p: &Placement) -> Result<(), Error> {
     if finite3(&p.xyz) && finite3(&p.rpy) {
         Ok(())
     } else {
-        Err(invalid(Field::Geometry))
+        Err(invalid(Site::Part, Field::Geometry))
     }
 }
 
@@ -275,14 +280,14 @@ fn inertia_entry(i: &[[f64; 3]; 3], r: usize, c: usize) -> f64 {
 fn check_inertia(b: &BodyDesc) -> Result<(), Error> {
     let i = Matrix3::from_fn(|r, c| inertia_entry(&b.inertia, r, c));
     if !b.mass.is_finite() || b.mass < 0.0 || !i.iter().all(|x| x.is_finite()) {
-        return Err(invalid(Field::Inertia));
+        return Err(invalid(Site::Part, Field::Inertia));
     }
     let scale = i.iter().fold(0.0f64, |a, x| a.max(x.abs()));
     if b.mass == 0.0 {
         return if scale == 0.0 {
             Ok(())
         } else {
-            Err(invalid(Field::Inertia))
+            Err(invalid(Site::Part, Field::Inertia))
         };
     }
     if scale == 0.0 {
@@ -290,16 +295,16 @@ fn check_inertia(b: &BodyDesc) -> Result<(), Error> {
     }
     let tol = INERTIA_TOL * scale;
     if (i - i.transpose()).iter().any(|x| x.abs() > tol) {
-        return Err(invalid(Field::Inertia));
+        return Err(invalid(Site::Part, Field::Inertia));
     }
     let ev = i.symmetric_eigenvalues();
     if ev.iter().any(|&e| e < -tol) {
-        return Err(invalid(Field::Inertia));
+        return Err(invalid(Site::Part, Field::Inertia));
     }
     // Principal moments of a physical body satisfy the triangle inequality.
     let [a, b2, c]: [f64; 3] = ev.into();
     if a + b2 < c - tol || a + c < b2 - tol || b2 + c < a - tol {
-        return Err(invalid(Field::Inertia));
+        return Err(invalid(Site::Part, Field::Inertia));
     }
     Ok(())
 }
@@ -342,7 +347,9 @@ fn vec3<T: Real>(v: &Vector3<f64>) -> Vector3<T> {
 impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     /// Validates `desc` and converts it to scalar type `T`.
     ///
-    /// Errors (all `Error::InvalidParameter { level: 0, field }`):
+    /// Errors (all `Error::InvalidParameter { site, field }`, `site` naming
+    /// the body — [`Site::Body`] — or frame — [`Site::Frame`] — by its index
+    /// in the description, [`Site::Model`] for the gravity vector):
     /// - `Field::Parent`: a parent index `≥` the body's own index (not
     ///   topologically ordered), or a frame on a body `≥ N`;
     /// - `Field::JointAxis`: an axis that is non-finite or not of unit length
@@ -353,29 +360,31 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     /// - `Field::Geometry`: a non-finite placement, centre of mass or gravity.
     pub fn new(desc: &TreeDesc<N, F>) -> Result<Self, Error> {
         for (i, b) in desc.bodies.iter().enumerate() {
+            let site = Site::Body(index16(i));
             if let Some(p) = b.parent {
                 if p >= i {
-                    return Err(invalid(Field::Parent));
+                    return Err(invalid(site, Field::Parent));
                 }
             }
             let n2 = b.axis.iter().map(|x| x * x).sum::<f64>();
             if !finite3(&b.axis) || (nalgebra::ComplexField::sqrt(n2) - 1.0).abs() > AXIS_TOL {
-                return Err(invalid(Field::JointAxis));
+                return Err(invalid(site, Field::JointAxis));
             }
-            check_placement(&b.origin)?;
+            check_placement(&b.origin).map_err(|e| e.at(site))?;
             if !finite3(&b.com) {
-                return Err(invalid(Field::Geometry));
+                return Err(invalid(site, Field::Geometry));
             }
-            check_inertia(b)?;
+            check_inertia(b).map_err(|e| e.at(site))?;
         }
-        for f in desc.frames.iter() {
+        for (k, f) in desc.frames.iter().enumerate() {
+            let site = Site::Frame(index16(k));
             if f.body >= N {
-                return Err(invalid(Field::Parent));
+                return Err(invalid(site, Field::Parent));
             }
-            check_placement(&f.origin)?;
+            check_placement(&f.origin).map_err(|e| e.at(site))?;
         }
         if !finite3(&desc.gravity) {
-            return Err(invalid(Field::Geometry));
+            return Err(invalid(Site::Model, Field::Geometry));
         }
 
         let mut support = [[false; N]; N];
@@ -641,8 +650,8 @@ mod tests {
     use super::*;
     use crate::model::{JUSTIN, PLANAR_ARM};
 
-    fn err(field: Field) -> Result<(), Error> {
-        Err(Error::InvalidParameter { level: 0, field })
+    fn err(site: Site, field: Field) -> Result<(), Error> {
+        Err(Error::InvalidParameter { site, field })
     }
 
     fn build<const N: usize, const F: usize>(d: &TreeDesc<N, F>) -> Result<(), Error> {
@@ -660,23 +669,23 @@ mod tests {
     fn parents_must_be_topologically_ordered() {
         let mut d = PLANAR_ARM;
         d.bodies[2].parent = Some(2);
-        assert_eq!(build(&d), err(Field::Parent));
+        assert_eq!(build(&d), err(Site::Body(2), Field::Parent));
         d.bodies[2].parent = Some(4);
-        assert_eq!(build(&d), err(Field::Parent));
+        assert_eq!(build(&d), err(Site::Body(2), Field::Parent));
         let mut d = PLANAR_ARM;
         d.frames[0].body = 6;
-        assert_eq!(build(&d), err(Field::Parent));
+        assert_eq!(build(&d), err(Site::Frame(0), Field::Parent));
     }
 
     #[test]
     fn axis_must_be_unit_and_finite() {
         let mut d = PLANAR_ARM;
         d.bodies[1].axis = [0.0, 0.0, 1.0 + 1e-5];
-        assert_eq!(build(&d), err(Field::JointAxis));
+        assert_eq!(build(&d), err(Site::Body(1), Field::JointAxis));
         d.bodies[1].axis = [0.0, 0.0, 0.0];
-        assert_eq!(build(&d), err(Field::JointAxis));
+        assert_eq!(build(&d), err(Site::Body(1), Field::JointAxis));
         d.bodies[1].axis = [f64::NAN, 0.0, 1.0];
-        assert_eq!(build(&d), err(Field::JointAxis));
+        assert_eq!(build(&d), err(Site::Body(1), Field::JointAxis));
         // Within tolerance: accepted (and renormalised).
         d.bodies[1].axis = [0.0, 0.0, 1.0 + 1e-8];
         assert_eq!(build(&d), Ok(()));
@@ -694,16 +703,16 @@ mod tests {
         for i in bad_inertias {
             let mut d = base;
             d.bodies[4].inertia = i;
-            assert_eq!(build(&d), err(Field::Inertia), "{i:?}");
+            assert_eq!(build(&d), err(Site::Body(4), Field::Inertia), "{i:?}");
         }
         let mut d = base;
         d.bodies[4].mass = -1.0;
-        assert_eq!(build(&d), err(Field::Inertia));
+        assert_eq!(build(&d), err(Site::Body(4), Field::Inertia));
         d.bodies[4].mass = f64::NAN;
-        assert_eq!(build(&d), err(Field::Inertia));
+        assert_eq!(build(&d), err(Site::Body(4), Field::Inertia));
         // Zero mass with nonzero inertia.
         d.bodies[4].mass = 0.0;
-        assert_eq!(build(&d), err(Field::Inertia));
+        assert_eq!(build(&d), err(Site::Body(4), Field::Inertia));
         // Zero mass and zero inertia: a massless body is allowed.
         d.bodies[4].inertia = [[0.0; 3]; 3];
         assert_eq!(build(&d), Ok(()));
@@ -713,19 +722,19 @@ mod tests {
     fn geometry_must_be_finite() {
         let mut d = PLANAR_ARM;
         d.bodies[3].origin.xyz[1] = f64::NAN;
-        assert_eq!(build(&d), err(Field::Geometry));
+        assert_eq!(build(&d), err(Site::Body(3), Field::Geometry));
         let mut d = PLANAR_ARM;
         d.bodies[3].origin.rpy[2] = f64::INFINITY;
-        assert_eq!(build(&d), err(Field::Geometry));
+        assert_eq!(build(&d), err(Site::Body(3), Field::Geometry));
         let mut d = PLANAR_ARM;
         d.bodies[3].com[0] = f64::NAN;
-        assert_eq!(build(&d), err(Field::Geometry));
+        assert_eq!(build(&d), err(Site::Body(3), Field::Geometry));
         let mut d = PLANAR_ARM;
         d.frames[0].origin.xyz[0] = f64::NEG_INFINITY;
-        assert_eq!(build(&d), err(Field::Geometry));
+        assert_eq!(build(&d), err(Site::Frame(0), Field::Geometry));
         let mut d = PLANAR_ARM;
         d.gravity[1] = f64::NAN;
-        assert_eq!(build(&d), err(Field::Geometry));
+        assert_eq!(build(&d), err(Site::Model, Field::Geometry));
     }
 
     #[test]
@@ -738,7 +747,7 @@ mod tests {
         let t = KinematicTree::<f64, 6, 1>::new(&d).unwrap();
         let z = SVector::<f64, 6>::zeros();
         assert_eq!(
-            t.forward_dynamics(&z, &z, &z, &z),
+            t.forward_dynamics(&z, &z, &z, &z, &mut SVector::zeros()),
             Err(Error::MassMatrixNotPositiveDefinite)
         );
     }

@@ -3,7 +3,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::{Structure, Task, TaskEval};
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::linalg::all_finite;
 use crate::model::{FrameId, FrameKinematics};
 use crate::{Error, Real};
@@ -27,13 +27,13 @@ impl<const M: usize> FramePosition<M> {
     /// The position of `frame` along world `axes` (each `< 3`).
     ///
     /// Errors: an axis `≥ 3` gives
-    /// `Error::InvalidParameter { level: 0, field: Field::Task }`
+    /// `Error::InvalidParameter { site: Site::Part, field: Field::Task }`
     /// (an unknown frame is reported by the model at evaluation:
     /// [`Error::UnknownFrame`]).
     pub fn new(frame: FrameId, axes: [usize; M]) -> Result<Self, Error> {
         if axes.iter().any(|&a| a >= 3) {
             return Err(Error::InvalidParameter {
-                level: 0,
+                site: Site::Part,
                 field: Field::Task,
             });
         }
@@ -358,7 +358,7 @@ pub(crate) mod tests {
         assert_eq!(
             FramePosition::<2>::new(FrameId(0), [0, 3]).unwrap_err(),
             Error::InvalidParameter {
-                level: 0,
+                site: Site::Part,
                 field: Field::Task
             }
         );

@@ -3,7 +3,7 @@
 use nalgebra::SMatrix;
 
 use super::spring::check_spd;
-use crate::error::Field;
+use crate::error::{Field, Site};
 use crate::linalg::{finite, symmetrize, Cholesky};
 use crate::{Error, Real};
 
@@ -25,7 +25,7 @@ pub enum Damping<T: Real, const M: usize> {
 
 fn invalid_damping() -> Error {
     Error::InvalidParameter {
-        level: 0,
+        site: Site::Part,
         field: Field::Damping,
     }
 }
@@ -36,7 +36,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// Table I: level 1 `Damping::<f64, 2>::isotropic(8.0)` (N·s/m), levels
     /// 2–5 `Damping::<f64, 1>::isotropic(0.7 / 0.8 / 3.0 / 2.0)`.
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Damping }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Damping }`.
     pub fn constant(d: SMatrix<T, M, M>) -> Result<Self, Error> {
         if !check_spd(&d) {
             return Err(invalid_damping());
@@ -64,7 +64,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// Modal damping with ratio `ζ > 0` (finite). Sect. V-B uses `ζ = 0.7` on
     /// all three levels.
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Damping }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Damping }`.
     pub fn modal(zeta: T) -> Result<Self, Error> {
         if !(zeta.is_finite() && zeta > T::zero()) {
             return Err(invalid_damping());
@@ -410,7 +410,7 @@ mod tests {
     #[test]
     fn errors() {
         let e = Error::InvalidParameter {
-            level: 0,
+            site: Site::Part,
             field: Field::Damping,
         };
         assert_eq!(Damping::<f64, 2>::modal(0.0).unwrap_err(), e);

@@ -3,7 +3,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::{Structure, Task, TaskEval};
-use crate::error::Field;
+use crate::error::{Field, Site};
 use crate::{Error, Real};
 
 /// A joint-space task `x = A q` with a constant `A ∈ R^{M×N}`:
@@ -33,7 +33,7 @@ impl<T: Real, const N: usize, const M: usize> JointTask<T, N, M> {
     /// `x_k = q_{idx[k]}` (0-based joint indices).
     ///
     /// Errors: an index `≥ N` gives
-    /// `Error::InvalidParameter { level: 0, field: Field::Task }`.
+    /// `Error::InvalidParameter { site: Site::Part, field: Field::Task }`.
     pub fn select(idx: [usize; M]) -> Result<Self, Error> {
         let mut a = SMatrix::<T, M, N>::zeros();
         for (k, &i) in idx.iter().enumerate() {
@@ -68,7 +68,7 @@ impl<T: Real, const N: usize, const M: usize> JointTask<T, N, M> {
     /// [`Structure::Selection`] (so the hierarchy may skip work).
     ///
     /// Errors: a non-finite entry, or a zero row (no coordinate), gives
-    /// `Error::InvalidParameter { level: 0, field: Field::Task }`.
+    /// `Error::InvalidParameter { site: Site::Part, field: Field::Task }`.
     pub fn linear(a: SMatrix<T, M, N>) -> Result<Self, Error> {
         if !a.iter().all(|v| v.is_finite()) {
             return Err(invalid());
@@ -102,7 +102,7 @@ impl<T: Real, const N: usize, const M: usize> JointTask<T, N, M> {
 
 fn invalid() -> Error {
     Error::InvalidParameter {
-        level: 0,
+        site: Site::Part,
         field: Field::Task,
     }
 }
@@ -195,7 +195,7 @@ mod tests {
     #[test]
     fn constructor_errors() {
         let e = Error::InvalidParameter {
-            level: 0,
+            site: Site::Part,
             field: Field::Task,
         };
         assert_eq!(JointTask::<f64, 6, 2>::select([1, 6]).unwrap_err(), e);

@@ -3,7 +3,7 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::{Task, TaskEval};
-use crate::error::{Field, Quantity};
+use crate::error::{Field, Quantity, Site};
 use crate::linalg::all_finite;
 use crate::model::{FrameId, FrameKinematics};
 use crate::{Error, Real};
@@ -46,10 +46,10 @@ impl<const R: usize> Manipulability<R> {
     /// Manipulability of `frame`'s translation Jacobian restricted to the world
     /// axes `rows` (each `< 3`, pairwise distinct).
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Task }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Task }`.
     pub fn new(frame: FrameId, rows: [usize; R]) -> Result<Self, Error> {
         let bad = Error::InvalidParameter {
-            level: 0,
+            site: Site::Part,
             field: Field::Task,
         };
         if R == 0 || rows.iter().any(|&r| r >= 3) {
@@ -184,7 +184,7 @@ mod tests {
     #[test]
     fn constructor_errors() {
         let bad = Error::InvalidParameter {
-            level: 0,
+            site: Site::Part,
             field: Field::Task,
         };
         assert_eq!(

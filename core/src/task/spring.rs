@@ -7,7 +7,7 @@
 
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
-use crate::error::Field;
+use crate::error::{Field, Site};
 use crate::{Error, Real};
 
 /// A potential on the coordinates of one task.
@@ -30,7 +30,7 @@ pub trait Spring<T: Real, const M: usize> {
 
 fn invalid_stiffness() -> Error {
     Error::InvalidParameter {
-        level: 0,
+        site: Site::Part,
         field: Field::Stiffness,
     }
 }
@@ -71,7 +71,7 @@ pub struct LinearSpring<T: Real, const M: usize> {
 impl<T: Real, const M: usize> LinearSpring<T, M> {
     /// A spring with stiffness matrix `K` (symmetric positive definite, finite).
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Stiffness }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Stiffness }`.
     pub fn new(k: SMatrix<T, M, M>) -> Result<Self, Error> {
         if !check_spd(&k) {
             return Err(invalid_stiffness());
@@ -121,7 +121,7 @@ pub struct UnilateralSpring<T: Real> {
 impl<T: Real> UnilateralSpring<T> {
     /// Stiffness `K > 0` (finite): J per (unit of `x`)², e.g. J for the dimensionless manipulability.
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Stiffness }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Stiffness }`.
     pub fn new(k: T) -> Result<Self, Error> {
         if !(k.is_finite() && k > T::zero()) {
             return Err(invalid_stiffness());
@@ -186,7 +186,7 @@ impl<T: Real> PoseSpring<T> {
     /// Translational stiffness `K_t` (3×3 SPD, N/m) and rotational `k_r > 0`
     /// (N·m/rad).
     ///
-    /// Errors: `Error::InvalidParameter { level: 0, field: Field::Stiffness }`.
+    /// Errors: `Error::InvalidParameter { site: Site::Part, field: Field::Stiffness }`.
     pub fn new(kt: Matrix3<T>, kr: T) -> Result<Self, Error> {
         if !(check_spd(&kt) && kr.is_finite() && kr > T::zero()) {
             return Err(invalid_stiffness());

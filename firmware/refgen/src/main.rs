@@ -58,7 +58,10 @@ fn rk4<const N: usize, const F: usize>(
 ) {
     let z = SVector::<f64, N>::zeros();
     let f = |q: &SVector<f64, N>, v: &SVector<f64, N>| {
-        m.forward_dynamics(q, v, tau, &z).expect("forward dynamics")
+        let mut a = SVector::<f64, N>::zeros();
+        m.forward_dynamics(q, v, tau, &z, &mut a)
+            .expect("forward dynamics");
+        a
     };
     let (q0, v0) = (*q, *qd);
     let a1 = f(&q0, &v0);
