@@ -121,7 +121,11 @@ pub struct LevelDiagnostics<T> {
     pub tank_rate: T,
     /// Flow towards the tank `p_i(β) = p0_i + β p1_i` \[W\] (0 without tank).
     pub tank_power: T,
-    /// Smallest eigenvalue of `J̄_i M⁻¹ J̄_iᵀ` (levels above the last).
+    /// Relative conditioning `c_i` of the level (levels above the last):
+    /// `λ_min(J̄_i M⁻¹ J̄_iᵀ)` over the task's mean mobility
+    /// `tr(J_i M⁻¹ J_iᵀ)/m_i` ([`crate::hierarchy::Level::relative_conditioning`]);
+    /// below [`crate::hierarchy::NEAR_SINGULAR`] the level is near an
+    /// algorithmic singularity.
     pub conditioning: Option<T>,
 }
 
@@ -723,7 +727,7 @@ where
                 Clutch::Global(_) => self.p0 + beta * self.p1,
                 Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
             },
-            conditioning: self.level.conditioning(),
+            conditioning: self.level.relative_conditioning(),
         };
         Ok(self.torque)
     }

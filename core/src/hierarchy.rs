@@ -53,6 +53,19 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::error::Quantity;
 use crate::linalg::{self, all_finite, finite, symmetrize, Cholesky};
+
+/// Below this relative conditioning `c_i` ([`Level::relative_conditioning`])
+/// a level is near an algorithmic singularity: its inertia `Λ_i` is `10³`
+/// times what the task alone would have in its weakest direction, and the
+/// decoupling torque grows like `1/c_i`. Diagnostic only (nothing changes
+/// in the law); the simulator reports it.
+pub const NEAR_SINGULAR: f64 = 1e-3;
+
+/// The decomposition fails ([`Error::SingularLevel`]) when
+/// `c_i ≤ SINGULAR · ε · m_i` (`ε` the machine epsilon of the scalar type),
+/// i.e. `λ_min(J̄_i M⁻¹ J̄_iᵀ) ≤ 100 ε tr(J_i M⁻¹ J_iᵀ)`: what is left is
+/// rounding.
+pub const SINGULAR: f64 = 100.0;
 use crate::model::Dynamics;
 use crate::task::{Structure, TaskEval};
 use crate::{Error, Real};
@@ -79,6 +92,7 @@ pub struct Level<T: Real, const N: usize, const M: usize> {
     qd_level: SVector<T, N>,
     kinetic: T,
     conditioning: Option<T>,
+    relative_conditioning: Option<T>,
     last: bool,
 }
 
@@ -105,6 +119,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             qd_level: SVector::zeros(),
             kinetic: T::zero(),
             conditioning: None,
+            relative_conditioning: None,
             last: false,
         }
     }
@@ -173,9 +188,30 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     }
 
     /// Smallest eigenvalue of `J̄_i M⁻¹ J̄_iᵀ` (= `1/λ_max(Λ_i)`), the distance
-    /// of level `i` from an algorithmic singularity; `None` on the last level.
+    /// of level `i` from an algorithmic singularity (units of `x_i` squared
+    /// per kg·m², as `M⁻¹` sees them); `None` on the last level.
     pub fn conditioning(&self) -> Option<T> {
         self.conditioning
+    }
+
+    /// The same distance without units:
+    ///
+    /// ```text
+    /// c_i = λ_min(J̄_i M⁻¹ J̄_iᵀ) / (tr(J_i M⁻¹ J_iᵀ) / m_i)     ∈ (0, 1] for a level
+    ///                                                          that is not itself singular
+    /// ```
+    ///
+    /// the mobility the higher levels leave to level `i` in its weakest
+    /// direction, relative to the task's own mean mobility. `c_1` is the
+    /// task's own conditioning; `c_i → 0` at an algorithmic singularity,
+    /// where `Λ_i` and the decoupling torque `τ_μ` grow like `1/c_i`. Band
+    /// (see [`NEAR_SINGULAR`], [`SINGULAR`]): above `10⁻²` nothing to see;
+    /// below [`NEAR_SINGULAR`] the level is close to a singularity (its
+    /// kinetic energy `T_i` can change fast, simulations need small steps);
+    /// at or below [`SINGULAR`] the decomposition fails with
+    /// [`Error::SingularLevel`]. `None` on the last level.
+    pub fn relative_conditioning(&self) -> Option<T> {
+        self.relative_conditioning
     }
 
     /// Whether this level was decomposed as the last one.
@@ -269,11 +305,13 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             unprojected_mobility(&shared.chol, &self.task.j)
         };
         let conditioning = linalg::min_eigenvalue(&a).ok_or(Error::SingularLevel { level })?;
-        let threshold = mobility * T::default_epsilon() * nalgebra::convert::<f64, T>(100.0);
+        let threshold = mobility * T::default_epsilon() * nalgebra::convert::<f64, T>(SINGULAR);
         if !conditioning.is_finite() || conditioning <= threshold {
             return Err(Error::SingularLevel { level });
         }
         self.conditioning = Some(conditioning);
+        let m = nalgebra::convert::<f64, T>(M as f64);
+        self.relative_conditioning = Some(conditioning * m / mobility);
         let chol_a = Cholesky::new(&a).ok_or(Error::SingularLevel { level })?;
         let mut lambda = chol_a.inverse();
         symmetrize(&mut lambda);
@@ -381,6 +419,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         self.lambda.fill(T::zero());
         self.zt.fill(T::zero());
         self.conditioning = None;
+        self.relative_conditioning = None;
         self.common_velocities(shared);
         // q̇_r = P_r q̇, T_r = ½ q̇_rᵀ M q̇_r
         self.qd_level = if rec.first {

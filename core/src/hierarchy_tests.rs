@@ -122,6 +122,7 @@ struct Snap {
     qd_level: DVector<f64>,
     kinetic: f64,
     conditioning: Option<f64>,
+    relative_conditioning: Option<f64>,
     tau_p_of: DMatrix<f64>, // columns: τ^p for unit forces, i.e. J̄ᵀ
 }
 
@@ -157,6 +158,7 @@ fn snap<T: Real, const N: usize, const M: usize>(l: &Level<T, N, M>) -> Snap {
         qd_level: dv(l.qd_level()),
         kinetic: f(l.kinetic_energy()),
         conditioning: l.conditioning().map(f),
+        relative_conditioning: l.relative_conditioning().map(f),
         tau_p_of,
     }
 }
@@ -343,6 +345,16 @@ fn check_facts(
         let a = &li.jbar * &minv * li.jbar.transpose();
         let lmin = a.symmetric_eigenvalues().min();
         assert!((li.conditioning.expect("upper") - lmin).abs() < tol * (1.0 + lmin.abs()));
+        // Relative conditioning: λ_min over the task's mean mobility tr(J M⁻¹ Jᵀ)/m,
+        // in (0, 1] (projection only removes mobility).
+        let mean = (&li.j * &minv * li.j.transpose()).trace() / li.j.nrows() as f64;
+        let c = li.relative_conditioning.expect("upper");
+        assert!(
+            (c - lmin / mean).abs() < tol * (1.0 + c),
+            "c = {c} vs {}",
+            lmin / mean
+        );
+        assert!(c > 0.0 && c <= 1.0 + tol, "c = {c}");
     }
     for li in lv {
         // κ = J̄ q̇ = J P q̇, w = ẋ − κ = J (I − P) q̇, ẋ = J q̇.
@@ -357,6 +369,7 @@ fn check_facts(
     // Last level: Q_r = P_r, T_r = ½ q̇ᵀ P_rᵀ M P_r q̇, no Λ_r.
     let lr = &lv[r - 1];
     assert!(lr.lambda.is_none() && lr.zt.is_none() && lr.conditioning.is_none());
+    assert!(lr.relative_conditioning.is_none());
     assert!(rel(&lr.q, &lr.p) < tol);
     let tr = 0.5 * (&lr.p * qd).dot(&(&mass * &lr.p * qd));
     assert!((lr.kinetic - tr).abs() < tol * (1.0 + tr));
