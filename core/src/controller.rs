@@ -71,6 +71,7 @@ pub const MAX_LEVELS: usize = 8;
 /// Which of the paper's three controllers to run.
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Policy<T> {
     /// The classical, non-passive law (5)–(6).
     Classical,
@@ -280,10 +281,14 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     uses_tank: bool,
     level: Level<T, N, M>,
     // Per-cycle results.
-    d: SMatrix<T, M, M>,
-    grad: SVector<T, M>,
+    /// `D_i` of this cycle.
+    damping_matrix: SMatrix<T, M, M>,
+    /// `G_i = (∂V_i/∂x)ᵀ` at `x̂_i` (tank levels) or `x_i`.
+    spring_gradient: SVector<T, M>,
     potential: T,
-    what: SVector<T, M>,
+    /// `ŵ_i = w_i + K_P,i (x_i − x̂_i)`, the drift-compensated higher-level velocity.
+    drift_compensated: SVector<T, M>,
+    /// Flow parts `p0_i = κᵀ D κ`, `p1_i = ŵᵀ (D κ − G)` of [`crate::tank`].
     p0: T,
     p1: T,
     xhat_dot: SVector<T, M>,
@@ -311,10 +316,10 @@ where
             index: 0,
             uses_tank: false,
             level: Level::default(),
-            d: SMatrix::zeros(),
-            grad: SVector::zeros(),
+            damping_matrix: SMatrix::zeros(),
+            spring_gradient: SVector::zeros(),
             potential: T::zero(),
-            what: SVector::zeros(),
+            drift_compensated: SVector::zeros(),
             p0: T::zero(),
             p1: T::zero(),
             xhat_dot: SVector::zeros(),
@@ -423,7 +428,7 @@ where
 
     /// The damping matrix `D_i` of the last evaluation.
     pub fn damping_matrix(&self) -> &SMatrix<T, M, M> {
-        &self.d
+        &self.damping_matrix
     }
 
     /// `x̂̇_i` of the last evaluation (`ẋ_i` on levels without tank).
@@ -484,7 +489,7 @@ where
         crate::linalg::symmetrize(&mut mp);
         let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free).ok_or(fail)?;
         self.damping
-            .matrix_from_factor(&f, rank, stiffness, &mut self.d)
+            .matrix_from_factor(&f, rank, stiffness, &mut self.damping_matrix)
             .map_err(|_| fail)?;
         Ok(true)
     }
@@ -497,10 +502,10 @@ where
         stiffness: &SMatrix<T, M, M>,
     ) -> Result<(), Error> {
         let design = match self.level.lambda() {
-            Some(lambda) => self.damping.matrix(lambda, stiffness, &mut self.d),
+            Some(lambda) => self.damping.matrix(lambda, stiffness, &mut self.damping_matrix),
             None => {
                 let lambda = self.task_inertia(ctx)?;
-                self.damping.matrix(&lambda, stiffness, &mut self.d)
+                self.damping.matrix(&lambda, stiffness, &mut self.damping_matrix)
             }
         };
         design.map_err(|_| Error::DampingDesign { level: self.index })
@@ -629,25 +634,25 @@ where
             }
         } else {
             self.damping
-                .matrix(&SMatrix::zeros(), &stiffness, &mut self.d)
+                .matrix(&SMatrix::zeros(), &stiffness, &mut self.damping_matrix)
                 .map_err(|_| Error::DampingDesign { level: self.index })?;
         }
         let x = self.level.task.x;
         if self.uses_tank {
             let (v, g) = self.spring.potential(&self.xhat, &self.reference);
             self.potential = v;
-            self.grad = g;
+            self.spring_gradient = g;
             let kp = self.drift.unwrap_or_else(SMatrix::zeros);
-            self.what = self.level.w() + kp * (x - self.xhat);
+            self.drift_compensated = self.level.w() + kp * (x - self.xhat);
             let kappa = *self.level.kappa();
-            let dk = self.d * kappa;
+            let dk = self.damping_matrix * kappa;
             self.p0 = kappa.dot(&dk);
-            self.p1 = self.what.dot(&(dk - self.grad));
+            self.p1 = self.drift_compensated.dot(&(dk - self.spring_gradient));
             Ok((self.p0, self.p1))
         } else {
             let (v, g) = self.spring.potential(&x, &self.reference);
             self.potential = v;
-            self.grad = g;
+            self.spring_gradient = g;
             self.p0 = T::zero();
             self.p1 = T::zero();
             Ok((T::zero(), T::zero()))
@@ -685,9 +690,9 @@ where
             }
         };
         if self.uses_tank {
-            self.xhat_dot = self.what * beta + self.level.kappa();
+            self.xhat_dot = self.drift_compensated * beta + self.level.kappa();
         }
-        self.force = -self.grad - self.d * self.xhat_dot;
+        self.force = -self.spring_gradient - self.damping_matrix * self.xhat_dot;
         self.torque = self.level.projected_torque(&self.force);
         if !crate::linalg::finite(&self.torque) {
             return Err(Error::NonFinite(Quantity::Torque));
@@ -714,7 +719,7 @@ where
                 T::zero()
             },
             port_power: qd.dot(&self.torque),
-            potential_rate: self.grad.dot(&self.xhat_dot),
+            potential_rate: self.spring_gradient.dot(&self.xhat_dot),
             tank_rate: if local {
                 flow.map_or_else(T::zero, |f| f.rate)
             } else {
