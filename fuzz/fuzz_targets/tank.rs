@@ -256,7 +256,7 @@ fn run<T: F>(input: &Input) {
                     assert_eq!(
                         r,
                         Err(Error::InvalidParameter {
-                            level: input.level,
+                            site: Site::Part,
                             field: Field::TankInit
                         })
                     );
