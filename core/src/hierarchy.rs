@@ -210,6 +210,13 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     /// kinetic energy `T_i` can change fast, simulations need small steps);
     /// at or below [`SINGULAR`] the decomposition fails with
     /// [`Error::SingularLevel`]. `None` on the last level.
+    ///
+    /// The band is for tasks in one unit (joint tasks, positions). A task
+    /// that mixes units (positions in m and rotations in rad, like the
+    /// Justin-like hands) has a spread spectrum even far from any
+    /// singularity (the hands sit near `10⁻³` at ordinary poses): read its
+    /// `c_i` against its own value at ordinary poses; a singularity shows as
+    /// a drop by orders of magnitude.
     pub fn relative_conditioning(&self) -> Option<T> {
         self.relative_conditioning
     }
