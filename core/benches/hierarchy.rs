@@ -1,4 +1,4 @@
-//! Decomposition of SPEC §2 plus `τ_μ` (§3) for the two shapes of the paper:
+//! Decomposition of docs/hierarchy.md §2 plus `τ_μ` (§6) for the two shapes of the paper:
 //! planar (n = 6: 2,1,1,1,1) and Justin-like (n = 17: 12,3,17), f64 and f32.
 //! Joint-space levels use their selection structure as the controller does.
 #![allow(missing_docs)]

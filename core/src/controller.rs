@@ -1,4 +1,4 @@
-//! The control law `τ = g + τ_μ + Σ τ_i^p` with its three policies (SPEC §4–§5).
+//! The control law `τ = g + τ_μ + Σ τ_i^p` with its three policies (docs/tasks.md, docs/tanks.md).
 //!
 //! # The law
 //!
@@ -9,7 +9,7 @@
 //! - **Classical** (eqs. 5–6), and level 1 under every policy:
 //!   `F_i = −G_i(x_i − x_i^d) − D_i ẋ_i`.
 //! - **With a tank** (levels `i ≥ 2` under [`Policy::LocalTanks`] or
-//!   [`Policy::GlobalTank`], SPEC §5):
+//!   [`Policy::GlobalTank`], docs/tanks.md §3, §5):
 //!
 //! ```text
 //! ŵ_i  = w_i + K_P,i (x_i − x̂_i)                  drift-compensated higher-level velocity
@@ -23,7 +23,7 @@
 //!   `Σ p0_i`, `Σ p1_i` and one `β` for all levels `i ≥ 2`.
 //! - Every level: `τ_i^p = J̄_iᵀ F_i`; `τ = g + τ_μ + Σ_i τ_i^p`.
 //!
-//! # Two ways to run it (SPEC §5)
+//! # Two ways to run it (docs/tanks.md §7)
 //!
 //! [`Controller::evaluate`] is the continuous-time law: a pure function of
 //! `(q, q̇)` and the controller state `(x̂, E)` that returns `τ` and leaves the
@@ -458,7 +458,7 @@ where
 
     /// For a last level that is a task on all joints (`x_r = q`, the
     /// Justin-like level 3), the modal design on the inertia of what the
-    /// levels above leave free: `P_rᵀ M P_r = M P_r` (SPEC §4;
+    /// levels above leave free: `P_rᵀ M P_r = M P_r` (docs/tasks.md §6;
     /// `M Z_iᵀ = J̄_iᵀ Λ_i` makes the two equal), of rank `n − Σ_{i<r} m_i`,
     /// as a factor `F Fᵀ` ([`crate::linalg::psd_factor`]) for
     /// [`Damping::matrix_from_factor`]. Damping then acts only where the level
@@ -502,10 +502,13 @@ where
         stiffness: &SMatrix<T, M, M>,
     ) -> Result<(), Error> {
         let design = match self.level.lambda() {
-            Some(lambda) => self.damping.matrix(lambda, stiffness, &mut self.damping_matrix),
+            Some(lambda) => self
+                .damping
+                .matrix(lambda, stiffness, &mut self.damping_matrix),
             None => {
                 let lambda = self.task_inertia(ctx)?;
-                self.damping.matrix(&lambda, stiffness, &mut self.damping_matrix)
+                self.damping
+                    .matrix(&lambda, stiffness, &mut self.damping_matrix)
             }
         };
         design.map_err(|_| Error::DampingDesign { level: self.index })

@@ -86,7 +86,7 @@ fn max_rise(series: &[f64]) -> f64 {
     rise
 }
 
-/// SPEC §7 reference (continuous mode, RK4 at 1 kHz, first 4 s): the classical
+/// docs/experiments.md §1 reference figures (continuous mode, RK4 at 1 kHz, first 4 s): the classical
 /// controller raises the total storage by 0.055 J and the level storages by
 /// 0.418, 0.270, 0.040, 0.007 J; with local tanks no level rises by more than
 /// 1.3e-5 J; the global tank never lets the total rise.
@@ -119,7 +119,7 @@ fn planar_energy_reference_figures() {
 }
 
 // ---------------------------------------------------------------------------
-// Property tests of the law (SPEC §2–§5): passivity (24), decoupling,
+// Property tests of the law (docs/hierarchy.md, docs/tasks.md, docs/tanks.md): passivity (24), decoupling,
 // parameter validation, loop robustness, discrete tanks, f32 against f64.
 // ---------------------------------------------------------------------------
 

@@ -1,7 +1,7 @@
 //! The task hierarchy: null-space projectors, dynamically decoupled level
-//! quantities and the Coriolis decoupling torque (SPEC §2–§3).
+//! quantities and the Coriolis decoupling torque (docs/hierarchy.md).
 //!
-//! # Recursion (SPEC §2)
+//! # Recursion (docs/hierarchy.md §2)
 //!
 //! ```text
 //! P_1 = I
@@ -22,7 +22,7 @@
 //! (`m_r > n − Σ_{i<r} m_i`, the Justin case) or a last-level task that loses
 //! rank is no error.
 //!
-//! # Coriolis decoupling (SPEC §3)
+//! # Coriolis decoupling (docs/hierarchy.md §6)
 //!
 //! ```text
 //! τ_μ = Σ_{i<r} J̄_iᵀ [ Z_i C (q̇ − q̇_i) − Λ_i J̄̇_i (q̇ − q̇_i) ]
@@ -136,7 +136,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     }
 
     /// Level inertia `Λ_i = (J̄_i M⁻¹ J̄_iᵀ)⁻¹` (kg, kg·m², ...), `None` on the
-    /// last level (SPEC §2: it need not exist there).
+    /// last level (docs/hierarchy.md §3: it need not exist there).
     pub fn lambda(&self) -> Option<&SMatrix<T, M, M>> {
         (!self.last).then_some(&self.lambda)
     }
@@ -205,10 +205,12 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     /// direction, relative to the task's own mean mobility. `c_1` is the
     /// task's own conditioning; `c_i → 0` at an algorithmic singularity,
     /// where `Λ_i` and the decoupling torque `τ_μ` grow like `1/c_i`. Band
-    /// (see [`NEAR_SINGULAR`], [`SINGULAR`]): above `10⁻²` nothing to see;
-    /// below [`NEAR_SINGULAR`] the level is close to a singularity (its
+    /// (see [`NEAR_SINGULAR`], [`SINGULAR`]): above [`NEAR_SINGULAR`] the
+    /// level is regular (ordinary poses give `10⁻²`–`1`); below it the
+    /// level is close to a singularity (its
     /// kinetic energy `T_i` can change fast, simulations need small steps);
-    /// at or below [`SINGULAR`] the decomposition fails with
+    /// at or below `SINGULAR · ε · m_i` ([`SINGULAR`], `ε` the machine
+    /// epsilon) the decomposition fails with
     /// [`Error::SingularLevel`]. `None` on the last level.
     ///
     /// The band is for tasks in one unit (joint tasks, positions). A task
@@ -226,7 +228,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         self.last
     }
 
-    /// Projected task torque `τ_i^p = J̄_iᵀ F_i` (eq. 5 simplified, SPEC §2), in N·m / N.
+    /// Projected task torque `τ_i^p = J̄_iᵀ F_i` (eq. 5 simplified, docs/hierarchy.md §2), in N·m / N.
     pub fn projected_torque(&self, force: &SVector<T, M>) -> SVector<T, N> {
         self.jbar.tr_mul(force)
     }

@@ -1,4 +1,4 @@
-//! Tests of SPEC §2–§3 on random SPD `M` and random full-rank Jacobians, in
+//! Tests of docs/hierarchy.md on random SPD `M` and random full-rank Jacobians, in
 //! `f64` and `f32`, for the shapes (n = 6: 2,1,1,1,1) and (n = 17: 12,3,17).
 //!
 //! The reference computations use dynamically sized `f64` matrices built
@@ -257,7 +257,7 @@ fn last_basis(
     (zt, jbar, lam)
 }
 
-/// Checks every fact of SPEC §2 on one decomposition.
+/// Checks every fact of docs/hierarchy.md §2 on one decomposition.
 fn check_facts(
     s: &Synth,
     q: &DVector<f64>,
@@ -481,7 +481,7 @@ macro_rules! shape_tests {
             proptest! {
                 #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
 
-                /// Every fact of SPEC §2 in f64, and τ_μ (SPEC §3) against the block form.
+                /// Every fact of docs/hierarchy.md §2 in f64, and τ_μ (docs/hierarchy.md §6) against the block form.
                 #[test]
                 fn facts_f64(seed in any::<u64>()) {
                     let s = Synth::new(seed, $shape::N, $shape::DIMS);

@@ -17,16 +17,16 @@
 //! (null-space hierarchy with dynamic decoupling) without generating energy,
 //! thanks to energy tanks on the lower-priority levels.
 //!
-//! Data flows one way, and each equation of the SPEC lives in one module:
+//! Data flows one way, and each equation of the math documentation (docs/README.md) lives in one module:
 //!
-//! | module | what it holds | SPEC |
+//! | module | what it holds | docs |
 //! |---|---|---|
-//! | [`model`] | robot-model traits; kinematic tree with CRBA, Coriolis matrix, RNEA; planar and Justin-like models | §1, §6 |
-//! | [`hierarchy`] | projectors `P_i`, `J̄_i`, `Λ_i`, `Z_i`, `κ_i`, `w_i`, `T_i`, exact `J̄̇_i`, `τ_μ` | §2, §3 |
-//! | [`task`] | tasks (`x_i`, `J_i`, `J̇_i`), springs (potentials), damping designs | §4 |
-//! | [`tank`] | clutch `β`, valve `α`, continuous and discrete tank law | §5 |
-//! | [`controller`] | `τ = g + τ_μ + Σ τ_i^p`, the three policies, diagnostics | §4, §5 |
-//! | [`paper`] | Table I and Sect. V-B as ready-made controllers | §7 |
+//! | [`model`] | robot-model traits; kinematic tree with CRBA, Coriolis matrix, RNEA; planar and Justin-like models | model.md |
+//! | [`hierarchy`] | projectors `P_i`, `J̄_i`, `Λ_i`, `Z_i`, `κ_i`, `w_i`, `T_i`, exact `J̄̇_i`, `τ_μ` | hierarchy.md |
+//! | [`task`] | tasks (`x_i`, `J_i`, `J̇_i`), springs (potentials), damping designs | tasks.md |
+//! | [`tank`] | clutch `β`, valve `α`, continuous and discrete tank law | tanks.md |
+//! | [`controller`] | `τ = g + τ_μ + Σ τ_i^p`, the three policies, diagnostics | tasks.md, tanks.md |
+//! | [`paper`] | Table I and Sect. V-B as ready-made controllers | experiments.md |
 //! | [`linalg`] | bounded symmetric eigen-decomposition | — |
 //! | [`error`] | the one error type | — |
 //!
@@ -67,7 +67,7 @@
 //! `M` is part of that level's type (`Level<T, N, M>`), so every matrix is a
 //! stack-allocated `nalgebra::SMatrix` and no heap is needed. A hierarchy of
 //! `r` levels of *different* dimensions is a tuple of levels. The recursion of
-//! SPEC §2 only passes `n × n` matrices and `n`-vectors from one level to the
+//! docs/hierarchy.md §2 only passes `n × n` matrices and `n`-vectors from one level to the
 //! next, so the tuple is walked through an object-safe per-level trait
 //! ([`hierarchy::LevelOps`]) whose methods only take `N`-sized arguments. This
 //! works on stable Rust (no `generic_const_exprs`), gives each level its own

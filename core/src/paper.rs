@@ -1,4 +1,4 @@
-//! The paper's two set-ups as ready-made controllers (SPEC §7): the planar
+//! The paper's two set-ups as ready-made controllers (docs/experiments.md): the planar
 //! 5-level simulation of Table I and the Justin-like 3-level experiment of
 //! Sect. V-B. Every number lives in the `Default` of the parameter structs;
 //! the simulator overrides them from its scenario files, firmware uses them
@@ -75,9 +75,11 @@ pub struct PlanarParams {
     pub q1_goal: f64,
     /// Level 5: manipulability kept above this value (unilateral spring).
     pub manipulability_min: f64,
-    /// Stiffness `K_i` of levels 1–5 (N/m, N·m/rad, N/m, —).
+    /// Stiffness `K_i` of levels 1–5 (N/m, N·m/rad, N·m/rad, N/m, and per
+    /// unit of manipulability² for level 5).
     pub stiffness: [f64; 5],
-    /// Damping `D_i` of levels 1–5.
+    /// Damping `D_i` of levels 1–5 (N·s/m, N·m·s/rad, N·m·s/rad, N·s/m, per
+    /// unit of manipulability rate for level 5).
     pub damping: [f64; 5],
     /// Drift gains `K_P,i` of levels 2–5 \[1/s\].
     pub drift_gain: [f64; 4],
@@ -148,7 +150,7 @@ pub type PlanarModel<T> = KinematicTree<T, 6, 1>;
 /// The Table I controller.
 pub type PlanarController<T> = Controller<T, PlanarModel<T>, PlanarLevels<T>, 6>;
 
-/// The initial configuration of the planar scenario (SPEC §6).
+/// The initial configuration of the planar scenario (docs/model.md §4).
 pub fn planar_q0<T: Real>() -> SVector<T, 6> {
     SVector::from_iterator(planar::Q0.iter().map(|v| c(*v)))
 }
@@ -368,7 +370,7 @@ pub fn hand_poses<T: Real>(
 ///
 /// Modal damping `ζ` on every level; on level 3 (all 17 joints, 2 of them
 /// left free by levels 1–2) the design uses the inertia of what is left,
-/// `P_3ᵀ M P_3` (rank 2, SPEC §4), so it damps where the level can move.
+/// `P_3ᵀ M P_3` (rank 2, docs/tasks.md §6), so it damps where the level can move.
 pub fn justin_controller<T: Real>(
     p: &JustinParams,
     kind: Kind,

@@ -1,4 +1,4 @@
-//! Energy tanks (SPEC §5; paper Sect. III, eqs. (13)–(24)).
+//! Energy tanks (docs/tanks.md; paper Sect. III, eqs. (13)–(24)).
 //!
 //! A tank stores the energy `E = ½ s²` (13) \[J\] that the active damping of a
 //! level dissipated, and lets the level spend it on tracking the higher

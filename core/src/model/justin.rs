@@ -1,4 +1,4 @@
-//! A Justin-like 17-DOF upper body (SPEC §6): a 3-DOF torso and two 7-DOF
+//! A Justin-like 17-DOF upper body (docs/model.md §5): a 3-DOF torso and two 7-DOF
 //! LWR-type arms.
 //!
 //! **All parameters are synthetic.** DLR's Rollin' Justin parameters are not

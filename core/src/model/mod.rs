@@ -24,7 +24,7 @@
 //! - [`rnea`]: inverse dynamics (recursive Newton–Euler);
 //! - [`dynamics`]: [`RobotModel`] (sharing one kinematic pass between `M`,
 //!   `C`, `g`), forward dynamics, and all terms plus frame Jacobians at once;
-//! - [`planar`], [`justin`](mod@justin): the two models of SPEC §6;
+//! - [`planar`], [`justin`](mod@justin): the two models of docs/model.md;
 //! - [`urdf`]: URDF export of a description.
 //!
 //! No heap: all work arrays are const-sized on the stack. Spatial inertias

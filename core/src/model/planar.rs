@@ -1,4 +1,4 @@
-//! The planar 6-DOF arm of SPEC §6 (Fig. 3 of the paper) on the kinematic tree.
+//! The planar 6-DOF arm of docs/model.md §4 (Fig. 3 of the paper) on the kinematic tree.
 //!
 //! ```text
 //!   y ^                      φ_3 ... φ_6: absolute link angles from +x
@@ -41,7 +41,7 @@ pub const GRAVITY: f64 = 9.81;
 /// The TCP frame (end of link 6, axes aligned with link 6).
 pub const TCP: FrameId = FrameId(0);
 
-/// The paper's start configuration (SPEC §6): `q_1` in m, `q_2..q_6` in rad.
+/// The paper's start configuration (docs/model.md §4, "The start configuration q0"): `q_1` in m, `q_2..q_6` in rad.
 pub const Q0: [f64; 6] = [0.40, -0.40, 1.7, 0.2611, 0.1244, -1.0355];
 
 const Z: [f64; 3] = [0.0, 0.0, 1.0];

@@ -1,4 +1,4 @@
-//! Task damping `D_i`: constant, or the modal design by double diagonalization (SPEC §4).
+//! Task damping `D_i`: constant, or the modal design by double diagonalization (docs/tasks.md §6).
 
 use nalgebra::SMatrix;
 
@@ -92,7 +92,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// taken directly (no factorisation).
     ///
     /// **Positive semi-definite `Λ`** (an over-full last level whose inertia is
-    /// `P_rᵀ M P_r`, SPEC §4): when the Cholesky factorisation of `Λ` fails, the
+    /// `P_rᵀ M P_r`, docs/tasks.md §6): when the Cholesky factorisation of `Λ` fails, the
     /// roles are swapped — `K = L Lᵀ`, `L⁻¹ Λ L⁻ᵀ = U diag(μ) Uᵀ` (`μⱼ = 1/k₀ⱼ`
     /// where both exist), `Q' = Uᵀ Lᵀ`, `D = 2 Q'ᵀ diag(ζ √μⱼ) Q'`. This is the
     /// same matrix when `Λ` is SPD, and gives zero damping in directions
@@ -160,7 +160,7 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// factor `Λ = F Fᵀ` whose columns from `rank` on are zero (for instance
     /// from [`crate::linalg::psd_factor`]) and a positive definite stiffness
     /// `K` — the design for what an over-full last level has left
-    /// (`P_rᵀ M P_r`, rank `n − Σ_{i<r} m_i`, SPEC §4).
+    /// (`P_rᵀ M P_r`, rank `n − Σ_{i<r} m_i`, docs/tasks.md §6).
     ///
     /// `Constant`: `D` itself. `Modal`:
     ///

@@ -12,7 +12,7 @@ use crate::{Error, Real};
 /// Units of `x`: those of the selected joints (rad for revolute, m for
 /// prismatic) times the units of `A`'s entries.
 ///
-/// Examples (SPEC §7):
+/// Examples (docs/experiments.md):
 /// - planar level 2, TCP orientation `Σ_{i=2}^{6} q_i`:
 ///   `JointTask::<f64, 6, 1>::linear(SMatrix::from_row_slice(&[0., 1., 1., 1., 1., 1.]))`;
 /// - planar levels 3 and 4: `JointTask::<f64, 6, 1>::select([1])` (`q_2`) and

@@ -25,7 +25,7 @@ use crate::{Error, Real};
 ///
 /// `J̇` of this task would need second derivatives of the kinematics, so
 /// [`Task::PROVIDES_JDOT`] is `false` and `jdot` is set to zero: the task can
-/// only be the last level, which needs no `J̇` (SPEC §2).
+/// only be the last level, which needs no `J̇` (docs/hierarchy.md §3).
 ///
 /// **Singular configurations.** Where `J_t J_tᵀ` is numerically singular
 /// (Cholesky fails, or a pivot `l_jj² ≤ ε · tr(J_t J_tᵀ)`), the task returns

@@ -1,4 +1,4 @@
-//! Tasks: what each level of the hierarchy controls (SPEC §4).
+//! Tasks: what each level of the hierarchy controls (docs/tasks.md).
 //!
 //! A task maps the joint configuration to task coordinates `x_i = f_i(q) ∈ R^{m_i}`
 //! and supplies the Jacobian `J_i = ∂f_i/∂q` and its time derivative `J̇_i(q, q̇)`.

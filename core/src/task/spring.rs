@@ -1,4 +1,4 @@
-//! Task springs: true potentials `V_i(x_i, x_i^d) ≥ 0` and their gradients (SPEC §4).
+//! Task springs: true potentials `V_i(x_i, x_i^d) ≥ 0` and their gradients (docs/tasks.md §5).
 //!
 //! The task force of (6) is `F_i = −G − D_i ẋ_i` with `G` the gradient of
 //! [`Spring::potential`]; the energy bookkeeping of the tanks relies on

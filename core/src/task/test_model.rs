@@ -36,7 +36,7 @@ fn iso(x: f64, y: f64, z: f64) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::identity())
 }
 
-/// The planar 6-DOF arm of SPEC §6 (prismatic along x, 0.25 m leg along +y,
+/// The planar 6-DOF arm of docs/model.md §4 (prismatic along x, 0.25 m leg along +y,
 /// five 0.5 m links, revolute about z). Frame 0: TCP.
 pub(crate) fn planar_arm() -> Chain<6, 1> {
     let z = Vector3::z();
