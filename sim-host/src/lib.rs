@@ -7,8 +7,10 @@
 //! - [`run`]: controllers, reference steps, derived tanks;
 //! - [`output`]: CSV, summary figures and JSON;
 //! - [`plot`]: the paper's figures as PNG and SVG;
+//! - [`campaign`]: the passivity campaign on random valid inputs;
 //! - [`cli`]: the command line of the `phic-sim` binary.
 
+pub mod campaign;
 pub mod cli;
 pub mod output;
 pub mod plot;

@@ -1,0 +1,551 @@
+//! The passivity campaign: the paper's guarantee checked on random valid
+//! inputs, not only on its own parameter sets.
+//!
+//! A case is drawn from a seed: the model (the planar arm of Table I, or the
+//! Justin-like body of Sect. V-B), the controller (classical, local tanks,
+//! global tank), gains, damping (ratios), drift gains, tank limits, the
+//! clutch ramp, the start, the references (Justin: random step commands)
+//! and an optional external joint-torque pulse. It runs in continuous mode
+//! (the paper's system, integrated with error control) and is judged by
+//! what the paper promises:
+//!
+//! - **global**: the total storage `S = Σ (T_i + V_i + E_i) + E_g` never
+//!   rises by more than the energy the pulse injected,
+//!   `S(t) − S(s) ≤ W_ext(s, t) + tol` for all `s ≤ t` (restarting at
+//!   reference steps, whose potential jumps are the user's command);
+//! - **local tanks**: the same for the total, and no level's storage
+//!   `S_i = T_i + V_i + E_i` rises outside the pulse (the pulse's work
+//!   reaches the levels through ports this check cannot split);
+//! - **classical**: nothing is promised; the campaign records how much
+//!   energy it generated (the law is not passive: some cases must show it);
+//! - always: no panic, no non-finite value, and a run that stops does so
+//!   with an error that says why (for example a level that reaches an
+//!   algorithmic singularity), which the campaign counts apart.
+//!
+//! `tol` is [`TOLERANCE`]: an absolute energy in J, stated with the
+//! integrator's tolerances in [`crate::scenario::Scenario`].
+//!
+//! Invalid parameter sets are drawn too ([`invalid_case`]): each must be
+//! refused at construction with the typed error that names its level (or
+//! the global tank) and field.
+
+use anyhow::{anyhow, Result};
+use phic::error::{Field, Site};
+use phic::paper::{self, Kind, PlanarParams};
+
+use crate::output::max_rise;
+use crate::run;
+use crate::scenario::{Pulse, Scenario, Step, Tank};
+use crate::sim::Sample;
+
+/// Energy a tank controller may appear to generate through integration
+/// error alone \[J\] (see the module docs).
+pub const TOLERANCE: f64 = 1e-6;
+
+/// The models a case can use.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Model {
+    /// The planar 6-DOF arm, five levels (Table I).
+    Planar,
+    /// The Justin-like 17-DOF body, three levels (Sect. V-B).
+    Justin,
+}
+
+/// One drawn case.
+#[derive(Clone, Debug)]
+pub struct Case {
+    /// The seed it was drawn from.
+    pub seed: u64,
+    /// The model.
+    pub model: Model,
+    /// The controller.
+    pub kind: Kind,
+    /// The scenario (valid by construction).
+    pub scenario: Scenario,
+}
+
+/// How a case ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Status {
+    /// Ran to its end.
+    Completed,
+    /// Stopped with an error (its message); counted apart, not a
+    /// violation, unless it is a panic or a non-finite value.
+    Stopped(String),
+}
+
+/// What a case showed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    /// The case's seed, model and controller.
+    pub seed: u64,
+    /// The model.
+    pub model: Model,
+    /// The controller.
+    pub kind: Kind,
+    /// How it ended.
+    pub status: Status,
+    /// Largest rise of `S − W_ext` \[J\] (restarting at reference steps).
+    pub total_rise: f64,
+    /// Per level, the largest rise of `S_i` outside the pulse \[J\].
+    pub level_rises: Vec<f64>,
+    /// Work of the external pulse \[J\] (0 without one).
+    pub external_work: f64,
+    /// A non-finite storage was recorded.
+    pub non_finite: bool,
+    /// Smallest relative conditioning `c_i` seen on any level above the
+    /// last ([`phic::hierarchy::Level::relative_conditioning`]); below
+    /// [`phic::hierarchy::NEAR_SINGULAR`] the run passed near an
+    /// algorithmic singularity.
+    pub min_conditioning: f64,
+}
+
+impl Outcome {
+    /// The paper's promise for this controller is broken (beyond
+    /// [`TOLERANCE`]), or a value was not finite. The classical law
+    /// promises nothing.
+    pub fn violates(&self) -> bool {
+        if self.non_finite {
+            return true;
+        }
+        match self.kind {
+            Kind::Classical => false,
+            Kind::GlobalTank => self.total_rise > TOLERANCE,
+            Kind::LocalTanks => {
+                self.total_rise > TOLERANCE || self.level_rises.iter().any(|r| *r > TOLERANCE)
+            }
+        }
+    }
+}
+
+/// A small deterministic generator (SplitMix64).
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from a seed.
+    pub fn new(seed: u64) -> Self {
+        Self(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform in `[-a, a)`.
+    pub fn sym(&mut self, a: f64) -> f64 {
+        self.uniform(-a, a)
+    }
+
+    /// Uniform in `0..n`.
+    pub fn index(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+
+    /// True with probability `p`.
+    pub fn chance(&mut self, p: f64) -> bool {
+        self.uniform(0.0, 1.0) < p
+    }
+}
+
+/// A random tank: `E^max` in `[lo, hi)` J, `E^min` 2–30 % of it, `E^init`
+/// between them.
+fn tank(rng: &mut Rng, lo: f64, hi: f64) -> Tank {
+    let max = rng.uniform(lo, hi);
+    let min = max * rng.uniform(0.02, 0.3);
+    Tank {
+        init: rng.uniform(min, max),
+        min,
+        max,
+    }
+}
+
+/// The global tank holding the sums of the local ones (as the presets do).
+fn sum(tanks: &[Tank]) -> Tank {
+    Tank {
+        init: tanks.iter().map(|t| t.init).sum(),
+        min: tanks.iter().map(|t| t.min).sum(),
+        max: tanks.iter().map(|t| t.max).sum(),
+    }
+}
+
+/// A clutch ramp valid for every tank (half the cases: the paper's switch).
+fn ramp(rng: &mut Rng, tanks: &[Tank]) -> f64 {
+    if rng.chance(0.5) {
+        return 0.0;
+    }
+    let width = tanks
+        .iter()
+        .map(|t| t.max - t.min)
+        .fold(f64::INFINITY, f64::min);
+    rng.uniform(0.0, 1.0) * width
+}
+
+/// An optional external pulse on a random joint (one case in three), on the
+/// control grid.
+fn pulse(rng: &mut Rng, joints: usize, rate: f64, duration: f64, size: f64) -> Vec<Pulse> {
+    if !rng.chance(1.0 / 3.0) {
+        return vec![];
+    }
+    let grid = |t: f64| (t * rate).round() / rate;
+    let start = grid(rng.uniform(0.2, 0.5) * duration);
+    let length = grid(rng.uniform(0.02, 0.1) * duration).max(1.0 / rate);
+    let magnitude = rng.uniform(0.1, 1.0) * size;
+    vec![Pulse {
+        joint: rng.index(joints),
+        start,
+        length,
+        torque: if rng.chance(0.5) {
+            magnitude
+        } else {
+            -magnitude
+        },
+    }]
+}
+
+fn kind_of(rng: &mut Rng) -> Kind {
+    [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank][rng.index(3)]
+}
+
+/// Draws a valid planar case (Table I's ranges widened as a user would).
+pub fn planar_case(seed: u64, duration: f64) -> Result<Case> {
+    let mut rng = Rng::new(seed);
+    let mut sc = Scenario::load("planar", None, &[])?;
+    sc.duration = duration;
+    sc.record_every = sc.record_every.min(duration);
+    let q0 = phic::model::planar::Q0;
+    sc.q0 = q0.iter().map(|q| q + rng.sym(0.1)).collect();
+    let p = sc
+        .planar
+        .as_mut()
+        .ok_or_else(|| anyhow!("planar scenario without [planar]"))?;
+    p.tcp_goal = [1.6 + rng.sym(0.15), 1.8 + rng.sym(0.15)];
+    p.orientation_goal = 1.2 + rng.sym(0.3);
+    p.q2_goal = -0.55 + rng.sym(0.3);
+    p.q1_goal = 0.5 + rng.sym(0.2);
+    p.manipulability_min = rng.uniform(0.1, 0.4);
+    p.stiffness = [(); 5].map(|_| rng.uniform(5.0, 200.0));
+    p.damping = [(); 5].map(|_| rng.uniform(0.2, 12.0));
+    p.drift_gain = [(); 4].map(|_| rng.uniform(1.0, 20.0));
+    p.tanks = [(); 4].map(|_| tank(&mut rng, 0.01, 0.6));
+    p.global_tank = sum(&p.tanks);
+    let mut all = p.tanks.to_vec();
+    all.push(p.global_tank);
+    p.clutch_ramp = ramp(&mut rng, &all);
+    sc.pulses = pulse(&mut rng, 6, sc.rate, duration, 3.0);
+    let kind = kind_of(&mut rng);
+    sc.validate()?;
+    Ok(Case {
+        seed,
+        model: Model::Planar,
+        kind,
+        scenario: sc,
+    })
+}
+
+/// Draws a valid Justin-like case: the Sect. V-B gains scaled by 0.5–2,
+/// damping ratios 0.3–1, one or two random step commands.
+pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
+    let mut rng = Rng::new(seed);
+    let mut sc = Scenario::load("justin", None, &[])?;
+    sc.duration = duration;
+    sc.record_every = sc.record_every.min(duration);
+    let q0 = phic::model::JUSTIN_Q0;
+    sc.q0 = q0.iter().map(|q| q + rng.sym(0.1)).collect();
+    let j = sc
+        .justin
+        .as_mut()
+        .ok_or_else(|| anyhow!("justin scenario without [justin]"))?;
+    let mut scale = |v: f64| v * rng.uniform(0.5, 2.0);
+    j.hand_translation_stiffness = scale(j.hand_translation_stiffness);
+    j.hand_rotation_stiffness = scale(j.hand_rotation_stiffness);
+    j.torso_stiffness = j.torso_stiffness.map(&mut scale);
+    j.arm_stiffness = scale(j.arm_stiffness);
+    j.damping_ratio = rng.uniform(0.3, 1.0);
+    j.drift_gain = [(); 2].map(|_| rng.uniform(1.0, 10.0));
+    j.tanks = [tank(&mut rng, 1.0, 8.0), tank(&mut rng, 2.0, 15.0)];
+    // Sect. V-B starts the tanks empty, below E^min; so do some cases.
+    if rng.chance(0.5) {
+        for t in j.tanks.iter_mut() {
+            t.init = 0.0;
+        }
+    }
+    j.global_tank = sum(&j.tanks);
+    let mut all = j.tanks.to_vec();
+    all.push(j.global_tank);
+    j.clutch_ramp = ramp(&mut rng, &all);
+    let steps = 1 + rng.index(2);
+    sc.steps = (0..steps)
+        .map(|k| {
+            let time = (0.15 + 0.4 * k as f64 + rng.uniform(0.0, 0.2)) * duration;
+            let hand = |rng: &mut Rng| [rng.sym(0.08), rng.sym(0.08), rng.sym(0.08)];
+            Step {
+                time: (time * sc.rate).round() / sc.rate,
+                left_hand: hand(&mut rng),
+                right_hand: hand(&mut rng),
+                torso: [rng.sym(0.2), rng.sym(0.2), rng.sym(0.2)],
+            }
+        })
+        .collect();
+    sc.pulses = pulse(&mut rng, 17, sc.rate, duration, 5.0);
+    let kind = kind_of(&mut rng);
+    sc.validate()?;
+    Ok(Case {
+        seed,
+        model: Model::Justin,
+        kind,
+        scenario: sc,
+    })
+}
+
+/// Work of the pulses up to each sample: `W(t) = Σ τ_p (q_j(min(t, t₁)) −
+/// q_j(t₀))` for a pulse of torque `τ_p` on joint `j` over `[t₀, t₁)`
+/// (exact for a constant torque; the pulse edges lie on the sample grid).
+fn pulse_work(samples: &[Sample], pulses: &[Pulse]) -> Vec<f64> {
+    let at = |t: f64, j: usize| -> f64 {
+        // The sample at or just before t (the grid contains the edges).
+        let k = samples
+            .partition_point(|s| s.t <= t + 1e-9)
+            .saturating_sub(1);
+        samples
+            .get(k)
+            .and_then(|s| s.q.get(j))
+            .copied()
+            .unwrap_or(0.0)
+    };
+    samples
+        .iter()
+        .map(|s| {
+            pulses
+                .iter()
+                .filter(|p| s.t >= p.start)
+                .map(|p| {
+                    let end = s.t.min(p.start + p.length);
+                    p.torque * (at(end, p.joint) - at(p.start, p.joint))
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// Runs one case and judges it (module docs).
+pub fn run_case(case: &Case) -> Outcome {
+    let mut outcome = Outcome {
+        seed: case.seed,
+        model: case.model,
+        kind: case.kind,
+        status: Status::Completed,
+        total_rise: 0.0,
+        level_rises: vec![],
+        external_work: 0.0,
+        non_finite: false,
+        min_conditioning: f64::INFINITY,
+    };
+    let samples = match run::run(&case.scenario, case.kind, false) {
+        Ok(r) => r.samples,
+        Err(e) => {
+            outcome.status = Status::Stopped(format!("{e:#}"));
+            return outcome;
+        }
+    };
+    let pulses = &case.scenario.pulses;
+    let work = pulse_work(&samples, pulses);
+    outcome.external_work = work.last().copied().unwrap_or(0.0);
+    outcome.non_finite = samples.iter().any(|s| !s.storage.is_finite());
+    outcome.min_conditioning = samples
+        .iter()
+        .flat_map(|s| s.levels.iter().filter_map(|l| l.conditioning))
+        .fold(f64::INFINITY, f64::min);
+    outcome.total_rise = max_rise(
+        samples
+            .iter()
+            .zip(&work)
+            .map(|(s, w)| (s.segment, s.storage - w)),
+    );
+    // Per level: windows between pulses (and reference steps) only.
+    let inside = |t: f64| {
+        pulses
+            .iter()
+            .any(|p| t >= p.start && t <= p.start + p.length)
+    };
+    let window = |s: &Sample| {
+        let passed = pulses.iter().filter(|p| s.t > p.start).count();
+        s.segment * (pulses.len() + 1) + passed
+    };
+    let r = samples.first().map_or(0, |s| s.levels.len());
+    outcome.level_rises = (0..r)
+        .map(|i| {
+            max_rise(
+                samples
+                    .iter()
+                    .filter(|s| !inside(s.t))
+                    .filter_map(|s| s.levels.get(i).map(|l| (window(s), l.storage))),
+            )
+        })
+        .collect();
+    outcome
+}
+
+/// An invalid planar parameter set and the error it must give: one valid
+/// set with one entry made invalid.
+pub fn invalid_case(seed: u64) -> (PlanarParams, Kind, phic::Error) {
+    let mut rng = Rng::new(seed);
+    let mut p = PlanarParams::default();
+    let level = 1 + rng.index(5);
+    let bad = [f64::NAN, -1.0, 0.0, f64::INFINITY][rng.index(4)];
+    let at = |site, field| phic::Error::InvalidParameter { site, field };
+    let lv = Site::Level(u8::try_from(level).unwrap_or(0));
+    match rng.index(6) {
+        0 => {
+            p.stiffness[level - 1] = bad;
+            (p, kind_of(&mut rng), at(lv, Field::Stiffness))
+        }
+        1 => {
+            p.damping[level - 1] = bad;
+            (p, kind_of(&mut rng), at(lv, Field::Damping))
+        }
+        2 => {
+            // Drift gains exist on levels 2..5 and are checked under the tank policies.
+            let level = level.max(2);
+            p.drift_gain[level - 2] = bad;
+            let lv = Site::Level(u8::try_from(level).unwrap_or(0));
+            let kind = [Kind::LocalTanks, Kind::GlobalTank][rng.index(2)];
+            (p, kind, at(lv, Field::DriftGain))
+        }
+        3 => {
+            // E^min at or above E^max.
+            let level = level.max(2);
+            let t = &mut p.tanks[level - 2];
+            t.min = t.max * rng.uniform(1.0, 2.0);
+            let lv = Site::Level(u8::try_from(level).unwrap_or(0));
+            (p, Kind::LocalTanks, at(lv, Field::TankMin))
+        }
+        4 => {
+            // A clutch ramp wider than some tank's E^max − E^min: the first
+            // such level (in priority order) is named.
+            p.clutch_ramp = 0.013 + rng.uniform(0.0, 0.5);
+            let first = p
+                .tanks
+                .iter()
+                .position(|t| p.clutch_ramp > t.max - t.min)
+                .map_or(0, |i| i + 2);
+            let lv = Site::Level(u8::try_from(first).unwrap_or(0));
+            (p, Kind::LocalTanks, at(lv, Field::ClutchWidth))
+        }
+        _ => {
+            p.global_tank.init = p.global_tank.max * rng.uniform(1.01, 2.0);
+            (p, Kind::GlobalTank, at(Site::GlobalTank, Field::TankInit))
+        }
+    }
+}
+
+/// Checks one invalid case: the controller is refused with exactly the
+/// expected error.
+pub fn check_invalid(seed: u64) -> Result<()> {
+    let (p, kind, expected) = invalid_case(seed);
+    match paper::planar_controller::<f64>(&p, kind, 1e-3) {
+        Ok(_) => Err(anyhow!("seed {seed}: accepted, expected {expected:?}")),
+        Err(e) if e == expected => Ok(()),
+        Err(e) => Err(anyhow!("seed {seed}: {e:?}, expected {expected:?}")),
+    }
+}
+
+/// Counts of a campaign.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tally {
+    /// Cases run, per controller: classical, local, global.
+    pub cases: [usize; 3],
+    /// Cases that stopped with an error, per controller.
+    pub stopped: [usize; 3],
+    /// Tank cases that broke the promise (must be 0), with their seeds.
+    pub violations: Vec<(u64, Kind, String)>,
+    /// Classical cases that generated more than 1 mJ.
+    pub classical_generating: usize,
+    /// Largest rise seen under local tanks and under the global tank \[J\].
+    pub worst_tank_rise: [f64; 2],
+    /// Invalid sets checked (all refused with their error).
+    pub invalid_refused: usize,
+}
+
+fn slot(kind: Kind) -> usize {
+    match kind {
+        Kind::Classical => 0,
+        Kind::LocalTanks => 1,
+        Kind::GlobalTank => 2,
+    }
+}
+
+impl Tally {
+    /// Adds an outcome.
+    pub fn add(&mut self, o: &Outcome) {
+        let k = slot(o.kind);
+        self.cases[k] += 1;
+        if let Status::Stopped(_) = o.status {
+            self.stopped[k] += 1;
+        }
+        if o.violates() {
+            self.violations.push((
+                o.seed,
+                o.kind,
+                format!(
+                    "{:?}: total rise {:.3e} J, level rises {:?}",
+                    o.model, o.total_rise, o.level_rises
+                ),
+            ));
+        }
+        let worst = o.level_rises.iter().copied().fold(o.total_rise, f64::max);
+        match o.kind {
+            Kind::Classical => {
+                if o.total_rise > 1e-3 || o.level_rises.iter().any(|r| *r > 1e-3) {
+                    self.classical_generating += 1;
+                }
+            }
+            Kind::LocalTanks => self.worst_tank_rise[0] = self.worst_tank_rise[0].max(worst),
+            Kind::GlobalTank => self.worst_tank_rise[1] = self.worst_tank_rise[1].max(o.total_rise),
+        }
+    }
+}
+
+/// Options of a campaign run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CampaignOptions {
+    /// Number of valid cases (about one in eight on the Justin-like body).
+    pub cases: u64,
+    /// First seed (cases use `seed, seed + 1, …`).
+    pub seed: u64,
+    /// Simulated time of a planar case \[s\] (Justin-like: half of it).
+    pub duration: f64,
+    /// Invalid parameter sets to check.
+    pub invalid: u64,
+}
+
+/// Runs a campaign; `each` sees every outcome as it comes (for progress and
+/// logs).
+pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> Result<Tally> {
+    let mut tally = Tally::default();
+    for k in 0..opts.cases {
+        let seed = opts.seed.wrapping_add(k);
+        let case = if seed % 8 == 7 {
+            justin_case(seed, 0.5 * opts.duration)?
+        } else {
+            planar_case(seed, opts.duration)?
+        };
+        let o = run_case(&case);
+        each(&o);
+        tally.add(&o);
+    }
+    for k in 0..opts.invalid {
+        check_invalid(opts.seed.wrapping_add(k))?;
+        tally.invalid_refused += 1;
+    }
+    Ok(tally)
+}
