@@ -68,6 +68,15 @@ use crate::{Error, Real};
 /// Maximal number of levels of a controller (the diagnostics are stored inline).
 pub const MAX_LEVELS: usize = 8;
 
+/// Most switching functions one level reports ([`ControlLevel::switching`]):
+/// three of a local tank and one of its spring.
+pub const MAX_LEVEL_SWITCHES: usize = 4;
+
+/// Bound on the number of switching functions of a controller
+/// ([`Controller::switching`]): [`MAX_LEVEL_SWITCHES`] per level and three of
+/// the global tank.
+pub const MAX_SWITCHES: usize = MAX_LEVEL_SWITCHES * MAX_LEVELS + 3;
+
 /// Which of the paper's three controllers to run.
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -528,6 +537,21 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
     fn project_state(&self, s: &mut [T]);
     /// Diagnostics of the last evaluation.
     fn level_diagnostics(&self) -> &LevelDiagnostics<T>;
+    /// Writes the level's switching functions of the last evaluation into
+    /// `out` (order and units: [`Controller::switching`]); returns how many,
+    /// at most [`MAX_LEVEL_SWITCHES`]. The default reports none.
+    fn switching(&self, out: &mut [T]) -> usize {
+        let _ = out;
+        0
+    }
+    /// Puts the state chunk of the level (layout of
+    /// [`ControlLevel::read_state`]) onto the threshold of its switching
+    /// function `k` (level-local index); `false` if `k` has no threshold to
+    /// snap onto. The default snaps nothing.
+    fn snap_switch(&self, k: usize, s: &mut [T]) -> bool {
+        let _ = (k, s);
+        false
+    }
 }
 
 impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> ControlLevel<T, Mdl, N>
@@ -783,6 +807,38 @@ where
 
     fn level_diagnostics(&self) -> &LevelDiagnostics<T> {
         &self.diag
+    }
+
+    fn switching(&self, out: &mut [T]) -> usize {
+        let mut n = 0;
+        let tank = self.tank.as_ref().filter(|_| self.uses_tank);
+        if let Some(t) = tank {
+            n = t.switching(out);
+        }
+        let arg = if self.uses_tank {
+            &self.xhat
+        } else {
+            &self.level.task.x
+        };
+        if let (Some(v), Some(o)) = (self.spring.switching(arg, &self.reference), out.get_mut(n)) {
+            *o = v;
+            n += 1;
+        }
+        n
+    }
+
+    fn snap_switch(&self, k: usize, s: &mut [T]) -> bool {
+        let tank = self.tank.as_ref().filter(|_| self.uses_tank);
+        match (tank, s.get_mut(M)) {
+            (Some(t), Some(e)) if k < t.switch_count() => match t.threshold(k) {
+                Some(thr) => {
+                    *e = thr;
+                    true
+                }
+                None => false,
+            },
+            _ => false,
+        }
     }
 }
 
@@ -1196,6 +1252,73 @@ where
             *o = flow.rate;
         }
         Ok(())
+    }
+
+    /// The switching functions of the last evaluation: values whose sign
+    /// changes exactly where the continuous-time law switches branch, for an
+    /// integrator to locate as events. Written into `out` (at most
+    /// [`MAX_SWITCHES`], fewer if `out` is shorter); returns how many.
+    ///
+    /// Order: per level (highest priority first) that uses a local tank
+    /// `E_i − E_i^min`, `E_i − E_i^max` and, for a clutch ramp `δ > 0`,
+    /// `E_i − (E_i^min + δ)` \[J\] (clutch (15), valve (21), end of the ramp);
+    /// then, for a level whose spring has a switch ([`Spring::switching`]),
+    /// its value in the units of `x_i` (e.g. `x̂_5 − x_5^d` of the one-sided
+    /// spring of Table I level 5, evaluated at `x̂_i` on tank levels, else at
+    /// `x_i`); last the global tank's `E_g − E^min`, `E_g − E^max` (and
+    /// `E_g − (E^min + δ)`). The number and order are the same at every
+    /// evaluation of one controller.
+    pub fn switching(&self, out: &mut [T]) -> usize {
+        let mut n = 0;
+        for i in 0..L::COUNT {
+            if let (Some(l), Some(o)) = (self.levels.control_ref(i), out.get_mut(n..)) {
+                n += l.switching(o);
+            }
+        }
+        if let (Some(g), Some(o)) = (self.global.as_ref(), out.get_mut(n..)) {
+            n += g.switching(o);
+        }
+        n
+    }
+
+    /// After an event of switching function `k` (order of
+    /// [`Controller::switching`]), puts the tank energy it measures in the
+    /// state `s` (layout of [`Controller::state`]) exactly onto its threshold
+    /// (`E^min` or `E^max`), so that the continuous law continues from the
+    /// switch itself: sliding on `E^min` or a full tank then gives `Ė = 0`
+    /// exactly ([`crate::tank`]). Returns `Ok(false)` and changes nothing for
+    /// a function without a threshold (a spring switch, the end of a clutch
+    /// ramp) or `k` out of range.
+    ///
+    /// # Errors
+    ///
+    /// `s` of the wrong length: [`Error::InvalidParameter`] with
+    /// [`Field::Dimensions`].
+    pub fn snap_to_switch(&self, k: usize, s: &mut [T]) -> Result<bool, Error> {
+        self.check_len(s.len())?;
+        let (chunks, at) = self.layout();
+        let mut scratch = [T::zero(); MAX_LEVEL_SWITCHES];
+        let mut first = 0;
+        for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
+            let Some(l) = self.levels.control_ref(i) else {
+                continue;
+            };
+            let n = l.switching(&mut scratch);
+            if k < first + n {
+                return Ok(match s.get_mut(r) {
+                    Some(chunk) => l.snap_switch(k - first, chunk),
+                    None => false,
+                });
+            }
+            first += n;
+        }
+        if let (Some(g), Some(e)) = (self.global.as_ref(), s.get_mut(at)) {
+            if let Some(thr) = k.checked_sub(first).and_then(|j| g.threshold(j)) {
+                *e = thr;
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
 
     fn check_len(&self, len: usize) -> Result<(), Error> {

@@ -32,6 +32,28 @@
 //! A simulator evaluates this inside every integrator stage and integrates `E`
 //! itself; then the closed loop is the paper's system and (24)–(28) hold.
 //!
+//! **Sliding on `E^min` (Filippov).** With the paper's switch (`δ = 0`) the
+//! right-hand side of (22) is discontinuous at `E = E^min`: just below,
+//! `β = 0` and `Ė = p0 ≥ 0`; just above, `β = 1` and `Ė = p0 + p1`. When
+//! `p0 + p1 < 0` both sides point at the surface, and the solution of the
+//! switched system (in the sense of Filippov: the convex combination of the
+//! two fields that is tangent to the surface) stays on it with the
+//! *equivalent clutch*
+//!
+//! ```text
+//! β_eq = −p0 / p1 ∈ [0, 1],    p(β_eq) = p0 + β_eq p1 = 0,    Ė = 0   (E = E^min)
+//! ```
+//!
+//! The level then tracks the higher levels with exactly the part `β_eq` of
+//! `ŵ` that its own damping pays for. [`Tank::evaluate`] returns this flow
+//! when `energy == E^min` exactly and `p1 < 0` (so an integrator that puts
+//! `E` onto `E^min` at the crossing stays there bitwise, without chattering);
+//! with `−p0/p1 > 1` the clamped `β = 1` gives `Ė = p0 + p1 ≥ 0` (the tank
+//! leaves the surface upwards), and with `p1 ≥ 0` the clutch stays at `β = 0`
+//! as in (15). Strictly below `E^min` (a tank that starts there) `β = 0`.
+//! At `E^max` no special case is needed: the valve (21) already gives `Ė = 0`
+//! there for an inflow, and `Ė = p < 0` for an outflow.
+//!
 //! **Smooth clutch.** With a ramp width `δ > 0` \[J\], `β` rises C¹ from 0 at
 //! `E_min` to 1 at `E_min + δ`: with `s = (E − E_min)/δ ∈ [0, 1]`,
 //! `β = s² (3 − 2s)` (a cubic smoothstep: `β(0) = 0`, `β(1) = 1`,
@@ -290,21 +312,83 @@ impl<T: Real> Tank<T> {
     /// A pure function of its inputs (the simulator integrates `E` itself);
     /// it does not limit anything against a period, and non-finite inputs
     /// give non-finite `power`/`rate`.
+    ///
+    /// **On the threshold** (`E == E^min` exactly, `δ = 0`) the law is the
+    /// Filippov solution (module docs): with `p1 < 0`, `β = clamp(−p0/p1, 0, 1)`,
+    /// and when `−p0/p1 ∈ [0, 1]` the tank slides on `E^min` with `Ė = 0`
+    /// exactly (`power` is then `p0 + β p1` as computed, zero up to rounding).
+    /// With `p1 ≥ 0`, `β = 0` as in (15). Strictly below `E^min`, `β = 0`.
     pub fn evaluate(&self, energy: T, p0: T, p1: T) -> Flow<T> {
         let zero = T::zero();
-        let beta = self.clutch(energy);
+        let one = T::one();
+        let on_switch = energy == self.params.e_min && self.params.ramp <= zero && p1 < zero;
+        if on_switch {
+            let beta_eq = -p0 / p1;
+            if beta_eq >= zero && beta_eq <= one {
+                return Flow {
+                    beta: beta_eq,
+                    alpha: zero,
+                    power: p0 + beta_eq * p1,
+                    rate: zero,
+                };
+            }
+        }
+        let beta = if on_switch {
+            clamp(-p0 / p1, zero, one)
+        } else {
+            self.clutch(energy)
+        };
         let power = p0 + beta * p1;
         let full = energy >= self.params.e_max && power > zero;
-        let (alpha, rate) = if full {
-            (T::one(), zero)
-        } else {
-            (zero, power)
-        };
+        let (alpha, rate) = if full { (one, zero) } else { (zero, power) };
         Flow {
             beta,
             alpha,
             power,
             rate,
+        }
+    }
+
+    /// Number of switching functions [`Tank::switching`] writes: 2, or 3 with
+    /// a smooth clutch (`δ > 0`).
+    pub fn switch_count(&self) -> usize {
+        if self.params.ramp > T::zero() {
+            3
+        } else {
+            2
+        }
+    }
+
+    /// The switching functions of the continuous law at the stored energy
+    /// \[J\]: `E − E^min` (clutch (15)), `E − E^max` (valve (21)) and, for
+    /// `δ > 0`, `E − (E^min + δ)` (end of the clutch ramp), in this order,
+    /// into `out`; returns how many were written (at most
+    /// [`Tank::switch_count`], fewer if `out` is shorter).
+    ///
+    /// An integrator locates their zeros as events and then puts the energy
+    /// exactly onto the threshold ([`Tank::threshold`]), where [`Tank::evaluate`]
+    /// gives `Ė = 0` for the sliding and the full tank.
+    pub fn switching(&self, out: &mut [T]) -> usize {
+        let e = self.energy;
+        let p = &self.params;
+        let values = [e - p.e_min, e - p.e_max, e - (p.e_min + p.ramp)];
+        let mut n = 0;
+        for (o, v) in out.iter_mut().zip(values.iter().take(self.switch_count())) {
+            *o = *v;
+            n += 1;
+        }
+        n
+    }
+
+    /// The energy \[J\] an integrator puts the tank onto after an event of its
+    /// switching function `k` (order of [`Tank::switching`]): `E^min` for 0,
+    /// `E^max` for 1; `None` for the end of the clutch ramp (a C¹ point where
+    /// nothing switches discontinuously) and for `k` out of range.
+    pub fn threshold(&self, k: usize) -> Option<T> {
+        match k {
+            0 => Some(self.params.e_min),
+            1 => Some(self.params.e_max),
+            _ => None,
         }
     }
 
@@ -652,13 +736,25 @@ mod tests {
                 };
                 let (p0, p1): (T, T) = (c(p0), c(p1));
                 let f = tank.evaluate(e, p0, p1);
-                prop_assert_eq!(f.beta, tank.clutch(e));
                 prop_assert_eq!(f.power, p0 + f.beta * p1);
                 prop_assert!(f.alpha == T::zero() || f.alpha == T::one());
+                // On the δ = 0 switch with p1 < 0: the Filippov clutch.
+                let on_switch = e == p.e_min() && p.ramp() == T::zero() && p1 < T::zero();
+                if on_switch {
+                    let beta_eq = -p0 / p1;
+                    if beta_eq >= T::zero() && beta_eq <= T::one() {
+                        prop_assert_eq!(f.beta, beta_eq);
+                        prop_assert_eq!((f.alpha, f.rate), (T::zero(), T::zero()));
+                        return Ok(());
+                    }
+                    prop_assert_eq!(f.beta, clamp(beta_eq, T::zero(), T::one()));
+                } else {
+                    prop_assert_eq!(f.beta, tank.clutch(e));
+                }
                 let open = e >= p.e_max() && f.power > T::zero();
                 prop_assert_eq!(f.alpha == T::one(), open);
                 prop_assert_eq!(f.rate, (T::one() - f.alpha) * f.power);
-                if e <= p.e_min() {
+                if e < p.e_min() || (e == p.e_min() && !on_switch) {
                     prop_assert_eq!(f.beta, T::zero());
                     prop_assert_eq!(f.power, p0);
                 }
@@ -814,6 +910,79 @@ mod tests {
         assert_eq!((f.alpha, f.rate), (T::one(), T::zero()));
     }
 
+    /// The Filippov clutch on `E == E^min` (δ = 0), the switching functions
+    /// and the thresholds; `plan` keeps the discrete-time law (β = 0 there).
+    fn filippov_sliding<T: Real + Debug>() {
+        let tank = Tank::new(params::<T>(0.5, 0.5, 2.0, 0.0).unwrap());
+        let (zero, one) = (T::zero(), T::one());
+        // Both fields point at the surface: p0 = 0.5 ≥ 0 below, p0 + p1 = −1.5 above.
+        let f = tank.evaluate(c(0.5), c(0.5), c(-2.0));
+        assert_eq!(f.beta, c(0.25));
+        assert_eq!((f.alpha, f.rate), (zero, zero));
+        assert!(f.power.abs() <= c::<T>(4.0) * eps::<T>());
+        // β_eq = 0 (no own damping flow): sliding with the clutch open.
+        let f = tank.evaluate(c(0.5), c(0.0), c(-2.0));
+        assert_eq!((f.beta, f.rate), (zero, zero));
+        // −p0/p1 > 1: β = 1 and the tank leaves the surface upwards.
+        let f = tank.evaluate(c(0.5), c(0.5), c(-0.2));
+        assert_eq!(f.beta, one);
+        assert_eq!(f.rate, c::<T>(0.5) + c::<T>(-0.2));
+        assert!(f.rate > zero);
+        // p1 ≥ 0: β = 0 as in (15), the tank fills.
+        let f = tank.evaluate(c(0.5), c(0.5), c(0.3));
+        assert_eq!((f.beta, f.rate), (zero, c(0.5)));
+        // Strictly below E_min: the paper's β = 0, whatever p1.
+        let below = c::<T>(0.5) - c::<T>(0.5) * eps::<T>();
+        let f = tank.evaluate(below, c(0.5), c(-2.0));
+        assert_eq!((f.beta, f.rate), (zero, c(0.5)));
+        // Just above: β = 1, the tank drains.
+        let above = c::<T>(0.5) + c::<T>(0.5) * eps::<T>();
+        let f = tank.evaluate(above, c(0.5), c(-2.0));
+        assert_eq!((f.beta, f.rate), (one, c(-1.5)));
+        // With a ramp there is no switch to slide on: β(E_min) = 0.
+        let ramped = Tank::new(params::<T>(0.5, 0.5, 2.0, 0.1).unwrap());
+        let f = ramped.evaluate(c(0.5), c(0.5), c(-2.0));
+        assert_eq!((f.beta, f.rate), (zero, c(0.5)));
+        // The discrete-time law is unchanged on the threshold.
+        let f = tank.plan(c(0.5), c(-2.0), c(1e-3)).unwrap();
+        assert_eq!((f.beta, f.rate), (zero, c(0.5)));
+
+        // A crossing located and put onto the surface stays there exactly:
+        // explicit Euler of (22) with the snap at the crossing.
+        let mut e: T = c(0.6);
+        let h: T = c(1e-3);
+        let mut on_surface = 0;
+        for _ in 0..1000 {
+            let f = tank.evaluate(e, c(0.5), c(-2.0));
+            let next = e + h * f.rate;
+            e = if e > c(0.5) && next <= c(0.5) {
+                tank.threshold(0).unwrap()
+            } else {
+                next
+            };
+            if e == c(0.5) {
+                on_surface += 1;
+            }
+            assert!(e >= c(0.5), "crossed E_min: {e:?}");
+        }
+        assert!(on_surface > 900, "{on_surface}");
+
+        // Switching functions and thresholds.
+        let mut out = [zero; 4];
+        let mut t = Tank::new(params::<T>(1.0, 0.5, 2.0, 0.0).unwrap());
+        assert_eq!(t.switch_count(), 2);
+        assert_eq!(t.switching(&mut out), 2);
+        assert_eq!(&out[..2], &[c(0.5), c(-1.0)]);
+        assert_eq!(t.switching(&mut out[..1]), 1);
+        t = Tank::new(params::<T>(1.0, 0.5, 2.0, 0.25).unwrap());
+        assert_eq!(t.switching(&mut out), 3);
+        assert_eq!(&out[..3], &[c(0.5), c(-1.0), c(0.25)]);
+        assert_eq!(t.threshold(0), Some(c(0.5)));
+        assert_eq!(t.threshold(1), Some(c(2.0)));
+        assert_eq!(t.threshold(2), None);
+        assert_eq!(t.threshold(7), None);
+    }
+
     macro_rules! both {
         ($($f:ident),*) => {
             $(mod $f {
@@ -837,6 +1006,7 @@ mod tests {
         clutch_smooth,
         evaluate_law,
         invariants,
-        drain_and_fill
+        drain_and_fill,
+        filippov_sliding
     );
 }

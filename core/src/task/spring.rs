@@ -26,6 +26,19 @@ pub trait Spring<T: Real, const M: usize> {
     /// Task error measure as a user reads it: `‖x − x_d‖` (Euclidean norm) for
     /// Euclidean springs; see each implementation for the others.
     fn error(&self, x: &SVector<T, M>, xd: &SVector<T, M>) -> T;
+
+    /// Switching function of a spring whose law changes branch on a surface
+    /// in task space: a value (in the units of `x`) that changes sign exactly
+    /// where the branch changes, so that an integrator can locate the switch
+    /// (an event) instead of stepping across it. `None` (the default) for
+    /// springs that are smooth everywhere.
+    ///
+    /// At most one switching surface per spring: a spring with several
+    /// (a [`StackSpring`] of two one-sided springs) reports the first.
+    fn switching(&self, x: &SVector<T, M>, xd: &SVector<T, M>) -> Option<T> {
+        let _ = (x, xd);
+        None
+    }
 }
 
 fn invalid_stiffness() -> Error {
@@ -150,6 +163,13 @@ impl<T: Real> Spring<T, 1> for UnilateralSpring<T> {
     /// The violation `max(x_d − x, 0)`.
     fn error(&self, x: &SVector<T, 1>, xd: &SVector<T, 1>) -> T {
         (xd[0] - x[0]).max(T::zero())
+    }
+
+    /// The activation value `x − x_d` (units of `x`): the spring acts while
+    /// it is negative, and `V`, `G` switch branch where it changes sign (C¹:
+    /// `V` and `G` are continuous there, the stiffness jumps from `K` to 0).
+    fn switching(&self, x: &SVector<T, 1>, xd: &SVector<T, 1>) -> Option<T> {
+        Some(x[0] - xd[0])
     }
 }
 
@@ -301,6 +321,14 @@ where
         let ea = self.a.error(&head(x, 0), &head(xd, 0));
         let eb = self.b.error(&head(x, MA), &head(xd, MA));
         (ea * ea + eb * eb).sqrt()
+    }
+
+    /// The switching function of `A`, else that of `B`.
+    fn switching(&self, x: &SVector<T, M>, xd: &SVector<T, M>) -> Option<T> {
+        const { assert!(MA + MB == M, "StackSpring: MA + MB must equal M") };
+        self.a
+            .switching(&head(x, 0), &head(xd, 0))
+            .or_else(|| self.b.switching(&head(x, MA), &head(xd, MA)))
     }
 }
 
