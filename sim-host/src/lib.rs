@@ -1,15 +1,18 @@
 //! `phic-sim`: the host-side simulator of `phic`.
 //!
 //! - [`scenario`]: the paper's set-ups as TOML data (embedded), overrides;
-//! - [`sim`]: closed-loop integration, continuous (RK4 of plant and
-//!   controller state, the law in every stage) or sampled (the firmware
-//!   `step` at its period, torques held, plant in RK4 sub-steps);
+//! - [`sim`]: closed-loop integration, continuous (plant and controller
+//!   state together, error-controlled with events at the law's switches, the
+//!   law in every stage) or sampled (the firmware `step` at its period,
+//!   torques held, plant in RK4 sub-steps);
+//! - [`integrator`]: Dormand–Prince 5(4) with dense output and event location;
 //! - [`run`]: controllers, reference steps, derived tanks;
 //! - [`output`]: CSV, summary figures and JSON;
 //! - [`plot`]: the paper's figures as PNG and SVG;
 //! - [`cli`]: the command line of the `phic-sim` binary.
 
 pub mod cli;
+pub mod integrator;
 pub mod output;
 pub mod plot;
 pub mod run;

@@ -53,6 +53,10 @@ pub fn options(sc: &Scenario) -> SimOptions {
         duration: sc.duration,
         gravity: sc.gravity,
         pulses: sc.pulses.clone(),
+        rtol: sc.rtol,
+        atol: sc.atol,
+        max_steps: sc.max_steps,
+        min_step: sc.min_step,
     }
 }
 
@@ -180,6 +184,7 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
                     events: &mut none,
                     observer: None,
                     progress: Some(tick_ref),
+                    sink: None,
                 },
             )?
         }
@@ -202,6 +207,7 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
                     events: &mut events,
                     observer: None,
                     progress: Some(tick_ref),
+                    sink: None,
                 },
             )?
         }

@@ -17,7 +17,8 @@ pub const SCENARIOS: [&str; 2] = ["planar", "justin"];
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
-    /// RK4 of plant and controller state together, the law evaluated in every stage.
+    /// Plant and controller state integrated together (DOPRI5 with error
+    /// control and events at the law's switches), the law evaluated in every stage.
     Continuous,
     /// The firmware law (`step`) once per period, torques held, plant in RK4 sub-steps.
     Sampled,
@@ -180,10 +181,22 @@ pub struct Scenario {
     pub scenario: String,
     /// Simulated time \[s\].
     pub duration: f64,
-    /// Control rate \[Hz\].
+    /// Control rate \[Hz\] (continuous mode: the output grid).
     pub rate: f64,
     /// Integration mode.
     pub mode: Mode,
+    /// Continuous mode: relative tolerance of the integrator.
+    #[serde(default = "default_rtol")]
+    pub rtol: f64,
+    /// Continuous mode: absolute tolerance of the integrator (state units).
+    #[serde(default = "default_atol")]
+    pub atol: f64,
+    /// Continuous mode: most integrator steps per control period.
+    #[serde(default = "default_max_steps")]
+    pub max_steps: usize,
+    /// Continuous mode: smallest integrator step \[s\].
+    #[serde(default = "default_min_step")]
+    pub min_step: f64,
     /// Plant RK4 sub-steps per period (sampled mode).
     pub substeps: usize,
     /// Gravity compensation.
@@ -206,6 +219,22 @@ pub struct Scenario {
     /// Justin reference steps.
     #[serde(default)]
     pub steps: Vec<Step>,
+}
+
+fn default_rtol() -> f64 {
+    crate::sim::SimOptions::RTOL
+}
+
+fn default_atol() -> f64 {
+    crate::sim::SimOptions::ATOL
+}
+
+fn default_max_steps() -> usize {
+    crate::sim::SimOptions::MAX_STEPS
+}
+
+fn default_min_step() -> f64 {
+    crate::sim::SimOptions::MIN_STEP
 }
 
 /// The embedded TOML text of a scenario name.
@@ -312,6 +341,18 @@ impl Scenario {
         }
         if !(self.rate.is_finite() && self.rate > 0.0) {
             bail!("rate must be a positive number of Hz");
+        }
+        if !(self.rtol.is_finite() && self.rtol > 0.0 && self.rtol < 1.0) {
+            bail!("rtol must be in (0, 1)");
+        }
+        if !(self.atol.is_finite() && self.atol > 0.0) {
+            bail!("atol must be positive");
+        }
+        if self.max_steps == 0 {
+            bail!("max_steps must be at least 1");
+        }
+        if !(self.min_step.is_finite() && self.min_step > 0.0 && self.min_step < self.period()) {
+            bail!("min_step must be positive and below the control period");
         }
         if self.substeps == 0 {
             bail!("substeps must be at least 1");

@@ -1,10 +1,54 @@
 //! Closed-loop integration of plant and controller (continuous and sampled mode).
+//!
+//! # Continuous mode (the paper's system)
+//!
+//! The state `y = (q, q̇, s)` — configuration, velocity and the controller
+//! state `s = (x̂, E)` ([`Controller::state`]) — is integrated by the
+//! error-controlled Dormand–Prince 5(4) method of [`crate::integrator`],
+//! the law evaluated in every stage: `ctl.set_state(s)`, `τ = ctl.evaluate(q, q̇)`,
+//! `q̈` from the plant without gravity with `τ − g(q)` (exact compensation) and
+//! the external torque, `ṡ` from [`Controller::rates`]. After every accepted
+//! step [`Controller::project_state`] clamps the tank energies into
+//! `[0, E^max]`.
+//!
+//! - **Error norm.** The root mean square over all entries of `y` of the
+//!   local error estimate, each scaled by `atol + rtol · |y_i|`
+//!   ([`SimOptions::rtol`], [`SimOptions::atol`]; one `atol` for rad, m, rad/s,
+//!   m/s and J alike: the defaults `1e-8`, `1e-10` keep the paper's figures to
+//!   their stated tolerances).
+//! - **Events.** The law's switches ([`Controller::switching`]: tank
+//!   thresholds `E^min`, `E^max`, the end of a clutch ramp, the one-sided
+//!   spring) are located on the dense output, the step is shortened to end at
+//!   the crossing, and a tank energy is put exactly onto its threshold
+//!   ([`Controller::snap_to_switch`]) before the integration goes on.
+//! - **Sliding.** On `E = E^min` with the paper's switch (`δ = 0`) the core
+//!   returns the Filippov solution (equivalent clutch `β_eq = −p0/p1`,
+//!   `Ė = 0` exactly, [`phic::tank`]), so a tank that reaches its threshold
+//!   stays on it bitwise instead of chattering; a full tank stays on `E^max`
+//!   the same way through the valve.
+//! - **Outputs.** The integrator steps adaptively; one [`Sample`] (and one
+//!   observer call) is produced at every control instant `t_k = k h` from the
+//!   dense output, with the law evaluated at the interpolated state. Reference
+//!   changes (the `events` hook) and the edges of external pulses restart the
+//!   integration there.
+//! - **Bounded work, honest errors.** At most [`SimOptions::max_steps`]
+//!   attempts per control period and steps no smaller than
+//!   [`SimOptions::min_step`]; otherwise the run stops with an error that says
+//!   whether it diverged (state not finite) or stalled, at which time, and
+//!   which level was near a singularity (its conditioning `λ_min(J̄_i M⁻¹ J̄_iᵀ)`
+//!   fallen far below its initial value), from the last good sample.
+//!
+//! # Sampled mode (as on a robot)
+//!
+//! The firmware law ([`Controller::step`]) once per period `h`, the torque held
+//! over the period, the plant in fixed RK4 sub-steps (it is smooth there).
 
 use anyhow::{anyhow, Result};
 use nalgebra::SVector;
-use phic::controller::{ControlLevels, Controller, Diagnostics};
+use phic::controller::{ControlLevels, Controller, Diagnostics, MAX_SWITCHES};
 use phic::model::{Dynamics, KinematicTree, RobotModel, TreeDesc};
 
+use crate::integrator::{Dopri5, Failure, FailureKind, Options, Stats, System};
 use crate::scenario::{Gravity, Mode, Pulse};
 
 /// The model type of the simulator.
@@ -95,7 +139,8 @@ impl Sample {
 pub struct SimOptions {
     /// Integration mode.
     pub mode: Mode,
-    /// Control period `h` \[s\] (the RK4 step in continuous mode).
+    /// Control period `h` \[s\]: the output grid (continuous mode), the
+    /// period of the law (sampled mode).
     pub period: f64,
     /// Plant sub-steps per period (sampled mode).
     pub substeps: usize,
@@ -105,6 +150,25 @@ pub struct SimOptions {
     pub gravity: Gravity,
     /// External joint-torque pulses.
     pub pulses: Vec<Pulse>,
+    /// Continuous mode: relative tolerance of the integrator's error norm.
+    pub rtol: f64,
+    /// Continuous mode: absolute tolerance of the error norm (state units).
+    pub atol: f64,
+    /// Continuous mode: most integrator attempts per control period.
+    pub max_steps: usize,
+    /// Continuous mode: smallest integrator step \[s\].
+    pub min_step: f64,
+}
+
+impl SimOptions {
+    /// Default relative tolerance.
+    pub const RTOL: f64 = 1e-11;
+    /// Default absolute tolerance.
+    pub const ATOL: f64 = 1e-13;
+    /// Default cap of integrator attempts per control period.
+    pub const MAX_STEPS: usize = 2000;
+    /// Default smallest integrator step \[s\].
+    pub const MIN_STEP: f64 = 1e-12;
 }
 
 /// What an observer sees at each control instant `t_k`: the state, the torque
@@ -225,10 +289,391 @@ pub struct Hooks<'a, L, const N: usize, const F: usize> {
     pub observer: Option<&'a mut Observer<'a, L, N, F>>,
     /// Called with the number of completed steps.
     pub progress: Option<&'a dyn Fn(u64)>,
+    /// When `Some`, every sample goes here (in time order) and
+    /// [`simulate`] returns an empty `Vec`; an error stops the run.
+    pub sink: Option<&'a mut dyn FnMut(&Sample) -> Result<()>>,
 }
 
-/// Runs the closed loop from rest at `q0`; one [`Sample`] per control instant.
+/// Where the samples go.
+struct Samples<'a> {
+    sink: Option<&'a mut dyn FnMut(&Sample) -> Result<()>>,
+    out: Vec<Sample>,
+}
+
+impl Samples<'_> {
+    fn push(&mut self, s: Sample) -> Result<()> {
+        match self.sink.as_mut() {
+            Some(sink) => sink(&s),
+            None => {
+                self.out.push(s);
+                Ok(())
+            }
+        }
+    }
+}
+
+/// The levels' conditioning at the start and at the last good sample, to
+/// name the level near a singularity when a run fails.
+#[derive(Default)]
+struct Health {
+    initial: Vec<Option<f64>>,
+    last: Vec<Option<f64>>,
+    t_last: f64,
+}
+
+impl Health {
+    fn record(&mut self, t: f64, d: &Diagnostics<f64>) {
+        let c: Vec<Option<f64>> = d.levels().iter().map(|l| l.conditioning).collect();
+        if self.initial.is_empty() {
+            self.initial = c.clone();
+        }
+        self.last = c;
+        self.t_last = t;
+    }
+
+    /// The level (1-based) whose conditioning fell most relative to its
+    /// initial value, if by more than three orders of magnitude: (level,
+    /// last, initial).
+    fn singular(&self) -> Option<(usize, f64, f64)> {
+        let mut worst: Option<(usize, f64, f64, f64)> = None;
+        for (i, (now, init)) in self.last.iter().zip(&self.initial).enumerate() {
+            if let (Some(now), Some(init)) = (now, init) {
+                if *init > 0.0 {
+                    let ratio = now / init;
+                    if worst.is_none_or(|w| ratio < w.3) {
+                        worst = Some((i + 1, *now, *init, ratio));
+                    }
+                }
+            }
+        }
+        worst
+            .filter(|w| w.3 < 1e-3)
+            .map(|(i, now, init, _)| (i, now, init))
+    }
+
+    fn note(&self) -> Option<String> {
+        self.singular().map(|(i, now, init)| {
+            format!(
+                "level {i} is near a singularity (conditioning {now:.1e} at t = {:.4} s, {init:.1e} at the start)",
+                self.t_last
+            )
+        })
+    }
+
+    /// The error of a failed controller or plant evaluation at `t` (both modes).
+    fn explain(&self, t: f64, e: &phic::Error) -> anyhow::Error {
+        let note = self.note().map(|n| format!("; {n}")).unwrap_or_default();
+        match e {
+            phic::Error::SingularLevel { level } => anyhow!(
+                "level {level} singular at t = {t:.4} s (J̄ M⁻¹ J̄ᵀ not positive definite){note}"
+            ),
+            phic::Error::NonFinite(_) | phic::Error::MassMatrixNotPositiveDefinite => anyhow!(
+                "simulation diverged at t = {t:.4} s (state not finite: {e}){note}; try a higher rate, lower gains or tighter tolerances"
+            ),
+            other => anyhow!("controller failed at t = {t:.4} s: {other}{note}"),
+        }
+    }
+
+    /// The error of a failed continuous-mode integration.
+    fn failure(&self, f: &Failure, opts: &SimOptions) -> anyhow::Error {
+        let t = f.t;
+        let phic_err = f
+            .error
+            .as_ref()
+            .and_then(|e| e.downcast_ref::<phic::Error>().copied());
+        if let Some(e @ phic::Error::SingularLevel { .. }) = phic_err {
+            return self.explain(t, &e);
+        }
+        let cause = match (&f.error, phic_err) {
+            (_, Some(e)) => format!(" (last evaluation: {e})"),
+            (Some(e), None) => format!(" (last evaluation: {e})"),
+            (None, None) => String::new(),
+        };
+        let diverged = f.not_finite
+            || matches!(
+                phic_err,
+                Some(phic::Error::NonFinite(_) | phic::Error::MassMatrixNotPositiveDefinite)
+            );
+        let what = match f.kind {
+            FailureKind::MinStep => format!(
+                "the step size fell below min_step = {:.1e} s",
+                opts.min_step
+            ),
+            FailureKind::StepCap => format!(
+                "more than max_steps = {} integrator steps in one control period",
+                opts.max_steps
+            ),
+            FailureKind::Evaluation => "the law cannot be evaluated there".to_string(),
+        };
+        match (diverged, self.note()) {
+            (true, Some(n)) => anyhow!(
+                "simulation diverged at t = {t:.4} s (state not finite): {n}; {what}{cause}"
+            ),
+            (true, None) => anyhow!(
+                "simulation diverged at t = {t:.4} s (state not finite): {what}{cause}; try lower gains or tighter tolerances"
+            ),
+            (false, Some(n)) => {
+                anyhow!("simulation stalled at t = {t:.4} s: {n}; {what}{cause}")
+            }
+            (false, None) => anyhow!(
+                "simulation stalled at t = {t:.4} s: {what}{cause}; the closed loop is too stiff here for rtol = {:.0e}, atol = {:.0e}: try lower gains",
+                opts.rtol,
+                opts.atol
+            ),
+        }
+    }
+}
+
+/// The closed loop as an ODE system for the integrator: `y = (q, q̇, s)`.
+struct Loop<'a, L, const N: usize, const F: usize> {
+    plant: &'a Plant<N, F>,
+    ctl: &'a mut Ctl<L, N, F>,
+    /// External torque of the current piece of the pulses (constant on it).
+    ext: SVector<f64, N>,
+    g: [f64; MAX_SWITCHES],
+}
+
+impl<L, const N: usize, const F: usize> Loop<'_, L, N, F>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    fn split(y: &[f64]) -> (SVector<f64, N>, SVector<f64, N>) {
+        (
+            SVector::from_column_slice(&y[..N]),
+            SVector::from_column_slice(&y[N..2 * N]),
+        )
+    }
+
+    /// The law at `y`: returns `(τ, q̈)` (τ in the plant-with-gravity convention).
+    fn eval(
+        &mut self,
+        y: &[f64],
+        ext: &SVector<f64, N>,
+    ) -> Result<(SVector<f64, N>, SVector<f64, N>), phic::Error> {
+        let (q, qd) = Self::split(y);
+        self.ctl.set_state(&y[2 * N..])?;
+        let o = self.ctl.evaluate(&self.plant.model, &q, &qd)?;
+        let tau = o.torque;
+        // Continuous time: g(q) of this very stage, so "sampled" and
+        // "exact" compensation coincide.
+        let tau_plant = tau - o.gravity;
+        let qdd = self.plant.free.forward_dynamics(&q, &qd, &tau_plant, ext)?;
+        Ok((tau, qdd))
+    }
+}
+
+impl<L, const N: usize, const F: usize> System for Loop<'_, L, N, F>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+        let ext = self.ext;
+        let (_, qdd) = self.eval(y, &ext)?;
+        dy[..N].copy_from_slice(&y[N..2 * N]);
+        dy[N..2 * N].copy_from_slice(qdd.as_slice());
+        self.ctl.rates(&mut dy[2 * N..])?;
+        Ok(())
+    }
+
+    fn switching(&mut self, out: &mut Vec<f64>) {
+        let n = self.ctl.switching(&mut self.g);
+        out.clear();
+        out.extend_from_slice(&self.g[..n]);
+    }
+
+    fn snap(&mut self, k: usize, y: &mut [f64]) -> Result<bool> {
+        Ok(self.ctl.snap_to_switch(k, &mut y[2 * N..])?)
+    }
+
+    fn project(&mut self, y: &mut [f64]) -> Result<()> {
+        Ok(self.ctl.project_state(&mut y[2 * N..])?)
+    }
+}
+
+/// Runs the closed loop from rest at `q0`; one [`Sample`] per control instant
+/// (returned, or given to [`Hooks::sink`]).
 pub fn simulate<L, const N: usize, const F: usize>(
+    plant: &Plant<N, F>,
+    ctl: &mut Ctl<L, N, F>,
+    q0: SVector<f64, N>,
+    opts: &SimOptions,
+    hooks: Hooks<'_, L, N, F>,
+) -> Result<Vec<Sample>>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    simulate_with_stats(plant, ctl, q0, opts, hooks).map(|(s, _)| s)
+}
+
+/// [`simulate`], also returning the integrator's counters (continuous mode;
+/// zero in sampled mode).
+pub fn simulate_with_stats<L, const N: usize, const F: usize>(
+    plant: &Plant<N, F>,
+    ctl: &mut Ctl<L, N, F>,
+    q0: SVector<f64, N>,
+    opts: &SimOptions,
+    hooks: Hooks<'_, L, N, F>,
+) -> Result<(Vec<Sample>, Stats)>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    ctl.reset(&plant.model, &q0)
+        .map_err(|e| anyhow!("reset: {e}"))?;
+    match opts.mode {
+        Mode::Continuous => continuous(plant, ctl, q0, opts, hooks),
+        Mode::Sampled => sampled(plant, ctl, q0, opts, hooks).map(|s| (s, Stats::default())),
+    }
+}
+
+fn continuous<L, const N: usize, const F: usize>(
+    plant: &Plant<N, F>,
+    ctl: &mut Ctl<L, N, F>,
+    q0: SVector<f64, N>,
+    opts: &SimOptions,
+    hooks: Hooks<'_, L, N, F>,
+) -> Result<(Vec<Sample>, Stats)>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    let Hooks {
+        events,
+        mut observer,
+        progress,
+        sink,
+    } = hooks;
+    let mut samples = Samples {
+        sink,
+        out: Vec::new(),
+    };
+    let h = opts.period;
+    let steps = (opts.duration / h).round() as usize;
+    let t_end = steps as f64 * h;
+    let ns = ctl.state_len();
+    let mut y0 = vec![0.0; 2 * N + ns];
+    y0[..N].copy_from_slice(q0.as_slice());
+    ctl.state(&mut y0[2 * N..])
+        .map_err(|e| anyhow!("controller state: {e}"))?;
+    // Edges of the external pulses: the right-hand side jumps there.
+    let mut breaks: Vec<f64> = opts
+        .pulses
+        .iter()
+        .flat_map(|p| [p.start, p.start + p.length])
+        .filter(|&t| t > 0.0 && t < t_end)
+        .collect();
+    breaks.sort_by(f64::total_cmp);
+    breaks.dedup();
+    let mut health = Health::default();
+    let mut segment = 0;
+    if events(0.0, ctl)? {
+        segment += 1;
+    }
+    let mut sys = Loop {
+        plant,
+        ctl,
+        ext: external::<N>(&opts.pulses, 0.0),
+        g: [0.0; MAX_SWITCHES],
+    };
+    let iopts = Options {
+        rtol: opts.rtol,
+        atol: opts.atol,
+        min_step: opts.min_step,
+        max_step: f64::INFINITY,
+        first_step: None,
+    };
+    let mut integ = Dopri5::new(&mut sys, 0.0, &y0, iopts).map_err(|f| health.failure(&f, opts))?;
+
+    // One sample at t from the state y.
+    let mut emit = |sys: &mut Loop<'_, L, N, F>,
+                    health: &mut Health,
+                    t: f64,
+                    segment: usize,
+                    y: &[f64]|
+     -> Result<()> {
+        let ext = external::<N>(&opts.pulses, t);
+        let (tau, qdd) = sys.eval(y, &ext).map_err(|e| health.explain(t, &e))?;
+        let d = sys.ctl.output().diagnostics;
+        health.record(t, &d);
+        samples.push(Sample::from_diag(t, segment, &d, &y[..N]))?;
+        if let Some(obs) = observer.as_mut() {
+            let (q, qd) = Loop::<L, N, F>::split(y);
+            obs(
+                &Observation {
+                    t,
+                    q,
+                    qd,
+                    tau,
+                    tau_ext: ext,
+                    qdd,
+                },
+                sys.ctl,
+            );
+        }
+        Ok(())
+    };
+    emit(&mut sys, &mut health, 0.0, segment, &y0)?;
+    if let Some(p) = progress {
+        p(1);
+    }
+    let mut yk = vec![0.0; y0.len()];
+    let mut k = 1;
+    let mut next_break = 0;
+    let mut used = 0;
+    while k <= steps {
+        let t_stop = breaks.get(next_break).copied().unwrap_or(t_end);
+        let budget = opts.max_steps.saturating_sub(used).max(1);
+        let info = integ
+            .step(&mut sys, t_stop, budget)
+            .map_err(|f| health.failure(&f, opts))?;
+        used += info.attempts;
+        if used > opts.max_steps {
+            let f = Failure {
+                kind: FailureKind::StepCap,
+                t: info.t1,
+                h: integ.next_step(),
+                not_finite: false,
+                error: None,
+            };
+            return Err(health.failure(&f, opts));
+        }
+        // The control instants in (t0, t1].
+        while k <= steps {
+            let tk = k as f64 * h;
+            if tk > info.t1 {
+                break;
+            }
+            integ.dense(tk, &mut yk);
+            let changed = events(tk, sys.ctl)?;
+            if changed {
+                segment += 1;
+            }
+            emit(&mut sys, &mut health, tk, segment, &yk)?;
+            if let Some(p) = progress {
+                p(k as u64 + 1);
+            }
+            k += 1;
+            used = 0;
+            if changed {
+                // New references from t_k on: restart there.
+                integ
+                    .restart(&mut sys, tk, &yk)
+                    .map_err(|f| health.failure(&f, opts))?;
+                break;
+            }
+        }
+        if next_break < breaks.len() && integ.t() >= t_stop {
+            // The external torque of the next piece.
+            next_break += 1;
+            sys.ext = external::<N>(&opts.pulses, t_stop);
+            let y = integ.y().to_vec();
+            integ
+                .restart(&mut sys, t_stop, &y)
+                .map_err(|f| health.failure(&f, opts))?;
+        }
+    }
+    Ok((samples.out, integ.stats()))
+}
+
+fn sampled<L, const N: usize, const F: usize>(
     plant: &Plant<N, F>,
     ctl: &mut Ctl<L, N, F>,
     q0: SVector<f64, N>,
@@ -242,135 +687,78 @@ where
         events,
         mut observer,
         progress,
+        sink,
     } = hooks;
+    let mut samples = Samples {
+        sink,
+        out: Vec::new(),
+    };
     let h = opts.period;
     let steps = (opts.duration / h).round() as usize;
     let model = &plant.model;
-    ctl.reset(model, &q0).map_err(|e| anyhow!("reset: {e}"))?;
     let mut q = q0;
     let mut qd = SVector::<f64, N>::zeros();
-    let mut out = Vec::with_capacity(steps + 1);
     let mut segment = 0;
-    let ns = ctl.state_len();
-    let mut s = vec![0.0; ns];
-    let err = |t: f64| move |e: phic::Error| anyhow!("controller failed at t = {t:.4} s: {e}");
+    let mut health = Health::default();
     for k in 0..=steps {
         let t = k as f64 * h;
         if events(t, ctl)? {
             segment += 1;
         }
-        match opts.mode {
-            Mode::Continuous => {
-                ctl.state(&mut s).map_err(err(t))?;
-                // Derivative of the full state at (t, q, qd, s).
-                let deriv =
-                    |ctl: &mut Ctl<L, N, F>,
-                     tt: f64,
-                     q: &SVector<f64, N>,
-                     qd: &SVector<f64, N>,
-                     s: &[f64]|
-                     -> Result<(SVector<f64, N>, Vec<f64>, SVector<f64, N>)> {
-                        ctl.set_state(s).map_err(err(tt))?;
-                        let o = ctl.evaluate(model, q, qd).map_err(err(tt))?;
-                        let tau = o.torque;
-                        // Continuous time: g(q) of this very stage, so "sampled"
-                        // and "exact" compensation coincide.
-                        let tau_plant = tau - o.gravity;
-                        let ext = external::<N>(&opts.pulses, tt);
-                        let qdd = plant
-                            .free
-                            .forward_dynamics(q, qd, &tau_plant, &ext)
-                            .map_err(err(tt))?;
-                        let mut ds = vec![0.0; s.len()];
-                        ctl.rates(&mut ds).map_err(err(tt))?;
-                        Ok((qdd, ds, tau))
-                    };
-                let (a1, s1, tau) = deriv(ctl, t, &q, &qd, &s)?;
-                let d = ctl.output().diagnostics;
-                out.push(Sample::from_diag(t, segment, &d, q.as_slice()));
-                if let Some(obs) = observer.as_mut() {
-                    obs(
-                        &Observation {
-                            t,
-                            q,
-                            qd,
-                            tau,
-                            tau_ext: external::<N>(&opts.pulses, t),
-                            qdd: a1,
-                        },
-                        ctl,
-                    );
-                }
-                if k == steps {
-                    break;
-                }
-                let add = |d: &[f64], f: f64| -> Vec<f64> {
-                    s.iter().zip(d).map(|(a, b)| a + f * b).collect()
-                };
-                let (q2, v2, st2) = (q + qd * (h / 2.0), qd + a1 * (h / 2.0), add(&s1, h / 2.0));
-                let (a2, s2, _) = deriv(ctl, t + h / 2.0, &q2, &v2, &st2)?;
-                let (q3, v3, st3) = (q + v2 * (h / 2.0), qd + a2 * (h / 2.0), add(&s2, h / 2.0));
-                let (a3, s3, _) = deriv(ctl, t + h / 2.0, &q3, &v3, &st3)?;
-                let (q4, v4, st4) = (q + v3 * h, qd + a3 * h, add(&s3, h));
-                let (a4, s4, _) = deriv(ctl, t + h, &q4, &v4, &st4)?;
-                q += (qd + v2 * 2.0 + v3 * 2.0 + v4) * (h / 6.0);
-                qd += (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
-                for i in 0..ns {
-                    s[i] += (s1[i] + 2.0 * s2[i] + 2.0 * s3[i] + s4[i]) * (h / 6.0);
-                }
-                ctl.project_state(&mut s).map_err(err(t))?;
-                ctl.set_state(&s).map_err(err(t))?;
+        let o = *ctl
+            .step(model, &q, &qd)
+            .map_err(|e| health.explain(t, &e))?;
+        health.record(t, &o.diagnostics);
+        samples.push(Sample::from_diag(t, segment, &o.diagnostics, q.as_slice()))?;
+        // Torque held over the period, in the plant's convention.
+        let (held, exact) = match opts.gravity {
+            Gravity::Exact => (o.torque - o.gravity, true),
+            Gravity::Sampled => (o.torque, false),
+        };
+        let ext0 = external::<N>(&opts.pulses, t);
+        if let Some(obs) = observer.as_mut() {
+            let qdd = if exact {
+                plant.free.forward_dynamics(&q, &qd, &held, &ext0)
+            } else {
+                model.forward_dynamics(&q, &qd, &held, &ext0)
             }
-            Mode::Sampled => {
-                let o = *ctl.step(model, &q, &qd).map_err(err(t))?;
-                out.push(Sample::from_diag(t, segment, &o.diagnostics, q.as_slice()));
-                // Torque held over the period, in the plant's convention.
-                let (held, exact) = match opts.gravity {
-                    Gravity::Exact => (o.torque - o.gravity, true),
-                    Gravity::Sampled => (o.torque, false),
-                };
-                let ext0 = external::<N>(&opts.pulses, t);
-                if let Some(obs) = observer.as_mut() {
-                    let qdd = if exact {
-                        plant.free.forward_dynamics(&q, &qd, &held, &ext0)
-                    } else {
-                        model.forward_dynamics(&q, &qd, &held, &ext0)
-                    }
-                    .map_err(err(t))?;
-                    let tau = if exact { held + o.gravity } else { held };
-                    obs(
-                        &Observation {
-                            t,
-                            q,
-                            qd,
-                            tau,
-                            tau_ext: ext0,
-                            qdd,
-                        },
-                        ctl,
-                    );
-                }
-                if k == steps {
-                    break;
-                }
-                let hs = h / opts.substeps as f64;
-                for j in 0..opts.substeps {
-                    let t0 = t + j as f64 * hs;
-                    rk4_plant(&mut q, &mut qd, hs, |dt, q, qd| {
-                        let ext = external::<N>(&opts.pulses, t0 + dt);
-                        if exact {
-                            plant.free.forward_dynamics(q, qd, &held, &ext)
-                        } else {
-                            model.forward_dynamics(q, qd, &held, &ext)
-                        }
-                        .map_err(err(t0 + dt))
-                    })?;
-                }
+            .map_err(|e| health.explain(t, &e))?;
+            let tau = if exact { held + o.gravity } else { held };
+            obs(
+                &Observation {
+                    t,
+                    q,
+                    qd,
+                    tau,
+                    tau_ext: ext0,
+                    qdd,
+                },
+                ctl,
+            );
+        }
+        if k == steps {
+            if let Some(p) = progress {
+                p(k as u64 + 1);
             }
+            break;
+        }
+        let hs = h / opts.substeps as f64;
+        for j in 0..opts.substeps {
+            let t0 = t + j as f64 * hs;
+            let health = &health;
+            rk4_plant(&mut q, &mut qd, hs, |dt, q, qd| {
+                let ext = external::<N>(&opts.pulses, t0 + dt);
+                if exact {
+                    plant.free.forward_dynamics(q, qd, &held, &ext)
+                } else {
+                    model.forward_dynamics(q, qd, &held, &ext)
+                }
+                .map_err(|e| health.explain(t0 + dt, &e))
+            })?;
         }
         if let Some(p) = progress {
             p(k as u64 + 1);
         }
     }
-    Ok(out)
+    Ok(samples.out)
 }

@@ -39,10 +39,12 @@ fn hierarchy_residual(o: &Observation<6>, ctl: &PlanarController<f64>) -> f64 {
     worst
 }
 
-/// Runs one controller for 10 s, checking the hierarchy every 20 ms.
-fn run_checked(kind: Kind, rate: f64) -> (Run, f64) {
+/// Runs one controller for 10 s with the integrator tolerances scaled by
+/// `tol` (1: the scenario's), checking the hierarchy every 20 ms.
+fn run_checked(kind: Kind, tol: f64) -> (Run, f64) {
     let mut sc = scenario();
-    sc.rate = rate;
+    sc.rtol *= tol;
+    sc.atol *= tol;
     let (plant, mut ctl, q0) = run::planar_setup(&sc, kind).expect("setup");
     let mut worst: f64 = 0.0;
     let mut obs = |o: &Observation<6>, c: &PlanarController<f64>| {
@@ -60,6 +62,7 @@ fn run_checked(kind: Kind, rate: f64) -> (Run, f64) {
             events: &mut none,
             observer: Some(&mut obs),
             progress: None,
+            sink: None,
         },
     )
     .expect("simulation");
@@ -103,21 +106,22 @@ fn rises(f: &Figures) -> [f64; 4] {
 
 #[test]
 fn planar_table1_energy_and_hierarchy() {
-    let (classical, res_c) = run_checked(Kind::Classical, 1000.0);
-    let (local, res_l) = run_checked(Kind::LocalTanks, 1000.0);
-    let (global, res_g) = run_checked(Kind::GlobalTank, 1000.0);
+    let (classical, res_c) = run_checked(Kind::Classical, 1.0);
+    let (local, res_l) = run_checked(Kind::LocalTanks, 1.0);
+    let (global, res_g) = run_checked(Kind::GlobalTank, 1.0);
     let (fc, fl, fg) = (figures(&classical), figures(&local), figures(&global));
 
-    // The integration error budget, measured: the local-tank run at 2 kHz.
-    // Whatever a level storage rises by at 1 kHz beyond what it does at
-    // 2 kHz is integrator error; the budget is the 1 kHz rise itself, bounded
-    // below 1e-3 of the classical rise of the same level.
-    let (local2, _) = run_checked(Kind::LocalTanks, 2000.0);
+    // The integration error budget, measured: the local-tank run with 10×
+    // tighter tolerances (rtol, atol). Whatever a level storage rises by at
+    // the scenario's tolerances beyond what it does at the tighter ones is
+    // integrator error; the budget is the rise itself, bounded below 1e-3 of
+    // the classical rise of the same level.
+    let (local2, _) = run_checked(Kind::LocalTanks, 0.1);
     let fl2 = figures(&local2);
     let (rc, rl, rl2) = (rises(&fc), rises(&fl), rises(&fl2));
     println!("classical rises {rc:?}, total {:e}", fc.energy_generated);
     println!(
-        "local rises 1 kHz {rl:?}, 2 kHz {rl2:?}, total {:e}",
+        "local rises {rl:?}, at 10x tighter tolerances {rl2:?}, total {:e}",
         fl.energy_generated
     );
     println!("global total {:e}", fg.energy_generated);
@@ -145,10 +149,11 @@ fn planar_table1_energy_and_hierarchy() {
             i + 2,
             rl[i]
         );
-        // The rise is integrator error: it does not grow when h halves.
+        // The rise is integrator error: it does not grow when the
+        // tolerances tighten.
         assert!(
             rl2[i] <= rl[i] * 1.01 + 1e-12,
-            "local level {} rise grows with finer h",
+            "local level {} rise grows with finer tolerances",
             i + 2
         );
     }
