@@ -693,7 +693,8 @@ impl Dopri5 {
                 // Approaching a surface to within the tolerances: put the
                 // state onto it (it cannot be told apart from the surface),
                 // which ends the approach in ever smaller steps.
-                if self.near_snap(sys, &g_prev, &g_end)? {
+                let near = self.near_snap(sys, &g_prev, &g_end)?;
+                if near.is_some() {
                     let y = self.y.clone();
                     let (h_next, dense) = (self.h, self.cont.clone());
                     let t1 = self.t;
@@ -708,7 +709,7 @@ impl Dopri5 {
                     t0,
                     t1: self.t,
                     attempts,
-                    event: None,
+                    event: near,
                 });
             }
             // End the step at the earliest crossing (the crossed end of its
@@ -753,14 +754,14 @@ impl Dopri5 {
     /// After an accepted step without crossing: for each function with a
     /// side that moved towards its surface and whose snap would change no
     /// entry of `y` by more than its error scale `atol + rtol |y_i|`, applies
-    /// the snap. Returns whether one was applied.
+    /// the snap. Returns the first function snapped.
     fn near_snap<S: System>(
         &mut self,
         sys: &mut S,
         g_prev: &[f64],
         g_end: &[f64],
-    ) -> Result<bool, Failure> {
-        let mut any = false;
+    ) -> Result<Option<usize>, Failure> {
+        let mut any = None;
         for (j, (&ge, &gp)) in g_end.iter().zip(g_prev).enumerate() {
             let side = f64::from(self.sides.get(j).copied().unwrap_or(0));
             if side == 0.0 || side * ge >= side * gp {
@@ -785,7 +786,7 @@ impl Dopri5 {
                 .all(|(i, (&a, &b))| (a - b).abs() <= self.scale(i, b, b));
             if close {
                 self.y.copy_from_slice(&self.scratch);
-                any = true;
+                any = any.or(Some(j));
             }
         }
         Ok(any)
@@ -920,5 +921,340 @@ fn dense_eval(cont: &[Vec<f64>; 5], theta: f64, out: &mut [f64]) {
     for (i, o) in out.iter_mut().enumerate() {
         *o = cont[0][i]
             + theta * (cont[1][i] + t1 * (cont[2][i] + theta * (cont[3][i] + t1 * cont[4][i])));
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use anyhow::anyhow;
+
+    /// `ẍ = −x` as `y = (x, v)`; switching function `x` (no snap).
+    struct Oscillator;
+
+    impl System for Oscillator {
+        fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+            dy[0] = y[1];
+            dy[1] = -y[0];
+            Ok(())
+        }
+        fn switching(&mut self, out: &mut Vec<f64>) {
+            out.clear();
+        }
+        fn snap(&mut self, _k: usize, _y: &mut [f64]) -> Result<bool> {
+            Ok(false)
+        }
+    }
+
+    /// The oscillator with `g = x` reported from the last evaluation.
+    struct OscillatorEvents {
+        x: f64,
+    }
+
+    impl System for OscillatorEvents {
+        fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+            self.x = y[0];
+            Oscillator.rhs(t, y, dy)
+        }
+        fn switching(&mut self, out: &mut Vec<f64>) {
+            out.clear();
+            out.push(self.x);
+        }
+        fn snap(&mut self, _k: usize, _y: &mut [f64]) -> Result<bool> {
+            Ok(false)
+        }
+    }
+
+    /// `ẏ = −λ y` with the switching function `y − level`, snapped onto it.
+    struct Decay {
+        lambda: f64,
+        level: f64,
+        y: f64,
+    }
+
+    impl System for Decay {
+        fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+            self.y = y[0];
+            dy[0] = -self.lambda * y[0];
+            Ok(())
+        }
+        fn switching(&mut self, out: &mut Vec<f64>) {
+            out.clear();
+            out.push(self.y - self.level);
+        }
+        fn snap(&mut self, _k: usize, y: &mut [f64]) -> Result<bool> {
+            y[0] = self.level;
+            Ok(true)
+        }
+    }
+
+    /// A switched scalar field with an attractive surface `x = 0`:
+    /// `ẋ = −1` above, `+½` below, and the Filippov rate 0 exactly on it;
+    /// `ż = 1` along the surface. The snap puts `x` onto 0.
+    struct Sliding {
+        x: f64,
+    }
+
+    impl System for Sliding {
+        fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+            self.x = y[0];
+            dy[0] = if y[0] > 0.0 {
+                -1.0
+            } else if y[0] < 0.0 {
+                0.5
+            } else {
+                0.0
+            };
+            dy[1] = 1.0;
+            Ok(())
+        }
+        fn switching(&mut self, out: &mut Vec<f64>) {
+            out.clear();
+            out.push(self.x);
+        }
+        fn snap(&mut self, _k: usize, y: &mut [f64]) -> Result<bool> {
+            y[0] = 0.0;
+            Ok(true)
+        }
+    }
+
+    fn opts(rtol: f64, atol: f64) -> Options {
+        Options {
+            rtol,
+            atol,
+            min_step: 1e-12,
+            max_step: f64::INFINITY,
+            first_step: None,
+        }
+    }
+
+    /// Fixed steps `h`: tolerances that accept everything and `max_step = h`.
+    fn fixed(h: f64) -> Options {
+        Options {
+            rtol: 1e6,
+            atol: 1e6,
+            min_step: 1e-12,
+            max_step: h,
+            first_step: Some(h),
+        }
+    }
+
+    fn run_to<S: System>(integ: &mut Dopri5, sys: &mut S, t_end: f64) -> usize {
+        let mut n = 0;
+        while integ.t() < t_end {
+            integ.step(sys, t_end, 10_000).expect("step");
+            n += 1;
+        }
+        n
+    }
+
+    /// Fifth order: with fixed steps the global error of the oscillator at
+    /// `t = 2π` falls by 2⁵ per halving of `h` (observed order in [4.6, 5.4]).
+    #[test]
+    fn fifth_order_on_the_oscillator() {
+        let t_end = 2.0 * std::f64::consts::PI;
+        let mut errs = Vec::new();
+        for n in [16, 32, 64, 128] {
+            let h = t_end / n as f64;
+            let mut integ = Dopri5::new(&mut Oscillator, 0.0, &[1.0, 0.0], fixed(h)).unwrap();
+            let steps = run_to(&mut integ, &mut Oscillator, t_end);
+            assert_eq!(steps, n);
+            let y = integ.y();
+            errs.push(((y[0] - 1.0).powi(2) + y[1].powi(2)).sqrt());
+        }
+        for w in errs.windows(2) {
+            let order = (w[0] / w[1]).log2();
+            assert!((4.6..=5.4).contains(&order), "order {order}: {errs:?}");
+        }
+        assert!(errs[3] < 1e-9, "{errs:?}");
+    }
+
+    /// Tolerance proportionality on `ẏ = −y`: the error at `t = 5` stays
+    /// within a small multiple of the tolerance and shrinks with it.
+    #[test]
+    fn error_control_on_exponential_decay() {
+        let mut prev = f64::INFINITY;
+        for tol in [1e-6, 1e-8, 1e-10, 1e-12] {
+            let mut sys = Decay {
+                lambda: 1.0,
+                level: -1.0, // never reached
+                y: 1.0,
+            };
+            let mut integ = Dopri5::new(&mut sys, 0.0, &[1.0], opts(tol, tol * 1e-3)).unwrap();
+            run_to(&mut integ, &mut sys, 5.0);
+            let exact = (-5.0f64).exp();
+            let err = (integ.y()[0] - exact).abs() / exact;
+            assert!(err < 20.0 * tol, "tol {tol}: relative error {err:e}");
+            assert!(err < prev, "tol {tol}: {err:e} not below {prev:e}");
+            prev = err;
+            let s = integ.stats();
+            assert_eq!(s.evaluations, 6 * (s.accepted + s.rejected) + 2 + 0);
+        }
+    }
+
+    /// The dense output is of order 4: its error at interior points falls
+    /// by at least 2⁴ per halving of the step (observed ≈ 2⁵ on this problem).
+    #[test]
+    fn dense_output_order() {
+        let mut errs = Vec::new();
+        for h in [0.2, 0.1, 0.05] {
+            let mut integ = Dopri5::new(&mut Oscillator, 0.0, &[1.0, 0.0], fixed(h)).unwrap();
+            let mut worst: f64 = 0.0;
+            let mut y = [0.0; 2];
+            while integ.t() < 3.0 {
+                let info = integ.step(&mut Oscillator, 3.0, 100).unwrap();
+                for k in 1..10 {
+                    let t = info.t0 + (info.t1 - info.t0) * k as f64 / 10.0;
+                    integ.dense(t, &mut y);
+                    worst = worst
+                        .max((y[0] - t.cos()).abs())
+                        .max((y[1] + t.sin()).abs());
+                }
+                // Exact at the end of the step.
+                integ.dense(info.t1, &mut y);
+                assert_eq!(y, [integ.y()[0], integ.y()[1]]);
+            }
+            errs.push(worst);
+        }
+        for w in errs.windows(2) {
+            let order = (w[0] / w[1]).log2();
+            assert!(order >= 4.0, "dense order {order}: {errs:?}");
+        }
+        assert!(errs[2] < 1e-7, "{errs:?}");
+    }
+
+    /// Events: the zeros of `x = cos t` at π/2 and 3π/2 end steps to within
+    /// 1e-9 s, and a snapped threshold of `ẏ = −y` is met exactly at ln 2.
+    #[test]
+    fn event_location() {
+        let mut sys = OscillatorEvents { x: 1.0 };
+        let mut integ = Dopri5::new(&mut sys, 0.0, &[1.0, 0.0], opts(1e-10, 1e-12)).unwrap();
+        let mut events = Vec::new();
+        while integ.t() < 5.0 {
+            let info = integ.step(&mut sys, 5.0, 1000).unwrap();
+            if let Some(j) = info.event {
+                assert_eq!(j, 0);
+                events.push(info.t1);
+            }
+        }
+        let pi = std::f64::consts::PI;
+        assert_eq!(events.len(), 2, "{events:?}");
+        assert!(
+            (events[0] - pi / 2.0).abs() < 1e-9,
+            "{:e}",
+            events[0] - pi / 2.0
+        );
+        assert!(
+            (events[1] - 1.5 * pi).abs() < 1e-9,
+            "{:e}",
+            events[1] - 1.5 * pi
+        );
+
+        let mut sys = Decay {
+            lambda: 1.0,
+            level: 0.5,
+            y: 1.0,
+        };
+        let mut integ = Dopri5::new(&mut sys, 0.0, &[1.0], opts(1e-10, 1e-12)).unwrap();
+        let mut at = None;
+        while integ.t() < 2.0 {
+            let info = integ.step(&mut sys, 2.0, 1000).unwrap();
+            if info.event.is_some() {
+                assert!(at.is_none(), "one crossing only");
+                at = Some(info.t1);
+                assert_eq!(integ.y()[0], 0.5, "snapped exactly onto the level");
+            }
+        }
+        let at = at.expect("event");
+        assert!((at - 2f64.ln()).abs() < 1e-9, "{:e}", at - 2f64.ln());
+        // The decay goes on below the level (no sliding there).
+        assert!((integ.y()[0] - (-2.0f64).exp()).abs() < 1e-8);
+    }
+
+    /// Sliding without chattering: the field of [`Sliding`] reaches `x = 0`
+    /// at t = 1; from then on `x` is 0 bitwise, with one event and a few
+    /// dozen steps for 10 s, and `z` is still integrated exactly.
+    #[test]
+    fn sliding_on_an_attractive_surface() {
+        let mut sys = Sliding { x: 1.0 };
+        let mut integ = Dopri5::new(&mut sys, 0.0, &[1.0, 0.0], opts(1e-10, 1e-12)).unwrap();
+        let mut first = None;
+        let mut y = [0.0; 2];
+        while integ.t() < 10.0 {
+            let info = integ.step(&mut sys, 10.0, 1000).unwrap();
+            if info.event.is_some() && first.is_none() {
+                first = Some(info.t1);
+            }
+            if info.t1 > 1.0 + 1e-6 {
+                assert_eq!(integ.y()[0], 0.0, "left the surface at {}", info.t1);
+                integ.dense(0.5 * (info.t0 + info.t1).max(1.0 + 1e-6), &mut y);
+                assert!(y[0].abs() < 1e-9);
+            }
+        }
+        let first = first.expect("reached the surface");
+        assert!((first - 1.0).abs() < 1e-9, "{first}");
+        let s = integ.stats();
+        assert_eq!(s.events, 1, "{s:?}");
+        assert!(s.accepted < 60, "{s:?}");
+        assert!((integ.y()[1] - 10.0).abs() < 1e-9);
+    }
+
+    /// A right-hand side that turns non-finite beyond `y = 2` (on `ẏ = y`)
+    /// stops the integration at t = ln 2 as "not finite"; one that fails
+    /// there stops it with its error.
+    #[test]
+    fn failures_are_reported() {
+        struct Nan;
+        impl System for Nan {
+            fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+                dy[0] = if y[0] > 2.0 { f64::NAN } else { y[0] };
+                Ok(())
+            }
+            fn switching(&mut self, out: &mut Vec<f64>) {
+                out.clear();
+            }
+            fn snap(&mut self, _k: usize, _y: &mut [f64]) -> Result<bool> {
+                Ok(false)
+            }
+        }
+        let mut integ = Dopri5::new(&mut Nan, 0.0, &[1.0], opts(1e-8, 1e-10)).unwrap();
+        let fail = loop {
+            if let Err(f) = integ.step(&mut Nan, 2.0, 1000) {
+                break f;
+            }
+        };
+        assert!((fail.t - 2f64.ln()).abs() < 1e-6, "{fail:?}");
+        assert!(fail.not_finite, "{fail:?}");
+        assert_eq!(fail.kind, FailureKind::MinStep);
+
+        struct Limited;
+        impl System for Limited {
+            fn rhs(&mut self, _t: f64, y: &[f64], dy: &mut [f64]) -> Result<()> {
+                if y[0] > 2.0 {
+                    return Err(anyhow!("beyond 2"));
+                }
+                dy[0] = y[0];
+                Ok(())
+            }
+            fn switching(&mut self, out: &mut Vec<f64>) {
+                out.clear();
+            }
+            fn snap(&mut self, _k: usize, _y: &mut [f64]) -> Result<bool> {
+                Ok(false)
+            }
+        }
+        let mut integ = Dopri5::new(&mut Limited, 0.0, &[1.0], opts(1e-8, 1e-10)).unwrap();
+        let fail = loop {
+            match integ.step(&mut Limited, 2.0, 1000) {
+                Ok(_) => {}
+                Err(f) => break f,
+            }
+        };
+        assert!((fail.t - 2f64.ln()).abs() < 1e-6, "{fail:?}");
+        assert_eq!(
+            fail.error.map(|e| e.to_string()).as_deref(),
+            Some("beyond 2")
+        );
     }
 }
