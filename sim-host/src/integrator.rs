@@ -24,10 +24,11 @@
 //! after an accepted step (no increase right after a rejection), and
 //! `h_new = h · max(0.2, 0.9 · err^(−0.17))` after a rejected one; a step whose
 //! right-hand side fails (an [`System::rhs`] error) is rejected with
-//! `h ← h/5`. The first step size is Hairer's `hinit` estimate. Below
-//! [`Options::min_step`] the integration stops with [`FailureKind::MinStep`],
-//! and a call of [`Dopri5::step`] that needs more attempts than its budget
-//! stops with [`FailureKind::StepCap`]: the work is bounded.
+//! `h ← h/5`. The first step size is Hairer's `hinit` estimate. Steps are
+//! never smaller than [`Options::min_step`]; when a step of that size is
+//! rejected the integration stops with [`FailureKind::MinStep`], and a call of
+//! [`Dopri5::step`] that needs more attempts than its budget stops with
+//! [`FailureKind::StepCap`]: the work is bounded.
 //!
 //! **Dense output.** The fourth-order continuous extension of `dopri5`
 //! (`CONTD5`), exact at both ends of the step, from the stages of the step
@@ -44,16 +45,33 @@
 //! Then the crossing is located on the dense output by the Illinois variant of
 //! regula falsi, safeguarded by bisection, on `σ_j g_j(y(t))` with the
 //! bracket kept (`> 0` before, `≤ 0` after), to `10⁻⁹` of the step (at most
-//! [`MAX_ROOT_ITERATIONS`] evaluations). The step is shortened to end at the
-//! crossed end of the earliest bracket, with the state taken from the dense
-//! output there (its error is that of the accepted step: a step across a jump
-//! of `f` passes the error test only once `h` is small enough for the jump's
-//! effect to be within the tolerances, which the error control enforces by
-//! rejecting the larger steps), the system may put the state exactly onto the
-//! surface ([`System::snap`], e.g. a tank energy onto its threshold), and the
-//! integration restarts there (FSAL dropped; the sides are taken from the
-//! switching functions at the new state, `0` for a function put onto its
-//! surface).
+//! [`MAX_ROOT_ITERATIONS`] evaluations).
+//!
+//! - If most of the step lies past the crossing (beyond [`REDO_THRESHOLD`]),
+//!   the step is redone once from its start, ending at the located time: the
+//!   stages past a switch saw the other branch of `f`, so the dense output of
+//!   a step across it is not to be trusted far from its start.
+//! - Otherwise the step is shortened to end at the crossed end of the earliest
+//!   bracket, the state taken from the dense output there (near `θ = 0` the
+//!   interpolant matches `y` and `f(t, y)`, so its error is of second order in
+//!   the part of the step before the crossing).
+//! - The system may then put the state exactly onto the surface
+//!   ([`System::snap`], e.g. a tank energy onto its threshold), and the
+//!   integration restarts there (FSAL dropped; the sides are taken from the
+//!   switching functions at the new state, `0` for a function on its surface).
+//!
+//! A switch can also hide inside a step whose end lies on the old side (the
+//! two fields of the switch pushing the blended solution back): the
+//! switching functions are therefore also read at every stage, and a step in
+//! which a stage crossed but the end did not is retried, ending just past the
+//! first-order estimate `τ = −g/ġ` of the crossing (slope from the dense
+//! output at `θ → 0`, where it is exact). A step rejected by the error test
+//! with such a crossing is retried the same way. When that estimate is below
+//! two minimum steps, or when an accepted step ends approaching a surface so
+//! closely that the snap changes no entry of `y` by more than its error scale
+//! `atol + rtol |y_i|`, the state is put onto the surface where it is: it
+//! cannot be told from the surface at the integration's resolution (the snap
+//! changes a tank energy by at most `|Ė| · 2 min_step` or its error scale).
 //!
 //! **Sliding.** A function whose side is `0` raises no event: a state held on
 //! the surface by the system's own law (Filippov sliding, where `f` gives a
@@ -559,6 +577,8 @@ impl Dopri5 {
         let mut last_error: Option<anyhow::Error> = None;
         let mut redo = true;
         let h_suggested = self.h;
+        // The last attempt was rejected at the smallest step size.
+        let mut at_min = false;
         if t_stop <= self.t {
             return Ok(StepInfo {
                 t0: self.t,
@@ -577,8 +597,9 @@ impl Dopri5 {
                     error: last_error,
                 });
             }
-            let mut h = self.h.min(self.opts.max_step);
-            if h < self.opts.min_step {
+            let mut h = self.h.min(self.opts.max_step).max(self.opts.min_step);
+            if at_min {
+                // The smallest step was rejected: the step size collapsed.
                 return Err(Failure {
                     kind: FailureKind::MinStep,
                     t: self.t,
@@ -603,6 +624,7 @@ impl Dopri5 {
                     // The right-hand side failed inside the step: retry smaller.
                     not_finite = false;
                     last_error = Some(e);
+                    at_min = h <= self.opts.min_step;
                     self.stats.rejected += 1;
                     self.h = h * FAC_MIN;
                     rejected_before = true;
@@ -612,6 +634,7 @@ impl Dopri5 {
             sys.switching(&mut self.g_new);
             let g_end = self.g_new.clone();
             if !(err <= 1.0) {
+                at_min = h <= self.opts.min_step;
                 self.stats.rejected += 1;
                 let fac = if err.is_finite() {
                     (err.powf(EXPO1) / SAFE).min(1.0 / FAC_MIN)
@@ -624,6 +647,11 @@ impl Dopri5 {
                 // likely cause): retry ending near it, if that is shorter.
                 if let (true, Some((c, j))) = (err.is_finite(), self.stage_cross) {
                     if let Some(tau) = self.linear_crossing(sys, h, c, j) {
+                        if tau <= 2.0 * self.opts.min_step {
+                            if let Some(info) = self.snap_here(sys, j, attempts)? {
+                                return Ok(info);
+                            }
+                        }
                         self.h = self.h.min(tau).max(self.opts.min_step);
                     }
                 } else if err.is_finite() && self.crossed(&g_end) {
@@ -644,6 +672,7 @@ impl Dopri5 {
                 Err(e) => {
                     // The right-hand side failed at an interpolated state.
                     last_error = Some(e);
+                    at_min = h <= self.opts.min_step;
                     self.stats.rejected += 1;
                     self.h = h * FAC_MIN;
                     rejected_before = true;
@@ -658,6 +687,11 @@ impl Dopri5 {
                 // unseen. Retry ending just past the crossing.
                 self.stats.rejected += 1;
                 let lin = self.linear_crossing(sys, h, c, j);
+                if lin.is_some_and(|tau| tau <= 2.0 * self.opts.min_step) {
+                    if let Some(info) = self.snap_here(sys, j, attempts)? {
+                        return Ok(info);
+                    }
+                }
                 self.h = lin
                     .unwrap_or(c.min(0.5) * h)
                     .min(0.5 * h)
@@ -665,7 +699,7 @@ impl Dopri5 {
                 rejected_before = true;
                 continue;
             }
-            if redo && first > REDO_THRESHOLD && first < 1.0 - 1e-9 {
+            if redo && first > REDO_THRESHOLD && first < 1.0 - 1e-9 && can_shrink {
                 // Most of the step lies past the crossing, where its stages saw
                 // the other branch of f: redo it once, ending at the crossing.
                 redo = false;
@@ -790,6 +824,40 @@ impl Dopri5 {
             }
         }
         Ok(any)
+    }
+
+    /// The crossing of function `j` is less than two minimum steps ahead
+    /// (first-order estimate): below the time resolution of the integration,
+    /// so the state is put onto the surface where it is, and the
+    /// integration restarts there (a zero-length step with the event).
+    /// `None` if the system has no snap for `j`.
+    fn snap_here<S: System>(
+        &mut self,
+        sys: &mut S,
+        j: usize,
+        attempts: usize,
+    ) -> Result<Option<StepInfo>, Failure> {
+        let mut y = self.y.clone();
+        let fail = |t: f64, e: anyhow::Error| Failure {
+            kind: FailureKind::Evaluation,
+            t,
+            h: 0.0,
+            not_finite: false,
+            error: Some(e),
+        };
+        if !sys.snap(j, &mut y).map_err(|e| fail(self.t, e))? {
+            return Ok(None);
+        }
+        let h_next = self.h;
+        self.restart(sys, self.t, &y)?;
+        self.h = h_next;
+        self.stats.events += 1;
+        Ok(Some(StepInfo {
+            t0: self.t,
+            t1: self.t,
+            attempts,
+            event: Some(j),
+        }))
     }
 
     /// Whether a function with a side has crossed at the end of the attempt.
