@@ -633,7 +633,7 @@ impl Dopri5 {
             };
             sys.switching(&mut self.g_new);
             let g_end = self.g_new.clone();
-            if !(err <= 1.0) {
+            if err.is_nan() || err > 1.0 {
                 at_min = h <= self.opts.min_step;
                 self.stats.rejected += 1;
                 let fac = if err.is_finite() {
@@ -887,7 +887,7 @@ impl Dopri5 {
         let theta = 1e-3 * c;
         let gp = side * self.g_at(sys, theta, j).ok()?;
         let slope = (gp - g0) / theta; // per unit θ of this step
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             return None;
         }
         let tau = (g0 / -slope) * h * (1.0 + 1e-3);
@@ -1157,7 +1157,8 @@ mod tests {
             assert!(err < prev, "tol {tol}: {err:e} not below {prev:e}");
             prev = err;
             let s = integ.stats();
-            assert_eq!(s.evaluations, 6 * (s.accepted + s.rejected) + 2 + 0);
+            // Six per attempt (FSAL), one at the start, one for the first step size.
+            assert_eq!(s.evaluations, 6 * (s.accepted + s.rejected) + 2);
         }
     }
 

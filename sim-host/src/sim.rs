@@ -291,11 +291,13 @@ pub struct Hooks<'a, L, const N: usize, const F: usize> {
     pub progress: Option<&'a dyn Fn(u64)>,
     /// When `Some`, every sample goes here (in time order) and
     /// [`simulate`] returns an empty `Vec`; an error stops the run.
+    #[allow(clippy::type_complexity)]
     pub sink: Option<&'a mut dyn FnMut(&Sample) -> Result<()>>,
 }
 
 /// Where the samples go.
 struct Samples<'a> {
+    #[allow(clippy::type_complexity)]
     sink: Option<&'a mut dyn FnMut(&Sample) -> Result<()>>,
     out: Vec<Sample>,
 }

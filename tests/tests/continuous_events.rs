@@ -283,7 +283,7 @@ fn sink_and_honest_errors() {
 
     // A step cap of one attempt per control period cannot be met.
     let sc = planar(&["duration=0.5".to_string(), "max_steps=1".to_string()]);
-    let e = go(&sc, Kind::LocalTanks).err().expect("stalls");
+    let e = go(&sc, Kind::LocalTanks).expect_err("stalls");
     println!("{e}");
     assert!(
         e.starts_with("simulation stalled at t = ") && e.contains("max_steps = 1"),
