@@ -593,12 +593,19 @@ fn check_decoupled(d: &[(f64, f64, Vec<f64>)]) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// Levels `1 … k−1` must not see a change of level `k` — except, when the
+/// global tank sits exactly on `E^min` (`shared_switch`), the tank levels
+/// `2 … k−1`: there the continuous law is the Filippov sliding solution, whose
+/// one clutch `β_eq = −Σp0/Σp1` for all levels `i ≥ 2` depends on every
+/// level's flow (crate::tank), so only level 1 is checked.
 fn check_unchanged(
     a: &[(f64, f64, Vec<f64>)],
     b: &[(f64, f64, Vec<f64>)],
     k: usize,
+    shared_switch: bool,
 ) -> Result<(), TestCaseError> {
-    for i in 0..(k - 1).min(a.len()) {
+    let upto = if shared_switch { 1 } else { k - 1 };
+    for i in 0..upto.min(k - 1).min(a.len()) {
         let (va, vb) = (&a[i].2, &b[i].2);
         let norm = va.iter().map(|x| x * x).sum::<f64>().sqrt();
         let diff = va
@@ -616,12 +623,23 @@ fn check_unchanged(
     Ok(())
 }
 
+/// The global tank holds exactly `E^min` (the Filippov sliding set).
+fn on_global_switch<Mdl: ?Sized, L, const N: usize>(ctl: &Controller<f64, Mdl, L, N>) -> bool
+where
+    Mdl: crate::model::RobotModel<f64, N>,
+    L: crate::controller::ControlLevels<f64, Mdl, N>,
+{
+    ctl.global_tank()
+        .is_some_and(|g| g.energy() == g.params().e_min())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 32, .. ProptestConfig::default() })]
 
     /// Closed loop with the planar rigid-body model, all policies: every level
     /// above the last obeys `Λ_i v̇_i + μ_ii v_i = F_i`, and changing a lower
-    /// level's reference and gains leaves every higher level's `v̇_i` unchanged.
+    /// level's reference and gains leaves every higher level's `v̇_i` unchanged
+    /// (level 1 only where the global tank slides on `E^min`: [`check_unchanged`]).
     #[test]
     fn decoupling_planar(seed in any::<u64>()) {
         let model = planar_model();
@@ -641,7 +659,7 @@ proptest! {
                 let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
                 let d = above_last!(other, &qd, &qdd; 0, 1, 2, 3);
                 check_decoupled(&d)?;
-                check_unchanged(&base, &d, k)?;
+                check_unchanged(&base, &d, k, on_global_switch(&ctl))?;
             }
         }
     }
@@ -666,7 +684,7 @@ proptest! {
                 let qdd = model.forward_dynamics(&q, &qd, &tau, &zero).expect("fd");
                 let d = above_last!(other, &qd, &qdd; 0, 1);
                 check_decoupled(&d)?;
-                check_unchanged(&base, &d, k)?;
+                check_unchanged(&base, &d, k, on_global_switch(&ctl))?;
             }
         }
     }
