@@ -148,6 +148,19 @@ fn run<T: F>(input: &Input) {
                 let (ee, p0, p1) = (T::of(ee.get()), T::of(p0.get()), T::of(p1.get()));
                 let f = tank.evaluate(ee, p0, p1);
                 assert_eq!(tank.energy(), e, "evaluate mutated");
+                // On the δ = 0 switch with p1 < 0: the Filippov clutch
+                // β = clamp(−p0/p1, 0, 1), sliding (Ė = 0) when in [0, 1].
+                if ee == e_min && params.ramp() == zero && p1 < zero {
+                    let beta_eq = -p0 / p1;
+                    if beta_eq >= zero && beta_eq <= one {
+                        assert!(f.beta.to_bits_eq(beta_eq), "{f:?} vs β_eq = {beta_eq:?}");
+                        assert_eq!((f.alpha, f.rate), (zero, zero), "{f:?}");
+                    } else {
+                        let b = if beta_eq > one { one } else { zero };
+                        assert!(f.beta.to_bits_eq(b), "{f:?} vs β = {b:?}");
+                    }
+                    continue;
+                }
                 let b = tank.clutch(ee);
                 assert!(b >= zero && b <= one, "clutch {b:?}");
                 assert!(f.beta.to_bits_eq(b), "{f:?} vs β = {b:?}");
