@@ -177,7 +177,7 @@ fn mode_name(m: Mode) -> &'static str {
 /// A description of the gravity compensation of a scenario.
 pub fn gravity_text(sc: &Scenario) -> &'static str {
     match (sc.mode, sc.gravity) {
-        (Mode::Continuous, _) => "exact, inside the plant (τ − g(q) applied to the plant without gravity, g of every RK4 stage)",
+        (Mode::Continuous, _) => "exact, inside the plant (τ − g(q) applied to the plant without gravity, g of every integrator stage)",
         (Mode::Sampled, Gravity::Exact) => "exact, inside the plant (held τ_k − g(q_k); the exact g(q) cancels inside every plant sub-step)",
         (Mode::Sampled, Gravity::Sampled) => "sampled (held τ_k contains g(q_k); the plant has gravity)",
     }
@@ -206,7 +206,12 @@ pub fn summary(sc: &Scenario, runs: &[Run], derived: Option<Value>, tanks_used: 
         "duration": sc.duration,
         "control_period": sc.period(),
         "plant_substeps": if sc.mode == Mode::Sampled { sc.substeps } else { 1 },
-        "integrator": "RK4",
+        "integrator": match sc.mode {
+            Mode::Continuous => "DOPRI5 (error control, events at the law's switches)",
+            Mode::Sampled => "RK4 plant sub-steps",
+        },
+        "rtol": if sc.mode == Mode::Continuous { Some(sc.rtol) } else { None },
+        "atol": if sc.mode == Mode::Continuous { Some(sc.atol) } else { None },
         "gravity": gravity_text(sc),
         "q0": sc.q0,
         "step_times": runs.first().map(|r| r.step_times.clone()).unwrap_or_default(),
