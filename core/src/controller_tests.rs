@@ -624,9 +624,9 @@ fn check_unchanged(
 }
 
 /// The global tank holds exactly `E^min` (the Filippov sliding set).
-fn on_global_switch<Mdl: ?Sized, L, const N: usize>(ctl: &Controller<f64, Mdl, L, N>) -> bool
+fn on_global_switch<Mdl, L, const N: usize>(ctl: &Controller<f64, Mdl, L, N>) -> bool
 where
-    Mdl: crate::model::RobotModel<f64, N>,
+    Mdl: crate::model::RobotModel<f64, N> + ?Sized,
     L: crate::controller::ControlLevels<f64, Mdl, N>,
 {
     ctl.global_tank()

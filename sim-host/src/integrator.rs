@@ -337,9 +337,8 @@ impl Dopri5 {
         };
         sys.project(&mut self.y).map_err(|e| fail(t, e))?;
         self.stats.evaluations += 1;
-        let (k0, rest) = self.k.split_at_mut(1);
-        let _ = rest;
-        sys.rhs(t, &self.y, &mut k0[0]).map_err(|e| fail(t, e))?;
+        sys.rhs(t, &self.y, &mut self.k[0])
+            .map_err(|e| fail(t, e))?;
         sys.switching(&mut self.g);
         self.sides = self.g.iter().map(|&v| sign(v)).collect();
         self.fac_old = 1e-4;
@@ -353,8 +352,8 @@ impl Dopri5 {
         Ok(())
     }
 
-    fn scale(&self, i: usize, a: f64, b: f64) -> f64 {
-        let _ = i;
+    /// The error scale `atol + rtol · max(|a|, |b|)` of one entry.
+    fn scale(&self, a: f64, b: f64) -> f64 {
         self.opts.atol + self.opts.rtol * a.abs().max(b.abs())
     }
 
@@ -363,7 +362,7 @@ impl Dopri5 {
         let n = self.n.max(1) as f64;
         let (mut dnf, mut dny) = (0.0, 0.0);
         for i in 0..self.n {
-            let sk = self.scale(i, self.y[i], self.y[i]);
+            let sk = self.scale(self.y[i], self.y[i]);
             dnf += (self.k[0][i] / sk).powi(2);
             dny += (self.y[i] / sk).powi(2);
         }
@@ -382,7 +381,7 @@ impl Dopri5 {
         let der2 = if ok {
             let mut s = 0.0;
             for i in 0..self.n {
-                let sk = self.scale(i, self.y[i], self.y[i]);
+                let sk = self.scale(self.y[i], self.y[i]);
                 s += ((self.scratch[i] - self.k[0][i]) / sk).powi(2);
             }
             (s / n).sqrt() / h
@@ -464,7 +463,7 @@ impl Dopri5 {
                     + E5 * k[4][i]
                     + E6 * k[5][i]
                     + E7 * k[6][i]);
-            let sk = self.scale(i, self.y[i], self.y1[i]);
+            let sk = self.scale(self.y[i], self.y1[i]);
             err += (e / sk).powi(2);
         }
         Ok((err / n.max(1) as f64).sqrt())
@@ -816,8 +815,7 @@ impl Dopri5 {
                 .scratch
                 .iter()
                 .zip(&self.y)
-                .enumerate()
-                .all(|(i, (&a, &b))| (a - b).abs() <= self.scale(i, b, b));
+                .all(|(&a, &b)| (a - b).abs() <= self.scale(b, b));
             if close {
                 self.y.copy_from_slice(&self.scratch);
                 any = any.or(Some(j));
