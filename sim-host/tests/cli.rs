@@ -2,8 +2,19 @@
 
 use std::process::Command;
 
+/// The binary under test (`PHIC_SIM_BIN` overrides it, e.g. to check that a
+/// test fails on an older build).
 fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_phic-sim"))
+    Command::new(std::env::var("PHIC_SIM_BIN").unwrap_or(env!("CARGO_BIN_EXE_phic-sim").into()))
+}
+
+/// A fresh temporary directory path (not created).
+fn temp(name: &str) -> std::path::PathBuf {
+    static COUNT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let d = std::env::temp_dir().join(format!("phic-sim-cli-{}-{name}-{k}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
 }
 
 #[test]
@@ -83,6 +94,28 @@ fn fails(args: &[&str], needle: &str) {
     assert!(!err.contains("panicked"), "{args:?} panicked");
 }
 
+/// Like [`fails`], with `--out DIR`: the failed command must leave no directory.
+fn fails_clean(args: &[&str], needles: &[&str]) -> String {
+    let dir = temp("failed");
+    let out = bin()
+        .args(args)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    for needle in needles {
+        assert!(
+            err.contains(needle),
+            "{args:?}: stderr `{err}` lacks `{needle}`"
+        );
+    }
+    assert!(!err.contains("panicked"), "{args:?} panicked");
+    assert!(!dir.exists(), "{args:?} left `{}` behind", dir.display());
+    err
+}
+
 #[test]
 fn bad_arguments_exit_with_2() {
     fails(&["compare", "nosuch"], "unknown scenario");
@@ -129,4 +162,311 @@ fn short_run_writes_outputs() {
     let csv = std::fs::read_to_string(dir.join("local.csv")).expect("csv");
     assert!(csv.lines().next().expect("header").contains("T_1[J]"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn nonsense_rates_and_sub_steps_are_refused_not_aborted() {
+    // Property (item 6): rates, durations and sub-steps that would need
+    // absurd memory or time end with a message naming the limit (exit 2),
+    // never with an allocation abort (exit 134).
+    let run = [
+        "run",
+        "planar",
+        "--controller",
+        "local",
+        "--mode",
+        "sampled",
+    ];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        run.iter().chain(extra).copied().collect()
+    };
+    fails_clean(
+        &with(&["--rate", "1e9"]),
+        &["rate = 1000000000 Hz", "1 MHz"],
+    );
+    fails_clean(
+        &with(&["--duration", "1e7"]),
+        &[
+            "duration = 10000000 s at rate = 1000 Hz",
+            "1.000e10 control steps",
+            "limit of 1e9",
+        ],
+    );
+    fails_clean(
+        &with(&["--set", "substeps=1000000"]),
+        &["substeps = 1000000", "10000"],
+    );
+    fails_clean(
+        &with(&["--rate", "1e6", "--set", "substeps=4"]),
+        &["sub-steps of 2.500e-7 s", "1 µs"],
+    );
+}
+
+#[test]
+fn a_diverging_simulation_is_reported_as_such() {
+    // Property (item 7): a run that blows up says "diverged", when, and what
+    // to try; `compare` names the controller; no empty directory is left.
+    let diverge = [
+        "--rate",
+        "10",
+        "--set",
+        "planar.stiffness=[1e12,10,40,50,100]",
+        "--set",
+        "planar.tcp_goal=[10,10]",
+        "--no-plots",
+    ];
+    let mut args = vec!["run", "planar", "--controller", "local"];
+    args.extend(diverge);
+    fails_clean(
+        &args,
+        &[
+            "planar local: the simulation diverged between t = ",
+            "--rate, now 10 Hz",
+        ],
+    );
+    let mut args = vec!["compare", "planar"];
+    args.extend(diverge);
+    fails_clean(&args, &["planar classical: the simulation diverged"]);
+}
+
+#[test]
+fn a_failure_after_the_first_controller_leaves_no_output() {
+    // Property (item 7): when `compare` fails after a controller has written
+    // its CSV, nothing it wrote remains (here: the derived level-5 tank is
+    // narrower than the clutch ramp, found after the classical run).
+    fails_clean(
+        &[
+            "compare",
+            "planar",
+            "--duration",
+            "0.2",
+            "--derive-tanks",
+            "--set",
+            "planar.clutch_ramp=0.001",
+            "--no-plots",
+        ],
+        &["the derived tank of level 5", "clutch_ramp = 0.001"],
+    );
+}
+
+#[test]
+fn inputs_that_were_silently_ignored_are_errors() {
+    // Property (item 8): every one of these used to run while ignoring or
+    // rewriting what was asked; each is now an error naming entry and value.
+    let short = ["--duration", "0.05", "--no-plots"];
+    let case = |cmd: &[&'static str], needles: &[&str]| {
+        let mut a: Vec<&str> = cmd.to_vec();
+        a.extend(short);
+        fails_clean(&a, needles);
+    };
+    let step = |time: &str| {
+        format!("steps=[{{time={time}, left_hand=[0,0,0], right_hand=[0,0,0], torso=[0,0,0]}}]")
+    };
+    let neg = step("-1.0");
+    let nan = step("nan");
+    let unsorted = "steps=[{time=0.03, left_hand=[0,0,0], right_hand=[0,0,0], torso=[0,0,0]}, \
+                    {time=0.01, left_hand=[0,0,0], right_hand=[0,0,0], torso=[0,0,0]}]";
+    let leak = |s: String| -> &'static str { Box::leak(s.into_boxed_str()) };
+    case(
+        &[
+            "compare",
+            "planar",
+            "--mode",
+            "sampled",
+            "--set",
+            "substeps=1000000",
+        ],
+        &["substeps = 1000000"],
+    );
+    case(
+        &["compare", "justin", "--set", leak(neg)],
+        &["steps[0].time = -1"],
+    );
+    case(
+        &["compare", "justin", "--set", leak(nan)],
+        &["steps[0].time = NaN"],
+    );
+    case(
+        &["compare", "justin", "--set", unsorted],
+        &[
+            "steps[1].time = 0.01 s",
+            "time order",
+            "steps[0].time = 0.03 s",
+        ],
+    );
+    case(
+        &["compare", "planar", "--gravity", "sampled"],
+        &["gravity = sampled needs mode = sampled"],
+    );
+    case(
+        &["compare", "planar", "--set", leak(step("1.0"))],
+        &["steps (1 given)", "justin"],
+    );
+    case(
+        &["compare", "planar", "--set", "record_every=1.0"],
+        &["record_every = 1 s is longer than duration = 0.05 s"],
+    );
+}
+
+#[test]
+fn steps_after_the_end_are_announced() {
+    // Property (item 8, documented behaviour): a shortened Justin run names
+    // the steps it will not apply instead of dropping them silently.
+    let dir = temp("late-steps");
+    let out = bin()
+        .args([
+            "run",
+            "justin",
+            "--controller",
+            "classical",
+            "--duration",
+            "0.02",
+        ])
+        .args(["--mode", "sampled", "--no-plots", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("steps[0] at 0.5 s, steps[1] at 3 s, steps[2] at 5.5 s, steps[3] at 8 s after the end of the run (duration = 0.02 s): not applied"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn parameter_errors_name_the_entry_and_the_value() {
+    // Property (item 9): a bad scenario value is reported with its entry,
+    // index and value before the core sees it.
+    let case = |set: &str, needle: &str| {
+        fails_clean(
+            &["compare", "planar", "--no-plots", "--set", set],
+            &[needle],
+        );
+    };
+    case(
+        "planar.stiffness=[20,10,-40,50,100]",
+        "planar.stiffness[2] = -40: stiffness must be positive and finite (level 3)",
+    );
+    case(
+        "planar.damping=[8,0.7,0.8,0,2]",
+        "planar.damping[3] = 0: damping must be positive and finite (level 4)",
+    );
+    case(
+        "planar.drift_gain=[10,nan,10,10]",
+        "planar.drift_gain[1] = NaN: drift gain K_P must be positive and finite (level 3)",
+    );
+    case(
+        "planar.tanks=[{init=0.378,min=0.5,max=0.378},{init=0.456,min=0.046,max=0.456},{init=0.063,min=0.006,max=0.063},{init=0.013,min=0.001,max=0.013}]",
+        "planar.tanks[0].min = 0.5: must satisfy 0 <= min < max = 0.378 (local tank of level 2)",
+    );
+    case(
+        "planar.global_tank={init=2.0,min=0.091,max=0.91}",
+        "planar.global_tank.init = 2: must satisfy 0 <= init <= max = 0.91 (global tank)",
+    );
+    case(
+        "planar.clutch_ramp=0.05",
+        "clutch_ramp = 0.05 J is wider than max - min = 0.012 J of planar.tanks[3]",
+    );
+    case("planar.clutch_ramp=-1", "planar.clutch_ramp = -1");
+    case(
+        "planar.tcp_goal=[1.6,inf]",
+        "planar.tcp_goal[1] = inf: must be finite",
+    );
+    let out = bin()
+        .args([
+            "compare",
+            "justin",
+            "--no-plots",
+            "--set",
+            "justin.damping_ratio=0",
+        ])
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("justin.damping_ratio = 0: the damping ratio ζ must be positive"),
+        "{err}"
+    );
+}
+
+#[test]
+fn run_has_its_own_directory_flags_win_and_the_csv_has_joints() {
+    // Property (item 11): `run` writes into out/<scenario>-<controller>, not
+    // into compare's out/<scenario>; a flag wins over --set; the CSV has
+    // q, q̇, τ columns and real units.
+    let cwd = temp("cwd");
+    std::fs::create_dir_all(&cwd).expect("cwd");
+    let out = bin()
+        .current_dir(&cwd)
+        .args(["run", "planar", "--controller", "global", "--no-plots"])
+        .args(["--set", "duration=5", "--duration", "0.05"])
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = cwd.join("out/planar-global");
+    assert!(!cwd.join("out/planar").exists());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["duration"], 0.05);
+    let csv = std::fs::read_to_string(dir.join("global.csv")).expect("csv");
+    let header = csv.lines().next().expect("header");
+    for col in [
+        "task_error_1[m]",
+        "task_error_5[-]",
+        "q_1[m]",
+        "qd_2[rad/s]",
+        "tau_6[Nm]",
+    ] {
+        assert!(
+            header.split(',').any(|h| h == col),
+            "{col} missing: {header}"
+        );
+    }
+    assert!(!header.contains("[task]"));
+    // 0, 0.01, …, 0.05 s.
+    assert_eq!(csv.lines().count(), 1 + 6);
+    assert!(std::fs::read_dir(&dir).expect("dir").all(|e| !e
+        .expect("entry")
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".part")));
+    let _ = std::fs::remove_dir_all(&cwd);
+}
+
+#[test]
+fn the_readme_commands_run() {
+    // Property (item 11): the README's `dynamics` and `urdf` examples are
+    // complete commands (no `…`) that the binary accepts.
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md"))
+        .expect("README");
+    let mut checked = 0;
+    for line in readme.lines() {
+        let Some(rest) = line
+            .trim()
+            .strip_prefix("cargo run --release -p phic-sim -- ")
+        else {
+            continue;
+        };
+        let cmd = rest.split('#').next().unwrap_or("").trim();
+        let cmd = cmd.split('>').next().unwrap_or("").trim();
+        if !(cmd.starts_with("dynamics") || cmd.starts_with("urdf")) {
+            continue;
+        }
+        assert!(!cmd.contains('…'), "README: `{cmd}`");
+        let out = bin().args(cmd.split_whitespace()).output().expect("run");
+        assert!(
+            out.status.success(),
+            "README: `{cmd}`: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        checked += 1;
+    }
+    assert!(checked >= 3, "README has {checked} dynamics/urdf commands");
 }
