@@ -15,7 +15,7 @@ use serde_json::{json, Value};
 
 use crate::output::{self, tanks_json};
 use crate::plot;
-use crate::run::{self, kind_name, Run, KINDS};
+use crate::run::{self, kind_name, KINDS};
 use crate::scenario::{Gravity, Mode, Scenario, Tank};
 
 /// Host-side simulator of phic (passive hierarchical impedance control,
@@ -118,7 +118,7 @@ pub enum Command {
         /// The controller.
         #[arg(long, value_enum)]
         controller: ControllerName,
-        /// Output directory (default `out/<scenario>`).
+        /// Output directory (default `out/<scenario>-<controller>`).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
         /// Scenario overrides.
@@ -186,7 +186,8 @@ pub fn execute(cli: Cli) -> Result<()> {
 }
 
 fn load(name: &str, o: &Overrides) -> Result<Scenario> {
-    let mut sc = Scenario::load(name, o.config.as_deref(), &o.set)?;
+    let mut sc = Scenario::load_unchecked(name, o.config.as_deref(), &o.set)?;
+    // Flags win over `--config` and `--set`.
     if let Some(d) = o.duration {
         sc.duration = d;
     }
@@ -203,6 +204,9 @@ fn load(name: &str, o: &Overrides) -> Result<Scenario> {
         sc.derive_tanks = true;
     }
     sc.validate()?;
+    for w in sc.warnings() {
+        eprintln!("phic-sim: note: {w}");
+    }
     Ok(sc)
 }
 
@@ -227,11 +231,78 @@ fn every(sc: &Scenario) -> usize {
     ((sc.record_every / sc.period()).round() as usize).max(1)
 }
 
-fn out_dir(out: Option<PathBuf>, sc: &Scenario) -> Result<PathBuf> {
-    let dir = out.unwrap_or_else(|| Path::new("out").join(&sc.scenario));
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("cannot create output directory `{}`", dir.display()))?;
-    Ok(dir)
+/// The output directory of one command: created only when there is
+/// something to write; files are written as `*.part` and renamed when the
+/// command succeeds, so a failed command leaves neither a half-written file
+/// nor a directory it created.
+struct Output {
+    dir: PathBuf,
+    /// Directories this command created, outermost first.
+    created: Vec<PathBuf>,
+    /// Files in progress (`.part`) and their final names.
+    parts: Vec<(PathBuf, PathBuf)>,
+    done: bool,
+}
+
+impl Output {
+    fn new(dir: PathBuf) -> Self {
+        Self {
+            dir,
+            created: Vec::new(),
+            parts: Vec::new(),
+            done: false,
+        }
+    }
+
+    fn ensure_dir(&mut self) -> Result<()> {
+        if self.dir.is_dir() {
+            return Ok(());
+        }
+        let missing: Vec<PathBuf> = self
+            .dir
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+            .map(Path::to_path_buf)
+            .collect();
+        std::fs::create_dir_all(&self.dir)
+            .with_context(|| format!("cannot create output directory `{}`", self.dir.display()))?;
+        self.created = missing.into_iter().rev().collect();
+        Ok(())
+    }
+
+    /// A new file `name` (written as `name.part` until [`Output::commit`]).
+    fn file(&mut self, name: &str) -> Result<PathBuf> {
+        self.ensure_dir()?;
+        let target = self.dir.join(name);
+        let part = self.dir.join(format!("{name}.part"));
+        self.parts.push((part.clone(), target));
+        Ok(part)
+    }
+
+    /// Renames every `.part` file to its name.
+    fn commit(&mut self) -> Result<()> {
+        for (part, target) in std::mem::take(&mut self.parts) {
+            std::fs::rename(&part, &target)
+                .with_context(|| format!("cannot write `{}`", target.display()))?;
+        }
+        self.done = true;
+        Ok(())
+    }
+}
+
+impl Drop for Output {
+    fn drop(&mut self) {
+        if self.done {
+            return;
+        }
+        for (part, _) in &self.parts {
+            let _ = std::fs::remove_file(part);
+        }
+        for d in self.created.iter().rev() {
+            // Only empty directories: never anything that was not ours.
+            let _ = std::fs::remove_dir(d);
+        }
+    }
 }
 
 fn progress() -> bool {
@@ -253,9 +324,9 @@ fn header(sc: &Scenario) {
     eprintln!("phic-sim: gravity {}", output::gravity_text(sc));
 }
 
-fn report(runs: &[Run]) {
+fn report(runs: &[Done]) {
     for r in runs {
-        let f = output::figures(r);
+        let f = &r.figures;
         println!(
             "{:>9}: energy generated {:.3e} J; level rises {}; final task errors {}",
             kind_name(r.kind),
@@ -278,46 +349,122 @@ fn fmt_list(v: &[f64]) -> String {
     s
 }
 
+/// One finished controller run: its figures and what the plots need.
+struct Done {
+    kind: Kind,
+    figures: output::Figures,
+    plot: plot::PlotRun,
+}
+
+/// Runs one controller, streaming its samples to the CSV (when `csv` is
+/// given), the summary figures and the bounded plot trace.
+fn stream(sc: &Scenario, kind: Kind, csv: Option<&Path>, plots: bool) -> Result<Done> {
+    let mut writer = match csv {
+        Some(p) => Some(output::CsvStream::create(p, every(sc), output::units(sc))?),
+        None => None,
+    };
+    let mut acc = output::Accumulator::default();
+    let mut trace = plots.then(plot::Trace::default);
+    let step_times = run::run_streaming(sc, kind, progress(), &mut |x| {
+        if let Some(w) = writer.as_mut() {
+            w.push(x)?;
+        }
+        acc.push(x);
+        if let Some(t) = trace.as_mut() {
+            t.push(x);
+        }
+        Ok(())
+    })?;
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    let plot = match &trace {
+        Some(t) => plot::PlotRun::from_trace(kind, t, step_times),
+        None => plot::PlotRun::from_trace(kind, &plot::Trace::with_buckets(2), step_times),
+    };
+    Ok(Done {
+        kind,
+        figures: acc.figures(),
+        plot,
+    })
+}
+
+/// Derived tanks (SPEC §7) from a classical run's figures, checked.
+fn derive(sc: &Scenario, classical: &Done) -> Result<(Vec<Tank>, Tank)> {
+    let (local, global) = run::derive_tanks_from(&classical.figures.max_level_energy);
+    if sc.derive_tanks {
+        let ramp = sc
+            .planar
+            .as_ref()
+            .map(|p| p.clutch_ramp)
+            .or(sc.justin.as_ref().map(|j| j.clutch_ramp))
+            .unwrap_or(0.0);
+        for (i, t) in local.iter().enumerate() {
+            crate::scenario::validate_tank(
+                &format!("the derived tank of level {}", i + 2),
+                t,
+                ramp,
+                "25 % of the classical run's largest T_i + V_i: that level hardly moves; \
+                 give its tank by hand",
+            )?;
+        }
+        crate::scenario::validate_tank(
+            "the derived global tank",
+            &global,
+            ramp,
+            "sum of the levels",
+        )?;
+    }
+    Ok((local, global))
+}
+
 /// `compare`: all three controllers.
 pub fn compare(name: &str, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
     let start = Instant::now();
     let mut sc = load(name, o)?;
-    let dir = out_dir(out, &sc)?;
+    let mut dir = Output::new(out.unwrap_or_else(|| Path::new("out").join(&sc.scenario)));
     header(&sc);
-    let classical = run::run(&sc, Kind::Classical, progress())?;
-    let (local, global) = run::derive_tanks(&classical);
+    let plots = !o.no_plots;
+    let path = dir.file("classical.csv")?;
+    let classical = stream(&sc, Kind::Classical, Some(&path), plots)?;
+    let (local, global) = derive(&sc, &classical)?;
     let derived = tanks_json(&local, &global);
     if sc.derive_tanks {
         run::apply_tanks(&mut sc, &local, global)?;
     }
     let mut runs = vec![classical];
     for kind in &KINDS[1..] {
-        runs.push(run::run(&sc, *kind, progress())?);
+        let path = dir.file(&format!("{}.csv", kind_name(*kind)))?;
+        runs.push(stream(&sc, *kind, Some(&path), plots)?);
     }
-    finish(&sc, &runs, &dir, Some(derived), o.no_plots)?;
+    finish(&sc, &runs, &mut dir, Some(derived), o.no_plots)?;
     eprintln!("phic-sim: done in {:.1} s", start.elapsed().as_secs_f64());
     Ok(())
 }
 
 fn finish(
     sc: &Scenario,
-    runs: &[Run],
-    dir: &Path,
+    runs: &[Done],
+    dir: &mut Output,
     derived: Option<Value>,
     no_plots: bool,
 ) -> Result<()> {
-    let n = every(sc);
-    for r in runs {
-        output::write_csv(&dir.join(format!("{}.csv", kind_name(r.kind))), r, n)?;
-    }
     let (lt, gt) = current_tanks(sc);
-    let summary = output::summary(sc, runs, derived, tanks_json(&lt, &gt));
-    let path = dir.join("summary.json");
+    let figures: Vec<(Kind, output::Figures)> =
+        runs.iter().map(|r| (r.kind, r.figures.clone())).collect();
+    let step_times = runs
+        .first()
+        .map(|r| r.plot.step_times.clone())
+        .unwrap_or_default();
+    let summary = output::summary(sc, &figures, &step_times, derived, tanks_json(&lt, &gt));
+    let path = dir.file("summary.json")?;
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("cannot write `{}`", path.display()))?;
+    dir.commit()?;
     report(runs);
     if !no_plots {
-        match plot::plots(sc, runs, dir) {
+        let plot_runs: Vec<plot::PlotRun> = runs.iter().map(|r| r.plot.clone()).collect();
+        match plot::plots(sc, &plot_runs, &dir.dir) {
             Ok(files) => {
                 for f in files {
                     eprintln!("phic-sim: wrote {f}");
@@ -326,28 +473,50 @@ fn finish(
             Err(e) => eprintln!("phic-sim: warning: plots skipped: {e:#}"),
         }
     }
-    eprintln!("phic-sim: results in {}", dir.display());
+    eprintln!("phic-sim: results in {}", dir.dir.display());
     Ok(())
 }
 
-/// `run`: one controller.
+/// `run`: one controller (default directory `out/<scenario>-<controller>`).
 pub fn run_one(name: &str, kind: Kind, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
     let mut sc = load(name, o)?;
-    let dir = out_dir(out, &sc)?;
+    let explicit = out.is_some();
+    let mut dir =
+        Output::new(out.unwrap_or_else(|| {
+            Path::new("out").join(format!("{}-{}", sc.scenario, kind_name(kind)))
+        }));
     header(&sc);
     let mut derived = None;
     if sc.derive_tanks && kind != Kind::Classical {
-        let classical = run::run(&sc, Kind::Classical, progress())?;
-        let (local, global) = run::derive_tanks(&classical);
+        let classical = stream(&sc, Kind::Classical, None, false)?;
+        let (local, global) = derive(&sc, &classical)?;
         derived = Some(tanks_json(&local, &global));
         run::apply_tanks(&mut sc, &local, global)?;
     }
-    let r = run::run(&sc, kind, progress())?;
+    let path = dir.file(&format!("{}.csv", kind_name(kind)))?;
+    let r = stream(&sc, kind, Some(&path), !o.no_plots)?;
     if kind == Kind::Classical {
-        let (local, global) = run::derive_tanks(&r);
+        let (local, global) = derive(&sc, &r)?;
         derived = Some(tanks_json(&local, &global));
     }
-    finish(&sc, &[r], &dir, derived, o.no_plots)
+    if explicit {
+        let stale: Vec<String> = KINDS
+            .iter()
+            .filter(|k| **k != kind)
+            .map(|k| format!("{}.csv", kind_name(*k)))
+            .filter(|f| dir.dir.join(f).exists())
+            .collect();
+        if !stale.is_empty() {
+            eprintln!(
+                "phic-sim: note: `{}` also holds {} from an earlier command; summary.json \
+                 and the plots now describe the {} controller only",
+                dir.dir.display(),
+                stale.join(", "),
+                kind_name(kind)
+            );
+        }
+    }
+    finish(&sc, &[r], &mut dir, derived, o.no_plots)
 }
 
 /// Parses a comma-separated vector of exactly `n` numbers.

@@ -5,26 +5,57 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde_json::{json, Value};
 
+use phic::paper::Kind;
+
 use crate::run::{kind_name, Run};
 use crate::scenario::{Gravity, Mode, Scenario, Tank};
 use crate::sim::Sample;
+
+/// Running largest rise `max_t (x(t) − min_{s ≤ t} x(s))` of a series, the
+/// running minimum restarted at every new segment (see [`max_rise`]).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Rise {
+    segment: usize,
+    min: f64,
+    rise: f64,
+}
+
+impl Default for Rise {
+    fn default() -> Self {
+        Self {
+            segment: usize::MAX,
+            min: f64::INFINITY,
+            rise: 0.0,
+        }
+    }
+}
+
+impl Rise {
+    /// Feeds the value `v` of segment `segment`.
+    pub fn push(&mut self, segment: usize, v: f64) {
+        if segment != self.segment {
+            self.segment = segment;
+            self.min = v;
+        }
+        self.min = self.min.min(v);
+        self.rise = self.rise.max(v - self.min);
+    }
+
+    /// The largest rise so far.
+    pub fn value(&self) -> f64 {
+        self.rise
+    }
+}
 
 /// Largest rise `max_t (x(t) − min_{s ≤ t} x(s))` of a series, with the
 /// running minimum restarted at every new segment (a reference step changes
 /// the potentials by the user's command: that energy is injected, not generated).
 pub fn max_rise(values: impl IntoIterator<Item = (usize, f64)>) -> f64 {
-    let mut seg = usize::MAX;
-    let mut min_so_far = f64::INFINITY;
-    let mut rise: f64 = 0.0;
+    let mut r = Rise::default();
     for (s, v) in values {
-        if s != seg {
-            seg = s;
-            min_so_far = v;
-        }
-        min_so_far = min_so_far.min(v);
-        rise = rise.max(v - min_so_far);
+        r.push(s, v);
     }
-    rise
+    r.value()
 }
 
 /// Per-run figures of the summary.
@@ -49,52 +80,134 @@ pub struct Figures {
     pub convergence_time: Vec<Option<f64>>,
 }
 
-/// Computes the figures of a run.
-pub fn figures(run: &Run) -> Figures {
-    let s = &run.samples;
-    let r = s.first().map_or(0, |x| x.levels.len());
-    let level = |i: usize, f: fn(&Sample, usize) -> f64| s.iter().map(move |x| f(x, i));
-    let energy_generated = max_rise(s.iter().map(|x| (x.segment, x.storage)));
-    let mut fig = Figures {
-        energy_generated,
-        level_energy_generated: vec![],
-        max_level_energy: vec![],
-        final_task_error: vec![],
-        max_deviation: vec![],
-        min_tank_energy: vec![],
-        min_global_tank_energy: s.iter().filter_map(|x| x.global_tank).reduce(f64::min),
-        convergence_time: vec![],
-    };
-    let last_seg = s.last().map_or(0, |x| x.segment);
-    for i in 0..r {
-        fig.level_energy_generated
-            .push(max_rise(s.iter().map(|x| (x.segment, x.levels[i].storage))));
-        fig.max_level_energy
-            .push(level(i, |x, i| x.levels[i].kinetic + x.levels[i].potential).fold(0.0, f64::max));
-        fig.final_task_error
-            .push(s.last().map_or(f64::NAN, |x| x.levels[i].task_error));
-        fig.max_deviation
-            .push(level(i, |x, i| x.levels[i].deviation).fold(0.0, f64::max));
-        fig.min_tank_energy
-            .push(s.iter().filter_map(|x| x.levels[i].tank).reduce(f64::min));
-        let seg: Vec<&Sample> = s.iter().filter(|x| x.segment == last_seg).collect();
-        let peak = seg
-            .iter()
-            .map(|x| x.levels[i].task_error)
-            .fold(0.0, f64::max);
-        let tol = 0.05 * peak;
-        let conv = if peak == 0.0 {
-            seg.first().map(|x| x.t)
-        } else {
-            match seg.iter().rposition(|x| x.levels[i].task_error > tol) {
-                Some(p) if p + 1 < seg.len() => Some(seg[p + 1].t),
-                Some(_) => None,
-                None => seg.first().map(|x| x.t),
-            }
-        };
-        fig.convergence_time.push(conv);
+/// Online convergence time of one level (see [`Figures::convergence_time`]):
+/// the threshold only rises at a new peak, and the peak sample itself is
+/// above it, so the last sample above the final threshold is always seen
+/// after the last peak: O(1) memory, exact.
+#[derive(Copy, Clone, Debug, PartialEq)]
+struct Convergence {
+    segment: usize,
+    first_t: f64,
+    peak: f64,
+    above: bool,
+    since: Option<f64>,
+}
+
+impl Convergence {
+    fn push(&mut self, segment: usize, t: f64, e: f64) {
+        if segment != self.segment {
+            *self = Self {
+                segment,
+                first_t: t,
+                peak: 0.0,
+                above: false,
+                since: None,
+            };
+        }
+        self.peak = self.peak.max(e);
+        if e > 0.05 * self.peak {
+            self.above = true;
+        } else if self.above {
+            self.above = false;
+            self.since = Some(t);
+        }
     }
-    fig
+
+    fn value(&self) -> Option<f64> {
+        if self.peak == 0.0 {
+            Some(self.first_t)
+        } else if self.above {
+            None
+        } else {
+            self.since
+        }
+    }
+}
+
+/// The summary figures computed online, one sample at a time (memory
+/// independent of the run's length): feed every sample, then [`Self::figures`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Accumulator {
+    samples: u64,
+    total: Rise,
+    level_rise: Vec<Rise>,
+    max_level_energy: Vec<f64>,
+    final_task_error: Vec<f64>,
+    max_deviation: Vec<f64>,
+    min_tank: Vec<Option<f64>>,
+    min_global: Option<f64>,
+    convergence: Vec<Convergence>,
+}
+
+fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, None) => a,
+        (None, b) => b,
+    }
+}
+
+impl Accumulator {
+    /// Feeds one sample (all samples must have the same number of levels).
+    pub fn push(&mut self, x: &Sample) {
+        let r = x.levels.len();
+        if self.samples == 0 {
+            self.level_rise = vec![Rise::default(); r];
+            self.max_level_energy = vec![0.0; r];
+            self.final_task_error = vec![f64::NAN; r];
+            self.max_deviation = vec![0.0; r];
+            self.min_tank = vec![None; r];
+            self.convergence = vec![
+                Convergence {
+                    segment: usize::MAX,
+                    first_t: x.t,
+                    peak: 0.0,
+                    above: false,
+                    since: None,
+                };
+                r
+            ];
+        }
+        self.samples += 1;
+        self.total.push(x.segment, x.storage);
+        self.min_global = min_opt(self.min_global, x.global_tank);
+        for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
+            self.level_rise[i].push(x.segment, l.storage);
+            self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
+            self.final_task_error[i] = l.task_error;
+            self.max_deviation[i] = self.max_deviation[i].max(l.deviation);
+            self.min_tank[i] = min_opt(self.min_tank[i], l.tank);
+            self.convergence[i].push(x.segment, x.t, l.task_error);
+        }
+    }
+
+    /// Number of samples fed.
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// The figures of the samples fed so far.
+    pub fn figures(&self) -> Figures {
+        Figures {
+            energy_generated: self.total.value(),
+            level_energy_generated: self.level_rise.iter().map(Rise::value).collect(),
+            max_level_energy: self.max_level_energy.clone(),
+            final_task_error: self.final_task_error.clone(),
+            max_deviation: self.max_deviation.clone(),
+            min_tank_energy: self.min_tank.clone(),
+            min_global_tank_energy: self.min_global,
+            convergence_time: self.convergence.iter().map(Convergence::value).collect(),
+        }
+    }
+}
+
+/// Computes the figures of a run (the [`Accumulator`] fed with its samples).
+pub fn figures(run: &Run) -> Figures {
+    let mut acc = Accumulator::default();
+    for x in &run.samples {
+        acc.push(x);
+    }
+    acc.figures()
 }
 
 impl Figures {
@@ -113,13 +226,41 @@ impl Figures {
     }
 }
 
-/// Writes `<controller>.csv`: one row every `every` samples (and the last).
-pub fn write_csv(path: &Path, run: &Run, every: usize) -> Result<()> {
-    let mut w = csv::Writer::from_path(path)
-        .with_context(|| format!("cannot write `{}`", path.display()))?;
-    let r = run.samples.first().map_or(0, |x| x.levels.len());
+/// Units of a scenario's CSV columns.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Units {
+    /// Unit of each level's task error and deviation (`-`: dimensionless).
+    pub task: Vec<&'static str>,
+    /// Per joint: `true` for a prismatic joint (m, m/s, N), else revolute
+    /// (rad, rad/s, Nm).
+    pub prismatic: Vec<bool>,
+}
+
+/// The CSV units of a scenario.
+pub fn units(sc: &Scenario) -> Units {
+    match sc.scenario.as_str() {
+        // TCP x, y; Σq; q_2; q_1; manipulability deficit.
+        "planar" => Units {
+            task: vec!["m", "rad", "rad", "m", "-"],
+            prismatic: (0..sc.q0.len()).map(|j| j == 0).collect(),
+        },
+        // Hand poses: sqrt(‖Δp‖² + θ²), metres and radians mixed; torso; joints.
+        "justin" => Units {
+            task: vec!["m+rad", "rad", "rad"],
+            prismatic: vec![false; sc.q0.len()],
+        },
+        _ => Units {
+            task: vec![],
+            prismatic: vec![false; sc.q0.len()],
+        },
+    }
+}
+
+/// The CSV header for `levels` levels and `joints` joints.
+pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
     let mut header = vec!["t[s]".to_string()];
-    for i in 1..=r {
+    for i in 1..=levels {
+        let u = units.task.get(i - 1).copied().unwrap_or("-");
         for name in [
             "T_{i}[J]",
             "V_{i}[J]",
@@ -127,24 +268,61 @@ pub fn write_csv(path: &Path, run: &Run, every: usize) -> Result<()> {
             "S_{i}[J]",
             "beta_{i}[-]",
             "alpha_{i}[-]",
-            "task_error_{i}[task]",
-            "deviation_{i}[task]",
+            "task_error_{i}[{u}]",
+            "deviation_{i}[{u}]",
             "port_power_{i}[W]",
         ] {
-            header.push(name.replace("{i}", &i.to_string()));
+            header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
     }
     for name in ["T[J]", "V[J]", "E[J]", "E_global[J]", "S[J]"] {
         header.push(name.into());
     }
-    w.write_record(&header)?;
-    let n = run.samples.len();
-    for (k, x) in run.samples.iter().enumerate() {
-        if k % every.max(1) != 0 && k + 1 != n {
-            continue;
+    for (prefix, lin, rot) in [
+        ("q", "m", "rad"),
+        ("qd", "m/s", "rad/s"),
+        ("tau", "N", "Nm"),
+    ] {
+        for j in 0..joints {
+            let p = units.prismatic.get(j).copied().unwrap_or(false);
+            header.push(format!("{prefix}_{}[{}]", j + 1, if p { lin } else { rot }));
         }
-        let mut row = vec![format!("{:.4}", x.t)];
+    }
+    header
+}
+
+/// A CSV time series written while the run goes: one row every `every`
+/// samples, and the last sample (memory independent of the run's length).
+pub struct CsvStream {
+    writer: csv::Writer<std::io::BufWriter<std::fs::File>>,
+    path: std::path::PathBuf,
+    units: Units,
+    every: usize,
+    count: usize,
+    header: bool,
+    /// The latest sample not written yet (written by `finish`).
+    pending: Option<Sample>,
+}
+
+impl CsvStream {
+    /// Creates (truncates) the file at `path`.
+    pub fn create(path: &Path, every: usize, units: Units) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot write `{}`", path.display()))?;
+        Ok(Self {
+            writer: csv::Writer::from_writer(std::io::BufWriter::new(file)),
+            path: path.to_path_buf(),
+            units,
+            every: every.max(1),
+            count: 0,
+            header: false,
+            pending: None,
+        })
+    }
+
+    fn write(&mut self, x: &Sample) -> Result<()> {
         let f = |v: f64| format!("{v:.9e}");
+        let mut row = vec![format!("{:.6}", x.t)];
         for l in &x.levels {
             row.push(f(l.kinetic));
             row.push(f(l.potential));
@@ -161,10 +339,55 @@ pub fn write_csv(path: &Path, run: &Run, every: usize) -> Result<()> {
         row.push(f(x.tanks));
         row.push(x.global_tank.map(f).unwrap_or_default());
         row.push(f(x.storage));
-        w.write_record(&row)?;
+        for v in x.q.iter().chain(&x.qd).chain(&x.tau) {
+            row.push(f(*v));
+        }
+        self.writer
+            .write_record(&row)
+            .with_context(|| format!("cannot write `{}`", self.path.display()))
     }
-    w.flush()?;
-    Ok(())
+
+    /// Feeds one sample.
+    pub fn push(&mut self, x: &Sample) -> Result<()> {
+        if !self.header {
+            let header = csv_header(&self.units, x.levels.len(), x.q.len());
+            self.writer
+                .write_record(&header)
+                .with_context(|| format!("cannot write `{}`", self.path.display()))?;
+            self.header = true;
+        }
+        if self.count % self.every == 0 {
+            self.write(x)?;
+            self.pending = None;
+        } else {
+            match self.pending.as_mut() {
+                Some(p) => p.clone_from(x),
+                None => self.pending = Some(x.clone()),
+            }
+        }
+        self.count += 1;
+        Ok(())
+    }
+
+    /// Writes the last sample if it was not written, and flushes.
+    pub fn finish(mut self) -> Result<()> {
+        if let Some(p) = self.pending.take() {
+            self.write(&p)?;
+        }
+        self.writer
+            .flush()
+            .with_context(|| format!("cannot write `{}`", self.path.display()))
+    }
+}
+
+/// Writes `<controller>.csv` of a recorded run: one row every `every`
+/// samples (and the last).
+pub fn write_csv(path: &Path, run: &Run, every: usize, units: Units) -> Result<()> {
+    let mut w = CsvStream::create(path, every, units)?;
+    for x in &run.samples {
+        w.push(x)?;
+    }
+    w.finish()
 }
 
 fn mode_name(m: Mode) -> &'static str {
@@ -195,10 +418,17 @@ pub fn tanks_json(local: &[Tank], global: &Tank) -> Value {
 }
 
 /// The summary document.
-pub fn summary(sc: &Scenario, runs: &[Run], derived: Option<Value>, tanks_used: Value) -> Value {
+/// The summary document of `runs`: (controller, figures) in order.
+pub fn summary(
+    sc: &Scenario,
+    runs: &[(Kind, Figures)],
+    step_times: &[f64],
+    derived: Option<Value>,
+    tanks_used: Value,
+) -> Value {
     let mut controllers = serde_json::Map::new();
-    for run in runs {
-        controllers.insert(kind_name(run.kind).into(), figures(run).to_json());
+    for (kind, f) in runs {
+        controllers.insert(kind_name(*kind).into(), f.to_json());
     }
     json!({
         "scenario": sc.scenario,
@@ -209,7 +439,7 @@ pub fn summary(sc: &Scenario, runs: &[Run], derived: Option<Value>, tanks_used: 
         "integrator": "RK4",
         "gravity": gravity_text(sc),
         "q0": sc.q0,
-        "step_times": runs.first().map(|r| r.step_times.clone()).unwrap_or_default(),
+        "step_times": step_times,
         "energy_generated_definition": "max over t of S(t) - min_{s<=t} S(s), the running minimum restarted at reference steps",
         "tanks_used": tanks_used,
         "derived_tank_init": derived,
@@ -218,8 +448,11 @@ pub fn summary(sc: &Scenario, runs: &[Run], derived: Option<Value>, tanks_used: 
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used)]
 mod tests {
-    use super::max_rise;
+    use super::*;
+    use crate::run;
+    use crate::sim::LevelSample;
 
     #[test]
     fn max_rise_restarts_at_segments() {
@@ -228,5 +461,165 @@ mod tests {
         let s = [(0, 3.0), (0, 1.0), (0, 2.0), (1, 5.0), (1, 4.0), (1, 4.5)];
         assert!((max_rise(s) - 1.0).abs() < 1e-12);
         assert_eq!(max_rise([(0, 2.0), (0, 1.0), (0, 0.5)]), 0.0);
+    }
+
+    /// The figures computed over the whole recorded run at once (the
+    /// implementation before the online accumulator): the reference.
+    fn batch(run: &Run) -> Figures {
+        let s = &run.samples;
+        let r = s.first().map_or(0, |x| x.levels.len());
+        let level = |i: usize, f: fn(&Sample, usize) -> f64| s.iter().map(move |x| f(x, i));
+        let mut fig = Figures {
+            energy_generated: max_rise(s.iter().map(|x| (x.segment, x.storage))),
+            level_energy_generated: vec![],
+            max_level_energy: vec![],
+            final_task_error: vec![],
+            max_deviation: vec![],
+            min_tank_energy: vec![],
+            min_global_tank_energy: s.iter().filter_map(|x| x.global_tank).reduce(f64::min),
+            convergence_time: vec![],
+        };
+        let last_seg = s.last().map_or(0, |x| x.segment);
+        for i in 0..r {
+            fig.level_energy_generated
+                .push(max_rise(s.iter().map(|x| (x.segment, x.levels[i].storage))));
+            fig.max_level_energy.push(
+                level(i, |x, i| x.levels[i].kinetic + x.levels[i].potential).fold(0.0, f64::max),
+            );
+            fig.final_task_error
+                .push(s.last().map_or(f64::NAN, |x| x.levels[i].task_error));
+            fig.max_deviation
+                .push(level(i, |x, i| x.levels[i].deviation).fold(0.0, f64::max));
+            fig.min_tank_energy
+                .push(s.iter().filter_map(|x| x.levels[i].tank).reduce(f64::min));
+            let seg: Vec<&Sample> = s.iter().filter(|x| x.segment == last_seg).collect();
+            let peak = seg
+                .iter()
+                .map(|x| x.levels[i].task_error)
+                .fold(0.0, f64::max);
+            let tol = 0.05 * peak;
+            let conv = if peak == 0.0 {
+                seg.first().map(|x| x.t)
+            } else {
+                match seg.iter().rposition(|x| x.levels[i].task_error > tol) {
+                    Some(p) if p + 1 < seg.len() => Some(seg[p + 1].t),
+                    Some(_) => None,
+                    None => seg.first().map(|x| x.t),
+                }
+            };
+            fig.convergence_time.push(conv);
+        }
+        fig
+    }
+
+    fn synthetic(values: &[(usize, f64)]) -> Run {
+        Run {
+            kind: Kind::Classical,
+            samples: values
+                .iter()
+                .enumerate()
+                .map(|(k, &(segment, e))| Sample {
+                    t: k as f64,
+                    segment,
+                    storage: e,
+                    levels: vec![LevelSample {
+                        task_error: e,
+                        storage: -e,
+                        tank: Some(e),
+                        ..LevelSample::default()
+                    }],
+                    ..Sample::default()
+                })
+                .collect(),
+            step_times: vec![],
+        }
+    }
+
+    #[test]
+    fn online_figures_equal_the_batch_figures() {
+        // Property: the accumulator fed sample by sample gives exactly the
+        // figures of the whole-run computation, on series with rising peaks,
+        // re-crossings of the 5 % band, segments, zeros and a NaN.
+        let cases: [&[(usize, f64)]; 6] = [
+            &[(0, 1.0), (0, 0.5), (0, 0.01), (0, 0.02), (0, 0.001)],
+            &[(0, 0.1), (0, 1.0), (0, 0.04), (0, 0.06), (0, 0.0)],
+            &[(0, 0.0), (0, 0.0)],
+            &[(0, 3.0), (0, 0.0), (1, 2.0), (1, 0.2), (1, 0.05), (1, 0.2)],
+            &[(0, 1.0), (1, 0.0), (1, 0.0)],
+            &[(0, 1.0), (0, f64::NAN), (0, 0.01), (0, 2.0), (0, 0.01)],
+        ];
+        for c in cases {
+            let r = synthetic(c);
+            assert_eq!(
+                format!("{:?}", figures(&r)),
+                format!("{:?}", batch(&r)),
+                "{c:?}"
+            );
+        }
+        // And on real runs: planar with all three controllers, Justin with
+        // reference steps (segments) in sampled mode.
+        let planar = Scenario::load("planar", None, &["duration=1.5".into()]).expect("planar");
+        let justin = Scenario::load(
+            "justin",
+            None,
+            &[
+                "duration=0.8".into(),
+                "mode=\"sampled\"".into(),
+                "steps=[{time=0.1, left_hand=[0.05,0,0], right_hand=[0.05,0,0], torso=[0,0.1,0]}, \
+                 {time=0.5, left_hand=[0,0,0], right_hand=[0,0,0], torso=[0,0,0]}]"
+                    .into(),
+            ],
+        )
+        .expect("justin");
+        for (sc, kinds) in [(&planar, &run::KINDS[..]), (&justin, &run::KINDS[1..2])] {
+            for &kind in kinds {
+                let r = run::run(sc, kind, false).expect("run");
+                assert_eq!(figures(&r), batch(&r), "{} {kind:?}", sc.scenario);
+            }
+        }
+    }
+
+    #[test]
+    fn streamed_csv_has_every_nth_row_the_last_and_joint_columns() {
+        // Property: the CSV written while the run goes holds rows 0, n, 2n, …
+        // and the last sample, with q, q̇ and τ columns in real units.
+        let sc = Scenario::load("planar", None, &["duration=0.01".into()]).expect("planar");
+        let r = run::run(&sc, Kind::LocalTanks, false).expect("run");
+        assert_eq!(r.samples.len(), 11);
+        let path = std::env::temp_dir().join(format!("phic-csv-{}.csv", std::process::id()));
+        write_csv(&path, &r, 4, units(&sc)).expect("csv");
+        let text = std::fs::read_to_string(&path).expect("read");
+        let _ = std::fs::remove_file(&path);
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        for col in [
+            "task_error_1[m]",
+            "task_error_2[rad]",
+            "deviation_4[m]",
+            "task_error_5[-]",
+            "q_1[m]",
+            "q_2[rad]",
+            "qd_1[m/s]",
+            "qd_6[rad/s]",
+            "tau_1[N]",
+            "tau_6[Nm]",
+        ] {
+            assert!(header.contains(&col), "no column {col} in {header:?}");
+        }
+        let rows: Vec<Vec<f64>> = lines
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        let times: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+        assert_eq!(times, [0.0, 0.004, 0.008, 0.01]);
+        let q = header.iter().position(|h| *h == "q_3[rad]").expect("q_3");
+        let tau = header.iter().position(|h| *h == "tau_1[N]").expect("tau_1");
+        let last = r.samples.last().expect("last");
+        assert!((rows[3][q] - last.q[2]).abs() < 1e-9);
+        assert!((rows[3][tau] - last.tau[0]).abs() < 1e-6 * (1.0 + last.tau[0].abs()));
+        assert_eq!(header.len(), rows[0].len());
     }
 }

@@ -14,6 +14,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use phic::paper::Kind;
+
 use crate::run::{kind_name, Run};
 use crate::scenario::Scenario;
 use crate::sim::Sample;
@@ -69,19 +71,276 @@ fn color(i: usize) -> RGBColor {
 
 const SHADE: RGBColor = RGBColor(255, 190, 190);
 
-/// Time intervals where the series rises faster than [`RISE_POWER`].
-pub fn rising_intervals(samples: &[Sample], value: impl Fn(&Sample) -> f64) -> Vec<(f64, f64)> {
-    let mut out: Vec<(f64, f64)> = Vec::new();
-    for w in samples.windows(2) {
-        let dt = w[1].t - w[0].t;
-        if w[1].segment == w[0].segment && value(&w[1]) - value(&w[0]) > RISE_POWER * dt {
-            match out.last_mut() {
-                Some(last) if (last.1 - w[0].t).abs() < 1e-9 => last.1 = w[1].t,
-                _ => out.push((w[0].t, w[1].t)),
+/// Largest number of rising intervals kept per series (closer ones are merged).
+pub const MAX_INTERVALS: usize = 4000;
+
+/// Online detection of the intervals where a series rises faster than
+/// [`RISE_POWER`] (within one segment); bounded: beyond [`MAX_INTERVALS`]
+/// intervals, neighbours closer than a growing gap are merged.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rising {
+    intervals: Vec<(f64, f64)>,
+    /// Gaps up to this are merged \[s\].
+    gap: f64,
+    prev: Option<(f64, usize, f64)>,
+}
+
+impl Rising {
+    /// Feeds the value `v` at time `t` of segment `segment`.
+    pub fn push(&mut self, t: f64, segment: usize, v: f64) {
+        if let Some((t0, s0, v0)) = self.prev {
+            if s0 == segment && v - v0 > RISE_POWER * (t - t0) {
+                match self.intervals.last_mut() {
+                    Some(last) if (t0 - last.1).abs() < self.gap.max(1e-9) => last.1 = t,
+                    _ => self.intervals.push((t0, t)),
+                }
+                if self.intervals.len() > MAX_INTERVALS {
+                    self.coarsen();
+                }
             }
         }
+        self.prev = Some((t, segment, v));
     }
-    out
+
+    fn coarsen(&mut self) {
+        let span = match (self.intervals.first(), self.intervals.last()) {
+            (Some(a), Some(b)) => b.1 - a.0,
+            _ => return,
+        };
+        while self.intervals.len() > MAX_INTERVALS / 2 {
+            self.gap = (2.0 * self.gap).max(span / MAX_INTERVALS as f64);
+            let gap = self.gap;
+            let mut merged: Vec<(f64, f64)> = Vec::with_capacity(self.intervals.len());
+            for &(a, b) in &self.intervals {
+                match merged.last_mut() {
+                    Some(last) if a - last.1 <= gap => last.1 = b,
+                    _ => merged.push((a, b)),
+                }
+            }
+            self.intervals = merged;
+        }
+    }
+
+    /// The intervals found so far.
+    pub fn intervals(&self) -> &[(f64, f64)] {
+        &self.intervals
+    }
+}
+
+/// Time intervals where the series rises faster than [`RISE_POWER`].
+pub fn rising_intervals(samples: &[Sample], value: impl Fn(&Sample) -> f64) -> Vec<(f64, f64)> {
+    let mut r = Rising::default();
+    for s in samples {
+        r.push(s.t, s.segment, value(s));
+    }
+    r.intervals
+}
+
+/// Largest number of buckets of a [`Trace`] (each plotted as its minimum and
+/// maximum: at most twice as many points per series).
+pub const TRACE_BUCKETS: usize = 10_000;
+
+/// Field-wise minimum (`lo`) and maximum (`hi`) of consecutive samples.
+#[derive(Clone, Debug, PartialEq)]
+struct Bucket {
+    lo: Sample,
+    hi: Sample,
+    n: usize,
+}
+
+fn combine(a: &mut Sample, b: &Sample, f: fn(f64, f64) -> f64) {
+    let opt = |x: Option<f64>, y: Option<f64>| match (x, y) {
+        (Some(x), Some(y)) => Some(f(x, y)),
+        (x, y) => x.or(y),
+    };
+    a.kinetic = f(a.kinetic, b.kinetic);
+    a.potential = f(a.potential, b.potential);
+    a.tanks = f(a.tanks, b.tanks);
+    a.storage = f(a.storage, b.storage);
+    a.global_tank = opt(a.global_tank, b.global_tank);
+    for (l, m) in a.levels.iter_mut().zip(&b.levels) {
+        l.kinetic = f(l.kinetic, m.kinetic);
+        l.potential = f(l.potential, m.potential);
+        l.tank = opt(l.tank, m.tank);
+        l.storage = f(l.storage, m.storage);
+        l.beta = f(l.beta, m.beta);
+        l.alpha = f(l.alpha, m.alpha);
+        l.task_error = f(l.task_error, m.task_error);
+        l.deviation = f(l.deviation, m.deviation);
+        l.port_power = f(l.port_power, m.port_power);
+        l.conditioning = opt(l.conditioning, m.conditioning);
+    }
+}
+
+impl Bucket {
+    fn new(x: &Sample) -> Self {
+        // The plots need no joint vectors (the last sample keeps them).
+        let light = Sample {
+            q: vec![],
+            qd: vec![],
+            tau: vec![],
+            levels: x.levels.clone(),
+            ..*x
+        };
+        Self {
+            lo: light.clone(),
+            hi: light,
+            n: 1,
+        }
+    }
+
+    fn absorb(&mut self, b: &Bucket) {
+        combine(&mut self.lo, &b.lo, f64::min);
+        combine(&mut self.hi, &b.hi, f64::max);
+        self.hi.t = b.hi.t;
+        self.hi.segment = b.hi.segment;
+        self.n += b.n;
+    }
+}
+
+/// A bounded record of a run for the plots: every sample while there are
+/// fewer than [`TRACE_BUCKETS`]; then, each time it is full, the resolution
+/// halves (neighbouring buckets merge), each bucket keeping the field-wise
+/// minimum and maximum so no peak is lost. Also tracks the rising intervals
+/// of the total and of each level storage on every sample, and the last sample.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trace {
+    cap: usize,
+    stride: usize,
+    buckets: Vec<Bucket>,
+    open: Option<Bucket>,
+    rising_total: Rising,
+    rising_levels: Vec<Rising>,
+    last: Option<Sample>,
+}
+
+impl Default for Trace {
+    fn default() -> Self {
+        Self::with_buckets(TRACE_BUCKETS)
+    }
+}
+
+impl Trace {
+    /// A trace of at most `cap` buckets (at least 2).
+    pub fn with_buckets(cap: usize) -> Self {
+        Self {
+            cap: cap.max(2),
+            stride: 1,
+            buckets: Vec::new(),
+            open: None,
+            rising_total: Rising::default(),
+            rising_levels: Vec::new(),
+            last: None,
+        }
+    }
+
+    /// Feeds one sample.
+    pub fn push(&mut self, x: &Sample) {
+        self.rising_total.push(x.t, x.segment, x.storage);
+        if self.rising_levels.len() < x.levels.len() {
+            self.rising_levels.resize(x.levels.len(), Rising::default());
+        }
+        for (r, l) in self.rising_levels.iter_mut().zip(&x.levels) {
+            r.push(x.t, x.segment, l.storage);
+        }
+        let b = Bucket::new(x);
+        match self.open.as_mut() {
+            Some(o) => o.absorb(&b),
+            None => self.open = Some(b),
+        }
+        if self.open.as_ref().is_some_and(|o| o.n >= self.stride) {
+            if self.buckets.len() >= self.cap {
+                self.halve();
+            }
+            if let Some(o) = self.open.take() {
+                self.buckets.push(o);
+            }
+        }
+        match self.last.as_mut() {
+            Some(l) => l.clone_from(x),
+            None => self.last = Some(x.clone()),
+        }
+    }
+
+    fn halve(&mut self) {
+        let mut merged = Vec::with_capacity(self.cap / 2 + 1);
+        let mut it = std::mem::take(&mut self.buckets).into_iter();
+        while let Some(mut a) = it.next() {
+            if let Some(b) = it.next() {
+                a.absorb(&b);
+            }
+            merged.push(a);
+        }
+        self.buckets = merged;
+        self.stride *= 2;
+    }
+
+    /// The points to plot, in time order (a bucket of several samples gives
+    /// its minimum at its first and its maximum at its last instant).
+    pub fn points(&self) -> Vec<Sample> {
+        let mut out = Vec::with_capacity(2 * self.buckets.len() + 2);
+        for b in self.buckets.iter().chain(self.open.as_ref()) {
+            out.push(b.lo.clone());
+            if b.n > 1 {
+                out.push(b.hi.clone());
+            }
+        }
+        out
+    }
+
+    /// Samples represented by one bucket now.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// The last sample.
+    pub fn last(&self) -> Option<&Sample> {
+        self.last.as_ref()
+    }
+}
+
+/// What the plots need of one controller's run (bounded for any duration).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotRun {
+    /// The controller.
+    pub kind: Kind,
+    /// The points to plot (see [`Trace::points`]).
+    pub samples: Vec<Sample>,
+    /// The last sample.
+    pub last: Option<Sample>,
+    /// Times of reference steps \[s\].
+    pub step_times: Vec<f64>,
+    /// Where the total storage rises.
+    pub rising_total: Vec<(f64, f64)>,
+    /// Where each level storage rises.
+    pub rising_levels: Vec<Vec<(f64, f64)>>,
+}
+
+impl PlotRun {
+    /// From a trace fed with the whole run.
+    pub fn from_trace(kind: Kind, trace: &Trace, step_times: Vec<f64>) -> Self {
+        Self {
+            kind,
+            samples: trace.points(),
+            last: trace.last.clone(),
+            step_times,
+            rising_total: trace.rising_total.intervals.clone(),
+            rising_levels: trace
+                .rising_levels
+                .iter()
+                .map(|r| r.intervals.clone())
+                .collect(),
+        }
+    }
+
+    /// From a recorded run.
+    pub fn from_run(run: &Run) -> Self {
+        let mut trace = Trace::default();
+        for x in &run.samples {
+            trace.push(x);
+        }
+        Self::from_trace(run.kind, &trace, run.step_times.clone())
+    }
 }
 
 /// A line of a panel.
@@ -91,14 +350,50 @@ struct Line {
     points: Vec<(f64, f64)>,
 }
 
+/// Points drawn per line at most (about).
+const LINE_POINTS: usize = 2000;
+
+/// The series `f` of `samples`, reduced to about [`LINE_POINTS`] points by
+/// keeping the minimum and maximum of each chunk (peaks survive).
 fn series(samples: &[Sample], f: impl Fn(&Sample) -> f64) -> Vec<(f64, f64)> {
-    let step = (samples.len() / 2000).max(1);
-    samples
-        .iter()
-        .enumerate()
-        .filter(|(k, _)| k % step == 0 || k + 1 == samples.len())
-        .map(|(_, s)| (s.t, f(s)))
-        .collect()
+    let chunk = samples.len().div_ceil(LINE_POINTS / 2).max(1);
+    if chunk <= 2 {
+        return samples.iter().map(|s| (s.t, f(s))).collect();
+    }
+    let mut out = Vec::with_capacity(LINE_POINTS + 2);
+    for c in samples.chunks(chunk) {
+        let pts: Vec<(f64, f64)> = c.iter().map(|s| (s.t, f(s))).collect();
+        let lo = pts
+            .iter()
+            .enumerate()
+            .filter(|p| p.1 .1.is_finite())
+            .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1));
+        let hi = pts
+            .iter()
+            .enumerate()
+            .filter(|p| p.1 .1.is_finite())
+            .max_by(|a, b| a.1 .1.total_cmp(&b.1 .1));
+        match (lo, hi) {
+            (Some((i, a)), Some((j, b))) => {
+                if i <= j {
+                    out.push(*a);
+                    if i != j {
+                        out.push(*b);
+                    }
+                } else {
+                    out.push(*b);
+                    out.push(*a);
+                }
+            }
+            _ => out.extend(pts.first().copied()),
+        }
+    }
+    if let (Some(l), Some(s)) = (out.last().copied(), samples.last()) {
+        if l.0 < s.t {
+            out.push((s.t, f(s)));
+        }
+    }
+    out
 }
 
 type Area<'a, DB> = DrawingArea<DB, Shift>;
@@ -225,7 +520,7 @@ macro_rules! both {
 }
 
 /// Writes the scenario's figures into `dir`; returns the written files.
-pub fn plots(sc: &Scenario, runs: &[Run], dir: &Path) -> Result<Vec<String>> {
+pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>> {
     font()?;
     let mut files = Vec::new();
     match sc.scenario.as_str() {
@@ -236,7 +531,7 @@ pub fn plots(sc: &Scenario, runs: &[Run], dir: &Path) -> Result<Vec<String>> {
     Ok(files)
 }
 
-fn label(run: &Run) -> &'static str {
+fn label(run: &PlotRun) -> &'static str {
     match kind_name(run.kind) {
         "classical" => "classical",
         "local" => "local tanks",
@@ -244,7 +539,7 @@ fn label(run: &Run) -> &'static str {
     }
 }
 
-fn planar(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+fn planar(sc: &Scenario, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     // Fig. 4: total energy per controller.
     let n = runs.len();
     both!(
@@ -258,7 +553,7 @@ fn planar(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> R
                 "Fig. 4 — total storage S = Σ(T_i + V_i) + tanks (shaded: S rising)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
-                let shade = rising_intervals(&run.samples, |s| s.storage);
+                let shade = run.rising_total.clone();
                 let mut lines = vec![Line {
                     name: "S".into(),
                     color: color(0),
@@ -360,7 +655,7 @@ fn planar(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> R
                             points: series(&run.samples, |s| s.levels[lv].tank.unwrap_or(0.0)),
                         });
                     }
-                    let shade = rising_intervals(&run.samples, |s| s.levels[lv].storage);
+                    let shade = run.rising_levels.get(lv).cloned().unwrap_or_default();
                     let title = format!("level {} — {}", lv + 1, label(run));
                     panel(&cells[i * n + k], &title, "[J]", &lines, &shade, &[])?;
                 }
@@ -391,11 +686,11 @@ fn arm_points(q: &[f64]) -> Result<Vec<(f64, f64)>> {
     Ok(pts)
 }
 
-fn arm(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+fn arm(sc: &Scenario, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     let start = arm_points(&sc.q0)?;
     let mut configs = vec![("start (q0)".to_string(), color(4), start)];
     for (k, run) in runs.iter().enumerate() {
-        if let Some(s) = run.samples.last() {
+        if let Some(s) = run.last.as_ref() {
             configs.push((format!("end — {}", label(run)), color(k), arm_points(&s.q)?));
         }
     }
@@ -458,7 +753,7 @@ fn arm(sc: &Scenario, runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Resu
 /// A plotted quantity: title, unit, value.
 type Quantity = (&'static str, &'static str, Box<dyn Fn(&Sample) -> f64>);
 
-fn justin(runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+fn justin(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     let n = runs.len();
     let marks = runs
         .first()
@@ -487,7 +782,7 @@ fn justin(runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                     color: color(0),
                     points: series(&run.samples, |s| s.storage),
                 });
-                let shade = rising_intervals(&run.samples, |s| s.storage);
+                let shade = run.rising_total.clone();
                 panel(a, label(run), "[J]", &lines, &shade, &marks)?;
             }
         }
@@ -526,4 +821,99 @@ fn justin(runs: &[Run], dir: &Path, files: &mut Vec<String>) -> Result<()> {
         }
     });
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::sim::LevelSample;
+
+    fn sample(k: usize, v: f64) -> Sample {
+        Sample {
+            t: k as f64 * 1e-3,
+            storage: v,
+            levels: vec![LevelSample {
+                task_error: -v,
+                storage: v,
+                ..LevelSample::default()
+            }],
+            q: vec![v; 6],
+            ..Sample::default()
+        }
+    }
+
+    #[test]
+    fn trace_stays_bounded_and_keeps_the_peaks() {
+        // Property: however many samples, a trace holds at most 2 × its
+        // buckets points, keeps every extreme of every field, ends at the
+        // last sample and stays in time order.
+        let mut trace = Trace::with_buckets(100);
+        let n = 1_000_003;
+        for k in 0..n {
+            // A slow sine with one spike up and one spike down.
+            let v = match k {
+                123_457 => 50.0,
+                876_543 => -40.0,
+                _ => (k as f64 * 1e-5).sin(),
+            };
+            trace.push(&sample(k, v));
+        }
+        let p = trace.points();
+        assert!(p.len() <= 2 * 100 + 2, "{} points", p.len());
+        assert!(trace.stride() >= n / 100 / 2);
+        let max = p.iter().map(|s| s.storage).fold(f64::MIN, f64::max);
+        let min = p.iter().map(|s| s.storage).fold(f64::MAX, f64::min);
+        assert_eq!((max, min), (50.0, -40.0));
+        let err_min = p
+            .iter()
+            .map(|s| s.levels[0].task_error)
+            .fold(f64::MAX, f64::min);
+        assert_eq!(err_min, -50.0);
+        assert!(p.windows(2).all(|w| w[0].t <= w[1].t));
+        assert_eq!(trace.last().expect("last").t, (n - 1) as f64 * 1e-3);
+        // The decimated points carry no joint vectors; the last sample does.
+        assert!(p.iter().all(|s| s.q.is_empty()));
+        assert_eq!(trace.last().expect("last").q.len(), 6);
+        // A short run is kept sample by sample.
+        let mut short = Trace::default();
+        for k in 0..500 {
+            short.push(&sample(k, k as f64));
+        }
+        assert_eq!(short.points().len(), 500);
+    }
+
+    #[test]
+    fn rising_intervals_stay_bounded() {
+        // Property: a series rising and falling a million times gives at most
+        // MAX_INTERVALS intervals that still cover every rise; a short series
+        // gives exactly the intervals of the whole-run definition.
+        let mut r = Rising::default();
+        for k in 0..1_000_000 {
+            r.push(k as f64 * 1e-3, 0, if k % 2 == 0 { 0.0 } else { 1.0 });
+        }
+        let iv = r.intervals();
+        assert!(iv.len() <= MAX_INTERVALS, "{}", iv.len());
+        assert!(iv.first().expect("first").0 <= 1e-9 && iv.last().expect("last").1 > 999.9);
+        let samples: Vec<Sample> = [0.0, 1.0, 2.0, 1.0, 3.0]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| sample(k, v))
+            .collect();
+        assert_eq!(
+            rising_intervals(&samples, |s| s.storage),
+            vec![(0.0, 0.002), (0.003, 0.004)]
+        );
+    }
+
+    #[test]
+    fn series_keeps_extremes() {
+        // Property: reducing a line to LINE_POINTS keeps its extremes.
+        let samples: Vec<Sample> = (0..50_000)
+            .map(|k| sample(k, if k == 31_337 { 9.0 } else { 0.0 }))
+            .collect();
+        let s = series(&samples, |x| x.storage);
+        assert!(s.len() <= LINE_POINTS + 2, "{}", s.len());
+        assert!(s.iter().any(|p| p.1 == 9.0));
+    }
 }

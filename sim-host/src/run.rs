@@ -134,17 +134,116 @@ fn bar(steps: u64, label: String, show: bool) -> Option<ProgressBar> {
     }
     // Hidden at first: shown once the run has taken a second (see `run`).
     let pb = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::hidden());
-    if let Ok(style) =
-        ProgressStyle::with_template("{msg:>28} [{bar:40}] {percent:>3}% ({elapsed})")
-    {
+    if let Ok(style) = ProgressStyle::with_template(
+        "{msg:>20} [{bar:40}] {percent:>3}% ({elapsed} elapsed, {eta} left)",
+    ) {
         pb.set_style(style.progress_chars("=> "));
     }
     pb.set_message(label);
     Some(pb)
 }
 
-/// Runs one controller on a scenario (progress bar on stderr when `progress`).
+/// Runs one controller on a scenario (progress bar on stderr when `progress`),
+/// keeping every sample.
 pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
+    let mut samples = Vec::new();
+    let step_times = run_streaming(sc, kind, progress, &mut |x: &Sample| {
+        samples.push(x.clone());
+        Ok(())
+    })?;
+    Ok(Run {
+        kind,
+        samples,
+        step_times,
+    })
+}
+
+/// What a failed run had reached: for the error message.
+#[derive(Clone, Debug, Default)]
+struct Watch {
+    samples: u64,
+    t: f64,
+    kinetic: f64,
+    start_storage: f64,
+    tau: f64,
+    finite: bool,
+}
+
+impl Watch {
+    fn see(&mut self, x: &Sample) {
+        if self.samples == 0 {
+            self.start_storage = x.storage;
+        }
+        self.samples += 1;
+        self.t = x.t;
+        self.kinetic = x.kinetic;
+        self.tau = x.tau.iter().fold(0.0, |m, v| m.max(v.abs()));
+        self.finite =
+            x.q.iter().chain(&x.qd).chain(&x.tau).all(|v| v.is_finite()) && x.storage.is_finite();
+    }
+
+    /// The state blew up: non-finite, a kinetic energy far beyond the energy
+    /// the run started with (1000×, at least 1 kJ), or torques no robot has.
+    fn blew_up(&self) -> bool {
+        !self.finite
+            || self.kinetic > 1e3 * self.start_storage.abs().max(1.0)
+            || self.tau > MAX_TORQUE
+    }
+}
+
+/// Torques beyond this \[N·m\] mean the run has left physics.
+const MAX_TORQUE: f64 = 1e6;
+
+/// Why a run failed, for a robot-control engineer: which controller, when,
+/// and what to try.
+fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Error {
+    let who = format!("{} {}", sc.scenario, kind_name(kind));
+    if w.samples == 0 {
+        return e.context(format!("{who}: the simulation could not start"));
+    }
+    let h = sc.period();
+    let when = format!(
+        "between t = {:.6} s and t = {:.6} s (control step {})",
+        w.t,
+        w.t + h,
+        w.samples
+    );
+    let advice = format!(
+        "try a higher control rate (--rate, now {} Hz: the period must resolve the \
+         fastest closed-loop mode, sqrt(stiffness / inertia)), smaller stiffness or \
+         damping gains, or less distant goals",
+        sc.rate
+    );
+    // A valid model has a positive definite M(q) for every finite q: when the
+    // integration produced a q where it fails, or a non-finite one, the state ran away.
+    let text = format!("{e:#}");
+    let numeric = text.contains("positive definite") || text.contains("finite");
+    if w.blew_up() || numeric {
+        let state = if w.finite {
+            format!(
+                "at t = {:.6} s: largest torque {:.3e} N·m, kinetic energy {:.3e} J, \
+                 storage at the start {:.3e} J",
+                w.t, w.tau, w.kinetic, w.start_storage
+            )
+        } else {
+            format!("the state was no longer finite at t = {:.6} s", w.t)
+        };
+        anyhow!("{who}: the simulation diverged {when} ({state}); {advice} (it then stopped with: {e:#})")
+    } else {
+        anyhow!("{who}: the simulation failed {when}: {e:#}; if the motion was becoming violent, {advice}")
+    }
+}
+
+/// Runs one controller on a scenario, handing every sample to `sink` as it is
+/// produced (memory independent of the duration); returns the times of the
+/// reference steps. A failure names the controller and the time; a diverging
+/// simulation is reported as such.
+pub fn run_streaming(
+    sc: &Scenario,
+    kind: Kind,
+    progress: bool,
+    sink: &mut dyn FnMut(&Sample) -> Result<()>,
+) -> Result<Vec<f64>> {
     let opts = options(sc);
     let steps = (sc.duration / sc.period()).round() as u64 + 1;
     let pb = bar(
@@ -156,7 +255,7 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
     let shown = std::cell::Cell::new(false);
     let tick = |k: u64| {
         if let Some(pb) = pb.as_ref() {
-            if k % 100 == 0 || k == steps {
+            if k % 100 == 0 || k + 1 >= steps {
                 if !shown.get() && started.elapsed().as_secs_f64() > 1.0 {
                     pb.set_draw_target(ProgressDrawTarget::stderr());
                     shown.set(true);
@@ -167,8 +266,14 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
     };
     let tick_ref: &dyn Fn(u64) = &tick;
     let mut step_times = Vec::new();
-    let samples = match sc.scenario.as_str() {
-        "planar" => {
+    let mut watch = Watch::default();
+    let mut sink_failed = false;
+    let mut forward = |x: &Sample| -> Result<()> {
+        watch.see(x);
+        sink(x).inspect_err(|_| sink_failed = true)
+    };
+    let result = match sc.scenario.as_str() {
+        "planar" => (|| {
             let (plant, mut ctl, q0) = planar_setup(sc, kind)?;
             let mut none = |_t: f64, _c: &mut PlanarController<f64>| Ok(false);
             simulate(
@@ -180,10 +285,11 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
                     events: &mut none,
                     observer: None,
                     progress: Some(tick_ref),
+                    sink: Some(&mut forward),
                 },
-            )?
-        }
-        "justin" => {
+            )
+        })(),
+        "justin" => (|| {
             let (plant, mut ctl, q0) = justin_setup(sc, kind)?;
             let mut ev = justin_events(sc, &plant, &q0)?;
             let mut events = |t: f64, c: &mut JustinController<f64>| -> Result<bool> {
@@ -202,33 +308,34 @@ pub fn run(sc: &Scenario, kind: Kind, progress: bool) -> Result<Run> {
                     events: &mut events,
                     observer: None,
                     progress: Some(tick_ref),
+                    sink: Some(&mut forward),
                 },
-            )?
-        }
-        other => return Err(anyhow!("unknown scenario `{other}`")),
+            )
+        })(),
+        other => Err(anyhow!("unknown scenario `{other}`")),
     };
     if let Some(pb) = pb {
         pb.finish_and_clear();
     }
-    Ok(Run {
-        kind,
-        samples,
-        step_times,
-    })
+    match result {
+        Ok(_) => Ok(step_times),
+        Err(e) if sink_failed => Err(e),
+        Err(e) => Err(explain(sc, kind, &watch, e)),
+    }
 }
 
 /// Tanks derived from a classical run (SPEC §7): per level `i ≥ 2`,
 /// `E^init = E^max = 25 %` of `max_t (T_i + V_i)`, `E^min = 10 %` of `E^init`;
 /// the global tank holds the sums. Returns (local tanks of levels 2..r, global).
 pub fn derive_tanks(classical: &Run) -> (Vec<Tank>, Tank) {
-    let r = classical.samples.first().map_or(0, |s| s.levels.len());
+    derive_tanks_from(&crate::output::figures(classical).max_level_energy)
+}
+
+/// [`derive_tanks`] from the classical run's `max_t (T_i + V_i)` per level
+/// ([`crate::output::Figures::max_level_energy`]).
+pub fn derive_tanks_from(max_level_energy: &[f64]) -> (Vec<Tank>, Tank) {
     let mut local = Vec::new();
-    for i in 1..r {
-        let peak = classical
-            .samples
-            .iter()
-            .map(|s| s.levels[i].kinetic + s.levels[i].potential)
-            .fold(0.0, f64::max);
+    for &peak in max_level_energy.iter().skip(1) {
         let init = 0.25 * peak;
         local.push(Tank {
             init,
@@ -261,4 +368,70 @@ pub fn apply_tanks(sc: &mut Scenario, local: &[Tank], global: Tank) -> Result<()
         return Err(anyhow!("scenario has no parameter table"));
     }
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sink_receives_every_sample_and_simulate_keeps_none() {
+        // Property: with a sink, `simulate` hands over every sample (in both
+        // modes) and returns an empty Vec, so memory does not grow with the
+        // duration; the streamed samples equal the recorded ones.
+        for mode in ["continuous", "sampled"] {
+            let sets = ["duration=0.05".to_string(), format!("mode=\"{mode}\"")];
+            let sc = Scenario::load("planar", None, &sets).expect("scenario");
+            let (plant, mut ctl, q0) = planar_setup(&sc, Kind::LocalTanks).expect("setup");
+            let mut got = Vec::new();
+            let mut sink = |x: &Sample| -> Result<()> {
+                got.push(x.clone());
+                Ok(())
+            };
+            let mut none = |_t: f64, _c: &mut PlanarController<f64>| Ok(false);
+            let kept = simulate(
+                &plant,
+                &mut ctl,
+                q0,
+                &options(&sc),
+                Hooks {
+                    events: &mut none,
+                    observer: None,
+                    progress: None,
+                    sink: Some(&mut sink),
+                },
+            )
+            .expect("simulate");
+            assert!(
+                kept.is_empty(),
+                "{mode}: simulate kept {} samples",
+                kept.len()
+            );
+            assert_eq!(got.len(), 51, "{mode}");
+            assert_eq!(got[50].qd.len(), 6);
+            assert!(got[50].tau.iter().any(|v| *v != 0.0));
+            let recorded = run(&sc, Kind::LocalTanks, false).expect("run");
+            assert_eq!(recorded.samples, got, "{mode}");
+        }
+    }
+
+    #[test]
+    fn a_diverging_run_says_so_with_time_and_advice() {
+        // Property: a run that blows up is reported as diverged, with the
+        // controller, the time and what to try — not as a bare core error.
+        let sets = [
+            "rate=10".to_string(),
+            "planar.stiffness=[1e12,10,40,50,100]".to_string(),
+            "planar.tcp_goal=[10,10]".to_string(),
+        ];
+        let sc = Scenario::load("planar", None, &sets).expect("scenario");
+        let e = run(&sc, Kind::LocalTanks, false).expect_err("diverges");
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("planar local: the simulation diverged between t = "),
+            "{msg}"
+        );
+        assert!(msg.contains("--rate, now 10 Hz"), "{msg}");
+    }
 }

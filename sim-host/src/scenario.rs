@@ -260,8 +260,21 @@ fn set(table: &mut toml::Table, assignment: &str) -> Result<()> {
 }
 
 impl Scenario {
-    /// Loads scenario `name` with an optional override file and `key=value` overrides.
+    /// Loads scenario `name` with an optional override file and `key=value`
+    /// overrides, and validates it.
     pub fn load(name: &str, config: Option<&std::path::Path>, sets: &[String]) -> Result<Self> {
+        let sc = Self::load_unchecked(name, config, sets)?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    /// [`Scenario::load`] without [`Scenario::validate`] (for further
+    /// overrides before the check).
+    pub fn load_unchecked(
+        name: &str,
+        config: Option<&std::path::Path>,
+        sets: &[String],
+    ) -> Result<Self> {
         let mut table: toml::Table = embedded(name)?
             .parse()
             .context("embedded scenario does not parse")?;
@@ -279,16 +292,47 @@ impl Scenario {
         let sc: Scenario = table
             .try_into()
             .context("invalid scenario (check field names and types)")?;
-        sc.validate()?;
         Ok(sc)
     }
 
-    /// Checks ranges and dimensions.
+    /// What a valid scenario does that its author may not expect (printed
+    /// as notes by the CLI): reference steps after the end of the run.
+    pub fn warnings(&self) -> Vec<String> {
+        let late: Vec<String> = self
+            .steps
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.time > self.duration)
+            .map(|(k, s)| format!("steps[{k}] at {} s", s.time))
+            .collect();
+        if late.is_empty() {
+            vec![]
+        } else {
+            vec![format!(
+                "{} after the end of the run (duration = {} s): not applied",
+                late.join(", "),
+                self.duration
+            )]
+        }
+    }
+
+    /// Checks ranges, dimensions and combinations; every message names the
+    /// scenario entry and its value.
     pub fn validate(&self) -> Result<()> {
         let n = match self.scenario.as_str() {
             "planar" => {
                 if self.planar.is_none() {
                     bail!("scenario planar needs a [planar] table");
+                }
+                if self.justin.is_some() {
+                    bail!("a [justin] table in the planar scenario would be ignored: remove it");
+                }
+                if !self.steps.is_empty() {
+                    bail!(
+                        "steps ({} given) are the reference steps of the justin scenario; \
+                         the planar scenario has none (its goals are in [planar]): remove them",
+                        self.steps.len()
+                    );
                 }
                 6
             }
@@ -296,9 +340,12 @@ impl Scenario {
                 if self.justin.is_none() {
                     bail!("scenario justin needs a [justin] table");
                 }
+                if self.planar.is_some() {
+                    bail!("a [planar] table in the justin scenario would be ignored: remove it");
+                }
                 17
             }
-            other => bail!("unknown scenario kind `{other}`"),
+            other => bail!("unknown scenario kind `{other}` (planar, justin)"),
         };
         if self.q0.len() != n {
             bail!(
@@ -307,24 +354,141 @@ impl Scenario {
                 self.scenario
             );
         }
+        for (j, v) in self.q0.iter().enumerate() {
+            if !v.is_finite() {
+                bail!("q0[{j}] = {v}: must be finite");
+            }
+        }
         if !(self.duration.is_finite() && self.duration > 0.0) {
-            bail!("duration must be a positive number of seconds");
+            bail!(
+                "duration = {}: must be a positive number of seconds",
+                self.duration
+            );
         }
         if !(self.rate.is_finite() && self.rate > 0.0) {
-            bail!("rate must be a positive number of Hz");
+            bail!("rate = {}: must be a positive number of Hz", self.rate);
+        }
+        if self.rate > MAX_RATE {
+            bail!(
+                "rate = {} Hz: above the limit of {MAX_RATE:e} Hz (1 MHz); no robot \
+                 controller runs faster, and the period would be below the precision of \
+                 the time axis",
+                self.rate
+            );
+        }
+        let steps = self.duration * self.rate;
+        if steps > MAX_STEPS {
+            bail!(
+                "duration = {} s at rate = {} Hz is {steps:.3e} control steps: above the \
+                 limit of {MAX_STEPS:e} (days of computation); shorten the duration or \
+                 lower the rate",
+                self.duration,
+                self.rate
+            );
         }
         if self.substeps == 0 {
-            bail!("substeps must be at least 1");
+            bail!("substeps = 0: must be at least 1");
+        }
+        if self.substeps > MAX_SUBSTEPS {
+            bail!(
+                "substeps = {}: above the limit of {MAX_SUBSTEPS}; RK4 sub-steps that \
+                 fine only add rounding error and time",
+                self.substeps
+            );
+        }
+        let sub = self.period() / self.substeps as f64;
+        if self.mode == Mode::Sampled && sub < MIN_SUBSTEP {
+            bail!(
+                "substeps = {} at rate = {} Hz gives plant sub-steps of {sub:.3e} s, below \
+                 the limit of 1 µs (rounding error grows, accuracy does not); use fewer \
+                 substeps",
+                self.substeps,
+                self.rate
+            );
+        }
+        if self.mode == Mode::Continuous && self.gravity == Gravity::Sampled {
+            bail!(
+                "gravity = sampled needs mode = sampled: in continuous mode g(q) is \
+                 evaluated in every RK4 stage, so sampled and exact compensation are the \
+                 same (use --mode sampled, or gravity = exact)"
+            );
         }
         if !(self.record_every.is_finite() && self.record_every > 0.0) {
-            bail!("record_every must be positive");
+            bail!(
+                "record_every = {}: must be a positive number of seconds",
+                self.record_every
+            );
         }
-        if !self.q0.iter().all(|v| v.is_finite()) {
-            bail!("q0 must be finite");
+        if self.record_every > self.duration {
+            bail!(
+                "record_every = {} s is longer than duration = {} s: the CSV would hold \
+                 only the first and the last sample",
+                self.record_every,
+                self.duration
+            );
         }
-        for p in &self.pulses {
+        for (k, p) in self.pulses.iter().enumerate() {
             if p.joint >= n {
-                bail!("pulse joint {} out of range (0..{n})", p.joint);
+                bail!(
+                    "pulses[{k}].joint = {}: out of range (0..{n}, 0-based)",
+                    p.joint
+                );
+            }
+            for (name, v) in [
+                ("start", p.start),
+                ("length", p.length),
+                ("torque", p.torque),
+            ] {
+                if !v.is_finite() {
+                    bail!("pulses[{k}].{name} = {v}: must be finite");
+                }
+            }
+            if p.start < 0.0 || p.length <= 0.0 {
+                bail!(
+                    "pulses[{k}]: start = {} s, length = {} s: need start >= 0 and length > 0",
+                    p.start,
+                    p.length
+                );
+            }
+        }
+        self.validate_steps()?;
+        if let Some(p) = &self.planar {
+            validate_planar(p)?;
+        }
+        if let Some(j) = &self.justin {
+            validate_justin(j)?;
+        }
+        Ok(())
+    }
+
+    fn validate_steps(&self) -> Result<()> {
+        let h = self.period();
+        let mut prev: Option<f64> = None;
+        for (k, s) in self.steps.iter().enumerate() {
+            let t = s.time;
+            if !t.is_finite() || t < 0.0 {
+                bail!("steps[{k}].time = {t}: must be a time >= 0 s");
+            }
+            if let Some(p) = prev {
+                if t < p + 0.5 * h {
+                    bail!(
+                        "steps[{k}].time = {t} s: steps must be in time order and at least \
+                         one control period ({h} s) apart; steps[{}].time = {p} s",
+                        k - 1
+                    );
+                }
+            }
+            prev = Some(t);
+            for (name, v) in [
+                ("left_hand", &s.left_hand),
+                ("right_hand", &s.right_hand),
+                ("torso", &s.torso),
+            ] {
+                for (i, x) in v.iter().enumerate() {
+                    if !x.is_finite() {
+                        bail!("steps[{k}].{name}[{i}] = {x}: must be finite");
+                    }
+                }
             }
         }
         Ok(())
@@ -334,4 +498,167 @@ impl Scenario {
     pub fn period(&self) -> f64 {
         1.0 / self.rate
     }
+}
+
+/// Highest control rate accepted \[Hz\].
+pub const MAX_RATE: f64 = 1e6;
+/// Most control steps in one run.
+pub const MAX_STEPS: f64 = 1e9;
+/// Most plant sub-steps per control period.
+pub const MAX_SUBSTEPS: usize = 10_000;
+/// Shortest plant sub-step \[s\].
+pub const MIN_SUBSTEP: f64 = 1e-6;
+
+fn positive(entry: &str, v: f64, what: &str, whose: &str) -> Result<()> {
+    if !(v.is_finite() && v > 0.0) {
+        bail!("{entry} = {v}: {what} must be positive and finite ({whose})");
+    }
+    Ok(())
+}
+
+fn finite(entry: &str, v: f64) -> Result<()> {
+    if !v.is_finite() {
+        bail!("{entry} = {v}: must be finite");
+    }
+    Ok(())
+}
+
+/// Checks one tank: `0 ≤ min < max`, `0 ≤ init ≤ max`, finite, and the
+/// clutch ramp within `max − min`. `entry` names it (`planar.tanks[0]`).
+pub fn validate_tank(entry: &str, t: &Tank, ramp: f64, whose: &str) -> Result<()> {
+    let Tank { init, min, max } = *t;
+    if !(max.is_finite() && max > 0.0) {
+        bail!("{entry}.max = {max}: must be positive and finite ({whose})");
+    }
+    if !(min.is_finite() && min >= 0.0 && min < max) {
+        bail!("{entry}.min = {min}: must satisfy 0 <= min < max = {max} ({whose})");
+    }
+    if !(init.is_finite() && init >= 0.0 && init <= max) {
+        bail!("{entry}.init = {init}: must satisfy 0 <= init <= max = {max} ({whose})");
+    }
+    if ramp > max - min {
+        bail!(
+            "clutch_ramp = {ramp} J is wider than max - min = {} J of {entry} ({whose}): \
+             the clutch could never close fully (β < 1 even when the tank is full)",
+            max - min
+        );
+    }
+    Ok(())
+}
+
+fn validate_ramp(entry: &str, ramp: f64) -> Result<()> {
+    if !(ramp.is_finite() && ramp >= 0.0) {
+        bail!("{entry} = {ramp}: the clutch ramp must be >= 0 J and finite");
+    }
+    Ok(())
+}
+
+fn validate_planar(p: &PlanarSection) -> Result<()> {
+    for (i, v) in p.tcp_goal.iter().enumerate() {
+        finite(&format!("planar.tcp_goal[{i}]"), *v)?;
+    }
+    finite("planar.orientation_goal", p.orientation_goal)?;
+    finite("planar.q2_goal", p.q2_goal)?;
+    finite("planar.q1_goal", p.q1_goal)?;
+    let m = p.manipulability_min;
+    if !(m.is_finite() && m >= 0.0) {
+        bail!("planar.manipulability_min = {m}: must be >= 0 and finite (level 5)");
+    }
+    for (i, v) in p.stiffness.iter().enumerate() {
+        positive(
+            &format!("planar.stiffness[{i}]"),
+            *v,
+            "stiffness",
+            &format!("level {}", i + 1),
+        )?;
+    }
+    for (i, v) in p.damping.iter().enumerate() {
+        positive(
+            &format!("planar.damping[{i}]"),
+            *v,
+            "damping",
+            &format!("level {}", i + 1),
+        )?;
+    }
+    for (i, v) in p.drift_gain.iter().enumerate() {
+        positive(
+            &format!("planar.drift_gain[{i}]"),
+            *v,
+            "drift gain K_P",
+            &format!("level {}", i + 2),
+        )?;
+    }
+    validate_ramp("planar.clutch_ramp", p.clutch_ramp)?;
+    for (i, t) in p.tanks.iter().enumerate() {
+        validate_tank(
+            &format!("planar.tanks[{i}]"),
+            t,
+            p.clutch_ramp,
+            &format!("local tank of level {}", i + 2),
+        )?;
+    }
+    validate_tank(
+        "planar.global_tank",
+        &p.global_tank,
+        p.clutch_ramp,
+        "global tank",
+    )
+}
+
+fn validate_justin(j: &JustinSection) -> Result<()> {
+    positive(
+        "justin.hand_translation_stiffness",
+        j.hand_translation_stiffness,
+        "stiffness",
+        "level 1",
+    )?;
+    positive(
+        "justin.hand_rotation_stiffness",
+        j.hand_rotation_stiffness,
+        "stiffness",
+        "level 1",
+    )?;
+    for (i, v) in j.torso_stiffness.iter().enumerate() {
+        positive(
+            &format!("justin.torso_stiffness[{i}]"),
+            *v,
+            "stiffness",
+            "levels 2 and 3",
+        )?;
+    }
+    positive(
+        "justin.arm_stiffness",
+        j.arm_stiffness,
+        "stiffness",
+        "level 3",
+    )?;
+    positive(
+        "justin.damping_ratio",
+        j.damping_ratio,
+        "the damping ratio ζ",
+        "all levels",
+    )?;
+    for (i, v) in j.drift_gain.iter().enumerate() {
+        positive(
+            &format!("justin.drift_gain[{i}]"),
+            *v,
+            "drift gain K_P",
+            &format!("level {}", i + 2),
+        )?;
+    }
+    validate_ramp("justin.clutch_ramp", j.clutch_ramp)?;
+    for (i, t) in j.tanks.iter().enumerate() {
+        validate_tank(
+            &format!("justin.tanks[{i}]"),
+            t,
+            j.clutch_ramp,
+            &format!("local tank of level {}", i + 2),
+        )?;
+    }
+    validate_tank(
+        "justin.global_tank",
+        &j.global_tank,
+        j.clutch_ramp,
+        "global tank",
+    )
 }

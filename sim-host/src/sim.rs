@@ -56,6 +56,10 @@ pub struct Sample {
     pub global_tank: Option<f64>,
     /// Configuration.
     pub q: Vec<f64>,
+    /// Velocity.
+    pub qd: Vec<f64>,
+    /// Commanded torque `τ` of the controller (plant-with-gravity convention).
+    pub tau: Vec<f64>,
 }
 
 impl Sample {
@@ -86,6 +90,7 @@ impl Sample {
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
             q: q.to_vec(),
+            ..Self::default()
         }
     }
 }
@@ -225,6 +230,9 @@ pub struct Hooks<'a, L, const N: usize, const F: usize> {
     pub observer: Option<&'a mut Observer<'a, L, N, F>>,
     /// Called with the number of completed steps.
     pub progress: Option<&'a dyn Fn(u64)>,
+    /// Receives every sample as it is produced; when `Some`, `simulate`
+    /// returns an empty Vec (memory bounded for any duration).
+    pub sink: Option<&'a mut dyn FnMut(&Sample) -> Result<()>>,
 }
 
 /// Runs the closed loop from rest at `q0`; one [`Sample`] per control instant.
@@ -242,6 +250,7 @@ where
         events,
         mut observer,
         progress,
+        mut sink,
     } = hooks;
     let h = opts.period;
     let steps = (opts.duration / h).round() as usize;
@@ -249,7 +258,16 @@ where
     ctl.reset(model, &q0).map_err(|e| anyhow!("reset: {e}"))?;
     let mut q = q0;
     let mut qd = SVector::<f64, N>::zeros();
-    let mut out = Vec::with_capacity(steps + 1);
+    let mut out = Vec::new();
+    let mut emit = |x: Sample| -> Result<()> {
+        match sink.as_mut() {
+            Some(f) => f(&x),
+            None => {
+                out.push(x);
+                Ok(())
+            }
+        }
+    };
     let mut segment = 0;
     let ns = ctl.state_len();
     let mut s = vec![0.0; ns];
@@ -287,7 +305,9 @@ where
                     };
                 let (a1, s1, tau) = deriv(ctl, t, &q, &qd, &s)?;
                 let d = ctl.output().diagnostics;
-                out.push(Sample::from_diag(t, segment, &d, q.as_slice()));
+                let mut x = Sample::from_diag(t, segment, &d, q.as_slice());
+                (x.qd, x.tau) = (qd.as_slice().to_vec(), tau.as_slice().to_vec());
+                emit(x)?;
                 if let Some(obs) = observer.as_mut() {
                     obs(
                         &Observation {
@@ -323,7 +343,9 @@ where
             }
             Mode::Sampled => {
                 let o = *ctl.step(model, &q, &qd).map_err(err(t))?;
-                out.push(Sample::from_diag(t, segment, &o.diagnostics, q.as_slice()));
+                let mut x = Sample::from_diag(t, segment, &o.diagnostics, q.as_slice());
+                (x.qd, x.tau) = (qd.as_slice().to_vec(), o.torque.as_slice().to_vec());
+                emit(x)?;
                 // Torque held over the period, in the plant's convention.
                 let (held, exact) = match opts.gravity {
                     Gravity::Exact => (o.torque - o.gravity, true),

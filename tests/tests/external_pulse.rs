@@ -32,6 +32,7 @@ fn pulse_work_bounds_the_storage() {
                 events: &mut none,
                 observer: Some(&mut obs),
                 progress: None,
+                sink: None,
             },
         )
         .expect("simulation");

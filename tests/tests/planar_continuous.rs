@@ -60,6 +60,7 @@ fn run_checked(kind: Kind, rate: f64) -> (Run, f64) {
             events: &mut none,
             observer: Some(&mut obs),
             progress: None,
+            sink: None,
         },
     )
     .expect("simulation");

@@ -61,8 +61,11 @@ fn sampling_energy_shrinks_with_the_period() {
 fn sampled_gravity_adds_its_own_error() {
     // Holding g(q_k) instead of compensating inside the plant is another
     // order-h error source; it must not break the run, and it is reported.
-    let mut sc = Scenario::load("planar", None, &["gravity=\"sampled\"".into()]).expect("scenario");
-    sc.mode = Mode::Sampled;
+    // (Sampled gravity needs sampled mode: the scenario check refuses it in
+    // continuous mode, where it would be ignored.)
+    let sets = ["gravity=\"sampled\"".into(), "mode=\"sampled\"".into()];
+    let mut sc = Scenario::load("planar", None, &sets).expect("scenario");
+    assert_eq!(sc.mode, Mode::Sampled);
     sc.duration = 2.0;
     let f = figures(&run::run(&sc, Kind::LocalTanks, false).expect("run"));
     println!(
