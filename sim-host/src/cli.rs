@@ -34,7 +34,7 @@ pub struct Cli {
 /// Scenario overrides shared by `compare` and `run`.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct Overrides {
-    /// Simulated time [s] (planar default 10 s).
+    /// Simulated time [s] (default 10 s; at most 1e9 control steps).
     #[arg(long, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// TOML file overriding fields of the embedded scenario.
@@ -45,7 +45,7 @@ pub struct Overrides {
     /// torques held, plant in RK4 sub-steps).
     #[arg(long)]
     pub mode: Option<Mode>,
-    /// Control rate [Hz] (default 1000).
+    /// Control rate [Hz] (default 1000, at most 1 MHz).
     #[arg(long, value_name = "HZ", allow_hyphen_values = true)]
     pub rate: Option<f64>,
     /// Gravity compensation: `exact` (inside the plant; the paper's energies
@@ -58,7 +58,9 @@ pub struct Overrides {
     #[arg(long)]
     pub derive_tanks: bool,
     /// Override any scenario field, e.g. `--set planar.q2_goal=-0.5`
-    /// or `--set substeps=8` (TOML values; repeatable).
+    /// or `--set substeps=8` (TOML values; repeatable; applied after
+    /// `--config`; the flags `--duration`, `--mode`, `--rate`, `--gravity`,
+    /// `--derive-tanks` win over `--set`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Skip the plots.
@@ -401,18 +403,21 @@ fn derive(sc: &Scenario, classical: &Done) -> Result<(Vec<Tank>, Tank)> {
             .unwrap_or(0.0);
         for (i, t) in local.iter().enumerate() {
             crate::scenario::validate_tank(
-                &format!("the derived tank of level {}", i + 2),
+                &format!("derived tanks[{i}]"),
                 t,
                 ramp,
-                "25 % of the classical run's largest T_i + V_i: that level hardly moves; \
-                 give its tank by hand",
+                &format!(
+                    "local tank of level {}, 25 % of the classical run's largest T_{0} + V_{0}; \
+                     set the tanks by hand instead of --derive-tanks",
+                    i + 2
+                ),
             )?;
         }
         crate::scenario::validate_tank(
-            "the derived global tank",
+            "derived global_tank",
             &global,
             ramp,
-            "sum of the levels",
+            "the sums of the derived local tanks",
         )?;
     }
     Ok((local, global))

@@ -245,7 +245,7 @@ fn a_failure_after_the_first_controller_leaves_no_output() {
             "planar.clutch_ramp=0.001",
             "--no-plots",
         ],
-        &["the derived tank of level 5", "clutch_ramp = 0.001"],
+        &["derived tanks[3]", "level 5", "clutch_ramp = 0.001"],
     );
 }
 
