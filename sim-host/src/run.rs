@@ -203,13 +203,13 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
     }
     let h = sc.period();
     let when = format!(
-        "between t = {:.6} s and t = {:.6} s (control step {})",
+        "in control step {} (between t = {:.6} s and t = {:.6} s)",
+        w.samples,
         w.t,
-        w.t + h,
-        w.samples
+        w.t + h
     );
     let advice = format!(
-        "try a higher control rate (--rate, now {} Hz: the period must resolve the \
+        "Try a higher control rate (--rate, now {} Hz: the period must resolve the \
          fastest closed-loop mode, sqrt(stiffness / inertia)), smaller stiffness or \
          damping gains, or less distant goals",
         sc.rate
@@ -221,16 +221,16 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
     if w.blew_up() || numeric {
         let state = if w.finite {
             format!(
-                "at t = {:.6} s: largest torque {:.3e} N·m, kinetic energy {:.3e} J, \
-                 storage at the start {:.3e} J",
+                "at t = {:.6} s the largest torque was {:.3e} N·m, the kinetic energy \
+                 {:.3e} J (storage at the start {:.3e} J)",
                 w.t, w.tau, w.kinetic, w.start_storage
             )
         } else {
-            format!("the state was no longer finite at t = {:.6} s", w.t)
+            format!("at t = {:.6} s the state was no longer finite", w.t)
         };
-        anyhow!("{who}: the simulation diverged {when} ({state}); {advice} (it then stopped with: {e:#})")
+        anyhow!("{who}: the simulation diverged {when}: {state}. {advice} (the integration then stopped with: {text})")
     } else {
-        anyhow!("{who}: the simulation failed {when}: {e:#}; if the motion was becoming violent, {advice}")
+        anyhow!("{who}: the simulation failed {when}: {text}. If the motion was becoming violent: {advice}")
     }
 }
 
@@ -429,7 +429,10 @@ mod tests {
         let e = run(&sc, Kind::LocalTanks, false).expect_err("diverges");
         let msg = format!("{e:#}");
         assert!(
-            msg.contains("planar local: the simulation diverged between t = "),
+            msg.contains(
+                "planar local: the simulation diverged in control step 1 \
+                 (between t = 0.000000 s and t = 0.100000 s)"
+            ),
             "{msg}"
         );
         assert!(msg.contains("--rate, now 10 Hz"), "{msg}");

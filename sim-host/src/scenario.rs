@@ -371,8 +371,7 @@ impl Scenario {
         if self.rate > MAX_RATE {
             bail!(
                 "rate = {} Hz: above the limit of {MAX_RATE:e} Hz (1 MHz); no robot \
-                 controller runs faster, and the period would be below the precision of \
-                 the time axis",
+                 controller runs faster (joint torque loops run at 1 to 40 kHz)",
                 self.rate
             );
         }

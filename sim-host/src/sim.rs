@@ -222,6 +222,8 @@ pub type Observer<'a, L, const N: usize, const F: usize> =
     dyn FnMut(&Observation<N>, &Ctl<L, N, F>) + 'a;
 
 /// Hooks called during a run.
+// The `sink` field's type is spelled out as agreed between branches.
+#[allow(clippy::type_complexity)]
 pub struct Hooks<'a, L, const N: usize, const F: usize> {
     /// Called at every control instant before the law: change references
     /// here; return `true` when a reference changed (starts a new segment).

@@ -220,7 +220,7 @@ fn a_diverging_simulation_is_reported_as_such() {
     fails_clean(
         &args,
         &[
-            "planar local: the simulation diverged between t = ",
+            "planar local: the simulation diverged in control step 1 (between t = 0.000000 s",
             "--rate, now 10 Hz",
         ],
     );
