@@ -209,6 +209,17 @@ fn load(name: &str, o: &Overrides) -> Result<Scenario> {
     for w in sc.warnings() {
         eprintln!("phic-sim: note: {w}");
     }
+    let asked_substeps = o
+        .set
+        .iter()
+        .any(|a| a.split('=').next().is_some_and(|k| k.trim() == "substeps"));
+    if asked_substeps && sc.mode == Mode::Continuous {
+        eprintln!(
+            "phic-sim: note: substeps = {} has no effect in continuous mode (it sets the \
+             plant sub-steps of --mode sampled)",
+            sc.substeps
+        );
+    }
     Ok(sc)
 }
 

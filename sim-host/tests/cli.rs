@@ -470,3 +470,47 @@ fn the_readme_commands_run() {
     }
     assert!(checked >= 3, "README has {checked} dynamics/urdf commands");
 }
+
+#[test]
+fn run_into_a_compare_directory_names_the_stale_files() {
+    // Property (item 11): `run --out` into a directory holding other
+    // controllers' CSVs says so instead of leaving them unexplained; a
+    // sub-step count that does nothing in continuous mode is pointed out.
+    let dir = temp("stale");
+    let short = ["--duration", "0.03", "--no-plots", "--out"];
+    let out = bin()
+        .args(["compare", "planar"])
+        .args(short)
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = bin()
+        .args([
+            "run",
+            "planar",
+            "--controller",
+            "local",
+            "--set",
+            "substeps=8",
+        ])
+        .args(short)
+        .arg(&dir)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("also holds classical.csv, global.csv"),
+        "{err}"
+    );
+    assert!(
+        err.contains("substeps = 8 has no effect in continuous mode"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
