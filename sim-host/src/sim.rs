@@ -100,10 +100,21 @@ pub struct Sample {
     pub global_tank: Option<f64>,
     /// Configuration.
     pub q: Vec<f64>,
+    /// Velocity.
+    pub qd: Vec<f64>,
+    /// Commanded torque `τ` of the controller (plant-with-gravity convention).
+    pub tau: Vec<f64>,
 }
 
 impl Sample {
-    fn from_diag(t: f64, segment: usize, d: &Diagnostics<f64>, q: &[f64]) -> Self {
+    fn from_diag(
+        t: f64,
+        segment: usize,
+        d: &Diagnostics<f64>,
+        q: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+    ) -> Self {
         let levels = d
             .levels()
             .iter()
@@ -130,6 +141,8 @@ impl Sample {
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
             q: q.to_vec(),
+            qd: qd.to_vec(),
+            tau: tau.to_vec(),
         }
     }
 }
@@ -293,6 +306,8 @@ pub type Observer<'a, L, const N: usize, const F: usize> =
     dyn FnMut(&Observation<N>, &Ctl<L, N, F>) + 'a;
 
 /// Hooks called during a run.
+// The `sink` field's type is spelled out as agreed between branches.
+#[allow(clippy::type_complexity)]
 pub struct Hooks<'a, L, const N: usize, const F: usize> {
     /// Called at every control instant before the law: change references
     /// here; return `true` when a reference changed (starts a new segment).
@@ -607,9 +622,16 @@ where
         let (tau, qdd) = sys.eval(y, &ext).map_err(|e| health.explain(t, &e))?;
         let d = sys.ctl.output().diagnostics;
         health.record(t, &d);
-        samples.push(Sample::from_diag(t, segment, &d, &y[..N]))?;
+        let (q, qd) = Loop::<L, N, F>::split(y);
+        samples.push(Sample::from_diag(
+            t,
+            segment,
+            &d,
+            q.as_slice(),
+            qd.as_slice(),
+            tau.as_slice(),
+        ))?;
         if let Some(obs) = observer.as_mut() {
-            let (q, qd) = Loop::<L, N, F>::split(y);
             obs(
                 &Observation {
                     t,
@@ -723,7 +745,14 @@ where
             .step(model, &q, &qd)
             .map_err(|e| health.explain(t, &e))?;
         health.record(t, &o.diagnostics);
-        samples.push(Sample::from_diag(t, segment, &o.diagnostics, q.as_slice()))?;
+        samples.push(Sample::from_diag(
+            t,
+            segment,
+            &o.diagnostics,
+            q.as_slice(),
+            qd.as_slice(),
+            o.torque.as_slice(),
+        ))?;
         // Torque held over the period, in the plant's convention.
         let (held, exact) = match opts.gravity {
             Gravity::Exact => (o.torque - o.gravity, true),
