@@ -1,0 +1,672 @@
+//! URDF import for [`phic`]: a URDF document to a [`TreeDesc`] and a
+//! [`KinematicTree`], as a robot-control engineer starting from a robot's
+//! URDF needs it (the reduced model of Pinocchio, with locked joints).
+//!
+//! ```
+//! use nalgebra::SVector;
+//! use phic::model::{KinematicTree, RobotModel};
+//! use phic_urdf::{load, Options};
+//!
+//! let urdf = r#"<robot name="pendulum">
+//!   <link name="base"/>
+//!   <link name="arm">
+//!     <inertial>
+//!       <origin xyz="0 0 -0.5"/>
+//!       <mass value="2"/>
+//!       <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.001"/>
+//!     </inertial>
+//!   </link>
+//!   <link name="tip"/>
+//!   <joint name="shoulder" type="revolute">
+//!     <parent link="base"/> <child link="arm"/>
+//!     <origin xyz="0 0 1" rpy="0 0 0"/> <axis xyz="0 1 0"/>
+//!     <limit lower="-2" upper="2" effort="30" velocity="3"/>
+//!   </joint>
+//!   <joint name="tip_joint" type="fixed">
+//!     <parent link="arm"/> <child link="tip"/> <origin xyz="0 0 -1"/>
+//!   </joint>
+//! </robot>"#;
+//! let options = Options { frames: vec!["tip".into()], ..Options::default() };
+//! let robot = load::<1, 1>(urdf, &options)?;
+//! assert_eq!(robot.joint_names(), ["shoulder"]);
+//! assert_eq!(robot.joints[0].limits.upper, 2.0);
+//! let model: KinematicTree<f64, 1, 1> = robot.model()?;
+//! let mut g = SVector::<f64, 1>::zeros();
+//! model.gravity(&SVector::from([0.5]), &mut g)?;
+//! // g = ∂U/∂q = m g_0 l sin q for a mass 2 kg at 0.5 m below the axis.
+//! assert!((g[0] - 2.0 * 9.81 * 0.5 * 0.5f64.sin()).abs() < 1e-12);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! ## Mapping
+//!
+//! - The URDF joint frame convention is the one of [`TreeDesc`]: a joint's
+//!   `<origin>` places the joint frame in the parent *link* frame, the child
+//!   link frame is the joint frame moved by the joint (rotated by `q` about
+//!   `<axis>`, or translated by `q` along it), and `<axis>` is expressed in
+//!   the joint frame. So a movable joint becomes the [`BodyDesc`] of its child
+//!   link with `origin` and `axis` copied (the axis normalised), and
+//!   [`TreeDesc::write_urdf`] is the inverse mapping.
+//! - Body names are the child link names; joint names are in
+//!   [`Robot::joints`]. Bodies are in document order of their joints as far
+//!   as parents precede children (a stable topological order).
+//! - The root link is the fixed base (the world frame): URDF has no
+//!   gravity, [`Options::gravity`] gives it.
+//! - A `fixed` joint, and a joint locked by [`Options::lock`] (a fixed joint
+//!   at the given position, like Pinocchio's `buildReducedModel`), merges its
+//!   child link into the body that carries its parent link: masses add, the
+//!   centre of mass is the mass-weighted mean, inertias are rotated into the
+//!   body frame and moved to the common centre of mass with the
+//!   parallel-axis theorem; a movable joint below it has its `origin`
+//!   composed with the fixed placement. Links on the fixed base (merged into
+//!   the root) do not move and are dropped from the dynamics (their
+//!   inertials are still checked).
+//! - An `<inertial>` `<origin>` places the inertial frame in the link: the
+//!   centre of mass is its `xyz`, the inertia tensor is rotated by its `rpy`
+//!   into the link frame. A link without `<inertial>` is massless.
+//! - [`Options::frames`] names links: each becomes a [`FrameDesc`] on the
+//!   body carrying the link, placed where the link's frame is.
+//! - `continuous` is revolute without position limits; `floating`, `planar`,
+//!   `spherical` joints and movable `mimic` joints are refused (a locked
+//!   mimic joint is fine: it is fixed).
+//!
+//! ## Checks
+//!
+//! Besides the structure (one root, no loop, no link with two parents, known
+//! links, joint types and names), every link's inertial is checked: the mass
+//! finite and `≥ 0`; the inertia finite, symmetric positive semi-definite
+//! with principal moments satisfying the triangle inequality (relative
+//! tolerance 1e-9), zero on a zero mass ([`UrdfError::BadMass`],
+//! [`UrdfError::BadInertia`]). A movable joint whose *subtree* is massless —
+//! its child link, everything merged into it and every body below it all
+//! have zero mass — moves no inertia at all, so its column of `M(q)` is zero
+//! at every `q`: [`UrdfError::MasslessSubtree`]. A massless link is otherwise
+//! fine (an intermediate link carrying only further joints). Not caught:
+//! mass distributions that make `M` singular only through geometry (a
+//! revolute joint whose subtree is a point mass on its axis).
+//!
+//! ## Names
+//!
+//! [`TreeDesc`] holds `&'static str` names. [`load`] leaks the names it uses
+//! (body, joint and frame names: a few hundred bytes for a typical arm) once
+//! per call with [`Box::leak`]; load a model once at start-up, not in a loop.
+
+#![forbid(unsafe_code)]
+
+mod error;
+mod merge;
+
+use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use phic::error::Site;
+use phic::model::{BodyDesc, FrameDesc, FrameId, JointKind, KinematicTree, Placement, TreeDesc};
+use phic::Real;
+
+pub use error::UrdfError;
+use merge::{check_inertial, Mass};
+
+/// Options of [`load`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Options {
+    /// Joints to lock, with their positions (rad or m): each becomes a fixed
+    /// joint at that position.
+    pub lock: Vec<(String, f64)>,
+    /// Links that become the `F` frames of the model, in order (frame `k` is
+    /// `FrameId(k)`).
+    pub frames: Vec<String>,
+    /// Gravitational acceleration in the world (root link) frame, m/s².
+    pub gravity: [f64; 3],
+}
+
+impl Default for Options {
+    /// No locked joint, no frame, gravity `[0, 0, −9.81]`.
+    fn default() -> Self {
+        Self {
+            lock: Vec::new(),
+            frames: Vec::new(),
+            gravity: [0.0, 0.0, -9.81],
+        }
+    }
+}
+
+/// Joint limits as the URDF `<limit>` gives them.
+///
+/// `lower`/`upper` are `∓∞` for a `continuous` joint. As `urdf-rs` reads
+/// them, an omitted `<limit>` gives zeros for URDF 1.0/1.1 documents and
+/// infinities for 1.2.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct JointLimits {
+    /// Lower position limit (rad or m).
+    pub lower: f64,
+    /// Upper position limit (rad or m).
+    pub upper: f64,
+    /// Velocity limit (rad/s or m/s).
+    pub velocity: f64,
+    /// Effort limit (N·m or N).
+    pub effort: f64,
+}
+
+/// Joint dynamics as the URDF `<dynamics>` gives them (zero when absent).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct JointDynamics {
+    /// Viscous damping (N·m·s/rad or N·s/m).
+    pub damping: f64,
+    /// Static friction (N·m or N).
+    pub friction: f64,
+}
+
+/// What the URDF says about one movable joint (body `i` of the tree).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct JointInfo {
+    /// The joint name.
+    pub name: &'static str,
+    /// Its child link (the body name).
+    pub link: &'static str,
+    /// Revolute (also `continuous`) or prismatic.
+    pub kind: JointKind,
+    /// Position, velocity and effort limits.
+    pub limits: JointLimits,
+    /// Damping and friction.
+    pub dynamics: JointDynamics,
+}
+
+/// A robot loaded from URDF: `N` movable joints, `F` frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Robot<const N: usize, const F: usize> {
+    /// The robot name (`<robot name>`).
+    pub name: String,
+    /// The tree description (validated: [`Robot::model`] succeeds).
+    pub desc: TreeDesc<N, F>,
+    /// Joint `i` of the tree (body `i`).
+    pub joints: [JointInfo; N],
+    /// The frames by name (the link names of [`Options::frames`]).
+    pub frames: [(&'static str, FrameId); F],
+}
+
+impl<const N: usize, const F: usize> Robot<N, F> {
+    /// The validated kinematic tree in scalar type `T`.
+    pub fn model<T: Real>(&self) -> Result<KinematicTree<T, N, F>, UrdfError> {
+        KinematicTree::new(&self.desc).map_err(|e| model_error(&self.desc, e))
+    }
+
+    /// The joint names, in body order.
+    pub fn joint_names(&self) -> [&'static str; N] {
+        self.joints.map(|j| j.name)
+    }
+
+    /// The frame on link `name`, if it was requested.
+    pub fn frame(&self, name: &str) -> Option<FrameId> {
+        self.frames.iter().find(|(n, _)| *n == name).map(|f| f.1)
+    }
+
+    /// Index of the joint (body) called `name`.
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+}
+
+/// Maps an error of [`KinematicTree::new`] back to the link or frame name.
+fn model_error<const N: usize, const F: usize>(desc: &TreeDesc<N, F>, e: phic::Error) -> UrdfError {
+    match e {
+        phic::Error::InvalidParameter { site, field } => {
+            let name = match site {
+                Site::Body(k) => desc.bodies.get(usize::from(k)).map(|b| b.name),
+                Site::Frame(k) => desc.frames.get(usize::from(k)).map(|f| f.name),
+                _ => Some("gravity"),
+            };
+            UrdfError::Model {
+                site: name.unwrap_or("?").to_string(),
+                field,
+            }
+        }
+        other => UrdfError::Parse(format!("unexpected model error: {other}")),
+    }
+}
+
+fn leak(s: &str) -> &'static str {
+    Box::leak(s.to_owned().into_boxed_str())
+}
+
+/// The joint types of the document by joint name, read before `urdf-rs`
+/// (which only reports "unknown variant" for an unknown type).
+fn check_joint_types(text: &str) -> Result<(), UrdfError> {
+    const KNOWN: [&str; 7] = [
+        "revolute",
+        "continuous",
+        "prismatic",
+        "fixed",
+        "floating",
+        "planar",
+        "spherical",
+    ];
+    let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Parse(e.to_string()))?;
+    for j in doc
+        .root_element()
+        .children()
+        .filter(|n| n.has_tag_name("joint"))
+    {
+        let kind = j.attribute("type").unwrap_or("");
+        if !KNOWN.contains(&kind) {
+            return Err(UrdfError::UnknownJointType {
+                joint: j.attribute("name").unwrap_or("").to_string(),
+                kind: kind.to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn iso(p: &urdf_rs::Pose) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(Vector3::from(p.xyz.0)),
+        UnitQuaternion::from_euler_angles(p.rpy[0], p.rpy[1], p.rpy[2]),
+    )
+}
+
+/// A placement from an isometry (roll-pitch-yaw of its rotation).
+fn placement(t: &Isometry3<f64>) -> Placement {
+    let (r, p, y) = t.rotation.euler_angles();
+    Placement {
+        xyz: t.translation.vector.into(),
+        rpy: [r, p, y],
+    }
+}
+
+/// `parent * origin` as a placement; exactly `origin` when `parent` is the
+/// identity (so that export followed by import reproduces the numbers).
+fn compose(parent: &Isometry3<f64>, origin: &urdf_rs::Pose) -> Placement {
+    if *parent == Isometry3::identity() {
+        Placement {
+            xyz: origin.xyz.0,
+            rpy: origin.rpy.0,
+        }
+    } else {
+        placement(&(parent * iso(origin)))
+    }
+}
+
+/// How a joint enters the tree.
+#[derive(Copy, Clone, Debug, PartialEq)]
+enum Role {
+    /// A movable joint: a body.
+    Movable(JointKind),
+    /// Fixed (or locked) at this motion (identity for a fixed joint).
+    Fixed(Isometry3<f64>),
+}
+
+fn unit_axis(j: &urdf_rs::Joint) -> Result<Vector3<f64>, UrdfError> {
+    let a = Vector3::from(j.axis.xyz.0);
+    let n = a.norm();
+    if !n.is_finite() || n == 0.0 {
+        return Err(UrdfError::BadAxis {
+            joint: j.name.clone(),
+        });
+    }
+    Ok(a / n)
+}
+
+fn kind_name(t: &urdf_rs::JointType) -> &'static str {
+    use urdf_rs::JointType as J;
+    match t {
+        J::Revolute => "revolute",
+        J::Continuous => "continuous",
+        J::Prismatic => "prismatic",
+        J::Fixed => "fixed",
+        J::Floating => "floating",
+        J::Planar => "planar",
+        J::Spherical => "spherical",
+    }
+}
+
+/// The role of each joint, after locking.
+fn roles(joints: &[urdf_rs::Joint], lock: &[(String, f64)]) -> Result<Vec<Role>, UrdfError> {
+    use urdf_rs::JointType as J;
+    let mut locked: HashMap<&str, f64> = HashMap::new();
+    for (name, value) in lock {
+        let Some(j) = joints.iter().find(|j| &j.name == name) else {
+            return Err(UrdfError::UnknownLockedJoint {
+                joint: name.clone(),
+            });
+        };
+        let movable = matches!(j.joint_type, J::Revolute | J::Continuous | J::Prismatic);
+        if !movable || !value.is_finite() || locked.insert(name, *value).is_some() {
+            return Err(UrdfError::CannotLock {
+                joint: name.clone(),
+            });
+        }
+    }
+    joints
+        .iter()
+        .map(|j| {
+            let kind = match j.joint_type {
+                J::Revolute | J::Continuous => JointKind::Revolute,
+                J::Prismatic => JointKind::Prismatic,
+                J::Fixed => return Ok(Role::Fixed(Isometry3::identity())),
+                ref other => {
+                    return Err(UrdfError::UnsupportedJoint {
+                        joint: j.name.clone(),
+                        kind: kind_name(other),
+                    })
+                }
+            };
+            let axis = unit_axis(j)?;
+            if let Some(&q) = locked.get(j.name.as_str()) {
+                let motion = match kind {
+                    JointKind::Revolute => Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_scaled_axis(axis * q),
+                    ),
+                    JointKind::Prismatic => Isometry3::from_parts(
+                        Translation3::from(axis * q),
+                        UnitQuaternion::identity(),
+                    ),
+                };
+                return Ok(Role::Fixed(motion));
+            }
+            if let Some(m) = &j.mimic {
+                return Err(UrdfError::Mimic {
+                    joint: j.name.clone(),
+                    mimics: m.joint.clone(),
+                });
+            }
+            Ok(Role::Movable(kind))
+        })
+        .collect()
+}
+
+/// Where a link ended up: on the body of movable joint `owner` (`None`: the
+/// fixed base), at placement `pose` in that body's frame.
+#[derive(Copy, Clone, Debug)]
+struct Placed {
+    owner: Option<usize>,
+    pose: Isometry3<f64>,
+    /// `pose` as the document wrote it, when it is one joint origin (a link
+    /// fixed straight to a body): kept so that frames exported by
+    /// [`TreeDesc::write_urdf`] come back bit for bit.
+    written: Option<Placement>,
+}
+
+/// Loads a URDF document as a robot with `N` movable joints (after locking)
+/// and `F` frames (see the crate docs for the mapping and the checks).
+pub fn load<const N: usize, const F: usize>(
+    urdf_text: &str,
+    options: &Options,
+) -> Result<Robot<N, F>, UrdfError> {
+    check_joint_types(urdf_text)?;
+    let doc = urdf_rs::read_from_string(urdf_text).map_err(|e| UrdfError::Parse(e.to_string()))?;
+    let links = &doc.links;
+    let joints = &doc.joints;
+
+    // Structure: names, references, one parent per link, one root, no loop.
+    let mut link_index: HashMap<&str, usize> = HashMap::new();
+    for (k, l) in links.iter().enumerate() {
+        if link_index.insert(l.name.as_str(), k).is_some() {
+            return Err(UrdfError::DuplicateLink {
+                link: l.name.clone(),
+            });
+        }
+    }
+    let mut seen = HashSet::new();
+    for j in joints {
+        if !seen.insert(j.name.as_str()) {
+            return Err(UrdfError::DuplicateJoint {
+                joint: j.name.clone(),
+            });
+        }
+    }
+    let mut parent_joint: Vec<Option<usize>> = vec![None; links.len()];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
+    for (k, j) in joints.iter().enumerate() {
+        let find = |name: &str| {
+            link_index
+                .get(name)
+                .copied()
+                .ok_or_else(|| UrdfError::UnknownLink {
+                    joint: j.name.clone(),
+                    link: name.to_string(),
+                })
+        };
+        let (p, c) = (find(&j.parent.link)?, find(&j.child.link)?);
+        if let Some(other) = parent_joint[c] {
+            return Err(UrdfError::TwoParents {
+                link: j.child.link.clone(),
+                joints: [joints[other].name.clone(), j.name.clone()],
+            });
+        }
+        parent_joint[c] = Some(k);
+        children[p].push(k);
+    }
+    let roots: Vec<usize> = (0..links.len())
+        .filter(|&k| parent_joint[k].is_none())
+        .collect();
+    let root = match roots.as_slice() {
+        [r] => *r,
+        [] if links.is_empty() => return Err(UrdfError::NoLinks),
+        [] => {
+            return Err(UrdfError::KinematicLoop {
+                links: links.iter().map(|l| l.name.clone()).collect(),
+            })
+        }
+        _ => {
+            return Err(UrdfError::MultipleRoots {
+                links: roots.iter().map(|&k| links[k].name.clone()).collect(),
+            })
+        }
+    };
+
+    let roles = roles(joints, &options.lock)?;
+
+    // Place every link, depth first from the root.
+    let mut placed: Vec<Option<Placed>> = vec![None; links.len()];
+    placed[root] = Some(Placed {
+        owner: None,
+        pose: Isometry3::identity(),
+        written: Some(Placement::IDENTITY),
+    });
+    // Body of movable joint k: its parent body (movable joint index) and its
+    // origin in the parent body frame.
+    let mut body_of_joint: BTreeMap<usize, (Option<usize>, Placement)> = BTreeMap::new();
+    let mut stack = vec![root];
+    while let Some(l) = stack.pop() {
+        let Some(here) = placed[l] else { continue };
+        for &k in children[l].iter().rev() {
+            let j = &joints[k];
+            let c = link_index[j.child.link.as_str()];
+            let child = match roles[k] {
+                Role::Movable(_) => {
+                    body_of_joint.insert(k, (here.owner, compose(&here.pose, &j.origin)));
+                    Placed {
+                        owner: Some(k),
+                        pose: Isometry3::identity(),
+                        written: Some(Placement::IDENTITY),
+                    }
+                }
+                Role::Fixed(motion) => Placed {
+                    owner: here.owner,
+                    pose: here.pose * iso(&j.origin) * motion,
+                    written: (here.pose == Isometry3::identity()
+                        && motion == Isometry3::identity())
+                    .then(|| compose(&here.pose, &j.origin)),
+                },
+            };
+            placed[c] = Some(child);
+            stack.push(c);
+        }
+    }
+    let unreachable: Vec<String> = (0..links.len())
+        .filter(|&k| placed[k].is_none())
+        .map(|k| links[k].name.clone())
+        .collect();
+    if !unreachable.is_empty() {
+        return Err(UrdfError::KinematicLoop { links: unreachable });
+    }
+
+    // Body order: movable joints in document order, parents first (Kahn's
+    // algorithm taking the smallest ready joint index).
+    let mut order: Vec<usize> = Vec::new();
+    let mut index_of: HashMap<usize, usize> = HashMap::new();
+    {
+        let mut waiting: HashMap<usize, Vec<usize>> = HashMap::new();
+        let mut ready = BinaryHeap::new();
+        for (&k, (parent, _)) in &body_of_joint {
+            match parent {
+                None => ready.push(std::cmp::Reverse(k)),
+                Some(p) => waiting.entry(*p).or_default().push(k),
+            }
+        }
+        while let Some(std::cmp::Reverse(k)) = ready.pop() {
+            index_of.insert(k, order.len());
+            order.push(k);
+            for c in waiting.remove(&k).unwrap_or_default() {
+                ready.push(std::cmp::Reverse(c));
+            }
+        }
+    }
+    let movable_names = || order.iter().map(|&k| joints[k].name.clone()).collect();
+    if order.len() != N {
+        return Err(UrdfError::JointCount {
+            expected: N,
+            found: order.len(),
+            movable: movable_names(),
+        });
+    }
+    if options.frames.len() != F {
+        return Err(UrdfError::FrameCount {
+            expected: F,
+            given: options.frames.len(),
+        });
+    }
+
+    // Inertials: check each link, merge them into their bodies.
+    let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); N];
+    for (l, link) in links.iter().enumerate() {
+        let m = check_inertial(&link.name, &link.inertial)?;
+        if let Some(Placed {
+            owner: Some(k),
+            pose,
+            ..
+        }) = placed[l]
+        {
+            if m.mass > 0.0 {
+                masses[index_of[&k]].push(m.placed(&pose));
+            }
+        }
+    }
+    let merged: Vec<Mass> = masses.iter().map(|m| Mass::merge(m)).collect();
+
+    // Every movable joint must move some mass.
+    let parent_index = |i: usize| body_of_joint[&order[i]].0.map(|p| index_of[&p]);
+    let mut subtree: Vec<f64> = merged.iter().map(|m| m.mass).collect();
+    for i in (0..N).rev() {
+        if let Some(p) = parent_index(i) {
+            subtree[p] += subtree[i];
+        }
+    }
+    if let Some(i) = subtree.iter().position(|&m| m == 0.0) {
+        let j = &joints[order[i]];
+        return Err(UrdfError::MasslessSubtree {
+            joint: j.name.clone(),
+            link: j.child.link.clone(),
+        });
+    }
+
+    // Frames.
+    let mut frame_descs = Vec::with_capacity(F);
+    for name in &options.frames {
+        let Some(&l) = link_index.get(name.as_str()) else {
+            return Err(UrdfError::UnknownFrame {
+                frame: name.clone(),
+            });
+        };
+        let Some(Placed {
+            owner: Some(k),
+            pose,
+            written,
+        }) = placed[l]
+        else {
+            return Err(UrdfError::FrameOnFixedBase {
+                frame: name.clone(),
+            });
+        };
+        frame_descs.push(FrameDesc {
+            name: leak(name),
+            body: index_of[&k],
+            origin: written.unwrap_or_else(|| placement(&pose)),
+        });
+    }
+
+    let bodies: Vec<(BodyDesc, JointInfo)> = order
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| {
+            let j = &joints[k];
+            let Role::Movable(kind) = roles[k] else {
+                unreachable!("only movable joints are ordered")
+            };
+            let axis = unit_axis(j)?;
+            let link = leak(&j.child.link);
+            let m = &merged[i];
+            let body = BodyDesc {
+                name: link,
+                parent: parent_index(i),
+                joint: kind,
+                axis: axis.into(),
+                origin: body_of_joint[&k].1,
+                mass: m.mass,
+                com: m.com.into(),
+                inertia: m.inertia.into(),
+            };
+            let continuous = j.joint_type == urdf_rs::JointType::Continuous;
+            let info = JointInfo {
+                name: leak(&j.name),
+                link,
+                kind,
+                limits: JointLimits {
+                    lower: if continuous {
+                        f64::NEG_INFINITY
+                    } else {
+                        j.limit.lower
+                    },
+                    upper: if continuous {
+                        f64::INFINITY
+                    } else {
+                        j.limit.upper
+                    },
+                    velocity: j.limit.velocity,
+                    effort: j.limit.effort,
+                },
+                dynamics: j.dynamics.as_ref().map_or(
+                    JointDynamics {
+                        damping: 0.0,
+                        friction: 0.0,
+                    },
+                    |d| JointDynamics {
+                        damping: d.damping,
+                        friction: d.friction,
+                    },
+                ),
+            };
+            Ok((body, info))
+        })
+        .collect::<Result<_, UrdfError>>()?;
+
+    let desc = TreeDesc {
+        bodies: std::array::from_fn(|i| bodies[i].0),
+        frames: std::array::from_fn(|k| frame_descs[k]),
+        gravity: options.gravity,
+    };
+    let robot = Robot {
+        name: doc.name.clone(),
+        desc,
+        joints: std::array::from_fn(|i| bodies[i].1),
+        frames: std::array::from_fn(|k| {
+            (
+                frame_descs[k].name,
+                FrameId(u8::try_from(k).unwrap_or(u8::MAX)),
+            )
+        }),
+    };
+    robot.model::<f64>()?;
+    Ok(robot)
+}
