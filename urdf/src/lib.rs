@@ -455,6 +455,12 @@ pub fn load<const N: usize, const F: usize>(
         }
     };
 
+    // Every link's inertial, checked in the link frame.
+    let inertials = links
+        .iter()
+        .map(|l| check_inertial(&l.name, &l.inertial))
+        .collect::<Result<Vec<Mass>, UrdfError>>()?;
+
     let roles = roles(joints, &options.lock)?;
 
     // Place every link, depth first from the root.
@@ -538,10 +544,9 @@ pub fn load<const N: usize, const F: usize>(
         });
     }
 
-    // Inertials: check each link, merge them into their bodies.
+    // Inertials, merged into their bodies.
     let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); N];
-    for (l, link) in links.iter().enumerate() {
-        let m = check_inertial(&link.name, &link.inertial)?;
+    for (l, m) in inertials.iter().enumerate() {
         if let Some(Placed {
             owner: Some(k),
             pose,
