@@ -98,7 +98,7 @@ mod merge;
 
 use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet};
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use phic::error::Site;
 use phic::model::{BodyDesc, FrameDesc, FrameId, JointKind, KinematicTree, Placement, TreeDesc};
 use phic::Real;
@@ -264,12 +264,37 @@ fn iso(p: &urdf_rs::Pose) -> Isometry3<f64> {
     )
 }
 
+/// Roll, pitch, yaw of `R = Rz(yaw) Ry(pitch) Rx(roll)`, accurate at and
+/// near the singularity `pitch = ±π/2`.
+///
+/// `pitch = atan2(−r₂₀, |(r₀₀, r₁₀)|)` (well conditioned, unlike `asin`),
+/// `yaw = atan2(r₁₀, r₀₀)` (0 at the singularity), and the roll from what is
+/// left, `Rx(roll) = Ry(pitch)ᵀ Rz(yaw)ᵀ R`, so that an inaccurate yaw near
+/// the singularity is absorbed by the roll. (`nalgebra`'s `euler_angles`
+/// uses `asin` and loses half the digits near the singularity, and its
+/// branch at the singularity does not reproduce the rotation.)
+pub(crate) fn rpy_of(r: &Rotation3<f64>) -> [f64; 3] {
+    let m = r.matrix();
+    let c = m[(0, 0)].hypot(m[(1, 0)]);
+    let pitch = (-m[(2, 0)]).atan2(c);
+    let yaw = if c > 0.0 {
+        m[(1, 0)].atan2(m[(0, 0)])
+    } else {
+        0.0
+    };
+    let rest = Rotation3::from_axis_angle(&Vector3::y_axis(), -pitch)
+        * Rotation3::from_axis_angle(&Vector3::z_axis(), -yaw)
+        * r;
+    let k = rest.matrix();
+    let roll = k[(2, 1)].atan2(k[(1, 1)]);
+    [roll, pitch, yaw]
+}
+
 /// A placement from an isometry (roll-pitch-yaw of its rotation).
 fn placement(t: &Isometry3<f64>) -> Placement {
-    let (r, p, y) = t.rotation.euler_angles();
     Placement {
         xyz: t.translation.vector.into(),
-        rpy: [r, p, y],
+        rpy: rpy_of(&t.rotation.to_rotation_matrix()),
     }
 }
 

@@ -193,7 +193,6 @@ fn locked_joint_is_the_full_model_at_that_position() {
             lock: vec![(name, v)],
             frames: vec!["tcp".into()],
             gravity: PLANAR_ARM.gravity,
-            ..Options::default()
         };
         let reduced = load::<5, 1>(&urdf, &opts).unwrap();
         assert!(reduced
@@ -225,6 +224,75 @@ fn locked_joint_is_the_full_model_at_that_position() {
             let ps =
                 phic::model::FrameKinematics::frame_pose(&small, phic::model::TCP, &qs).unwrap();
             close("pose", &ps.to_homogeneous(), &pf.to_homogeneous(), 1e-12);
+        }
+    }
+}
+
+/// A fixed joint whose composed rotation is at or near the roll-pitch-yaw
+/// singularity (pitch ±π/2), followed by a movable joint and a frame: the
+/// body and frame poses equal the product of the URDF transforms to 1e-12
+/// (the composed origin is turned back into roll-pitch-yaw).
+#[test]
+fn composed_origins_near_gimbal_lock() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    use phic::model::{FrameId, FrameKinematics};
+    let h = std::f64::consts::FRAC_PI_2;
+    for pitch in [h, -h, h - 1e-9, h - 1e-5, -h + 3e-8, 0.4] {
+        let text = format!(
+            r#"<robot name="g">
+          <link name="base"/>
+          <link name="a"><inertial><mass value="1"/>
+            <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+          <link name="mid"/>
+          <link name="b"><inertial><origin xyz="0.1 0.2 0.3"/><mass value="1"/>
+            <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+          <link name="tool"/>
+          <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+            <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+          <joint name="fix" type="fixed"><parent link="a"/><child link="mid"/>
+            <origin xyz="0.1 0 0.2" rpy="0.3 {pitch} -0.7"/></joint>
+          <link name="mid2"/>
+          <joint name="fix2" type="fixed"><parent link="mid"/><child link="mid2"/>
+            <origin xyz="0.01 0 0.02"/></joint>
+          <joint name="j2" type="revolute"><parent link="mid2"/><child link="b"/>
+            <origin xyz="0 0.3 0"/><axis xyz="1 0 0"/>
+            <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+          <joint name="tool_fix" type="fixed"><parent link="b"/><child link="tool"/>
+            <origin xyz="0.05 0 0.1" rpy="-0.4 {pitch} 1.1"/></joint>
+          <joint name="tool_fix2" type="fixed"><parent link="tool"/><child link="tool2"/>
+            <origin xyz="0 0.02 0"/></joint>
+          <link name="tool2"/>
+        </robot>"#
+        );
+        let opts = Options {
+            frames: vec!["tool2".into()],
+            ..Options::default()
+        };
+        let r = load::<2, 1>(&text, &opts).unwrap();
+        let m = r.model::<f64>().unwrap();
+        let t = |xyz: [f64; 3], rpy: [f64; 3]| {
+            Isometry3::from_parts(
+                Translation3::from(Vector3::from(xyz)),
+                UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
+            )
+        };
+        let mut seed = 5;
+        for _ in 0..8 {
+            let q: SVector<f64, 2> = random(&mut seed, 3.0);
+            let expect = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[0])
+                * t([0.1, 0.0, 0.2], [0.3, pitch, -0.7])
+                * t([0.01, 0.0, 0.02], [0.0; 3])
+                * t([0.0, 0.3, 0.0], [0.0; 3])
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), q[1])
+                * t([0.05, 0.0, 0.1], [-0.4, pitch, 1.1])
+                * t([0.0, 0.02, 0.0], [0.0; 3]);
+            let got = m.frame_pose(FrameId(0), &q).unwrap();
+            close(
+                &format!("pitch {pitch}"),
+                &got.to_homogeneous(),
+                &expect.to_homogeneous(),
+                1e-12,
+            );
         }
     }
 }
