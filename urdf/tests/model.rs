@@ -296,3 +296,31 @@ fn composed_origins_near_gimbal_lock() {
         }
     }
 }
+
+/// An inertial frame rotated by rpy `(0.3, 0.5, 0)` relative to its link,
+/// with principal moments `(a, b, c)` at `(0.1, 0, 0)`, on a revolute `z`
+/// joint: `M = (R D Rᵀ)_zz + m·0.1² = Σ_k R_zk² D_k + m·0.01` with
+/// `R = Ry(0.5) Rx(0.3)` written out by hand (the transposed rotation would
+/// give `Σ_k R_kz² D_k`, a different number).
+#[test]
+fn inertial_origin_rotates_the_tensor_into_the_link() {
+    let (a, b, c, m) = (0.05, 0.03, 0.04, 2.0);
+    let text = format!(
+        r#"<robot name="i"><link name="base"/>
+      <link name="l"><inertial><origin xyz="0.1 0 0" rpy="0.3 0.5 0"/><mass value="{m}"/>
+        <inertia ixx="{a}" ixy="0" ixz="0" iyy="{b}" iyz="0" izz="{c}"/></inertial></link>
+      <joint name="j" type="continuous"><parent link="base"/><child link="l"/><axis xyz="0 0 1"/></joint>
+    </robot>"#
+    );
+    let r = load::<1, 0>(&text, &Options::default()).unwrap();
+    let (r_, p_) = (0.3f64, 0.5f64);
+    // Row z of Ry(p) Rx(r): (−sin p, cos p sin r, cos p cos r).
+    let row = [-p_.sin(), p_.cos() * r_.sin(), p_.cos() * r_.cos()];
+    let expect = row[0].powi(2) * a + row[1].powi(2) * b + row[2].powi(2) * c + m * 0.01;
+    let mm = common::mass(&r.model::<f64>().unwrap(), &SVector::from([0.7]));
+    assert!(
+        (mm[(0, 0)] - expect).abs() < 1e-15,
+        "{} vs {expect}",
+        mm[(0, 0)]
+    );
+}
