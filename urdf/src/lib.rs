@@ -95,6 +95,7 @@
 
 mod error;
 mod merge;
+pub mod panda;
 
 use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet};
 
@@ -132,9 +133,10 @@ impl Default for Options {
 
 /// Joint limits as the URDF `<limit>` gives them.
 ///
-/// `lower`/`upper` are `∓∞` for a `continuous` joint. As `urdf-rs` reads
-/// them, an omitted `<limit>` gives zeros for URDF 1.0/1.1 documents and
-/// infinities for 1.2.
+/// `lower`/`upper` are `∓∞` for a `continuous` joint. Otherwise the numbers
+/// are those `urdf-rs` reads: an omitted `<limit>` or attribute reads as its
+/// default (zero in URDF 1.0/1.1 documents; per `urdf-rs`, "no limit",
+/// infinity, from URDF 1.2 on).
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct JointLimits {
     /// Lower position limit (rad or m).

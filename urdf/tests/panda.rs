@@ -12,19 +12,19 @@ use phic_urdf::{load, Options, Robot};
 
 const PANDA: &str = include_str!("../data/panda.urdf");
 
-fn options() -> Options {
-    Options {
+/// Loaded by hand here (the `panda` module's `load` does the same).
+fn panda() -> Robot<7, 2> {
+    let options = Options {
         lock: vec![
             ("panda_finger_joint1".into(), 0.02),
             ("panda_finger_joint2".into(), 0.02),
         ],
         frames: vec!["panda_hand".into(), "panda_link4".into()],
         ..Options::default()
-    }
-}
-
-fn panda() -> Robot<7, 2> {
-    load::<7, 2>(PANDA, &options()).expect("the Panda loads")
+    };
+    let r = load::<7, 2>(PANDA, &options).expect("the Panda loads");
+    assert_eq!(r, phic_urdf::panda::load().unwrap());
+    r
 }
 
 /// Seven revolute joints `panda_joint1..7` in order, limits and dynamics from
