@@ -130,3 +130,33 @@ fn panda_home_pose_matches_hand_written_kinematics() {
     let z = got.rotation * Vector3::z();
     assert!((z + Vector3::z()).norm() < 1e-12, "{z}");
 }
+
+/// Figures at the home posture: the hand (flange) at about (0.307, 0,
+/// 0.590) m, the published position of Franka's home posture (the TCP, 0.1034 m
+/// further, at z ≈ 0.487), and `M(q_home)` well conditioned.
+#[test]
+fn panda_home_posture_figures() {
+    use phic::model::{FrameKinematics, RobotModel};
+    let r = panda();
+    let m: KinematicTree<f64, 7, 2> = r.model().unwrap();
+    let q = SVector::from(phic_urdf::panda::Q_HOME);
+    let hand = m.frame_pose(phic_urdf::panda::HAND, &q).unwrap();
+    let elbow = m.frame_pose(phic_urdf::panda::ELBOW, &q).unwrap();
+    let mut mm = nalgebra::SMatrix::<f64, 7, 7>::zeros();
+    m.mass_matrix(&q, &mut mm).unwrap();
+    let mut g = SVector::<f64, 7>::zeros();
+    m.gravity(&q, &mut g).unwrap();
+    let ev = mm.symmetric_eigenvalues();
+    let moving: f64 = r.desc.bodies.iter().map(|b| b.mass).sum();
+    println!("moving mass {moving:.4} kg");
+    println!("hand at {:?}", hand.translation.vector.as_slice());
+    println!("elbow at {:?}", elbow.translation.vector.as_slice());
+    println!("eig M(q_home) {:.5?}", ev.as_slice());
+    println!("g(q_home) {:.4?}", g.as_slice());
+    let p = hand.translation.vector;
+    assert!(
+        (p - nalgebra::Vector3::new(0.307, 0.0, 0.590)).norm() < 2e-3,
+        "{p}"
+    );
+    assert!(ev.min() > 1e-3 && ev.max() / ev.min() < 1e4, "{ev}");
+}
