@@ -97,6 +97,7 @@ mod error;
 mod merge;
 pub mod panda;
 
+use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet};
 
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -414,18 +415,19 @@ struct Placed {
     written: Option<Placement>,
 }
 
-/// Loads a URDF document as a robot with `N` movable joints (after locking)
-/// and `F` frames (see the crate docs for the mapping and the checks).
-pub fn load<const N: usize, const F: usize>(
-    urdf_text: &str,
-    options: &Options,
-) -> Result<Robot<N, F>, UrdfError> {
-    check_joint_types(urdf_text)?;
-    let doc = urdf_rs::read_from_string(urdf_text).map_err(|e| UrdfError::Parse(e.to_string()))?;
-    let links = &doc.links;
-    let joints = &doc.joints;
+/// The tree of the document: links by name, the joints below each link, the
+/// root link.
+struct Structure<'a> {
+    link_index: HashMap<&'a str, usize>,
+    children: Vec<Vec<usize>>,
+    root: usize,
+}
 
-    // Structure: names, references, one parent per link, one root, no loop.
+/// Checks names, references, one parent per link and one root.
+fn structure<'a>(
+    links: &'a [urdf_rs::Link],
+    joints: &[urdf_rs::Joint],
+) -> Result<Structure<'a>, UrdfError> {
     let mut link_index: HashMap<&str, usize> = HashMap::new();
     for (k, l) in links.iter().enumerate() {
         if link_index.insert(l.name.as_str(), k).is_some() {
@@ -481,34 +483,41 @@ pub fn load<const N: usize, const F: usize>(
             })
         }
     };
+    Ok(Structure {
+        link_index,
+        children,
+        root,
+    })
+}
 
-    // Every link's inertial, checked in the link frame.
-    let inertials = links
-        .iter()
-        .map(|l| check_inertial(&l.name, &l.inertial))
-        .collect::<Result<Vec<Mass>, UrdfError>>()?;
+/// Movable joint `k`: its parent body (a movable joint index, `None`: the
+/// fixed base) and its joint-frame origin in the parent body frame.
+type Bodies = BTreeMap<usize, (Option<usize>, Placement)>;
 
-    let roles = roles(joints, &options.lock)?;
-
-    // Place every link, depth first from the root.
+/// Places every link, depth first from the root, on the body carrying it;
+/// links not reached lie on a loop.
+fn place(
+    links: &[urdf_rs::Link],
+    joints: &[urdf_rs::Joint],
+    tree: &Structure<'_>,
+    roles: &[Role],
+) -> Result<(Vec<Placed>, Bodies), UrdfError> {
     let mut placed: Vec<Option<Placed>> = vec![None; links.len()];
-    placed[root] = Some(Placed {
+    placed[tree.root] = Some(Placed {
         owner: None,
         pose: Isometry3::identity(),
         written: Some(Placement::IDENTITY),
     });
-    // Body of movable joint k: its parent body (movable joint index) and its
-    // origin in the parent body frame.
-    let mut body_of_joint: BTreeMap<usize, (Option<usize>, Placement)> = BTreeMap::new();
-    let mut stack = vec![root];
+    let mut bodies = Bodies::new();
+    let mut stack = vec![tree.root];
     while let Some(l) = stack.pop() {
         let Some(here) = placed[l] else { continue };
-        for &k in children[l].iter().rev() {
+        for &k in tree.children[l].iter().rev() {
             let j = &joints[k];
-            let c = link_index[j.child.link.as_str()];
+            let c = tree.link_index[j.child.link.as_str()];
             let child = match roles[k] {
                 Role::Movable(_) => {
-                    body_of_joint.insert(k, (here.owner, compose(&here.pose, &j.origin)));
+                    bodies.insert(k, (here.owner, compose(&here.pose, &j.origin)));
                     Placed {
                         owner: Some(k),
                         pose: Isometry3::identity(),
@@ -534,34 +543,94 @@ pub fn load<const N: usize, const F: usize>(
     if !unreachable.is_empty() {
         return Err(UrdfError::KinematicLoop { links: unreachable });
     }
+    Ok((placed.into_iter().flatten().collect(), bodies))
+}
 
-    // Body order: movable joints in document order, parents first (Kahn's
-    // algorithm taking the smallest ready joint index).
+/// Body order: movable joints in document order, parents first (Kahn's
+/// algorithm taking the smallest ready joint index). Returns the joint of
+/// each body and the body of each joint.
+fn body_order(bodies: &Bodies) -> (Vec<usize>, HashMap<usize, usize>) {
     let mut order: Vec<usize> = Vec::new();
     let mut index_of: HashMap<usize, usize> = HashMap::new();
-    {
-        let mut waiting: HashMap<usize, Vec<usize>> = HashMap::new();
-        let mut ready = BinaryHeap::new();
-        for (&k, (parent, _)) in &body_of_joint {
-            match parent {
-                None => ready.push(std::cmp::Reverse(k)),
-                Some(p) => waiting.entry(*p).or_default().push(k),
-            }
-        }
-        while let Some(std::cmp::Reverse(k)) = ready.pop() {
-            index_of.insert(k, order.len());
-            order.push(k);
-            for c in waiting.remove(&k).unwrap_or_default() {
-                ready.push(std::cmp::Reverse(c));
-            }
+    let mut waiting: HashMap<usize, Vec<usize>> = HashMap::new();
+    let mut ready = BinaryHeap::new();
+    for (&k, (parent, _)) in bodies {
+        match parent {
+            None => ready.push(Reverse(k)),
+            Some(p) => waiting.entry(*p).or_default().push(k),
         }
     }
-    let movable_names = || order.iter().map(|&k| joints[k].name.clone()).collect();
+    while let Some(Reverse(k)) = ready.pop() {
+        index_of.insert(k, order.len());
+        order.push(k);
+        for c in waiting.remove(&k).unwrap_or_default() {
+            ready.push(Reverse(c));
+        }
+    }
+    (order, index_of)
+}
+
+/// Limits and dynamics of joint `j`.
+fn joint_info(j: &urdf_rs::Joint, kind: JointKind, link: &'static str) -> JointInfo {
+    let continuous = j.joint_type == urdf_rs::JointType::Continuous;
+    let (lower, upper) = if continuous {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        (j.limit.lower, j.limit.upper)
+    };
+    JointInfo {
+        name: leak(&j.name),
+        link,
+        kind,
+        limits: JointLimits {
+            lower,
+            upper,
+            velocity: j.limit.velocity,
+            effort: j.limit.effort,
+        },
+        dynamics: j.dynamics.as_ref().map_or(
+            JointDynamics {
+                damping: 0.0,
+                friction: 0.0,
+            },
+            |d| JointDynamics {
+                damping: d.damping,
+                friction: d.friction,
+            },
+        ),
+    }
+}
+
+/// Loads a URDF document as a robot with `N` movable joints (after locking)
+/// and `F` frames (see the crate docs for the mapping and the checks).
+///
+/// The checks run in this order, the first failing one giving the error:
+/// joint types, XML and URDF syntax, structure (names, links, parents,
+/// root), every link's inertial, [`Options::lock`], then joint by joint
+/// unsupported types, axes and mimic, loops, the joint count `N`, the frame
+/// count `F`, massless subtrees, frame names, and last
+/// [`KinematicTree::new`].
+pub fn load<const N: usize, const F: usize>(
+    urdf_text: &str,
+    options: &Options,
+) -> Result<Robot<N, F>, UrdfError> {
+    check_joint_types(urdf_text)?;
+    let doc = urdf_rs::read_from_string(urdf_text).map_err(|e| UrdfError::Parse(e.to_string()))?;
+    let (links, joints) = (&doc.links, &doc.joints);
+    let tree = structure(links, joints)?;
+    // Every link's inertial, checked in the link frame.
+    let inertials = links
+        .iter()
+        .map(|l| check_inertial(&l.name, &l.inertial))
+        .collect::<Result<Vec<Mass>, UrdfError>>()?;
+    let roles = roles(joints, &options.lock)?;
+    let (placed, body_of_joint) = place(links, joints, &tree, &roles)?;
+    let (order, index_of) = body_order(&body_of_joint);
     if order.len() != N {
         return Err(UrdfError::JointCount {
             expected: N,
             found: order.len(),
-            movable: movable_names(),
+            movable: order.iter().map(|&k| joints[k].name.clone()).collect(),
         });
     }
     if options.frames.len() != F {
@@ -570,25 +639,18 @@ pub fn load<const N: usize, const F: usize>(
             given: options.frames.len(),
         });
     }
+    let parent_index = |i: usize| body_of_joint[&order[i]].0.map(|p| index_of[&p]);
 
     // Inertials, merged into their bodies.
     let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); N];
-    for (l, m) in inertials.iter().enumerate() {
-        if let Some(Placed {
-            owner: Some(k),
-            pose,
-            ..
-        }) = placed[l]
-        {
-            if m.mass > 0.0 {
-                masses[index_of[&k]].push(m.placed(&pose));
-            }
+    for (m, p) in inertials.iter().zip(&placed) {
+        if let (Some(k), true) = (p.owner, m.mass > 0.0) {
+            masses[index_of[&k]].push(m.placed(&p.pose));
         }
     }
     let merged: Vec<Mass> = masses.iter().map(|m| Mass::merge(m)).collect();
 
     // Every movable joint must move some mass.
-    let parent_index = |i: usize| body_of_joint[&order[i]].0.map(|p| index_of[&p]);
     let mut subtree: Vec<f64> = merged.iter().map(|m| m.mass).collect();
     for i in (0..N).rev() {
         if let Some(p) = parent_index(i) {
@@ -604,99 +666,61 @@ pub fn load<const N: usize, const F: usize>(
     }
 
     // Frames.
-    let mut frame_descs = Vec::with_capacity(F);
+    let mut frames = Vec::with_capacity(F);
     for name in &options.frames {
-        let Some(&l) = link_index.get(name.as_str()) else {
+        let Some(&l) = tree.link_index.get(name.as_str()) else {
             return Err(UrdfError::UnknownFrame {
                 frame: name.clone(),
             });
         };
-        let Some(Placed {
+        let Placed {
             owner: Some(k),
             pose,
             written,
-        }) = placed[l]
+        } = placed[l]
         else {
             return Err(UrdfError::FrameOnFixedBase {
                 frame: name.clone(),
             });
         };
-        frame_descs.push(FrameDesc {
+        frames.push(FrameDesc {
             name: leak(name),
             body: index_of[&k],
             origin: written.unwrap_or_else(|| placement(&pose)),
         });
     }
 
-    let bodies: Vec<(BodyDesc, JointInfo)> = order
-        .iter()
-        .enumerate()
-        .map(|(i, &k)| {
-            let j = &joints[k];
-            let Role::Movable(kind) = roles[k] else {
-                unreachable!("only movable joints are ordered")
-            };
-            let axis = unit_axis(j)?;
-            let link = leak(&j.child.link);
-            let m = &merged[i];
-            let body = BodyDesc {
-                name: link,
-                parent: parent_index(i),
-                joint: kind,
-                axis: axis.into(),
-                origin: body_of_joint[&k].1,
-                mass: m.mass,
-                com: m.com.into(),
-                inertia: m.inertia.into(),
-            };
-            let continuous = j.joint_type == urdf_rs::JointType::Continuous;
-            let info = JointInfo {
-                name: leak(&j.name),
-                link,
-                kind,
-                limits: JointLimits {
-                    lower: if continuous {
-                        f64::NEG_INFINITY
-                    } else {
-                        j.limit.lower
-                    },
-                    upper: if continuous {
-                        f64::INFINITY
-                    } else {
-                        j.limit.upper
-                    },
-                    velocity: j.limit.velocity,
-                    effort: j.limit.effort,
-                },
-                dynamics: j.dynamics.as_ref().map_or(
-                    JointDynamics {
-                        damping: 0.0,
-                        friction: 0.0,
-                    },
-                    |d| JointDynamics {
-                        damping: d.damping,
-                        friction: d.friction,
-                    },
-                ),
-            };
-            Ok((body, info))
-        })
-        .collect::<Result<_, UrdfError>>()?;
+    let mut bodies = Vec::with_capacity(N);
+    for (i, &k) in order.iter().enumerate() {
+        let j = &joints[k];
+        let Role::Movable(kind) = roles[k] else {
+            unreachable!("only movable joints are ordered")
+        };
+        let link = leak(&j.child.link);
+        let m = &merged[i];
+        let body = BodyDesc {
+            name: link,
+            parent: parent_index(i),
+            joint: kind,
+            axis: unit_axis(j)?.into(),
+            origin: body_of_joint[&k].1,
+            mass: m.mass,
+            com: m.com.into(),
+            inertia: m.inertia.into(),
+        };
+        bodies.push((body, joint_info(j, kind, link)));
+    }
 
-    let desc = TreeDesc {
-        bodies: std::array::from_fn(|i| bodies[i].0),
-        frames: std::array::from_fn(|k| frame_descs[k]),
-        gravity: options.gravity,
-    };
     let robot = Robot {
         name: doc.name.clone(),
-        desc,
+        desc: TreeDesc {
+            bodies: std::array::from_fn(|i| bodies[i].0),
+            frames: std::array::from_fn(|k| frames[k]),
+            gravity: options.gravity,
+        },
         joints: std::array::from_fn(|i| bodies[i].1),
         frames: std::array::from_fn(|k| {
-            (
-                frame_descs[k].name,
-                FrameId(u8::try_from(k).unwrap_or(u8::MAX)),
-            )
+            (frames[k].name, FrameId(u8::try_from(k).unwrap_or(u8::MAX)))
         }),
     };
     robot.model::<f64>()?;
