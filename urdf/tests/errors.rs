@@ -219,10 +219,7 @@ fn kinematic_loop() {
 #[test]
 fn no_links() {
     let e = err::<0, 0>(r#"<robot name="empty"></robot>"#, &Options::default());
-    assert!(
-        matches!(e, UrdfError::NoLinks | UrdfError::Parse(_)),
-        "{e:?}"
-    );
+    assert_eq!(e, UrdfError::NoLinks);
 }
 
 #[test]
