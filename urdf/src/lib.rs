@@ -45,8 +45,10 @@
 //!   link frame is the joint frame moved by the joint (rotated by `q` about
 //!   `<axis>`, or translated by `q` along it), and `<axis>` is expressed in
 //!   the joint frame. So a movable joint becomes the [`BodyDesc`] of its child
-//!   link with `origin` and `axis` copied (the axis normalised), and
-//!   [`TreeDesc::write_urdf`] is the inverse mapping.
+//!   link with `origin` and `axis` copied (the axis normalised; an omitted
+//!   `<axis>` is `(1, 0, 0)`, as URDF specifies), and
+//!   [`TreeDesc::write_urdf`] is the inverse mapping: import(export(d))
+//!   gives `d` back bit for bit for the built-in models.
 //! - Body names are the child link names; joint names are in
 //!   [`Robot::joints`]. Bodies are in document order of their joints as far
 //!   as parents precede children (a stable topological order).
@@ -90,6 +92,13 @@
 //! [`TreeDesc`] holds `&'static str` names. [`load`] leaks the names it uses
 //! (body, joint and frame names: a few hundred bytes for a typical arm) once
 //! per call with [`Box::leak`]; load a model once at start-up, not in a loop.
+//!
+//! ## The Panda
+//!
+//! [`panda`] ships the Franka Emika Panda (`data/panda.urdf`, from
+//! `example-robot-data` 6.0.0) and loads it reduced to its seven arm joints;
+//! the tests check it against finite differences of itself and against
+//! Pinocchio's reduced model of the same file.
 
 #![forbid(unsafe_code)]
 
