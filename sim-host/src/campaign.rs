@@ -22,8 +22,14 @@
 //!   with an error that says why (for example a level that reaches an
 //!   algorithmic singularity), which the campaign counts apart.
 //!
-//! `tol` is [`TOLERANCE`]: an absolute energy in J, stated with the
-//! integrator's tolerances in [`crate::scenario::Scenario`].
+//! `tol` is [`tolerance`], an energy in J, for the integrator
+//! tolerances the campaign runs with ([`RTOL`], [`ATOL`]; the energies the
+//! tank controllers appear to generate at these settings are about 1e-9 J,
+//! and shrink with the tolerances).
+//!
+//! A run that stops (a level reaching an algorithmic singularity, a closed
+//! loop too stiff to integrate) is judged up to its stop, and counted apart
+//! by its reason.
 //!
 //! Invalid parameter sets are drawn too ([`invalid_case`]): each must be
 //! refused at construction with the typed error that names its level (or
@@ -39,8 +45,18 @@ use crate::scenario::{Pulse, Scenario, Step, Tank};
 use crate::sim::Sample;
 
 /// Energy a tank controller may appear to generate through integration
-/// error alone \[J\] (see the module docs).
-pub const TOLERANCE: f64 = 1e-6;
+/// error alone at [`RTOL`], [`ATOL`] (see the module docs): `1e-7 J` plus
+/// `1e-8` of the largest storage of the run (the integrator's error is
+/// relative to the state's size; the Justin-like runs store tens of J).
+pub fn tolerance(largest_storage: f64) -> f64 {
+    1e-7 + 1e-8 * largest_storage.abs()
+}
+
+/// Relative tolerance of the integrator in the campaign.
+pub const RTOL: f64 = 1e-9;
+
+/// Absolute tolerance of the integrator in the campaign.
+pub const ATOL: f64 = 1e-11;
 
 /// The models a case can use.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -69,8 +85,11 @@ pub struct Case {
 pub enum Status {
     /// Ran to its end.
     Completed,
-    /// Stopped with an error (its message); counted apart, not a
-    /// violation, unless it is a panic or a non-finite value.
+    /// Stopped at or near an algorithmic singularity (the message says
+    /// which level and when); judged up to the stop.
+    Singular(String),
+    /// Stopped for another reason (too stiff for the integrator, diverged);
+    /// judged up to the stop.
     Stopped(String),
 }
 
@@ -93,6 +112,8 @@ pub struct Outcome {
     pub external_work: f64,
     /// A non-finite storage was recorded.
     pub non_finite: bool,
+    /// Largest total storage of the run \[J\] (scales [`tolerance`]).
+    pub largest_storage: f64,
     /// Smallest relative conditioning `c_i` seen on any level above the
     /// last ([`phic::hierarchy::Level::relative_conditioning`]); below
     /// [`phic::hierarchy::NEAR_SINGULAR`] the run passed near an
@@ -102,18 +123,17 @@ pub struct Outcome {
 
 impl Outcome {
     /// The paper's promise for this controller is broken (beyond
-    /// [`TOLERANCE`]), or a value was not finite. The classical law
+    /// [`tolerance`]), or a value was not finite. The classical law
     /// promises nothing.
     pub fn violates(&self) -> bool {
         if self.non_finite {
             return true;
         }
+        let tol = tolerance(self.largest_storage);
         match self.kind {
             Kind::Classical => false,
-            Kind::GlobalTank => self.total_rise > TOLERANCE,
-            Kind::LocalTanks => {
-                self.total_rise > TOLERANCE || self.level_rises.iter().any(|r| *r > TOLERANCE)
-            }
+            Kind::GlobalTank => self.total_rise > tol,
+            Kind::LocalTanks => self.total_rise > tol || self.level_rises.iter().any(|r| *r > tol),
         }
     }
 }
@@ -242,6 +262,8 @@ pub fn planar_case(seed: u64, duration: f64) -> Result<Case> {
     all.push(p.global_tank);
     p.clutch_ramp = ramp(&mut rng, &all);
     sc.pulses = pulse(&mut rng, 6, sc.rate, duration, 3.0);
+    sc.rtol = RTOL;
+    sc.atol = ATOL;
     let kind = kind_of(&mut rng);
     sc.validate()?;
     Ok(Case {
@@ -297,6 +319,8 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
         })
         .collect();
     sc.pulses = pulse(&mut rng, 17, sc.rate, duration, 5.0);
+    sc.rtol = RTOL;
+    sc.atol = ATOL;
     let kind = kind_of(&mut rng);
     sc.validate()?;
     Ok(Case {
@@ -348,19 +372,27 @@ pub fn run_case(case: &Case) -> Outcome {
         level_rises: vec![],
         external_work: 0.0,
         non_finite: false,
+        largest_storage: 0.0,
         min_conditioning: f64::INFINITY,
     };
-    let samples = match run::run(&case.scenario, case.kind, false) {
-        Ok(r) => r.samples,
-        Err(e) => {
-            outcome.status = Status::Stopped(format!("{e:#}"));
-            return outcome;
-        }
-    };
+    let mut samples = Vec::new();
+    let result = run::run_streaming(&case.scenario, case.kind, false, &mut |x: &Sample| {
+        samples.push(x.clone());
+        Ok(())
+    });
+    if let Err(e) = result {
+        let text = format!("{e:#}");
+        outcome.status = if text.contains("singular") {
+            Status::Singular(text)
+        } else {
+            Status::Stopped(text)
+        };
+    }
     let pulses = &case.scenario.pulses;
     let work = pulse_work(&samples, pulses);
     outcome.external_work = work.last().copied().unwrap_or(0.0);
     outcome.non_finite = samples.iter().any(|s| !s.storage.is_finite());
+    outcome.largest_storage = samples.iter().map(|s| s.storage).fold(0.0, f64::max);
     outcome.min_conditioning = samples
         .iter()
         .flat_map(|s| s.levels.iter().filter_map(|l| l.conditioning))
@@ -464,7 +496,9 @@ pub fn check_invalid(seed: u64) -> Result<()> {
 pub struct Tally {
     /// Cases run, per controller: classical, local, global.
     pub cases: [usize; 3],
-    /// Cases that stopped with an error, per controller.
+    /// Cases that stopped at or near a singularity, per controller.
+    pub singular: [usize; 3],
+    /// Cases that stopped for another reason, per controller.
     pub stopped: [usize; 3],
     /// Tank cases that broke the promise (must be 0), with their seeds.
     pub violations: Vec<(u64, Kind, String)>,
@@ -489,8 +523,10 @@ impl Tally {
     pub fn add(&mut self, o: &Outcome) {
         let k = slot(o.kind);
         self.cases[k] += 1;
-        if let Status::Stopped(_) = o.status {
-            self.stopped[k] += 1;
+        match o.status {
+            Status::Completed => {}
+            Status::Singular(_) => self.singular[k] += 1,
+            Status::Stopped(_) => self.stopped[k] += 1,
         }
         if o.violates() {
             self.violations.push((

@@ -221,6 +221,15 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
     // A valid model has a positive definite M(q) for every finite q: when the
     // integration produced a q where it fails, or a non-finite one, the state ran away.
     let text = format!("{e:#}");
+    // A level at (or stalled near) an algorithmic singularity is not a
+    // divergence: the integrator stops it on purpose and says which level.
+    if text.contains("singular") {
+        return anyhow!(
+            "{who}: the simulation stopped {when}: {text}. The task hierarchy has no \
+             decomposition there (a level lost the directions it needs from the levels \
+             above); other goals or starts avoid it"
+        );
+    }
     let numeric = text.contains("positive definite") || text.contains("finite");
     if w.blew_up() || numeric {
         let state = if w.finite {

@@ -1,0 +1,47 @@
+//! The passivity campaign (issue: every accepted input keeps the guarantee):
+//! seeded random valid parameter sets on both models and all three
+//! controllers, run in continuous mode. The tank controllers never generate
+//! energy beyond the stated tolerance (`phic_sim::campaign::tolerance`), the
+//! classical law does on some, and every invalid set is refused with its
+//! typed error. See `phic_sim::campaign` for what is drawn and judged; the
+//! long run is `cargo run --release -p phic-sim -- campaign --cases 10000`.
+
+use phic_sim::campaign::{self, CampaignOptions};
+
+#[test]
+fn passivity_campaign() {
+    // Fixed seeds: a failure reproduces with `phic-sim campaign --seed S --cases 1`.
+    let opts = CampaignOptions {
+        cases: 56,
+        seed: 0,
+        duration: 3.0,
+        invalid: 200,
+    };
+    let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
+    println!("{tally:#?}");
+    assert!(
+        tally.violations.is_empty(),
+        "tank controllers generated energy: {:#?}",
+        tally.violations
+    );
+    assert!(
+        tally.classical_generating > 0,
+        "the classical law should generate energy on some case"
+    );
+    assert_eq!(tally.invalid_refused, 200);
+    // Runs that stop do so at a singularity (another issue's work: they are
+    // judged up to the stop); other stops must stay rare, and enough cases
+    // must run to their end for the campaign to show something.
+    let run: usize = tally.cases.iter().sum();
+    let singular: usize = tally.singular.iter().sum();
+    let stopped: usize = tally.stopped.iter().sum();
+    assert!(
+        stopped * 10 <= run,
+        "{stopped} of {run} cases stopped without a singularity"
+    );
+    assert!(
+        (run - singular - stopped) * 3 >= run,
+        "only {} of {run} cases completed",
+        run - singular - stopped
+    );
+}
