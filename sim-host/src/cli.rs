@@ -146,6 +146,26 @@ pub enum Command {
         #[arg(value_enum)]
         model: ModelName,
     },
+    /// The passivity campaign: random valid parameter sets on both models
+    /// and all three controllers (continuous mode), judged by the paper's
+    /// promises; prints one line per case that stops or breaks a promise and
+    /// a JSON summary. Fails (exit status 2) if a tank controller generated
+    /// energy.
+    Campaign {
+        /// Number of valid cases (one in eight on the Justin-like body).
+        #[arg(long, default_value_t = 1000)]
+        cases: u64,
+        /// First seed (case k uses seed + k; a case reproduces alone with
+        /// `--seed S --cases 1`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Simulated time of a planar case [s] (Justin-like: half of it).
+        #[arg(long, default_value_t = 3.0)]
+        duration: f64,
+        /// Invalid parameter sets to check (each refused with its typed error).
+        #[arg(long, default_value_t = 1000)]
+        invalid: u64,
+    },
 }
 
 /// Entry point of the binary: errors go to stderr with exit code 2.
@@ -184,6 +204,69 @@ pub fn execute(cli: Cli) -> Result<()> {
         }) => run_one(&scenario, controller.into(), out, &overrides),
         Some(Command::Dynamics { model, q, qd }) => dynamics(model, q.as_deref(), qd.as_deref()),
         Some(Command::Urdf { model }) => urdf(model),
+        Some(Command::Campaign {
+            cases,
+            seed,
+            duration,
+            invalid,
+        }) => campaign(&crate::campaign::CampaignOptions {
+            cases,
+            seed,
+            duration,
+            invalid,
+        }),
+    }
+}
+
+/// `campaign`: see [`crate::campaign`].
+pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
+    use crate::campaign::Status;
+    if !(opts.duration.is_finite() && opts.duration > 0.0) {
+        bail!("--duration must be a positive number of seconds");
+    }
+    let start = Instant::now();
+    let pb = indicatif::ProgressBar::new(opts.cases);
+    if !progress() {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let tally = crate::campaign::run_campaign(opts, |o| {
+        pb.inc(1);
+        let line = match &o.status {
+            Status::Completed if !o.violates() => None,
+            Status::Completed => Some("VIOLATION".to_string()),
+            Status::Singular(m) | Status::Stopped(m) => {
+                Some(format!("stopped: {}", m.lines().next().unwrap_or("")))
+            }
+        };
+        if let Some(l) = line {
+            pb.suspend(|| {
+                eprintln!(
+                    "seed {} {:?} {}: {l} (total rise {:.2e} J)",
+                    o.seed,
+                    o.model,
+                    kind_name(o.kind),
+                    o.total_rise
+                )
+            });
+        }
+    })?;
+    pb.finish_and_clear();
+    let summary = json!({
+        "cases": { "classical": tally.cases[0], "local": tally.cases[1], "global": tally.cases[2] },
+        "stopped_at_singularity": { "classical": tally.singular[0], "local": tally.singular[1], "global": tally.singular[2] },
+        "stopped_otherwise": { "classical": tally.stopped[0], "local": tally.stopped[1], "global": tally.stopped[2] },
+        "violations": tally.violations.iter().map(|(s, k, m)| json!({"seed": s, "controller": kind_name(*k), "what": m})).collect::<Vec<_>>(),
+        "classical_generating_over_1mJ": tally.classical_generating,
+        "worst_rise_local_J": tally.worst_tank_rise[0],
+        "worst_rise_global_J": tally.worst_tank_rise[1],
+        "invalid_sets_refused": tally.invalid_refused,
+        "seconds": start.elapsed().as_secs_f64(),
+    });
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    if tally.violations.is_empty() {
+        Ok(())
+    } else {
+        bail!("{} tank-controller cases generated energy", tally.violations.len())
     }
 }
 
