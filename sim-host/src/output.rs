@@ -271,6 +271,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
             "task_error_{i}[{u}]",
             "deviation_{i}[{u}]",
             "port_power_{i}[W]",
+            "conditioning_{i}[-]",
         ] {
             header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
@@ -333,6 +334,8 @@ impl CsvStream {
             row.push(f(l.task_error));
             row.push(f(l.deviation));
             row.push(f(l.port_power));
+            // Relative conditioning c_i (empty on the last level).
+            row.push(l.conditioning.map(f).unwrap_or_default());
         }
         row.push(f(x.kinetic));
         row.push(f(x.potential));

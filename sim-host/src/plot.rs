@@ -528,6 +528,7 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
         "justin" => justin(runs, dir, &mut files)?,
         other => bail!("no plots for scenario `{other}`"),
     }
+    conditioning(runs, dir, &mut files)?;
     Ok(files)
 }
 
@@ -820,6 +821,75 @@ fn justin(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
             panel(cell, title, unit, &lines, &[], &marks)?;
         }
     });
+    Ok(())
+}
+
+/// The levels' relative conditioning `c_i` (levels above the last), as
+/// `log₁₀ c_i`, one panel per controller, with the band
+/// [`phic::hierarchy::NEAR_SINGULAR`] drawn as a line; shaded where a level
+/// is below it (near an algorithmic singularity).
+fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+    let n = runs.len();
+    let r = runs
+        .first()
+        .and_then(|x| x.samples.first())
+        .map_or(0, |s| s.levels.len());
+    let band = phic::hierarchy::NEAR_SINGULAR.log10();
+    let marks = runs
+        .first()
+        .map(|r| r.step_times.clone())
+        .unwrap_or_default();
+    both!(
+        dir,
+        "fig_conditioning",
+        (1000, 260 * n as u32 + 40),
+        files,
+        |root| {
+            let area = title_area(
+                &root,
+                "Conditioning log₁₀ c_i of the levels above the last (shaded: a level below NEAR_SINGULAR = 1e-3)",
+            )?;
+            for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
+                let mut lines: Vec<Line> = (0..r.saturating_sub(1))
+                    .map(|i| Line {
+                        name: format!("c_{}", i + 1),
+                        color: color(i),
+                        // Levels above the last always report c_i.
+                        points: series(&run.samples, |s| {
+                            s.levels[i].conditioning.map_or(0.0, f64::log10)
+                        }),
+                    })
+                    .collect();
+                lines.push(Line {
+                    name: "NEAR_SINGULAR".into(),
+                    color: RGBColor(120, 120, 120),
+                    points: series(&run.samples, |_| band),
+                });
+                let below = |s: &Sample| {
+                    s.levels
+                        .iter()
+                        .filter_map(|l| l.conditioning)
+                        .any(|c| c < phic::hierarchy::NEAR_SINGULAR)
+                };
+                let mut shade = Vec::new();
+                let mut start = None;
+                for s in &run.samples {
+                    match (below(s), start) {
+                        (true, None) => start = Some(s.t),
+                        (false, Some(t0)) => {
+                            shade.push((t0, s.t));
+                            start = None;
+                        }
+                        _ => {}
+                    }
+                }
+                if let (Some(t0), Some(last)) = (start, run.samples.last()) {
+                    shade.push((t0, last.t));
+                }
+                panel(a, label(run), "log₁₀ c_i", &lines, &shade, &marks)?;
+            }
+        }
+    );
     Ok(())
 }
 
