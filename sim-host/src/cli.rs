@@ -266,7 +266,10 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
     if tally.violations.is_empty() {
         Ok(())
     } else {
-        bail!("{} tank-controller cases generated energy", tally.violations.len())
+        bail!(
+            "{} tank-controller cases generated energy",
+            tally.violations.len()
+        )
     }
 }
 
