@@ -31,13 +31,13 @@
 //! loop too stiff to integrate) is judged up to its stop, and counted apart
 //! by its reason.
 //!
-//! Invalid parameter sets are drawn too ([`invalid_case`]): each must be
+//! Invalid parameter sets are drawn too ([`invalid_case`], [`invalid_justin_case`]): each must be
 //! refused at construction with the typed error that names its level (or
 //! the global tank) and field.
 
 use anyhow::{anyhow, Result};
 use phic::error::{Field, Site};
-use phic::paper::{self, Kind, PlanarParams};
+use phic::paper::{self, JustinParams, Kind, PlanarParams};
 
 use crate::output::max_rise;
 use crate::run;
@@ -480,12 +480,61 @@ pub fn invalid_case(seed: u64) -> (PlanarParams, Kind, phic::Error) {
     }
 }
 
-/// Checks one invalid case: the controller is refused with exactly the
-/// expected error.
+/// An invalid Justin-like parameter set and the error it must give.
+pub fn invalid_justin_case(seed: u64) -> (JustinParams, Kind, phic::Error) {
+    let mut rng = Rng::new(seed);
+    let mut p = JustinParams::default();
+    let bad = [f64::NAN, -1.0, 0.0, f64::NEG_INFINITY][rng.index(4)];
+    let at = |level, field| phic::Error::InvalidParameter {
+        site: Site::Level(level),
+        field,
+    };
+    match rng.index(5) {
+        // The damping ratio of every level: the first level names it.
+        0 => {
+            p.damping_ratio = bad;
+            (p, kind_of(&mut rng), at(1, Field::Damping))
+        }
+        1 => {
+            p.hand_translation_stiffness = bad;
+            (p, kind_of(&mut rng), at(1, Field::Stiffness))
+        }
+        2 => {
+            p.arm_stiffness = bad;
+            (p, kind_of(&mut rng), at(3, Field::Stiffness))
+        }
+        3 => {
+            let k = rng.index(2);
+            p.drift_gain[k] = bad;
+            let kind = [Kind::LocalTanks, Kind::GlobalTank][rng.index(2)];
+            (p, kind, at(2 + k as u8, Field::DriftGain))
+        }
+        _ => {
+            let k = rng.index(2);
+            p.tanks[k].max = -rng.uniform(0.0, 1.0);
+            (p, Kind::LocalTanks, at(2 + k as u8, Field::TankMax))
+        }
+    }
+}
+
+/// Checks one invalid case (planar for even seeds, Justin-like for odd
+/// ones): the controller is refused with exactly the expected error.
 pub fn check_invalid(seed: u64) -> Result<()> {
-    let (p, kind, expected) = invalid_case(seed);
-    match paper::planar_controller::<f64>(&p, kind, 1e-3) {
-        Ok(_) => Err(anyhow!("seed {seed}: accepted, expected {expected:?}")),
+    let (got, expected) = if seed % 2 == 0 {
+        let (p, kind, expected) = invalid_case(seed);
+        (
+            paper::planar_controller::<f64>(&p, kind, 1e-3).map(|_| ()),
+            expected,
+        )
+    } else {
+        let (p, kind, expected) = invalid_justin_case(seed);
+        let model = phic::model::justin::<f64>().map_err(|e| anyhow!("model: {e}"))?;
+        let q = paper::justin_q0::<f64>();
+        let c = paper::justin_controller::<f64>(&p, kind, &model, &q, 1e-3);
+        (c.map(|_| ()), expected)
+    };
+    match got {
+        Ok(()) => Err(anyhow!("seed {seed}: accepted, expected {expected:?}")),
         Err(e) if e == expected => Ok(()),
         Err(e) => Err(anyhow!("seed {seed}: {e:?}, expected {expected:?}")),
     }
