@@ -40,8 +40,10 @@ pub struct Overrides {
     /// TOML file overriding fields of the embedded scenario.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Integration: `continuous` (the paper's system, RK4 with the law in
-    /// every stage) or `sampled` (firmware `step` at the control rate,
+    /// Integration: `continuous` (the paper's system: plant and controller
+    /// state by an error-controlled Dormand–Prince 5(4) method with the law
+    /// in every stage and its switches located as events; samples at the
+    /// control rate) or `sampled` (firmware `step` at the control rate,
     /// torques held, plant in RK4 sub-steps).
     #[arg(long)]
     pub mode: Option<Mode>,
