@@ -27,6 +27,10 @@
 //! tank controllers appear to generate at these settings are about 1e-9 J,
 //! and shrink with the tolerances).
 //!
+//! A case whose rise exceeds `tol` is run again with 100× tighter
+//! tolerances and judged on that run ([`judge`]): integration error shrinks
+//! with the tolerances, generated energy does not.
+//!
 //! A run that stops (a level reaching an algorithmic singularity, a closed
 //! loop too stiff to integrate) is judged up to its stop, and counted apart
 //! by its reason.
@@ -114,6 +118,10 @@ pub struct Outcome {
     pub non_finite: bool,
     /// Largest total storage of the run \[J\] (scales [`tolerance`]).
     pub largest_storage: f64,
+    /// The figures are those of a rerun with 100× tighter integrator
+    /// tolerances ([`judge`]): at [`RTOL`], [`ATOL`] the rise exceeded
+    /// [`tolerance`].
+    pub refined: bool,
     /// Smallest relative conditioning `c_i` seen on any level above the
     /// last ([`phic::hierarchy::Level::relative_conditioning`]); below
     /// [`phic::hierarchy::NEAR_SINGULAR`] the run passed near an
@@ -374,6 +382,7 @@ pub fn run_case(case: &Case) -> Outcome {
         non_finite: false,
         largest_storage: 0.0,
         min_conditioning: f64::INFINITY,
+        refined: false,
     };
     let mut samples = Vec::new();
     let result = run::run_streaming(&case.scenario, case.kind, false, &mut |x: &Sample| {
@@ -425,6 +434,25 @@ pub fn run_case(case: &Case) -> Outcome {
         })
         .collect();
     outcome
+}
+
+/// Runs a case and, if a tank controller seems to generate energy, runs it
+/// again with 100× tighter integrator tolerances: a figure is trusted only
+/// when refining the integration does not change it. A rise that is
+/// integration error shrinks with the tolerances (in the long campaign by
+/// 10–1000×); the rerun's figures are returned, marked
+/// [`Outcome::refined`]. A rise that stays is a violation either way.
+pub fn judge(case: &Case) -> Outcome {
+    let first = run_case(case);
+    if !first.violates() {
+        return first;
+    }
+    let mut fine = case.clone();
+    fine.scenario.rtol = RTOL / 100.0;
+    fine.scenario.atol = ATOL / 100.0;
+    let mut o = run_case(&fine);
+    o.refined = true;
+    o
 }
 
 /// An invalid planar parameter set and the error it must give: one valid
@@ -557,6 +585,10 @@ pub struct Tally {
     pub worst_tank_rise: [f64; 2],
     /// Invalid sets checked (all refused with their error).
     pub invalid_refused: usize,
+    /// Tank cases whose rise at [`RTOL`], [`ATOL`] exceeded the tolerance
+    /// and that were judged on a rerun with 100× tighter tolerances
+    /// ([`judge`]), by seed.
+    pub refined: Vec<u64>,
 }
 
 fn slot(kind: Kind) -> usize {
@@ -572,6 +604,9 @@ impl Tally {
     pub fn add(&mut self, o: &Outcome) {
         let k = slot(o.kind);
         self.cases[k] += 1;
+        if o.refined {
+            self.refined.push(o.seed);
+        }
         match o.status {
             Status::Completed => {}
             Status::Singular(_) => self.singular[k] += 1,
@@ -624,7 +659,7 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
         } else {
             planar_case(seed, opts.duration)?
         };
-        let o = run_case(&case);
+        let o = judge(&case);
         each(&o);
         tally.add(&o);
     }

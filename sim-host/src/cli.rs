@@ -262,6 +262,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "worst_rise_local_J": tally.worst_tank_rise[0],
         "worst_rise_global_J": tally.worst_tank_rise[1],
         "invalid_sets_refused": tally.invalid_refused,
+        "judged_after_refining_the_tolerances": tally.refined,
         "seconds": start.elapsed().as_secs_f64(),
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);
