@@ -1,10 +1,10 @@
 //! The passivity campaign: the paper's guarantee checked on random valid
 //! inputs, not only on its own parameter sets.
 //!
-//! A case is drawn from a seed: the model (the planar arm of Table I, or the
-//! Justin-like body of Sect. V-B), the controller (classical, local tanks,
+//! A case is drawn from a seed: the model (the planar arm of Table I, the
+//! Justin-like body of Sect. V-B, or the Franka Panda of `phic-urdf`), the controller (classical, local tanks,
 //! global tank), gains, damping (ratios), drift gains, tank limits, the
-//! clutch ramp, the start, the references (Justin: random step commands)
+//! clutch ramp, the start, the references (Justin, Panda: random step commands)
 //! and an optional external joint-torque pulse. It runs in continuous mode
 //! (the paper's system, integrated with error control) and is judged by
 //! what the paper promises:
@@ -65,6 +65,9 @@ pub enum Model {
     Planar,
     /// The Justin-like 17-DOF body, three levels (Sect. V-B).
     Justin,
+    /// The Franka Panda (`phic-urdf`), three levels
+    /// ([`phic::paper::panda_controller`]).
+    Panda,
 }
 
 /// One drawn case.
@@ -315,6 +318,7 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
                 left_hand: hand(&mut rng),
                 right_hand: hand(&mut rng),
                 torso: [rng.sym(0.2), rng.sym(0.2), rng.sym(0.2)],
+                ..Step::default()
             }
         })
         .collect();
@@ -326,6 +330,64 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
     Ok(Case {
         seed,
         model: Model::Justin,
+        kind,
+        scenario: sc,
+    })
+}
+
+/// Draws a valid Panda case: the scenario's gains scaled by 0.5–2, damping
+/// ratio 0.3–1, drift gains 1–10/s, random tanks (some starting empty), a
+/// start near `Q_HOME`, one or two random steps (hand ±0.1 m per axis,
+/// elbow ±0.3 rad), and a torque pulse on a third of the cases.
+pub fn panda_case(seed: u64, duration: f64) -> Result<Case> {
+    let mut rng = Rng::new(seed);
+    let mut sc = Scenario::load("panda", None, &[])?;
+    sc.duration = duration;
+    sc.record_every = sc.record_every.min(duration);
+    sc.q0 = phic_urdf::panda::Q_HOME
+        .iter()
+        .map(|q| q + rng.sym(0.1))
+        .collect();
+    let p = sc
+        .panda
+        .as_mut()
+        .ok_or_else(|| anyhow!("panda scenario without [panda]"))?;
+    let mut scale = |v: f64| v * rng.uniform(0.5, 2.0);
+    p.hand_stiffness = scale(p.hand_stiffness);
+    p.elbow_stiffness = scale(p.elbow_stiffness);
+    p.posture_stiffness = scale(p.posture_stiffness);
+    p.damping_ratio = rng.uniform(0.3, 1.0);
+    p.drift_gain = [(); 2].map(|_| rng.uniform(1.0, 10.0));
+    p.tanks = [tank(&mut rng, 0.5, 4.0), tank(&mut rng, 1.0, 8.0)];
+    if rng.chance(0.5) {
+        for t in p.tanks.iter_mut() {
+            t.init = 0.0;
+        }
+    }
+    p.global_tank = sum(&p.tanks);
+    let mut all = p.tanks.to_vec();
+    all.push(p.global_tank);
+    p.clutch_ramp = ramp(&mut rng, &all);
+    let steps = 1 + rng.index(2);
+    sc.steps = (0..steps)
+        .map(|k| {
+            let time = (0.15 + 0.4 * k as f64 + rng.uniform(0.0, 0.2)) * duration;
+            Step {
+                time: (time * sc.rate).round() / sc.rate,
+                hand: [rng.sym(0.1), rng.sym(0.1), rng.sym(0.1)],
+                elbow: rng.sym(0.3),
+                ..Step::default()
+            }
+        })
+        .collect();
+    sc.pulses = pulse(&mut rng, 7, sc.rate, duration, 3.0);
+    sc.rtol = RTOL;
+    sc.atol = ATOL;
+    let kind = kind_of(&mut rng);
+    sc.validate()?;
+    Ok(Case {
+        seed,
+        model: Model::Panda,
         kind,
         scenario: sc,
     })
@@ -603,11 +665,12 @@ impl Tally {
 /// Options of a campaign run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CampaignOptions {
-    /// Number of valid cases (about one in eight on the Justin-like body).
+    /// Number of valid cases (about one in eight on the Justin-like body, one
+    /// in eight on the Panda).
     pub cases: u64,
     /// First seed (cases use `seed, seed + 1, …`).
     pub seed: u64,
-    /// Simulated time of a planar case \[s\] (Justin-like: half of it).
+    /// Simulated time of a planar case \[s\] (Justin-like and Panda: half of it).
     pub duration: f64,
     /// Invalid parameter sets to check.
     pub invalid: u64,
@@ -621,6 +684,8 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
         let seed = opts.seed.wrapping_add(k);
         let case = if seed % 8 == 7 {
             justin_case(seed, 0.5 * opts.duration)?
+        } else if seed % 8 == 3 {
+            panda_case(seed, 0.5 * opts.duration)?
         } else {
             planar_case(seed, opts.duration)?
         };

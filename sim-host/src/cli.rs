@@ -104,7 +104,7 @@ pub enum Command {
     /// Run all three controllers on a scenario and compare them
     /// (CSV per controller, summary.json, plots).
     Compare {
-        /// Scenario: `planar` or `justin`.
+        /// Scenario: `planar`, `justin` or `panda`.
         scenario: String,
         /// Output directory (default `out/<scenario>`).
         #[arg(long, value_name = "DIR")]
@@ -115,7 +115,7 @@ pub enum Command {
     },
     /// Run one controller on a scenario.
     Run {
-        /// Scenario: `planar` or `justin`.
+        /// Scenario: `planar`, `justin` or `panda`.
         scenario: String,
         /// The controller.
         #[arg(long, value_enum)]
@@ -314,6 +314,8 @@ fn current_tanks(sc: &Scenario) -> (Vec<Tank>, Tank) {
         (p.tanks.to_vec(), p.global_tank)
     } else if let Some(j) = &sc.justin {
         (j.tanks.to_vec(), j.global_tank)
+    } else if let Some(p) = &sc.panda {
+        (p.tanks.to_vec(), p.global_tank)
     } else {
         (
             vec![],
@@ -497,6 +499,7 @@ fn derive(sc: &Scenario, classical: &Done) -> Result<(Vec<Tank>, Tank)> {
             .as_ref()
             .map(|p| p.clutch_ramp)
             .or(sc.justin.as_ref().map(|j| j.clutch_ramp))
+            .or(sc.panda.as_ref().map(|p| p.clutch_ramp))
             .unwrap_or(0.0);
         for (i, t) in local.iter().enumerate() {
             crate::scenario::validate_tank(

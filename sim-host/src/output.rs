@@ -249,6 +249,11 @@ pub fn units(sc: &Scenario) -> Units {
             task: vec!["m+rad", "rad", "rad"],
             prismatic: vec![false; sc.q0.len()],
         },
+        // Hand position; elbow joint; joints.
+        "panda" => Units {
+            task: vec!["m", "rad", "rad"],
+            prismatic: vec![false; sc.q0.len()],
+        },
         _ => Units {
             task: vec![],
             prismatic: vec![false; sc.q0.len()],

@@ -525,7 +525,9 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
     let mut files = Vec::new();
     match sc.scenario.as_str() {
         "planar" => planar(sc, runs, dir, &mut files)?,
-        "justin" => justin(runs, dir, &mut files)?,
+        "justin" => justin(runs, dir, "torso", &mut files)?,
+        // Same figures: level 2 is the elbow joint, level 3 the posture.
+        "panda" => justin(runs, dir, "elbow", &mut files)?,
         other => bail!("no plots for scenario `{other}`"),
     }
     conditioning(runs, dir, &mut files)?;
@@ -752,9 +754,11 @@ fn arm(sc: &Scenario, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> 
 }
 
 /// A plotted quantity: title, unit, value.
-type Quantity = (&'static str, &'static str, Box<dyn Fn(&Sample) -> f64>);
+type Quantity<'a> = (&'a str, &'static str, Box<dyn Fn(&Sample) -> f64>);
 
-fn justin(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+/// Figs. 7–8 of a 3-level scenario whose level 2 is `level2` (`torso`,
+/// `elbow`) and level 3 the posture.
+fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -> Result<()> {
     let n = runs.len();
     let marks = runs
         .first()
@@ -791,9 +795,10 @@ fn justin(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     both!(dir, "fig8_deviations", (1000, 900), files, |root| {
         let area = title_area(&root, "Fig. 8 — deviations and level-3 task error")?;
         let cells = area.split_evenly((3, 1));
+        let title2 = format!("‖x̂_2 − x_2‖ ({level2})");
         let quantity: [Quantity; 3] = [
             (
-                "‖x̂_2 − x_2‖ (torso)",
+                &title2,
                 "[rad]",
                 Box::new(|s: &Sample| s.levels[1].deviation),
             ),

@@ -3,8 +3,9 @@
 use anyhow::{anyhow, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nalgebra::SVector;
+use phic::model::TreeDesc;
 use phic::model::{JUSTIN, PLANAR_ARM};
-use phic::paper::{self, JustinController, Kind, PlanarController};
+use phic::paper::{self, JustinController, Kind, PandaController, PlanarController};
 
 use crate::scenario::{Scenario, Tank};
 use crate::sim::{simulate, Hooks, Plant, Sample, SimOptions};
@@ -89,6 +90,82 @@ pub fn justin_setup(
     let ctl = paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
         .map_err(|e| anyhow!("justin controller: {e}"))?;
     Ok((plant, ctl, q0))
+}
+
+/// The Franka Panda's description (`phic_urdf::panda::load`, parsed once).
+pub fn panda_desc() -> Result<&'static TreeDesc<7, 2>> {
+    static DESC: std::sync::OnceLock<Result<TreeDesc<7, 2>, String>> = std::sync::OnceLock::new();
+    DESC.get_or_init(|| {
+        phic_urdf::panda::load()
+            .map(|r| r.desc)
+            .map_err(|e| e.to_string())
+    })
+    .as_ref()
+    .map_err(|e| anyhow!("panda URDF: {e}"))
+}
+
+/// The Panda's elbow joint (`panda_joint4`), level 2 of the panda scenario.
+pub const PANDA_ELBOW: usize = 3;
+
+/// The Panda controller type of the panda scenario.
+pub type PandaCtl = PandaController<f64, 2>;
+
+/// The Panda plant, controller and start of a scenario (references at `q0`).
+pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, SVector<f64, 7>)> {
+    let sec = sc
+        .panda
+        .as_ref()
+        .ok_or_else(|| anyhow!("scenario has no [panda] table"))?;
+    let plant = Plant::new(panda_desc()?)?;
+    let q0 = SVector::from_column_slice(&sc.q0);
+    let ctl = paper::panda_controller::<f64, 2>(
+        &sec.params(),
+        kind,
+        &plant.model,
+        phic_urdf::panda::HAND,
+        PANDA_ELBOW,
+        &q0,
+        sc.period(),
+    )
+    .map_err(|e| anyhow!("panda controller: {e}"))?;
+    Ok((plant, ctl, q0))
+}
+
+/// The Panda reference-step event function: at each step time, sets the
+/// hand position (level 1) and elbow (level 2) references to the step's
+/// offsets from the initial posture.
+pub fn panda_events(
+    sc: &Scenario,
+    plant: &Plant<7, 2>,
+    q0: &SVector<f64, 7>,
+) -> Result<impl FnMut(f64, &mut PandaCtl) -> Result<bool>> {
+    let hand0 = paper::hand_position(&plant.model, phic_urdf::panda::HAND, q0)
+        .map_err(|e| anyhow!("{e}"))?;
+    let mut steps = sc.steps.clone();
+    steps.sort_by(|a, b| a.time.total_cmp(&b.time));
+    let elbow0 = q0[PANDA_ELBOW];
+    let h = sc.period();
+    let mut next = 0;
+    Ok(move |t: f64, ctl: &mut PandaCtl| -> Result<bool> {
+        let mut changed = false;
+        while next < steps.len() && steps[next].time <= t + 0.5 * h {
+            let s = steps[next];
+            let x1 = hand0 + SVector::<f64, 3>::from(s.hand);
+            let x2 = SVector::<f64, 1>::new(elbow0 + s.elbow);
+            let levels = ctl.levels_mut();
+            levels
+                .0
+                .set_reference(x1)
+                .map_err(|e| anyhow!("step: {e}"))?;
+            levels
+                .1
+                .set_reference(x2)
+                .map_err(|e| anyhow!("step: {e}"))?;
+            next += 1;
+            changed = true;
+        }
+        Ok(changed)
+    })
 }
 
 /// The Justin reference-step event function: at each step time, sets the
@@ -325,6 +402,29 @@ pub fn run_streaming(
                 },
             )
         })(),
+        "panda" => (|| {
+            let (plant, mut ctl, q0) = panda_setup(sc, kind)?;
+            let mut ev = panda_events(sc, &plant, &q0)?;
+            let mut events = |t: f64, c: &mut PandaCtl| -> Result<bool> {
+                let changed = ev(t, c)?;
+                if changed {
+                    step_times.push(t);
+                }
+                Ok(changed)
+            };
+            simulate(
+                &plant,
+                &mut ctl,
+                q0,
+                &opts,
+                Hooks {
+                    events: &mut events,
+                    observer: None,
+                    progress: Some(tick_ref),
+                    sink: Some(&mut forward),
+                },
+            )
+        })(),
         other => Err(anyhow!("unknown scenario `{other}`")),
     };
     if let Some(pb) = pb {
@@ -377,6 +477,11 @@ pub fn apply_tanks(sc: &mut Scenario, local: &[Tank], global: Tank) -> Result<()
             *dst = *src;
         }
         j.global_tank = global;
+    } else if let Some(p) = sc.panda.as_mut() {
+        for (dst, src) in p.tanks.iter_mut().zip(local) {
+            *dst = *src;
+        }
+        p.global_tank = global;
     } else {
         return Err(anyhow!("scenario has no parameter table"));
     }

@@ -2,16 +2,18 @@
 //! binary, with file overrides (`--config`) and `--set key=value` overrides.
 
 use anyhow::{anyhow, bail, Context, Result};
-use phic::paper::{JustinParams, PlanarParams, TankSpec};
+use phic::paper::{JustinParams, PandaParams, PlanarParams, TankSpec};
 use serde::{Deserialize, Serialize};
 
 /// The embedded planar scenario (Sect. V-A, Table I).
 pub const PLANAR_TOML: &str = include_str!("../scenarios/planar.toml");
 /// The embedded Justin-like scenario (Sect. V-B).
 pub const JUSTIN_TOML: &str = include_str!("../scenarios/justin.toml");
+/// The embedded Franka Panda scenario (`phic-urdf`, [`phic::paper::panda_controller`]).
+pub const PANDA_TOML: &str = include_str!("../scenarios/panda.toml");
 
 /// Names of the shipped scenarios.
-pub const SCENARIOS: [&str; 2] = ["planar", "justin"];
+pub const SCENARIOS: [&str; 3] = ["planar", "justin", "panda"];
 
 /// How the closed loop is integrated.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -159,18 +161,68 @@ impl JustinSection {
     }
 }
 
-/// A reference step of the Justin scenario (offsets from the initial posture).
-#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// The Franka Panda scenario as data (fields of [`PandaParams`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PandaSection {
+    /// Level 1 \[N/m\].
+    pub hand_stiffness: f64,
+    /// Level 2 \[N·m/rad\].
+    pub elbow_stiffness: f64,
+    /// Level 3, per joint \[N·m/rad\].
+    pub posture_stiffness: f64,
+    /// `ζ`.
+    pub damping_ratio: f64,
+    /// `K_P,2`, `K_P,3`.
+    pub drift_gain: [f64; 2],
+    /// Clutch ramp `δ` \[J\].
+    pub clutch_ramp: f64,
+    /// Local tanks, levels 2–3.
+    pub tanks: [Tank; 2],
+    /// Global tank.
+    pub global_tank: Tank,
+}
+
+impl PandaSection {
+    /// The core parameters.
+    pub fn params(&self) -> PandaParams {
+        PandaParams {
+            hand_stiffness: self.hand_stiffness,
+            elbow_stiffness: self.elbow_stiffness,
+            posture_stiffness: self.posture_stiffness,
+            damping_ratio: self.damping_ratio,
+            drift_gain: self.drift_gain,
+            tanks: self.tanks.map(Into::into),
+            global_tank: self.global_tank.into(),
+            clutch_ramp: self.clutch_ramp,
+        }
+    }
+}
+
+/// A reference step (offsets from the initial posture): Justin uses
+/// `left_hand`, `right_hand`, `torso`; the Panda `hand`, `elbow`. Entries
+/// left out are 0; entries of the other scenario are rejected by
+/// [`Scenario::validate`].
+#[derive(Copy, Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Step {
     /// Time of the step \[s\].
     pub time: f64,
-    /// Left hand position offset \[m\] (world frame).
+    /// Justin: left hand position offset \[m\] (world frame).
+    #[serde(default)]
     pub left_hand: [f64; 3],
-    /// Right hand position offset \[m\].
+    /// Justin: right hand position offset \[m\].
+    #[serde(default)]
     pub right_hand: [f64; 3],
-    /// Torso joint offsets \[rad\].
+    /// Justin: torso joint offsets \[rad\].
+    #[serde(default)]
     pub torso: [f64; 3],
+    /// Panda: hand position offset \[m\] (world frame).
+    #[serde(default)]
+    pub hand: [f64; 3],
+    /// Panda: elbow joint (`panda_joint4`) offset \[rad\].
+    #[serde(default)]
+    pub elbow: f64,
 }
 
 /// A complete scenario.
@@ -216,7 +268,10 @@ pub struct Scenario {
     /// Justin parameters.
     #[serde(default)]
     pub justin: Option<JustinSection>,
-    /// Justin reference steps.
+    /// Panda parameters.
+    #[serde(default)]
+    pub panda: Option<PandaSection>,
+    /// Reference steps (Justin, Panda).
     #[serde(default)]
     pub steps: Vec<Step>,
 }
@@ -242,6 +297,7 @@ pub fn embedded(name: &str) -> Result<&'static str> {
     match name {
         "planar" => Ok(PLANAR_TOML),
         "justin" => Ok(JUSTIN_TOML),
+        "panda" => Ok(PANDA_TOML),
         other => bail!(
             "unknown scenario `{other}` (known: {})",
             SCENARIOS.join(", ")
@@ -356,10 +412,14 @@ impl Scenario {
                 if self.justin.is_some() {
                     bail!("a [justin] table in the planar scenario would be ignored: remove it");
                 }
+                if self.panda.is_some() {
+                    bail!("a [panda] table in the planar scenario would be ignored: remove it");
+                }
                 if !self.steps.is_empty() {
                     bail!(
-                        "steps ({} given) are the reference steps of the justin scenario; \
-                         the planar scenario has none (its goals are in [planar]): remove them",
+                        "steps ({} given) are the reference steps of the justin and panda \
+                         scenarios; the planar scenario has none (its goals are in [planar]): \
+                         remove them",
                         self.steps.len()
                     );
                 }
@@ -372,9 +432,45 @@ impl Scenario {
                 if self.planar.is_some() {
                     bail!("a [planar] table in the justin scenario would be ignored: remove it");
                 }
+                if self.panda.is_some() {
+                    bail!("a [panda] table in the justin scenario would be ignored: remove it");
+                }
+                for (k, s) in self.steps.iter().enumerate() {
+                    if s.hand != [0.0; 3] || s.elbow != 0.0 {
+                        bail!(
+                            "steps[{k}]: hand = {:?}, elbow = {} are Panda entries; the justin \
+                             scenario steps left_hand, right_hand and torso",
+                            s.hand,
+                            s.elbow
+                        );
+                    }
+                }
                 17
             }
-            other => bail!("unknown scenario kind `{other}` (planar, justin)"),
+            "panda" => {
+                if self.panda.is_none() {
+                    bail!("scenario panda needs a [panda] table");
+                }
+                if self.planar.is_some() || self.justin.is_some() {
+                    bail!(
+                        "a [planar] or [justin] table in the panda scenario would be ignored: \
+                         remove it"
+                    );
+                }
+                for (k, s) in self.steps.iter().enumerate() {
+                    if s.left_hand != [0.0; 3] || s.right_hand != [0.0; 3] || s.torso != [0.0; 3] {
+                        bail!(
+                            "steps[{k}]: left_hand = {:?}, right_hand = {:?}, torso = {:?} are \
+                             Justin entries; the panda scenario steps hand [m] and elbow [rad]",
+                            s.left_hand,
+                            s.right_hand,
+                            s.torso
+                        );
+                    }
+                }
+                7
+            }
+            other => bail!("unknown scenario kind `{other}` (planar, justin, panda)"),
         };
         if self.q0.len() != n {
             bail!(
@@ -498,6 +594,9 @@ impl Scenario {
         if let Some(j) = &self.justin {
             validate_justin(j)?;
         }
+        if let Some(p) = &self.panda {
+            validate_panda(p)?;
+        }
         Ok(())
     }
 
@@ -523,12 +622,16 @@ impl Scenario {
                 ("left_hand", &s.left_hand),
                 ("right_hand", &s.right_hand),
                 ("torso", &s.torso),
+                ("hand", &s.hand),
             ] {
                 for (i, x) in v.iter().enumerate() {
                     if !x.is_finite() {
                         bail!("steps[{k}].{name}[{i}] = {x}: must be finite");
                     }
                 }
+            }
+            if !s.elbow.is_finite() {
+                bail!("steps[{k}].elbow = {}: must be finite", s.elbow);
             }
         }
         Ok(())
@@ -699,6 +802,56 @@ fn validate_justin(j: &JustinSection) -> Result<()> {
         "justin.global_tank",
         &j.global_tank,
         j.clutch_ramp,
+        "global tank",
+    )
+}
+
+fn validate_panda(p: &PandaSection) -> Result<()> {
+    positive(
+        "panda.hand_stiffness",
+        p.hand_stiffness,
+        "stiffness",
+        "level 1",
+    )?;
+    positive(
+        "panda.elbow_stiffness",
+        p.elbow_stiffness,
+        "stiffness",
+        "level 2",
+    )?;
+    positive(
+        "panda.posture_stiffness",
+        p.posture_stiffness,
+        "stiffness",
+        "level 3",
+    )?;
+    positive(
+        "panda.damping_ratio",
+        p.damping_ratio,
+        "the damping ratio ζ",
+        "all levels",
+    )?;
+    for (i, v) in p.drift_gain.iter().enumerate() {
+        positive(
+            &format!("panda.drift_gain[{i}]"),
+            *v,
+            "drift gain K_P",
+            &format!("level {}", i + 2),
+        )?;
+    }
+    validate_ramp("panda.clutch_ramp", p.clutch_ramp)?;
+    for (i, t) in p.tanks.iter().enumerate() {
+        validate_tank(
+            &format!("panda.tanks[{i}]"),
+            t,
+            p.clutch_ramp,
+            &format!("local tank of level {}", i + 2),
+        )?;
+    }
+    validate_tank(
+        "panda.global_tank",
+        &p.global_tank,
+        p.clutch_ramp,
         "global tank",
     )
 }
