@@ -855,3 +855,67 @@ fn validate_panda(p: &PandaSection) -> Result<()> {
         "global tank",
     )
 }
+
+#[cfg(test)]
+#[allow(clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    fn refused(name: &str, set: &str) -> String {
+        let e = Scenario::load(name, None, &[set.to_string()]).expect_err(set);
+        format!("{e:#}")
+    }
+
+    #[test]
+    fn panda_loads_and_its_errors_name_entry_and_value() {
+        // Property: the embedded panda scenario is valid (7 joints, 4 steps);
+        // a bad value is refused with its entry, value and level; entries of
+        // the other scenarios are refused, not ignored.
+        let sc = Scenario::load("panda", None, &[]).expect("panda");
+        assert_eq!((sc.q0.len(), sc.steps.len()), (7, 4));
+        assert_eq!(
+            sc.panda.as_ref().map(|p| p.params()),
+            Some(PandaParams::default())
+        );
+        for (set, needle) in [
+            (
+                "panda.hand_stiffness=-1",
+                "panda.hand_stiffness = -1: stiffness must be positive and finite (level 1)",
+            ),
+            (
+                "panda.elbow_stiffness=0",
+                "panda.elbow_stiffness = 0: stiffness must be positive and finite (level 2)",
+            ),
+            (
+                "panda.posture_stiffness=nan",
+                "panda.posture_stiffness = NaN: stiffness must be positive and finite (level 3)",
+            ),
+            (
+                "panda.drift_gain=[5,0]",
+                "panda.drift_gain[1] = 0: drift gain K_P must be positive and finite (level 3)",
+            ),
+            (
+                "panda.tanks=[{init=0,min=3,max=2},{init=0,min=0.5,max=5}]",
+                "panda.tanks[0].min = 3: must satisfy 0 <= min < max = 2 (local tank of level 2)",
+            ),
+            (
+                "steps=[{time=0.5,torso=[0.1,0,0]}]",
+                "steps[0]: left_hand = [0.0, 0.0, 0.0], right_hand = [0.0, 0.0, 0.0], \
+                 torso = [0.1, 0.0, 0.0] are Justin entries",
+            ),
+            (
+                "steps=[{time=0.5,elbow=inf}]",
+                "steps[0].elbow = inf: must be finite",
+            ),
+            ("q0=[0,0,0]", "q0"),
+        ] {
+            let msg = refused("panda", set);
+            assert!(msg.contains(needle), "{set}: {msg}");
+        }
+        let msg = refused("justin", "steps=[{time=0.5,elbow=0.1}]");
+        assert!(
+            msg.contains("steps[0]: hand = [0.0, 0.0, 0.0], elbow = 0.1 are Panda entries"),
+            "{msg}"
+        );
+    }
+}

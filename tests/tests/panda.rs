@@ -67,3 +67,49 @@ fn panda_steps() {
     assert!(f[1].final_task_error[2] > 0.1);
     assert!(f[0].final_task_error[2] < 0.01);
 }
+
+#[test]
+fn panda_errors_name_their_level() {
+    use phic::error::Site;
+    use phic::paper::{panda_controller, PandaParams};
+    use phic::Error;
+    let model = phic::model::KinematicTree::<f64, 7, 2>::new(run::panda_desc().expect("urdf"))
+        .expect("model");
+    let q = nalgebra::SVector::<f64, 7>::from(phic_urdf_q_home());
+    let hand = phic::model::FrameId(0);
+    let site = |p: &PandaParams, kind: Kind, elbow: usize| match panda_controller(
+        p, kind, &model, hand, elbow, &q, 1e-3,
+    ) {
+        Err(Error::InvalidParameter { site, .. }) => Some(site),
+        Err(e) => panic!("unexpected {e:?}"),
+        Ok(_) => None,
+    };
+    let ok = PandaParams::default();
+    assert_eq!(site(&ok, Kind::LocalTanks, 3), None);
+    assert_eq!(site(&ok, Kind::LocalTanks, 7), Some(Site::Level(2)));
+    let p = PandaParams {
+        hand_stiffness: -1.0,
+        ..ok
+    };
+    assert_eq!(site(&p, Kind::Classical, 3), Some(Site::Level(1)));
+    let p = PandaParams {
+        posture_stiffness: 0.0,
+        ..ok
+    };
+    assert_eq!(site(&p, Kind::Classical, 3), Some(Site::Level(3)));
+    let mut p = ok;
+    p.tanks[1].max = -1.0;
+    assert_eq!(site(&p, Kind::LocalTanks, 3), Some(Site::Level(3)));
+    assert_eq!(site(&p, Kind::GlobalTank, 3), None);
+    let mut p = ok;
+    p.global_tank.max = -1.0;
+    assert_eq!(site(&p, Kind::GlobalTank, 3), Some(Site::GlobalTank));
+}
+
+/// `phic_urdf::panda::Q_HOME` (the tests crate reaches the model through phic-sim).
+fn phic_urdf_q_home() -> [f64; 7] {
+    let sc = Scenario::load("panda", None, &[]).expect("scenario");
+    let mut q = [0.0; 7];
+    q.copy_from_slice(&sc.q0);
+    q
+}
