@@ -1,6 +1,8 @@
 //! The paper's two set-ups as ready-made controllers (docs/experiments.md): the planar
 //! 5-level simulation of Table I and the Justin-like 3-level experiment of
-//! Sect. V-B. Every number lives in the `Default` of the parameter structs;
+//! Sect. V-B, and a preset of the same kind for any 7-joint arm
+//! ([`panda_controller`], the Franka Panda of `phic-urdf`). Every number
+//! lives in the `Default` of the parameter structs;
 //! the simulator overrides them from its scenario files, firmware uses them
 //! as they are.
 

@@ -514,3 +514,40 @@ fn run_into_a_compare_directory_names_the_stale_files() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn compare_panda_writes_csv_json_and_the_figures() {
+    // Property (issue 11, item 3): `compare panda` produces the same outputs
+    // as the paper's scenarios: a CSV per controller, summary.json, figs 7–8
+    // and the conditioning figure.
+    let dir = temp("panda");
+    let out = bin()
+        .args(["compare", "panda", "--duration", "1", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(summary["scenario"], "panda");
+    for c in ["classical", "local", "global"] {
+        assert!(
+            summary["controllers"][c]["energy_generated"].is_number(),
+            "{c}"
+        );
+        let csv = std::fs::read_to_string(dir.join(format!("{c}.csv"))).expect("csv");
+        assert!(csv
+            .lines()
+            .next()
+            .expect("header")
+            .contains("task_error_1[m]"));
+    }
+    for f in ["fig7_energies", "fig8_deviations", "fig_conditioning"] {
+        assert!(dir.join(format!("{f}.png")).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
