@@ -247,14 +247,43 @@ fn kind_of(rng: &mut Rng) -> Kind {
     [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank][rng.index(3)]
 }
 
+/// The common start of a drawn case: scenario `name` for `duration` s,
+/// starting within ±0.1 of `q0` (rad or m per joint).
+fn draw_start(rng: &mut Rng, name: &str, duration: f64, q0: &[f64]) -> Result<Scenario> {
+    let mut sc = Scenario::load(name, None, &[])?;
+    sc.duration = duration;
+    sc.record_every = sc.record_every.min(duration);
+    sc.q0 = q0.iter().map(|q| q + rng.sym(0.1)).collect();
+    Ok(sc)
+}
+
+/// The common end of a drawn case: an optional pulse (up to `size` N·m or
+/// N), the campaign's tolerances, the controller; validated.
+fn draw_finish(mut rng: Rng, mut sc: Scenario, seed: u64, model: Model, size: f64) -> Result<Case> {
+    let joints = sc.q0.len();
+    sc.pulses = pulse(&mut rng, joints, sc.rate, sc.duration, size);
+    sc.rtol = RTOL;
+    sc.atol = ATOL;
+    let kind = kind_of(&mut rng);
+    sc.validate()?;
+    Ok(Case {
+        seed,
+        model,
+        kind,
+        scenario: sc,
+    })
+}
+
+/// The time of step `k` (of one or two), spread over the run, on the control grid.
+fn step_time(rng: &mut Rng, k: usize, duration: f64, rate: f64) -> f64 {
+    let time = (0.15 + 0.4 * k as f64 + rng.uniform(0.0, 0.2)) * duration;
+    (time * rate).round() / rate
+}
+
 /// Draws a valid planar case (Table I's ranges widened as a user would).
 pub fn planar_case(seed: u64, duration: f64) -> Result<Case> {
     let mut rng = Rng::new(seed);
-    let mut sc = Scenario::load("planar", None, &[])?;
-    sc.duration = duration;
-    sc.record_every = sc.record_every.min(duration);
-    let q0 = phic::model::planar::Q0;
-    sc.q0 = q0.iter().map(|q| q + rng.sym(0.1)).collect();
+    let mut sc = draw_start(&mut rng, "planar", duration, &phic::model::planar::Q0)?;
     let p = sc
         .planar
         .as_mut()
@@ -272,28 +301,14 @@ pub fn planar_case(seed: u64, duration: f64) -> Result<Case> {
     let mut all = p.tanks.to_vec();
     all.push(p.global_tank);
     p.clutch_ramp = ramp(&mut rng, &all);
-    sc.pulses = pulse(&mut rng, 6, sc.rate, duration, 3.0);
-    sc.rtol = RTOL;
-    sc.atol = ATOL;
-    let kind = kind_of(&mut rng);
-    sc.validate()?;
-    Ok(Case {
-        seed,
-        model: Model::Planar,
-        kind,
-        scenario: sc,
-    })
+    draw_finish(rng, sc, seed, Model::Planar, 3.0)
 }
 
 /// Draws a valid Justin-like case: the Sect. V-B gains scaled by 0.5–2,
 /// damping ratios 0.3–1, one or two random step commands.
 pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
     let mut rng = Rng::new(seed);
-    let mut sc = Scenario::load("justin", None, &[])?;
-    sc.duration = duration;
-    sc.record_every = sc.record_every.min(duration);
-    let q0 = phic::model::JUSTIN_Q0;
-    sc.q0 = q0.iter().map(|q| q + rng.sym(0.1)).collect();
+    let mut sc = draw_start(&mut rng, "justin", duration, &phic::model::JUSTIN_Q0)?;
     let j = sc
         .justin
         .as_mut()
@@ -319,10 +334,10 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
     let steps = 1 + rng.index(2);
     sc.steps = (0..steps)
         .map(|k| {
-            let time = (0.15 + 0.4 * k as f64 + rng.uniform(0.0, 0.2)) * duration;
+            let time = step_time(&mut rng, k, duration, sc.rate);
             let hand = |rng: &mut Rng| [rng.sym(0.08), rng.sym(0.08), rng.sym(0.08)];
             Step {
-                time: (time * sc.rate).round() / sc.rate,
+                time,
                 left_hand: hand(&mut rng),
                 right_hand: hand(&mut rng),
                 torso: [rng.sym(0.2), rng.sym(0.2), rng.sym(0.2)],
@@ -330,17 +345,7 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
             }
         })
         .collect();
-    sc.pulses = pulse(&mut rng, 17, sc.rate, duration, 5.0);
-    sc.rtol = RTOL;
-    sc.atol = ATOL;
-    let kind = kind_of(&mut rng);
-    sc.validate()?;
-    Ok(Case {
-        seed,
-        model: Model::Justin,
-        kind,
-        scenario: sc,
-    })
+    draw_finish(rng, sc, seed, Model::Justin, 5.0)
 }
 
 /// Draws a valid Panda case: the scenario's gains scaled by 0.5–2, damping
@@ -349,13 +354,7 @@ pub fn justin_case(seed: u64, duration: f64) -> Result<Case> {
 /// elbow ±0.3 rad), and a torque pulse on a third of the cases.
 pub fn panda_case(seed: u64, duration: f64) -> Result<Case> {
     let mut rng = Rng::new(seed);
-    let mut sc = Scenario::load("panda", None, &[])?;
-    sc.duration = duration;
-    sc.record_every = sc.record_every.min(duration);
-    sc.q0 = phic_urdf::panda::Q_HOME
-        .iter()
-        .map(|q| q + rng.sym(0.1))
-        .collect();
+    let mut sc = draw_start(&mut rng, "panda", duration, &phic_urdf::panda::Q_HOME)?;
     let p = sc
         .panda
         .as_mut()
@@ -379,26 +378,16 @@ pub fn panda_case(seed: u64, duration: f64) -> Result<Case> {
     let steps = 1 + rng.index(2);
     sc.steps = (0..steps)
         .map(|k| {
-            let time = (0.15 + 0.4 * k as f64 + rng.uniform(0.0, 0.2)) * duration;
+            let time = step_time(&mut rng, k, duration, sc.rate);
             Step {
-                time: (time * sc.rate).round() / sc.rate,
+                time,
                 hand: [rng.sym(0.1), rng.sym(0.1), rng.sym(0.1)],
                 elbow: rng.sym(0.3),
                 ..Step::default()
             }
         })
         .collect();
-    sc.pulses = pulse(&mut rng, 7, sc.rate, duration, 3.0);
-    sc.rtol = RTOL;
-    sc.atol = ATOL;
-    let kind = kind_of(&mut rng);
-    sc.validate()?;
-    Ok(Case {
-        seed,
-        model: Model::Panda,
-        kind,
-        scenario: sc,
-    })
+    draw_finish(rng, sc, seed, Model::Panda, 3.0)
 }
 
 /// Work of the pulses up to each sample: `W(t) = Σ τ_p (q_j(min(t, t₁)) −
