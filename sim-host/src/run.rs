@@ -3,12 +3,13 @@
 use anyhow::{anyhow, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nalgebra::SVector;
+use phic::controller::ControlLevels;
 use phic::model::TreeDesc;
 use phic::model::{JUSTIN, PLANAR_ARM};
 use phic::paper::{self, JustinController, Kind, PandaController, PlanarController};
 
 use crate::scenario::{Scenario, Tank};
-use crate::sim::{simulate, Hooks, Plant, Sample, SimOptions};
+use crate::sim::{simulate, Ctl, Hooks, Plant, Sample, SimOptions, Tree};
 
 /// The three controllers in output order.
 pub const KINDS: [Kind; 3] = [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank];
@@ -324,6 +325,44 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
     }
 }
 
+/// One closed-loop run: `events` may change references at each control
+/// instant (the times of the changes are appended to `step_times`), every
+/// sample goes to `sink`.
+#[allow(clippy::too_many_arguments)]
+fn drive<L, const N: usize, const F: usize>(
+    plant: &Plant<N, F>,
+    ctl: &mut Ctl<L, N, F>,
+    q0: SVector<f64, N>,
+    opts: &SimOptions,
+    events: &mut dyn FnMut(f64, &mut Ctl<L, N, F>) -> Result<bool>,
+    step_times: &mut Vec<f64>,
+    progress: &dyn Fn(u64),
+    sink: &mut dyn FnMut(&Sample) -> Result<()>,
+) -> Result<Vec<Sample>>
+where
+    L: ControlLevels<f64, Tree<N, F>, N>,
+{
+    let mut recorded = |t: f64, c: &mut Ctl<L, N, F>| -> Result<bool> {
+        let changed = events(t, c)?;
+        if changed {
+            step_times.push(t);
+        }
+        Ok(changed)
+    };
+    simulate(
+        plant,
+        ctl,
+        q0,
+        opts,
+        Hooks {
+            events: &mut recorded,
+            observer: None,
+            progress: Some(progress),
+            sink: Some(sink),
+        },
+    )
+}
+
 /// Runs one controller on a scenario, handing every sample to `sink` as it is
 /// produced (memory independent of the duration); returns the times of the
 /// reference steps. A failure names the controller and the time; a diverging
@@ -366,63 +405,43 @@ pub fn run_streaming(
         "planar" => (|| {
             let (plant, mut ctl, q0) = planar_setup(sc, kind)?;
             let mut none = |_t: f64, _c: &mut PlanarController<f64>| Ok(false);
-            simulate(
+            drive(
                 &plant,
                 &mut ctl,
                 q0,
                 &opts,
-                Hooks {
-                    events: &mut none,
-                    observer: None,
-                    progress: Some(tick_ref),
-                    sink: Some(&mut forward),
-                },
+                &mut none,
+                &mut step_times,
+                tick_ref,
+                &mut forward,
             )
         })(),
         "justin" => (|| {
             let (plant, mut ctl, q0) = justin_setup(sc, kind)?;
             let mut ev = justin_events(sc, &plant, &q0)?;
-            let mut events = |t: f64, c: &mut JustinController<f64>| -> Result<bool> {
-                let changed = ev(t, c)?;
-                if changed {
-                    step_times.push(t);
-                }
-                Ok(changed)
-            };
-            simulate(
+            drive(
                 &plant,
                 &mut ctl,
                 q0,
                 &opts,
-                Hooks {
-                    events: &mut events,
-                    observer: None,
-                    progress: Some(tick_ref),
-                    sink: Some(&mut forward),
-                },
+                &mut ev,
+                &mut step_times,
+                tick_ref,
+                &mut forward,
             )
         })(),
         "panda" => (|| {
             let (plant, mut ctl, q0) = panda_setup(sc, kind)?;
             let mut ev = panda_events(sc, &plant, &q0)?;
-            let mut events = |t: f64, c: &mut PandaCtl| -> Result<bool> {
-                let changed = ev(t, c)?;
-                if changed {
-                    step_times.push(t);
-                }
-                Ok(changed)
-            };
-            simulate(
+            drive(
                 &plant,
                 &mut ctl,
                 q0,
                 &opts,
-                Hooks {
-                    events: &mut events,
-                    observer: None,
-                    progress: Some(tick_ref),
-                    sink: Some(&mut forward),
-                },
+                &mut ev,
+                &mut step_times,
+                tick_ref,
+                &mut forward,
             )
         })(),
         other => Err(anyhow!("unknown scenario `{other}`")),
