@@ -137,6 +137,13 @@ pub struct LevelDiagnostics<T> {
     /// below [`crate::hierarchy::NEAR_SINGULAR`] the level is near an
     /// algorithmic singularity.
     pub conditioning: Option<T>,
+    /// Whether the level is active; an inactive (faded-out) level owns no
+    /// motion and commands nothing (docs/singularities.md).
+    pub active: bool,
+    /// Kinetic energy \[J\] handed to this level by mode switches that its
+    /// tank could not pay, summed since [`Controller::reset`]
+    /// (docs/singularities.md §3; 0 for a level that never received any).
+    pub unpaid: T,
 }
 
 /// What the global tank reports per cycle.
@@ -234,6 +241,8 @@ impl<T: Real> LevelDiagnostics<T> {
             tank_rate: T::zero(),
             tank_power: T::zero(),
             conditioning: None,
+            active: true,
+            unpaid: T::zero(),
         }
     }
 }
@@ -305,6 +314,11 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     torque: SVector<T, N>,
     flow: Option<Flow<T>>,
     diag: LevelDiagnostics<T>,
+    /// Fade band `(c_off, c_on)` of the relative conditioning, if the level
+    /// may be faded out (docs/singularities.md).
+    fade: Option<(T, T)>,
+    /// Kinetic energy received in mode switches that the tank could not pay \[J\].
+    unpaid: T,
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
@@ -336,7 +350,25 @@ where
             torque: SVector::zeros(),
             flow: None,
             diag: LevelDiagnostics::zeroed(),
+            fade: None,
+            unpaid: T::zero(),
         }
+    }
+
+    /// Lets the level fade out near an algorithmic singularity
+    /// (docs/singularities.md): it becomes inactive when its relative
+    /// conditioning `c_i` ([`Level::relative_conditioning`]) falls to
+    /// `c_off`, and active again when `c_i` (of `J_i P_i`) has risen to
+    /// `c_on`. Requires `0 < c_off < c_on ≤ 1`, a level below the first and
+    /// above the last ([`Controller::new`] checks, [`Field::Fade`]).
+    pub fn with_fade(mut self, c_off: T, c_on: T) -> Self {
+        self.fade = Some((c_off, c_on));
+        self
+    }
+
+    /// The fade band `(c_off, c_on)`, if any.
+    pub fn fade(&self) -> Option<(T, T)> {
+        self.fade
     }
 
     /// Sets the drift-compensation gain `K_P,i` (SPD; s⁻¹ in the units of
@@ -582,6 +614,25 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
         let _ = (k, s);
         false
     }
+    /// The fade switching function (`c_i − c_off` while active, `c_i − c_on`
+    /// while inactive), `None` for a level without a fade band.
+    fn fade_function(&self) -> Option<T>;
+    /// Whether the level's conditioning has left its fade band on the side
+    /// that flips its mode.
+    fn wants_switch(&self) -> bool;
+    /// Flips the level between active and inactive.
+    fn toggle(&mut self);
+    /// Whether the level is active (its mode, not the last evaluation's).
+    fn is_active(&self) -> bool;
+    /// Whether the level has a fade band.
+    fn can_fade(&self) -> bool;
+    /// Whether `level` is this level, it may fade, and it is active.
+    fn is_fadeable_singular(&self, level: u8) -> bool;
+    /// Kinetic energy `T_i` of the last evaluation \[J\].
+    fn kinetic(&self) -> T;
+    /// A mode switch handed `received` \[J\] of kinetic energy to this level:
+    /// its local tank pays what it can, the rest is counted as unpaid.
+    fn pay_transfer(&mut self, received: T);
 }
 
 impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> ControlLevel<T, Mdl, N>
@@ -627,6 +678,15 @@ where
                 return Err(invalid(Field::LocalTank));
             }
         }
+        if let Some((off, on)) = self.fade {
+            let band_ok =
+                off.is_finite() && on.is_finite() && T::zero() < off && off < on && on <= T::one();
+            if !band_ok || index < 2 || last {
+                return Err(invalid(Field::Fade));
+            }
+        }
+        self.level.set_active(true);
+        self.unpaid = T::zero();
         self.level.structure = self.task.structure();
         if let Structure::Selection(idx) = &self.level.structure {
             if idx.iter().any(|&k| k >= N) {
@@ -654,6 +714,23 @@ where
     }
 
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
+        if !self.level.is_active() {
+            // Faded out: the spring keeps its energy (at x̂, frozen, on tank
+            // levels), the level neither damps nor follows: p0 = p1 = 0.
+            let at = if self.uses_tank {
+                self.xhat
+            } else {
+                self.level.task.x
+            };
+            let (v, g) = self.spring.potential(&at, &self.reference);
+            self.potential = v;
+            self.spring_gradient = g;
+            self.drift_compensated.fill(T::zero());
+            self.damping_matrix.fill(T::zero());
+            self.p0 = T::zero();
+            self.p1 = T::zero();
+            return Ok((T::zero(), T::zero()));
+        }
         let stiffness = self.spring.stiffness();
         if matches!(self.damping, Damping::Modal { .. }) {
             if !self.modal_from_remaining(ctx, &stiffness)? {
@@ -716,11 +793,30 @@ where
                 (flow.beta, Some(flow))
             }
         };
+        let active = self.level.is_active();
+        let (beta, flow) = if active {
+            (beta, flow)
+        } else {
+            // Faded out: x̂ frozen, the tank neither fills nor pays.
+            let idle = Flow {
+                beta: T::zero(),
+                alpha: T::zero(),
+                power: T::zero(),
+                rate: T::zero(),
+            };
+            (T::zero(), flow.map(|_| idle))
+        };
         if self.uses_tank {
             self.xhat_dot = self.drift_compensated * beta + self.level.kappa();
         }
-        self.force = -self.spring_gradient - self.damping_matrix * self.xhat_dot;
-        self.torque = self.level.projected_torque(&self.force);
+        if active {
+            self.force = -self.spring_gradient - self.damping_matrix * self.xhat_dot;
+            self.torque = self.level.projected_torque(&self.force);
+        } else {
+            self.xhat_dot.fill(T::zero());
+            self.force.fill(T::zero());
+            self.torque.fill(T::zero());
+        }
         if !crate::linalg::finite(&self.torque) {
             return Err(Error::NonFinite(Quantity::Torque));
         }
@@ -760,11 +856,15 @@ where
                 Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
             },
             conditioning: self.level.relative_conditioning(),
+            active,
+            unpaid: self.unpaid,
         };
         Ok(self.torque)
     }
 
     fn reset_state(&mut self) {
+        self.level.set_active(true);
+        self.unpaid = T::zero();
         self.xhat = self.level.task.x;
         if let Some(t) = self.tank.as_mut() {
             t.reset();
@@ -858,7 +958,76 @@ where
             *o = v;
             n += 1;
         }
+        if let (Some(c), Some(o)) = (self.fade_function(), out.get_mut(n)) {
+            *o = c;
+            n += 1;
+        }
         n
+    }
+
+    fn fade_function(&self) -> Option<T> {
+        let (off, on) = self.fade?;
+        let c = self.level.relative_conditioning()?;
+        if self.level.is_active() {
+            return Some(c - off);
+        }
+        // Back in only when the local tank can pay the kinetic energy the
+        // level takes back (docs/singularities.md §3).
+        let tank = self.tank.as_ref().filter(|_| self.uses_tank);
+        Some(match (tank, self.level.candidate_kinetic_energy()) {
+            (Some(t), Some(k)) => (c - on).min(t.energy() - k),
+            (Some(_), None) => -on,
+            (None, _) => c - on,
+        })
+    }
+
+    fn wants_switch(&self) -> bool {
+        self.fade_function().is_some_and(|g| {
+            if self.level.is_active() {
+                g <= T::zero()
+            } else {
+                g >= T::zero()
+            }
+        })
+    }
+
+    fn toggle(&mut self) {
+        let active = self.level.is_active();
+        self.level.set_active(!active);
+    }
+
+    fn is_active(&self) -> bool {
+        self.level.is_active()
+    }
+
+    fn can_fade(&self) -> bool {
+        self.fade.is_some()
+    }
+
+    fn is_fadeable_singular(&self, level: u8) -> bool {
+        self.can_fade() && self.index == level && self.level.is_active()
+    }
+
+    fn kinetic(&self) -> T {
+        self.level.kinetic_energy()
+    }
+
+    fn pay_transfer(&mut self, received: T) {
+        if received <= T::zero() {
+            return;
+        }
+        let tank = self.tank.as_mut().filter(|_| self.uses_tank);
+        let paid = match tank {
+            Some(t) => {
+                let paid = received.min(t.energy());
+                // `paid ≤ E`, so the result stays in [0, E^max].
+                let _ = t.set_energy((t.energy() - paid).max(T::zero()));
+                paid
+            }
+            // Only a local tank makes a per-level claim (docs/singularities.md §3).
+            None => return,
+        };
+        self.unpaid += received - paid;
     }
 
     fn snap_switch(&self, k: usize, s: &mut [T]) -> bool {
@@ -1089,7 +1258,26 @@ where
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
         let h = self.period;
-        self.law(model, q, qd, Some(h))?;
+        match self.law(model, q, qd, Some(h)) {
+            Ok(()) => {
+                if self.any_wants_switch() {
+                    self.switch_modes(model, q, qd, Some(h))?;
+                }
+            }
+            // A fadeable level that became singular between two samples
+            // (it jumped past its band): fade it out now; the kinetic
+            // energy it hands on is taken from the last good cycle.
+            Err(Error::SingularLevel { level }) if self.fade_out_singular(level) => {
+                let mut before = [T::zero(); MAX_LEVELS];
+                for (b, d) in before.iter_mut().zip(self.output.diagnostics.levels()) {
+                    *b = d.kinetic;
+                }
+                self.law(model, q, qd, Some(h))?;
+                self.pay_against(&before);
+                self.law(model, q, qd, Some(h))?;
+            }
+            Err(e) => return Err(e),
+        }
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
                 l.commit(h);
@@ -1099,6 +1287,141 @@ where
             g.commit(flow, h);
         }
         Ok(&self.output)
+    }
+
+    /// At a state where the conditioning of a fadeable level has left its
+    /// band (continuous time: at an event of its switching function, see
+    /// [`Controller::switching`]): flips the mode of every such level, hands
+    /// the kinetic energy the flip moves between the levels below to their
+    /// local tanks (docs/singularities.md §3), and writes the tank energies
+    /// back into `state` (layout of [`Controller::state`], which is read
+    /// first). Returns how many levels switched (0: nothing changed). The
+    /// law is left evaluated at the new modes (rates, output).
+    ///
+    /// [`Controller::step`] does the same by itself at every sample.
+    pub fn update_modes(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        state: &mut [T],
+    ) -> Result<usize, Error> {
+        self.set_state(state)?;
+        self.law(model, q, qd, None)?;
+        if !self.any_wants_switch() {
+            return Ok(0);
+        }
+        let count = self.switch_modes(model, q, qd, None)?;
+        self.state(state)?;
+        Ok(count)
+    }
+
+    /// Which levels are active (not faded out), highest priority first;
+    /// entries past the number of levels are `true`.
+    pub fn active_levels(&self) -> [bool; MAX_LEVELS] {
+        let mut out = [true; MAX_LEVELS];
+        for (i, o) in out.iter_mut().enumerate().take(L::COUNT) {
+            if let Some(l) = self.levels.control_ref(i) {
+                *o = l.is_active();
+            }
+        }
+        out
+    }
+
+    /// Sets the modes of the levels (as [`Controller::active_levels`]
+    /// returns them), e.g. to evaluate the law at a time before a mode
+    /// switch. Nothing else changes: no kinetic energy is handed on.
+    ///
+    /// # Errors
+    ///
+    /// A level without a fade band set inactive: [`Error::InvalidParameter`]
+    /// with [`Field::Fade`] at that level (nothing changed).
+    pub fn set_active_levels(&mut self, active: &[bool; MAX_LEVELS]) -> Result<(), Error> {
+        for i in 0..L::COUNT {
+            if let (Some(l), Some(false)) = (self.levels.control_ref(i), active.get(i)) {
+                if !l.can_fade() {
+                    return Err(Error::InvalidParameter {
+                        site: Site::Level(u8::try_from(i + 1).unwrap_or(u8::MAX)),
+                        field: Field::Fade,
+                    });
+                }
+            }
+        }
+        for (i, a) in active.iter().enumerate().take(L::COUNT) {
+            if let Some(l) = self.levels.control(i) {
+                if l.is_active() != *a {
+                    l.toggle();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn any_wants_switch(&self) -> bool {
+        (0..L::COUNT).any(|i| self.levels.control_ref(i).is_some_and(|l| l.wants_switch()))
+    }
+
+    /// Flips the levels that want it (the law evaluated at the old modes),
+    /// re-evaluates, lets the tanks pay the kinetic energy each level
+    /// received, and evaluates once more with the paid tanks. At most three
+    /// evaluations of the law; on error the modes are restored.
+    fn switch_modes(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        period: Option<T>,
+    ) -> Result<usize, Error> {
+        let mut before = [T::zero(); MAX_LEVELS];
+        let mut flipped = [false; MAX_LEVELS];
+        let mut count = 0;
+        for i in 0..L::COUNT {
+            if let (Some(l), Some(b), Some(f)) = (
+                self.levels.control(i),
+                before.get_mut(i),
+                flipped.get_mut(i),
+            ) {
+                *b = l.kinetic();
+                if l.wants_switch() {
+                    l.toggle();
+                    *f = true;
+                    count += 1;
+                }
+            }
+        }
+        if let Err(e) = self.law(model, q, qd, period) {
+            for (i, f) in flipped.iter().enumerate().take(L::COUNT) {
+                if let (true, Some(l)) = (*f, self.levels.control(i)) {
+                    l.toggle();
+                }
+            }
+            return Err(e);
+        }
+        self.pay_against(&before);
+        self.law(model, q, qd, period)?;
+        Ok(count)
+    }
+
+    /// Fades out `level` after it failed as singular, if it may fade.
+    fn fade_out_singular(&mut self, level: u8) -> bool {
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                if l.is_fadeable_singular(level) {
+                    l.toggle();
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    fn pay_against(&mut self, before: &[T; MAX_LEVELS]) {
+        for (i, b) in before.iter().enumerate().take(L::COUNT) {
+            if let Some(l) = self.levels.control(i) {
+                let received = l.kinetic() - *b;
+                l.pay_transfer(received);
+            }
+        }
     }
 
     fn law(

@@ -84,6 +84,9 @@ pub enum Field {
     /// than [`crate::controller::Policy::LocalTanks`] (missing under it:
     /// also this field).
     LocalTank,
+    /// The fade band of a level (`0 < c_off < c_on ≤ 1`, finite; only on a
+    /// level below the first and above the last, docs/singularities.md).
+    Fade,
 }
 
 /// Which input of a computation was not finite.
@@ -257,6 +260,9 @@ impl Field {
             Field::Geometry => "placement, centre of mass or gravity vector",
             Field::Dimensions => "dimensions",
             Field::LocalTank => "local tank (only under Policy::LocalTanks, never on level 1)",
+            Field::Fade => {
+                "fade band (0 < c_off < c_on <= 1, only on levels between the first and the last)"
+            }
         }
     }
 }

@@ -94,6 +94,8 @@ pub struct Level<T: Real, const N: usize, const M: usize> {
     conditioning: Option<T>,
     relative_conditioning: Option<T>,
     last: bool,
+    active: bool,
+    candidate_kinetic: Option<T>,
 }
 
 impl<T: Real, const N: usize, const M: usize> Default for Level<T, N, M> {
@@ -121,7 +123,34 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             conditioning: None,
             relative_conditioning: None,
             last: false,
+            active: true,
+            candidate_kinetic: None,
         }
+    }
+
+    /// Whether the level takes part in the recursion (default `true`).
+    ///
+    /// An *inactive* level (docs/singularities.md) is evaluated but owns no
+    /// motion: `P_{i+1} = P_i`, `Ṗ_{i+1} = Ṗ_i`, no share of `τ_μ`,
+    /// `κ_i = 0`, `T_i = 0`, `q̇_i = 0`, `J̄_i = J_i P_i` and its conditioning
+    /// are still computed (to see when it may come back), and a singular
+    /// `J̄_i M⁻¹ J̄_iᵀ` is no error. Only levels above the last can be inactive.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Makes the level active or inactive for the next decompositions
+    /// (ignored on the last level, which is always active).
+    pub fn set_active(&mut self, active: bool) {
+        self.active = active;
+    }
+
+    /// On an inactive level: the kinetic energy `½ κᵀ Λ κ` \[J\] (with
+    /// `κ = J̄_i q̇`, `Λ = (J̄_i M⁻¹ J̄_iᵀ)⁻¹`) the level would own if it were
+    /// active at this state, `None` if that matrix is not positive definite.
+    /// `None` on an active level.
+    pub fn candidate_kinetic_energy(&self) -> Option<T> {
+        self.candidate_kinetic
     }
 
     /// Hierarchy-consistent Jacobian `J̄_i = J_i P_i` (`m_i × n`).
@@ -293,6 +322,43 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         self.w = self.xdot - self.kappa;
     }
 
+    /// An inactive level: `J̄_i`, its conditioning and the kinetic energy it
+    /// would own are computed; the recursion passes through unchanged.
+    fn decompose_inactive(&mut self, shared: &Shared<T, N>, rec: &Recursion<T, N>) {
+        self.last = false;
+        self.p = rec.p;
+        self.compute_jbar(rec);
+        let y: SMatrix<T, N, M> = shared.chol.solve_tr(&self.jbar);
+        let mut a: SMatrix<T, M, M> = self.jbar * y;
+        symmetrize(&mut a);
+        let mobility = if rec.first {
+            a.trace()
+        } else {
+            unprojected_mobility(&shared.chol, &self.task.j)
+        };
+        let conditioning = linalg::min_eigenvalue(&a).unwrap_or_else(T::zero);
+        self.conditioning = Some(conditioning);
+        let m = nalgebra::convert::<f64, T>(M as f64);
+        self.relative_conditioning = Some(if mobility > T::zero() {
+            conditioning * m / mobility
+        } else {
+            T::zero()
+        });
+        self.common_velocities(shared);
+        let kappa = self.kappa;
+        self.candidate_kinetic = Cholesky::new(&a)
+            .map(|c| half::<T>() * kappa.dot(&c.solve(&kappa)))
+            .filter(|t| t.is_finite());
+        // The level owns no motion: everything it sees comes from above.
+        self.w = self.xdot;
+        self.kappa.fill(T::zero());
+        self.jbar_dot.fill(T::zero());
+        self.lambda.fill(T::zero());
+        self.zt.fill(T::zero());
+        self.qd_level.fill(T::zero());
+        self.kinetic = T::zero();
+    }
+
     fn decompose_upper(
         &mut self,
         level: u8,
@@ -300,6 +366,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         rec: &mut Recursion<T, N>,
     ) -> Result<(), Error> {
         self.last = false;
+        self.candidate_kinetic = None;
         self.p = rec.p;
         self.compute_jbar(rec);
         // Y = M⁻¹ J̄ᵀ, A = J̄ Y (symmetric), Λ = A⁻¹.
@@ -422,6 +489,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
     fn decompose_last(&mut self, shared: &Shared<T, N>, rec: &mut Recursion<T, N>) {
         self.last = true;
+        self.candidate_kinetic = None;
         self.p = rec.p;
         self.compute_jbar(rec);
         self.jbar_dot.fill(T::zero());
@@ -531,8 +599,11 @@ impl<T: Real, const N: usize, const M: usize> LevelOps<T, N> for Level<T, N, M> 
         if last {
             self.decompose_last(shared, rec);
             Ok(())
-        } else {
+        } else if self.active {
             self.decompose_upper(level, shared, rec)
+        } else {
+            self.decompose_inactive(shared, rec);
+            Ok(())
         }
     }
 }

@@ -91,6 +91,10 @@ pub struct PlanarParams {
     pub global_tank: TankSpec,
     /// Smooth clutch width `δ` \[J\] (0: the paper's switch).
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of levels 2–4 (relative conditioning,
+    /// docs/singularities.md); `None`: a level that reaches an algorithmic
+    /// singularity stops the controller with [`Error::SingularLevel`].
+    pub fade: Option<[f64; 2]>,
 }
 
 impl Default for PlanarParams {
@@ -133,6 +137,7 @@ impl Default for PlanarParams {
                 max: 0.910,
             },
             clutch_ramp: 0.0,
+            fade: None,
         }
     }
 }
@@ -158,6 +163,17 @@ pub fn planar_q0<T: Real>() -> SVector<T, 6> {
 }
 
 /// `level` with the local tank `tank`, if any.
+/// `level` with the fade band `band` (if any).
+fn faded<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
+    level: TaskLevel<T, 6, M, Tk, Sp>,
+    band: Option<[f64; 2]>,
+) -> TaskLevel<T, 6, M, Tk, Sp> {
+    match band {
+        Some([off, on]) => level.with_fade(c(off), c(on)),
+        None => level,
+    }
+}
+
 fn with<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
     level: TaskLevel<T, 6, M, Tk, Sp>,
     tank: Option<TankParams<T>>,
@@ -264,8 +280,9 @@ pub fn planar_controller<T: Real>(
         Ok(with(level, tank(3).map(|t| t.params(r)).transpose()?))
     })()
     .map_err(|e| e.at_level(5))?;
+    let f = p.fade;
     Controller::new(
-        (l1, l2, l3, l4, l5),
+        (l1, faded(l2, f), faded(l3, f), faded(l4, f), l5),
         policy(kind, &p.global_tank, r)?,
         period,
     )

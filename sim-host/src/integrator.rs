@@ -98,6 +98,13 @@ pub trait System {
     /// step: puts `y` onto that surface if the system wants to (returns
     /// whether `y` changed).
     fn snap(&mut self, k: usize, y: &mut [f64]) -> Result<bool>;
+    /// At a located event of switching function `k` (never speculatively,
+    /// unlike [`System::snap`], which is also tried on copies of `y`): may
+    /// change the system's own mode as well as `y`. The default is
+    /// [`System::snap`].
+    fn event(&mut self, k: usize, y: &mut [f64]) -> Result<bool> {
+        self.snap(k, y)
+    }
     /// Projects an accepted state onto the admissible set (after every
     /// accepted step, after any snap). The default does nothing.
     fn project(&mut self, y: &mut [f64]) -> Result<()> {
@@ -756,7 +763,7 @@ impl Dopri5 {
             for &(theta, j) in &crossings {
                 if theta <= first + 1e-9 {
                     event = event.or(Some(j));
-                    sys.snap(j, &mut self.y).map_err(|e| Failure {
+                    sys.event(j, &mut self.y).map_err(|e| Failure {
                         kind: FailureKind::Evaluation,
                         t: self.t,
                         h,
@@ -843,7 +850,7 @@ impl Dopri5 {
             not_finite: false,
             error: Some(e),
         };
-        if !sys.snap(j, &mut y).map_err(|e| fail(self.t, e))? {
+        if !sys.event(j, &mut y).map_err(|e| fail(self.t, e))? {
             return Ok(None);
         }
         let h_next = self.h;

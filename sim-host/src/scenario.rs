@@ -95,6 +95,10 @@ pub struct PlanarSection {
     pub drift_gain: [f64; 4],
     /// Clutch ramp `δ` \[J\].
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of levels 2–4 (docs/singularities.md);
+    /// absent: a singular level stops the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade: Option<[f64; 2]>,
     /// Local tanks, levels 2–5.
     pub tanks: [Tank; 4],
     /// Global tank.
@@ -116,6 +120,7 @@ impl PlanarSection {
             tanks: self.tanks.map(Into::into),
             global_tank: self.global_tank.into(),
             clutch_ramp: self.clutch_ramp,
+            fade: self.fade,
         }
     }
 }

@@ -77,6 +77,11 @@ pub struct LevelSample {
     pub port_power: f64,
     /// Condition indicator of `J̄_i M⁻¹ J̄_iᵀ` (levels above the last).
     pub conditioning: Option<f64>,
+    /// The level is active (not faded out, docs/singularities.md).
+    pub active: bool,
+    /// Kinetic energy received in mode switches that the level's tank could
+    /// not pay, since the start \[J\].
+    pub unpaid: f64,
 }
 
 /// Everything recorded at one instant.
@@ -129,6 +134,8 @@ impl Sample {
                 deviation: l.deviation,
                 port_power: l.port_power,
                 conditioning: l.conditioning,
+                active: l.active,
+                unpaid: l.unpaid,
             })
             .collect();
         Self {
@@ -514,6 +521,20 @@ where
         Ok(self.ctl.snap_to_switch(k, &mut y[2 * N..])?)
     }
 
+    /// A located event: a level whose conditioning left its fade band
+    /// switches mode (the tanks pay the kinetic energy moved); any other
+    /// event snaps as [`System::snap`].
+    fn event(&mut self, k: usize, y: &mut [f64]) -> Result<bool> {
+        let (q, qd) = Self::split(y);
+        let switched = self
+            .ctl
+            .update_modes(&self.plant.model, &q, &qd, &mut y[2 * N..])?;
+        if switched > 0 {
+            return Ok(true);
+        }
+        self.snap(k, y)
+    }
+
     fn project(&mut self, y: &mut [f64]) -> Result<()> {
         Ok(self.ctl.project_state(&mut y[2 * N..])?)
     }
@@ -657,9 +678,14 @@ where
     while k <= steps {
         let t_stop = breaks.get(next_break).copied().unwrap_or(t_end);
         let budget = opts.max_steps.saturating_sub(used).max(1);
+        let modes = sys.ctl.active_levels();
         let info = integ
             .step(&mut sys, t_stop, budget)
             .map_err(|f| health.failure(&f, opts))?;
+        // A level that faded in or out at the step's end (an event at t1)
+        // had its old mode before t1: the control instants inside the step
+        // are evaluated with it.
+        let switched = sys.ctl.active_levels();
         used += info.attempts;
         if used > opts.max_steps {
             let f = Failure {
@@ -682,7 +708,14 @@ where
             if changed {
                 segment += 1;
             }
+            let before_switch = switched != modes && tk < info.t1;
+            if before_switch {
+                sys.ctl.set_active_levels(&modes)?;
+            }
             emit(&mut sys, &mut health, tk, segment, &yk)?;
+            if before_switch {
+                sys.ctl.set_active_levels(&switched)?;
+            }
             if let Some(p) = progress {
                 p(k as u64 + 1);
             }

@@ -1,0 +1,156 @@
+//! Fading a level out and back in (docs/singularities.md): the mode switch
+//! moves kinetic energy between levels and creates none; the local tanks
+//! pay what their level receives.
+
+use nalgebra::SVector;
+use phic::controller::MAX_LEVELS;
+use phic::error::{Field, Site};
+use phic::model::planar::planar_arm;
+use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
+use phic::Error;
+
+/// A small deterministic generator (states only).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+#[test]
+fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
+    let arm = planar_arm::<f64>().expect("arm");
+    let mut rng = Lcg(7);
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        for _ in 0..50 {
+            // A band above every ordinary conditioning: every fadeable level
+            // (2–4) is told to fade out at once.
+            let p = PlanarParams {
+                fade: Some([0.999, 0.9999]),
+                ..PlanarParams::default()
+            };
+            let mut ctl = planar_controller::<f64>(&p, kind, 1e-3).expect("controller");
+            let q = planar_q0::<f64>() + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.next());
+            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.next());
+            ctl.reset(&arm, &q).expect("reset");
+            // Random tank levels: some can pay, some cannot.
+            let mut s = vec![0.0; ctl.state_len()];
+            ctl.state(&mut s).expect("state");
+            let before = *ctl.evaluate(&arm, &q, &qd).expect("law");
+            let n = s.len();
+            if kind == Kind::LocalTanks {
+                for e in s[n - 4..].iter_mut() {
+                    *e *= 0.5 * (1.0 + rng.next());
+                }
+            }
+            let before = if kind == Kind::LocalTanks {
+                ctl.set_state(&s).expect("set");
+                *ctl.evaluate(&arm, &q, &qd).expect("law")
+            } else {
+                before
+            };
+            let switched = ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes");
+            let after = ctl.output().diagnostics;
+            let active = ctl.active_levels();
+            assert!(switched >= 1, "{kind:?}: nothing switched");
+            assert_eq!(switched, active.iter().filter(|a| !**a).count());
+            let d0 = &before.diagnostics;
+            // Σ T_i = ½ q̇ᵀ M q̇ in either mode: the switch creates no
+            // kinetic energy.
+            let tol = 1e-12 * (1.0 + d0.kinetic);
+            assert!((after.kinetic - d0.kinetic).abs() <= tol);
+            // The total storage does not rise.
+            assert!(after.storage <= d0.storage + tol, "{kind:?}");
+            for (i, (a, b)) in after.levels().iter().zip(d0.levels()).enumerate() {
+                // A faded level owns no motion and commands nothing.
+                if !a.active {
+                    assert_eq!(a.kinetic, 0.0);
+                    assert_eq!(a.port_power, 0.0);
+                    assert!((1..=3).contains(&i), "level {} faded", i + 1);
+                }
+                if kind == Kind::LocalTanks {
+                    // A level's storage rises at most by what its tank
+                    // could not pay, and the tanks stay in [0, E^max].
+                    assert!(
+                        a.storage <= b.storage + a.unpaid + tol,
+                        "level {}: {} -> {} (unpaid {})",
+                        i + 1,
+                        b.storage,
+                        a.storage,
+                        a.unpaid
+                    );
+                    if let Some(e) = a.tank {
+                        assert!(e >= 0.0);
+                    }
+                }
+            }
+            // The state written back holds the paid tanks.
+            let mut s2 = vec![0.0; n];
+            ctl.state(&mut s2).expect("state");
+            assert_eq!(s, s2);
+        }
+    }
+}
+
+#[test]
+fn a_faded_level_stays_out_below_its_band() {
+    let arm = planar_arm::<f64>().expect("arm");
+    // Fade out at any conditioning below 0.999; come back above 0.9995
+    // (never at these states): the level stays out.
+    let p = PlanarParams {
+        fade: Some([0.999, 0.9995]),
+        ..PlanarParams::default()
+    };
+    let mut ctl = planar_controller::<f64>(&p, Kind::LocalTanks, 1e-3).expect("controller");
+    let q = planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::from_element(0.5);
+    ctl.reset(&arm, &q).expect("reset");
+    let mut s = vec![0.0; ctl.state_len()];
+    ctl.state(&mut s).expect("state");
+    assert!(ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes") >= 1);
+    assert_eq!(ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes"), 0);
+    // The sampled path keeps the mode too, and a faded level commands nothing.
+    let out = ctl.step(&arm, &q, &qd).expect("step");
+    let faded: Vec<usize> = (0..5)
+        .filter(|&i| !out.diagnostics.levels()[i].active)
+        .collect();
+    assert!(!faded.is_empty());
+    for i in faded {
+        assert_eq!(out.diagnostics.levels()[i].port_power, 0.0);
+    }
+}
+
+#[test]
+fn bad_fade_bands_are_refused_and_only_fadeable_levels_can_be_set_inactive() {
+    for band in [[0.5, 0.1], [0.0, 0.1], [0.1, 1.5], [f64::NAN, 0.5]] {
+        let p = PlanarParams {
+            fade: Some(band),
+            ..PlanarParams::default()
+        };
+        let e = planar_controller::<f64>(&p, Kind::LocalTanks, 1e-3).err();
+        assert_eq!(
+            e,
+            Some(Error::InvalidParameter {
+                site: Site::Level(2),
+                field: Field::Fade
+            }),
+            "{band:?}"
+        );
+    }
+    let mut ctl =
+        planar_controller::<f64>(&PlanarParams::default(), Kind::LocalTanks, 1e-3).expect("ctl");
+    let mut modes = [true; MAX_LEVELS];
+    modes[2] = false;
+    assert_eq!(
+        ctl.set_active_levels(&modes),
+        Err(Error::InvalidParameter {
+            site: Site::Level(3),
+            field: Field::Fade
+        })
+    );
+    assert!(ctl.active_levels().iter().all(|a| *a));
+}
