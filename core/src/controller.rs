@@ -630,8 +630,23 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
     fn is_fadeable_singular(&self, level: u8) -> bool;
     /// Kinetic energy `T_i` of the last evaluation \[J\].
     fn kinetic(&self) -> T;
+    /// Level joint velocity `q̇_i` of the last decomposition (`P_r q̇` on
+    /// the last level).
+    fn level_velocity(&self) -> SVector<T, N>;
+    /// `P_iᵀ v` with the level's projector (used with the last level's `P_r`).
+    fn project_tr(&self, v: &SVector<T, N>) -> SVector<T, N>;
+    /// On a faded level: `J_iᵀ D_i J_i u` for the last level's joint
+    /// velocity `u = P_r q̇` (docs/singularities.md §2), recording its power
+    /// `−(J_i u)ᵀ D_i (J_i u)` as the level's port power; `None` on an
+    /// active level.
+    fn faded_damping(&mut self, u: &SVector<T, N>) -> Option<SVector<T, N>>;
+    /// The local tank's energy (if any) and the unpaid sum, for undo.
+    fn ledger(&self) -> (Option<T>, T);
+    /// Puts back what [`ControlLevel::ledger`] returned.
+    fn set_ledger(&mut self, ledger: (Option<T>, T));
     /// A mode switch handed `received` \[J\] of kinetic energy to this level:
-    /// its local tank pays what it can, the rest is counted as unpaid.
+    /// its local tank pays what it holds above `E^min`, the rest is counted
+    /// as unpaid.
     fn pay_transfer(&mut self, received: T);
 }
 
@@ -716,7 +731,10 @@ where
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
         if !self.level.is_active() {
             // Faded out: the spring keeps its energy (at x̂, frozen, on tank
-            // levels), the level neither damps nor follows: p0 = p1 = 0.
+            // levels), the level neither follows nor fills its tank:
+            // p0 = p1 = 0. Its damping matrix is kept (the modal design needs
+            // `Λ_i`, which does not exist here) for the free-motion damping
+            // (`faded_damping`); a constant design is evaluated as usual.
             let at = if self.uses_tank {
                 self.xhat
             } else {
@@ -726,7 +744,15 @@ where
             self.potential = v;
             self.spring_gradient = g;
             self.drift_compensated.fill(T::zero());
-            self.damping_matrix.fill(T::zero());
+            if !matches!(self.damping, Damping::Modal { .. }) {
+                self.damping
+                    .matrix(
+                        &SMatrix::zeros(),
+                        &self.spring.stiffness(),
+                        &mut self.damping_matrix,
+                    )
+                    .map_err(|_| Error::DampingDesign { level: self.index })?;
+            }
             self.p0 = T::zero();
             self.p1 = T::zero();
             return Ok((T::zero(), T::zero()));
@@ -971,14 +997,7 @@ where
         if self.level.is_active() {
             return Some(c - off);
         }
-        // Back in only when the local tank can pay the kinetic energy the
-        // level takes back (docs/singularities.md §3).
-        let tank = self.tank.as_ref().filter(|_| self.uses_tank);
-        Some(match (tank, self.level.candidate_kinetic_energy()) {
-            (Some(t), Some(k)) => (c - on).min(t.energy() - k),
-            (Some(_), None) => -on,
-            (None, _) => c - on,
-        })
+        Some(c - on)
     }
 
     fn wants_switch(&self) -> bool {
@@ -1012,22 +1031,63 @@ where
         self.level.kinetic_energy()
     }
 
+    fn level_velocity(&self) -> SVector<T, N> {
+        *self.level.qd_level()
+    }
+
+    fn project_tr(&self, v: &SVector<T, N>) -> SVector<T, N> {
+        self.level.p().tr_mul(v)
+    }
+
+    fn faded_damping(&mut self, u: &SVector<T, N>) -> Option<SVector<T, N>> {
+        if self.level.is_active() {
+            return None;
+        }
+        let ju = self.level.task.j * u;
+        let dju = self.damping_matrix * ju;
+        self.diag.port_power = -ju.dot(&dju);
+        Some(self.level.task.j.tr_mul(&dju))
+    }
+
+    fn ledger(&self) -> (Option<T>, T) {
+        (self.tank.as_ref().map(Tank::energy), self.unpaid)
+    }
+
+    fn set_ledger(&mut self, ledger: (Option<T>, T)) {
+        if let (Some(t), Some(e)) = (self.tank.as_mut(), ledger.0) {
+            // The energy came from this tank: it is in [0, E^max].
+            let _ = t.set_energy(e);
+        }
+        self.unpaid = ledger.1;
+    }
+
     fn pay_transfer(&mut self, received: T) {
-        if received <= T::zero() {
+        // Nothing received, or kinetic energies beyond the range of `T`
+        // (an absurd `q̇`): no bookkeeping to do.
+        if !(received > T::zero() && received.is_finite()) {
             return;
         }
         let tank = self.tank.as_mut().filter(|_| self.uses_tank);
         let paid = match tank {
             Some(t) => {
-                let paid = received.min(t.energy());
-                // `paid ≤ E`, so the result stays in [0, E^max].
-                let _ = t.set_energy((t.energy() - paid).max(T::zero()));
+                // Down to E^min at most: the tank's promise that a tank at or
+                // above its threshold stays there ([`crate::tank`]) holds
+                // through a switch too.
+                let (e, e_min) = (t.energy(), t.params().e_min());
+                let spare = (e - e_min).max(T::zero());
+                let paid = received.min(spare);
+                // The floor removes the rounding of `e − (e − e_min)`.
+                let floor = if e >= e_min { e_min } else { T::zero() };
+                let _ = t.set_energy((e - paid).max(floor));
                 paid
             }
             // Only a local tank makes a per-level claim (docs/singularities.md §3).
             None => return,
         };
-        self.unpaid += received - paid;
+        let unpaid = self.unpaid + (received - paid);
+        if unpaid.is_finite() {
+            self.unpaid = unpaid;
+        }
     }
 
     fn snap_switch(&self, k: usize, s: &mut [T]) -> bool {
@@ -1094,6 +1154,16 @@ control_levels_tuple!(A 0, B 1, C 2, D 3, E 4);
 control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5);
 control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5, G 6);
 control_levels_tuple!(A 0, B 1, C 2, D 3, E 4, F 5, G 6, H 7);
+
+/// What a failed cycle puts back ([`Controller::step`],
+/// [`Controller::update_modes`]).
+#[derive(Copy, Clone, Debug)]
+struct Undo<T: Real, const N: usize> {
+    modes: [bool; MAX_LEVELS],
+    ledgers: [(Option<T>, T); MAX_LEVELS],
+    output: Output<T, N>,
+    global_flow: Option<Flow<T>>,
+}
 
 /// The hierarchical impedance controller: one of the paper's three policies on
 /// a tuple of levels `L`, for a robot model `Mdl` with `N` joints.
@@ -1258,6 +1328,67 @@ where
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
         let h = self.period;
+        let undo = self.undo_point();
+        if let Err(e) = self.step_law(model, q, qd, h) {
+            self.restore(&undo);
+            return Err(e);
+        }
+        for i in 0..L::COUNT {
+            if let Some(l) = self.levels.control(i) {
+                l.commit(h);
+            }
+        }
+        if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
+            g.commit(flow, h);
+        }
+        Ok(&self.output)
+    }
+
+    /// What a failed cycle restores: the modes, every local tank's energy
+    /// and unpaid sum (a switch may have paid), and the last good output.
+    fn undo_point(&self) -> Undo<T, N> {
+        let mut ledgers = [(None, T::zero()); MAX_LEVELS];
+        for (i, x) in ledgers.iter_mut().enumerate().take(L::COUNT) {
+            if let Some(l) = self.levels.control_ref(i) {
+                *x = l.ledger();
+            }
+        }
+        Undo {
+            modes: self.active_levels(),
+            ledgers,
+            output: self.output,
+            global_flow: self.global_flow,
+        }
+    }
+
+    fn restore(&mut self, undo: &Undo<T, N>) {
+        for (i, (x, m)) in undo
+            .ledgers
+            .iter()
+            .zip(undo.modes)
+            .enumerate()
+            .take(L::COUNT)
+        {
+            if let Some(l) = self.levels.control(i) {
+                l.set_ledger(*x);
+                if l.is_active() != m {
+                    l.toggle();
+                }
+            }
+        }
+        self.output = undo.output;
+        self.global_flow = undo.global_flow;
+        self.evaluated = false;
+    }
+
+    /// The law of one sample, with the mode switches it calls for.
+    fn step_law(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        h: T,
+    ) -> Result<(), Error> {
         match self.law(model, q, qd, Some(h)) {
             Ok(()) => {
                 if self.any_wants_switch() {
@@ -1278,15 +1409,7 @@ where
             }
             Err(e) => return Err(e),
         }
-        for i in 0..L::COUNT {
-            if let Some(l) = self.levels.control(i) {
-                l.commit(h);
-            }
-        }
-        if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
-            g.commit(flow, h);
-        }
-        Ok(&self.output)
+        Ok(())
     }
 
     /// At a state where the conditioning of a fadeable level has left its
@@ -1311,7 +1434,14 @@ where
         if !self.any_wants_switch() {
             return Ok(0);
         }
-        let count = self.switch_modes(model, q, qd, None)?;
+        let undo = self.undo_point();
+        let count = match self.switch_modes(model, q, qd, None) {
+            Ok(count) => count,
+            Err(e) => {
+                self.restore(&undo);
+                return Err(e);
+            }
+        };
         self.state(state)?;
         Ok(count)
     }
@@ -1357,6 +1487,34 @@ where
         Ok(())
     }
 
+    /// While levels are faded out, the motion they would own falls to the
+    /// last level, and part of it to no task at all: each faded level `k`
+    /// damps it in its own task directions,
+    /// `τ_f = −P_rᵀ Σ_k J_kᵀ D_k J_k P_r q̇` (docs/singularities.md §2).
+    /// In the range of `P_rᵀ` it changes only the last level's kinetic
+    /// energy, and only downwards: `q̇ᵀ τ_f = −Σ_k ‖J_k P_r q̇‖²_{D_k} ≤ 0`.
+    fn free_motion_damping(&mut self) -> SVector<T, N> {
+        let Some(last) = L::COUNT.checked_sub(1) else {
+            return SVector::zeros();
+        };
+        let u = match self.levels.control_ref(last) {
+            Some(l) => l.level_velocity(),
+            None => return SVector::zeros(),
+        };
+        let mut sum = SVector::<T, N>::zeros();
+        let mut any = false;
+        for i in 0..last {
+            if let Some(v) = self.levels.control(i).and_then(|l| l.faded_damping(&u)) {
+                sum += v;
+                any = true;
+            }
+        }
+        match (any, self.levels.control_ref(last)) {
+            (true, Some(l)) => -l.project_tr(&sum),
+            _ => SVector::zeros(),
+        }
+    }
+
     fn any_wants_switch(&self) -> bool {
         (0..L::COUNT).any(|i| self.levels.control_ref(i).is_some_and(|l| l.wants_switch()))
     }
@@ -1364,7 +1522,8 @@ where
     /// Flips the levels that want it (the law evaluated at the old modes),
     /// re-evaluates, lets the tanks pay the kinetic energy each level
     /// received, and evaluates once more with the paid tanks. At most three
-    /// evaluations of the law; on error the modes are restored.
+    /// evaluations of the law; on error the caller restores its
+    /// [`Undo`] point.
     fn switch_modes(
         &mut self,
         model: &Mdl,
@@ -1373,30 +1532,17 @@ where
         period: Option<T>,
     ) -> Result<usize, Error> {
         let mut before = [T::zero(); MAX_LEVELS];
-        let mut flipped = [false; MAX_LEVELS];
         let mut count = 0;
         for i in 0..L::COUNT {
-            if let (Some(l), Some(b), Some(f)) = (
-                self.levels.control(i),
-                before.get_mut(i),
-                flipped.get_mut(i),
-            ) {
+            if let (Some(l), Some(b)) = (self.levels.control(i), before.get_mut(i)) {
                 *b = l.kinetic();
                 if l.wants_switch() {
                     l.toggle();
-                    *f = true;
                     count += 1;
                 }
             }
         }
-        if let Err(e) = self.law(model, q, qd, period) {
-            for (i, f) in flipped.iter().enumerate().take(L::COUNT) {
-                if let (true, Some(l)) = (*f, self.levels.control(i)) {
-                    l.toggle();
-                }
-            }
-            return Err(e);
-        }
+        self.law(model, q, qd, period)?;
         self.pay_against(&before);
         self.law(model, q, qd, period)?;
         Ok(count)
@@ -1475,6 +1621,7 @@ where
                 torque += l.finish(global_flow, period, qd)?;
             }
         }
+        torque += self.free_motion_damping();
         check_finite(&torque, Quantity::Torque)?;
 
         // Diagnostics.

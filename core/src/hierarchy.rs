@@ -95,7 +95,6 @@ pub struct Level<T: Real, const N: usize, const M: usize> {
     relative_conditioning: Option<T>,
     last: bool,
     active: bool,
-    candidate_kinetic: Option<T>,
 }
 
 impl<T: Real, const N: usize, const M: usize> Default for Level<T, N, M> {
@@ -124,7 +123,6 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             relative_conditioning: None,
             last: false,
             active: true,
-            candidate_kinetic: None,
         }
     }
 
@@ -143,14 +141,6 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     /// (ignored on the last level, which is always active).
     pub fn set_active(&mut self, active: bool) {
         self.active = active;
-    }
-
-    /// On an inactive level: the kinetic energy `½ κᵀ Λ κ` \[J\] (with
-    /// `κ = J̄_i q̇`, `Λ = (J̄_i M⁻¹ J̄_iᵀ)⁻¹`) the level would own if it were
-    /// active at this state, `None` if that matrix is not positive definite.
-    /// `None` on an active level.
-    pub fn candidate_kinetic_energy(&self) -> Option<T> {
-        self.candidate_kinetic
     }
 
     /// Hierarchy-consistent Jacobian `J̄_i = J_i P_i` (`m_i × n`).
@@ -322,8 +312,8 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         self.w = self.xdot - self.kappa;
     }
 
-    /// An inactive level: `J̄_i`, its conditioning and the kinetic energy it
-    /// would own are computed; the recursion passes through unchanged.
+    /// An inactive level: `J̄_i` and its conditioning are computed; the
+    /// recursion passes through unchanged.
     fn decompose_inactive(&mut self, shared: &Shared<T, N>, rec: &Recursion<T, N>) {
         self.last = false;
         self.p = rec.p;
@@ -345,10 +335,6 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             T::zero()
         });
         self.common_velocities(shared);
-        let kappa = self.kappa;
-        self.candidate_kinetic = Cholesky::new(&a)
-            .map(|c| half::<T>() * kappa.dot(&c.solve(&kappa)))
-            .filter(|t| t.is_finite());
         // The level owns no motion: everything it sees comes from above.
         self.w = self.xdot;
         self.kappa.fill(T::zero());
@@ -366,7 +352,6 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         rec: &mut Recursion<T, N>,
     ) -> Result<(), Error> {
         self.last = false;
-        self.candidate_kinetic = None;
         self.p = rec.p;
         self.compute_jbar(rec);
         // Y = M⁻¹ J̄ᵀ, A = J̄ Y (symmetric), Λ = A⁻¹.
@@ -489,7 +474,6 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
     fn decompose_last(&mut self, shared: &Shared<T, N>, rec: &mut Recursion<T, N>) {
         self.last = true;
-        self.candidate_kinetic = None;
         self.p = rec.p;
         self.compute_jbar(rec);
         self.jbar_dot.fill(T::zero());

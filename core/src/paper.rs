@@ -164,10 +164,10 @@ pub fn planar_q0<T: Real>() -> SVector<T, 6> {
 
 /// `level` with the local tank `tank`, if any.
 /// `level` with the fade band `band` (if any).
-fn faded<T: Real, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
-    level: TaskLevel<T, 6, M, Tk, Sp>,
+fn faded<T: Real, const N: usize, const M: usize, Tk, Sp: crate::task::Spring<T, M>>(
+    level: TaskLevel<T, N, M, Tk, Sp>,
     band: Option<[f64; 2]>,
-) -> TaskLevel<T, 6, M, Tk, Sp> {
+) -> TaskLevel<T, N, M, Tk, Sp> {
     match band {
         Some([off, on]) => level.with_fade(c(off), c(on)),
         None => level,
@@ -309,6 +309,10 @@ pub struct JustinParams {
     pub global_tank: TankSpec,
     /// Smooth clutch width `δ` \[J\].
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of level 2 (relative conditioning,
+    /// docs/singularities.md); `None`: a singular level 2 stops the
+    /// controller with [`Error::SingularLevel`].
+    pub fade: Option<[f64; 2]>,
 }
 
 impl Default for JustinParams {
@@ -339,6 +343,7 @@ impl Default for JustinParams {
                 max: 15.0,
             },
             clutch_ramp: 0.0,
+            fade: None,
         }
     }
 }
@@ -447,7 +452,11 @@ pub fn justin_controller<T: Real>(
         })
     })()
     .map_err(|e| e.at_level(3))?;
-    Controller::new((l1, l2, l3), policy(kind, &p.global_tank, r)?, period)
+    Controller::new(
+        (l1, faded(l2, p.fade), l3),
+        policy(kind, &p.global_tank, r)?,
+        period,
+    )
 }
 
 /// A 7-joint arm with a hand frame and an elbow joint, 3 levels (the Franka
@@ -481,6 +490,10 @@ pub struct PandaParams {
     pub global_tank: TankSpec,
     /// Smooth clutch width `δ` \[J\] (default 0: the paper's switch).
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of level 2 (relative conditioning,
+    /// docs/singularities.md); `None`: a singular level 2 stops the
+    /// controller with [`Error::SingularLevel`].
+    pub fade: Option<[f64; 2]>,
 }
 
 impl Default for PandaParams {
@@ -513,6 +526,7 @@ impl Default for PandaParams {
                 max: 7.0,
             },
             clutch_ramp: 0.0,
+            fade: None,
         }
     }
 }
@@ -600,5 +614,9 @@ pub fn panda_controller<T: Real, const F: usize>(
         })
     })()
     .map_err(|e| e.at_level(3))?;
-    Controller::new((l1, l2, l3), policy(kind, &p.global_tank, r)?, period)
+    Controller::new(
+        (l1, faded(l2, p.fade), l3),
+        policy(kind, &p.global_tank, r)?,
+        period,
+    )
 }

@@ -55,6 +55,16 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
             };
             let switched = ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes");
             let after = ctl.output().diagnostics;
+            // The levels above the faded ones are not disturbed: the torque
+            // change lies in their null space, J_1 M⁻¹ Δτ = 0 (level 1
+            // stays; levels 2–4 faded).
+            let dtau = ctl.output().torque - before.torque;
+            let m = ctl.dynamics().mass;
+            let chol = m.cholesky().expect("M is SPD");
+            let j1 = *ctl.levels().0.hierarchy().jbar();
+            let acc = j1 * chol.solve(&dtau);
+            let scale = (j1 * chol.solve(&before.torque)).norm() + 1.0;
+            assert!(acc.norm() <= 1e-9 * scale, "{kind:?}: J_1 M⁻¹ Δτ = {acc}");
             let active = ctl.active_levels();
             assert!(switched >= 1, "{kind:?}: nothing switched");
             assert_eq!(switched, active.iter().filter(|a| !**a).count());
@@ -66,10 +76,11 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
             // The total storage does not rise.
             assert!(after.storage <= d0.storage + tol, "{kind:?}");
             for (i, (a, b)) in after.levels().iter().zip(d0.levels()).enumerate() {
-                // A faded level owns no motion and commands nothing.
+                // A faded level owns no motion; it only damps what falls to
+                // the last level (its port power is dissipative).
                 if !a.active {
                     assert_eq!(a.kinetic, 0.0);
-                    assert_eq!(a.port_power, 0.0);
+                    assert!(a.port_power <= 0.0);
                     assert!((1..=3).contains(&i), "level {} faded", i + 1);
                 }
                 if kind == Kind::LocalTanks {
@@ -113,14 +124,14 @@ fn a_faded_level_stays_out_below_its_band() {
     ctl.state(&mut s).expect("state");
     assert!(ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes") >= 1);
     assert_eq!(ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes"), 0);
-    // The sampled path keeps the mode too, and a faded level commands nothing.
+    // The sampled path keeps the mode too, and a faded level only dissipates.
     let out = ctl.step(&arm, &q, &qd).expect("step");
     let faded: Vec<usize> = (0..5)
         .filter(|&i| !out.diagnostics.levels()[i].active)
         .collect();
     assert!(!faded.is_empty());
     for i in faded {
-        assert_eq!(out.diagnostics.levels()[i].port_power, 0.0);
+        assert!(out.diagnostics.levels()[i].port_power <= 0.0);
     }
 }
 

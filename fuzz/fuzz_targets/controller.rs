@@ -4,6 +4,10 @@
 //! f32 and f64. Asserts the loop's promises, not only the absence of panics:
 //! on `Ok` a finite torque, tank energies in `[0, E^max]` that never fall below
 //! `E^min` once there, `β, α ∈ [0, 1]`; on `Err` state and output unchanged.
+//! With an arbitrary fade band (docs/singularities.md), arbitrary
+//! configurations carry levels into algorithmic singularities: a faded
+//! level owns no motion and only dissipates, the reported unpaid energies are finite and
+//! non-negative, and the loop keeps all the promises above.
 #![no_main]
 
 use arbitrary::Arbitrary;
@@ -57,6 +61,7 @@ struct Input {
     single: bool,
     ramp: Val,
     period: Option<Val>,
+    fade: Option<(Val, Val)>,
     ops: Vec<Op>,
 }
 
@@ -122,6 +127,7 @@ fn run<T: Real>(input: &Input) {
     };
     let params = PlanarParams {
         clutch_ramp: input.ramp.get(),
+        fade: input.fade.map(|(a, b)| [a.get(), b.get()]),
         ..PlanarParams::default()
     };
     let h = input.period.map_or(1e-3, Val::get);
@@ -139,7 +145,7 @@ fn run<T: Real>(input: &Input) {
             return;
         }
         Err(Error::InvalidParameter {
-            field: Field::ClutchWidth,
+            field: Field::ClutchWidth | Field::Fade,
             ..
         }) => return,
         Err(e) => panic!("unexpected construction error {e:?}"),
@@ -249,6 +255,10 @@ fn step<T: Real>(
         );
         if let Some(e) = l.tank {
             assert!(e.is_finite());
+        }
+        assert!(l.unpaid.is_finite() && l.unpaid >= T::zero(), "unpaid {:?}", l.unpaid);
+        if !l.active {
+            assert!(l.port_power <= T::zero() && l.kinetic == T::zero());
         }
     }
     if let Some(g) = d.global {

@@ -130,6 +130,12 @@ pub struct Outcome {
     /// [`phic::hierarchy::NEAR_SINGULAR`] the run passed near an
     /// algorithmic singularity.
     pub min_conditioning: f64,
+    /// A level faded out at some point (docs/singularities.md).
+    pub faded: bool,
+    /// Per level, the kinetic energy handed to it by fade switches that its
+    /// local tank could not pay, at the end of the run \[J\]
+    /// ([`phic::controller::LevelDiagnostics::unpaid`]).
+    pub unpaid: Vec<f64>,
 }
 
 impl Outcome {
@@ -144,7 +150,16 @@ impl Outcome {
         match self.kind {
             Kind::Classical => false,
             Kind::GlobalTank => self.total_rise > tol,
-            Kind::LocalTanks => self.total_rise > tol || self.level_rises.iter().any(|r| *r > tol),
+            // A level may rise by the unpaid part of the kinetic energy fade
+            // switches handed to it, and by nothing else.
+            Kind::LocalTanks => {
+                self.total_rise > tol
+                    || self
+                        .level_rises
+                        .iter()
+                        .enumerate()
+                        .any(|(i, r)| *r > tol + self.unpaid.get(i).copied().unwrap_or(0.0))
+            }
         }
     }
 }
@@ -434,6 +449,8 @@ pub fn run_case(case: &Case) -> Outcome {
         largest_storage: 0.0,
         min_conditioning: f64::INFINITY,
         refined: false,
+        faded: false,
+        unpaid: vec![],
     };
     let mut samples = Vec::new();
     let result = run::run_streaming(&case.scenario, case.kind, false, &mut |x: &Sample| {
@@ -453,6 +470,11 @@ pub fn run_case(case: &Case) -> Outcome {
     outcome.external_work = work.last().copied().unwrap_or(0.0);
     outcome.non_finite = samples.iter().any(|s| !s.storage.is_finite());
     outcome.largest_storage = samples.iter().map(|s| s.storage).fold(0.0, f64::max);
+    outcome.faded = samples.iter().any(|s| s.levels.iter().any(|l| !l.active));
+    outcome.unpaid = samples
+        .last()
+        .map(|s| s.levels.iter().map(|l| l.unpaid).collect())
+        .unwrap_or_default();
     outcome.min_conditioning = samples
         .iter()
         .flat_map(|s| s.levels.iter().filter_map(|l| l.conditioning))
@@ -640,6 +662,11 @@ pub struct Tally {
     /// and that were judged on a rerun with 100× tighter tolerances
     /// ([`judge`]), by seed.
     pub refined: Vec<u64>,
+    /// Cases in which a level faded out, per controller.
+    pub faded: [usize; 3],
+    /// Largest unpaid kinetic energy a local-tank level received in fade
+    /// switches, over the campaign \[J\].
+    pub worst_unpaid: f64,
 }
 
 fn slot(kind: Kind) -> usize {
@@ -657,6 +684,12 @@ impl Tally {
         self.cases[k] += 1;
         if o.refined {
             self.refined.push(o.seed);
+        }
+        if o.faded {
+            self.faded[k] += 1;
+        }
+        if o.kind == Kind::LocalTanks {
+            self.worst_unpaid = o.unpaid.iter().copied().fold(self.worst_unpaid, f64::max);
         }
         match o.status {
             Status::Completed => {}
@@ -698,6 +731,22 @@ pub struct CampaignOptions {
     pub duration: f64,
     /// Invalid parameter sets to check.
     pub invalid: u64,
+    /// Fade band `[c_off, c_on]` given to every fadeable level of every
+    /// case (docs/singularities.md); `None`: singular levels stop the case.
+    pub fade: Option<[f64; 2]>,
+}
+
+/// Gives the fadeable levels of a case's scenario the band `fade`.
+pub fn set_fade(sc: &mut Scenario, fade: Option<[f64; 2]>) {
+    if let Some(p) = sc.planar.as_mut() {
+        p.fade = fade;
+    }
+    if let Some(j) = sc.justin.as_mut() {
+        j.fade = fade;
+    }
+    if let Some(p) = sc.panda.as_mut() {
+        p.fade = fade;
+    }
 }
 
 /// Runs a campaign; `each` sees every outcome as it comes (for progress and
@@ -706,13 +755,14 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
     let mut tally = Tally::default();
     for k in 0..opts.cases {
         let seed = opts.seed.wrapping_add(k);
-        let case = if seed % 8 == 7 {
+        let mut case = if seed % 8 == 7 {
             justin_case(seed, 0.5 * opts.duration)?
         } else if seed % 8 == 3 {
             panda_case(seed, 0.5 * opts.duration)?
         } else {
             planar_case(seed, opts.duration)?
         };
+        set_fade(&mut case.scenario, opts.fade);
         let o = judge(&case);
         each(&o);
         tally.add(&o);

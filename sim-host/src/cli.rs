@@ -167,6 +167,10 @@ pub enum Command {
         /// Invalid parameter sets to check (each refused with its typed error).
         #[arg(long, default_value_t = 1000)]
         invalid: u64,
+        /// Fade band `C_OFF,C_ON` for every fadeable level
+        /// (docs/singularities.md); default: singular levels stop a case.
+        #[arg(long, value_delimiter = ',', num_args = 2)]
+        fade: Option<Vec<f64>>,
     },
 }
 
@@ -211,11 +215,13 @@ pub fn execute(cli: Cli) -> Result<()> {
             seed,
             duration,
             invalid,
+            fade,
         }) => campaign(&crate::campaign::CampaignOptions {
             cases,
             seed,
             duration,
             invalid,
+            fade: fade.and_then(|f| f.try_into().ok()),
         }),
     }
 }
@@ -263,6 +269,9 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "worst_rise_global_J": tally.worst_tank_rise[1],
         "invalid_sets_refused": tally.invalid_refused,
         "judged_after_refining_the_tolerances": tally.refined,
+        "fade_band": opts.fade,
+        "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
+        "worst_unpaid_transfer_local_J": tally.worst_unpaid,
         "seconds": start.elapsed().as_secs_f64(),
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);

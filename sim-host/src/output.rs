@@ -78,6 +78,11 @@ pub struct Figures {
     /// First time after which the task error stays within 5 % of its
     /// largest value in the last segment (none if the end is above that).
     pub convergence_time: Vec<Option<f64>>,
+    /// Per level, the kinetic energy fade switches handed to it that its
+    /// local tank could not pay, at the end \[J\] (docs/singularities.md).
+    pub unpaid: Vec<f64>,
+    /// Per level, the number of samples in which it was faded out.
+    pub faded_samples: Vec<u64>,
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -137,6 +142,8 @@ pub struct Accumulator {
     min_tank: Vec<Option<f64>>,
     min_global: Option<f64>,
     convergence: Vec<Convergence>,
+    unpaid: Vec<f64>,
+    faded: Vec<u64>,
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -157,6 +164,8 @@ impl Accumulator {
             self.final_task_error = vec![f64::NAN; r];
             self.max_deviation = vec![0.0; r];
             self.min_tank = vec![None; r];
+            self.unpaid = vec![0.0; r];
+            self.faded = vec![0; r];
             self.convergence = vec![
                 Convergence {
                     segment: usize::MAX,
@@ -178,6 +187,8 @@ impl Accumulator {
             self.max_deviation[i] = self.max_deviation[i].max(l.deviation);
             self.min_tank[i] = min_opt(self.min_tank[i], l.tank);
             self.convergence[i].push(x.segment, x.t, l.task_error);
+            self.unpaid[i] = l.unpaid;
+            self.faded[i] += u64::from(!l.active);
         }
     }
 
@@ -197,6 +208,8 @@ impl Accumulator {
             min_tank_energy: self.min_tank.clone(),
             min_global_tank_energy: self.min_global,
             convergence_time: self.convergence.iter().map(Convergence::value).collect(),
+            unpaid: self.unpaid.clone(),
+            faded_samples: self.faded.clone(),
         }
     }
 }
@@ -222,6 +235,8 @@ impl Figures {
             "min_tank_energy": self.min_tank_energy,
             "min_global_tank_energy": self.min_global_tank_energy,
             "convergence_time": self.convergence_time,
+            "unpaid_transfer": self.unpaid,
+            "faded_samples": self.faded_samples,
         })
     }
 }
@@ -277,6 +292,8 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
             "deviation_{i}[{u}]",
             "port_power_{i}[W]",
             "conditioning_{i}[-]",
+            "active_{i}[-]",
+            "unpaid_{i}[J]",
         ] {
             header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
@@ -341,6 +358,9 @@ impl CsvStream {
             row.push(f(l.port_power));
             // Relative conditioning c_i (empty on the last level).
             row.push(l.conditioning.map(f).unwrap_or_default());
+            // 1 while the level is active, 0 while it is faded out.
+            row.push(u8::from(l.active).to_string());
+            row.push(f(l.unpaid));
         }
         row.push(f(x.kinetic));
         row.push(f(x.potential));
@@ -491,6 +511,8 @@ mod tests {
             min_tank_energy: vec![],
             min_global_tank_energy: s.iter().filter_map(|x| x.global_tank).reduce(f64::min),
             convergence_time: vec![],
+            unpaid: vec![],
+            faded_samples: vec![],
         };
         let last_seg = s.last().map_or(0, |x| x.segment);
         for i in 0..r {
@@ -505,6 +527,10 @@ mod tests {
                 .push(level(i, |x, i| x.levels[i].deviation).fold(0.0, f64::max));
             fig.min_tank_energy
                 .push(s.iter().filter_map(|x| x.levels[i].tank).reduce(f64::min));
+            fig.unpaid
+                .push(s.last().map_or(0.0, |x| x.levels[i].unpaid));
+            fig.faded_samples
+                .push(s.iter().filter(|x| !x.levels[i].active).count() as u64);
             let seg: Vec<&Sample> = s.iter().filter(|x| x.segment == last_seg).collect();
             let peak = seg
                 .iter()

@@ -852,7 +852,7 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
         |root| {
             let area = title_area(
                 &root,
-                "Conditioning log₁₀ c_i of the levels above the last (shaded: a level below NEAR_SINGULAR = 1e-3)",
+                "Conditioning log₁₀ c_i of the levels above the last (shaded: a level faded out, or below NEAR_SINGULAR = 1e-3)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
                 let mut lines: Vec<Line> = (0..r.saturating_sub(1))
@@ -871,10 +871,11 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
                     points: series(&run.samples, |_| band),
                 });
                 let below = |s: &Sample| {
-                    s.levels
-                        .iter()
-                        .filter_map(|l| l.conditioning)
-                        .any(|c| c < phic::hierarchy::NEAR_SINGULAR)
+                    s.levels.iter().any(|l| {
+                        !l.active
+                            || l.conditioning
+                                .is_some_and(|c| c < phic::hierarchy::NEAR_SINGULAR)
+                    })
                 };
                 let mut shade = Vec::new();
                 let mut start = None;

@@ -143,6 +143,10 @@ pub struct JustinSection {
     pub drift_gain: [f64; 2],
     /// Clutch ramp `δ` \[J\].
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of level 2 (docs/singularities.md);
+    /// absent: a singular level stops the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade: Option<[f64; 2]>,
     /// Local tanks, levels 2–3.
     pub tanks: [Tank; 2],
     /// Global tank.
@@ -162,6 +166,7 @@ impl JustinSection {
             tanks: self.tanks.map(Into::into),
             global_tank: self.global_tank.into(),
             clutch_ramp: self.clutch_ramp,
+            fade: self.fade,
         }
     }
 }
@@ -182,6 +187,10 @@ pub struct PandaSection {
     pub drift_gain: [f64; 2],
     /// Clutch ramp `δ` \[J\].
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of level 2 (docs/singularities.md);
+    /// absent: a singular level stops the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade: Option<[f64; 2]>,
     /// Local tanks, levels 2–3.
     pub tanks: [Tank; 2],
     /// Global tank.
@@ -200,6 +209,7 @@ impl PandaSection {
             tanks: self.tanks.map(Into::into),
             global_tank: self.global_tank.into(),
             clutch_ramp: self.clutch_ramp,
+            fade: self.fade,
         }
     }
 }

@@ -55,7 +55,7 @@ use crate::scenario::{Gravity, Mode, Pulse};
 pub type Tree<const N: usize, const F: usize> = KinematicTree<f64, N, F>;
 
 /// One level's recorded quantities at one instant (SPEC §8).
-#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[derive(Copy, Clone, Debug, PartialEq)]
 pub struct LevelSample {
     /// `T_i` \[J\].
     pub kinetic: f64,
@@ -82,6 +82,26 @@ pub struct LevelSample {
     /// Kinetic energy received in mode switches that the level's tank could
     /// not pay, since the start \[J\].
     pub unpaid: f64,
+}
+
+impl Default for LevelSample {
+    /// All zero, the level active.
+    fn default() -> Self {
+        Self {
+            kinetic: 0.0,
+            potential: 0.0,
+            tank: None,
+            storage: 0.0,
+            beta: 0.0,
+            alpha: 0.0,
+            task_error: 0.0,
+            deviation: 0.0,
+            port_power: 0.0,
+            conditioning: None,
+            active: true,
+            unpaid: 0.0,
+        }
+    }
 }
 
 /// Everything recorded at one instant.

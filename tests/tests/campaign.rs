@@ -16,6 +16,7 @@ fn passivity_campaign() {
         seed: 0,
         duration: 3.0,
         invalid: 200,
+        fade: None,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
@@ -43,5 +44,37 @@ fn passivity_campaign() {
         (run - singular - stopped) * 3 >= run,
         "only {} of {run} cases completed",
         run - singular - stopped
+    );
+}
+
+/// The same cases with a fade band on every fadeable level
+/// (docs/singularities.md): no case stops at a singularity any more, and
+/// the tank controllers still generate nothing — the total never rises, and
+/// a local-tank level rises at most by the kinetic energy a fade switch
+/// handed it that its tank could not pay (`Outcome::violates`).
+#[test]
+fn passivity_campaign_with_fading() {
+    let opts = CampaignOptions {
+        cases: 56,
+        seed: 0,
+        duration: 3.0,
+        invalid: 0,
+        fade: Some([1e-2, 5e-2]),
+    };
+    let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
+    println!("{tally:#?}");
+    assert!(
+        tally.violations.is_empty(),
+        "tank controllers generated energy: {:#?}",
+        tally.violations
+    );
+    assert_eq!(
+        tally.singular,
+        [0, 0, 0],
+        "cases still stop at singularities"
+    );
+    assert!(
+        tally.faded[1] + tally.faded[2] > 0,
+        "no tank case faded a level: the test shows nothing"
     );
 }
