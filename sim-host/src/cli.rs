@@ -79,6 +79,13 @@ pub enum ModelName {
     Justin,
 }
 
+/// A physics engine for the contact scenarios.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum EngineName {
+    /// MuJoCo 3.17.0 through `mujoco-rs` (feature `mujoco`).
+    Mujoco,
+}
+
 /// A controller name.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ControllerName {
@@ -141,6 +148,31 @@ pub enum Command {
         /// Joint velocities, comma separated (default: zero).
         #[arg(long, value_name = "V,V,…", allow_hyphen_values = true)]
         qd: Option<String>,
+    },
+    /// A contact scenario on a physics engine (docs/contact.md): the three
+    /// controllers' firmware `step` in the loop with MuJoCo 3.17.0 (needs
+    /// the `mujoco` feature, see sim-host/mujoco/setup.sh). Writes a CSV per
+    /// controller, summary.json and the figures.
+    Contact {
+        /// Scenario: `panda-wall`, `panda-impact`, `panda-elbow`,
+        /// `panda-release`, `planar-wall`, `planar-release`, `planar-elbow`,
+        /// or `all`.
+        scenario: String,
+        /// The physics engine.
+        #[arg(long, value_enum, default_value_t = EngineName::Mujoco)]
+        engine: EngineName,
+        /// Output directory (default `out/<scenario>`; `all`: `out/contact`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Simulated time [s] (default: the scenario's).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// MuJoCo steps per 1 ms control period (default 4: dt = 0.25 ms).
+        #[arg(long, default_value_t = 4)]
+        substeps: usize,
+        /// Skip the plots.
+        #[arg(long)]
+        no_plots: bool,
     },
     /// Write the model as URDF to stdout.
     Urdf {
@@ -206,6 +238,14 @@ pub fn execute(cli: Cli) -> Result<()> {
         }) => run_one(&scenario, controller.into(), out, &overrides),
         Some(Command::Dynamics { model, q, qd }) => dynamics(model, q.as_deref(), qd.as_deref()),
         Some(Command::Urdf { model }) => urdf(model),
+        Some(Command::Contact {
+            scenario,
+            engine: EngineName::Mujoco,
+            out,
+            duration,
+            substeps,
+            no_plots,
+        }) => contact(&scenario, out, duration, substeps, no_plots),
         Some(Command::Campaign {
             cases,
             seed,
@@ -217,6 +257,28 @@ pub fn execute(cli: Cli) -> Result<()> {
             duration,
             invalid,
         }),
+    }
+}
+
+/// `contact`: see [`crate::mujoco`] (feature `mujoco`).
+pub fn contact(
+    scenario: &str,
+    out: Option<PathBuf>,
+    duration: Option<f64>,
+    substeps: usize,
+    no_plots: bool,
+) -> Result<()> {
+    #[cfg(feature = "mujoco")]
+    {
+        crate::mujoco::contact::command(scenario, out, duration, substeps, no_plots)
+    }
+    #[cfg(not(feature = "mujoco"))]
+    {
+        let _ = (scenario, out, duration, substeps, no_plots);
+        bail!(
+            "this phic-sim was built without MuJoCo: run `eval \"$(bash sim-host/mujoco/setup.sh)\"` \
+             and build with `--features mujoco` (docs/contact.md)"
+        )
     }
 }
 

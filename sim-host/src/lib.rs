@@ -10,11 +10,13 @@
 //! - [`output`]: CSV, summary figures and JSON;
 //! - [`plot`]: the paper's figures as PNG and SVG;
 //! - [`campaign`]: the passivity campaign on random valid inputs;
+//! - [`mujoco`]: contact scenarios on MuJoCo (feature `mujoco`, docs/contact.md);
 //! - [`cli`]: the command line of the `phic-sim` binary.
 
 pub mod campaign;
 pub mod cli;
 pub mod integrator;
+pub mod mujoco;
 pub mod output;
 pub mod plot;
 pub mod run;

@@ -1,0 +1,174 @@
+//! The contact claims on MuJoCo (docs/contact.md), feature `mujoco`:
+//! `cargo test --release -p phic-sim --features mujoco --test contact`
+//! (after `eval "$(bash sim-host/mujoco/setup.sh)"`).
+#![cfg(feature = "mujoco")]
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+use phic::paper::Kind;
+use phic_sim::mujoco::contact::{
+    self, cross_check, ContactRun, ContactScenario, CosimOptions, SCENARIOS,
+};
+use phic_sim::run::kind_name;
+
+fn run(cs: &ContactScenario, kind: Kind, substeps: usize, rate: Option<f64>) -> ContactRun {
+    contact::run(
+        cs,
+        kind,
+        &CosimOptions {
+            substeps,
+            duration: None,
+            rate,
+        },
+    )
+    .expect("co-simulation")
+}
+
+/// `max_t |a(t) − b(t)|` over the common control instants of two runs
+/// (`b` may have a finer control grid: every `ratio`-th sample).
+fn max_diff(a: &ContactRun, b: &ContactRun, f: fn(&contact::ContactSample) -> f64) -> f64 {
+    let ratio = ((b.samples.len() - 1) / (a.samples.len() - 1)).max(1);
+    a.samples
+        .iter()
+        .zip(b.samples.iter().step_by(ratio))
+        .map(|(x, y)| {
+            assert!((x.t - y.t).abs() < 1e-9);
+            (f(x) - f(y)).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn mujoco_dynamics_agree_with_phic() {
+    // Property: MuJoCo integrates the controller's model: at random states
+    // its mass matrix (mj_fullM) and bias force (qfrc_bias = C q̇ + g) agree
+    // with phic's M and C q̇ + g to 1e-9 relative (a wrong placement, axis,
+    // inertia convention or nesting in the MJCF gives errors of order 1).
+    for (name, (m, b)) in [
+        (
+            "panda",
+            cross_check(phic_sim::run::panda_desc().unwrap(), 100, 7).unwrap(),
+        ),
+        (
+            "planar",
+            cross_check(&phic::model::PLANAR_ARM, 100, 7).unwrap(),
+        ),
+    ] {
+        eprintln!("{name}: |dM|/|M| = {m:.2e}, |db|/max(|b|,1) = {b:.2e}");
+        assert!(m <= 1e-9, "{name}: mass matrix differs by {m:e}");
+        assert!(b <= 1e-9, "{name}: bias force differs by {b:e}");
+    }
+}
+
+#[test]
+fn the_work_of_mujocos_forces_closes_the_energy_balance() {
+    // Property: the environment's work W_env computed from MuJoCo's contact
+    // forces (qfrc_constraint) and applied forces, with the motor work,
+    // accounts for the robot's mechanical energy change up to the
+    // integrator's first-order error: halving dt at least 1.6x shrinks
+    // the balance error (a sign error or a missing force in W_env leaves an
+    // error of the size of W_env, which does not shrink).
+    for name in ["panda-impact", "panda-elbow", "planar-wall"] {
+        let cs = contact::scenario(name).unwrap();
+        let coarse = run(&cs, Kind::LocalTanks, 4, None).figures();
+        let fine = run(&cs, Kind::LocalTanks, 8, None).figures();
+        let env = coarse.max_given.abs().max(coarse.final_env_work.abs());
+        eprintln!(
+            "{name}: balance error {:.2e} J (dt/2: {:.2e} J), |W_env| up to {env:.2e} J",
+            coarse.max_balance_error, fine.max_balance_error
+        );
+        assert!(env > 1e-3, "{name}: the environment does work");
+        assert!(
+            fine.max_balance_error * 1.6 <= coarse.max_balance_error,
+            "{name}: balance error does not shrink with dt"
+        );
+    }
+}
+
+/// The engine and sampling errors of `generated(t)` of a controller on a
+/// scenario: `(max generated, tolerance, engine part, sampling part)`.
+///
+/// The engine part is measured by halving MuJoCo's step (4 → 8 steps per
+/// period): `e_dt = max_t |g_dt(t) − g_dt/2(t)|` bounds the first-order
+/// error of `g_dt` (times 2: `g_dt − g_0 ≈ 2 (g_dt − g_dt/2)`). The
+/// sampling part — the firmware law's torque held over `h` — by halving the
+/// control period as well: `e_h` likewise from `h` and `h/2`. The tolerance
+/// is `2 e_dt + 2 e_h + 1e-9 J`.
+fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
+    let base = run(cs, kind, 4, None);
+    let fine_dt = run(cs, kind, 8, None);
+    let fine_h = run(cs, kind, 4, Some(2000.0));
+    let g = |x: &contact::ContactSample| x.generated;
+    let e_dt = max_diff(&base, &fine_dt, g);
+    // The h/2 run also has dt/2: remove the engine part.
+    let e_h = (max_diff(&base, &fine_h, g) - e_dt).max(0.0);
+    let tol = 2.0 * e_dt + 2.0 * e_h + 1e-9;
+    (base.figures().max_generated, tol, e_dt, e_h)
+}
+
+#[test]
+fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
+    // Property (the claim of the issue): with local tanks (and with the
+    // global tank) the energy robot and controller give to the environment
+    // never exceeds their initial storage plus what the environment put in,
+    // S(t) − S(0) ≤ ∫ q̇ᵀ τ_ext dt for all t, up to the measured engine and
+    // sampling errors — in every contact scenario. The classical law breaks
+    // it in panda-release (taking the wall away after a push) by far more
+    // than those errors: the test would fail if the tank bookkeeping or the
+    // work accounting were wrong in either direction.
+    for cs in SCENARIOS.iter() {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let (g, tol, e_dt, e_h) = judged(cs, kind);
+            eprintln!(
+                "{:<15} {:<9} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
+                cs.name,
+                kind_name(kind)
+            );
+            assert!(
+                g <= tol,
+                "{} {}: generated {g:e} J > {tol:e} J",
+                cs.name,
+                kind_name(kind)
+            );
+        }
+    }
+    let cs = contact::scenario("panda-release").unwrap();
+    let (g, tol, _, _) = judged(&cs, Kind::Classical);
+    eprintln!("panda-release classical: max generated {g:+.3e} J, tolerance {tol:.2e} J");
+    assert!(
+        g > 100.0 * tol && g > 0.5,
+        "classical generated only {g:e} J"
+    );
+}
+
+#[test]
+fn no_contact_scenario_makes_a_tank_controller_unstable() {
+    // Property: in every scenario the tank controllers' runs stay finite,
+    // never need the fallback torque, keep the kinetic energy below the
+    // energy available (initial storage plus the environment's largest
+    // input), and come (nearly) to rest: the final kinetic energy is below
+    // 5 % of the largest (a diverging or oscillating run fails one of them).
+    for cs in SCENARIOS.iter() {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let r = run(cs, kind, 4, None);
+            let f = r.figures();
+            let input = r.samples.iter().map(|x| x.work.env()).fold(0.0, f64::max);
+            assert!(f.finite, "{} {}", cs.name, kind_name(kind));
+            assert_eq!(f.fallback_cycles, 0, "{} {}", cs.name, kind_name(kind));
+            assert!(
+                f.max_kinetic <= f.initial_storage + input + 1e-6,
+                "{} {}: T up to {} J",
+                cs.name,
+                kind_name(kind),
+                f.max_kinetic
+            );
+            assert!(
+                f.final_kinetic <= 0.05 * f.max_kinetic,
+                "{} {}: final T {} J of {} J",
+                cs.name,
+                kind_name(kind),
+                f.final_kinetic,
+                f.max_kinetic
+            );
+        }
+    }
+}
