@@ -29,7 +29,7 @@ const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/TTF/DejaVuSans.ttf",
 ];
 
-fn font() -> Result<()> {
+pub(crate) fn font() -> Result<()> {
     static DONE: OnceLock<std::result::Result<(), String>> = OnceLock::new();
     DONE.get_or_init(|| {
         let mut paths: Vec<String> = std::env::var("PHIC_SIM_FONT").into_iter().collect();

@@ -114,11 +114,11 @@ pub const HAND_RADIUS: f64 = 0.03;
 pub const SCENARIOS: [ContactScenario; 7] = [
     ContactScenario {
         name: "panda-wall",
-        about: "(a) the hand reference 0.10 m beyond a rigid wall 0.05 m in front of the hand: push and hold",
+        about: "(a) the hand 2 mm from a rigid wall, its reference 0.10 m beyond: push and hold",
         robot: Robot::Panda,
         duration: 3.0,
         hand_offset: [0.10, 0.0, 0.0],
-        wall: Some(Wall { axis: 0, sign: 1.0, face: 0.05, removed_at: None }),
+        wall: Some(Wall { axis: 0, sign: 1.0, face: HAND_RADIUS + 0.002, removed_at: None }),
         push: None,
     },
     ContactScenario {
@@ -145,7 +145,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         robot: Robot::Panda,
         duration: 3.0,
         hand_offset: [0.10, 0.0, 0.0],
-        wall: Some(Wall { axis: 0, sign: 1.0, face: 0.05, removed_at: Some(1.5) }),
+        wall: Some(Wall { axis: 0, sign: 1.0, face: HAND_RADIUS + 0.002, removed_at: Some(1.5) }),
         push: None,
     },
     ContactScenario {
