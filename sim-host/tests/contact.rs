@@ -93,6 +93,9 @@ fn the_work_of_mujocos_forces_closes_the_energy_balance() {
 /// sampling part — the firmware law's torque held over `h` — by halving the
 /// control period as well: `e_h` likewise from `h` and `h/2`. The tolerance
 /// is `2 e_dt + 2 e_h + 1e-9 J`.
+///
+/// A positive `max generated` must moreover be a discretisation effect: it
+/// shrinks (by a quarter at least) when `h` and `dt` are halved.
 fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
     let base = run(cs, kind, 4, None);
     let fine_dt = run(cs, kind, 8, None);
@@ -102,7 +105,21 @@ fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
     // The h/2 run also has dt/2: remove the engine part.
     let e_h = (max_diff(&base, &fine_h, g) - e_dt).max(0.0);
     let tol = 2.0 * e_dt + 2.0 * e_h + 1e-9;
-    (base.figures().max_generated, tol, e_dt, e_h)
+    let (g0, g1) = (base.figures().max_generated, fine_h.figures().max_generated);
+    if kind != Kind::Classical && g0 > 1e-12 {
+        eprintln!(
+            "{} {}: max generated {g0:.3e} J, with h/2 and dt/2 {g1:.3e} J",
+            cs.name,
+            kind_name(kind)
+        );
+        assert!(
+            g1 <= 0.75 * g0,
+            "{} {}: {g0:e} J does not shrink with h ({g1:e} J)",
+            cs.name,
+            kind_name(kind)
+        );
+    }
+    (g0, tol, e_dt, e_h)
 }
 
 #[test]
