@@ -189,3 +189,67 @@ fn no_contact_scenario_makes_a_tank_controller_unstable() {
         }
     }
 }
+
+#[test]
+fn contact_command_writes_csv_json_and_figures() {
+    // Property: `phic-sim contact <scenario>` writes one CSV per controller
+    // with a row every 10 ms and the energy columns, a summary.json naming
+    // the engine, the time steps and each controller's figures, and the two
+    // figures in PNG and SVG (a missing file or column fails).
+    let dir = std::env::temp_dir().join(format!("phic-contact-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    phic_sim::cli::execute(
+        <phic_sim::cli::Cli as clap::Parser>::try_parse_from([
+            "phic-sim",
+            "contact",
+            "panda-release",
+            "--engine",
+            "mujoco",
+            "--duration",
+            "0.2",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .unwrap(),
+    )
+    .unwrap();
+    for kind in ["classical", "local", "global"] {
+        let text = std::fs::read_to_string(dir.join(format!("{kind}.csv"))).unwrap();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap();
+        for col in [
+            "t[s]",
+            "S[J]",
+            "W_env[J]",
+            "generated[J]",
+            "F_contact[N]",
+            "V_3[J]",
+            "tau_7",
+        ] {
+            assert!(
+                header.split(',').any(|h| h == col),
+                "{kind}: no column {col}"
+            );
+        }
+        assert_eq!(lines.count(), 21, "{kind}: rows at 0, 10, …, 200 ms");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scenario"], "panda-release");
+    assert_eq!(summary["mujoco_timestep_s"], 0.00025);
+    assert!(summary["engine"]
+        .as_str()
+        .unwrap()
+        .contains("MuJoCo 3.17.0"));
+    for kind in ["classical", "local", "global"] {
+        assert!(summary["controllers"][kind]["max_generated_J"].is_number());
+    }
+    let font = std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").exists()
+        || std::env::var("PHIC_SIM_FONT").is_ok();
+    if font {
+        for f in ["energy.png", "energy.svg", "scene.png", "scene.svg"] {
+            assert!(dir.join(f).exists(), "no {f}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
