@@ -104,6 +104,8 @@ pub struct ContactScenario {
     pub wall: Option<Wall>,
     /// The push, if any.
     pub push: Option<Push>,
+    /// Overrides of the paper scenario (`--set` syntax), e.g. charged tanks.
+    pub sets: &'static [&'static str],
 }
 
 /// Radius of the contact sphere at the hand (Panda) or TCP (planar) (m).
@@ -111,7 +113,7 @@ pub const HAND_RADIUS: f64 = 0.03;
 
 /// The contact scenarios: (a) wall, (b) impact, (c) elbow push, (d) release,
 /// on the Panda and on the planar arm.
-pub const SCENARIOS: [ContactScenario; 7] = [
+pub const SCENARIOS: [ContactScenario; 8] = [
     ContactScenario {
         name: "panda-wall",
         about: "(a) the hand 2 mm from a rigid wall, its reference 0.10 m beyond: push and hold",
@@ -120,6 +122,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.10, 0.0, 0.0],
         wall: Some(Wall { axis: 0, sign: 1.0, face: HAND_RADIUS + 0.002, removed_at: None }),
         push: None,
+        sets: &[],
     },
     ContactScenario {
         name: "panda-impact",
@@ -129,6 +132,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.40, 0.0, 0.0],
         wall: Some(Wall { axis: 0, sign: 1.0, face: 0.12, removed_at: None }),
         push: None,
+        sets: &[],
     },
     ContactScenario {
         name: "panda-elbow",
@@ -138,6 +142,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.0, 0.0, 0.0],
         wall: None,
         push: Some(Push { body: "panda_link4", force: [0.0, 30.0, 0.0], on: 0.5, off: 1.5 }),
+        sets: &[],
     },
     ContactScenario {
         name: "panda-release",
@@ -147,6 +152,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.10, 0.0, 0.0],
         wall: Some(Wall { axis: 0, sign: 1.0, face: HAND_RADIUS + 0.002, removed_at: Some(1.5) }),
         push: None,
+        sets: &[],
     },
     ContactScenario {
         name: "planar-wall",
@@ -156,6 +162,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.0, 0.0, 0.0],
         wall: Some(Wall { axis: 0, sign: 1.0, face: 0.13, removed_at: None }),
         push: None,
+        sets: &[],
     },
     ContactScenario {
         name: "planar-release",
@@ -165,6 +172,7 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.0, 0.0, 0.0],
         wall: Some(Wall { axis: 0, sign: 1.0, face: 0.13, removed_at: Some(2.0) }),
         push: None,
+        sets: &[],
     },
     ContactScenario {
         name: "planar-elbow",
@@ -174,6 +182,20 @@ pub const SCENARIOS: [ContactScenario; 7] = [
         hand_offset: [0.0, 0.0, 0.0],
         wall: None,
         push: Some(Push { body: "link4", force: [-10.0, 0.0, 0.0], on: 1.0, off: 2.0 }),
+        sets: &[],
+    },
+    ContactScenario {
+        name: "panda-release-charged",
+        about: "(d) as panda-release, the tanks charged at the start (E^init = E^max: 2 J, 5 J; global 7 J)",
+        robot: Robot::Panda,
+        duration: 3.0,
+        hand_offset: [0.10, 0.0, 0.0],
+        wall: Some(Wall { axis: 0, sign: 1.0, face: HAND_RADIUS + 0.002, removed_at: Some(1.5) }),
+        push: None,
+        sets: &[
+            "panda.tanks=[{init=2.0,min=0.5,max=2.0},{init=5.0,min=0.5,max=5.0}]",
+            "panda.global_tank={init=7.0,min=1.0,max=7.0}",
+        ],
     },
 ];
 
@@ -351,14 +373,15 @@ impl ContactFigures {
     }
 }
 
-/// The base paper scenario of a robot (parameters, start, control rate),
-/// at control rate `rate` (Hz) if given.
-pub fn base_scenario(robot: Robot, rate: Option<f64>) -> Result<Scenario> {
+/// The base paper scenario of a robot (parameters, start, control rate)
+/// with the overrides `extra`, at control rate `rate` (Hz) if given.
+pub fn base_scenario(robot: Robot, rate: Option<f64>, extra: &[&str]) -> Result<Scenario> {
     let name = match robot {
         Robot::Panda => "panda",
         Robot::Planar => "planar",
     };
-    let sets: Vec<String> = rate.map(|r| format!("rate={r:?}")).into_iter().collect();
+    let mut sets: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+    sets.extend(rate.map(|r| format!("rate={r:?}")));
     Scenario::load(name, None, &sets)
 }
 
@@ -565,7 +588,7 @@ where
 
 /// Runs one controller on a contact scenario.
 pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<ContactRun> {
-    let sc = base_scenario(cs.robot, opts.rate)?;
+    let sc = base_scenario(cs.robot, opts.rate, cs.sets)?;
     let duration = opts.duration.unwrap_or(cs.duration);
     if !(duration.is_finite() && duration > 0.0) {
         bail!("the duration must be a positive number of seconds");
