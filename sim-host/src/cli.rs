@@ -155,8 +155,8 @@ pub enum Command {
     /// controller, summary.json and the figures.
     Contact {
         /// Scenario: `panda-wall`, `panda-impact`, `panda-elbow`,
-        /// `panda-release`, `planar-wall`, `planar-release`, `planar-elbow`,
-        /// or `all`.
+        /// `panda-release`, `panda-release-charged`, `planar-wall`,
+        /// `planar-release`, `planar-elbow`, or `all`.
         scenario: String,
         /// The physics engine.
         #[arg(long, value_enum, default_value_t = EngineName::Mujoco)]

@@ -253,3 +253,29 @@ fn contact_command_writes_csv_json_and_figures() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_unstable_engine_state_is_an_error_not_a_silent_reset() {
+    // Property: MuJoCo resets a state with a non-finite or huge acceleration
+    // to qpos0 and goes on; the engine reports it as an error instead (a
+    // silent reset would make q jump and spoil every energy figure).
+    use phic_sim::mujoco::engine::Engine;
+    use phic_sim::mujoco::mjcf::{self, Contact, Integrator};
+    let desc = &phic::model::PLANAR_ARM;
+    let xml = mjcf::mjcf(
+        desc,
+        "t",
+        &Contact::default(),
+        1e-4,
+        Integrator::ImplicitFast,
+    );
+    let mut e = Engine::<6>::new(&xml, desc.bodies.map(|b| b.name)).unwrap();
+    let q = nalgebra::SVector::<f64, 6>::from_column_slice(&phic::model::planar::Q0);
+    e.set_state(&q, &nalgebra::SVector::zeros());
+    assert!(e.step(&nalgebra::SVector::repeat(1.0), 4).is_ok());
+    assert_eq!(e.bad_state_warnings(), 0);
+    let err = e
+        .step(&nalgebra::SVector::repeat(f64::NAN), 1)
+        .expect_err("a NaN torque gives a bad acceleration");
+    assert!(format!("{err}").contains("unstable"), "{err}");
+}

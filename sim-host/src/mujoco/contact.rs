@@ -111,8 +111,8 @@ pub struct ContactScenario {
 /// Radius of the contact sphere at the hand (Panda) or TCP (planar) (m).
 pub const HAND_RADIUS: f64 = 0.03;
 
-/// The contact scenarios: (a) wall, (b) impact, (c) elbow push, (d) release,
-/// on the Panda and on the planar arm.
+/// The contact scenarios: (a) wall, (b) impact, (c) elbow push, (d) release
+/// (also with charged tanks), on the Panda and on the planar arm.
 pub const SCENARIOS: [ContactScenario; 8] = [
     ContactScenario {
         name: "panda-wall",
@@ -574,7 +574,9 @@ where
         if k == steps {
             break;
         }
-        let w = engine.step(&tau, substeps);
+        let w = engine
+            .step(&tau, substeps)
+            .map_err(|e| anyhow!("{} at t = {t:.4} s: {e}", cs.name))?;
         work.motor += w.motor;
         work.contact += w.contact;
         work.applied += w.applied;

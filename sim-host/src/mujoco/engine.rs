@@ -175,10 +175,27 @@ impl<const N: usize> Engine<N> {
         (f, n)
     }
 
+    /// How often MuJoCo found a bad `qpos`, `qvel` or `qacc` (it then resets
+    /// the state to the model's `qpos0` and goes on: a run with such a
+    /// warning is no longer the closed loop).
+    pub fn bad_state_warnings(&self) -> i32 {
+        let w = self.data.warning();
+        [
+            MjtWarning::mjWARN_BADQPOS,
+            MjtWarning::mjWARN_BADQVEL,
+            MjtWarning::mjWARN_BADQACC,
+        ]
+        .iter()
+        .filter_map(|k| w.get(*k as usize))
+        .map(|s| s.number)
+        .sum()
+    }
+
     /// `substeps` MuJoCo steps with the joint torque `tau` (tree order) held,
     /// the applied force of [`Engine::set_applied`]; returns the work done
-    /// on the robot (see the module docs).
-    pub fn step(&mut self, tau: &SVector<f64, N>, substeps: usize) -> Work {
+    /// on the robot (see the module docs). Errors if MuJoCo reset an
+    /// unstable state ([`Engine::bad_state_warnings`]).
+    pub fn step(&mut self, tau: &SVector<f64, N>, substeps: usize) -> Result<Work> {
         let mut total = Work::default();
         for _ in 0..substeps {
             for i in 0..N {
@@ -219,6 +236,12 @@ impl<const N: usize> Engine<N> {
                 applied,
             });
         }
-        total
+        let bad = self.bad_state_warnings();
+        if bad > 0 {
+            bail!(
+                "MuJoCo found an unstable state ({bad} bad qpos/qvel/qacc warnings) and reset it"
+            );
+        }
+        Ok(total)
     }
 }
