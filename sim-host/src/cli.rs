@@ -148,6 +148,29 @@ pub enum Command {
         #[arg(value_enum)]
         model: ModelName,
     },
+    /// Write a URDF robot as Rust source for firmware: a `const`
+    /// `phic::model::TreeDesc`, the frame ids and the joint limits
+    /// (no_std; see docs/robots.md).
+    Codegen {
+        /// The URDF file.
+        urdf: PathBuf,
+        /// Lock a joint at a position (rad or m), e.g. `--lock finger=0.02`
+        /// (repeatable).
+        #[arg(long, value_name = "JOINT=VALUE", allow_hyphen_values = true)]
+        lock: Vec<String>,
+        /// A link that becomes a frame (repeatable; frame k is FrameId(k)).
+        #[arg(long, value_name = "LINK")]
+        frame: Vec<String>,
+        /// Gravity in the world frame [m/s²] (default 0,0,-9.81).
+        #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+        gravity: Option<String>,
+        /// Name of the constant (upper case).
+        #[arg(long, default_value = "ROBOT")]
+        name: String,
+        /// Output file (default: stdout).
+        #[arg(short = 'o', long = "out", value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// The passivity campaign: random valid parameter sets on both models
     /// and all three controllers (continuous mode), judged by the paper's
     /// promises; prints one line per case that stops or breaks a promise and
@@ -206,6 +229,25 @@ pub fn execute(cli: Cli) -> Result<()> {
         }) => run_one(&scenario, controller.into(), out, &overrides),
         Some(Command::Dynamics { model, q, qd }) => dynamics(model, q.as_deref(), qd.as_deref()),
         Some(Command::Urdf { model }) => urdf(model),
+        Some(Command::Codegen {
+            urdf,
+            lock,
+            frame,
+            gravity,
+            name,
+            out,
+        }) => {
+            let gravity = match gravity {
+                Some(g) => parse_vector::<3>(&g, "gravity")?.into(),
+                None => [0.0, 0.0, -9.81],
+            };
+            let options = phic_urdf::Options {
+                lock: crate::robot::parse_locks(&lock)?,
+                frames: frame,
+                gravity,
+            };
+            crate::robot::codegen(&urdf, &options, &name, out.as_deref())
+        }
         Some(Command::Campaign {
             cases,
             seed,

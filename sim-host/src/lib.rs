@@ -9,6 +9,7 @@
 //! - [`run`]: controllers, reference steps, derived tanks;
 //! - [`output`]: CSV, summary figures and JSON;
 //! - [`plot`]: the paper's figures as PNG and SVG;
+//! - [`robot`]: the user's robot from a URDF file and a hierarchy template;
 //! - [`campaign`]: the passivity campaign on random valid inputs;
 //! - [`cli`]: the command line of the `phic-sim` binary.
 
@@ -17,6 +18,7 @@ pub mod cli;
 pub mod integrator;
 pub mod output;
 pub mod plot;
+pub mod robot;
 pub mod run;
 pub mod scenario;
 pub mod sim;

@@ -102,6 +102,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod codegen;
 mod error;
 mod merge;
 pub mod panda;
@@ -610,6 +611,73 @@ fn joint_info(j: &urdf_rs::Joint, kind: JointKind, link: &'static str) -> JointI
     }
 }
 
+/// A robot loaded from URDF with its joint and frame counts known only at
+/// run time ([`load_parts`]): what [`Robot`] holds, in vectors. Used by
+/// tools that handle any robot ([`codegen`], the `phic-sim` command line);
+/// [`Robot::try_from_parts`] makes a [`Robot`] of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotParts {
+    /// The robot name (`<robot name>`).
+    pub name: String,
+    /// Bodies in topological order (one per movable joint).
+    pub bodies: Vec<BodyDesc>,
+    /// Frames, in the order of [`Options::frames`].
+    pub frames: Vec<FrameDesc>,
+    /// Joint `i` (body `i`).
+    pub joints: Vec<JointInfo>,
+    /// Gravitational acceleration in the world frame (m/s²).
+    pub gravity: [f64; 3],
+}
+
+impl<const N: usize, const F: usize> Robot<N, F> {
+    /// The robot of `parts` with `N` joints and `F` frames, validated by
+    /// [`KinematicTree::new`]; [`UrdfError::JointCount`] or
+    /// [`UrdfError::FrameCount`] if the counts differ.
+    pub fn try_from_parts(parts: &RobotParts) -> Result<Self, UrdfError> {
+        if parts.bodies.len() != N {
+            return Err(UrdfError::JointCount {
+                expected: N,
+                found: parts.bodies.len(),
+                movable: parts.joints.iter().map(|j| j.name.to_string()).collect(),
+            });
+        }
+        if parts.frames.len() != F {
+            return Err(UrdfError::FrameCount {
+                expected: F,
+                given: parts.frames.len(),
+            });
+        }
+        let robot = Robot {
+            name: parts.name.clone(),
+            desc: TreeDesc {
+                bodies: std::array::from_fn(|i| parts.bodies[i]),
+                frames: std::array::from_fn(|k| parts.frames[k]),
+                gravity: parts.gravity,
+            },
+            joints: std::array::from_fn(|i| parts.joints[i]),
+            frames: std::array::from_fn(|k| {
+                (
+                    parts.frames[k].name,
+                    FrameId(u8::try_from(k).unwrap_or(u8::MAX)),
+                )
+            }),
+        };
+        robot.model::<f64>()?;
+        Ok(robot)
+    }
+
+    /// The robot as [`RobotParts`].
+    pub fn parts(&self) -> RobotParts {
+        RobotParts {
+            name: self.name.clone(),
+            bodies: self.desc.bodies.to_vec(),
+            frames: self.desc.frames.to_vec(),
+            joints: self.joints.to_vec(),
+            gravity: self.desc.gravity,
+        }
+    }
+}
+
 /// Loads a URDF document as a robot with `N` movable joints (after locking)
 /// and `F` frames (see the crate docs for the mapping and the checks).
 ///
@@ -623,6 +691,22 @@ pub fn load<const N: usize, const F: usize>(
     urdf_text: &str,
     options: &Options,
 ) -> Result<Robot<N, F>, UrdfError> {
+    let parts = load_checked(urdf_text, options, Some((N, F)))?;
+    Robot::try_from_parts(&parts)
+}
+
+/// [`load`] for a robot whose joint count is not known at compile time:
+/// every check of [`load`] but the counts and [`KinematicTree::new`]
+/// (which needs them; [`Robot::try_from_parts`] runs it).
+pub fn load_parts(urdf_text: &str, options: &Options) -> Result<RobotParts, UrdfError> {
+    load_checked(urdf_text, options, None)
+}
+
+fn load_checked(
+    urdf_text: &str,
+    options: &Options,
+    counts: Option<(usize, usize)>,
+) -> Result<RobotParts, UrdfError> {
     check_joint_types(urdf_text)?;
     let doc = urdf_rs::read_from_string(urdf_text).map_err(|e| UrdfError::Parse(e.to_string()))?;
     let (links, joints) = (&doc.links, &doc.joints);
@@ -635,23 +719,26 @@ pub fn load<const N: usize, const F: usize>(
     let roles = roles(joints, &options.lock)?;
     let (placed, body_of_joint) = place(links, joints, &tree, &roles)?;
     let (order, index_of) = body_order(&body_of_joint);
-    if order.len() != N {
-        return Err(UrdfError::JointCount {
-            expected: N,
-            found: order.len(),
-            movable: order.iter().map(|&k| joints[k].name.clone()).collect(),
-        });
-    }
-    if options.frames.len() != F {
-        return Err(UrdfError::FrameCount {
-            expected: F,
-            given: options.frames.len(),
-        });
+    let n = order.len();
+    if let Some((expected, f)) = counts {
+        if n != expected {
+            return Err(UrdfError::JointCount {
+                expected,
+                found: n,
+                movable: order.iter().map(|&k| joints[k].name.clone()).collect(),
+            });
+        }
+        if options.frames.len() != f {
+            return Err(UrdfError::FrameCount {
+                expected: f,
+                given: options.frames.len(),
+            });
+        }
     }
     let parent_index = |i: usize| body_of_joint[&order[i]].0.map(|p| index_of[&p]);
 
     // Inertials, merged into their bodies.
-    let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); N];
+    let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); n];
     for (m, p) in inertials.iter().zip(&placed) {
         if let (Some(k), true) = (p.owner, m.mass > 0.0) {
             masses[index_of[&k]].push(m.placed(&p.pose));
@@ -661,7 +748,7 @@ pub fn load<const N: usize, const F: usize>(
 
     // Every movable joint must move some mass.
     let mut subtree: Vec<f64> = merged.iter().map(|m| m.mass).collect();
-    for i in (0..N).rev() {
+    for i in (0..n).rev() {
         if let Some(p) = parent_index(i) {
             subtree[p] += subtree[i];
         }
@@ -675,7 +762,7 @@ pub fn load<const N: usize, const F: usize>(
     }
 
     // Frames.
-    let mut frames = Vec::with_capacity(F);
+    let mut frames = Vec::with_capacity(options.frames.len());
     for name in &options.frames {
         let Some(&l) = tree.link_index.get(name.as_str()) else {
             return Err(UrdfError::UnknownFrame {
@@ -699,7 +786,8 @@ pub fn load<const N: usize, const F: usize>(
         });
     }
 
-    let mut bodies = Vec::with_capacity(N);
+    let mut bodies = Vec::with_capacity(n);
+    let mut infos = Vec::with_capacity(n);
     for (i, &k) in order.iter().enumerate() {
         let j = &joints[k];
         let Role::Movable(kind) = roles[k] else {
@@ -707,7 +795,7 @@ pub fn load<const N: usize, const F: usize>(
         };
         let link = leak(&j.child.link);
         let m = &merged[i];
-        let body = BodyDesc {
+        bodies.push(BodyDesc {
             name: link,
             parent: parent_index(i),
             joint: kind,
@@ -716,22 +804,14 @@ pub fn load<const N: usize, const F: usize>(
             mass: m.mass,
             com: m.com.into(),
             inertia: m.inertia.into(),
-        };
-        bodies.push((body, joint_info(j, kind, link)));
+        });
+        infos.push(joint_info(j, kind, link));
     }
-
-    let robot = Robot {
+    Ok(RobotParts {
         name: doc.name.clone(),
-        desc: TreeDesc {
-            bodies: std::array::from_fn(|i| bodies[i].0),
-            frames: std::array::from_fn(|k| frames[k]),
-            gravity: options.gravity,
-        },
-        joints: std::array::from_fn(|i| bodies[i].1),
-        frames: std::array::from_fn(|k| {
-            (frames[k].name, FrameId(u8::try_from(k).unwrap_or(u8::MAX)))
-        }),
-    };
-    robot.model::<f64>()?;
-    Ok(robot)
+        bodies,
+        frames,
+        joints: infos,
+        gravity: options.gravity,
+    })
 }
