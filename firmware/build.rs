@@ -9,6 +9,7 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=data/planar.bin");
     println!("cargo:rerun-if-changed=data/justin.bin");
+    println!("cargo:rerun-if-changed=data/panda.bin");
     if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
         // defmt's linker script (the interned strings of the log frames).
         println!("cargo:rustc-link-arg=-Tdefmt.x");

@@ -1,5 +1,7 @@
-//! phic on a Cortex-M4F: runs the planar (Table I, 5 levels) and the
-//! Justin-like (Sect. V-B, 3 levels) local-tank controllers in f32 on recorded
+//! phic on a Cortex-M4F: runs the planar (Table I, 5 levels), the
+//! Justin-like (Sect. V-B, 3 levels) and the Franka Panda (3 levels, model
+//! generated from its URDF by `phic-sim codegen` into `src/panda_model.rs`)
+//! local-tank controllers in f32 on recorded
 //! closed-loop state sequences, compares the torques with the host's f32 and
 //! f64 results (`data/*.bin`, written by `refgen`), measures instructions,
 //! stack and exits through semihosting: status 0 only if every check passed.
@@ -28,6 +30,12 @@ macro_rules! say {
 #[cfg(feature = "defmt")]
 use defmt_semihosting as _;
 
+/// The Franka Panda, generated from `urdf/data/panda.urdf` (fingers locked
+/// at 0.02 m; frames `panda_hand`, `panda_link4`) by `phic-sim codegen`.
+// Generated: not formatted (a freshness test compares it with the generator).
+#[rustfmt::skip]
+#[allow(dead_code, clippy::approx_constant)]
+mod panda_model;
 mod profile;
 mod stack;
 
@@ -44,6 +52,7 @@ use phic::paper::{
 
 static PLANAR: &[u8] = include_bytes!("../data/planar.bin");
 static JUSTIN: &[u8] = include_bytes!("../data/justin.bin");
+static PANDA: &[u8] = include_bytes!("../data/panda.bin");
 
 /// Instructions per SysTick tick under `-icount shift=0` (1 ns each) with the
 /// 25 MHz MPS2 system clock.
@@ -68,6 +77,11 @@ const JUSTIN_BUDGET: Budget = Budget {
     instructions: 500_000,
     ram: 64 * 1024,
 };
+/// The Panda budget (issue "Bring your own robot").
+const PANDA_BUDGET: Budget = Budget {
+    instructions: 250_000,
+    ram: 40 * 1024,
+};
 /// Regression ceilings, always enforced: the measured figures (29.7 k / 9.0
 /// KB planar, 0.42 M / 56.7 KiB Justin-like) plus about 10 %, capped at the
 /// budgets. A change that makes a step slower or bigger than this fails.
@@ -78,6 +92,12 @@ const PLANAR_CEILING: Budget = Budget {
 const JUSTIN_CEILING: Budget = Budget {
     instructions: 470_000,
     ram: 64 * 1024,
+};
+/// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about
+/// 10 %, capped at the budget.
+const PANDA_CEILING: Budget = Budget {
+    instructions: 54_000,
+    ram: 17 * 1024,
 };
 
 /// Little-endian reader over the reference data (format: see refgen).
@@ -334,6 +354,52 @@ impl Scenario<17> for Justin {
     }
 }
 
+// ------------------------------------------------------------------ Panda
+
+/// Franka's home posture `(0, −π/4, 0, −3π/4, 0, π/2, π/4)` (rad), as in
+/// refgen and `phic_urdf::panda::Q_HOME`.
+const PANDA_Q0: [f32; 7] = [
+    0.0,
+    -core::f32::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * core::f32::consts::FRAC_PI_4,
+    0.0,
+    core::f32::consts::FRAC_PI_2,
+    core::f32::consts::FRAC_PI_4,
+];
+/// The elbow joint `panda_joint4` (level 2).
+const PANDA_ELBOW: usize = 3;
+
+struct Panda {
+    model: phic::model::KinematicTree<f32, 7, 2>,
+    ctrl: phic::paper::PandaController<f32, 2>,
+}
+
+impl Scenario<7> for Panda {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &SVector<f32, 7>) {
+        let l = self.ctrl.levels_mut();
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i]))
+            .expect("reference 1");
+        l.1.set_reference(SVector::from_fn(|_, _| refs[3]))
+            .expect("reference 2");
+        self.ctrl.reset(&self.model, q).expect("reset");
+        self.ctrl.set_state(state).expect("set_state");
+    }
+    fn step(
+        &mut self,
+        q: &SVector<f32, 7>,
+        qd: &SVector<f32, 7>,
+    ) -> (SVector<f32, 7>, f32, [f32; 4]) {
+        summary(self.ctrl.step(&self.model, q, qd).expect("step"))
+    }
+    fn state_len(&self) -> usize {
+        self.ctrl.state_len()
+    }
+    fn log(&self, _seg: usize, _k: usize) {
+        log_output("panda", _seg, _k, self.ctrl.output());
+    }
+}
+
 /// Builds and replays one scenario. Model and controller are placed in
 /// `.bss` with `cortex_m::singleton!` (constructed on the stack once, then
 /// moved), so they count in the static RAM figure and not in the stack
@@ -359,6 +425,25 @@ fn init_justin() -> &'static mut Justin {
     .expect("run once")
 }
 
+#[inline(never)]
+fn init_panda() -> &'static mut Panda {
+    cortex_m::singleton!(: Panda = {
+        let model = phic::model::KinematicTree::new(&panda_model::PANDA).expect("panda model");
+        let ctrl = phic::paper::panda_controller(
+            &phic::paper::PandaParams::default(),
+            Kind::LocalTanks,
+            &model,
+            panda_model::PANDA_PANDA_HAND,
+            PANDA_ELBOW,
+            &SVector::from(PANDA_Q0),
+            1e-3,
+        )
+        .expect("panda controller");
+        Panda { model, ctrl }
+    })
+    .expect("run once")
+}
+
 /// The construction (in `init_*`, whose frames are gone by then) is kept out
 /// of the frames that are live during the steps.
 fn run_planar() -> (Figures, usize) {
@@ -374,6 +459,14 @@ fn run_justin() -> (Figures, usize) {
     (
         f,
         core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>(),
+    )
+}
+
+fn run_panda() -> (Figures, usize) {
+    let f = replay("panda", PANDA, init_panda());
+    (
+        f,
+        core::mem::size_of::<(core::mem::MaybeUninit<Panda>, bool)>(),
     )
 }
 
@@ -453,18 +546,20 @@ fn main() -> ! {
 
     let (fp, op) = run_planar();
     let (fj, oj) = run_justin();
+    let (fa, oa) = run_panda();
     say!(
-        "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, rest {} B",
+        "static RAM (.data + .bss) {} B: planar singleton {} B, Justin singleton {} B, Panda singleton {} B, rest {} B",
         statics,
         op,
         oj,
-        statics - op - oj
+        oa,
+        statics - op - oj - oa
     );
     let planar_ok = report(
         "planar",
         &fp,
         op,
-        statics - oj,
+        statics - oj - oa,
         &PLANAR_BUDGET,
         &PLANAR_CEILING,
     );
@@ -472,9 +567,17 @@ fn main() -> ! {
         "justin",
         &fj,
         oj,
-        statics - op,
+        statics - op - oa,
         &JUSTIN_BUDGET,
         &JUSTIN_CEILING,
+    );
+    let panda_ok = report(
+        "panda",
+        &fa,
+        oa,
+        statics - op - oj,
+        &PANDA_BUDGET,
+        &PANDA_CEILING,
     );
 
     // Where the time and the stack go (printed, not checked).
@@ -487,7 +590,7 @@ fn main() -> ! {
     profile::kernels(&qj);
     profile::hierarchy(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
-    let ok = cal_ok && planar_ok && justin_ok;
+    let ok = cal_ok && planar_ok && justin_ok && panda_ok;
     say!(
         "firmware: {}",
         if ok {

@@ -233,6 +233,15 @@ pub fn sizes() {
         size_of::<Dynamics<f32, 17>>(),
         size_of::<phic::controller::Output<f32, 17>>()
     );
+    say!(
+        "profile: sizes [B]: Panda model {}, controller {} (levels {}, hierarchy {}, dynamics {}, output {})",
+        size_of::<phic::model::KinematicTree<f32, 7, 2>>(),
+        size_of::<PandaController<f32, 2>>(),
+        size_of::<PandaLevels<f32>>(),
+        size_of::<phic::hierarchy::Hierarchy<f32, 7>>(),
+        size_of::<Dynamics<f32, 7>>(),
+        size_of::<phic::controller::Output<f32, 7>>()
+    );
 }
 
 /// Dense kernels at the Justin sizes (temporary exploration).

@@ -27,7 +27,8 @@
 //! Only `//` comments and outer attributes are written, so the file can be
 //! used as a module (`mod robot;`) or pulled in with `include!`; put
 //! `#[allow(dead_code, clippy::approx_constant)]` on that module (the
-//! URDF's numbers, such as π/2 to 16 digits, are written as they are).
+//! URDF's numbers, such as π/2 to 16 digits, are written as they are) and
+//! `#[rustfmt::skip]` if a freshness check compares it with the generator.
 
 use std::fmt::Write as _;
 

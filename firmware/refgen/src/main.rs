@@ -1,7 +1,9 @@
 //! `phic-refgen`: writes the reference data the firmware checks itself against.
 //!
-//! For each scenario (planar Table I, Justin-like Sect. V-B, both with local
-//! tanks at h = 1 ms) it
+//! For each scenario (planar Table I, Justin-like Sect. V-B, the Franka Panda
+//! of `firmware/src/panda_model.rs` — generated from its URDF by `phic-sim
+//! codegen` — with `paper::panda_controller`; all with local tanks at
+//! h = 1 ms) it
 //! 1. simulates the sampled closed loop in f64 (controller `step` once per
 //!    period, torque held, plant integrated with RK4 over the period through
 //!    `forward_dynamics`; gravity is in the plant and compensated by the
@@ -31,9 +33,17 @@ use nalgebra::SVector;
 use phic::controller::{ControlLevels, Controller};
 use phic::model::{justin, planar_arm, KinematicTree};
 use phic::paper::{
-    hand_poses, justin_controller, justin_q0, planar_controller, planar_q0, JustinController,
-    JustinParams, Kind, PlanarController, PlanarParams,
+    hand_poses, hand_position, justin_controller, justin_q0, panda_controller, planar_controller,
+    planar_q0, JustinController, JustinParams, Kind, PandaController, PandaParams,
+    PlanarController, PlanarParams,
 };
+
+/// The Panda as generated code (the firmware's own file).
+// Generated: not formatted (a freshness test compares it with the generator).
+#[rustfmt::skip]
+#[allow(dead_code, clippy::approx_constant)]
+#[path = "../../src/panda_model.rs"]
+mod panda_model;
 
 /// Control period [s].
 const H: f64 = 1e-3;
@@ -386,9 +396,123 @@ fn justin_scenario(out: &Path) {
     );
 }
 
+// ---------------------------------------------------------------- Panda
+
+/// Franka's home posture `(0, −π/4, 0, −3π/4, 0, π/2, π/4)` (rad), as
+/// `phic_urdf::panda::Q_HOME`; the firmware has the same constant.
+const PANDA_Q0: [f64; 7] = [
+    0.0,
+    -core::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * core::f64::consts::FRAC_PI_4,
+    0.0,
+    core::f64::consts::FRAC_PI_2,
+    core::f64::consts::FRAC_PI_4,
+];
+/// The elbow joint `panda_joint4` (level 2).
+const PANDA_ELBOW: usize = 3;
+/// The Panda step command: hand position offset [m] (level 1) and elbow
+/// offset [rad] (level 2), as the first step of `sim-host/scenarios/panda.toml`
+/// but applied at t = 0; level 3 keeps the home posture (inconsistent).
+const PANDA_HAND_STEP: [f64; 3] = [0.10, 0.0, 0.0];
+const PANDA_ELBOW_STEP: f64 = 0.2;
+
+struct PandaReplay<T: phic::Real> {
+    model: KinematicTree<T, 7, 2>,
+    ctrl: PandaController<T, 2>,
+}
+
+fn panda_setup<T: phic::Real>() -> (KinematicTree<T, 7, 2>, PandaController<T, 2>) {
+    let model = KinematicTree::new(&panda_model::PANDA).expect("model");
+    let q0 = SVector::<T, 7>::from_fn(|i, _| nalgebra::convert(PANDA_Q0[i]));
+    let ctrl = panda_controller(
+        &PandaParams::default(),
+        Kind::LocalTanks,
+        &model,
+        panda_model::PANDA_PANDA_HAND,
+        PANDA_ELBOW,
+        &q0,
+        nalgebra::convert(H),
+    )
+    .expect("controller");
+    (model, ctrl)
+}
+
+impl<T: phic::Real + From<f32> + Into<f64>> Replay<7> for PandaReplay<T> {
+    fn start(&mut self, refs: &[f32], state: &[f32], q: &[f32; 7]) {
+        let l = self.ctrl.levels_mut();
+        l.0.set_reference(SVector::from_fn(|i, _| refs[i].into()))
+            .expect("ref 1");
+        l.1.set_reference(SVector::from_fn(|_, _| refs[3].into()))
+            .expect("ref 2");
+        let q = SVector::<T, 7>::from_fn(|i, _| q[i].into());
+        self.ctrl.reset(&self.model, &q).expect("reset");
+        let s: Vec<T> = state.iter().map(|&x| x.into()).collect();
+        self.ctrl.set_state(&s).expect("set_state");
+    }
+    fn cycle(&mut self, q: &[f32; 7], qd: &[f32; 7]) -> (Vec<f64>, f64) {
+        let q = SVector::<T, 7>::from_fn(|i, _| q[i].into());
+        let qd = SVector::<T, 7>::from_fn(|i, _| qd[i].into());
+        let o = self.ctrl.step(&self.model, &q, &qd).expect("step");
+        (
+            o.torque.iter().map(|&x| x.into()).collect(),
+            o.diagnostics.tanks.into(),
+        )
+    }
+}
+
+fn panda_replay<T: phic::Real>() -> PandaReplay<T> {
+    let (model, ctrl) = panda_setup();
+    PandaReplay { model, ctrl }
+}
+
+fn panda_scenario(out: &Path) {
+    let (model, mut ctrl) = panda_setup::<f64>();
+    let q0 = SVector::<f64, 7>::from(PANDA_Q0);
+    let hand = hand_position(&model, panda_model::PANDA_PANDA_HAND, &q0).expect("hand")
+        + SVector::<f64, 3>::from(PANDA_HAND_STEP);
+    // Rounded to f32 once: the closed loop, the host replays and the firmware use these values.
+    let refs: Vec<f32> = hand
+        .iter()
+        .copied()
+        .chain([q0[PANDA_ELBOW] + PANDA_ELBOW_STEP])
+        .map(|x| x as f32)
+        .collect();
+    let r64: Vec<f64> = refs.iter().map(|&x| f64::from(x)).collect();
+    ctrl.levels_mut()
+        .0
+        .set_reference(SVector::from_fn(|i, _| r64[i]))
+        .expect("ref 1");
+    ctrl.levels_mut()
+        .1
+        .set_reference(SVector::from_fn(|_, _| r64[3]))
+        .expect("ref 2");
+    let cycles = closed_loop(&model, &mut ctrl, q0, 2000);
+    let n = ctrl.state_len();
+    let drain = drain_window(&cycles);
+    println!(
+        "refgen: panda: drain segment starts at cycle {drain} (t = {:.3} s)",
+        drain as f64 * H
+    );
+    let segs: Vec<Segment<7>> = [0, drain]
+        .iter()
+        .map(|&k| cut(&cycles, k, refs.clone()))
+        .collect();
+    write_scenario(
+        "panda",
+        &segs,
+        n,
+        4,
+        &mut panda_replay::<f32>(),
+        &mut panda_replay::<f64>(),
+        out,
+    );
+}
+
 fn main() {
     let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "data".into()));
     fs::create_dir_all(&out).expect("create output directory");
     planar(&out);
     justin_scenario(&out);
+    panda_scenario(&out);
 }
