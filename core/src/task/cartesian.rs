@@ -278,6 +278,128 @@ where
     }
 }
 
+/// Orientation of a frame in roll-pitch-yaw coordinates about a fixed
+/// centre orientation `R_c`: a Euclidean chart of SO(3) around `R_c`.
+///
+/// ```text
+/// R_cᵀ R(q) = Rz(x₂) Ry(x₁) Rx(x₀)        x = (roll, pitch, yaw) (rad)
+/// ω = R_c E(x) ẋ,   E = [[c₂c₁, −s₂, 0], [s₂c₁, c₂, 0], [−s₁, 0, 1]]
+/// J = E⁻¹ R_cᵀ J_ω,  J̇ = (d/dt E⁻¹) R_cᵀ J_ω + E⁻¹ R_cᵀ J̇_ω
+/// ```
+///
+/// (`R` the frame orientation in the world, `J_ω`, `J̇_ω` the angular rows
+/// of the world-aligned frame Jacobian, `cₖ = cos xₖ`, `sₖ = sin xₖ`). `x`
+/// are true coordinates (`ẋ = J q̇`), so, unlike the rotation vector of
+/// [`FramePose`], a [`LinearSpring`](crate::task::LinearSpring) on them is a
+/// potential and a local tank may integrate `x̂`: the orientation level of
+/// a hierarchy *below* the top one. The chart is valid for a relative pitch
+/// `|x₁| < π/2` (90° from the centre about its `y` axis); near it `E` is
+/// singular (`det E = cos x₁`), `J` grows like `1/cos x₁` and at
+/// `cos x₁ = 0` evaluation fails with `Error::NonFinite(Jacobian)`. Choose
+/// `R_c` near the orientations the task will see, e.g. the frame's
+/// orientation at the start ([`FrameOrientation::at`]), so that `x ≈ 0`.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameOrientation<T: Real> {
+    frame: FrameId,
+    /// `R_cᵀ`: world → centre frame.
+    centre_t: nalgebra::Matrix3<T>,
+}
+
+impl<T: Real> FrameOrientation<T> {
+    /// The orientation of `frame` about the centre orientation `centre`
+    /// (world frame).
+    pub fn new(frame: FrameId, centre: &nalgebra::UnitQuaternion<T>) -> Self {
+        Self {
+            frame,
+            centre_t: centre.to_rotation_matrix().matrix().transpose(),
+        }
+    }
+
+    /// The orientation of `frame` about its own orientation at `q`, so that
+    /// `x(q) = 0`. Errors: those of [`FrameKinematics::frame_pose`].
+    pub fn at<Mdl, const N: usize>(
+        model: &Mdl,
+        frame: FrameId,
+        q: &SVector<T, N>,
+    ) -> Result<Self, Error>
+    where
+        Mdl: FrameKinematics<T, N> + ?Sized,
+    {
+        Ok(Self::new(frame, &model.frame_pose(frame, q)?.rotation))
+    }
+
+    /// The frame.
+    pub fn frame(&self) -> FrameId {
+        self.frame
+    }
+
+    /// Roll, pitch, yaw of `R_cᵀ R` for the world orientation `r` (rad).
+    pub fn coordinates(&self, r: &nalgebra::Matrix3<T>) -> SVector<T, 3> {
+        let m = self.centre_t * r;
+        let pitch = (-m.m31).atan2(m.m11.hypot(m.m21));
+        let yaw = m.m21.atan2(m.m11);
+        let roll = m.m32.atan2(m.m33);
+        SVector::<T, 3>::new(roll, pitch, yaw)
+    }
+}
+
+impl<T, Mdl, const N: usize> Task<T, Mdl, N, 3> for FrameOrientation<T>
+where
+    T: Real,
+    Mdl: FrameKinematics<T, N> + ?Sized,
+{
+    fn evaluate(
+        &self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut TaskEval<T, N, 3>,
+    ) -> Result<(), Error> {
+        let mut j = SMatrix::<T, 6, N>::zeros();
+        let mut jd = SMatrix::<T, 6, N>::zeros();
+        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
+        let r = pose.rotation.to_rotation_matrix();
+        let x = self.coordinates(r.matrix());
+        let (s1, c1) = x.y.sin_cos();
+        let (s2, c2) = x.z.sin_cos();
+        let (t1, sec) = (s1 / c1, T::one() / c1);
+        // E⁻¹ = [[c₂/c₁, s₂/c₁, 0], [−s₂, c₂, 0], [c₂ t₁, s₂ t₁, 1]].
+        let einv = nalgebra::Matrix3::new(
+            c2 * sec,
+            s2 * sec,
+            T::zero(),
+            -s2,
+            c2,
+            T::zero(),
+            c2 * t1,
+            s2 * t1,
+            T::one(),
+        );
+        let jw = self.centre_t * j.fixed_rows::<3>(3);
+        let jwd = self.centre_t * jd.fixed_rows::<3>(3);
+        out.x = x;
+        out.j = einv * jw;
+        // ẋ₁, ẋ₂ from ẋ = J q̇; d/dt E⁻¹ entry by entry.
+        let xd = out.j * qd;
+        let (p, y) = (xd.y, xd.z);
+        let sec2 = sec * sec;
+        let deinv = nalgebra::Matrix3::new(
+            -s2 * sec * y + c2 * t1 * sec * p,
+            c2 * sec * y + s2 * t1 * sec * p,
+            T::zero(),
+            -c2 * y,
+            -s2 * y,
+            T::zero(),
+            -s2 * t1 * y + c2 * sec2 * p,
+            c2 * t1 * y + s2 * sec2 * p,
+            T::zero(),
+        );
+        out.jdot = deinv * jw + einv * jwd;
+        check_finite(out)
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 pub(crate) mod tests {
@@ -391,6 +513,25 @@ pub(crate) mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Orientation chart: `J` = ∂x/∂q and `J̇` against finite
+        /// differences (so `ẋ = J q̇`: Euclidean coordinates), `x` reproduces
+        /// `R_cᵀ R`, and `x = 0` at the centre's own configuration.
+        #[test]
+        fn orientation_chart(q in vec7(), qd in vec7(), dq in vec7()) {
+            let m = spatial_chain();
+            let q_c = q + dq * 0.2;
+            let t = FrameOrientation::at(&m, FrameId(1), &q_c).unwrap();
+            let mut e = TaskEval::<f64, 7, 3>::default();
+            t.evaluate(&m, &q_c, &qd, &mut e).unwrap();
+            prop_assert!(e.x.abs().max() < 1e-12);
+            t.evaluate(&m, &q, &qd, &mut e).unwrap();
+            prop_assume!(e.x[1].cos() > 0.2);
+            let r = m.frame_pose(FrameId(1), &q).unwrap().rotation.to_rotation_matrix();
+            let rel = Rotation3::from_euler_angles(e.x[0], e.x[1], e.x[2]);
+            prop_assert!((t.centre_t * r.matrix() - rel.matrix()).abs().max() < 1e-12);
+            check_euclidean(&t, &m, &q, &qd, 1e-6);
+        }
 
         #[test]
         fn spatial_position_and_stack(q in vec7(), qd in vec7()) {

@@ -21,7 +21,7 @@ pub(crate) use spring::check_spd;
 #[cfg(test)]
 pub(crate) mod test_model;
 
-pub use cartesian::{FramePose, FramePosition, Stack};
+pub use cartesian::{FrameOrientation, FramePose, FramePosition, Stack};
 pub use damping::Damping;
 pub use joint::JointTask;
 pub use manipulability::Manipulability;
