@@ -106,8 +106,12 @@ pub enum Command {
     /// Run all three controllers on a scenario and compare them
     /// (CSV per controller, summary.json, plots).
     Compare {
-        /// Scenario: `planar`, `justin` or `panda`.
-        scenario: String,
+        /// Scenario: `planar`, `justin` or `panda` (none with `--robot`).
+        scenario: Option<String>,
+        /// Your robot: a URDF file with 6 or 7 joints after locking; the
+        /// hierarchy comes from `--config` (docs/robots.md).
+        #[arg(long, value_name = "FILE.urdf")]
+        robot: Option<PathBuf>,
         /// Output directory (default `out/<scenario>`).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -117,8 +121,11 @@ pub enum Command {
     },
     /// Run one controller on a scenario.
     Run {
-        /// Scenario: `planar`, `justin` or `panda`.
-        scenario: String,
+        /// Scenario: `planar`, `justin` or `panda` (none with `--robot`).
+        scenario: Option<String>,
+        /// Your robot: a URDF file (see `compare --robot`).
+        #[arg(long, value_name = "FILE.urdf")]
+        robot: Option<PathBuf>,
         /// The controller.
         #[arg(long, value_enum)]
         controller: ControllerName,
@@ -132,9 +139,15 @@ pub enum Command {
     /// Print M(q), C(q, q̇), g(q) and the scenario levels' task coordinates
     /// and Jacobians as JSON.
     Dynamics {
-        /// The model.
+        /// The model (none with `--robot`).
         #[arg(value_enum)]
-        model: ModelName,
+        model: Option<ModelName>,
+        /// Your robot: a URDF file, with the hierarchy of `--config`.
+        #[arg(long, value_name = "FILE.urdf", requires = "config")]
+        robot: Option<PathBuf>,
+        /// The hierarchy TOML of `--robot`.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
         /// Joint positions, comma separated (default: the scenario's q0).
         #[arg(long, value_name = "V,V,…", allow_hyphen_values = true)]
         q: Option<String>,
@@ -142,11 +155,21 @@ pub enum Command {
         #[arg(long, value_name = "V,V,…", allow_hyphen_values = true)]
         qd: Option<String>,
     },
-    /// Write the model as URDF to stdout.
+    /// Write the model as URDF to stdout; with `--robot`, a JSON summary
+    /// of the tree loaded from that URDF (joints, limits, masses, frames).
     Urdf {
-        /// The model.
+        /// The model (none with `--robot`).
         #[arg(value_enum)]
-        model: ModelName,
+        model: Option<ModelName>,
+        /// A URDF file to load and summarise.
+        #[arg(long, value_name = "FILE.urdf")]
+        robot: Option<PathBuf>,
+        /// Take locks, frames and gravity from this hierarchy TOML's [robot] table.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Lock a joint (repeatable; added to the config's locks).
+        #[arg(long, value_name = "JOINT=VALUE", allow_hyphen_values = true)]
+        lock: Vec<String>,
     },
     /// Write a URDF robot as Rust source for firmware: a `const`
     /// `phic::model::TreeDesc`, the frame ids and the joint limits
@@ -218,17 +241,44 @@ pub fn execute(cli: Cli) -> Result<()> {
         ),
         Some(Command::Compare {
             scenario,
+            robot,
             out,
             overrides,
-        }) => compare(&scenario, out, &overrides),
+        }) => {
+            let (name, o) = robot_overrides(scenario, robot, overrides)?;
+            compare(&name, out, &o)
+        }
         Some(Command::Run {
             scenario,
+            robot,
             controller,
             out,
             overrides,
-        }) => run_one(&scenario, controller.into(), out, &overrides),
-        Some(Command::Dynamics { model, q, qd }) => dynamics(model, q.as_deref(), qd.as_deref()),
-        Some(Command::Urdf { model }) => urdf(model),
+        }) => {
+            let (name, o) = robot_overrides(scenario, robot, overrides)?;
+            run_one(&name, controller.into(), out, &o)
+        }
+        Some(Command::Dynamics {
+            model,
+            robot,
+            config,
+            q,
+            qd,
+        }) => match (model, robot) {
+            (Some(m), None) => dynamics(m, q.as_deref(), qd.as_deref()),
+            (None, Some(r)) => robot_dynamics(&r, config, q.as_deref(), qd.as_deref()),
+            _ => bail!("dynamics: give a model (planar, justin) or --robot FILE.urdf, not both"),
+        },
+        Some(Command::Urdf {
+            model,
+            robot,
+            config,
+            lock,
+        }) => match (model, robot) {
+            (Some(m), None) => urdf(m),
+            (None, Some(r)) => robot_urdf(&r, config.as_deref(), &lock),
+            _ => bail!("urdf: give a model (planar, justin) or --robot FILE.urdf, not both"),
+        },
         Some(Command::Codegen {
             urdf,
             lock,
@@ -260,6 +310,96 @@ pub fn execute(cli: Cli) -> Result<()> {
             invalid,
         }),
     }
+}
+
+/// The scenario name and overrides of `compare`/`run`: a shipped scenario,
+/// or `robot` with `robot.urdf` set to `--robot`.
+fn robot_overrides(
+    scenario: Option<String>,
+    robot: Option<PathBuf>,
+    mut o: Overrides,
+) -> Result<(String, Overrides)> {
+    match (scenario, robot) {
+        (Some(s), None) => Ok((s, o)),
+        (None, Some(r)) => {
+            if o.config.is_none() {
+                bail!(
+                    "--robot {} needs --config hierarchy.toml (the template, frames, gains and \
+                     q0: docs/robots.md)",
+                    r.display()
+                );
+            }
+            let path = toml::Value::String(r.display().to_string());
+            o.set.insert(0, format!("robot.urdf={path}"));
+            Ok(("robot".into(), o))
+        }
+        (Some(s), Some(r)) => bail!("give a scenario ({s}) or --robot {}, not both", r.display()),
+        (None, None) => bail!(
+            "give a scenario (planar, justin, panda) or --robot FILE.urdf --config hierarchy.toml"
+        ),
+    }
+}
+
+fn parse_list(text: Option<&str>, what: &str) -> Result<Vec<f64>> {
+    let Some(t) = text else { return Ok(vec![]) };
+    t.split(',')
+        .map(|s| {
+            let s = s.trim();
+            match s.parse::<f64>() {
+                Ok(v) if v.is_finite() => Ok(v),
+                Ok(_) => Err(anyhow!("--{what}: `{s}` is not finite")),
+                Err(_) => Err(anyhow!("--{what}: `{s}` is not a number")),
+            }
+        })
+        .collect()
+}
+
+/// `dynamics --robot`: see [`crate::robot::dynamics`].
+fn robot_dynamics(
+    robot: &Path,
+    config: Option<PathBuf>,
+    q: Option<&str>,
+    qd: Option<&str>,
+) -> Result<()> {
+    let (name, o) = robot_overrides(
+        None,
+        Some(robot.to_path_buf()),
+        Overrides {
+            config,
+            ..Overrides::default()
+        },
+    )?;
+    let sc = Scenario::load(&name, o.config.as_deref(), &o.set)?;
+    let v = crate::robot::dynamics(&sc, &parse_list(q, "q")?, &parse_list(qd, "qd")?)?;
+    println!("{}", serde_json::to_string_pretty(&v)?);
+    Ok(())
+}
+
+/// `urdf --robot`: see [`crate::robot::summary`].
+fn robot_urdf(robot: &Path, config: Option<&Path>, lock: &[String]) -> Result<()> {
+    let mut options = phic_urdf::Options::default();
+    if let Some(c) = config {
+        let text = std::fs::read_to_string(c)
+            .with_context(|| format!("cannot read config `{}`", c.display()))?;
+        let table: toml::Table = text
+            .parse()
+            .with_context(|| format!("config `{}` is not valid TOML", c.display()))?;
+        if let Some(r) = table.get("robot") {
+            let sec: crate::robot::RobotSection = r
+                .clone()
+                .try_into()
+                .context("invalid [robot] table (check field names and types)")?;
+            options = sec.options();
+            options.frames.dedup();
+        }
+    }
+    options.lock.extend(crate::robot::parse_locks(lock)?);
+    let parts = crate::robot::load_parts(robot, &options)?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&crate::robot::summary(&parts))?
+    );
+    Ok(())
 }
 
 /// `campaign`: see [`crate::campaign`].
@@ -361,6 +501,8 @@ fn current_tanks(sc: &Scenario) -> (Vec<Tank>, Tank) {
         (j.tanks.to_vec(), j.global_tank)
     } else if let Some(p) = &sc.panda {
         (p.tanks.to_vec(), p.global_tank)
+    } else if let Some(r) = &sc.robot {
+        (r.tanks.clone(), r.global_tank)
     } else {
         (
             vec![],
@@ -545,6 +687,7 @@ fn derive(sc: &Scenario, classical: &Done) -> Result<(Vec<Tank>, Tank)> {
             .map(|p| p.clutch_ramp)
             .or(sc.justin.as_ref().map(|j| j.clutch_ramp))
             .or(sc.panda.as_ref().map(|p| p.clutch_ramp))
+            .or(sc.robot.as_ref().map(|r| r.clutch_ramp))
             .unwrap_or(0.0);
         for (i, t) in local.iter().enumerate() {
             crate::scenario::validate_tank(

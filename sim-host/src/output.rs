@@ -254,6 +254,13 @@ pub fn units(sc: &Scenario) -> Units {
             task: vec!["m", "rad", "rad"],
             prismatic: vec![false; sc.q0.len()],
         },
+        "robot" => match &sc.robot {
+            Some(r) => crate::robot::units(r, sc.q0.len()),
+            None => Units {
+                task: vec![],
+                prismatic: vec![false; sc.q0.len()],
+            },
+        },
         _ => Units {
             task: vec![],
             prismatic: vec![false; sc.q0.len()],

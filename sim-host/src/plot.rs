@@ -528,6 +528,8 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
         "justin" => justin(runs, dir, "torso", &mut files)?,
         // Same figures: level 2 is the elbow joint, level 3 the posture.
         "panda" => justin(runs, dir, "elbow", &mut files)?,
+        // The user's robot: the same figures for its 2 or 3 levels.
+        "robot" => justin(runs, dir, "level 2", &mut files)?,
         other => bail!("no plots for scenario `{other}`"),
     }
     conditioning(runs, dir, &mut files)?;
@@ -760,6 +762,13 @@ type Quantity<'a> = (&'a str, &'static str, Box<dyn Fn(&Sample) -> f64>);
 /// `elbow`) and level 3 the posture.
 fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -> Result<()> {
     let n = runs.len();
+    // Levels: 3 for Justin and the Panda, 2 or 3 for a user's robot
+    // (the last is the posture).
+    let r = runs
+        .first()
+        .and_then(|x| x.samples.first())
+        .map_or(3, |s| s.levels.len())
+        .max(2);
     let marks = runs
         .first()
         .map(|r| r.step_times.clone())
@@ -775,7 +784,7 @@ fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -
                 "Fig. 7 — level potentials V_i and total storage S (grey: steps, shaded: S rising)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
-                let mut lines: Vec<Line> = (0..3)
+                let mut lines: Vec<Line> = (0..r)
                     .map(|i| Line {
                         name: format!("V_{}", i + 1),
                         color: color(i + 1),
@@ -793,26 +802,31 @@ fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -
         }
     );
     both!(dir, "fig8_deviations", (1000, 900), files, |root| {
-        let area = title_area(&root, "Fig. 8 — deviations and level-3 task error")?;
-        let cells = area.split_evenly((3, 1));
+        let last = r - 1;
+        let title = format!("Fig. 8 — deviations and level-{r} task error");
+        let area = title_area(&root, &title)?;
         let title2 = format!("‖x̂_2 − x_2‖ ({level2})");
-        let quantity: [Quantity; 3] = [
-            (
+        let title_last = format!("‖x̂_{r} − x_{r}‖ (posture)");
+        let title_error = format!("level-{r} task error ‖x_{r} − x_{r}^d‖");
+        let mut quantity: Vec<Quantity> = Vec::new();
+        if r > 2 {
+            quantity.push((
                 &title2,
                 "[rad]",
-                Box::new(|s: &Sample| s.levels[1].deviation),
-            ),
-            (
-                "‖x̂_3 − x_3‖ (posture)",
-                "[rad]",
-                Box::new(|s: &Sample| s.levels[2].deviation),
-            ),
-            (
-                "level-3 task error ‖x_3 − x_3^d‖",
-                "[rad]",
-                Box::new(|s: &Sample| s.levels[2].task_error),
-            ),
-        ];
+                Box::new(|s: &Sample| s.levels.get(1).map_or(0.0, |l| l.deviation)),
+            ));
+        }
+        quantity.push((
+            &title_last,
+            "[rad]",
+            Box::new(move |s: &Sample| s.levels.get(last).map_or(0.0, |l| l.deviation)),
+        ));
+        quantity.push((
+            &title_error,
+            "[rad]",
+            Box::new(move |s: &Sample| s.levels.get(last).map_or(0.0, |l| l.task_error)),
+        ));
+        let cells = area.split_evenly((quantity.len(), 1));
         for (cell, (title, unit, f)) in cells.iter().zip(quantity.iter()) {
             let lines: Vec<Line> = runs
                 .iter()

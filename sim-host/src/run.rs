@@ -329,7 +329,7 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
 /// instant (the times of the changes are appended to `step_times`), every
 /// sample goes to `sink`.
 #[allow(clippy::too_many_arguments)]
-fn drive<L, const N: usize, const F: usize>(
+pub(crate) fn drive<L, const N: usize, const F: usize>(
     plant: &Plant<N, F>,
     ctl: &mut Ctl<L, N, F>,
     q0: SVector<f64, N>,
@@ -444,6 +444,7 @@ pub fn run_streaming(
                 &mut forward,
             )
         })(),
+        "robot" => crate::robot::run(sc, kind, &opts, &mut step_times, tick_ref, &mut forward),
         other => Err(anyhow!("unknown scenario `{other}`")),
     };
     if let Some(pb) = pb {
@@ -501,6 +502,11 @@ pub fn apply_tanks(sc: &mut Scenario, local: &[Tank], global: Tank) -> Result<()
             *dst = *src;
         }
         p.global_tank = global;
+    } else if let Some(r) = sc.robot.as_mut() {
+        for (dst, src) in r.tanks.iter_mut().zip(local) {
+            *dst = *src;
+        }
+        r.global_tank = global;
     } else {
         return Err(anyhow!("scenario has no parameter table"));
     }

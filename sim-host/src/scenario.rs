@@ -12,6 +12,10 @@ pub const JUSTIN_TOML: &str = include_str!("../scenarios/justin.toml");
 /// The embedded Franka Panda scenario (`phic-urdf`, [`phic::paper::panda_controller`]).
 pub const PANDA_TOML: &str = include_str!("../scenarios/panda.toml");
 
+/// The base of a user's robot scenario (`--robot FILE.urdf --config
+/// hierarchy.toml`; the `[robot]` table and `q0` come from the config).
+pub const ROBOT_TOML: &str = include_str!("../scenarios/robot.toml");
+
 /// Names of the shipped scenarios.
 pub const SCENARIOS: [&str; 3] = ["planar", "justin", "panda"];
 
@@ -223,6 +227,16 @@ pub struct Step {
     /// Panda: elbow joint (`panda_joint4`) offset \[rad\].
     #[serde(default)]
     pub elbow: f64,
+    /// Robot: orientation offset of the level-1 frame, a rotation vector
+    /// \[rad\] in the world frame (`R_d = exp(rotation) R_0`).
+    #[serde(default)]
+    pub rotation: [f64; 3],
+    /// Robot: offset of the level-2 joint \[rad or m\].
+    #[serde(default)]
+    pub joint: f64,
+    /// Robot: offset of the level-2 point coordinate \[m\].
+    #[serde(default)]
+    pub point: f64,
 }
 
 /// A complete scenario.
@@ -271,6 +285,9 @@ pub struct Scenario {
     /// Panda parameters.
     #[serde(default)]
     pub panda: Option<PandaSection>,
+    /// The user's robot and hierarchy (`scenario = "robot"`, docs/robots.md).
+    #[serde(default)]
+    pub robot: Option<crate::robot::RobotSection>,
     /// Reference steps (Justin, Panda).
     #[serde(default)]
     pub steps: Vec<Step>,
@@ -298,8 +315,10 @@ pub fn embedded(name: &str) -> Result<&'static str> {
         "planar" => Ok(PLANAR_TOML),
         "justin" => Ok(JUSTIN_TOML),
         "panda" => Ok(PANDA_TOML),
+        "robot" => Ok(ROBOT_TOML),
         other => bail!(
-            "unknown scenario `{other}` (known: {})",
+            "unknown scenario `{other}` (known: {}; a robot of your own: --robot FILE.urdf \
+             --config hierarchy.toml)",
             SCENARIOS.join(", ")
         ),
     }
@@ -370,6 +389,19 @@ impl Scenario {
                 .parse()
                 .with_context(|| format!("config `{}` is not valid TOML", path.display()))?;
             merge(&mut table, over);
+            // robot.urdf is relative to the file that names it.
+            if let Some(toml::Value::String(u)) = table
+                .get_mut("robot")
+                .and_then(|r| r.as_table_mut())
+                .and_then(|r| r.get_mut("urdf"))
+            {
+                let p = std::path::Path::new(u.as_str());
+                if p.is_relative() {
+                    if let Some(dir) = path.parent() {
+                        *u = dir.join(p).display().to_string();
+                    }
+                }
+            }
         }
         for s in sets {
             set(&mut table, s)?;
@@ -390,20 +422,50 @@ impl Scenario {
             .filter(|(_, s)| s.time > self.duration)
             .map(|(k, s)| format!("steps[{k}] at {} s", s.time))
             .collect();
-        if late.is_empty() {
-            vec![]
-        } else {
-            vec![format!(
+        let mut notes = Vec::new();
+        if !late.is_empty() {
+            notes.push(format!(
                 "{} after the end of the run (duration = {} s): not applied",
                 late.join(", "),
                 self.duration
-            )]
+            ));
         }
+        if let Some(r) = &self.robot {
+            let dims: usize = r.template.dims().iter().sum();
+            if dims >= self.q0.len() {
+                notes.push(format!(
+                    "template {} fills the robot's {} joints above the posture level: the \
+                     posture level has no direction left (it holds nothing; constant damping, \
+                     its torque is rounding)",
+                    r.template.name(),
+                    self.q0.len()
+                ));
+            }
+        }
+        notes
     }
 
     /// Checks ranges, dimensions and combinations; every message names the
     /// scenario entry and its value.
     pub fn validate(&self) -> Result<()> {
+        if self.scenario != "robot" {
+            if self.robot.is_some() {
+                bail!(
+                    "a [robot] table in the {} scenario would be ignored: remove it (a robot of \
+                     your own runs with --robot FILE.urdf)",
+                    self.scenario
+                );
+            }
+            for (k, s) in self.steps.iter().enumerate() {
+                if s.rotation != [0.0; 3] || s.joint != 0.0 || s.point != 0.0 {
+                    bail!(
+                        "steps[{k}]: rotation, joint and point are entries of a robot scenario \
+                         (--robot); the {} scenario does not use them",
+                        self.scenario
+                    );
+                }
+            }
+        }
         let n = match self.scenario.as_str() {
             "planar" => {
                 if self.planar.is_none() {
@@ -470,7 +532,22 @@ impl Scenario {
                 }
                 7
             }
-            other => bail!("unknown scenario kind `{other}` (planar, justin, panda)"),
+            "robot" => {
+                let Some(r) = &self.robot else {
+                    bail!(
+                        "scenario robot needs a [robot] table (the URDF, the template and its \
+                         gains: docs/robots.md)"
+                    );
+                };
+                if self.planar.is_some() || self.justin.is_some() || self.panda.is_some() {
+                    bail!(
+                        "a [planar], [justin] or [panda] table in a robot scenario would be \
+                         ignored: remove it"
+                    );
+                }
+                crate::robot::validate(r, &self.steps)?
+            }
+            other => bail!("unknown scenario kind `{other}` (planar, justin, panda, robot)"),
         };
         if self.q0.len() != n {
             bail!(
@@ -630,8 +707,15 @@ impl Scenario {
                     }
                 }
             }
-            if !s.elbow.is_finite() {
-                bail!("steps[{k}].elbow = {}: must be finite", s.elbow);
+            for (name, v) in [("elbow", s.elbow), ("joint", s.joint), ("point", s.point)] {
+                if !v.is_finite() {
+                    bail!("steps[{k}].{name} = {v}: must be finite");
+                }
+            }
+            for (i, x) in s.rotation.iter().enumerate() {
+                if !x.is_finite() {
+                    bail!("steps[{k}].rotation[{i}] = {x}: must be finite");
+                }
             }
         }
         Ok(())

@@ -551,3 +551,210 @@ fn compare_panda_writes_csv_json_and_the_figures() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn repo(path: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(path)
+}
+
+#[test]
+fn compare_robot_writes_csv_json_and_the_figures() {
+    // Property (issue 11, item 4): `compare --robot FILE.urdf --config
+    // hierarchy.toml` gives the outputs of the built-in scenarios, with the
+    // template's levels and units.
+    let dir = temp("robot");
+    let out = bin()
+        .args(["compare", "--robot"])
+        .arg(repo("urdf/data/panda.urdf"))
+        .arg("--config")
+        .arg(repo(
+            "sim-host/robots/panda-position_orientation_posture.toml",
+        ))
+        .args(["--duration", "1", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(summary["scenario"], "robot");
+    for c in ["classical", "local", "global"] {
+        assert!(
+            summary["controllers"][c]["energy_generated"].is_number(),
+            "{c}"
+        );
+        let csv = std::fs::read_to_string(dir.join(format!("{c}.csv"))).expect("csv");
+        let header = csv.lines().next().expect("header").to_string();
+        assert!(header.contains("task_error_1[m]"), "{header}");
+        assert!(header.contains("task_error_2[rad]"), "{header}");
+        assert!(header.contains("task_error_3[rad]"), "{header}");
+        assert!(!header.contains("task_error_4"), "{header}");
+    }
+    for f in ["fig7_energies", "fig8_deviations", "fig_conditioning"] {
+        assert!(dir.join(format!("{f}.png")).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+
+    // `run` with one controller, a two-level template.
+    let dir = temp("robot-run");
+    let out = bin()
+        .args(["run", "--controller", "local", "--robot"])
+        .arg(repo("urdf/data/panda.urdf"))
+        .arg("--config")
+        .arg(repo("sim-host/robots/panda-pose_posture.toml"))
+        .args(["--duration", "0.6", "--no-plots", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(dir.join("local.csv")).expect("csv");
+    assert!(csv
+        .lines()
+        .next()
+        .expect("header")
+        .contains("task_error_2[rad]"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn dynamics_and_urdf_of_a_robot() {
+    // Property: `dynamics --robot` prints M, C, g, the frames and the levels
+    // of the user's robot (7×7 M symmetric, level 1 the 3-D hand position
+    // equal to the frame position); `urdf --robot` summarises the loaded
+    // tree (7 joints after locking, the URDF's limits).
+    let out = bin()
+        .args(["dynamics", "--robot"])
+        .arg(repo("urdf/data/panda.urdf"))
+        .arg("--config")
+        .arg(repo("sim-host/robots/panda-position_joint_posture.toml"))
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    let m = v["M"].as_array().expect("M");
+    assert_eq!(m.len(), 7);
+    assert_eq!(m[1][4], m[4][1]);
+    assert_eq!(v["g"].as_array().expect("g").len(), 7);
+    assert_eq!(v["frames"][0]["link"], "panda_hand");
+    assert_eq!(v["levels"][0]["x"], v["frames"][0]["position"]);
+    assert_eq!(v["levels"][1]["J"][0][3], 1.0);
+    assert_eq!(v["levels"].as_array().expect("levels").len(), 3);
+
+    let out = bin()
+        .args(["urdf", "--robot"])
+        .arg(repo("urdf/data/panda.urdf"))
+        .args([
+            "--lock",
+            "panda_finger_joint1=0.02",
+            "--lock",
+            "panda_finger_joint2=0.02",
+        ])
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["robot"], "panda");
+    assert_eq!(v["joints"], 7);
+    assert_eq!(v["bodies"][3]["joint"], "panda_joint4");
+    assert_eq!(v["bodies"][3]["limits"]["upper"], -0.0698);
+    assert_eq!(v["bodies"][0]["limits"]["effort"], 87.0);
+
+    // Without locking the mimic finger joint the error says what to do.
+    let out = bin()
+        .args(["urdf", "--robot"])
+        .arg(repo("urdf/data/panda.urdf"))
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("mimic joints are not supported (lock it)")
+    );
+}
+
+#[test]
+fn codegen_writes_the_firmware_panda() {
+    // Property: `phic-sim codegen` with the Panda's options writes exactly
+    // the committed firmware model (the command in firmware/README.md).
+    let out = bin()
+        .arg("codegen")
+        .arg(repo("urdf/data/panda.urdf"))
+        .args([
+            "--lock",
+            "panda_finger_joint1=0.02",
+            "--lock",
+            "panda_finger_joint2=0.02",
+            "--frame",
+            "panda_hand",
+            "--frame",
+            "panda_link4",
+            "--name",
+            "PANDA",
+        ])
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let committed =
+        std::fs::read_to_string(repo("firmware/src/panda_model.rs")).expect("firmware model");
+    assert_eq!(String::from_utf8_lossy(&out.stdout), committed);
+    let out = bin()
+        .arg("codegen")
+        .arg(repo("urdf/data/panda.urdf"))
+        .args(["--lock", "panda_finger_joint1", "--name", "panda"])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--lock expects joint=value"));
+}
+
+#[test]
+fn robot_arguments_are_checked() {
+    // Property: --robot needs --config; a scenario and --robot exclude each
+    // other; a bad entry fails cleanly (exit 2, no output left).
+    fails_clean(
+        &["compare", "--robot", "arm.urdf"],
+        &["--robot arm.urdf needs --config hierarchy.toml"],
+    );
+    fails_clean(
+        &[
+            "compare", "panda", "--robot", "arm.urdf", "--config", "x.toml",
+        ],
+        &["give a scenario (panda) or --robot arm.urdf, not both"],
+    );
+    let urdf = repo("urdf/data/panda.urdf").display().to_string();
+    let config = repo("sim-host/robots/panda-pose_joint_posture.toml")
+        .display()
+        .to_string();
+    fails_clean(
+        &[
+            "compare",
+            "--robot",
+            &urdf,
+            "--config",
+            &config,
+            "--set",
+            "robot.joint=\"elbow\"",
+        ],
+        &["robot.joint = \"elbow\": no movable joint of that name"],
+    );
+}

@@ -1,0 +1,251 @@
+//! The user's robot through `--robot FILE.urdf --config hierarchy.toml`
+//! (phic_sim::robot): the Panda URDF under every hierarchy template, a
+//! 6-joint robot, the built-in panda scenario reproduced through the robot
+//! path, and the errors that name the TOML entry.
+
+use phic::paper::Kind;
+use phic_sim::campaign::tolerance;
+use phic_sim::output::figures;
+use phic_sim::run;
+use phic_sim::scenario::Scenario;
+
+const TEMPLATES: [&str; 5] = [
+    "pose_posture",
+    "position_orientation_posture",
+    "pose_joint_posture",
+    "pose_point_posture",
+    "position_joint_posture",
+];
+
+fn root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn config(template: &str) -> std::path::PathBuf {
+    root().join(format!("sim-host/robots/panda-{template}.toml"))
+}
+
+fn urdf_set() -> String {
+    format!(
+        "robot.urdf=\"{}\"",
+        root().join("urdf/data/panda.urdf").display()
+    )
+}
+
+fn load(template: &str, sets: &[&str]) -> anyhow::Result<Scenario> {
+    let mut all = vec![urdf_set()];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    Scenario::load("robot", Some(&config(template)), &all)
+}
+
+/// Runs the three controllers and checks that the tank controllers
+/// generate no energy (total storage, and per level for local tanks, within
+/// the campaign's tolerance) while the classical law does (so the steps
+/// excite what the tanks guard), and that level 1 reaches its goal.
+fn no_energy_generated(sc: &Scenario, what: &str) {
+    let runs: Vec<_> = run::KINDS
+        .iter()
+        .map(|&k| run::run(sc, k, false).unwrap_or_else(|e| panic!("{what} {k:?}: {e:#}")))
+        .collect();
+    let f: Vec<_> = runs.iter().map(figures).collect();
+    assert_eq!(runs[0].kind, Kind::Classical);
+    assert!(
+        f[0].energy_generated > 1e-3,
+        "{what}: classical rise {} (the steps should excite the lower levels)",
+        f[0].energy_generated
+    );
+    for (r, x) in runs.iter().zip(&f).skip(1) {
+        let largest = r.samples.iter().map(|s| s.storage).fold(0.0, f64::max);
+        let tol = tolerance(largest);
+        assert!(
+            x.energy_generated <= tol,
+            "{what} {:?}: total rise {} > {tol}",
+            r.kind,
+            x.energy_generated
+        );
+        if r.kind == Kind::LocalTanks {
+            assert!(
+                x.level_energy_generated.iter().all(|v| *v <= tol),
+                "{what}: local level rises {:?}",
+                x.level_energy_generated
+            );
+        }
+        assert!(
+            x.final_task_error[0] < 1e-2,
+            "{what} {:?}: level 1 error {:?}",
+            r.kind,
+            x.final_task_error
+        );
+    }
+}
+
+#[test]
+fn every_template_on_the_panda_generates_no_energy() {
+    for t in TEMPLATES {
+        let sc = load(t, &[]).unwrap_or_else(|e| panic!("{t}: {e:#}"));
+        assert_eq!(sc.q0.len(), 7);
+        no_energy_generated(&sc, t);
+    }
+}
+
+#[test]
+fn a_six_joint_robot_runs_too() {
+    // Property: with panda_joint7 locked the Panda is a 6-joint arm; the
+    // position + orientation template (posture left with no direction)
+    // runs and its tank controllers generate no energy.
+    let sc = load(
+        "position_orientation_posture",
+        &[
+            "duration=3.0",
+            "robot.lock={panda_finger_joint1=0.02,panda_finger_joint2=0.02,panda_joint7=0.7853981633974483}",
+            "q0=[0.0,-0.7853981633974483,0.0,-2.356194490192345,0.0,1.5707963267948966]",
+        ],
+    )
+    .expect("6-joint scenario");
+    assert_eq!(sc.q0.len(), 6);
+    no_energy_generated(&sc, "6 joints");
+}
+
+#[test]
+fn the_robot_path_reproduces_the_panda_scenario() {
+    // Property: the Panda URDF through --robot with template
+    // position_joint_posture, the panda scenario's gains, tanks and steps is
+    // the built-in panda scenario: one closed-loop path, the same samples.
+    let builtin = Scenario::load("panda", None, &["duration=3.0".into()]).expect("panda");
+    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
+                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
+    let sc = load("position_joint_posture", &["duration=3.0", steps]).expect("robot");
+    for kind in run::KINDS {
+        let a = run::run(&builtin, kind, false).expect("panda run");
+        let b = run::run(&sc, kind, false).expect("robot run");
+        assert_eq!(a.step_times, b.step_times);
+        assert_eq!(a.samples.len(), b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples) {
+            for (u, v) in x.tau.iter().zip(&y.tau) {
+                assert!(
+                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
+                    "{kind:?} t = {}: {u} vs {v}",
+                    x.t
+                );
+            }
+            assert!((x.storage - y.storage).abs() <= 1e-9 * (1.0 + x.storage.abs()));
+        }
+    }
+}
+
+fn refused(template: &str, sets: &[&str], needle: &str) {
+    let e = load(template, sets).expect_err(needle);
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains(needle),
+        "{sets:?}:\n{msg}\nshould contain\n{needle}"
+    );
+}
+
+#[test]
+fn bad_names_and_dimensions_name_the_entry() {
+    // Property: each wrong entry of the [robot] table or the steps is
+    // refused with a message naming it (and the URDF element when there is one).
+    let t = "pose_joint_posture";
+    refused(
+        t,
+        &["robot.frame=\"panda_nose\""],
+        "robot.frame = \"panda_nose\": URDF",
+    );
+    refused(t, &["robot.frame=\"panda_nose\""], "panda_nose");
+    refused(
+        t,
+        &["robot.joint=\"panda_joint9\""],
+        "robot.joint = \"panda_joint9\": no movable joint of that name in the URDF (movable \
+         after locking: panda_joint1, panda_joint2",
+    );
+    refused(
+        "pose_point_posture",
+        &["robot.point=\"elbow\""],
+        "robot.point = \"elbow\"",
+    );
+    refused(
+        t,
+        &["robot.lock={panda_finger_joint1=0.02,panda_finger_joint3=0.02}"],
+        "robot.lock.panda_finger_joint3",
+    );
+    refused(
+        t,
+        &["robot.lock={panda_finger_joint1=0.02}"],
+        "panda_finger_joint2",
+    );
+    refused(
+        t,
+        &["robot.tanks=[{init=0,min=0.5,max=2}]"],
+        "robot.tanks has 1 entries: template pose_joint_posture has 3 levels, so it needs 2 \
+         (levels 2 and 3)",
+    );
+    refused(
+        "pose_posture",
+        &["robot.drift_gain=[5,5]"],
+        "robot.drift_gain has 2 entries: template pose_posture has 2 levels, so it needs 1 (level 2)",
+    );
+    refused(
+        t,
+        &["robot.tanks=[{init=0,min=3,max=2},{init=0,min=0.5,max=5}]"],
+        "robot.tanks[0].min = 3: must satisfy 0 <= min < max = 2 (local tank of level 2)",
+    );
+    refused(
+        t,
+        &["robot.joint_stiffness=-1"],
+        "robot.joint_stiffness = -1: must be positive",
+    );
+    refused(
+        "position_joint_posture",
+        &["robot.rotation_stiffness=20"],
+        "robot.rotation_stiffness is not used by template position_joint_posture: remove it",
+    );
+    refused(
+        "pose_point_posture",
+        &["robot.point_axis=\"w\""],
+        "robot.point_axis = \"w\": must be \"x\", \"y\" or \"z\"",
+    );
+    refused(
+        "position_joint_posture",
+        &["steps=[{time=0.5,rotation=[0,0,0.1]}]"],
+        "steps[0].rotation: template position_joint_posture has no orientation level",
+    );
+    refused(
+        t,
+        &["steps=[{time=0.5,torso=[0.1,0,0]}]"],
+        "steps[0]: left_hand, right_hand, torso and elbow are entries of the justin and panda",
+    );
+    refused(t, &["robot.template=\"pose\""], "invalid scenario");
+    refused(
+        t,
+        &["q0=[0,0,0]"],
+        "q0 has 3 entries, the robot model has 7 joints",
+    );
+    // Dimensions: 6 joints cannot hold a pose and a joint above the posture.
+    refused(
+        t,
+        &[
+            "robot.lock={panda_finger_joint1=0.02,panda_finger_joint2=0.02,panda_joint7=0}",
+            "q0=[0,0,0,-2,0,1.5]",
+        ],
+        "template pose_joint_posture puts 7 task dimensions above the posture level (6 + 1), \
+         more than the robot's 6 joints",
+    );
+    // Joint count: 5 after locking.
+    refused(
+        t,
+        &["robot.lock={panda_finger_joint1=0.02,panda_finger_joint2=0.02,panda_joint7=0,panda_joint6=1}"],
+        "the robot has 5 movable joints after locking (panda_joint1",
+    );
+    // A missing URDF file names the path.
+    let e = Scenario::load(
+        "robot",
+        Some(&config(t)),
+        &["robot.urdf=\"/nonexistent/arm.urdf\"".to_string()],
+    )
+    .expect_err("missing file");
+    assert!(
+        format!("{e:#}").contains("cannot read URDF `/nonexistent/arm.urdf`"),
+        "{e:#}"
+    );
+}
