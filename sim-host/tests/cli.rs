@@ -460,7 +460,12 @@ fn the_readme_commands_run() {
             continue;
         }
         assert!(!cmd.contains('…'), "README: `{cmd}`");
-        let out = bin().args(cmd.split_whitespace()).output().expect("run");
+        // From the repository root, where the README's paths start.
+        let out = bin()
+            .args(cmd.split_whitespace())
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .output()
+            .expect("run");
         assert!(
             out.status.success(),
             "README: `{cmd}`: {}",
@@ -468,7 +473,7 @@ fn the_readme_commands_run() {
         );
         checked += 1;
     }
-    assert!(checked >= 3, "README has {checked} dynamics/urdf commands");
+    assert!(checked >= 5, "README has {checked} dynamics/urdf commands");
 }
 
 #[test]
