@@ -93,6 +93,69 @@
 //! (body, joint and frame names: a few hundred bytes for a typical arm) once
 //! per call with [`Box::leak`]; load a model once at start-up, not in a loop.
 //!
+//! ## A custom robot and a custom hierarchy
+//!
+//! A three-joint arm of your own (a base yaw joint, two pitch joints, a
+//! tool frame on a fixed joint) and a hierarchy of your own: level 1 the
+//! tool's height `z` and forward position `x` (2), level 2 the posture of
+//! all joints (over-full: 1 direction left), with a local tank on level 2.
+//! Any task of `phic::task` stacks the same way, up to 8 levels.
+//!
+//! ```
+//! use nalgebra::{SMatrix, SVector};
+//! use phic::controller::{Controller, Policy, TaskLevel};
+//! use phic::model::FrameKinematics;
+//! use phic::tank::TankParams;
+//! use phic::task::{Damping, FramePosition, JointTask, LinearSpring};
+//!
+//! let link = |name: &str, mass: f64, z: f64| format!(
+//!     r#"<link name="{name}"><inertial><origin xyz="0 0 {z}"/><mass value="{mass}"/>
+//!        <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.005"/></inertial></link>"#);
+//! let joint = |name: &str, parent: &str, child: &str, z: f64, axis: &str| format!(
+//!     r#"<joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>
+//!        <origin xyz="0 0 {z}"/><axis xyz="{axis}"/>
+//!        <limit lower="-3" upper="3" effort="50" velocity="2"/></joint>"#);
+//! let urdf = format!(
+//!     r#"<robot name="arm3"><link name="base"/>{}{}{}<link name="tool"/>{}{}{}
+//!        <joint name="tool_joint" type="fixed"><parent link="upper"/><child link="tool"/>
+//!        <origin xyz="0 0 0.4"/></joint></robot>"#,
+//!     link("turret", 2.0, 0.05), link("lower", 1.5, 0.2), link("upper", 1.0, 0.2),
+//!     joint("yaw", "base", "turret", 0.1, "0 0 1"),
+//!     joint("shoulder", "turret", "lower", 0.1, "0 1 0"),
+//!     joint("elbow", "lower", "upper", 0.4, "0 1 0"));
+//! let options = phic_urdf::Options { frames: vec!["tool".into()], ..Default::default() };
+//! let robot = phic_urdf::load::<3, 1>(&urdf, &options)?;
+//! let model = robot.model::<f64>()?;
+//! let tool = robot.frame("tool").ok_or("no tool frame")?;
+//!
+//! let q0 = SVector::<f64, 3>::new(0.0, 0.4, 0.8);
+//! let p0 = model.frame_pose(tool, &q0)?.translation.vector;
+//! let l1 = TaskLevel::new(
+//!     FramePosition::<2>::new(tool, [2, 0])?,        // world z, then x (m)
+//!     LinearSpring::isotropic(300.0)?,               // N/m
+//!     Damping::modal(0.7)?,
+//!     SVector::<f64, 2>::new(p0.z + 0.05, p0.x),     // 5 cm up
+//! );
+//! let l2 = TaskLevel::new(
+//!     JointTask::identity(),
+//!     LinearSpring::isotropic(10.0)?,                // N·m/rad
+//!     Damping::modal(0.7)?,
+//!     q0,
+//! )
+//! .with_drift_gain(SMatrix::identity() * 5.0)        // 1/s
+//! .with_tank(TankParams::new(0.0, 0.1, 1.0, 0.0)?);  // E^init, E^min, E^max, δ (J)
+//! let mut ctl = Controller::new((l1, l2), Policy::LocalTanks, 1e-3)?;
+//! ctl.reset(&model, &q0)?;
+//! let out = ctl.step(&model, &q0, &SVector::zeros())?;
+//! // At rest the torque is the gravity compensation plus the level-1 spring
+//! // pulling the tool up: J_1ᵀ F_1 (level 2 is at its goal, its tank empty).
+//! let mut g = SVector::<f64, 3>::zeros();
+//! phic::model::RobotModel::gravity(&model, &q0, &mut g)?;
+//! assert!((out.torque - g).norm() > 1.0);
+//! assert_eq!(out.diagnostics.levels().len(), 2);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
 //! ## The Panda
 //!
 //! [`panda`] ships the Franka Emika Panda (`data/panda.urdf`, from
