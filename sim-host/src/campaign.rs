@@ -35,13 +35,14 @@
 //! loop too stiff to integrate) is judged up to its stop, and counted apart
 //! by its reason.
 //!
-//! Invalid parameter sets are drawn too ([`invalid_case`], [`invalid_justin_case`]): each must be
+//! Invalid parameter sets are drawn too ([`invalid_case`], [`invalid_justin_case`],
+//! [`invalid_panda_case`]): each must be
 //! refused at construction with the typed error that names its level (or
 //! the global tank) and field.
 
 use anyhow::{anyhow, Result};
 use phic::error::{Field, Site};
-use phic::paper::{self, JustinParams, Kind, PlanarParams};
+use phic::paper::{self, JustinParams, Kind, PandaParams, PlanarParams};
 
 use crate::output::max_rise;
 use crate::run;
@@ -596,10 +597,83 @@ pub fn invalid_justin_case(seed: u64) -> (JustinParams, Kind, phic::Error) {
     }
 }
 
-/// Checks one invalid case (planar for even seeds, Justin-like for odd
-/// ones): the controller is refused with exactly the expected error.
+/// An invalid Franka Panda parameter set ([`paper::panda_controller`]),
+/// the elbow joint index it uses, and the error it must give.
+pub fn invalid_panda_case(seed: u64) -> (PandaParams, usize, Kind, phic::Error) {
+    let mut rng = Rng::new(seed);
+    let mut p = PandaParams::default();
+    let bad = [f64::NAN, -1.0, 0.0, f64::INFINITY][rng.index(4)];
+    let at = |level, field| phic::Error::InvalidParameter {
+        site: Site::Level(level),
+        field,
+    };
+    let elbow = run::PANDA_ELBOW;
+    match rng.index(8) {
+        0 => {
+            p.hand_stiffness = bad;
+            (p, elbow, kind_of(&mut rng), at(1, Field::Stiffness))
+        }
+        1 => {
+            p.elbow_stiffness = bad;
+            (p, elbow, kind_of(&mut rng), at(2, Field::Stiffness))
+        }
+        2 => {
+            p.posture_stiffness = bad;
+            (p, elbow, kind_of(&mut rng), at(3, Field::Stiffness))
+        }
+        // The damping ratio of every level: the first level names it.
+        3 => {
+            p.damping_ratio = bad;
+            (p, elbow, kind_of(&mut rng), at(1, Field::Damping))
+        }
+        4 => {
+            let k = rng.index(2);
+            p.drift_gain[k] = bad;
+            let kind = [Kind::LocalTanks, Kind::GlobalTank][rng.index(2)];
+            (p, elbow, kind, at(2 + k as u8, Field::DriftGain))
+        }
+        5 => {
+            let k = rng.index(2);
+            p.tanks[k].max = -rng.uniform(0.0, 1.0);
+            (p, elbow, Kind::LocalTanks, at(2 + k as u8, Field::TankMax))
+        }
+        // An elbow joint that the 7-joint arm does not have.
+        6 => (p, 7 + rng.index(10), kind_of(&mut rng), at(2, Field::Task)),
+        _ => {
+            p.global_tank.init = p.global_tank.max * rng.uniform(1.01, 2.0);
+            (
+                p,
+                elbow,
+                Kind::GlobalTank,
+                phic::Error::InvalidParameter {
+                    site: Site::GlobalTank,
+                    field: Field::TankInit,
+                },
+            )
+        }
+    }
+}
+
+/// Checks one invalid case (planar for seeds `≡ 0 mod 3`, Justin-like for
+/// `≡ 1`, the Panda for `≡ 2`): the controller is refused with exactly the
+/// expected error.
 pub fn check_invalid(seed: u64) -> Result<()> {
-    let (got, expected) = if seed % 2 == 0 {
+    let (got, expected) = if seed % 3 == 2 {
+        let (p, elbow, kind, expected) = invalid_panda_case(seed);
+        let model = phic::model::KinematicTree::<f64, 7, 2>::new(run::panda_desc()?)
+            .map_err(|e| anyhow!("model: {e}"))?;
+        let q = nalgebra::SVector::<f64, 7>::from(phic_urdf::panda::Q_HOME);
+        let c = paper::panda_controller::<f64, 2>(
+            &p,
+            kind,
+            &model,
+            phic_urdf::panda::HAND,
+            elbow,
+            &q,
+            1e-3,
+        );
+        (c.map(|_| ()), expected)
+    } else if seed % 3 == 0 {
         let (p, kind, expected) = invalid_case(seed);
         (
             paper::planar_controller::<f64>(&p, kind, 1e-3).map(|_| ()),

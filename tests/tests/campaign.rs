@@ -45,3 +45,19 @@ fn passivity_campaign() {
         run - singular - stopped
     );
 }
+
+#[test]
+fn invalid_panda_sets_are_refused_with_their_level_and_field() {
+    // Property: every invalid Panda set (seeds ≡ 2 mod 3 of the campaign) is
+    // refused by `panda_controller` with exactly its typed error, and the
+    // draws cover every kind of invalid entry (8 kinds: the three
+    // stiffnesses, the damping ratio, drift gains, tanks, the elbow index,
+    // the global tank).
+    let mut kinds = std::collections::BTreeSet::new();
+    for seed in (2..600u64).step_by(3) {
+        campaign::check_invalid(seed).expect("refused with the expected error");
+        let (_, elbow, _, e) = campaign::invalid_panda_case(seed);
+        kinds.insert(format!("{e:?} {}", elbow >= 7));
+    }
+    assert!(kinds.len() >= 8, "{kinds:#?}");
+}
