@@ -3,10 +3,22 @@
 //! URDF tools of the command line (`codegen`, `urdf --robot`, `dynamics
 //! --robot`). See docs/robots.md.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context, Result};
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+use phic::controller::{ControlLevels, Controller, Policy, TaskLevel};
+use phic::model::{FrameId, KinematicTree};
+use phic::paper::{Kind, TankSpec};
+use phic::task::{
+    Damping, FrameOrientation, FramePose, FramePosition, JointTask, LinearSpring, PoseSpring,
+};
 use phic_urdf::{Options, RobotParts};
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::{validate_tank, Scenario, Step, Tank};
+use crate::sim::{Ctl, Plant, Sample, SimOptions, Tree};
 
 /// Parses `--lock joint=value` arguments.
 pub fn parse_locks(locks: &[String]) -> Result<Vec<(String, f64)>> {
@@ -63,20 +75,6 @@ pub fn codegen(path: &Path, options: &Options, name: &str, out: Option<&Path>) -
 }
 
 // ------------------------------------------------------------ the [robot] table
-
-use std::collections::BTreeMap;
-
-use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
-use phic::controller::{ControlLevels, Controller, Policy, TaskLevel};
-use phic::model::{FrameId, KinematicTree};
-use phic::paper::{Kind, TankSpec};
-use phic::task::{
-    Damping, FrameOrientation, FramePose, FramePosition, JointTask, LinearSpring, PoseSpring,
-};
-use serde::{Deserialize, Serialize};
-
-use crate::scenario::{validate_tank, Scenario, Step, Tank};
-use crate::sim::{Ctl, Plant, Sample, SimOptions, Tree};
 
 /// The hierarchy templates of `[robot] template` (docs/robots.md). The
 /// last level is always the posture of all joints (over-full: it acts in
