@@ -93,6 +93,69 @@
 //! (body, joint and frame names: a few hundred bytes for a typical arm) once
 //! per call with [`Box::leak`]; load a model once at start-up, not in a loop.
 //!
+//! ## A custom robot and a custom hierarchy
+//!
+//! A three-joint arm of your own (a base yaw joint, two pitch joints, a
+//! tool frame on a fixed joint) and a hierarchy of your own: level 1 the
+//! tool's height `z` and forward position `x` (2), level 2 the posture of
+//! all joints (over-full: 1 direction left), with a local tank on level 2.
+//! Any task of `phic::task` stacks the same way, up to 8 levels.
+//!
+//! ```
+//! use nalgebra::{SMatrix, SVector};
+//! use phic::controller::{Controller, Policy, TaskLevel};
+//! use phic::model::FrameKinematics;
+//! use phic::tank::TankParams;
+//! use phic::task::{Damping, FramePosition, JointTask, LinearSpring};
+//!
+//! let link = |name: &str, mass: f64, z: f64| format!(
+//!     r#"<link name="{name}"><inertial><origin xyz="0 0 {z}"/><mass value="{mass}"/>
+//!        <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.005"/></inertial></link>"#);
+//! let joint = |name: &str, parent: &str, child: &str, z: f64, axis: &str| format!(
+//!     r#"<joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>
+//!        <origin xyz="0 0 {z}"/><axis xyz="{axis}"/>
+//!        <limit lower="-3" upper="3" effort="50" velocity="2"/></joint>"#);
+//! let urdf = format!(
+//!     r#"<robot name="arm3"><link name="base"/>{}{}{}<link name="tool"/>{}{}{}
+//!        <joint name="tool_joint" type="fixed"><parent link="upper"/><child link="tool"/>
+//!        <origin xyz="0 0 0.4"/></joint></robot>"#,
+//!     link("turret", 2.0, 0.05), link("lower", 1.5, 0.2), link("upper", 1.0, 0.2),
+//!     joint("yaw", "base", "turret", 0.1, "0 0 1"),
+//!     joint("shoulder", "turret", "lower", 0.1, "0 1 0"),
+//!     joint("elbow", "lower", "upper", 0.4, "0 1 0"));
+//! let options = phic_urdf::Options { frames: vec!["tool".into()], ..Default::default() };
+//! let robot = phic_urdf::load::<3, 1>(&urdf, &options)?;
+//! let model = robot.model::<f64>()?;
+//! let tool = robot.frame("tool").ok_or("no tool frame")?;
+//!
+//! let q0 = SVector::<f64, 3>::new(0.0, 0.4, 0.8);
+//! let p0 = model.frame_pose(tool, &q0)?.translation.vector;
+//! let l1 = TaskLevel::new(
+//!     FramePosition::<2>::new(tool, [2, 0])?,        // world z, then x (m)
+//!     LinearSpring::isotropic(300.0)?,               // N/m
+//!     Damping::modal(0.7)?,
+//!     SVector::<f64, 2>::new(p0.z + 0.05, p0.x),     // 5 cm up
+//! );
+//! let l2 = TaskLevel::new(
+//!     JointTask::identity(),
+//!     LinearSpring::isotropic(10.0)?,                // N·m/rad
+//!     Damping::modal(0.7)?,
+//!     q0,
+//! )
+//! .with_drift_gain(SMatrix::identity() * 5.0)        // 1/s
+//! .with_tank(TankParams::new(0.0, 0.1, 1.0, 0.0)?);  // E^init, E^min, E^max, δ (J)
+//! let mut ctl = Controller::new((l1, l2), Policy::LocalTanks, 1e-3)?;
+//! ctl.reset(&model, &q0)?;
+//! let out = ctl.step(&model, &q0, &SVector::zeros())?;
+//! // At rest the torque is the gravity compensation plus the level-1 spring
+//! // pulling the tool up: J_1ᵀ F_1 (level 2 is at its goal, its tank empty).
+//! let mut g = SVector::<f64, 3>::zeros();
+//! phic::model::RobotModel::gravity(&model, &q0, &mut g)?;
+//! assert!((out.torque - g).norm() > 1.0);
+//! assert_eq!(out.diagnostics.levels().len(), 2);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
 //! ## The Panda
 //!
 //! [`panda`] ships the Franka Emika Panda (`data/panda.urdf`, from
@@ -102,6 +165,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod codegen;
 mod error;
 mod merge;
 pub mod panda;
@@ -610,6 +674,73 @@ fn joint_info(j: &urdf_rs::Joint, kind: JointKind, link: &'static str) -> JointI
     }
 }
 
+/// A robot loaded from URDF with its joint and frame counts known only at
+/// run time ([`load_parts`]): what [`Robot`] holds, in vectors. Used by
+/// tools that handle any robot ([`codegen`], the `phic-sim` command line);
+/// [`Robot::try_from_parts`] makes a [`Robot`] of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotParts {
+    /// The robot name (`<robot name>`).
+    pub name: String,
+    /// Bodies in topological order (one per movable joint).
+    pub bodies: Vec<BodyDesc>,
+    /// Frames, in the order of [`Options::frames`].
+    pub frames: Vec<FrameDesc>,
+    /// Joint `i` (body `i`).
+    pub joints: Vec<JointInfo>,
+    /// Gravitational acceleration in the world frame (m/s²).
+    pub gravity: [f64; 3],
+}
+
+impl<const N: usize, const F: usize> Robot<N, F> {
+    /// The robot of `parts` with `N` joints and `F` frames, validated by
+    /// [`KinematicTree::new`]; [`UrdfError::JointCount`] or
+    /// [`UrdfError::FrameCount`] if the counts differ.
+    pub fn try_from_parts(parts: &RobotParts) -> Result<Self, UrdfError> {
+        if parts.bodies.len() != N {
+            return Err(UrdfError::JointCount {
+                expected: N,
+                found: parts.bodies.len(),
+                movable: parts.joints.iter().map(|j| j.name.to_string()).collect(),
+            });
+        }
+        if parts.frames.len() != F {
+            return Err(UrdfError::FrameCount {
+                expected: F,
+                given: parts.frames.len(),
+            });
+        }
+        let robot = Robot {
+            name: parts.name.clone(),
+            desc: TreeDesc {
+                bodies: std::array::from_fn(|i| parts.bodies[i]),
+                frames: std::array::from_fn(|k| parts.frames[k]),
+                gravity: parts.gravity,
+            },
+            joints: std::array::from_fn(|i| parts.joints[i]),
+            frames: std::array::from_fn(|k| {
+                (
+                    parts.frames[k].name,
+                    FrameId(u8::try_from(k).unwrap_or(u8::MAX)),
+                )
+            }),
+        };
+        robot.model::<f64>()?;
+        Ok(robot)
+    }
+
+    /// The robot as [`RobotParts`].
+    pub fn parts(&self) -> RobotParts {
+        RobotParts {
+            name: self.name.clone(),
+            bodies: self.desc.bodies.to_vec(),
+            frames: self.desc.frames.to_vec(),
+            joints: self.joints.to_vec(),
+            gravity: self.desc.gravity,
+        }
+    }
+}
+
 /// Loads a URDF document as a robot with `N` movable joints (after locking)
 /// and `F` frames (see the crate docs for the mapping and the checks).
 ///
@@ -623,6 +754,22 @@ pub fn load<const N: usize, const F: usize>(
     urdf_text: &str,
     options: &Options,
 ) -> Result<Robot<N, F>, UrdfError> {
+    let parts = load_checked(urdf_text, options, Some((N, F)))?;
+    Robot::try_from_parts(&parts)
+}
+
+/// [`load`] for a robot whose joint count is not known at compile time:
+/// every check of [`load`] but the counts and [`KinematicTree::new`]
+/// (which needs them; [`Robot::try_from_parts`] runs it).
+pub fn load_parts(urdf_text: &str, options: &Options) -> Result<RobotParts, UrdfError> {
+    load_checked(urdf_text, options, None)
+}
+
+fn load_checked(
+    urdf_text: &str,
+    options: &Options,
+    counts: Option<(usize, usize)>,
+) -> Result<RobotParts, UrdfError> {
     check_joint_types(urdf_text)?;
     let doc = urdf_rs::read_from_string(urdf_text).map_err(|e| UrdfError::Parse(e.to_string()))?;
     let (links, joints) = (&doc.links, &doc.joints);
@@ -635,23 +782,26 @@ pub fn load<const N: usize, const F: usize>(
     let roles = roles(joints, &options.lock)?;
     let (placed, body_of_joint) = place(links, joints, &tree, &roles)?;
     let (order, index_of) = body_order(&body_of_joint);
-    if order.len() != N {
-        return Err(UrdfError::JointCount {
-            expected: N,
-            found: order.len(),
-            movable: order.iter().map(|&k| joints[k].name.clone()).collect(),
-        });
-    }
-    if options.frames.len() != F {
-        return Err(UrdfError::FrameCount {
-            expected: F,
-            given: options.frames.len(),
-        });
+    let n = order.len();
+    if let Some((expected, f)) = counts {
+        if n != expected {
+            return Err(UrdfError::JointCount {
+                expected,
+                found: n,
+                movable: order.iter().map(|&k| joints[k].name.clone()).collect(),
+            });
+        }
+        if options.frames.len() != f {
+            return Err(UrdfError::FrameCount {
+                expected: f,
+                given: options.frames.len(),
+            });
+        }
     }
     let parent_index = |i: usize| body_of_joint[&order[i]].0.map(|p| index_of[&p]);
 
     // Inertials, merged into their bodies.
-    let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); N];
+    let mut masses: Vec<Vec<Mass>> = vec![Vec::new(); n];
     for (m, p) in inertials.iter().zip(&placed) {
         if let (Some(k), true) = (p.owner, m.mass > 0.0) {
             masses[index_of[&k]].push(m.placed(&p.pose));
@@ -661,7 +811,7 @@ pub fn load<const N: usize, const F: usize>(
 
     // Every movable joint must move some mass.
     let mut subtree: Vec<f64> = merged.iter().map(|m| m.mass).collect();
-    for i in (0..N).rev() {
+    for i in (0..n).rev() {
         if let Some(p) = parent_index(i) {
             subtree[p] += subtree[i];
         }
@@ -675,7 +825,7 @@ pub fn load<const N: usize, const F: usize>(
     }
 
     // Frames.
-    let mut frames = Vec::with_capacity(F);
+    let mut frames = Vec::with_capacity(options.frames.len());
     for name in &options.frames {
         let Some(&l) = tree.link_index.get(name.as_str()) else {
             return Err(UrdfError::UnknownFrame {
@@ -699,7 +849,8 @@ pub fn load<const N: usize, const F: usize>(
         });
     }
 
-    let mut bodies = Vec::with_capacity(N);
+    let mut bodies = Vec::with_capacity(n);
+    let mut infos = Vec::with_capacity(n);
     for (i, &k) in order.iter().enumerate() {
         let j = &joints[k];
         let Role::Movable(kind) = roles[k] else {
@@ -707,7 +858,7 @@ pub fn load<const N: usize, const F: usize>(
         };
         let link = leak(&j.child.link);
         let m = &merged[i];
-        let body = BodyDesc {
+        bodies.push(BodyDesc {
             name: link,
             parent: parent_index(i),
             joint: kind,
@@ -716,22 +867,14 @@ pub fn load<const N: usize, const F: usize>(
             mass: m.mass,
             com: m.com.into(),
             inertia: m.inertia.into(),
-        };
-        bodies.push((body, joint_info(j, kind, link)));
+        });
+        infos.push(joint_info(j, kind, link));
     }
-
-    let robot = Robot {
+    Ok(RobotParts {
         name: doc.name.clone(),
-        desc: TreeDesc {
-            bodies: std::array::from_fn(|i| bodies[i].0),
-            frames: std::array::from_fn(|k| frames[k]),
-            gravity: options.gravity,
-        },
-        joints: std::array::from_fn(|i| bodies[i].1),
-        frames: std::array::from_fn(|k| {
-            (frames[k].name, FrameId(u8::try_from(k).unwrap_or(u8::MAX)))
-        }),
-    };
-    robot.model::<f64>()?;
-    Ok(robot)
+        bodies,
+        frames,
+        joints: infos,
+        gravity: options.gravity,
+    })
 }
