@@ -30,6 +30,54 @@ pub enum Kind {
     GlobalTank,
 }
 
+impl Kind {
+    /// The three controllers, in the order the simulator reports them.
+    pub const ALL: [Kind; 3] = [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank];
+    /// Their names, in the same order (what [`Kind::name`] returns and
+    /// [`str::parse`] accepts).
+    pub const NAMES: [&'static str; 3] = ["classical", "local", "global"];
+
+    /// The short name: `classical`, `local` or `global`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Kind::Classical => "classical",
+            Kind::LocalTanks => "local",
+            Kind::GlobalTank => "global",
+        }
+    }
+}
+
+impl core::fmt::Display for Kind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A controller name that is none of [`Kind::NAMES`].
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct UnknownKind;
+
+impl core::fmt::Display for UnknownKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("unknown controller (classical, local, global)")
+    }
+}
+
+impl core::error::Error for UnknownKind {}
+
+impl core::str::FromStr for Kind {
+    type Err = UnknownKind;
+
+    /// Parses [`Kind::name`]'s output.
+    fn from_str(s: &str) -> Result<Self, UnknownKind> {
+        Kind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or(UnknownKind)
+    }
+}
+
 /// Tank parameters as plain numbers \[J\].
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -619,4 +667,23 @@ pub fn panda_controller<T: Real, const F: usize>(
         policy(kind, &p.global_tank, r)?,
         period,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Kind, UnknownKind};
+
+    #[test]
+    fn kind_names_round_trip_and_unknown_names_are_refused() {
+        for (k, name) in Kind::ALL.iter().zip(Kind::NAMES) {
+            assert_eq!(k.name(), name);
+            assert_eq!(name.parse::<Kind>(), Ok(*k));
+            let mut buf = heapless::String::<16>::new();
+            core::fmt::write(&mut buf, format_args!("{k}")).ok();
+            assert_eq!(buf.as_str(), name);
+        }
+        for bad in ["", "Local", "local ", "tanks"] {
+            assert_eq!(bad.parse::<Kind>(), Err(UnknownKind));
+        }
+    }
 }

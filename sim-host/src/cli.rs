@@ -15,7 +15,7 @@ use serde_json::{json, Value};
 
 use crate::output::{self, tanks_json};
 use crate::plot;
-use crate::run::{self, kind_name, KINDS};
+use crate::run;
 use crate::scenario::{Gravity, Mode, Scenario, Tank};
 
 /// Host-side simulator of phic (passive hierarchical impedance control,
@@ -86,25 +86,10 @@ pub enum EngineName {
     Mujoco,
 }
 
-/// A controller name.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ControllerName {
-    /// The classical law (5)–(6).
-    Classical,
-    /// Local energy tanks (Sect. III).
-    Local,
-    /// One global energy tank (Sect. IV).
-    Global,
-}
-
-impl From<ControllerName> for Kind {
-    fn from(c: ControllerName) -> Self {
-        match c {
-            ControllerName::Classical => Kind::Classical,
-            ControllerName::Local => Kind::LocalTanks,
-            ControllerName::Global => Kind::GlobalTank,
-        }
-    }
+/// `--controller`: a [`Kind`] by its name, with the names in the error.
+fn controller_name(s: &str) -> Result<Kind, String> {
+    s.parse::<Kind>()
+        .map_err(|_| format!("`{s}` is none of {}", Kind::NAMES.join(", ")))
 }
 
 /// The subcommands.
@@ -133,9 +118,10 @@ pub enum Command {
         /// Your robot: a URDF file (see `compare --robot`).
         #[arg(long, value_name = "FILE.urdf")]
         robot: Option<PathBuf>,
-        /// The controller.
-        #[arg(long, value_enum)]
-        controller: ControllerName,
+        /// The controller: `classical` (the law (5)–(6)), `local` (local
+        /// energy tanks, Sect. III) or `global` (one global tank, Sect. IV).
+        #[arg(long, value_parser = controller_name)]
+        controller: Kind,
         /// Output directory (default `out/<scenario>-<controller>`).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -292,7 +278,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             overrides,
         }) => {
             let (name, o) = robot_overrides(scenario, robot, overrides)?;
-            run_one(&name, controller.into(), out, &o)
+            run_one(&name, controller, out, &o)
         }
         Some(Command::Dynamics {
             model,
@@ -496,7 +482,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
                     "seed {} {:?} {}: {l} (total rise {:.2e} J)",
                     o.seed,
                     o.model,
-                    kind_name(o.kind),
+                    o.kind.name(),
                     o.total_rise
                 )
             });
@@ -507,7 +493,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "cases": { "classical": tally.cases[0], "local": tally.cases[1], "global": tally.cases[2] },
         "stopped_at_singularity": { "classical": tally.singular[0], "local": tally.singular[1], "global": tally.singular[2] },
         "stopped_otherwise": { "classical": tally.stopped[0], "local": tally.stopped[1], "global": tally.stopped[2] },
-        "violations": tally.violations.iter().map(|(s, k, m)| json!({"seed": s, "controller": kind_name(*k), "what": m})).collect::<Vec<_>>(),
+        "violations": tally.violations.iter().map(|(s, k, m)| json!({"seed": s, "controller": k.name(), "what": m})).collect::<Vec<_>>(),
         "classical_generating_over_1mJ": tally.classical_generating,
         "worst_rise_local_J": tally.worst_tank_rise[0],
         "worst_rise_global_J": tally.worst_tank_rise[1],
@@ -688,7 +674,7 @@ fn report(runs: &[Done]) {
         let f = &r.figures;
         println!(
             "{:>9}: energy generated {:.3e} J; level rises {}; final task errors {}",
-            kind_name(r.kind),
+            r.kind.name(),
             f.energy_generated,
             fmt_list(&f.level_energy_generated),
             fmt_list(&f.final_task_error)
@@ -797,8 +783,8 @@ pub fn compare(name: &str, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
         run::apply_tanks(&mut sc, &local, global)?;
     }
     let mut runs = vec![classical];
-    for kind in &KINDS[1..] {
-        let path = dir.file(&format!("{}.csv", kind_name(*kind)))?;
+    for kind in &Kind::ALL[1..] {
+        let path = dir.file(&format!("{}.csv", kind.name()))?;
         runs.push(stream(&sc, *kind, Some(&path), plots)?);
     }
     finish(&sc, &runs, &mut dir, Some(derived), o.no_plots)?;
@@ -845,10 +831,9 @@ fn finish(
 pub fn run_one(name: &str, kind: Kind, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
     let mut sc = load(name, o)?;
     let explicit = out.is_some();
-    let mut dir =
-        Output::new(out.unwrap_or_else(|| {
-            Path::new("out").join(format!("{}-{}", sc.scenario, kind_name(kind)))
-        }));
+    let mut dir = Output::new(
+        out.unwrap_or_else(|| Path::new("out").join(format!("{}-{}", sc.scenario, kind.name()))),
+    );
     header(&sc);
     let mut derived = None;
     if sc.derive_tanks && kind != Kind::Classical {
@@ -857,17 +842,17 @@ pub fn run_one(name: &str, kind: Kind, out: Option<PathBuf>, o: &Overrides) -> R
         derived = Some(tanks_json(&local, &global));
         run::apply_tanks(&mut sc, &local, global)?;
     }
-    let path = dir.file(&format!("{}.csv", kind_name(kind)))?;
+    let path = dir.file(&format!("{}.csv", kind.name()))?;
     let r = stream(&sc, kind, Some(&path), !o.no_plots)?;
     if kind == Kind::Classical {
         let (local, global) = derive(&sc, &r)?;
         derived = Some(tanks_json(&local, &global));
     }
     if explicit {
-        let stale: Vec<String> = KINDS
+        let stale: Vec<String> = Kind::ALL
             .iter()
             .filter(|k| **k != kind)
-            .map(|k| format!("{}.csv", kind_name(*k)))
+            .map(|k| format!("{}.csv", k.name()))
             .filter(|f| dir.dir.join(f).exists())
             .collect();
         if !stale.is_empty() {
@@ -876,7 +861,7 @@ pub fn run_one(name: &str, kind: Kind, out: Option<PathBuf>, o: &Overrides) -> R
                  and the plots now describe the {} controller only",
                 dir.dir.display(),
                 stale.join(", "),
-                kind_name(kind)
+                kind.name()
             );
         }
     }

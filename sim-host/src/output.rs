@@ -7,7 +7,7 @@ use serde_json::{json, Value};
 
 use phic::paper::Kind;
 
-use crate::run::{kind_name, Run};
+use crate::run::Run;
 use crate::scenario::{Gravity, Mode, Scenario, Tank};
 use crate::sim::Sample;
 
@@ -463,7 +463,7 @@ pub fn summary(
 ) -> Value {
     let mut controllers = serde_json::Map::new();
     for (kind, f) in runs {
-        controllers.insert(kind_name(*kind).into(), f.to_json());
+        controllers.insert(kind.name().into(), f.to_json());
     }
     json!({
         "scenario": sc.scenario,
@@ -617,7 +617,7 @@ mod tests {
             ],
         )
         .expect("justin");
-        for (sc, kinds) in [(&planar, &run::KINDS[..]), (&justin, &run::KINDS[1..2])] {
+        for (sc, kinds) in [(&planar, &Kind::ALL[..]), (&justin, &Kind::ALL[1..2])] {
             for &kind in kinds {
                 let r = run::run(sc, kind, false).expect("run");
                 assert_eq!(figures(&r), batch(&r), "{} {kind:?}", sc.scenario);

@@ -16,7 +16,7 @@ use plotters::style::FontStyle;
 
 use phic::paper::Kind;
 
-use crate::run::{kind_name, Run};
+use crate::run::Run;
 use crate::scenario::Scenario;
 use crate::sim::Sample;
 
@@ -537,7 +537,7 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
 }
 
 fn label(run: &PlotRun) -> &'static str {
-    match kind_name(run.kind) {
+    match run.kind.name() {
         "classical" => "classical",
         "local" => "local tanks",
         _ => "global tank",

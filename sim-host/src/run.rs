@@ -11,30 +11,6 @@ use phic::paper::{self, JustinController, Kind, PandaController, PlanarControlle
 use crate::scenario::{Scenario, Tank};
 use crate::sim::{simulate, Ctl, Hooks, Plant, Sample, SimOptions, Tree};
 
-/// The three controllers in output order.
-pub const KINDS: [Kind; 3] = [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank];
-
-/// The short name of a controller (`classical`, `local`, `global`).
-pub fn kind_name(kind: Kind) -> &'static str {
-    match kind {
-        Kind::Classical => "classical",
-        Kind::LocalTanks => "local",
-        Kind::GlobalTank => "global",
-    }
-}
-
-/// Parses a controller name.
-pub fn parse_kind(s: &str) -> Result<Kind> {
-    match s {
-        "classical" => Ok(Kind::Classical),
-        "local" => Ok(Kind::LocalTanks),
-        "global" => Ok(Kind::GlobalTank),
-        other => Err(anyhow!(
-            "unknown controller `{other}` (classical, local, global)"
-        )),
-    }
-}
-
 /// One controller's run.
 #[derive(Clone, Debug)]
 pub struct Run {
@@ -279,7 +255,7 @@ const MAX_TORQUE: f64 = 1e6;
 /// Why a run failed, for a robot-control engineer: which controller, when,
 /// and what to try.
 fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Error {
-    let who = format!("{} {}", sc.scenario, kind_name(kind));
+    let who = format!("{} {}", sc.scenario, kind.name());
     if w.samples == 0 {
         return e.context(format!("{who}: the simulation could not start"));
     }
@@ -375,11 +351,7 @@ pub fn run_streaming(
 ) -> Result<Vec<f64>> {
     let opts = options(sc);
     let steps = (sc.duration / sc.period()).round() as u64 + 1;
-    let pb = bar(
-        steps,
-        format!("{} {}", sc.scenario, kind_name(kind)),
-        progress,
-    );
+    let pb = bar(steps, format!("{} {}", sc.scenario, kind.name()), progress);
     let started = std::time::Instant::now();
     let shown = std::cell::Cell::new(false);
     let tick = |k: u64| {

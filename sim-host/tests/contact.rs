@@ -8,7 +8,6 @@ use phic::paper::Kind;
 use phic_sim::mujoco::contact::{
     self, cross_check, ContactRun, ContactScenario, CosimOptions, SCENARIOS,
 };
-use phic_sim::run::kind_name;
 
 fn run(cs: &ContactScenario, kind: Kind, substeps: usize, rate: Option<f64>) -> ContactRun {
     contact::run(
@@ -110,13 +109,13 @@ fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
         eprintln!(
             "{} {}: max generated {g0:.3e} J, with h/2 and dt/2 {g1:.3e} J",
             cs.name,
-            kind_name(kind)
+            kind.name()
         );
         assert!(
             g1 <= 0.75 * g0,
             "{} {}: {g0:e} J does not shrink with h ({g1:e} J)",
             cs.name,
-            kind_name(kind)
+            kind.name()
         );
     }
     (g0, tol, e_dt, e_h)
@@ -138,13 +137,13 @@ fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
             eprintln!(
                 "{:<15} {:<9} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
                 cs.name,
-                kind_name(kind)
+                kind.name()
             );
             assert!(
                 g <= tol,
                 "{} {}: generated {g:e} J > {tol:e} J",
                 cs.name,
-                kind_name(kind)
+                kind.name()
             );
         }
     }
@@ -169,20 +168,20 @@ fn no_contact_scenario_makes_a_tank_controller_unstable() {
             let r = run(cs, kind, 4, None);
             let f = r.figures();
             let input = r.samples.iter().map(|x| x.work.env()).fold(0.0, f64::max);
-            assert!(f.finite, "{} {}", cs.name, kind_name(kind));
-            assert_eq!(f.fallback_cycles, 0, "{} {}", cs.name, kind_name(kind));
+            assert!(f.finite, "{} {}", cs.name, kind.name());
+            assert_eq!(f.fallback_cycles, 0, "{} {}", cs.name, kind.name());
             assert!(
                 f.max_kinetic <= f.initial_storage + input + 1e-6,
                 "{} {}: T up to {} J",
                 cs.name,
-                kind_name(kind),
+                kind.name(),
                 f.max_kinetic
             );
             assert!(
                 f.final_kinetic <= 0.05 * f.max_kinetic,
                 "{} {}: final T {} J of {} J",
                 cs.name,
-                kind_name(kind),
+                kind.name(),
                 f.final_kinetic,
                 f.max_kinetic
             );

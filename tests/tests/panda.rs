@@ -10,7 +10,7 @@ use phic_sim::scenario::Scenario;
 #[test]
 fn panda_steps() {
     let sc = Scenario::load("panda", None, &[]).expect("scenario");
-    let runs: Vec<_> = run::KINDS
+    let runs: Vec<_> = Kind::ALL
         .iter()
         .map(|&k| run::run(&sc, k, false).expect("run"))
         .collect();

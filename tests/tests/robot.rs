@@ -43,7 +43,7 @@ fn load(template: &str, sets: &[&str]) -> anyhow::Result<Scenario> {
 /// the campaign's tolerance) while the classical law does (so the steps
 /// excite what the tanks guard), and that level 1 reaches its goal.
 fn no_energy_generated(sc: &Scenario, what: &str) {
-    let runs: Vec<_> = run::KINDS
+    let runs: Vec<_> = Kind::ALL
         .iter()
         .map(|&k| run::run(sc, k, false).unwrap_or_else(|e| panic!("{what} {k:?}: {e:#}")))
         .collect();
@@ -115,7 +115,7 @@ fn the_robot_path_reproduces_the_panda_scenario() {
     let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
                  {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
     let sc = load("position_joint_posture", &["duration=3.0", steps]).expect("robot");
-    for kind in run::KINDS {
+    for kind in Kind::ALL {
         let a = run::run(&builtin, kind, false).expect("panda run");
         let b = run::run(&sc, kind, false).expect("robot run");
         assert_eq!(a.step_times, b.step_times);

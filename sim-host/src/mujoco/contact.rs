@@ -36,7 +36,7 @@ use serde_json::{json, Value};
 
 use super::engine::{Engine, Work};
 use super::mjcf::{self, Contact, Integrator, Obstacle, Sphere};
-use crate::run::{self, kind_name, KINDS};
+use crate::run;
 use crate::scenario::Scenario;
 use crate::sim::{Ctl, Tree};
 
@@ -650,7 +650,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
 
 /// Runs the three controllers (classical, local, global).
 pub fn compare(cs: &ContactScenario, opts: &CosimOptions) -> Result<Vec<ContactRun>> {
-    KINDS.iter().map(|&k| run(cs, k, opts)).collect()
+    Kind::ALL.iter().map(|&k| run(cs, k, opts)).collect()
 }
 
 /// The CSV header of a run with `levels` levels and `joints` joints.
@@ -746,7 +746,7 @@ pub fn write_csv(path: &Path, run: &ContactRun, every: usize) -> Result<()> {
 pub fn summary(cs: &ContactScenario, runs: &[ContactRun], check: Option<(f64, f64)>) -> Value {
     let mut controllers = serde_json::Map::new();
     for r in runs {
-        controllers.insert(kind_name(r.kind).into(), r.figures().to_json());
+        controllers.insert(r.kind.name().into(), r.figures().to_json());
     }
     let first = runs.first();
     json!({
@@ -806,13 +806,13 @@ pub fn command(
         std::fs::create_dir_all(&dir)?;
         let runs = compare(cs, &opts)?;
         for r in &runs {
-            write_csv(&dir.join(format!("{}.csv", kind_name(r.kind))), r, 10)?;
+            write_csv(&dir.join(format!("{}.csv", r.kind.name())), r, 10)?;
             let f = r.figures();
             println!(
                 "{:<15} {:<9} generated max {:+.3e} J at {:.3} s, given to env max {:.3e} J, S(0) {:.3e} J, \
                  F_contact max {:.1} N, T max {:.3e} J final {:.1e} J, balance err {:.1e} J{}",
                 cs.name,
-                kind_name(r.kind),
+                r.kind.name(),
                 f.max_generated,
                 f.max_generated_time,
                 f.max_given,

@@ -16,7 +16,6 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::contact::{ContactRun, ContactSample, ContactScenario, Robot, HAND_RADIUS};
-use crate::run::kind_name;
 use phic::paper::Kind;
 
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
@@ -142,7 +141,7 @@ fn energy<DB: DrawingBackend>(
     let m = marks(cs);
     let by = |f: &dyn Fn(&ContactSample) -> f64| -> Vec<Series> {
         runs.iter()
-            .map(|r| (kind_name(r.kind).to_string(), color(r.kind), series(r, f)))
+            .map(|r| (r.kind.name().to_string(), color(r.kind), series(r, f)))
             .collect()
     };
     let force = if cs.push.is_some() {
@@ -158,7 +157,7 @@ fn energy<DB: DrawingBackend>(
         .filter(|r| r.kind != Kind::Classical)
         .map(|r| {
             (
-                kind_name(r.kind).to_string(),
+                r.kind.name().to_string(),
                 color(r.kind),
                 series(r, |x| x.tanks),
             )
