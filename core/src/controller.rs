@@ -31,9 +31,12 @@
 //! together with the plant ([`Controller::state`], [`Controller::set_state`]).
 //! [`Controller::step`] is the same law run once per control period `h` with
 //! the discrete-time tank ([`crate::tank::Tank::plan`]: the clutch is scaled
-//! so that no cycle overdraws a tank, the valve clamps at `E^max`), followed
-//! by the explicit Euler update `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. Both share
-//! every line of the law; they differ only in the tank call.
+//! so that no cycle's predicted payout overdraws a tank, the valve clamps at
+//! `E^max`), followed by `x̂ ← x̂ + h x̂̇`. Its tanks are booked from the
+//! measured exchange of the last period ([`Accounting`], docs/tanks.md §9:
+//! `W_{i,k} = (τ^p_{i,k})ᵀ (q_{k+1} − q_k)`, the spring change and the kinetic
+//! leak), or with [`Accounting::Euler`] by `E ← E + h Ė` as in the paper.
+//! Both share every line of the law; they differ only in the tank call.
 //!
 //! # Energies reported ([`Diagnostics`])
 //!
@@ -61,7 +64,7 @@ use nalgebra::{SMatrix, SVector};
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
 use crate::model::{Dynamics, RobotModel};
-use crate::tank::{Flow, Tank, TankParams};
+use crate::tank::{Flow, Settlement, Tank, TankParams};
 use crate::task::{check_spd, Damping, Spring, Structure, Task};
 use crate::{Error, Real};
 
@@ -90,6 +93,40 @@ pub enum Policy<T> {
     /// One tank for all levels `i ≥ 2` (Sect. IV) with these parameters; each
     /// such level needs a drift gain ([`TaskLevel::with_drift_gain`]).
     GlobalTank(TankParams<T>),
+}
+
+/// How [`Controller::step`] books the tanks over a control period
+/// (docs/tanks.md §9). [`Controller::evaluate`] never uses it.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Accounting {
+    /// The paper's tank integrated by explicit Euler, `E ← E + h Ė` with the
+    /// flow held over the period: paper-faithful, but the held torque
+    /// generates energy of order `h` that no tank sees.
+    Euler,
+    /// Measured port energy: at sample `k+1` each tank is debited by what its
+    /// levels delivered over period `k`, `W_{i,k} = (τ^p_{i,k})ᵀ (q_{k+1} − q_k)`
+    /// \[J\], and by what their springs stored,
+    /// `V_i(x̂_{k+1}) − V_i(x̂_k)`: `V_i + E_i + Σ W_i` never rises (valve
+    /// aside), exactly.
+    Port,
+    /// [`Accounting::Port`] plus the kinetic observer (default): a tank is
+    /// also debited by `max(0, T_{i,k+1} − T_{i,k} − W_{i,k})`, the kinetic
+    /// energy that reached its level(s) beyond what they delivered (coupling
+    /// of the held torques between levels, work of the held `τ_μ`), so the
+    /// level storage `S_i = T_i + V_i + E_i` measured at the samples never
+    /// rises while the tank can pay.
+    #[default]
+    Storage,
+}
+
+/// What the measured booking of one level found for the last period (all J).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+struct Booking<T> {
+    delivered: T,
+    leak: T,
+    unpaid: T,
 }
 
 /// How a level's clutch is decided in one evaluation.
@@ -131,6 +168,16 @@ pub struct LevelDiagnostics<T> {
     pub tank_rate: T,
     /// Flow towards the tank `p_i(β) = p0_i + β p1_i` \[W\] (0 without tank).
     pub tank_power: T,
+    /// Energy the level delivered to the robot over the last period,
+    /// `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})` \[J\] (0 unless
+    /// [`Controller::step`] booked the period, docs/tanks.md §9).
+    pub delivered: T,
+    /// Kinetic energy the level received over the last period beyond what it
+    /// delivered, `T_{i,k} − T_{i,k−1} − W_{i,k−1}` \[J\] (same condition).
+    pub kinetic_leak: T,
+    /// The part of this cycle's debit the local tank could not pay because it
+    /// was empty \[J\] (≥ 0; energy the level generated).
+    pub unpaid: T,
     /// Relative conditioning `c_i` of the level (levels above the last):
     /// `λ_min(J̄_i M⁻¹ J̄_iᵀ)` over the task's mean mobility
     /// `tr(J_i M⁻¹ J_iᵀ)/m_i` ([`crate::hierarchy::Level::relative_conditioning`]);
@@ -153,6 +200,8 @@ pub struct GlobalDiagnostics<T> {
     pub power: T,
     /// Tank rate `Ė_g` \[W\].
     pub rate: T,
+    /// The part of this cycle's debit the global tank could not pay \[J\] (≥ 0).
+    pub unpaid: T,
 }
 
 /// Everything a cycle reports.
@@ -233,6 +282,9 @@ impl<T: Real> LevelDiagnostics<T> {
             potential_rate: T::zero(),
             tank_rate: T::zero(),
             tank_power: T::zero(),
+            delivered: T::zero(),
+            kinetic_leak: T::zero(),
+            unpaid: T::zero(),
             conditioning: None,
         }
     }
@@ -305,6 +357,14 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     torque: SVector<T, N>,
     flow: Option<Flow<T>>,
     diag: LevelDiagnostics<T>,
+    // Sampled-mode booking (docs/tanks.md §9).
+    /// The local tank after booking the last period (step path only).
+    settled: Option<Tank<T>>,
+    booking: Booking<T>,
+    /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step.
+    prev_torque: SVector<T, N>,
+    prev_xhat: SVector<T, M>,
+    prev_kinetic: T,
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
@@ -336,6 +396,11 @@ where
             torque: SVector::zeros(),
             flow: None,
             diag: LevelDiagnostics::zeroed(),
+            settled: None,
+            booking: Booking::default(),
+            prev_torque: SVector::zeros(),
+            prev_xhat: SVector::zeros(),
+            prev_kinetic: T::zero(),
         }
     }
 
@@ -551,10 +616,23 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
         period: Option<T>,
         qd: &SVector<T, N>,
     ) -> Result<SVector<T, N>, Error>;
+    /// Sampled mode, after [`ControlLevel::prepare`]: books the last period
+    /// (docs/tanks.md §9) with `dq = q_k − q_{k−1}` (`None`: nothing to book,
+    /// e.g. the first step or [`Accounting::Euler`]). A local tank is debited
+    /// into a copy that [`ControlLevel::commit`] keeps; returns, for a level
+    /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
+    /// `ΔT_i − W_i` \[J\] (for the global tank), else zeros.
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error>;
     /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
     fn reset_state(&mut self);
-    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank step.
-    fn commit(&mut self, h: T);
+    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
+    /// (`measured`) the tank booked by [`ControlLevel::settle`]; remembers
+    /// `τ^p_i`, `x̂_i`, `T_i` for the next booking.
+    fn commit(&mut self, h: T, measured: bool);
     /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
     fn state_len(&self) -> usize;
     /// Writes the state `(x̂_i, E_i)` into `out` (length [`ControlLevel::state_len`]).
@@ -705,10 +783,13 @@ where
             }
             Clutch::Global(flow) => (flow.beta, Some(flow)),
             Clutch::Local { period } => {
-                let tank = self.tank.as_ref().ok_or(Error::InvalidParameter {
-                    site: Site::Level(self.index),
-                    field: Field::LocalTank,
-                })?;
+                let booked = self.settled.as_ref().filter(|_| period.is_some());
+                let tank = booked
+                    .or(self.tank.as_ref())
+                    .ok_or(Error::InvalidParameter {
+                        site: Site::Level(self.index),
+                        field: Field::LocalTank,
+                    })?;
                 let flow = match period {
                     Some(h) => tank.plan(self.p0, self.p1, h)?,
                     None => tank.evaluate(tank.energy(), self.p0, self.p1),
@@ -727,9 +808,15 @@ where
         self.flow = flow;
         let local = matches!(clutch, Clutch::Local { .. });
         let tank_energy = if local {
-            self.tank.as_ref().map(|t| t.energy())
+            let booked = self.settled.as_ref().filter(|_| period.is_some());
+            booked.or(self.tank.as_ref()).map(|t| t.energy())
         } else {
             None
+        };
+        let booking = if period.is_some() {
+            self.booking
+        } else {
+            Booking::default()
         };
         let kinetic = self.level.kinetic_energy();
         self.diag = LevelDiagnostics {
@@ -759,9 +846,53 @@ where
                 Clutch::Global(_) => self.p0 + beta * self.p1,
                 Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
             },
+            delivered: booking.delivered,
+            kinetic_leak: booking.leak,
+            unpaid: booking.unpaid,
             conditioning: self.level.relative_conditioning(),
         };
         Ok(self.torque)
+    }
+
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error> {
+        let zero = T::zero();
+        self.settled = None;
+        self.booking = Booking::default();
+        let Some(dq) = dq else {
+            return Ok((zero, zero));
+        };
+        // W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1}): exact work of the held
+        // torque over the period, whatever happened inside it.
+        let delivered = self.prev_torque.dot(dq);
+        let leak = self.level.kinetic_energy() - self.prev_kinetic - delivered;
+        self.booking.delivered = delivered;
+        self.booking.leak = leak;
+        if !self.uses_tank {
+            return Ok((zero, zero));
+        }
+        // ΔV_i with this cycle's spring and reference on both ends: a
+        // reference or gain change between the samples is the user's
+        // command, not energy the level generated.
+        let (v_prev, _) = self.spring.potential(&self.prev_xhat, &self.reference);
+        let port = delivered + self.potential - v_prev;
+        if !(port.is_finite() && leak.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        if let Some(tank) = self.tank.as_ref() {
+            let debit = match accounting {
+                Accounting::Storage => port + leak.max(zero),
+                _ => port,
+            };
+            let mut t = *tank;
+            let Settlement { unpaid, .. } = t.settle(debit)?;
+            self.booking.unpaid = unpaid;
+            self.settled = Some(t);
+        }
+        Ok((port, leak))
     }
 
     fn reset_state(&mut self) {
@@ -771,11 +902,18 @@ where
         }
     }
 
-    fn commit(&mut self, h: T) {
+    fn commit(&mut self, h: T, measured: bool) {
+        self.prev_torque = self.torque;
+        self.prev_xhat = self.xhat;
+        self.prev_kinetic = self.level.kinetic_energy();
         if self.uses_tank {
             self.xhat += self.xhat_dot * h;
         }
-        if let (Some(tank), Some(flow)) = (self.tank.as_mut(), self.flow.as_ref()) {
+        if measured {
+            if let (Some(tank), Some(booked)) = (self.tank.as_mut(), self.settled.take()) {
+                *tank = booked;
+            }
+        } else if let (Some(tank), Some(flow)) = (self.tank.as_mut(), self.flow.as_ref()) {
             if self.uses_tank {
                 tank.commit(flow, h);
             }
@@ -935,6 +1073,12 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     global: Option<Tank<T>>,
     global_flow: Option<Flow<T>>,
     period: T,
+    accounting: Accounting,
+    /// `q` of the last committed step (`None`: the next step books nothing).
+    prev_q: Option<SVector<T, N>>,
+    /// The global tank after booking the last period (step path only).
+    global_settled: Option<Tank<T>>,
+    global_unpaid: T,
     hierarchy: Hierarchy<T, N>,
     dynamics: Dynamics<T, N>,
     output: Output<T, N>,
@@ -991,6 +1135,10 @@ where
             global,
             global_flow: None,
             period,
+            accounting: Accounting::default(),
+            prev_q: None,
+            global_settled: None,
+            global_unpaid: T::zero(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -1017,6 +1165,21 @@ where
     /// The control period `h` \[s\].
     pub fn period(&self) -> T {
         self.period
+    }
+
+    /// How [`Controller::step`] books the tanks (default
+    /// [`Accounting::Storage`]).
+    pub fn accounting(&self) -> Accounting {
+        self.accounting
+    }
+
+    /// Chooses how [`Controller::step`] books the tanks
+    /// ([`Accounting::Euler`] for paper-faithful sampled runs). Takes effect
+    /// at the next step, which books nothing (it has no measured period of
+    /// the new kind behind it). [`Controller::evaluate`] is not affected.
+    pub fn set_accounting(&mut self, accounting: Accounting) {
+        self.accounting = accounting;
+        self.prev_q = None;
     }
 
     /// The global tank, under [`Policy::GlobalTank`].
@@ -1049,6 +1212,7 @@ where
     pub fn reset(&mut self, model: &Mdl, q: &SVector<T, N>) -> Result<(), Error> {
         check_finite(q, Quantity::Position)?;
         self.evaluated = false;
+        self.prev_q = None;
         let zero = SVector::zeros();
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
@@ -1079,9 +1243,21 @@ where
         Ok(&self.output)
     }
 
-    /// One control period as firmware runs it: the law with the discrete-time
-    /// tanks over `h`, then `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. On error nothing
-    /// changes; command [`Controller::fallback_torque`] for that cycle.
+    /// One control period as firmware runs it (docs/tanks.md §7–9), for the
+    /// torque that will be held until the next call:
+    ///
+    /// 1. book the period that just ended ([`Controller::accounting`], default
+    ///    [`Accounting::Storage`]): each tank is debited by the measured
+    ///    `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})`, the spring change
+    ///    `V_i(x̂_k) − V_i(x̂_{k−1})` and the kinetic leak
+    ///    `max(0, T_{i,k} − T_{i,k−1} − W_{i,k−1})`;
+    /// 2. the law with the discrete-time tanks over `h` from the booked
+    ///    energies ([`crate::tank::Tank::plan`]);
+    /// 3. `x̂ ← x̂ + h x̂̇`; with [`Accounting::Euler`] also `E ← E + h Ė`.
+    ///
+    /// On error nothing of `(x̂, E)` or the output changes; command
+    /// [`Controller::fallback_torque`] for that cycle. The next successful
+    /// step then books nothing (the torque held before it is unknown).
     pub fn step(
         &mut self,
         model: &Mdl,
@@ -1089,15 +1265,24 @@ where
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
         let h = self.period;
-        self.law(model, q, qd, Some(h))?;
+        if let Err(e) = self.law(model, q, qd, Some(h)) {
+            self.prev_q = None;
+            return Err(e);
+        }
+        let measured = self.accounting != Accounting::Euler;
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
-                l.commit(h);
+                l.commit(h, measured);
             }
         }
-        if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
+        if measured {
+            if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
+                *g = booked;
+            }
+        } else if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
             g.commit(flow, h);
         }
+        self.prev_q = Some(*q);
         Ok(&self.output)
     }
 
@@ -1139,7 +1324,37 @@ where
                 p1 += b;
             }
         }
-        let global_flow = match self.global.as_ref() {
+        // Sampled mode: book the period that just ended (docs/tanks.md §9).
+        self.global_settled = None;
+        self.global_unpaid = T::zero();
+        if period.is_some() {
+            let dq = match (self.accounting, self.prev_q.as_ref()) {
+                (Accounting::Euler, _) | (_, None) => None,
+                (_, Some(prev)) => Some(q - prev),
+            };
+            let (mut port, mut leak) = (T::zero(), T::zero());
+            for i in 0..L::COUNT {
+                if let Some(l) = self.levels.control(i) {
+                    let (a, b) = l.settle(dq.as_ref(), self.accounting)?;
+                    port += a;
+                    leak += b;
+                }
+            }
+            if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
+                let debit = match self.accounting {
+                    Accounting::Storage => port + leak.max(T::zero()),
+                    _ => port,
+                };
+                let mut booked = *g;
+                self.global_unpaid = booked.settle(debit)?.unpaid;
+                self.global_settled = Some(booked);
+            }
+        }
+        let global_tank = match period {
+            Some(_) => self.global_settled.or(self.global),
+            None => self.global,
+        };
+        let global_flow = match global_tank.as_ref() {
             Some(g) => Some(match period {
                 Some(h) => g.plan(p0, p1, h)?,
                 None => g.evaluate(g.energy(), p0, p1),
@@ -1174,13 +1389,14 @@ where
                 d.storage += slot.storage;
             }
         }
-        if let (Some(g), Some(flow)) = (self.global.as_ref(), global_flow) {
+        if let (Some(g), Some(flow)) = (global_tank.as_ref(), global_flow) {
             d.global = Some(GlobalDiagnostics {
                 energy: g.energy(),
                 beta: flow.beta,
                 alpha: flow.alpha,
                 power: flow.power,
                 rate: flow.rate,
+                unpaid: self.global_unpaid,
             });
             d.tanks += g.energy();
             d.storage += g.energy();
@@ -1258,6 +1474,7 @@ where
         }
         let (chunks, at) = self.layout();
         self.evaluated = false;
+        self.prev_q = None;
         for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
             if let (Some(l), Some(chunk)) = (self.levels.control(i), s.get(r)) {
                 l.write_state(chunk)?;

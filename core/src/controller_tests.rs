@@ -1147,6 +1147,8 @@ proptest! {
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let mut rng = Rng(seed);
             let mut ctl = planar(kind);
+            // The E_min promise is the Euler tank's (docs/tanks.md §8).
+            ctl.set_accounting(super::Accounting::Euler);
             let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 2.0);
             for _ in 0..300 {
                 adversarial(&mut rng, &mut q, &mut qd, &q0);
@@ -1176,6 +1178,7 @@ proptest! {
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let mut rng = Rng(seed);
             let mut ctl = justin(kind, &model);
+            ctl.set_accounting(super::Accounting::Euler);
             let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 2.0);
             for _ in 0..60 {
                 adversarial(&mut rng, &mut q, &mut qd, &q0);
@@ -1192,6 +1195,232 @@ proptest! {
             }
         }
     }
+}
+
+// --- Measured booking (sampled-data passivity) -------------------------------
+
+/// One step's checks of the measured booking against the previous step's
+/// diagnostics (same references): every local-tank level's storage
+/// `S_i = T_i + V_i + E_i` (Storage) or controller storage `V_i + E_i`
+/// plus the delivered `W_i` (Port) does not rise by more than the unpaid
+/// debit; the global tank's `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank
+/// in `[0, E^max]`; the delivered energy is what the held torque did.
+fn booking_checks(
+    acc: super::Accounting,
+    prev: &super::Diagnostics<f64>,
+    now: &super::Diagnostics<f64>,
+    energies: &[(f64, TankParams<f64>)],
+) -> Result<(), TestCaseError> {
+    for (e, p) in energies {
+        prop_assert!(e.is_finite() && *e >= 0.0 && *e <= p.e_max(), "E = {e}");
+    }
+    let tol = |x: f64| 1e-10 * (1.0 + x.abs());
+    for (i, (a, b)) in prev.levels().iter().zip(now.levels()).enumerate() {
+        prop_assert!(b.unpaid >= 0.0 && b.unpaid.is_finite());
+        let (Some(ea), Some(eb)) = (a.tank, b.tank) else {
+            prop_assert_eq!(b.unpaid, 0.0);
+            continue;
+        };
+        let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs() + b.kinetic_leak.abs();
+        match acc {
+            super::Accounting::Storage => prop_assert!(
+                b.storage <= a.storage + b.unpaid + tol(scale),
+                "level {}: S {} -> {} (unpaid {})",
+                i + 1,
+                a.storage,
+                b.storage,
+                b.unpaid
+            ),
+            _ => prop_assert!(
+                b.potential + eb + b.delivered <= a.potential + ea + b.unpaid + tol(scale),
+                "level {}: V + E {} -> {} with W {}",
+                i + 1,
+                a.potential + ea,
+                b.potential + eb,
+                b.delivered
+            ),
+        }
+        // The kinetic leak is what it says.
+        prop_assert!((b.kinetic - a.kinetic - b.delivered - b.kinetic_leak).abs() <= tol(scale));
+    }
+    if let (Some(ga), Some(gb)) = (prev.global, now.global) {
+        let lower = |d: &super::Diagnostics<f64>, kin: bool| -> f64 {
+            d.levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential + if kin { l.kinetic } else { -l.delivered })
+                .sum()
+        };
+        let kin = acc == super::Accounting::Storage;
+        let before = lower(prev, kin) + ga.energy;
+        let mut after = lower(now, kin) + gb.energy;
+        if !kin {
+            // V + E_g + Σ W against V + E_g of the previous sample
+            after = now
+                .levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential + l.delivered)
+                .sum::<f64>()
+                + gb.energy;
+        }
+        let before = if kin {
+            before
+        } else {
+            prev.levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential)
+                .sum::<f64>()
+                + ga.energy
+        };
+        prop_assert!(
+            after <= before + gb.unpaid + tol(before.abs() + after.abs()),
+            "global: {before} -> {after} (unpaid {})",
+            gb.unpaid
+        );
+    }
+    Ok(())
+}
+
+/// A smooth sample path with occasional jumps (finite only): `q` integrates
+/// `q̇` over `H`, `q̇` is a random walk, sometimes `q` or `q̇` jumps.
+fn wander<const N: usize>(rng: &mut Rng, q: &mut SVector<f64, N>, qd: &mut SVector<f64, N>) {
+    match rng.index(25) {
+        0 => *q += SVector::from_fn(|_, _| rng.sym(0.2)),
+        1 => *qd = SVector::from_fn(|_, _| rng.sym(10.0)),
+        _ => {
+            for i in 0..N {
+                qd[i] = (qd[i] + rng.sym(0.3)).clamp(-3.0, 3.0);
+                q[i] += H * qd[i];
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// Measured booking (Storage and Port) over random states, references,
+    /// tank energies and sample paths with jumps: the storages of
+    /// `booking_checks` never rise by more than the reported unpaid debit.
+    #[test]
+    fn measured_booking_never_generates_planar(seed in any::<u64>()) {
+        let model = planar_model();
+        for acc in [super::Accounting::Storage, super::Accounting::Port] {
+            for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+                let mut rng = Rng(seed);
+                let mut ctl = planar(kind);
+                ctl.set_accounting(acc);
+                let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
+                let mut prev: Option<super::Diagnostics<f64>> = None;
+                for _ in 0..200 {
+                    wander(&mut rng, &mut q, &mut qd);
+                    match ctl.step(&model, &q, &qd) {
+                        Ok(o) => {
+                            prop_assert!(o.torque.iter().all(|t| t.is_finite()));
+                            let d = o.diagnostics;
+                            if let Some(p) = prev.as_ref() {
+                                booking_checks(acc, p, &d, &planar_energies(&ctl))?;
+                            }
+                            prev = Some(d);
+                        }
+                        Err(_) => prev = None,
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn measured_booking_never_generates_justin(seed in any::<u64>()) {
+        let model = justin_model();
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let acc = super::Accounting::Storage;
+            let mut rng = Rng(seed);
+            let mut ctl = justin(kind, &model);
+            let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
+            let mut prev: Option<super::Diagnostics<f64>> = None;
+            for _ in 0..40 {
+                wander(&mut rng, &mut q, &mut qd);
+                match ctl.step(&model, &q, &qd) {
+                    Ok(o) => {
+                        let d = o.diagnostics;
+                        if let Some(p) = prev.as_ref() {
+                            booking_checks(acc, p, &d, &justin_energies(&ctl))?;
+                        }
+                        prev = Some(d);
+                    }
+                    Err(_) => prev = None,
+                }
+            }
+        }
+    }
+}
+
+/// The Euler accounting is the old `step` exactly: the tank energy after a
+/// step is `E + h Ė` of the plan; the default books nothing on the first step
+/// and then the measured debit.
+#[test]
+fn euler_accounting_is_the_paper_step_and_storage_books_the_port() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::from_fn(|i, _| 0.2 * (i as f64 - 2.5));
+    let mut euler = planar(Kind::LocalTanks);
+    euler.set_accounting(super::Accounting::Euler);
+    let mut storage = planar(Kind::LocalTanks);
+    assert_eq!(storage.accounting(), super::Accounting::Storage);
+    for c in [&mut euler, &mut storage] {
+        c.reset(&model, &q0).expect("reset");
+    }
+    let e0 = euler
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    let o = *euler.step(&model, &q0, &qd).expect("step");
+    let rate = o.diagnostics.levels[1].tank_rate;
+    let e1 = euler
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    assert_eq!(e1, (e0 + H * rate).clamp(0.0, f64::INFINITY));
+    // First step: nothing to book, the energy stays.
+    storage.step(&model, &q0, &qd).expect("step");
+    let s1 = storage
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    assert_eq!(s1, e0);
+    let tau_prev = *storage.levels().1.projected_torque();
+    let v_prev = storage.output().diagnostics.levels[1].potential;
+    let t_prev = storage.output().diagnostics.levels[1].kinetic;
+    // Second step at q0 + h q̇: delivered W = τ^pᵀ Δq, and the tank pays
+    // W + ΔV + max(0, leak).
+    let q1 = q0 + qd * H;
+    let o = *storage.step(&model, &q1, &qd).expect("step");
+    let l = o.diagnostics.levels[1];
+    assert!((l.delivered - tau_prev.dot(&(qd * H))).abs() < 1e-15);
+    let v_xhat_prev = v_prev; // same reference, spring and x̂_{k−1}
+    let debit =
+        l.delivered + l.potential - v_xhat_prev + (l.kinetic - t_prev - l.delivered).max(0.0);
+    let e2 = l.tank.unwrap_or(f64::NAN);
+    assert!(
+        (e2 - (s1 - debit).min(
+            storage
+                .levels()
+                .1
+                .tank()
+                .map_or(0.0, |t| t.params().e_max())
+        ))
+        .abs()
+            < 1e-14
+    );
 }
 
 // --- f32 against f64 --------------------------------------------------------
@@ -1228,7 +1457,12 @@ where
     for k in 0..300 {
         let (q, qd) = traj(k as f64 * H);
         if sync {
-            let s: Vec<f32> = snapshot(c64).iter().map(|&v| v as f32).collect();
+            // Both from the same state; set_state on both, so that neither
+            // books a measured period (docs/tanks.md §8) and the two laws
+            // see the same tank energies.
+            let s64 = snapshot(c64);
+            c64.set_state(&s64).expect("sync");
+            let s: Vec<f32> = s64.iter().map(|&v| v as f32).collect();
             c32.set_state(&s).expect("sync");
         }
         let a = c64.step(m64, &q, &qd).expect("f64").torque;
@@ -1250,6 +1484,16 @@ where
 fn f32_step_agrees_with_f64() {
     const PLANAR_TOL: f64 = 1e-4;
     const JUSTIN_TOL: f64 = 1e-4;
+    // The law per step and free-running with the Euler tank (tolerance 1×);
+    // free-running with the measured booking the f32 tanks also carry the
+    // rounding of the booked energy differences (ε·S per step, rectified
+    // by max(0, leak) on this non-physical sample path), which moves the
+    // smooth clutch (tolerance 10×; measured 2.5e-4 planar).
+    const CASES: [(f64, bool, super::Accounting, f64); 3] = [
+        (5e-4, true, super::Accounting::Storage, 1.0),
+        (5e-4, false, super::Accounting::Euler, 1.0),
+        (5e-4, false, super::Accounting::Storage, 10.0),
+    ];
     let m64 = planar_model();
     let m32 = crate::model::planar_arm::<f32>().expect("model");
     let q0 = paper::planar_q0::<f64>();
@@ -1260,7 +1504,7 @@ fn f32_step_agrees_with_f64() {
                 / 3.0;
         (q, qd)
     };
-    for (ramp, sync) in [(5e-4, true), (5e-4, false)] {
+    for (ramp, sync, acc, tol) in CASES {
         let p = paper::PlanarParams {
             clutch_ramp: ramp,
             ..paper::PlanarParams::default()
@@ -1268,9 +1512,14 @@ fn f32_step_agrees_with_f64() {
         for kind in KINDS {
             let mut c64 = paper::planar_controller::<f64>(&p, kind, H).expect("f64");
             let mut c32 = paper::planar_controller::<f32>(&p, kind, 1e-3).expect("f32");
+            c64.set_accounting(acc);
+            c32.set_accounting(acc);
             let worst = compare_f32((&mut c64, &m64), (&mut c32, &m32), traj, sync);
-            std::println!("planar {kind:?} δ={ramp} sync={sync}: f32 vs f64 {worst:.2e}");
-            assert!(worst < PLANAR_TOL, "planar {kind:?} δ={ramp}: {worst}");
+            std::println!("planar {kind:?} δ={ramp} sync={sync} {acc:?}: f32 vs f64 {worst:.2e}");
+            assert!(
+                worst < tol * PLANAR_TOL,
+                "planar {kind:?} δ={ramp}: {worst}"
+            );
         }
     }
     let m64 = justin_model();
@@ -1283,7 +1532,8 @@ fn f32_step_agrees_with_f64() {
                 * 0.3;
         (q, qd)
     };
-    for (ramp, sync) in [(0.2, true), (0.2, false)] {
+    for (_, sync, acc, tol) in CASES {
+        let ramp = 0.2;
         let p = paper::JustinParams {
             clutch_ramp: ramp,
             ..paper::JustinParams::default()
@@ -1296,9 +1546,14 @@ fn f32_step_agrees_with_f64() {
             let r2 = SVector::<f64, 3>::new(q0[0] + 0.2, q0[1] - 0.1, q0[2] + 0.1);
             c64.levels_mut().1.set_reference(r2).expect("ref");
             c32.levels_mut().1.set_reference(r2.cast()).expect("ref");
+            c64.set_accounting(acc);
+            c32.set_accounting(acc);
             let worst = compare_f32((&mut c64, &m64), (&mut c32, &m32), traj, sync);
-            std::println!("justin {kind:?} δ={ramp} sync={sync}: f32 vs f64 {worst:.2e}");
-            assert!(worst < JUSTIN_TOL, "justin {kind:?} δ={ramp}: {worst}");
+            std::println!("justin {kind:?} δ={ramp} sync={sync} {acc:?}: f32 vs f64 {worst:.2e}");
+            assert!(
+                worst < tol * JUSTIN_TOL,
+                "justin {kind:?} δ={ramp}: {worst}"
+            );
         }
     }
 }

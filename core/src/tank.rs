@@ -112,6 +112,15 @@
 //! epsilon and `λ` the smallest positive normal number of `T` (the `h λ` part
 //! only matters when `Ė` underflows into the subnormals; tested and fuzzed).
 //!
+//! **Measured booking** ([`Tank::settle`], docs/tanks.md §9). In sampled
+//! mode the controller by default does not apply `h Ė`: at the next sample it
+//! debits the tank by the energy its level(s) actually exchanged over the
+//! period (delivered work `(τ^p)ᵀ Δq`, spring change, kinetic leak),
+//! `E ← clamp(E − d, 0, E^max)`, and [`Tank::plan`] decides the next clutch
+//! from that energy. The promises above then hold for the prediction `h Ė`;
+//! the booked energy keeps `0 ≤ E ≤ E^max` exactly, and a debit the tank
+//! cannot pay is reported ([`Settlement::unpaid`]).
+//!
 //! **How this differs from the continuous law.** Continuous time switches `β`
 //! and `α` exactly at the thresholds, so `E` can never cross them; sampled,
 //! one held step can overshoot either threshold by `h |p|`, which steps 2 and
@@ -222,6 +231,17 @@ pub struct Flow<T> {
     /// Tank rate `Ė` \[W\], (22): `(1 − α) p(β)` (see the module docs for the
     /// discrete-time limits).
     pub rate: T,
+}
+
+/// What [`Tank::settle`] did with a measured debit \[J\].
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Settlement<T> {
+    /// Energy the valve discarded because the tank was full \[J\] (≥ 0).
+    pub discarded: T,
+    /// Debit the tank could not pay because it was empty \[J\] (≥ 0): the
+    /// only energy a tank level can generate in sampled mode.
+    pub unpaid: T,
 }
 
 /// An energy tank: parameters and the stored energy `E` \[J\].
@@ -497,6 +517,52 @@ impl<T: Real> Tank<T> {
         };
         // A NaN cannot arise here (finite old, h, rate); clamp maps it to lo anyway.
         self.energy = clamp(old + h * flow.rate, lo, self.params.e_max);
+    }
+
+    /// Books a measured energy exchange (sampled-data passivity, module docs
+    /// "Measured booking"): `E ← E − d` for the debit `d` \[J\] (negative: a
+    /// credit), then the bounds: above `E^max` the valve discards the excess,
+    /// below 0 the tank pays what it holds and the rest is unpaid:
+    ///
+    /// ```text
+    /// E' = clamp(E − d, 0, E^max)
+    /// discarded = max(E − d − E^max, 0),   unpaid = max(d − E, 0)     [J]
+    /// E' + discarded − unpaid = E − d     (exactly, up to one rounding)
+    /// ```
+    ///
+    /// # Errors
+    ///
+    /// `d` NaN or ±∞: [`Error::NonFinite`]`(`[`Quantity::ControllerState`]`)`,
+    /// and the tank is unchanged.
+    pub fn settle(&mut self, debit: T) -> Result<Settlement<T>, Error> {
+        let zero = T::zero();
+        if !debit.is_finite() {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        let e = self.energy;
+        let raw = e - debit;
+        if !raw.is_finite() {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        let e_max = self.params.e_max;
+        let s = if raw > e_max {
+            Settlement {
+                discarded: raw - e_max,
+                unpaid: zero,
+            }
+        } else if raw < zero {
+            Settlement {
+                discarded: zero,
+                unpaid: debit - e,
+            }
+        } else {
+            Settlement {
+                discarded: zero,
+                unpaid: zero,
+            }
+        };
+        self.energy = clamp(raw, zero, e_max);
+        Ok(s)
     }
 }
 
@@ -1005,6 +1071,36 @@ mod tests {
         assert_eq!(t.threshold(7), None);
     }
 
+    /// `settle` books `E − d` exactly inside `[0, E^max]`, reports what the
+    /// valve discarded and what the tank could not pay, and refuses
+    /// non-finite debits without changing the tank.
+    fn settle_books<T: Real + Debug>() {
+        let mut tank = Tank::new(params::<T>(1.0, 0.2, 2.0, 0.0).unwrap());
+        let s = tank.settle(c(0.25)).unwrap();
+        assert_eq!(tank.energy(), c(0.75));
+        assert_eq!(s, Settlement::default());
+        // A credit beyond E_max: the valve discards the excess.
+        let s = tank.settle(c(-1.5)).unwrap();
+        assert_eq!(tank.energy(), c(2.0));
+        assert_eq!(s.discarded, c(0.25));
+        // A debit beyond what the tank holds: it pays all it has.
+        let s = tank.settle(c(2.5)).unwrap();
+        assert_eq!(tank.energy(), T::zero());
+        assert_eq!(s.unpaid, c(0.5));
+        // Below E_min the tank still pays (E_min is the clutch threshold,
+        // not a floor of the measured booking).
+        tank.set_energy(c(0.1)).unwrap();
+        tank.settle(c(0.05)).unwrap();
+        assert_eq!(tank.energy(), c(0.05));
+        for bad in [c::<T>(f64::NAN), c(f64::INFINITY), c(f64::NEG_INFINITY)] {
+            assert_eq!(
+                tank.settle(bad),
+                Err(Error::NonFinite(Quantity::ControllerState))
+            );
+            assert_eq!(tank.energy(), c(0.05));
+        }
+    }
+
     macro_rules! both {
         ($($f:ident),*) => {
             $(mod $f {
@@ -1029,6 +1125,7 @@ mod tests {
         evaluate_law,
         invariants,
         drain_and_fill,
-        filippov_sliding
+        filippov_sliding,
+        settle_books
     );
 }

@@ -72,8 +72,9 @@ pub fn planar_setup(
         .as_ref()
         .ok_or_else(|| anyhow!("scenario has no [planar] table"))?;
     let plant = Plant::new(&PLANAR_ARM)?;
-    let ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
+    let mut ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
         .map_err(|e| anyhow!("planar controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
     Ok((plant, ctl, SVector::from_column_slice(&sc.q0)))
 }
 
@@ -88,8 +89,10 @@ pub fn justin_setup(
         .ok_or_else(|| anyhow!("scenario has no [justin] table"))?;
     let plant = Plant::new(&JUSTIN)?;
     let q0 = SVector::from_column_slice(&sc.q0);
-    let ctl = paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
-        .map_err(|e| anyhow!("justin controller: {e}"))?;
+    let mut ctl =
+        paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
+            .map_err(|e| anyhow!("justin controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
     Ok((plant, ctl, q0))
 }
 
@@ -119,7 +122,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
         .ok_or_else(|| anyhow!("scenario has no [panda] table"))?;
     let plant = Plant::new(panda_desc()?)?;
     let q0 = SVector::from_column_slice(&sc.q0);
-    let ctl = paper::panda_controller::<f64, 2>(
+    let mut ctl = paper::panda_controller::<f64, 2>(
         &sec.params(),
         kind,
         &plant.model,
@@ -129,6 +132,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
         sc.period(),
     )
     .map_err(|e| anyhow!("panda controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
     Ok((plant, ctl, q0))
 }
 

@@ -37,6 +37,30 @@ pub enum Gravity {
     Sampled,
 }
 
+/// How sampled mode books the tanks ([`phic::controller::Accounting`],
+/// docs/tanks.md §9; continuous mode ignores it).
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Accounting {
+    /// Paper-faithful: explicit Euler of the tank, `E ← E + h Ė`.
+    Euler,
+    /// Measured port energy `W_{i,k} = (τ^p_{i,k})ᵀ Δq_k` and spring change.
+    Port,
+    /// Port plus the kinetic observer: the level storages never rise (default).
+    #[default]
+    Storage,
+}
+
+impl From<Accounting> for phic::controller::Accounting {
+    fn from(a: Accounting) -> Self {
+        match a {
+            Accounting::Euler => Self::Euler,
+            Accounting::Port => Self::Port,
+            Accounting::Storage => Self::Storage,
+        }
+    }
+}
+
 /// A tank as plain numbers \[J\].
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -253,6 +277,9 @@ pub struct Scenario {
     pub substeps: usize,
     /// Gravity compensation.
     pub gravity: Gravity,
+    /// Sampled mode: how the tanks are booked.
+    #[serde(default)]
+    pub accounting: Accounting,
     /// Time between CSV rows \[s\].
     pub record_every: f64,
     /// Derive the tanks from a classical run (SPEC §7).

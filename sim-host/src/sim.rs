@@ -75,6 +75,9 @@ pub struct LevelSample {
     pub deviation: f64,
     /// `q̇ᵀ τ_i^p` \[W\].
     pub port_power: f64,
+    /// Sampled mode: debit the local tank could not pay this cycle \[J\]
+    /// (`phic::controller::LevelDiagnostics::unpaid`).
+    pub unpaid: f64,
     /// Condition indicator of `J̄_i M⁻¹ J̄_iᵀ` (levels above the last).
     pub conditioning: Option<f64>,
 }
@@ -98,6 +101,8 @@ pub struct Sample {
     pub storage: f64,
     /// Global tank energy \[J\].
     pub global_tank: Option<f64>,
+    /// Sampled mode: debit the global tank could not pay this cycle \[J\].
+    pub global_unpaid: f64,
     /// Configuration.
     pub q: Vec<f64>,
     /// Velocity.
@@ -128,6 +133,7 @@ impl Sample {
                 task_error: l.task_error,
                 deviation: l.deviation,
                 port_power: l.port_power,
+                unpaid: l.unpaid,
                 conditioning: l.conditioning,
             })
             .collect();
@@ -140,6 +146,7 @@ impl Sample {
             tanks: d.tanks,
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
+            global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
             q: q.to_vec(),
             qd: qd.to_vec(),
             tau: tau.to_vec(),

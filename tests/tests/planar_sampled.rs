@@ -1,60 +1,102 @@
-//! Sampled mode (firmware `step`, torques held): the order-h energy of
-//! sampling shrinks with the period and stays below the classical controller's.
+//! Sampled mode (firmware `step`, torques held over the period, plant
+//! integrated in between), docs/tanks.md §7–9.
+//!
+//! With the default measured booking (`accounting = "storage"`) a tank level's
+//! storage `S_i = T_i + V_i + E_i`, measured at the samples, never rises by
+//! more than the debits its tank could not pay (reported as `unpaid`); with
+//! the paper's Euler tank (`accounting = "euler"`) the held torques generate
+//! energy of order `h`.
 
 use phic::paper::Kind;
-use phic_sim::output::figures;
+use phic_sim::output::{figures, Figures};
 use phic_sim::run;
 use phic_sim::scenario::{Mode, Scenario};
 
-fn figs(kind: Kind, rate: f64) -> phic_sim::output::Figures {
-    let mut sc = Scenario::load("planar", None, &[]).expect("scenario");
+/// Figures, the per-level sum of unpaid debits \[J\] and the global tank's.
+fn sampled(kind: Kind, rate: f64, accounting: &str) -> (Figures, Vec<f64>, f64) {
+    let sets = [format!("accounting=\"{accounting}\"")];
+    let mut sc = Scenario::load("planar", None, &sets).expect("scenario");
     sc.mode = Mode::Sampled;
     sc.rate = rate;
     sc.duration = 4.0; // the transients are over by 3 s
-    figures(&run::run(&sc, kind, false).expect("run"))
+    let r = run::run(&sc, kind, false).expect("run");
+    let mut unpaid = vec![0.0; 5];
+    let mut global = 0.0;
+    for s in &r.samples {
+        for (u, l) in unpaid.iter_mut().zip(&s.levels) {
+            *u += l.unpaid;
+        }
+        global += s.global_unpaid;
+    }
+    (figures(&r), unpaid, global)
 }
 
+/// Local tanks at 1 kHz and 250 Hz: every tank level's storage rise is
+/// bounded by what its tank could not pay (and is rounding only where the
+/// tank always could); the paper's Euler tank generates energy (the bug the
+/// booking removes). Global tank: the total storage does not rise.
 #[test]
-fn sampling_energy_shrinks_with_the_period() {
-    let classical = figs(Kind::Classical, 1000.0);
-    let level_sum =
-        |f: &phic_sim::output::Figures| f.level_energy_generated[1..].iter().sum::<f64>();
-    let (l1, l4) = (
-        figs(Kind::LocalTanks, 1000.0),
-        figs(Kind::LocalTanks, 4000.0),
-    );
-    let (g1, g4) = (
-        figs(Kind::GlobalTank, 1000.0),
-        figs(Kind::GlobalTank, 4000.0),
-    );
-    println!(
-        "local level rises: 1 kHz {:?}, 4 kHz {:?}; global total: 1 kHz {:e}, 4 kHz {:e}",
-        l1.level_energy_generated,
-        l4.level_energy_generated,
-        g1.energy_generated,
-        g4.energy_generated
-    );
-    // Local tanks: the level storages' rise (sum over levels 2-5) shrinks ~4×
-    // (measured 0.046 J -> 0.0116 J).
-    let ratio = level_sum(&l1) / level_sum(&l4);
-    assert!(
-        ratio > 3.0 && ratio < 6.0,
-        "local tanks: 1 kHz / 4 kHz = {ratio}"
-    );
-    for i in 1..5 {
+fn measured_booking_generates_nothing() {
+    for rate in [1000.0, 250.0] {
+        let (euler, _, _) = sampled(Kind::LocalTanks, rate, "euler");
+        let (f, unpaid, _) = sampled(Kind::LocalTanks, rate, "storage");
+        println!(
+            "{rate} Hz local tanks: level rises euler {:?} storage {:?}, unpaid {:?}; \
+             final task errors euler {:?} storage {:?}",
+            euler.level_energy_generated,
+            f.level_energy_generated,
+            unpaid,
+            euler.final_task_error,
+            f.final_task_error
+        );
+        // Euler: the held torque generates energy on level 2 (measured
+        // 0.031 J at 1 kHz, 0.12 J at 250 Hz).
+        assert!(euler.level_energy_generated[1] > 1e-2);
+        let levels = f.level_energy_generated.iter().zip(&unpaid).enumerate();
+        for (i, (&rise, &unpaid)) in levels.skip(1) {
+            assert!(
+                rise <= unpaid + 1e-9,
+                "{rate} Hz level {}: rise {rise} > unpaid {unpaid}",
+                i + 1
+            );
+            if unpaid == 0.0 {
+                assert!(rise <= 1e-6, "{rate} Hz level {}: rise {rise}", i + 1);
+            }
+        }
+        if rate == 1000.0 {
+            // At 1 kHz every tank can always pay: no level generates anything.
+            assert!(unpaid.iter().all(|&u| u == 0.0), "{unpaid:?}");
+        }
+        // Tracking still works: level 1 converges as with the Euler tank.
+        assert!(f.final_task_error[0] < 1e-3, "{:?}", f.final_task_error);
+
+        let (ge, _, _) = sampled(Kind::GlobalTank, rate, "euler");
+        let (g, _, gu) = sampled(Kind::GlobalTank, rate, "storage");
+        println!(
+            "{rate} Hz global tank: total rise euler {:e} storage {:e} (unpaid {gu:e}); \
+             final task errors euler {:?} storage {:?}",
+            ge.energy_generated, g.energy_generated, ge.final_task_error, g.final_task_error
+        );
+        assert!(ge.energy_generated > 1e-4);
+        assert_eq!(gu, 0.0);
         assert!(
-            l1.level_energy_generated[i] < 0.2 * classical.level_energy_generated[i],
-            "local level {} rise {} vs classical {}",
-            i + 1,
-            l1.level_energy_generated[i],
-            classical.level_energy_generated[i]
+            g.energy_generated <= 1e-6,
+            "total rise {}",
+            g.energy_generated
         );
     }
-    // Global tank: the total's rise shrinks at least ~4× and stays far below
-    // the classical total rise.
-    assert!(g1.energy_generated / g4.energy_generated > 3.0);
-    assert!(g1.energy_generated < 0.01 * classical.energy_generated);
-    assert!(l1.energy_generated < 0.02 * classical.energy_generated);
+}
+
+/// The port-only booking (`accounting = "port"`) makes the controller side
+/// exact (`V_i + E_i + Σ W_i` never rises) but leaves the kinetic leak between
+/// levels: it is not enough for the level storages (docs/tanks.md §8).
+#[test]
+fn port_booking_alone_leaves_the_kinetic_leak() {
+    let (p, unpaid, _) = sampled(Kind::LocalTanks, 1000.0, "port");
+    println!("port booking, 1 kHz: {:?}", p.level_energy_generated);
+    assert!(unpaid.iter().all(|&u| u == 0.0));
+    // measured 0.025 J on level 2: the held τ_μ's work lands there.
+    assert!(p.level_energy_generated[1] > 1e-3);
 }
 
 #[test]
