@@ -1,14 +1,21 @@
 //! Fuzzes `phic::controller` on the planar Table I set-up: arbitrary policies,
 //! clutch ramps and periods, then arbitrary sequences of `step` (states with
 //! NaN, ±∞ and huge values), reference changes, `set_state` and `reset`, in
-//! f32 and f64. Asserts the loop's promises, not only the absence of panics:
-//! on `Ok` a finite torque, tank energies in `[0, E^max]` that never fall below
-//! `E^min` once there, `β, α ∈ [0, 1]`; on `Err` state and output unchanged.
+//! f32 and f64, with each tank booking (`Accounting`: Euler, Port, Storage).
+//! Asserts the loop's promises, not only the absence of panics: on `Ok` a
+//! finite torque, tank energies in `[0, E^max]` (with the Euler tank never
+//! below `E^min` once there), `β, α ∈ [0, 1]`; with the measured booking
+//! (docs/tanks.md §9), between two consecutive successful steps with the same
+//! references, the delivered energy `W_i` is paid by the storage: per local
+//! tank level `S_i` (Storage) or `V_i + E_i + W_i` (Port) does not rise by
+//! more than the reported unpaid debit (≥ 0, finite), and the same for the
+//! global tank; on `Err` state and output unchanged.
 #![no_main]
 
 use arbitrary::Arbitrary;
 use libfuzzer_sys::fuzz_target;
 use nalgebra::SVector;
+use phic::controller::{Accounting, Diagnostics};
 use phic::error::Field;
 use phic::model::planar_arm;
 use phic::paper::{self, Kind, PlanarController, PlanarModel, PlanarParams};
@@ -54,6 +61,7 @@ enum Op {
 #[derive(Arbitrary, Debug)]
 struct Input {
     policy: u8,
+    accounting: u8,
     single: bool,
     ramp: Val,
     period: Option<Val>,
@@ -89,7 +97,7 @@ fn snapshot<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
     s
 }
 
-fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)]) {
+fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)], euler: bool) {
     let now = tanks(ctl);
     assert_eq!(now.len(), before.len());
     for ((e, e_min, e_max), (e0, _, _)) in now.iter().zip(before) {
@@ -98,7 +106,7 @@ fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)]) {
             *e >= T::zero() && *e <= *e_max,
             "tank energy {e:?} ∉ [0, {e_max:?}]"
         );
-        if *e0 >= *e_min {
+        if euler && *e0 >= *e_min {
             assert!(
                 *e >= *e_min,
                 "tank fell from {e0:?} to {e:?} < E_min {e_min:?}"
@@ -148,6 +156,17 @@ fn run<T: Real>(input: &Input) {
     if ctl.reset(&model, &paper::planar_q0()).is_err() {
         panic!("reset at the start failed");
     }
+    let accounting = match input.accounting % 3 {
+        0 => Accounting::Euler,
+        1 => Accounting::Port,
+        _ => Accounting::Storage,
+    };
+    ctl.set_accounting(accounting);
+    let euler = accounting == Accounting::Euler;
+    // Diagnostics of the last successful step, while nothing in between
+    // invalidates the comparison (a reference change, set_state, reset or
+    // a failed step).
+    let mut prev: Option<Diagnostics<T>> = None;
     for op in &input.ops {
         match op {
             Op::Step {
@@ -163,8 +182,16 @@ fn run<T: Real>(input: &Input) {
                     let s0 = snapshot(&ctl);
                     let o0 = *ctl.output();
                     match step(&mut ctl, &model, &q, &qd) {
-                        Ok(()) => check_tanks(&ctl, &before),
+                        Ok(()) => {
+                            check_tanks(&ctl, &before, euler);
+                            let d = ctl.output().diagnostics;
+                            if let (false, Some(p)) = (euler, prev.as_ref()) {
+                                check_booking(accounting, p, &d);
+                            }
+                            prev = Some(d);
+                        }
                         Err(_) => {
+                            prev = None;
                             assert_eq!(snapshot(&ctl), s0, "state changed by a failed step");
                             assert!(
                                 same_output(&o0, ctl.output()),
@@ -192,6 +219,7 @@ fn run<T: Real>(input: &Input) {
                     a.is_finite()
                 };
                 assert_eq!(ok, finite, "set_reference accepted {a:?}, {b:?}: {ok}");
+                prev = None;
             }
             Op::SetState { v } => {
                 let n = ctl.state_len();
@@ -199,6 +227,7 @@ fn run<T: Real>(input: &Input) {
                     .map(|i| c(v.get(i).copied().unwrap_or(Val::Zero).get()))
                     .collect();
                 let s0 = snapshot(&ctl);
+                prev = None;
                 match ctl.set_state(&s) {
                     Ok(()) => {
                         for (e, _, e_max) in tanks(&ctl) {
@@ -211,11 +240,77 @@ fn run<T: Real>(input: &Input) {
             Op::Reset { q } => {
                 let q: SVector<T, 6> = vec6(q, Some(&q0));
                 let s0 = snapshot(&ctl);
+                prev = None;
                 if ctl.reset(&model, &q).is_err() {
                     assert_eq!(snapshot(&ctl), s0, "state changed by a failed reset");
                 }
             }
         }
+    }
+}
+
+/// The measured booking's promise between two consecutive successful steps
+/// (same references): the storage pays what the level delivered, up to the
+/// unpaid debit and rounding (relative to the magnitudes involved).
+fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T>) {
+    let eps: T = c(64.0 * f64::from(f32::EPSILON));
+    let eps = if core::mem::size_of::<T>() == 8 {
+        eps * c(1e-8)
+    } else {
+        eps
+    };
+    for (i, (la, lb)) in a.levels().iter().zip(b.levels()).enumerate() {
+        assert!(
+            lb.unpaid.is_finite() && lb.unpaid >= T::zero(),
+            "unpaid {:?}",
+            lb.unpaid
+        );
+        let (Some(ea), Some(eb)) = (la.tank, lb.tank) else {
+            continue;
+        };
+        let mag = la.kinetic.abs()
+            + lb.kinetic.abs()
+            + la.potential.abs()
+            + lb.potential.abs()
+            + ea.abs()
+            + eb.abs()
+            + lb.delivered.abs()
+            + T::one();
+        let (before, after) = match acc {
+            Accounting::Storage => (la.storage, lb.storage),
+            _ => (la.potential + ea, lb.potential + eb + lb.delivered),
+        };
+        assert!(
+            after <= before + lb.unpaid + eps * mag,
+            "level {}: {before:?} -> {after:?} (unpaid {:?}, W {:?})",
+            i + 1,
+            lb.unpaid,
+            lb.delivered
+        );
+    }
+    if let (Some(ga), Some(gb)) = (a.global, b.global) {
+        assert!(gb.unpaid.is_finite() && gb.unpaid >= T::zero());
+        let sum = |d: &Diagnostics<T>, w: bool| -> (T, T) {
+            let mut v = T::zero();
+            let mut m = T::one();
+            for l in d.levels().iter().skip(1) {
+                let x = match acc {
+                    Accounting::Storage => l.kinetic + l.potential,
+                    _ => l.potential + if w { l.delivered } else { T::zero() },
+                };
+                v += x;
+                m += l.kinetic.abs() + l.potential.abs() + l.delivered.abs();
+            }
+            (v, m)
+        };
+        let (va, ma) = sum(a, false);
+        let (vb, mb) = sum(b, true);
+        let (before, after) = (va + ga.energy, vb + gb.energy);
+        assert!(
+            after <= before + gb.unpaid + eps * (ma + mb + ga.energy + gb.energy),
+            "global: {before:?} -> {after:?} (unpaid {:?})",
+            gb.unpaid
+        );
     }
 }
 
