@@ -121,6 +121,130 @@ pub enum Accounting {
     Storage,
 }
 
+/// Per-joint actuator limits that [`Controller::step`] respects
+/// (docs/tanks.md §9): `|τ_j| ≤ τ_j^max` and, with a slew limit,
+/// `|τ_{j,k} − τ_{j,k−1}| ≤ h ρ_j` against the torque the previous step
+/// returned.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TorqueLimits<T: Real, const N: usize> {
+    max: SVector<T, N>,
+    slew: Option<SVector<T, N>>,
+    gravity_excluded: bool,
+}
+
+impl<T: Real, const N: usize> TorqueLimits<T, N> {
+    /// Limits `τ^max` (N·m or N per joint, finite, ≥ 0, else
+    /// [`Field::TorqueLimit`]) and optional slew limits `ρ` (N·m/s or N/s,
+    /// finite, ≥ 0, else [`Field::SlewLimit`]).
+    pub fn new(max: SVector<T, N>, slew: Option<SVector<T, N>>) -> Result<Self, Error> {
+        let ok = |v: &SVector<T, N>| v.iter().all(|x| x.is_finite() && *x >= T::zero());
+        let bad = |field| Error::InvalidParameter {
+            site: Site::Controller,
+            field,
+        };
+        if !ok(&max) {
+            return Err(bad(Field::TorqueLimit));
+        }
+        if let Some(r) = slew.as_ref() {
+            if !ok(r) {
+                return Err(bad(Field::SlewLimit));
+            }
+        }
+        Ok(Self {
+            max,
+            slew,
+            gravity_excluded: false,
+        })
+    }
+
+    /// Applies the limits to `τ − g` instead of `τ`: for drives whose
+    /// gravity load is carried elsewhere (mechanical compensation, a
+    /// drive-level feed-forward, or a simulator that compensates gravity
+    /// inside the plant). Then `s = 0` is always admissible and no joint is
+    /// ever clamped: the whole limited torque is booked.
+    pub fn with_gravity_excluded(mut self, excluded: bool) -> Self {
+        self.gravity_excluded = excluded;
+        self
+    }
+
+    /// Whether the limits apply to `τ − g` ([`Self::with_gravity_excluded`]).
+    pub fn gravity_excluded(&self) -> bool {
+        self.gravity_excluded
+    }
+
+    /// `τ^max` per joint.
+    pub fn max(&self) -> &SVector<T, N> {
+        &self.max
+    }
+
+    /// The slew limits `ρ` per joint, if any.
+    pub fn slew(&self) -> Option<&SVector<T, N>> {
+        self.slew.as_ref()
+    }
+
+    /// The box `[lo_j, hi_j] = [−τ_j^max, τ_j^max] ∩ [p_j − h ρ_j, p_j + h ρ_j]`
+    /// of joint `j` (`p` the previous limited torque, if any).
+    fn bounds(&self, j: usize, prev: Option<&SVector<T, N>>, h: T) -> (T, T) {
+        let zero = T::zero();
+        let m = self.max.get(j).copied().unwrap_or(zero);
+        let (mut lo, mut hi) = (-m, m);
+        if let (Some(r), Some(p)) = (self.slew.as_ref(), prev) {
+            let d = r.get(j).copied().unwrap_or(zero) * h;
+            let pj = p.get(j).copied().unwrap_or(zero);
+            lo = lo.max(pj - d);
+            hi = hi.min(pj + d);
+        }
+        // An empty box (the limits changed below the previous torque):
+        // the point closest to the limits.
+        if lo > hi {
+            (hi, hi)
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// The largest `s ∈ [0, 1]` with `base + s · dir` inside the box on every
+    /// joint where `base` is inside it.
+    fn fit(
+        &self,
+        base: &SVector<T, N>,
+        dir: &SVector<T, N>,
+        prev: Option<&SVector<T, N>>,
+        h: T,
+    ) -> T {
+        let zero = T::zero();
+        let mut s = T::one();
+        for j in 0..N {
+            let (lo, hi) = self.bounds(j, prev, h);
+            let a = base.get(j).copied().unwrap_or(zero);
+            let b = dir.get(j).copied().unwrap_or(zero);
+            if !(a >= lo && a <= hi) {
+                continue;
+            }
+            let t = a + b;
+            if t > hi && b > zero {
+                s = s.min((hi - a) / b);
+            } else if t < lo && b < zero {
+                s = s.min((lo - a) / b);
+            }
+        }
+        if s >= zero {
+            s
+        } else {
+            zero
+        }
+    }
+
+    /// `tau` clamped into the box joint by joint.
+    fn clamp(&self, tau: &SVector<T, N>, prev: Option<&SVector<T, N>>, h: T) -> SVector<T, N> {
+        SVector::from_fn(|j, _| {
+            let (lo, hi) = self.bounds(j, prev, h);
+            tau.get(j).copied().unwrap_or_else(T::zero).max(lo).min(hi)
+        })
+    }
+}
+
 /// What the measured booking of one level found for the last period (all J).
 #[derive(Copy, Clone, Debug, Default, PartialEq)]
 struct Booking<T> {
@@ -178,6 +302,9 @@ pub struct LevelDiagnostics<T> {
     /// The part of this cycle's debit the local tank could not pay because it
     /// was empty \[J\] (≥ 0; energy the level generated).
     pub unpaid: T,
+    /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`]'s
+    /// torque limits let through (1 without limits).
+    pub torque_scale: T,
     /// Relative conditioning `c_i` of the level (levels above the last):
     /// `λ_min(J̄_i M⁻¹ J̄_iᵀ)` over the task's mean mobility
     /// `tr(J_i M⁻¹ J_iᵀ)/m_i` ([`crate::hierarchy::Level::relative_conditioning`]);
@@ -237,7 +364,10 @@ impl<T> Diagnostics<T> {
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Output<T: Real, const N: usize> {
-    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N).
+    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N); from
+    /// [`Controller::step`] with [`TorqueLimits`] the limited torque
+    /// `g + τ_μ + Σ s_i τ_i^p` ([`LevelDiagnostics::torque_scale`]; clamped
+    /// per joint where `g + τ_μ` alone exceeds a limit).
     pub torque: SVector<T, N>,
     /// The gravity compensation part `g(q)`.
     pub gravity: SVector<T, N>,
@@ -285,6 +415,7 @@ impl<T: Real> LevelDiagnostics<T> {
             delivered: T::zero(),
             kinetic_leak: T::zero(),
             unpaid: T::zero(),
+            torque_scale: T::one(),
             conditioning: None,
         }
     }
@@ -627,12 +758,15 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
         dq: Option<&SVector<T, N>>,
         accounting: Accounting,
     ) -> Result<(T, T), Error>;
+    /// `τ_i^p` of the last evaluation.
+    fn applied_torque(&self) -> &SVector<T, N>;
     /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
     fn reset_state(&mut self);
     /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
     /// (`measured`) the tank booked by [`ControlLevel::settle`]; remembers
-    /// `τ^p_i`, `x̂_i`, `T_i` for the next booking.
-    fn commit(&mut self, h: T, measured: bool);
+    /// the applied `s τ^p_i` (`scale` `s` of the torque limits), `x̂_i`, `T_i`
+    /// for the next booking.
+    fn commit(&mut self, h: T, measured: bool, scale: T);
     /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
     fn state_len(&self) -> usize;
     /// Writes the state `(x̂_i, E_i)` into `out` (length [`ControlLevel::state_len`]).
@@ -849,6 +983,7 @@ where
             delivered: booking.delivered,
             kinetic_leak: booking.leak,
             unpaid: booking.unpaid,
+            torque_scale: T::one(),
             conditioning: self.level.relative_conditioning(),
         };
         Ok(self.torque)
@@ -895,6 +1030,10 @@ where
         Ok((port, leak))
     }
 
+    fn applied_torque(&self) -> &SVector<T, N> {
+        &self.torque
+    }
+
     fn reset_state(&mut self) {
         self.xhat = self.level.task.x;
         if let Some(t) = self.tank.as_mut() {
@@ -902,8 +1041,8 @@ where
         }
     }
 
-    fn commit(&mut self, h: T, measured: bool) {
-        self.prev_torque = self.torque;
+    fn commit(&mut self, h: T, measured: bool, scale: T) {
+        self.prev_torque = self.torque * scale;
         self.prev_xhat = self.xhat;
         self.prev_kinetic = self.level.kinetic_energy();
         if self.uses_tank {
@@ -1079,6 +1218,9 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// The global tank after booking the last period (step path only).
     global_settled: Option<Tank<T>>,
     global_unpaid: T,
+    limits: Option<TorqueLimits<T, N>>,
+    /// The torque the last successful step returned (for the slew limit).
+    prev_applied: Option<SVector<T, N>>,
     hierarchy: Hierarchy<T, N>,
     dynamics: Dynamics<T, N>,
     output: Output<T, N>,
@@ -1139,6 +1281,8 @@ where
             prev_q: None,
             global_settled: None,
             global_unpaid: T::zero(),
+            limits: None,
+            prev_applied: None,
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -1182,6 +1326,17 @@ where
         self.prev_q = None;
     }
 
+    /// The actuator limits [`Controller::step`] respects, if any.
+    pub fn torque_limits(&self) -> Option<&TorqueLimits<T, N>> {
+        self.limits.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the actuator limits of
+    /// [`Controller::step`]. [`Controller::evaluate`] is the unlimited law.
+    pub fn set_torque_limits(&mut self, limits: Option<TorqueLimits<T, N>>) {
+        self.limits = limits;
+    }
+
     /// The global tank, under [`Policy::GlobalTank`].
     pub fn global_tank(&self) -> Option<&Tank<T>> {
         self.global.as_ref()
@@ -1213,6 +1368,7 @@ where
         check_finite(q, Quantity::Position)?;
         self.evaluated = false;
         self.prev_q = None;
+        self.prev_applied = None;
         let zero = SVector::zeros();
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
@@ -1270,9 +1426,13 @@ where
             return Err(e);
         }
         let measured = self.accounting != Accounting::Euler;
-        for i in 0..L::COUNT {
+        let mut scales = [T::one(); MAX_LEVELS];
+        if let Some(lim) = self.limits {
+            self.limit(&lim, &mut scales, h);
+        }
+        for (i, scale) in scales.iter().enumerate().take(L::COUNT) {
             if let Some(l) = self.levels.control(i) {
-                l.commit(h, measured);
+                l.commit(h, measured, *scale);
             }
         }
         if measured {
@@ -1284,6 +1444,48 @@ where
         }
         self.prev_q = Some(*q);
         Ok(&self.output)
+    }
+
+    /// Limits the torque of the last law evaluation (docs/tanks.md §9): with
+    /// `base = g + τ_μ` (`τ_μ` with limits on `τ − g`), the levels in priority
+    /// order get the largest scale `s_i ∈ [0, 1]` that keeps
+    /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
+    /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
+    /// `base` alone is outside is clamped. Writes the torque and the
+    /// per-level `torque_scale` into the output.
+    fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
+        let g = self.output.gravity;
+        let mut acc = self.output.tau_mu;
+        if !lim.gravity_excluded {
+            acc += g;
+        }
+        let prev = self.prev_applied;
+        let mut open = true;
+        for (i, slot) in scales.iter_mut().enumerate().take(L::COUNT) {
+            let Some(l) = self.levels.control_ref(i) else {
+                continue;
+            };
+            let tau = l.applied_torque();
+            let s = if open {
+                lim.fit(&acc, tau, prev.as_ref(), h)
+            } else {
+                T::zero()
+            };
+            open = s >= T::one();
+            acc += tau * s;
+            *slot = s;
+            if let Some(d) = self.output.diagnostics.levels.get_mut(i) {
+                d.torque_scale = s;
+            }
+        }
+        let boxed = lim.clamp(&acc, prev.as_ref(), h);
+        self.output.torque = if lim.gravity_excluded {
+            g + boxed
+        } else {
+            boxed
+        };
+        // The slew limit acts on the limited quantity (τ, or τ − g).
+        self.prev_applied = Some(boxed);
     }
 
     fn law(

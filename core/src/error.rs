@@ -84,6 +84,10 @@ pub enum Field {
     /// than [`crate::controller::Policy::LocalTanks`] (missing under it:
     /// also this field).
     LocalTank,
+    /// A per-joint torque limit (finite, ≥ 0; N·m or N).
+    TorqueLimit,
+    /// A per-joint torque slew limit (finite, ≥ 0; N·m/s or N/s).
+    SlewLimit,
 }
 
 /// Which input of a computation was not finite.
@@ -257,6 +261,8 @@ impl Field {
             Field::Geometry => "placement, centre of mass or gravity vector",
             Field::Dimensions => "dimensions",
             Field::LocalTank => "local tank (only under Policy::LocalTanks, never on level 1)",
+            Field::TorqueLimit => "torque limit (finite, ≥ 0)",
+            Field::SlewLimit => "torque slew limit (finite, ≥ 0)",
         }
     }
 }

@@ -62,6 +62,29 @@ pub fn options(sc: &Scenario) -> SimOptions {
     }
 }
 
+/// The scenario's actuator limits for `N` joints (none if not given).
+pub fn torque_limits<const N: usize>(
+    sc: &Scenario,
+) -> Result<Option<phic::controller::TorqueLimits<f64, N>>> {
+    if sc.torque_limits.is_empty() {
+        return Ok(None);
+    }
+    let vec = |v: &[f64]| -> Result<SVector<f64, N>> {
+        if v.len() != N {
+            return Err(anyhow!("{} limits for {N} joints", v.len()));
+        }
+        Ok(SVector::from_column_slice(v))
+    };
+    let slew = if sc.slew_limits.is_empty() {
+        None
+    } else {
+        Some(vec(&sc.slew_limits)?)
+    };
+    phic::controller::TorqueLimits::new(vec(&sc.torque_limits)?, slew)
+        .map(|l| Some(l.with_gravity_excluded(sc.limits_exclude_gravity)))
+        .map_err(|e| anyhow!("torque limits: {e}"))
+}
+
 /// The planar plant, controller and start of a scenario.
 pub fn planar_setup(
     sc: &Scenario,
@@ -75,6 +98,7 @@ pub fn planar_setup(
     let mut ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
         .map_err(|e| anyhow!("planar controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, SVector::from_column_slice(&sc.q0)))
 }
 
@@ -93,6 +117,7 @@ pub fn justin_setup(
         paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
             .map_err(|e| anyhow!("justin controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 
@@ -133,6 +158,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
     )
     .map_err(|e| anyhow!("panda controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 

@@ -280,6 +280,16 @@ pub struct Scenario {
     /// Sampled mode: how the tanks are booked.
     #[serde(default)]
     pub accounting: Accounting,
+    /// Sampled mode: per-joint torque limits `|τ_j| ≤ τ_j^max` (N·m or N,
+    /// including gravity compensation; empty: none).
+    #[serde(default)]
+    pub torque_limits: Vec<f64>,
+    /// Sampled mode: per-joint slew limits (N·m/s or N/s; empty: none).
+    #[serde(default)]
+    pub slew_limits: Vec<f64>,
+    /// The limits apply to `τ − g` (the gravity load carried elsewhere).
+    #[serde(default)]
+    pub limits_exclude_gravity: bool,
     /// Time between CSV rows \[s\].
     pub record_every: f64,
     /// Derive the tanks from a classical run (SPEC §7).
@@ -568,6 +578,32 @@ impl Scenario {
                 self.substeps,
                 self.rate
             );
+        }
+        if self.mode == Mode::Continuous
+            && !(self.torque_limits.is_empty() && self.slew_limits.is_empty())
+        {
+            bail!(
+                "torque_limits / slew_limits need mode = sampled: the continuous law \
+                 (evaluate) is the unlimited one"
+            );
+        }
+        for (name, v) in [
+            ("torque_limits", &self.torque_limits),
+            ("slew_limits", &self.slew_limits),
+        ] {
+            if !(v.is_empty() || v.len() == self.q0.len()) {
+                bail!(
+                    "{name}: {} entries, the robot has {} joints",
+                    v.len(),
+                    self.q0.len()
+                );
+            }
+            if v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+                bail!("{name}: every entry must be a finite number ≥ 0");
+            }
+        }
+        if self.torque_limits.is_empty() && !self.slew_limits.is_empty() {
+            bail!("slew_limits need torque_limits");
         }
         if self.mode == Mode::Continuous && self.gravity == Gravity::Sampled {
             bail!(

@@ -70,3 +70,117 @@ fn justin_sampled_generates_only_what_it_reports() {
         assert!(gf.energy_generated <= gu + s1 + 1e-9);
     }
 }
+
+/// Effort limits at 30 % of the classical law's peak control torque
+/// `|τ_j − g_j|` per joint (sampled, 1 kHz; the simulator compensates gravity
+/// inside the plant, so the limits apply to `τ − g`): the torque stays within
+/// them at every cycle, and the tank levels generate nothing beyond what they
+/// report unpaid (the booking uses the applied, scaled level torques).
+/// What happens to the hierarchy is printed, next to the unlimited run.
+///
+/// (30 % of the peak of the full `τ` is below the gravity load of 11 of the
+/// 17 joints, measured: no controller can hold the arm then, and the clamped
+/// gravity compensation, not a gradient, pumps energy; docs/tanks.md §9.)
+#[test]
+fn justin_effort_limits_keep_the_balance() {
+    let base = ["mode=\"sampled\"".to_string()];
+    let sc = Scenario::load("justin", None, &base).expect("scenario");
+    let classical = run::run(&sc, Kind::Classical, false).expect("classical");
+    let n = sc.q0.len();
+    // g(q) is not recorded; the control torque of the classical run is
+    // τ − g with g from the model at the sample.
+    let plant = run::justin_setup(&sc, Kind::Classical).expect("setup").0;
+    let mut peak = vec![0.0f64; n];
+    for s in &classical.samples {
+        let q = nalgebra::SVector::<f64, 17>::from_column_slice(&s.q);
+        let mut d = phic::model::Dynamics::default();
+        phic::model::RobotModel::dynamics(&plant.model, &q, &nalgebra::SVector::zeros(), &mut d)
+            .expect("g");
+        for ((p, t), g) in peak.iter_mut().zip(&s.tau).zip(d.gravity.iter()) {
+            *p = p.max((t - g).abs());
+        }
+    }
+    let limits: Vec<f64> = peak.iter().map(|p| 0.3 * p).collect();
+    let mut limited = sc.clone();
+    limited.torque_limits = limits.clone();
+    limited.limits_exclude_gravity = true;
+    limited.validate().expect("limits valid");
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        let free = figures(&run::run(&sc, kind, false).expect("run"));
+        let r = run::run(&limited, kind, false).expect("limited run");
+        let f = figures(&r);
+        let mut saturated = 0usize;
+        for s in &r.samples {
+            let q = nalgebra::SVector::<f64, 17>::from_column_slice(&s.q);
+            let mut d = phic::model::Dynamics::default();
+            phic::model::RobotModel::dynamics(
+                &plant.model,
+                &q,
+                &nalgebra::SVector::zeros(),
+                &mut d,
+            )
+            .expect("g");
+            let mut at = false;
+            for ((t, l), g) in s.tau.iter().zip(&limits).zip(d.gravity.iter()) {
+                let c = (t - g).abs();
+                assert!(c <= l * (1.0 + 1e-9) + 1e-12, "{kind:?}: |τ − g| {c} > {l}");
+                at |= c >= l * (1.0 - 1e-9) && *l > 0.0;
+            }
+            saturated += usize::from(at);
+        }
+        let mut unpaid = [0.0; 3];
+        let mut gu = 0.0;
+        for s in &r.samples {
+            for (u, l) in unpaid.iter_mut().zip(&s.levels) {
+                *u += l.unpaid;
+            }
+            gu += s.global_unpaid;
+        }
+        println!(
+            "justin {kind:?} limits 30 % of classical peak |τ − g|: {saturated} of {} cycles at \
+             a limit; level rises {:?} (unlimited {:?}), unpaid {unpaid:?} / global {gu:e}, \
+             total rise {:e}; final task errors {:?} (unlimited {:?}), max deviations {:?}",
+            r.samples.len(),
+            f.level_energy_generated,
+            free.level_energy_generated,
+            f.energy_generated,
+            f.final_task_error,
+            free.final_task_error,
+            f.max_deviation
+        );
+        assert!(saturated > 0, "the limits were never reached");
+        if kind == Kind::LocalTanks {
+            let levels = f.level_energy_generated.iter().zip(&unpaid).enumerate();
+            for (i, (rise, u)) in levels.skip(1) {
+                assert!(
+                    *rise <= u + 1e-9,
+                    "level {}: rise {rise} > unpaid {u}",
+                    i + 1
+                );
+            }
+        } else {
+            // The global tank's storage Σ_{i≥2} (T_i + V_i) + E_g.
+            let lower = r.samples.iter().map(|s| {
+                let v: f64 = s
+                    .levels
+                    .iter()
+                    .skip(1)
+                    .map(|l| l.kinetic + l.potential)
+                    .sum();
+                (s.segment, v + s.global_tank.unwrap_or(0.0))
+            });
+            let rise = phic_sim::output::max_rise(lower);
+            assert!(
+                rise <= gu + 1e-9,
+                "global tank storage rise {rise} > unpaid {gu}"
+            );
+        }
+        // Level 1 has no tank: while its own torque does not fit, it is
+        // scaled (s_1 < 1) and a scaled spring is not passive, so its
+        // storage rises (measured 107 J). Not claimed; reported.
+        println!(
+            "level-1 storage rise under saturation: {:e} J",
+            f.level_energy_generated[0]
+        );
+    }
+}
