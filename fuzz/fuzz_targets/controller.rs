@@ -15,7 +15,7 @@
 use arbitrary::Arbitrary;
 use libfuzzer_sys::fuzz_target;
 use nalgebra::SVector;
-use phic::controller::{Accounting, Diagnostics};
+use phic::controller::{Accounting, Diagnostics, TorqueLimits};
 use phic::error::Field;
 use phic::model::planar_arm;
 use phic::paper::{self, Kind, PlanarController, PlanarModel, PlanarParams};
@@ -62,6 +62,8 @@ enum Op {
 struct Input {
     policy: u8,
     accounting: u8,
+    /// Per-joint torque limits (`TorqueLimits`; invalid ones must be refused).
+    limits: Option<([Val; 6], Option<[Val; 6]>, bool)>,
     single: bool,
     ramp: Val,
     period: Option<Val>,
@@ -162,6 +164,24 @@ fn run<T: Real>(input: &Input) {
         _ => Accounting::Storage,
     };
     ctl.set_accounting(accounting);
+    if let Some((max, slew, excl)) = input.limits.as_ref() {
+        let m: SVector<T, 6> = vec6(max, None);
+        let r: Option<SVector<T, 6>> = slew.as_ref().map(|v| vec6(v, None));
+        let valid = |v: &SVector<T, 6>| v.iter().all(|x| x.is_finite() && *x >= T::zero());
+        match TorqueLimits::new(m, r) {
+            Ok(l) => {
+                assert!(
+                    valid(&m) && r.as_ref().map_or(true, valid),
+                    "bad limits accepted"
+                );
+                ctl.set_torque_limits(Some(l.with_gravity_excluded(*excl)));
+            }
+            Err(_) => assert!(
+                !(valid(&m) && r.as_ref().map_or(true, valid)),
+                "limits refused"
+            ),
+        }
+    }
     let euler = accounting == Accounting::Euler;
     // Diagnostics of the last successful step, while nothing in between
     // invalidates the comparison (a reference change, set_state, reset or
@@ -328,12 +348,33 @@ fn step<T: Real>(
     q: &SVector<T, 6>,
     qd: &SVector<T, 6>,
 ) -> Result<(), Error> {
+    let limits = ctl.torque_limits().copied();
     let o = ctl.step(model, q, qd)?;
     assert!(
         o.torque.iter().all(|t| t.is_finite()),
         "non-finite torque {:?}",
         o.torque
     );
+    if let Some(l) = limits {
+        // Within the limits: on τ, or on τ − g (then up to the rounding of g + (τ − g)).
+        for j in 0..6 {
+            let (t, m) = (o.torque[j], l.max()[j]);
+            let v = if l.gravity_excluded() {
+                t - o.gravity[j]
+            } else {
+                t
+            };
+            let tol = if l.gravity_excluded() {
+                c::<T>(64.0 * f64::from(f32::EPSILON)) * (o.gravity[j].abs() + m)
+            } else {
+                T::zero()
+            };
+            assert!(v.abs() <= m + tol, "joint {j}: |τ| {v:?} > {m:?}");
+        }
+        for l in o.diagnostics.levels() {
+            assert!(unit(l.torque_scale), "torque scale {:?}", l.torque_scale);
+        }
+    }
     let d = &o.diagnostics;
     for l in d.levels() {
         assert!(
