@@ -1452,7 +1452,9 @@ where
     /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
     /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
     /// `base` alone is outside is clamped. Writes the torque and the
-    /// per-level `torque_scale` into the output.
+    /// per-level `torque_scale` into the output. Out of line: its `N`-vector
+    /// temporaries stay off the stack of a step without limits.
+    #[inline(never)]
     fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
         let g = self.output.gravity;
         let mut acc = self.output.tau_mu;

@@ -171,13 +171,13 @@ fn run<T: Real>(input: &Input) {
         match TorqueLimits::new(m, r) {
             Ok(l) => {
                 assert!(
-                    valid(&m) && r.as_ref().map_or(true, valid),
+                    valid(&m) && r.as_ref().is_none_or(valid),
                     "bad limits accepted"
                 );
                 ctl.set_torque_limits(Some(l.with_gravity_excluded(*excl)));
             }
             Err(_) => assert!(
-                !(valid(&m) && r.as_ref().map_or(true, valid)),
+                !(valid(&m) && r.as_ref().is_none_or(valid)),
                 "limits refused"
             ),
         }
