@@ -31,9 +31,12 @@
 //! together with the plant ([`Controller::state`], [`Controller::set_state`]).
 //! [`Controller::step`] is the same law run once per control period `h` with
 //! the discrete-time tank ([`crate::tank::Tank::plan`]: the clutch is scaled
-//! so that no cycle overdraws a tank, the valve clamps at `E^max`), followed
-//! by the explicit Euler update `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. Both share
-//! every line of the law; they differ only in the tank call.
+//! so that no cycle's predicted payout overdraws a tank, the valve clamps at
+//! `E^max`), followed by `x̂ ← x̂ + h x̂̇`. Its tanks are booked from the
+//! measured exchange of the last period ([`Accounting`], docs/tanks.md §9:
+//! `W_{i,k} = (τ^p_{i,k})ᵀ (q_{k+1} − q_k)`, the spring change and the kinetic
+//! leak), or with [`Accounting::Euler`] by `E ← E + h Ė` as in the paper.
+//! Both share every line of the law; they differ only in the tank call.
 //!
 //! # Energies reported ([`Diagnostics`])
 //!
@@ -61,7 +64,7 @@ use nalgebra::{SMatrix, SVector};
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
 use crate::model::{Dynamics, RobotModel};
-use crate::tank::{Flow, Tank, TankParams};
+use crate::tank::{Flow, Settlement, Tank, TankParams};
 use crate::task::{check_spd, Damping, Spring, Structure, Task};
 use crate::{Error, Real};
 
@@ -90,6 +93,164 @@ pub enum Policy<T> {
     /// One tank for all levels `i ≥ 2` (Sect. IV) with these parameters; each
     /// such level needs a drift gain ([`TaskLevel::with_drift_gain`]).
     GlobalTank(TankParams<T>),
+}
+
+/// How [`Controller::step`] books the tanks over a control period
+/// (docs/tanks.md §9). [`Controller::evaluate`] never uses it.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Accounting {
+    /// The paper's tank integrated by explicit Euler, `E ← E + h Ė` with the
+    /// flow held over the period: paper-faithful, but the held torque
+    /// generates energy of order `h` that no tank sees.
+    Euler,
+    /// Measured port energy: at sample `k+1` each tank is debited by what its
+    /// levels delivered over period `k`, `W_{i,k} = (τ^p_{i,k})ᵀ (q_{k+1} − q_k)`
+    /// \[J\], and by what their springs stored,
+    /// `V_i(x̂_{k+1}) − V_i(x̂_k)`: `V_i + E_i + Σ W_i` never rises (valve
+    /// aside), exactly.
+    Port,
+    /// [`Accounting::Port`] plus the kinetic observer (default): a tank is
+    /// also debited by `max(0, T_{i,k+1} − T_{i,k} − W_{i,k})`, the kinetic
+    /// energy that reached its level(s) beyond what they delivered (coupling
+    /// of the held torques between levels, work of the held `τ_μ`), so the
+    /// level storage `S_i = T_i + V_i + E_i` measured at the samples never
+    /// rises while the tank can pay.
+    #[default]
+    Storage,
+}
+
+/// Per-joint actuator limits that [`Controller::step`] respects
+/// (docs/tanks.md §9): `|τ_j| ≤ τ_j^max` and, with a slew limit,
+/// `|τ_{j,k} − τ_{j,k−1}| ≤ h ρ_j` against the torque the previous step
+/// returned.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TorqueLimits<T: Real, const N: usize> {
+    max: SVector<T, N>,
+    slew: Option<SVector<T, N>>,
+    gravity_excluded: bool,
+}
+
+impl<T: Real, const N: usize> TorqueLimits<T, N> {
+    /// Limits `τ^max` (N·m or N per joint, finite, ≥ 0, else
+    /// [`Field::TorqueLimit`]) and optional slew limits `ρ` (N·m/s or N/s,
+    /// finite, ≥ 0, else [`Field::SlewLimit`]).
+    pub fn new(max: SVector<T, N>, slew: Option<SVector<T, N>>) -> Result<Self, Error> {
+        let ok = |v: &SVector<T, N>| v.iter().all(|x| x.is_finite() && *x >= T::zero());
+        let bad = |field| Error::InvalidParameter {
+            site: Site::Controller,
+            field,
+        };
+        if !ok(&max) {
+            return Err(bad(Field::TorqueLimit));
+        }
+        if let Some(r) = slew.as_ref() {
+            if !ok(r) {
+                return Err(bad(Field::SlewLimit));
+            }
+        }
+        Ok(Self {
+            max,
+            slew,
+            gravity_excluded: false,
+        })
+    }
+
+    /// Applies the limits to `τ − g` instead of `τ`: for drives whose
+    /// gravity load is carried elsewhere (mechanical compensation, a
+    /// drive-level feed-forward, or a simulator that compensates gravity
+    /// inside the plant). Then `s = 0` is always admissible and no joint is
+    /// ever clamped: the whole limited torque is booked.
+    pub fn with_gravity_excluded(mut self, excluded: bool) -> Self {
+        self.gravity_excluded = excluded;
+        self
+    }
+
+    /// Whether the limits apply to `τ − g` ([`Self::with_gravity_excluded`]).
+    pub fn gravity_excluded(&self) -> bool {
+        self.gravity_excluded
+    }
+
+    /// `τ^max` per joint.
+    pub fn max(&self) -> &SVector<T, N> {
+        &self.max
+    }
+
+    /// The slew limits `ρ` per joint, if any.
+    pub fn slew(&self) -> Option<&SVector<T, N>> {
+        self.slew.as_ref()
+    }
+
+    /// The box `[lo_j, hi_j] = [−τ_j^max, τ_j^max] ∩ [p_j − h ρ_j, p_j + h ρ_j]`
+    /// of joint `j` (`p` the previous limited torque, if any).
+    fn bounds(&self, j: usize, prev: Option<&SVector<T, N>>, h: T) -> (T, T) {
+        let zero = T::zero();
+        let m = self.max.get(j).copied().unwrap_or(zero);
+        let (mut lo, mut hi) = (-m, m);
+        if let (Some(r), Some(p)) = (self.slew.as_ref(), prev) {
+            let d = r.get(j).copied().unwrap_or(zero) * h;
+            let pj = p.get(j).copied().unwrap_or(zero);
+            lo = lo.max(pj - d);
+            hi = hi.min(pj + d);
+        }
+        // An empty box (the limits changed below the previous torque):
+        // the point closest to the limits.
+        if lo > hi {
+            (hi, hi)
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// The largest `s ∈ [0, 1]` with `base + s · dir` inside the box on every
+    /// joint where `base` is inside it.
+    fn fit(
+        &self,
+        base: &SVector<T, N>,
+        dir: &SVector<T, N>,
+        prev: Option<&SVector<T, N>>,
+        h: T,
+    ) -> T {
+        let zero = T::zero();
+        let mut s = T::one();
+        for j in 0..N {
+            let (lo, hi) = self.bounds(j, prev, h);
+            let a = base.get(j).copied().unwrap_or(zero);
+            let b = dir.get(j).copied().unwrap_or(zero);
+            if !(a >= lo && a <= hi) {
+                continue;
+            }
+            let t = a + b;
+            if t > hi && b > zero {
+                s = s.min((hi - a) / b);
+            } else if t < lo && b < zero {
+                s = s.min((lo - a) / b);
+            }
+        }
+        if s >= zero {
+            s
+        } else {
+            zero
+        }
+    }
+
+    /// `tau` clamped into the box joint by joint.
+    fn clamp(&self, tau: &SVector<T, N>, prev: Option<&SVector<T, N>>, h: T) -> SVector<T, N> {
+        SVector::from_fn(|j, _| {
+            let (lo, hi) = self.bounds(j, prev, h);
+            tau.get(j).copied().unwrap_or_else(T::zero).max(lo).min(hi)
+        })
+    }
+}
+
+/// What the measured booking of one level found for the last period (all J).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+struct Booking<T> {
+    delivered: T,
+    leak: T,
+    unpaid: T,
 }
 
 /// How a level's clutch is decided in one evaluation.
@@ -131,6 +292,19 @@ pub struct LevelDiagnostics<T> {
     pub tank_rate: T,
     /// Flow towards the tank `p_i(β) = p0_i + β p1_i` \[W\] (0 without tank).
     pub tank_power: T,
+    /// Energy the level delivered to the robot over the last period,
+    /// `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})` \[J\] (0 unless
+    /// [`Controller::step`] booked the period, docs/tanks.md §9).
+    pub delivered: T,
+    /// Kinetic energy the level received over the last period beyond what it
+    /// delivered, `T_{i,k} − T_{i,k−1} − W_{i,k−1}` \[J\] (same condition).
+    pub kinetic_leak: T,
+    /// The part of this cycle's debit the local tank could not pay because it
+    /// was empty \[J\] (≥ 0; energy the level generated).
+    pub unpaid: T,
+    /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`]'s
+    /// torque limits let through (1 without limits).
+    pub torque_scale: T,
     /// Relative conditioning `c_i` of the level (levels above the last):
     /// `λ_min(J̄_i M⁻¹ J̄_iᵀ)` over the task's mean mobility
     /// `tr(J_i M⁻¹ J_iᵀ)/m_i` ([`crate::hierarchy::Level::relative_conditioning`]);
@@ -143,7 +317,7 @@ pub struct LevelDiagnostics<T> {
     /// Kinetic energy \[J\] handed to this level by mode switches that its
     /// tank could not pay, summed since [`Controller::reset`]
     /// (docs/singularities.md §3; 0 for a level that never received any).
-    pub unpaid: T,
+    pub unpaid_transfer: T,
 }
 
 /// What the global tank reports per cycle.
@@ -160,6 +334,8 @@ pub struct GlobalDiagnostics<T> {
     pub power: T,
     /// Tank rate `Ė_g` \[W\].
     pub rate: T,
+    /// The part of this cycle's debit the global tank could not pay \[J\] (≥ 0).
+    pub unpaid: T,
 }
 
 /// Everything a cycle reports.
@@ -195,7 +371,10 @@ impl<T> Diagnostics<T> {
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Output<T: Real, const N: usize> {
-    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N).
+    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N); from
+    /// [`Controller::step`] with [`TorqueLimits`] the limited torque
+    /// `g + τ_μ + Σ s_i τ_i^p` ([`LevelDiagnostics::torque_scale`]; clamped
+    /// per joint where `g + τ_μ` alone exceeds a limit).
     pub torque: SVector<T, N>,
     /// The gravity compensation part `g(q)`.
     pub gravity: SVector<T, N>,
@@ -240,9 +419,13 @@ impl<T: Real> LevelDiagnostics<T> {
             potential_rate: T::zero(),
             tank_rate: T::zero(),
             tank_power: T::zero(),
+            delivered: T::zero(),
+            kinetic_leak: T::zero(),
+            unpaid: T::zero(),
+            torque_scale: T::one(),
             conditioning: None,
             active: true,
-            unpaid: T::zero(),
+            unpaid_transfer: T::zero(),
         }
     }
 }
@@ -318,7 +501,15 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     /// may be faded out (docs/singularities.md).
     fade: Option<(T, T)>,
     /// Kinetic energy received in mode switches that the tank could not pay \[J\].
-    unpaid: T,
+    unpaid_transfer: T,
+    // Sampled-mode booking (docs/tanks.md §9).
+    /// The local tank after booking the last period (step path only).
+    settled: Option<Tank<T>>,
+    booking: Booking<T>,
+    /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step.
+    prev_torque: SVector<T, N>,
+    prev_xhat: SVector<T, M>,
+    prev_kinetic: T,
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
@@ -351,7 +542,12 @@ where
             flow: None,
             diag: LevelDiagnostics::zeroed(),
             fade: None,
-            unpaid: T::zero(),
+            unpaid_transfer: T::zero(),
+            settled: None,
+            booking: Booking::default(),
+            prev_torque: SVector::zeros(),
+            prev_xhat: SVector::zeros(),
+            prev_kinetic: T::zero(),
         }
     }
 
@@ -583,10 +779,26 @@ pub trait ControlLevel<T: Real, Mdl: ?Sized, const N: usize> {
         period: Option<T>,
         qd: &SVector<T, N>,
     ) -> Result<SVector<T, N>, Error>;
+    /// Sampled mode, after [`ControlLevel::prepare`]: books the last period
+    /// (docs/tanks.md §9) with `dq = q_k − q_{k−1}` (`None`: nothing to book,
+    /// e.g. the first step or [`Accounting::Euler`]). A local tank is debited
+    /// into a copy that [`ControlLevel::commit`] keeps; returns, for a level
+    /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
+    /// `ΔT_i − W_i` \[J\] (for the global tank), else zeros.
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error>;
+    /// `τ_i^p` of the last evaluation.
+    fn applied_torque(&self) -> &SVector<T, N>;
     /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
     fn reset_state(&mut self);
-    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank step.
-    fn commit(&mut self, h: T);
+    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
+    /// (`measured`) the tank booked by [`ControlLevel::settle`]; remembers
+    /// the applied `s τ^p_i` (`scale` `s` of the torque limits), `x̂_i`, `T_i`
+    /// for the next booking.
+    fn commit(&mut self, h: T, measured: bool, scale: T);
     /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
     fn state_len(&self) -> usize;
     /// Writes the state `(x̂_i, E_i)` into `out` (length [`ControlLevel::state_len`]).
@@ -701,7 +913,7 @@ where
             }
         }
         self.level.set_active(true);
-        self.unpaid = T::zero();
+        self.unpaid_transfer = T::zero();
         self.level.structure = self.task.structure();
         if let Structure::Selection(idx) = &self.level.structure {
             if idx.iter().any(|&k| k >= N) {
@@ -808,10 +1020,13 @@ where
             }
             Clutch::Global(flow) => (flow.beta, Some(flow)),
             Clutch::Local { period } => {
-                let tank = self.tank.as_ref().ok_or(Error::InvalidParameter {
-                    site: Site::Level(self.index),
-                    field: Field::LocalTank,
-                })?;
+                let booked = self.settled.as_ref().filter(|_| period.is_some());
+                let tank = booked
+                    .or(self.tank.as_ref())
+                    .ok_or(Error::InvalidParameter {
+                        site: Site::Level(self.index),
+                        field: Field::LocalTank,
+                    })?;
                 let flow = match period {
                     Some(h) => tank.plan(self.p0, self.p1, h)?,
                     None => tank.evaluate(tank.energy(), self.p0, self.p1),
@@ -849,9 +1064,15 @@ where
         self.flow = flow;
         let local = matches!(clutch, Clutch::Local { .. });
         let tank_energy = if local {
-            self.tank.as_ref().map(|t| t.energy())
+            let booked = self.settled.as_ref().filter(|_| period.is_some());
+            booked.or(self.tank.as_ref()).map(|t| t.energy())
         } else {
             None
+        };
+        let booking = if period.is_some() {
+            self.booking
+        } else {
+            Booking::default()
         };
         let kinetic = self.level.kinetic_energy();
         self.diag = LevelDiagnostics {
@@ -881,27 +1102,83 @@ where
                 Clutch::Global(_) => self.p0 + beta * self.p1,
                 Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
             },
+            delivered: booking.delivered,
+            kinetic_leak: booking.leak,
+            unpaid: booking.unpaid,
+            torque_scale: T::one(),
             conditioning: self.level.relative_conditioning(),
             active,
-            unpaid: self.unpaid,
+            unpaid_transfer: self.unpaid_transfer,
         };
         Ok(self.torque)
     }
 
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error> {
+        let zero = T::zero();
+        self.settled = None;
+        self.booking = Booking::default();
+        let Some(dq) = dq else {
+            return Ok((zero, zero));
+        };
+        // W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1}): exact work of the held
+        // torque over the period, whatever happened inside it.
+        let delivered = self.prev_torque.dot(dq);
+        let leak = self.level.kinetic_energy() - self.prev_kinetic - delivered;
+        self.booking.delivered = delivered;
+        self.booking.leak = leak;
+        if !self.uses_tank {
+            return Ok((zero, zero));
+        }
+        // ΔV_i with this cycle's spring and reference on both ends: a
+        // reference or gain change between the samples is the user's
+        // command, not energy the level generated.
+        let (v_prev, _) = self.spring.potential(&self.prev_xhat, &self.reference);
+        let port = delivered + self.potential - v_prev;
+        if !(port.is_finite() && leak.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        if let Some(tank) = self.tank.as_ref() {
+            let debit = match accounting {
+                Accounting::Storage => port + leak.max(zero),
+                _ => port,
+            };
+            let mut t = *tank;
+            let Settlement { unpaid, .. } = t.settle(debit)?;
+            self.booking.unpaid = unpaid;
+            self.settled = Some(t);
+        }
+        Ok((port, leak))
+    }
+
+    fn applied_torque(&self) -> &SVector<T, N> {
+        &self.torque
+    }
+
     fn reset_state(&mut self) {
         self.level.set_active(true);
-        self.unpaid = T::zero();
+        self.unpaid_transfer = T::zero();
         self.xhat = self.level.task.x;
         if let Some(t) = self.tank.as_mut() {
             t.reset();
         }
     }
 
-    fn commit(&mut self, h: T) {
+    fn commit(&mut self, h: T, measured: bool, scale: T) {
+        self.prev_torque = self.torque * scale;
+        self.prev_xhat = self.xhat;
+        self.prev_kinetic = self.level.kinetic_energy();
         if self.uses_tank {
             self.xhat += self.xhat_dot * h;
         }
-        if let (Some(tank), Some(flow)) = (self.tank.as_mut(), self.flow.as_ref()) {
+        if measured {
+            if let (Some(tank), Some(booked)) = (self.tank.as_mut(), self.settled.take()) {
+                *tank = booked;
+            }
+        } else if let (Some(tank), Some(flow)) = (self.tank.as_mut(), self.flow.as_ref()) {
             if self.uses_tank {
                 tank.commit(flow, h);
             }
@@ -1050,7 +1327,7 @@ where
     }
 
     fn ledger(&self) -> (Option<T>, T) {
-        (self.tank.as_ref().map(Tank::energy), self.unpaid)
+        (self.tank.as_ref().map(Tank::energy), self.unpaid_transfer)
     }
 
     fn set_ledger(&mut self, ledger: (Option<T>, T)) {
@@ -1058,7 +1335,7 @@ where
             // The energy came from this tank: it is in [0, E^max].
             let _ = t.set_energy(e);
         }
-        self.unpaid = ledger.1;
+        self.unpaid_transfer = ledger.1;
     }
 
     fn pay_transfer(&mut self, received: T) {
@@ -1084,9 +1361,9 @@ where
             // Only a local tank makes a per-level claim (docs/singularities.md §3).
             None => return,
         };
-        let unpaid = self.unpaid + (received - paid);
+        let unpaid = self.unpaid_transfer + (received - paid);
         if unpaid.is_finite() {
-            self.unpaid = unpaid;
+            self.unpaid_transfer = unpaid;
         }
     }
 
@@ -1174,6 +1451,15 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     global: Option<Tank<T>>,
     global_flow: Option<Flow<T>>,
     period: T,
+    accounting: Accounting,
+    /// `q` of the last committed step (`None`: the next step books nothing).
+    prev_q: Option<SVector<T, N>>,
+    /// The global tank after booking the last period (step path only).
+    global_settled: Option<Tank<T>>,
+    global_unpaid: T,
+    limits: Option<TorqueLimits<T, N>>,
+    /// The torque the last successful step returned (for the slew limit).
+    prev_applied: Option<SVector<T, N>>,
     hierarchy: Hierarchy<T, N>,
     dynamics: Dynamics<T, N>,
     output: Output<T, N>,
@@ -1230,6 +1516,12 @@ where
             global,
             global_flow: None,
             period,
+            accounting: Accounting::default(),
+            prev_q: None,
+            global_settled: None,
+            global_unpaid: T::zero(),
+            limits: None,
+            prev_applied: None,
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -1256,6 +1548,32 @@ where
     /// The control period `h` \[s\].
     pub fn period(&self) -> T {
         self.period
+    }
+
+    /// How [`Controller::step`] books the tanks (default
+    /// [`Accounting::Storage`]).
+    pub fn accounting(&self) -> Accounting {
+        self.accounting
+    }
+
+    /// Chooses how [`Controller::step`] books the tanks
+    /// ([`Accounting::Euler`] for paper-faithful sampled runs). Takes effect
+    /// at the next step, which books nothing (it has no measured period of
+    /// the new kind behind it). [`Controller::evaluate`] is not affected.
+    pub fn set_accounting(&mut self, accounting: Accounting) {
+        self.accounting = accounting;
+        self.prev_q = None;
+    }
+
+    /// The actuator limits [`Controller::step`] respects, if any.
+    pub fn torque_limits(&self) -> Option<&TorqueLimits<T, N>> {
+        self.limits.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the actuator limits of
+    /// [`Controller::step`]. [`Controller::evaluate`] is the unlimited law.
+    pub fn set_torque_limits(&mut self, limits: Option<TorqueLimits<T, N>>) {
+        self.limits = limits;
     }
 
     /// The global tank, under [`Policy::GlobalTank`].
@@ -1288,6 +1606,8 @@ where
     pub fn reset(&mut self, model: &Mdl, q: &SVector<T, N>) -> Result<(), Error> {
         check_finite(q, Quantity::Position)?;
         self.evaluated = false;
+        self.prev_q = None;
+        self.prev_applied = None;
         let zero = SVector::zeros();
         for i in 0..L::COUNT {
             if let Some(l) = self.levels.control(i) {
@@ -1318,9 +1638,21 @@ where
         Ok(&self.output)
     }
 
-    /// One control period as firmware runs it: the law with the discrete-time
-    /// tanks over `h`, then `x̂ ← x̂ + h x̂̇`, `E ← E + h Ė`. On error nothing
-    /// changes; command [`Controller::fallback_torque`] for that cycle.
+    /// One control period as firmware runs it (docs/tanks.md §7–9), for the
+    /// torque that will be held until the next call:
+    ///
+    /// 1. book the period that just ended ([`Controller::accounting`], default
+    ///    [`Accounting::Storage`]): each tank is debited by the measured
+    ///    `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})`, the spring change
+    ///    `V_i(x̂_k) − V_i(x̂_{k−1})` and the kinetic leak
+    ///    `max(0, T_{i,k} − T_{i,k−1} − W_{i,k−1})`;
+    /// 2. the law with the discrete-time tanks over `h` from the booked
+    ///    energies ([`crate::tank::Tank::plan`]);
+    /// 3. `x̂ ← x̂ + h x̂̇`; with [`Accounting::Euler`] also `E ← E + h Ė`.
+    ///
+    /// On error nothing of `(x̂, E)` or the output changes; command
+    /// [`Controller::fallback_torque`] for that cycle. The next successful
+    /// step then books nothing (the torque held before it is unknown).
     pub fn step(
         &mut self,
         model: &Mdl,
@@ -1331,16 +1663,27 @@ where
         let undo = self.undo_point();
         if let Err(e) = self.step_law(model, q, qd, h) {
             self.restore(&undo);
+            self.prev_q = None;
             return Err(e);
         }
-        for i in 0..L::COUNT {
+        let measured = self.accounting != Accounting::Euler;
+        let mut scales = [T::one(); MAX_LEVELS];
+        if let Some(lim) = self.limits {
+            self.limit(&lim, &mut scales, h);
+        }
+        for (i, scale) in scales.iter().enumerate().take(L::COUNT) {
             if let Some(l) = self.levels.control(i) {
-                l.commit(h);
+                l.commit(h, measured, *scale);
             }
         }
-        if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
+        if measured {
+            if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
+                *g = booked;
+            }
+        } else if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
             g.commit(flow, h);
         }
+        self.prev_q = Some(*q);
         Ok(&self.output)
     }
 
@@ -1404,8 +1747,10 @@ where
                     *b = d.kinetic;
                 }
                 self.law(model, q, qd, Some(h))?;
-                self.pay_against(&before);
-                self.law(model, q, qd, Some(h))?;
+                if self.pays_transfers(Some(h)) {
+                    self.pay_against(&before);
+                    self.law(model, q, qd, Some(h))?;
+                }
             }
             Err(e) => return Err(e),
         }
@@ -1543,8 +1888,10 @@ where
             }
         }
         self.law(model, q, qd, period)?;
-        self.pay_against(&before);
-        self.law(model, q, qd, period)?;
+        if self.pays_transfers(period) {
+            self.pay_against(&before);
+            self.law(model, q, qd, period)?;
+        }
         Ok(count)
     }
 
@@ -1561,6 +1908,14 @@ where
         false
     }
 
+    /// Whether a mode switch pays its kinetic transfers itself: always in
+    /// continuous time; in [`Controller::step`] unless the storage booking
+    /// ([`Accounting::Storage`]) already debits every level's kinetic rise
+    /// beyond its delivered energy, which includes a switch's transfer.
+    fn pays_transfers(&self, period: Option<T>) -> bool {
+        period.is_none() || self.accounting != Accounting::Storage
+    }
+
     fn pay_against(&mut self, before: &[T; MAX_LEVELS]) {
         for (i, b) in before.iter().enumerate().take(L::COUNT) {
             if let Some(l) = self.levels.control(i) {
@@ -1568,6 +1923,50 @@ where
                 l.pay_transfer(received);
             }
         }
+    }
+
+    /// Limits the torque of the last law evaluation (docs/tanks.md §9): with
+    /// `base = g + τ_μ` (`τ_μ` with limits on `τ − g`), the levels in priority
+    /// order get the largest scale `s_i ∈ [0, 1]` that keeps
+    /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
+    /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
+    /// `base` alone is outside is clamped. Writes the torque and the
+    /// per-level `torque_scale` into the output. Out of line: its `N`-vector
+    /// temporaries stay off the stack of a step without limits.
+    #[inline(never)]
+    fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
+        let g = self.output.gravity;
+        let mut acc = self.output.tau_mu;
+        if !lim.gravity_excluded {
+            acc += g;
+        }
+        let prev = self.prev_applied;
+        let mut open = true;
+        for (i, slot) in scales.iter_mut().enumerate().take(L::COUNT) {
+            let Some(l) = self.levels.control_ref(i) else {
+                continue;
+            };
+            let tau = l.applied_torque();
+            let s = if open {
+                lim.fit(&acc, tau, prev.as_ref(), h)
+            } else {
+                T::zero()
+            };
+            open = s >= T::one();
+            acc += tau * s;
+            *slot = s;
+            if let Some(d) = self.output.diagnostics.levels.get_mut(i) {
+                d.torque_scale = s;
+            }
+        }
+        let boxed = lim.clamp(&acc, prev.as_ref(), h);
+        self.output.torque = if lim.gravity_excluded {
+            g + boxed
+        } else {
+            boxed
+        };
+        // The slew limit acts on the limited quantity (τ, or τ − g).
+        self.prev_applied = Some(boxed);
     }
 
     fn law(
@@ -1608,7 +2007,37 @@ where
                 p1 += b;
             }
         }
-        let global_flow = match self.global.as_ref() {
+        // Sampled mode: book the period that just ended (docs/tanks.md §9).
+        self.global_settled = None;
+        self.global_unpaid = T::zero();
+        if period.is_some() {
+            let dq = match (self.accounting, self.prev_q.as_ref()) {
+                (Accounting::Euler, _) | (_, None) => None,
+                (_, Some(prev)) => Some(q - prev),
+            };
+            let (mut port, mut leak) = (T::zero(), T::zero());
+            for i in 0..L::COUNT {
+                if let Some(l) = self.levels.control(i) {
+                    let (a, b) = l.settle(dq.as_ref(), self.accounting)?;
+                    port += a;
+                    leak += b;
+                }
+            }
+            if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
+                let debit = match self.accounting {
+                    Accounting::Storage => port + leak.max(T::zero()),
+                    _ => port,
+                };
+                let mut booked = *g;
+                self.global_unpaid = booked.settle(debit)?.unpaid;
+                self.global_settled = Some(booked);
+            }
+        }
+        let global_tank = match period {
+            Some(_) => self.global_settled.or(self.global),
+            None => self.global,
+        };
+        let global_flow = match global_tank.as_ref() {
             Some(g) => Some(match period {
                 Some(h) => g.plan(p0, p1, h)?,
                 None => g.evaluate(g.energy(), p0, p1),
@@ -1644,13 +2073,14 @@ where
                 d.storage += slot.storage;
             }
         }
-        if let (Some(g), Some(flow)) = (self.global.as_ref(), global_flow) {
+        if let (Some(g), Some(flow)) = (global_tank.as_ref(), global_flow) {
             d.global = Some(GlobalDiagnostics {
                 energy: g.energy(),
                 beta: flow.beta,
                 alpha: flow.alpha,
                 power: flow.power,
                 rate: flow.rate,
+                unpaid: self.global_unpaid,
             });
             d.tanks += g.energy();
             d.storage += g.energy();
@@ -1728,6 +2158,7 @@ where
         }
         let (chunks, at) = self.layout();
         self.evaluated = false;
+        self.prev_q = None;
         for (i, r) in chunks.into_iter().enumerate().take(L::COUNT) {
             if let (Some(l), Some(chunk)) = (self.levels.control(i), s.get(r)) {
                 l.write_state(chunk)?;

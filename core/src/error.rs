@@ -87,6 +87,10 @@ pub enum Field {
     /// The fade band of a level (`0 < c_off < c_on ≤ 1`, finite; only on a
     /// level below the first and above the last, docs/singularities.md).
     Fade,
+    /// A per-joint torque limit (finite, ≥ 0; N·m or N).
+    TorqueLimit,
+    /// A per-joint torque slew limit (finite, ≥ 0; N·m/s or N/s).
+    SlewLimit,
 }
 
 /// Which input of a computation was not finite.
@@ -263,6 +267,8 @@ impl Field {
             Field::Fade => {
                 "fade band (0 < c_off < c_on <= 1, only on levels between the first and the last)"
             }
+            Field::TorqueLimit => "torque limit (finite, ≥ 0)",
+            Field::SlewLimit => "torque slew limit (finite, ≥ 0)",
         }
     }
 }

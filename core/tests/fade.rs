@@ -87,12 +87,12 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                     // A level's storage rises at most by what its tank
                     // could not pay, and the tanks stay in [0, E^max].
                     assert!(
-                        a.storage <= b.storage + a.unpaid + tol,
+                        a.storage <= b.storage + a.unpaid_transfer + tol,
                         "level {}: {} -> {} (unpaid {})",
                         i + 1,
                         b.storage,
                         a.storage,
-                        a.unpaid
+                        a.unpaid_transfer
                     );
                     if let Some(e) = a.tank {
                         assert!(e >= 0.0);

@@ -1,18 +1,25 @@
 //! Fuzzes `phic::controller` on the planar Table I set-up: arbitrary policies,
 //! clutch ramps and periods, then arbitrary sequences of `step` (states with
 //! NaN, ±∞ and huge values), reference changes, `set_state` and `reset`, in
-//! f32 and f64. Asserts the loop's promises, not only the absence of panics:
-//! on `Ok` a finite torque, tank energies in `[0, E^max]` that never fall below
-//! `E^min` once there, `β, α ∈ [0, 1]`; on `Err` state and output unchanged.
+//! f32 and f64, with each tank booking (`Accounting`: Euler, Port, Storage).
+//! Asserts the loop's promises, not only the absence of panics: on `Ok` a
+//! finite torque, tank energies in `[0, E^max]` (with the Euler tank never
+//! below `E^min` once there), `β, α ∈ [0, 1]`; with the measured booking
+//! (docs/tanks.md §9), between two consecutive successful steps with the same
+//! references, the delivered energy `W_i` is paid by the storage: per local
+//! tank level `S_i` (Storage) or `V_i + E_i + W_i` (Port) does not rise by
+//! more than the reported unpaid debit (≥ 0, finite), and the same for the
+//! global tank; on `Err` state and output unchanged.
 //! With an arbitrary fade band (docs/singularities.md), arbitrary
-//! configurations carry levels into algorithmic singularities: a faded
-//! level owns no motion and only dissipates, the reported unpaid energies are finite and
-//! non-negative, and the loop keeps all the promises above.
+//! configurations carry levels into algorithmic singularities: a faded level
+//! owns no motion and only dissipates, the reported unpaid transfers are
+//! finite and non-negative, and the loop keeps all the promises above.
 #![no_main]
 
 use arbitrary::Arbitrary;
 use libfuzzer_sys::fuzz_target;
 use nalgebra::SVector;
+use phic::controller::{Accounting, Diagnostics, TorqueLimits};
 use phic::error::Field;
 use phic::model::planar_arm;
 use phic::paper::{self, Kind, PlanarController, PlanarModel, PlanarParams};
@@ -58,6 +65,9 @@ enum Op {
 #[derive(Arbitrary, Debug)]
 struct Input {
     policy: u8,
+    accounting: u8,
+    /// Per-joint torque limits (`TorqueLimits`; invalid ones must be refused).
+    limits: Option<([Val; 6], Option<[Val; 6]>, bool)>,
     single: bool,
     ramp: Val,
     period: Option<Val>,
@@ -94,7 +104,7 @@ fn snapshot<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
     s
 }
 
-fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)]) {
+fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)], euler: bool) {
     let now = tanks(ctl);
     assert_eq!(now.len(), before.len());
     for ((e, e_min, e_max), (e0, _, _)) in now.iter().zip(before) {
@@ -103,7 +113,7 @@ fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)]) {
             *e >= T::zero() && *e <= *e_max,
             "tank energy {e:?} ∉ [0, {e_max:?}]"
         );
-        if *e0 >= *e_min {
+        if euler && *e0 >= *e_min {
             assert!(
                 *e >= *e_min,
                 "tank fell from {e0:?} to {e:?} < E_min {e_min:?}"
@@ -154,6 +164,35 @@ fn run<T: Real>(input: &Input) {
     if ctl.reset(&model, &paper::planar_q0()).is_err() {
         panic!("reset at the start failed");
     }
+    let accounting = match input.accounting % 3 {
+        0 => Accounting::Euler,
+        1 => Accounting::Port,
+        _ => Accounting::Storage,
+    };
+    ctl.set_accounting(accounting);
+    if let Some((max, slew, excl)) = input.limits.as_ref() {
+        let m: SVector<T, 6> = vec6(max, None);
+        let r: Option<SVector<T, 6>> = slew.as_ref().map(|v| vec6(v, None));
+        let valid = |v: &SVector<T, 6>| v.iter().all(|x| x.is_finite() && *x >= T::zero());
+        match TorqueLimits::new(m, r) {
+            Ok(l) => {
+                assert!(
+                    valid(&m) && r.as_ref().is_none_or(valid),
+                    "bad limits accepted"
+                );
+                ctl.set_torque_limits(Some(l.with_gravity_excluded(*excl)));
+            }
+            Err(_) => assert!(
+                !(valid(&m) && r.as_ref().is_none_or(valid)),
+                "limits refused"
+            ),
+        }
+    }
+    let euler = accounting == Accounting::Euler;
+    // Diagnostics of the last successful step, while nothing in between
+    // invalidates the comparison (a reference change, set_state, reset or
+    // a failed step).
+    let mut prev: Option<Diagnostics<T>> = None;
     for op in &input.ops {
         match op {
             Op::Step {
@@ -169,8 +208,16 @@ fn run<T: Real>(input: &Input) {
                     let s0 = snapshot(&ctl);
                     let o0 = *ctl.output();
                     match step(&mut ctl, &model, &q, &qd) {
-                        Ok(()) => check_tanks(&ctl, &before),
+                        Ok(()) => {
+                            check_tanks(&ctl, &before, euler);
+                            let d = ctl.output().diagnostics;
+                            if let (false, Some(p)) = (euler, prev.as_ref()) {
+                                check_booking(accounting, p, &d);
+                            }
+                            prev = Some(d);
+                        }
                         Err(_) => {
+                            prev = None;
                             assert_eq!(snapshot(&ctl), s0, "state changed by a failed step");
                             assert!(
                                 same_output(&o0, ctl.output()),
@@ -198,6 +245,7 @@ fn run<T: Real>(input: &Input) {
                     a.is_finite()
                 };
                 assert_eq!(ok, finite, "set_reference accepted {a:?}, {b:?}: {ok}");
+                prev = None;
             }
             Op::SetState { v } => {
                 let n = ctl.state_len();
@@ -205,6 +253,7 @@ fn run<T: Real>(input: &Input) {
                     .map(|i| c(v.get(i).copied().unwrap_or(Val::Zero).get()))
                     .collect();
                 let s0 = snapshot(&ctl);
+                prev = None;
                 match ctl.set_state(&s) {
                     Ok(()) => {
                         for (e, _, e_max) in tanks(&ctl) {
@@ -217,11 +266,77 @@ fn run<T: Real>(input: &Input) {
             Op::Reset { q } => {
                 let q: SVector<T, 6> = vec6(q, Some(&q0));
                 let s0 = snapshot(&ctl);
+                prev = None;
                 if ctl.reset(&model, &q).is_err() {
                     assert_eq!(snapshot(&ctl), s0, "state changed by a failed reset");
                 }
             }
         }
+    }
+}
+
+/// The measured booking's promise between two consecutive successful steps
+/// (same references): the storage pays what the level delivered, up to the
+/// unpaid debit and rounding (relative to the magnitudes involved).
+fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T>) {
+    let eps: T = c(64.0 * f64::from(f32::EPSILON));
+    let eps = if core::mem::size_of::<T>() == 8 {
+        eps * c(1e-8)
+    } else {
+        eps
+    };
+    for (i, (la, lb)) in a.levels().iter().zip(b.levels()).enumerate() {
+        assert!(
+            lb.unpaid.is_finite() && lb.unpaid >= T::zero(),
+            "unpaid {:?}",
+            lb.unpaid
+        );
+        let (Some(ea), Some(eb)) = (la.tank, lb.tank) else {
+            continue;
+        };
+        let mag = la.kinetic.abs()
+            + lb.kinetic.abs()
+            + la.potential.abs()
+            + lb.potential.abs()
+            + ea.abs()
+            + eb.abs()
+            + lb.delivered.abs()
+            + T::one();
+        let (before, after) = match acc {
+            Accounting::Storage => (la.storage, lb.storage),
+            _ => (la.potential + ea, lb.potential + eb + lb.delivered),
+        };
+        assert!(
+            after <= before + lb.unpaid + eps * mag,
+            "level {}: {before:?} -> {after:?} (unpaid {:?}, W {:?})",
+            i + 1,
+            lb.unpaid,
+            lb.delivered
+        );
+    }
+    if let (Some(ga), Some(gb)) = (a.global, b.global) {
+        assert!(gb.unpaid.is_finite() && gb.unpaid >= T::zero());
+        let sum = |d: &Diagnostics<T>, w: bool| -> (T, T) {
+            let mut v = T::zero();
+            let mut m = T::one();
+            for l in d.levels().iter().skip(1) {
+                let x = match acc {
+                    Accounting::Storage => l.kinetic + l.potential,
+                    _ => l.potential + if w { l.delivered } else { T::zero() },
+                };
+                v += x;
+                m += l.kinetic.abs() + l.potential.abs() + l.delivered.abs();
+            }
+            (v, m)
+        };
+        let (va, ma) = sum(a, false);
+        let (vb, mb) = sum(b, true);
+        let (before, after) = (va + ga.energy, vb + gb.energy);
+        assert!(
+            after <= before + gb.unpaid + eps * (ma + mb + ga.energy + gb.energy),
+            "global: {before:?} -> {after:?} (unpaid {:?})",
+            gb.unpaid
+        );
     }
 }
 
@@ -239,12 +354,33 @@ fn step<T: Real>(
     q: &SVector<T, 6>,
     qd: &SVector<T, 6>,
 ) -> Result<(), Error> {
+    let limits = ctl.torque_limits().copied();
     let o = ctl.step(model, q, qd)?;
     assert!(
         o.torque.iter().all(|t| t.is_finite()),
         "non-finite torque {:?}",
         o.torque
     );
+    if let Some(l) = limits {
+        // Within the limits: on τ, or on τ − g (then up to the rounding of g + (τ − g)).
+        for j in 0..6 {
+            let (t, m) = (o.torque[j], l.max()[j]);
+            let v = if l.gravity_excluded() {
+                t - o.gravity[j]
+            } else {
+                t
+            };
+            let tol = if l.gravity_excluded() {
+                c::<T>(64.0 * f64::from(f32::EPSILON)) * (o.gravity[j].abs() + m)
+            } else {
+                T::zero()
+            };
+            assert!(v.abs() <= m + tol, "joint {j}: |τ| {v:?} > {m:?}");
+        }
+        for l in o.diagnostics.levels() {
+            assert!(unit(l.torque_scale), "torque scale {:?}", l.torque_scale);
+        }
+    }
     let d = &o.diagnostics;
     for l in d.levels() {
         assert!(
@@ -256,7 +392,11 @@ fn step<T: Real>(
         if let Some(e) = l.tank {
             assert!(e.is_finite());
         }
-        assert!(l.unpaid.is_finite() && l.unpaid >= T::zero(), "unpaid {:?}", l.unpaid);
+        assert!(
+            l.unpaid_transfer.is_finite() && l.unpaid_transfer >= T::zero(),
+            "unpaid transfer {:?}",
+            l.unpaid_transfer
+        );
         if !l.active {
             assert!(l.port_power <= T::zero() && l.kinetic == T::zero());
         }

@@ -135,7 +135,7 @@ pub struct Outcome {
     pub faded: bool,
     /// Per level, the kinetic energy handed to it by fade switches that its
     /// local tank could not pay, at the end of the run \[J\]
-    /// ([`phic::controller::LevelDiagnostics::unpaid`]).
+    /// ([`phic::controller::LevelDiagnostics::unpaid_transfer`]).
     pub unpaid: Vec<f64>,
 }
 
@@ -474,7 +474,7 @@ pub fn run_case(case: &Case) -> Outcome {
     outcome.faded = samples.iter().any(|s| s.levels.iter().any(|l| !l.active));
     outcome.unpaid = samples
         .last()
-        .map(|s| s.levels.iter().map(|l| l.unpaid).collect())
+        .map(|s| s.levels.iter().map(|l| l.unpaid_transfer).collect())
         .unwrap_or_default();
     outcome.min_conditioning = samples
         .iter()

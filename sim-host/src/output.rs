@@ -187,7 +187,7 @@ impl Accumulator {
             self.max_deviation[i] = self.max_deviation[i].max(l.deviation);
             self.min_tank[i] = min_opt(self.min_tank[i], l.tank);
             self.convergence[i].push(x.segment, x.t, l.task_error);
-            self.unpaid[i] = l.unpaid;
+            self.unpaid[i] = l.unpaid_transfer;
             self.faded[i] += u64::from(!l.active);
         }
     }
@@ -300,7 +300,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
             "port_power_{i}[W]",
             "conditioning_{i}[-]",
             "active_{i}[-]",
-            "unpaid_{i}[J]",
+            "unpaid_transfer_{i}[J]",
         ] {
             header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
@@ -367,7 +367,7 @@ impl CsvStream {
             row.push(l.conditioning.map(f).unwrap_or_default());
             // 1 while the level is active, 0 while it is faded out.
             row.push(u8::from(l.active).to_string());
-            row.push(f(l.unpaid));
+            row.push(f(l.unpaid_transfer));
         }
         row.push(f(x.kinetic));
         row.push(f(x.potential));
@@ -535,7 +535,7 @@ mod tests {
             fig.min_tank_energy
                 .push(s.iter().filter_map(|x| x.levels[i].tank).reduce(f64::min));
             fig.unpaid
-                .push(s.last().map_or(0.0, |x| x.levels[i].unpaid));
+                .push(s.last().map_or(0.0, |x| x.levels[i].unpaid_transfer));
             fig.faded_samples
                 .push(s.iter().filter(|x| !x.levels[i].active).count() as u64);
             let seg: Vec<&Sample> = s.iter().filter(|x| x.segment == last_seg).collect();

@@ -38,6 +38,29 @@ pub fn options(sc: &Scenario) -> SimOptions {
     }
 }
 
+/// The scenario's actuator limits for `N` joints (none if not given).
+pub fn torque_limits<const N: usize>(
+    sc: &Scenario,
+) -> Result<Option<phic::controller::TorqueLimits<f64, N>>> {
+    if sc.torque_limits.is_empty() {
+        return Ok(None);
+    }
+    let vec = |v: &[f64]| -> Result<SVector<f64, N>> {
+        if v.len() != N {
+            return Err(anyhow!("{} limits for {N} joints", v.len()));
+        }
+        Ok(SVector::from_column_slice(v))
+    };
+    let slew = if sc.slew_limits.is_empty() {
+        None
+    } else {
+        Some(vec(&sc.slew_limits)?)
+    };
+    phic::controller::TorqueLimits::new(vec(&sc.torque_limits)?, slew)
+        .map(|l| Some(l.with_gravity_excluded(sc.limits_exclude_gravity)))
+        .map_err(|e| anyhow!("torque limits: {e}"))
+}
+
 /// The planar plant, controller and start of a scenario.
 pub fn planar_setup(
     sc: &Scenario,
@@ -48,8 +71,10 @@ pub fn planar_setup(
         .as_ref()
         .ok_or_else(|| anyhow!("scenario has no [planar] table"))?;
     let plant = Plant::new(&PLANAR_ARM)?;
-    let ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
+    let mut ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
         .map_err(|e| anyhow!("planar controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, SVector::from_column_slice(&sc.q0)))
 }
 
@@ -64,8 +89,11 @@ pub fn justin_setup(
         .ok_or_else(|| anyhow!("scenario has no [justin] table"))?;
     let plant = Plant::new(&JUSTIN)?;
     let q0 = SVector::from_column_slice(&sc.q0);
-    let ctl = paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
-        .map_err(|e| anyhow!("justin controller: {e}"))?;
+    let mut ctl =
+        paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
+            .map_err(|e| anyhow!("justin controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 
@@ -95,7 +123,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
         .ok_or_else(|| anyhow!("scenario has no [panda] table"))?;
     let plant = Plant::new(panda_desc()?)?;
     let q0 = SVector::from_column_slice(&sc.q0);
-    let ctl = paper::panda_controller::<f64, 2>(
+    let mut ctl = paper::panda_controller::<f64, 2>(
         &sec.params(),
         kind,
         &plant.model,
@@ -105,6 +133,8 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
         sc.period(),
     )
     .map_err(|e| anyhow!("panda controller: {e}"))?;
+    ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 

@@ -75,7 +75,7 @@ fn fading_passes_the_singularity_and_generates_no_energy() {
                 // handed to it that its tank could not pay (reported).
                 let last = s.last().expect("samples");
                 for (i, rise) in o.level_rises.iter().enumerate() {
-                    let unpaid = last.levels[i].unpaid;
+                    let unpaid = last.levels[i].unpaid_transfer;
                     assert!(
                         *rise <= unpaid + tol,
                         "seed {seed} level {}: rise {rise} > unpaid {unpaid}",

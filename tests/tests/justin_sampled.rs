@@ -1,0 +1,186 @@
+//! Justin-like scenario in sampled mode (1 kHz and 250 Hz, four reference
+//! steps), docs/tanks.md §9: with the measured booking a tank level's
+//! storage rises only by what its tank could not pay. The paper's tanks
+//! (29)–(31) start empty, so early in each transient the kinetic leak of the
+//! held torques can exceed what the level's damping has put in; that unpaid
+//! energy is reported, and it is far below what the Euler tank generates.
+
+use phic::paper::Kind;
+use phic_sim::output::figures;
+use phic_sim::run;
+use phic_sim::scenario::Scenario;
+
+#[test]
+fn justin_sampled_generates_only_what_it_reports() {
+    for rate in [1000.0, 250.0] {
+        let load = |acc: &str| {
+            let sets = [
+                "mode=\"sampled\"".to_string(),
+                format!("rate={rate}"),
+                format!("accounting=\"{acc}\""),
+            ];
+            Scenario::load("justin", None, &sets).expect("scenario")
+        };
+        let euler = figures(&run::run(&load("euler"), Kind::LocalTanks, false).expect("run"));
+        let r = run::run(&load("storage"), Kind::LocalTanks, false).expect("run");
+        let f = figures(&r);
+        let mut unpaid = [0.0; 3];
+        for s in &r.samples {
+            for (u, l) in unpaid.iter_mut().zip(&s.levels) {
+                *u += l.unpaid;
+            }
+        }
+        println!(
+            "justin {rate} Hz local: rises euler {:?} storage {:?} unpaid {unpaid:?}; \
+             final errors euler {:?} storage {:?}",
+            euler.level_energy_generated,
+            f.level_energy_generated,
+            euler.final_task_error,
+            f.final_task_error
+        );
+        for (i, (rise, unpaid)) in f
+            .level_energy_generated
+            .iter()
+            .zip(&unpaid)
+            .enumerate()
+            .skip(1)
+        {
+            assert!(
+                *rise <= unpaid + 1e-9,
+                "{rate} Hz level {}: rise {rise} > unpaid {unpaid}",
+                i + 1
+            );
+        }
+        // The booking removes most of what the Euler tank generates (level 2:
+        // measured 0.095 J -> 0.0087 J at 1 kHz, 0.85 J -> 0.074 J at 250 Hz).
+        assert!(f.level_energy_generated[1] < 0.2 * euler.level_energy_generated[1]);
+        // Level 1 (no tank) still tracks.
+        assert!(f.final_task_error[0] < 1e-3);
+
+        let g = run::run(&load("storage"), Kind::GlobalTank, false).expect("run");
+        let gf = figures(&g);
+        let gu: f64 = g.samples.iter().map(|s| s.global_unpaid).sum();
+        let s1 = gf.level_energy_generated[0];
+        println!(
+            "justin {rate} Hz global: total rise {:e}, unpaid {gu:e}, level-1 rise {s1:e}",
+            gf.energy_generated
+        );
+        // The total rises by at most the unpaid debits plus level 1's own
+        // rise (level 1 has no tank).
+        assert!(gf.energy_generated <= gu + s1 + 1e-9);
+    }
+}
+
+/// Effort limits at 30 % of the classical law's peak control torque
+/// `|τ_j − g_j|` per joint (sampled, 1 kHz; the simulator compensates gravity
+/// inside the plant, so the limits apply to `τ − g`): the torque stays within
+/// them at every cycle, and the tank levels generate nothing beyond what they
+/// report unpaid (the booking uses the applied, scaled level torques).
+/// What happens to the hierarchy is printed, next to the unlimited run.
+///
+/// (30 % of the peak of the full `τ` is below the gravity load of 11 of the
+/// 17 joints, measured: no controller can hold the arm then, and the clamped
+/// gravity compensation, not a gradient, pumps energy; docs/tanks.md §9.)
+#[test]
+fn justin_effort_limits_keep_the_balance() {
+    let base = ["mode=\"sampled\"".to_string()];
+    let sc = Scenario::load("justin", None, &base).expect("scenario");
+    let classical = run::run(&sc, Kind::Classical, false).expect("classical");
+    let n = sc.q0.len();
+    // g(q) is not recorded; the control torque of the classical run is
+    // τ − g with g from the model at the sample.
+    let plant = run::justin_setup(&sc, Kind::Classical).expect("setup").0;
+    let mut peak = vec![0.0f64; n];
+    for s in &classical.samples {
+        let q = nalgebra::SVector::<f64, 17>::from_column_slice(&s.q);
+        let mut d = phic::model::Dynamics::default();
+        phic::model::RobotModel::dynamics(&plant.model, &q, &nalgebra::SVector::zeros(), &mut d)
+            .expect("g");
+        for ((p, t), g) in peak.iter_mut().zip(&s.tau).zip(d.gravity.iter()) {
+            *p = p.max((t - g).abs());
+        }
+    }
+    let limits: Vec<f64> = peak.iter().map(|p| 0.3 * p).collect();
+    let mut limited = sc.clone();
+    limited.torque_limits = limits.clone();
+    limited.limits_exclude_gravity = true;
+    limited.validate().expect("limits valid");
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        let free = figures(&run::run(&sc, kind, false).expect("run"));
+        let r = run::run(&limited, kind, false).expect("limited run");
+        let f = figures(&r);
+        let mut saturated = 0usize;
+        for s in &r.samples {
+            let q = nalgebra::SVector::<f64, 17>::from_column_slice(&s.q);
+            let mut d = phic::model::Dynamics::default();
+            phic::model::RobotModel::dynamics(
+                &plant.model,
+                &q,
+                &nalgebra::SVector::zeros(),
+                &mut d,
+            )
+            .expect("g");
+            let mut at = false;
+            for ((t, l), g) in s.tau.iter().zip(&limits).zip(d.gravity.iter()) {
+                let c = (t - g).abs();
+                assert!(c <= l * (1.0 + 1e-9) + 1e-12, "{kind:?}: |τ − g| {c} > {l}");
+                at |= c >= l * (1.0 - 1e-9) && *l > 0.0;
+            }
+            saturated += usize::from(at);
+        }
+        let mut unpaid = [0.0; 3];
+        let mut gu = 0.0;
+        for s in &r.samples {
+            for (u, l) in unpaid.iter_mut().zip(&s.levels) {
+                *u += l.unpaid;
+            }
+            gu += s.global_unpaid;
+        }
+        println!(
+            "justin {kind:?} limits 30 % of classical peak |τ − g|: {saturated} of {} cycles at \
+             a limit; level rises {:?} (unlimited {:?}), unpaid {unpaid:?} / global {gu:e}, \
+             total rise {:e}; final task errors {:?} (unlimited {:?}), max deviations {:?}",
+            r.samples.len(),
+            f.level_energy_generated,
+            free.level_energy_generated,
+            f.energy_generated,
+            f.final_task_error,
+            free.final_task_error,
+            f.max_deviation
+        );
+        assert!(saturated > 0, "the limits were never reached");
+        if kind == Kind::LocalTanks {
+            let levels = f.level_energy_generated.iter().zip(&unpaid).enumerate();
+            for (i, (rise, u)) in levels.skip(1) {
+                assert!(
+                    *rise <= u + 1e-9,
+                    "level {}: rise {rise} > unpaid {u}",
+                    i + 1
+                );
+            }
+        } else {
+            // The global tank's storage Σ_{i≥2} (T_i + V_i) + E_g.
+            let lower = r.samples.iter().map(|s| {
+                let v: f64 = s
+                    .levels
+                    .iter()
+                    .skip(1)
+                    .map(|l| l.kinetic + l.potential)
+                    .sum();
+                (s.segment, v + s.global_tank.unwrap_or(0.0))
+            });
+            let rise = phic_sim::output::max_rise(lower);
+            assert!(
+                rise <= gu + 1e-9,
+                "global tank storage rise {rise} > unpaid {gu}"
+            );
+        }
+        // Level 1 has no tank: while its own torque does not fit, it is
+        // scaled (s_1 < 1) and a scaled spring is not passive, so its
+        // storage rises (measured 107 J). Not claimed; reported.
+        println!(
+            "level-1 storage rise under saturation: {:e} J",
+            f.level_energy_generated[0]
+        );
+    }
+}
