@@ -1660,9 +1660,12 @@ where
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
         let h = self.period;
-        let undo = self.undo_point();
-        if let Err(e) = self.step_law(model, q, qd, h) {
-            self.restore(&undo);
+        let law = if self.can_fade() {
+            self.fading_law(model, q, qd, h)
+        } else {
+            self.law(model, q, qd, Some(h))
+        };
+        if let Err(e) = law {
             self.prev_q = None;
             return Err(e);
         }
@@ -1722,6 +1725,30 @@ where
         self.output = undo.output;
         self.global_flow = undo.global_flow;
         self.evaluated = false;
+    }
+
+    /// Whether any level has a fade band.
+    fn can_fade(&self) -> bool {
+        (0..L::COUNT).any(|i| self.levels.control_ref(i).is_some_and(|l| l.can_fade()))
+    }
+
+    /// [`Self::step_law`] with its undo point (a switch may pay from the
+    /// tanks before a later evaluation fails). Out of line, so that a
+    /// controller without fade bands never has the undo copy on its stack.
+    #[inline(never)]
+    fn fading_law(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        h: T,
+    ) -> Result<(), Error> {
+        let undo = self.undo_point();
+        let result = self.step_law(model, q, qd, h);
+        if result.is_err() {
+            self.restore(&undo);
+        }
+        result
     }
 
     /// The law of one sample, with the mode switches it calls for.
