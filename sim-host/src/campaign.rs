@@ -837,6 +837,7 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
             planar_case(seed, opts.duration)?
         };
         set_fade(&mut case.scenario, opts.fade);
+        case.scenario.validate()?;
         let o = judge(&case);
         each(&o);
         tally.add(&o);

@@ -92,6 +92,20 @@ fn controller_name(s: &str) -> Result<Kind, String> {
         .map_err(|_| format!("`{s}` is none of {}", Kind::NAMES.join(", ")))
 }
 
+/// `--fade C_OFF,C_ON`: two numbers (their range is checked where the
+/// controller is built).
+fn fade_band(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{x}` is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    <[f64; 2]>::try_from(v).map_err(|_| format!("`{s}`: give two numbers, C_OFF,C_ON"))
+}
+
 /// The subcommands.
 #[derive(Subcommand, Debug)]
 pub enum Command {
@@ -233,8 +247,8 @@ pub enum Command {
         invalid: u64,
         /// Fade band `C_OFF,C_ON` for every fadeable level
         /// (docs/singularities.md); default: singular levels stop a case.
-        #[arg(long, value_delimiter = ',', num_args = 2)]
-        fade: Option<Vec<f64>>,
+        #[arg(long, value_name = "C_OFF,C_ON", value_parser = fade_band)]
+        fade: Option<[f64; 2]>,
     },
 }
 
@@ -339,7 +353,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             seed,
             duration,
             invalid,
-            fade: fade.and_then(|f| f.try_into().ok()),
+            fade,
         }),
     }
 }

@@ -858,7 +858,18 @@ fn validate_ramp(entry: &str, ramp: f64) -> Result<()> {
     Ok(())
 }
 
+/// A fade band (docs/singularities.md): `0 < c_off < c_on ≤ 1`.
+fn validate_fade(entry: &str, fade: Option<[f64; 2]>) -> Result<()> {
+    if let Some([off, on]) = fade {
+        if !(off > 0.0 && off < on && on <= 1.0) {
+            bail!("{entry} = [{off}, {on}]: the fade band needs 0 < c_off < c_on <= 1");
+        }
+    }
+    Ok(())
+}
+
 fn validate_planar(p: &PlanarSection) -> Result<()> {
+    validate_fade("planar.fade", p.fade)?;
     for (i, v) in p.tcp_goal.iter().enumerate() {
         finite(&format!("planar.tcp_goal[{i}]"), *v)?;
     }
@@ -911,6 +922,7 @@ fn validate_planar(p: &PlanarSection) -> Result<()> {
 }
 
 fn validate_justin(j: &JustinSection) -> Result<()> {
+    validate_fade("justin.fade", j.fade)?;
     positive(
         "justin.hand_translation_stiffness",
         j.hand_translation_stiffness,
@@ -969,6 +981,7 @@ fn validate_justin(j: &JustinSection) -> Result<()> {
 }
 
 fn validate_panda(p: &PandaSection) -> Result<()> {
+    validate_fade("panda.fade", p.fade)?;
     positive(
         "panda.hand_stiffness",
         p.hand_stiffness,

@@ -132,6 +132,27 @@ fn bad_arguments_exit_with_2() {
     );
     fails(&["run", "planar", "--controller", "nope"], "invalid value");
     fails(&["urdf", "robot"], "invalid value");
+    // A fade band is two numbers, and the controller checks their range.
+    fails(
+        &["campaign", "--cases", "1", "--fade", "0.01"],
+        "give two numbers",
+    );
+    fails(
+        &["campaign", "--cases", "1", "--fade", "0.05,x"],
+        "not a number",
+    );
+    fails(
+        &[
+            "campaign",
+            "--cases",
+            "1",
+            "--invalid",
+            "0",
+            "--fade",
+            "0.05,0.01",
+        ],
+        "planar.fade = [0.05, 0.01]: the fade band needs 0 < c_off < c_on <= 1",
+    );
 }
 
 #[test]
