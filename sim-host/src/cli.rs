@@ -168,7 +168,7 @@ pub enum Command {
     /// controller, summary.json and the figures.
     Contact {
         /// Scenario: `panda-wall`, `panda-impact`, `panda-elbow`,
-        /// `panda-release`, `panda-release-charged`, `planar-wall`,
+        /// `panda-release`, `panda-release-charged`, `planar-wall`, `planar-impact`,
         /// `planar-release`, `planar-elbow`, or `all`.
         scenario: String,
         /// The physics engine.

@@ -113,7 +113,7 @@ pub const HAND_RADIUS: f64 = 0.03;
 
 /// The contact scenarios: (a) wall, (b) impact, (c) elbow push, (d) release
 /// (also with charged tanks), on the Panda and on the planar arm.
-pub const SCENARIOS: [ContactScenario; 8] = [
+pub const SCENARIOS: [ContactScenario; 9] = [
     ContactScenario {
         name: "panda-wall",
         about: "(a) the hand 2 mm from a rigid wall, its reference 0.10 m beyond: push and hold",
@@ -163,6 +163,16 @@ pub const SCENARIOS: [ContactScenario; 8] = [
         wall: Some(Wall { axis: 0, sign: 1.0, face: 0.13, removed_at: None }),
         push: None,
         sets: &[],
+    },
+    ContactScenario {
+        name: "planar-impact",
+        about: "(b) Table I's run with a 4× stiffer TCP level, an obstacle 0.08 m ahead in x: the TCP hits it at speed",
+        robot: Robot::Planar,
+        duration: 3.0,
+        hand_offset: [0.0, 0.0, 0.0],
+        wall: Some(Wall { axis: 0, sign: 1.0, face: 0.08, removed_at: None }),
+        push: None,
+        sets: &["planar.stiffness=[80.0, 10.0, 40.0, 50.0, 100.0]", "planar.damping=[16.0, 0.7, 0.8, 3.0, 2.0]"],
     },
     ContactScenario {
         name: "planar-release",
