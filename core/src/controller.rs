@@ -1458,6 +1458,9 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     global_settled: Option<Tank<T>>,
     global_unpaid: T,
     limits: Option<TorqueLimits<T, N>>,
+    /// The free-motion damping `τ_f` of the last evaluation (zero unless a
+    /// level is faded out, docs/singularities.md §2).
+    free_damping: SVector<T, N>,
     /// The torque the last successful step returned (for the slew limit).
     prev_applied: Option<SVector<T, N>>,
     hierarchy: Hierarchy<T, N>,
@@ -1521,6 +1524,7 @@ where
             global_settled: None,
             global_unpaid: T::zero(),
             limits: None,
+            free_damping: SVector::zeros(),
             prev_applied: None,
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
@@ -1953,7 +1957,8 @@ where
     }
 
     /// Limits the torque of the last law evaluation (docs/tanks.md §9): with
-    /// `base = g + τ_μ` (`τ_μ` with limits on `τ − g`), the levels in priority
+    /// `base = g + τ_μ + τ_f` (without `g` with limits on `τ − g`; `τ_f` the
+    /// free-motion damping of faded levels), the levels in priority
     /// order get the largest scale `s_i ∈ [0, 1]` that keeps
     /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
     /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
@@ -1963,7 +1968,8 @@ where
     #[inline(never)]
     fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
         let g = self.output.gravity;
-        let mut acc = self.output.tau_mu;
+        // τ_f (faded levels, dissipative) belongs to the base with τ_μ.
+        let mut acc = self.output.tau_mu + self.free_damping;
         if !lim.gravity_excluded {
             acc += g;
         }
@@ -2077,7 +2083,8 @@ where
                 torque += l.finish(global_flow, period, qd)?;
             }
         }
-        torque += self.free_motion_damping();
+        self.free_damping = self.free_motion_damping();
+        torque += self.free_damping;
         check_finite(&torque, Quantity::Torque)?;
 
         // Diagnostics.

@@ -165,3 +165,44 @@ fn bad_fade_bands_are_refused_and_only_fadeable_levels_can_be_set_inactive() {
     );
     assert!(ctl.active_levels().iter().all(|a| *a));
 }
+
+#[test]
+fn torque_limits_that_do_not_bind_keep_the_free_motion_damping() {
+    // A faded level's damping of the motion that falls to the last level is
+    // part of the commanded torque; limits far from binding change nothing.
+    use phic::controller::TorqueLimits;
+    let arm = planar_arm::<f64>().expect("arm");
+    let p = PlanarParams {
+        fade: Some([0.999, 0.9995]),
+        ..PlanarParams::default()
+    };
+    let q = planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::from_fn(|i, _| 0.7 - 0.3 * i as f64);
+    let mut torques = Vec::new();
+    for limited in [false, true] {
+        let mut ctl = planar_controller::<f64>(&p, Kind::LocalTanks, 1e-3).expect("controller");
+        ctl.reset(&arm, &q).expect("reset");
+        if limited {
+            let big = SVector::<f64, 6>::from_element(1e9);
+            ctl.set_torque_limits(Some(TorqueLimits::new(big, None).expect("limits")));
+        }
+        let out = ctl.step(&arm, &q, &qd).expect("step");
+        let faded: Vec<f64> = out
+            .diagnostics
+            .levels()
+            .iter()
+            .filter(|l| !l.active)
+            .map(|l| l.port_power)
+            .collect();
+        assert!(
+            !faded.is_empty() && faded.iter().any(|p| *p < 0.0),
+            "{faded:?}"
+        );
+        torques.push(out.torque);
+    }
+    let diff = (torques[1] - torques[0]).norm();
+    assert!(
+        diff <= 1e-12 * torques[0].norm(),
+        "limits changed the torque by {diff}"
+    );
+}
