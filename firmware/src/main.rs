@@ -82,12 +82,14 @@ const PANDA_BUDGET: Budget = Budget {
     instructions: 250_000,
     ram: 40 * 1024,
 };
-/// Regression ceilings, always enforced: the measured figures (29.7 k / 9.0
-/// KB planar, 0.42 M / 56.7 KiB Justin-like) plus about 10 %, capped at the
-/// budgets. A change that makes a step slower or bigger than this fails.
+/// Regression ceilings, always enforced: the measured figures plus about
+/// 10 %, capped at the budgets (planar 30.9 k instructions / 10.0 KiB with the
+/// sampled-data booking, issue "Passivity in the real control loop"; it was
+/// 29.7 k / 9.0 KB before; Justin-like 0.42 M / 59.8 KiB). A change that
+/// makes a step slower or bigger than this fails.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 33_000,
-    ram: 10 * 1024,
+    ram: 11 * 1024,
 };
 const JUSTIN_CEILING: Budget = Budget {
     instructions: 470_000,
