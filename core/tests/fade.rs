@@ -9,17 +9,8 @@ use phic::model::planar::planar_arm;
 use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
 use phic::Error;
 
-/// A small deterministic generator (states only).
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
-    }
-}
+mod common;
+use common::Lcg;
 
 #[test]
 fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
@@ -34,8 +25,9 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                 ..PlanarParams::default()
             };
             let mut ctl = planar_controller::<f64>(&p, kind, 1e-3).expect("controller");
-            let q = planar_q0::<f64>() + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.next());
-            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.next());
+            let q = planar_q0::<f64>()
+                + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.uniform(-1.0, 1.0));
+            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.uniform(-1.0, 1.0));
             ctl.reset(&arm, &q).expect("reset");
             // Random tank levels: some can pay, some cannot.
             let mut s = vec![0.0; ctl.state_len()];
@@ -44,7 +36,7 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
             let n = s.len();
             if kind == Kind::LocalTanks {
                 for e in s[n - 4..].iter_mut() {
-                    *e *= 0.5 * (1.0 + rng.next());
+                    *e *= 0.5 * (1.0 + rng.uniform(-1.0, 1.0));
                 }
             }
             let before = if kind == Kind::LocalTanks {

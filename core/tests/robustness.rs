@@ -10,6 +10,9 @@ use phic::paper::{justin_controller, JustinParams, Kind};
 use phic::task::{Damping, FramePosition, JointTask, LinearSpring};
 use phic::{Error, Real};
 
+mod common;
+use common::Lcg;
+
 const Z: [f64; 3] = [0.0, 0.0, 1.0];
 const Y: [f64; 3] = [0.0, 1.0, 0.0];
 
@@ -101,18 +104,6 @@ fn zyz_controller<T: Real>(
         ),
     );
     Controller::new(levels, Policy::Classical, c(1e-3)).expect("controller")
-}
-
-/// A small deterministic generator (no dependency): uniform in `[lo, hi)`.
-struct Lcg(u64);
-impl Lcg {
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        lo + (hi - lo) * ((self.0 >> 11) as f64 / (1u64 << 53) as f64)
-    }
 }
 
 /// A z-y-z-y-z-y-z arm with random link offsets and masses; every third one
