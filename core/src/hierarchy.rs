@@ -710,16 +710,7 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
         }
         dynamics.check_finite()?;
         let m = &dynamics.mass;
-        let scale = m.as_slice().iter().fold(T::zero(), |s, v| s.max(v.abs()));
-        let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(64.0);
-        for r in 0..N {
-            for c in (r + 1)..N {
-                if (m[(r, c)] - m[(c, r)]).abs() > tol {
-                    return Err(Error::MassMatrixNotPositiveDefinite);
-                }
-            }
-        }
-        if !self.shared.chol.factor(m) {
+        if !crate::linalg::is_symmetric(m) || !self.shared.chol.factor(m) {
             return Err(Error::MassMatrixNotPositiveDefinite);
         }
         self.shared.mass.copy_from(m);
@@ -776,5 +767,4 @@ impl<T: Real, const N: usize> Hierarchy<T, N> {
 }
 
 #[cfg(test)]
-#[path = "hierarchy_tests.rs"]
 mod tests;

@@ -107,6 +107,8 @@ pub mod model;
 pub mod paper;
 pub mod tank;
 pub mod task;
+#[cfg(test)]
+mod testing;
 
 pub use error::Error;
 

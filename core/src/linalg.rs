@@ -574,6 +574,36 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
     Some(lo + (hi - lo) / two)
 }
 
+/// The symmetry tolerance of every check in the crate: `a` counts as
+/// symmetric when `|a_ij − a_ji| ≤ SYMMETRY_TOLERANCE · ε · max|a_kl|`
+/// (`ε` the machine epsilon of `T`). Loose enough for a mass matrix summed
+/// link by link (CRBA) and for gains computed by the user, tight enough to
+/// refuse a matrix that is not symmetric by construction.
+pub const SYMMETRY_TOLERANCE: f64 = 64.0;
+
+/// Whether `a` is symmetric to [`SYMMETRY_TOLERANCE`] (a non-finite entry:
+/// no).
+pub fn is_symmetric<T: Real, const N: usize>(a: &SMatrix<T, N, N>) -> bool {
+    if !finite(a) {
+        return false;
+    }
+    let scale = a.iter().fold(T::zero(), |m, v| m.max(v.abs()));
+    let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(SYMMETRY_TOLERANCE);
+    (0..N).all(|r| {
+        ((r + 1)..N).all(|c| match (a.get((r, c)), a.get((c, r))) {
+            (Some(x), Some(y)) => (*x - *y).abs() <= tol,
+            _ => false,
+        })
+    })
+}
+
+/// Whether `a` is finite, symmetric ([`is_symmetric`]) and positive definite
+/// (its [`Cholesky`] factorisation succeeds): the check of every SPD
+/// parameter and of the mass matrix.
+pub fn is_spd<T: Real, const N: usize>(a: &SMatrix<T, N, N>) -> bool {
+    is_symmetric(a) && Cholesky::new(a).is_some()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,7 +5,7 @@
 //! `V̇ = Gᵀ ẋ` holding exactly along every motion, which the tests check by
 //! finite differences.
 
-use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::error::{Field, Site};
 use crate::{Error, Real};
@@ -48,22 +48,10 @@ fn invalid_stiffness() -> Error {
     }
 }
 
-/// Checks that `k` is finite, symmetric (to a relative `10·ε`) and positive
-/// definite (Cholesky succeeds).
+/// Checks that `k` is finite, symmetric and positive definite
+/// ([`crate::linalg::is_spd`]).
 pub(crate) fn check_spd<T: Real, const M: usize>(k: &SMatrix<T, M, M>) -> bool {
-    if !k.iter().all(|v| v.is_finite()) {
-        return false;
-    }
-    let scale = k.iter().fold(T::zero(), |m, v| m.max(v.abs()));
-    let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(10.0);
-    for i in 0..M {
-        for j in 0..i {
-            if (k[(i, j)] - k[(j, i)]).abs() > tol {
-                return false;
-            }
-        }
-    }
-    Cholesky::new(*k).is_some()
+    crate::linalg::is_spd(k)
 }
 
 /// Linear Euclidean spring `V = ½ x̃ᵀ K x̃`, `x̃ = x − x_d`, `G = K x̃`.

@@ -6,23 +6,19 @@
 //! share no code with the recursion under test.
 
 use super::*;
+use crate::testing::Rng;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 use std::vec::Vec;
 
-/// SplitMix64: a tiny deterministic generator driven by a proptest seed.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
+/// Random vectors with entries uniform in `[-1, 1)`.
+trait Vectors {
+    fn vec(&mut self, n: usize) -> DVector<f64>;
+}
+
+impl Vectors for Rng {
     fn vec(&mut self, n: usize) -> DVector<f64> {
-        DVector::from_fn(n, |_, _| self.next())
+        DVector::from_fn(n, |_, _| self.sym(1.0))
     }
 }
 
@@ -41,13 +37,13 @@ impl Synth {
     fn new(seed: u64, n: usize, dims: &[usize]) -> Self {
         let mut rng = Rng(seed);
         let a = (0..n * n)
-            .map(|_| (rng.vec(n) * 0.7, rng.next() * 3.0))
+            .map(|_| (rng.vec(n) * 0.7, rng.sym(1.0) * 3.0))
             .collect();
         let jac = dims
             .iter()
             .map(|&m| {
                 let e = (0..m * n)
-                    .map(|_| (rng.next() * 1.5, rng.vec(n) * 0.7, rng.next() * 3.0))
+                    .map(|_| (rng.sym(1.0) * 1.5, rng.vec(n) * 0.7, rng.sym(1.0) * 3.0))
                     .collect();
                 (m, e)
             })
@@ -250,7 +246,7 @@ fn last_basis(
 ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let mut rng = Rng(seed ^ 0xABCD);
     let n = p_r.nrows();
-    let g = DMatrix::from_fn(n, nr, |_, _| rng.next());
+    let g = DMatrix::from_fn(n, nr, |_, _| rng.sym(1.0));
     // An orthonormal basis of range(P_r G): a random G can be badly
     // conditioned, and in f32 the reference would then amplify the rounding
     // of P_r (a drawn case gave 0.094 against a tolerance of 0.041).
@@ -613,9 +609,9 @@ fn rank_deficient_level_is_an_error() {
         Level::<f64, 6, 4>::default(),
     );
     let mut rng = Rng(3);
-    levels.0.task.j = SMatrix::from_fn(|_, _| rng.next());
+    levels.0.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
     levels.1.task.j = levels.0.task.j.fixed_rows::<1>(1).into_owned() * 2.0;
-    levels.2.task.j = SMatrix::from_fn(|_, _| rng.next());
+    levels.2.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
     let dynamics = Dynamics::<f64, 6>::default();
     let err = Hierarchy::new().decompose(&mut levels, &dynamics, &SVector::zeros());
     assert_eq!(err, Err(Error::SingularLevel { level: 2 }));
@@ -626,9 +622,9 @@ fn rank_deficient_level_is_an_error() {
 fn rank_deficient_last_level_is_fine() {
     let mut levels = (Level::<f64, 6, 5>::default(), Level::<f64, 6, 1>::default());
     let mut rng = Rng(4);
-    levels.0.task.j = SMatrix::from_fn(|_, _| rng.next());
+    levels.0.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
     let dynamics = Dynamics::<f64, 6>::default();
-    let qd = SVector::from_fn(|_, _| rng.next());
+    let qd = SVector::from_fn(|_, _| rng.sym(1.0));
     let mut h = Hierarchy::new();
     assert!(h.decompose(&mut levels, &dynamics, &qd).is_ok());
     assert!(h.tau_mu().iter().all(|v| v.is_finite()));
