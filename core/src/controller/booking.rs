@@ -1,0 +1,141 @@
+//! The sampled-mode booking of a level's tank from the measured exchange (docs/tanks.md §9).
+
+use nalgebra::SVector;
+
+use super::{Accounting, TaskLevel};
+use crate::error::Quantity;
+use crate::tank::{Settlement, Tank};
+use crate::task::Spring;
+use crate::{Error, Real};
+
+/// What the measured booking of one level found for the last period (all J).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub(super) struct Booking<T> {
+    pub(super) delivered: T,
+    pub(super) leak: T,
+    pub(super) unpaid: T,
+}
+
+/// A level's side of the measured booking and of the commit of a step.
+pub trait LevelBooking<T: Real, const N: usize> {
+    /// Sampled mode, after `LevelLaw::prepare`: books the last period
+    /// (docs/tanks.md §9) with `dq = q_k − q_{k−1}` (`None`: nothing to book,
+    /// e.g. the first step or [`Accounting::Euler`]). A local tank is debited
+    /// into a copy that [`Self::commit`] keeps; returns, for a level
+    /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
+    /// `ΔT_i − W_i` \[J\] (for the global tank), else zeros.
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error>;
+
+    /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
+    /// (`measured`) the tank booked by [`Self::settle`]; remembers
+    /// the applied `s τ^p_i` (`scale` `s` of the torque limits), `x̂_i`, `T_i`
+    /// for the next booking.
+    fn commit(&mut self, h: T, measured: bool, scale: T);
+
+    /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
+    fn reset_state(&mut self);
+
+    /// The local tank's energy (if any) and the unpaid sum, for undo.
+    fn ledger(&self) -> (Option<T>, T);
+
+    /// Puts back what [`Self::ledger`] returned.
+    fn set_ledger(&mut self, ledger: (Option<T>, T));
+}
+
+impl<T, const N: usize, const M: usize, Tk, Sp> LevelBooking<T, N> for TaskLevel<T, N, M, Tk, Sp>
+where
+    T: Real,
+    Sp: Spring<T, M>,
+{
+    fn settle(
+        &mut self,
+        dq: Option<&SVector<T, N>>,
+        accounting: Accounting,
+    ) -> Result<(T, T), Error> {
+        let zero = T::zero();
+        self.work.settled = None;
+        self.work.booking = Booking::default();
+        let Some(dq) = dq else {
+            return Ok((zero, zero));
+        };
+        // W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1}): exact work of the held
+        // torque over the period, whatever happened inside it.
+        let delivered = self.state.prev_torque.dot(dq);
+        let leak = self.work.level.kinetic_energy() - self.state.prev_kinetic - delivered;
+        self.work.booking.delivered = delivered;
+        self.work.booking.leak = leak;
+        if !self.uses_tank {
+            return Ok((zero, zero));
+        }
+        // ΔV_i with this cycle's spring and reference on both ends: a
+        // reference or gain change between the samples is the user's
+        // command, not energy the level generated.
+        let (v_prev, _) = self
+            .params
+            .spring
+            .potential(&self.state.prev_xhat, &self.params.reference);
+        let port = delivered + self.work.potential - v_prev;
+        if !(port.is_finite() && leak.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        if let Some(tank) = self.state.tank.as_ref() {
+            let debit = match accounting {
+                Accounting::Storage => port + leak.max(zero),
+                _ => port,
+            };
+            let mut t = *tank;
+            let Settlement { unpaid, .. } = t.settle(debit)?;
+            self.work.booking.unpaid = unpaid;
+            self.work.settled = Some(t);
+        }
+        Ok((port, leak))
+    }
+
+    fn commit(&mut self, h: T, measured: bool, scale: T) {
+        self.state.prev_torque = self.work.torque * scale;
+        self.state.prev_xhat = self.state.xhat;
+        self.state.prev_kinetic = self.work.level.kinetic_energy();
+        if self.uses_tank {
+            self.state.xhat += self.work.xhat_dot * h;
+        }
+        if measured {
+            if let (Some(tank), Some(booked)) = (self.state.tank.as_mut(), self.work.settled.take())
+            {
+                *tank = booked;
+            }
+        } else if let (Some(tank), Some(flow)) = (self.state.tank.as_mut(), self.work.flow.as_ref())
+        {
+            if self.uses_tank {
+                tank.commit(flow, h);
+            }
+        }
+    }
+
+    fn reset_state(&mut self) {
+        self.work.level.set_active(true);
+        self.state.unpaid_transfer = T::zero();
+        self.state.xhat = self.work.level.task.x;
+        if let Some(t) = self.state.tank.as_mut() {
+            t.reset();
+        }
+    }
+
+    fn ledger(&self) -> (Option<T>, T) {
+        (
+            self.state.tank.as_ref().map(Tank::energy),
+            self.state.unpaid_transfer,
+        )
+    }
+
+    fn set_ledger(&mut self, ledger: (Option<T>, T)) {
+        if let (Some(t), Some(e)) = (self.state.tank.as_mut(), ledger.0) {
+            // The energy came from this tank: it is in [0, E^max].
+            let _ = t.set_energy(e);
+        }
+        self.state.unpaid_transfer = ledger.1;
+    }
+}

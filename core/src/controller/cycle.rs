@@ -1,0 +1,387 @@
+//! The controller and its cycle: `evaluate` (continuous time) and `step` (one control period).
+
+use core::marker::PhantomData;
+
+use nalgebra::SVector;
+
+use super::{
+    check_finite, fallback_torque, Accounting, ControlLevels, Diagnostics, GlobalDiagnostics,
+    LawContext, LevelDiagnostics, Output, Policy, TorqueLimits, MAX_LEVELS,
+};
+use crate::error::{Field, Quantity, Site};
+use crate::hierarchy::Hierarchy;
+use crate::model::{Dynamics, RobotModel};
+use crate::tank::{Flow, Tank};
+use crate::{Error, Real};
+
+/// The hierarchical impedance controller: one of the paper's three policies on
+/// a tuple of levels `L`, for a robot model `Mdl` with `N` joints.
+#[derive(Clone, Debug)]
+pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
+    pub(super) levels: L,
+    pub(super) policy: Policy<T>,
+    pub(super) global: Option<Tank<T>>,
+    pub(super) global_flow: Option<Flow<T>>,
+    pub(super) period: T,
+    pub(super) accounting: Accounting,
+    /// `q` of the last committed step (`None`: the next step books nothing).
+    pub(super) prev_q: Option<SVector<T, N>>,
+    /// The global tank after booking the last period (step path only).
+    pub(super) global_settled: Option<Tank<T>>,
+    pub(super) global_unpaid: T,
+    pub(super) limits: Option<TorqueLimits<T, N>>,
+    /// The free-motion damping `τ_f` of the last evaluation (zero unless a
+    /// level is faded out, docs/singularities.md §2).
+    pub(super) free_damping: SVector<T, N>,
+    /// The torque the last successful step returned (for the slew limit).
+    pub(super) prev_applied: Option<SVector<T, N>>,
+    pub(super) hierarchy: Hierarchy<T, N>,
+    pub(super) dynamics: Dynamics<T, N>,
+    pub(super) output: Output<T, N>,
+    /// The per-level results (rates, flows) belong to a successful
+    /// evaluation at the current state: false after a failed evaluation, a
+    /// state change or a reset, until the next successful one.
+    pub(super) evaluated: bool,
+    pub(super) _model: PhantomData<fn(&Mdl)>,
+}
+
+impl<T, Mdl, L, const N: usize> Controller<T, Mdl, L, N>
+where
+    T: Real,
+    Mdl: RobotModel<T, N> + ?Sized,
+    L: ControlLevels<T, Mdl, N>,
+{
+    /// Builds and validates a controller with control period `h` \[s\]
+    /// (used by [`Controller::step`]).
+    ///
+    /// `Σ m_i ≥ n` is checked at compile time. Errors name the level and the
+    /// field: a level above the last without `J̇`, a tank level on a manifold
+    /// task, a missing or non-SPD drift gain, a missing local tank, a tank on
+    /// level 1, a non-finite reference, `h ≤ 0`.
+    ///
+    /// Call [`Controller::reset`] before the first cycle to start `x̂_i` at `x_i(q)`.
+    pub fn new(mut levels: L, policy: Policy<T>, period: T) -> Result<Self, Error> {
+        const {
+            assert!(
+                L::DIM >= N,
+                "Σ m_i < n: some joints would be neither controlled nor damped"
+            );
+            assert!(L::COUNT >= 1 && L::COUNT <= MAX_LEVELS);
+        }
+        if !(period.is_finite() && period > T::zero()) {
+            return Err(Error::InvalidParameter {
+                site: Site::Controller,
+                field: Field::Period,
+            });
+        }
+        levels.try_each(|i, l| {
+            let index = u8::try_from(i + 1).unwrap_or(u8::MAX);
+            l.configure(index, i + 1 == L::COUNT, &policy)
+        })?;
+        let global = match policy {
+            Policy::GlobalTank(p) => Some(Tank::new(p)),
+            _ => None,
+        };
+        Ok(Self {
+            levels,
+            policy,
+            global,
+            global_flow: None,
+            period,
+            accounting: Accounting::default(),
+            prev_q: None,
+            global_settled: None,
+            global_unpaid: T::zero(),
+            limits: None,
+            free_damping: SVector::zeros(),
+            prev_applied: None,
+            hierarchy: Hierarchy::new(),
+            dynamics: Dynamics::default(),
+            output: Output::default(),
+            evaluated: false,
+            _model: PhantomData,
+        })
+    }
+
+    /// The levels (typed: `controller.levels().1.reference()`).
+    pub fn levels(&self) -> &L {
+        &self.levels
+    }
+
+    /// The levels, mutable: change references or gains at any cycle.
+    pub fn levels_mut(&mut self) -> &mut L {
+        &mut self.levels
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &Policy<T> {
+        &self.policy
+    }
+
+    /// The control period `h` \[s\].
+    pub fn period(&self) -> T {
+        self.period
+    }
+
+    /// How [`Controller::step`] books the tanks (default
+    /// [`Accounting::Storage`]).
+    pub fn accounting(&self) -> Accounting {
+        self.accounting
+    }
+
+    /// Chooses how [`Controller::step`] books the tanks
+    /// ([`Accounting::Euler`] for paper-faithful sampled runs). Takes effect
+    /// at the next step, which books nothing (it has no measured period of
+    /// the new kind behind it). [`Controller::evaluate`] is not affected.
+    pub fn set_accounting(&mut self, accounting: Accounting) {
+        self.accounting = accounting;
+        self.prev_q = None;
+    }
+
+    /// The actuator limits [`Controller::step`] respects, if any.
+    pub fn torque_limits(&self) -> Option<&TorqueLimits<T, N>> {
+        self.limits.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the actuator limits of
+    /// [`Controller::step`]. [`Controller::evaluate`] is the unlimited law.
+    pub fn set_torque_limits(&mut self, limits: Option<TorqueLimits<T, N>>) {
+        self.limits = limits;
+    }
+
+    /// The global tank, under [`Policy::GlobalTank`].
+    pub fn global_tank(&self) -> Option<&Tank<T>> {
+        self.global.as_ref()
+    }
+
+    /// The global tank, mutable.
+    pub fn global_tank_mut(&mut self) -> Option<&mut Tank<T>> {
+        self.global.as_mut()
+    }
+
+    /// `M`, `C`, `g` of the last evaluation.
+    pub fn dynamics(&self) -> &Dynamics<T, N> {
+        &self.dynamics
+    }
+
+    /// The hierarchy workspace of the last evaluation (`τ_μ`, Cholesky of `M`).
+    pub fn hierarchy(&self) -> &Hierarchy<T, N> {
+        &self.hierarchy
+    }
+
+    /// The output of the last successful cycle.
+    pub fn output(&self) -> &Output<T, N> {
+        &self.output
+    }
+
+    /// Restarts the internal state at configuration `q`: `x̂_i = x_i(q)`,
+    /// every tank back to `E^init`.
+    pub fn reset(&mut self, model: &Mdl, q: &SVector<T, N>) -> Result<(), Error> {
+        check_finite(q, Quantity::Position)?;
+        self.evaluated = false;
+        self.prev_q = None;
+        self.prev_applied = None;
+        let zero = SVector::zeros();
+        self.levels
+            .try_each(|_, l| l.evaluate_task(model, q, &zero))?;
+        self.levels.each(|_, l| l.reset_state());
+        if let Some(g) = self.global.as_mut() {
+            g.reset();
+        }
+        Ok(())
+    }
+
+    /// The continuous-time law at `(q, q̇)` and the current state `(x̂, E)`:
+    /// returns `τ`; the rates are then in [`Controller::rates`]. The state is
+    /// not changed.
+    pub fn evaluate(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<&Output<T, N>, Error> {
+        self.law(model, q, qd, None)?;
+        Ok(&self.output)
+    }
+
+    /// One control period as firmware runs it (docs/tanks.md §7–9), for the
+    /// torque that will be held until the next call:
+    ///
+    /// 1. book the period that just ended ([`Controller::accounting`], default
+    ///    [`Accounting::Storage`]): each tank is debited by the measured
+    ///    `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})`, the spring change
+    ///    `V_i(x̂_k) − V_i(x̂_{k−1})` and the kinetic leak
+    ///    `max(0, T_{i,k} − T_{i,k−1} − W_{i,k−1})`;
+    /// 2. the law with the discrete-time tanks over `h` from the booked
+    ///    energies ([`crate::tank::Tank::plan`]);
+    /// 3. `x̂ ← x̂ + h x̂̇`; with [`Accounting::Euler`] also `E ← E + h Ė`.
+    ///
+    /// On error nothing of `(x̂, E)` or the output changes; command
+    /// [`Controller::fallback_torque`] for that cycle. The next successful
+    /// step then books nothing (the torque held before it is unknown).
+    pub fn step(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<&Output<T, N>, Error> {
+        let h = self.period;
+        let law = if self.can_fade() {
+            self.fading_law(model, q, qd, h)
+        } else {
+            self.law(model, q, qd, Some(h))
+        };
+        if let Err(e) = law {
+            self.prev_q = None;
+            return Err(e);
+        }
+        let measured = self.accounting != Accounting::Euler;
+        let mut scales = [T::one(); MAX_LEVELS];
+        if let Some(lim) = self.limits {
+            self.limit(&lim, &mut scales, h);
+        }
+        self.levels.each(|i, l| {
+            l.commit(h, measured, scales.get(i).copied().unwrap_or_else(T::one));
+        });
+        if measured {
+            if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
+                *g = booked;
+            }
+        } else if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
+            g.commit(flow, h);
+        }
+        self.prev_q = Some(*q);
+        Ok(&self.output)
+    }
+
+    pub(super) fn law(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        period: Option<T>,
+    ) -> Result<(), Error> {
+        self.evaluated = false;
+        check_finite(q, Quantity::Position)?;
+        check_finite(qd, Quantity::Velocity)?;
+        // The model checks its outputs; the hierarchy checks them again (it is
+        // public API on its own).
+        model.dynamics(q, qd, &mut self.dynamics)?;
+        self.levels.try_each(|_, l| l.evaluate_task(model, q, qd))?;
+        self.hierarchy
+            .decompose(&mut self.levels, &self.dynamics, qd)?;
+
+        let last_dim = match L::COUNT.checked_sub(1) {
+            Some(i) => self.levels.control_ref(i).map_or(0, |l| l.dim()),
+            None => 0,
+        };
+        let ctx = LawContext {
+            chol: self.hierarchy.mass_cholesky(),
+            mass: &self.dynamics.mass,
+            free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
+        };
+        let (mut p0, mut p1) = (T::zero(), T::zero());
+        self.levels.try_each(|_, l| {
+            let (a, b) = l.prepare(&ctx)?;
+            p0 += a;
+            p1 += b;
+            Ok::<(), Error>(())
+        })?;
+        // Sampled mode: book the period that just ended (docs/tanks.md §9).
+        self.global_settled = None;
+        self.global_unpaid = T::zero();
+        if period.is_some() {
+            let dq = match (self.accounting, self.prev_q.as_ref()) {
+                (Accounting::Euler, _) | (_, None) => None,
+                (_, Some(prev)) => Some(q - prev),
+            };
+            let (mut port, mut leak) = (T::zero(), T::zero());
+            let accounting = self.accounting;
+            self.levels.try_each(|_, l| {
+                let (a, b) = l.settle(dq.as_ref(), accounting)?;
+                port += a;
+                leak += b;
+                Ok::<(), Error>(())
+            })?;
+            if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
+                let debit = match self.accounting {
+                    Accounting::Storage => port + leak.max(T::zero()),
+                    _ => port,
+                };
+                let mut booked = *g;
+                self.global_unpaid = booked.settle(debit)?.unpaid;
+                self.global_settled = Some(booked);
+            }
+        }
+        let global_tank = match period {
+            Some(_) => self.global_settled.or(self.global),
+            None => self.global,
+        };
+        let global_flow = match global_tank.as_ref() {
+            Some(g) => Some(match period {
+                Some(h) => g.plan(p0, p1, h)?,
+                None => g.evaluate(g.energy(), p0, p1),
+            }),
+            None => None,
+        };
+        let mut torque = self.dynamics.gravity + self.hierarchy.tau_mu();
+        self.levels.try_each(|_, l| {
+            torque += l.finish(global_flow, period, qd)?;
+            Ok::<(), Error>(())
+        })?;
+        self.free_damping = self.free_motion_damping();
+        torque += self.free_damping;
+        check_finite(&torque, Quantity::Torque)?;
+
+        // Diagnostics.
+        let mut d = Diagnostics {
+            levels: [LevelDiagnostics::zeroed(); MAX_LEVELS],
+            count: L::COUNT,
+            global: None,
+            kinetic: T::zero(),
+            potential: T::zero(),
+            tanks: T::zero(),
+            storage: T::zero(),
+            coriolis_power: qd.dot(self.hierarchy.tau_mu()),
+        };
+        self.levels.each_ref(|i, l| {
+            let slot = *l.level_diagnostics();
+            d.kinetic += slot.kinetic;
+            d.potential += slot.potential;
+            d.tanks += slot.tank.unwrap_or_else(T::zero);
+            d.storage += slot.storage;
+            if let Some(s) = d.levels.get_mut(i) {
+                *s = slot;
+            }
+        });
+        if let (Some(g), Some(flow)) = (global_tank.as_ref(), global_flow) {
+            d.global = Some(GlobalDiagnostics {
+                energy: g.energy(),
+                beta: flow.beta,
+                alpha: flow.alpha,
+                power: flow.power,
+                rate: flow.rate,
+                unpaid: self.global_unpaid,
+            });
+            d.tanks += g.energy();
+            d.storage += g.energy();
+        }
+        self.global_flow = global_flow;
+        self.output = Output {
+            torque,
+            gravity: self.dynamics.gravity,
+            tau_mu: *self.hierarchy.tau_mu(),
+            diagnostics: d,
+        };
+        self.evaluated = true;
+        Ok(())
+    }
+
+    /// The safe torque for a cycle in which [`Controller::step`] or
+    /// [`Controller::evaluate`] failed: [`fallback_torque`] with the gravity
+    /// `g(q)` of the last successful cycle (zero before the first one) and
+    /// joint damping `d` \[N·m·s/rad\]. Finite for any `q̇` and `d`.
+    pub fn fallback_torque(&self, qd: &SVector<T, N>, damping: T) -> SVector<T, N> {
+        fallback_torque(&self.output.gravity, qd, damping)
+    }
+}

@@ -1,0 +1,429 @@
+//! The per-level law: spring, damping, tank flow and task force (docs/tasks.md, docs/tanks.md §3–§5).
+
+use nalgebra::{SMatrix, SVector};
+
+use super::{Booking, LevelDiagnostics, Policy, TaskLevel};
+use crate::error::{Field, Quantity, Site};
+use crate::hierarchy::LevelOps;
+use crate::tank::Flow;
+use crate::task::{check_spd, Damping, Spring, Structure, Task};
+use crate::{Error, Real};
+
+/// How a level's clutch is decided in one evaluation.
+#[derive(Copy, Clone, Debug, PartialEq)]
+enum Clutch<T> {
+    /// No tank: classical force.
+    None,
+    /// The level's own tank decides (continuous if `period` is `None`).
+    Local { period: Option<T> },
+    /// The global tank decided this flow for all levels.
+    Global(Flow<T>),
+}
+
+/// Shared inputs of the per-level law in one evaluation.
+pub struct LawContext<'a, T: Real, const N: usize> {
+    pub(super) chol: &'a crate::linalg::Cholesky<T, N>,
+    pub(super) mass: &'a SMatrix<T, N, N>,
+    /// Joints the levels above the last leave free, `n − Σ_{i<r} m_i`.
+    pub(super) free: usize,
+}
+
+/// The per-level law through which [`Controller`] evaluates a level.
+pub trait LevelLaw<T: Real, Mdl: ?Sized, const N: usize> {
+    /// Task dimension `m_i`.
+    fn dim(&self) -> usize;
+
+    /// Validates the level's parameters for its place and the policy, and
+    /// configures it (called once by [`Controller::new`]).
+    fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error>;
+
+    /// Evaluates `x_i`, `J_i`, `J̇_i` into the hierarchy workspace.
+    fn evaluate_task(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<(), Error>;
+
+    /// The hierarchy view of the level.
+    fn hierarchy_level(&mut self) -> &mut dyn LevelOps<T, N>;
+
+    /// Spring, damping and the tank flow coefficients `(p0, p1)` (zero
+    /// without tank) after the decomposition.
+    fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error>;
+
+    /// Completes the law with the clutch decision; returns `τ_i^p`.
+    fn finish(
+        &mut self,
+        clutch_global: Option<Flow<T>>,
+        period: Option<T>,
+        qd: &SVector<T, N>,
+    ) -> Result<SVector<T, N>, Error>;
+
+    /// `τ_i^p` of the last evaluation.
+    fn applied_torque(&self) -> &SVector<T, N>;
+
+    /// Diagnostics of the last evaluation.
+    fn level_diagnostics(&self) -> &LevelDiagnostics<T>;
+
+    /// Kinetic energy `T_i` of the last evaluation \[J\].
+    fn kinetic(&self) -> T;
+}
+
+impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> LevelLaw<T, Mdl, N>
+    for TaskLevel<T, N, M, Tk, Sp>
+where
+    T: Real,
+    Mdl: ?Sized,
+    Tk: Task<T, Mdl, N, M>,
+    Sp: Spring<T, M>,
+{
+    fn dim(&self) -> usize {
+        M
+    }
+
+    fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error> {
+        let invalid = |field| Error::InvalidParameter {
+            site: Site::Level(index),
+            field,
+        };
+        self.index = index;
+        if !last && !Tk::PROVIDES_JDOT {
+            return Err(Error::MissingJacobianDerivative { level: index });
+        }
+        if !crate::linalg::finite(&self.params.reference) {
+            return Err(invalid(Field::Reference));
+        }
+        self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
+        if self.state.tank.is_some() && (index == 1 || !matches!(policy, Policy::LocalTanks)) {
+            // Level 1 has no tank in the paper's design (nothing above it to
+            // track), and the other policies would not use it: a tank the
+            // user believes in but that does nothing is refused.
+            return Err(invalid(Field::LocalTank));
+        }
+        if self.uses_tank {
+            if !Tk::EUCLIDEAN {
+                return Err(Error::TankOnManifold { level: index });
+            }
+            match &self.params.drift {
+                Some(kp) if check_spd(kp) => {}
+                _ => return Err(invalid(Field::DriftGain)),
+            }
+            if matches!(policy, Policy::LocalTanks) && self.state.tank.is_none() {
+                return Err(invalid(Field::LocalTank));
+            }
+        }
+        if let Some((off, on)) = self.params.fade {
+            let band_ok =
+                off.is_finite() && on.is_finite() && T::zero() < off && off < on && on <= T::one();
+            if !band_ok || index < 2 || last {
+                return Err(invalid(Field::Fade));
+            }
+        }
+        self.work.level.set_active(true);
+        self.state.unpaid_transfer = T::zero();
+        self.work.level.structure = self.params.task.structure();
+        if let Structure::Selection(idx) = &self.work.level.structure {
+            if idx.iter().any(|&k| k >= N) {
+                return Err(invalid(Field::Task));
+            }
+        }
+        Ok(())
+    }
+
+    fn evaluate_task(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+    ) -> Result<(), Error> {
+        self.params
+            .task
+            .evaluate(model, q, qd, &mut self.work.level.task)?;
+        if !crate::linalg::finite(&self.work.level.task.x) {
+            return Err(Error::NonFinite(Quantity::TaskCoordinates));
+        }
+        Ok(())
+    }
+
+    fn hierarchy_level(&mut self) -> &mut dyn LevelOps<T, N> {
+        &mut self.work.level
+    }
+
+    fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
+        if !self.work.level.is_active() {
+            // Faded out: the spring keeps its energy (at x̂, frozen, on tank
+            // levels), the level neither follows nor fills its tank:
+            // p0 = p1 = 0. Its damping matrix is kept (the modal design needs
+            // `Λ_i`, which does not exist here) for the free-motion damping
+            // (`faded_damping`); a constant design is evaluated as usual.
+            let at = if self.uses_tank {
+                self.state.xhat
+            } else {
+                self.work.level.task.x
+            };
+            let (v, g) = self.params.spring.potential(&at, &self.params.reference);
+            self.work.potential = v;
+            self.work.spring_gradient = g;
+            self.work.drift_compensated.fill(T::zero());
+            if !matches!(self.params.damping, Damping::Modal { .. }) {
+                self.params
+                    .damping
+                    .matrix(
+                        &SMatrix::zeros(),
+                        &self.params.spring.stiffness(),
+                        &mut self.work.damping_matrix,
+                    )
+                    .map_err(|_| Error::DampingDesign { level: self.index })?;
+            }
+            self.work.p0 = T::zero();
+            self.work.p1 = T::zero();
+            return Ok((T::zero(), T::zero()));
+        }
+        let stiffness = self.params.spring.stiffness();
+        if matches!(self.params.damping, Damping::Modal { .. }) {
+            if !self.modal_from_remaining(ctx, &stiffness)? {
+                self.modal_from_inertia(ctx, &stiffness)?;
+            }
+        } else {
+            self.params
+                .damping
+                .matrix(&SMatrix::zeros(), &stiffness, &mut self.work.damping_matrix)
+                .map_err(|_| Error::DampingDesign { level: self.index })?;
+        }
+        let x = self.work.level.task.x;
+        if self.uses_tank {
+            let (v, g) = self
+                .params
+                .spring
+                .potential(&self.state.xhat, &self.params.reference);
+            self.work.potential = v;
+            self.work.spring_gradient = g;
+            let kp = self.params.drift.unwrap_or_else(SMatrix::zeros);
+            self.work.drift_compensated = self.work.level.w() + kp * (x - self.state.xhat);
+            let kappa = *self.work.level.kappa();
+            let dk = self.work.damping_matrix * kappa;
+            self.work.p0 = kappa.dot(&dk);
+            self.work.p1 = self
+                .work
+                .drift_compensated
+                .dot(&(dk - self.work.spring_gradient));
+            Ok((self.work.p0, self.work.p1))
+        } else {
+            let (v, g) = self.params.spring.potential(&x, &self.params.reference);
+            self.work.potential = v;
+            self.work.spring_gradient = g;
+            self.work.p0 = T::zero();
+            self.work.p1 = T::zero();
+            Ok((T::zero(), T::zero()))
+        }
+    }
+
+    fn finish(
+        &mut self,
+        global: Option<Flow<T>>,
+        period: Option<T>,
+        qd: &SVector<T, N>,
+    ) -> Result<SVector<T, N>, Error> {
+        let clutch = match (self.uses_tank, global, &self.state.tank) {
+            (false, _, _) => Clutch::None,
+            (true, Some(flow), _) => Clutch::Global(flow),
+            (true, None, _) => Clutch::Local { period },
+        };
+        let x = self.work.level.task.x;
+        let (beta, flow) = match clutch {
+            Clutch::None => {
+                self.work.xhat_dot = *self.work.level.xdot();
+                (T::one(), None)
+            }
+            Clutch::Global(flow) => (flow.beta, Some(flow)),
+            Clutch::Local { period } => {
+                let booked = self.work.settled.as_ref().filter(|_| period.is_some());
+                let tank = booked
+                    .or(self.state.tank.as_ref())
+                    .ok_or(Error::InvalidParameter {
+                        site: Site::Level(self.index),
+                        field: Field::LocalTank,
+                    })?;
+                let flow = match period {
+                    Some(h) => tank.plan(self.work.p0, self.work.p1, h)?,
+                    None => tank.evaluate(tank.energy(), self.work.p0, self.work.p1),
+                };
+                (flow.beta, Some(flow))
+            }
+        };
+        let active = self.work.level.is_active();
+        let (beta, flow) = if active {
+            (beta, flow)
+        } else {
+            // Faded out: x̂ frozen, the tank neither fills nor pays.
+            let idle = Flow {
+                beta: T::zero(),
+                alpha: T::zero(),
+                power: T::zero(),
+                rate: T::zero(),
+            };
+            (T::zero(), flow.map(|_| idle))
+        };
+        if self.uses_tank {
+            self.work.xhat_dot = self.work.drift_compensated * beta + self.work.level.kappa();
+        }
+        if active {
+            self.work.force =
+                -self.work.spring_gradient - self.work.damping_matrix * self.work.xhat_dot;
+            self.work.torque = self.work.level.projected_torque(&self.work.force);
+        } else {
+            self.work.xhat_dot.fill(T::zero());
+            self.work.force.fill(T::zero());
+            self.work.torque.fill(T::zero());
+        }
+        if !crate::linalg::finite(&self.work.torque) {
+            return Err(Error::NonFinite(Quantity::Torque));
+        }
+        self.work.flow = flow;
+        let local = matches!(clutch, Clutch::Local { .. });
+        let tank_energy = if local {
+            let booked = self.work.settled.as_ref().filter(|_| period.is_some());
+            booked.or(self.state.tank.as_ref()).map(|t| t.energy())
+        } else {
+            None
+        };
+        let booking = if period.is_some() {
+            self.work.booking
+        } else {
+            Booking::default()
+        };
+        let kinetic = self.work.level.kinetic_energy();
+        self.work.diag = LevelDiagnostics {
+            kinetic,
+            potential: self.work.potential,
+            tank: tank_energy,
+            storage: kinetic + self.work.potential + tank_energy.unwrap_or_else(T::zero),
+            beta,
+            alpha: flow.map_or_else(T::zero, |f| f.alpha),
+            task_error: self.params.spring.error(&x, &self.params.reference),
+            deviation: if self.uses_tank {
+                (self.state.xhat - x).norm()
+            } else {
+                T::zero()
+            },
+            port_power: qd.dot(&self.work.torque),
+            potential_rate: self.work.spring_gradient.dot(&self.work.xhat_dot),
+            tank_rate: if local {
+                flow.map_or_else(T::zero, |f| f.rate)
+            } else {
+                T::zero()
+            },
+            // This level's own flow p_i(β) = p0_i + β p1_i (under the global
+            // tank, `flow.power` is the sum over the levels).
+            tank_power: match clutch {
+                Clutch::None => T::zero(),
+                Clutch::Global(_) => self.work.p0 + beta * self.work.p1,
+                Clutch::Local { .. } => flow.map_or_else(T::zero, |f| f.power),
+            },
+            delivered: booking.delivered,
+            kinetic_leak: booking.leak,
+            unpaid: booking.unpaid,
+            torque_scale: T::one(),
+            conditioning: self.work.level.relative_conditioning(),
+            active,
+            unpaid_transfer: self.state.unpaid_transfer,
+        };
+        Ok(self.work.torque)
+    }
+
+    fn applied_torque(&self) -> &SVector<T, N> {
+        &self.work.torque
+    }
+
+    fn level_diagnostics(&self) -> &LevelDiagnostics<T> {
+        &self.work.diag
+    }
+
+    fn kinetic(&self) -> T {
+        self.work.level.kinetic_energy()
+    }
+}
+
+/// The damping design `D_i` of the modal kind (docs/tasks.md §6).
+impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
+where
+    Sp: Spring<T, M>,
+{
+    /// The unprojected task inertia `(J_r M⁻¹ J_rᵀ)⁻¹` the modal design uses
+    /// on a last level that is not a task on all joints (see
+    /// [`Self::modal_from_remaining`] for that case; levels above the last
+    /// use `Λ_i`).
+    #[inline(never)]
+    fn task_inertia(&self, ctx: &LawContext<'_, T, N>) -> Result<SMatrix<T, M, M>, Error> {
+        let fail = Error::DampingDesign { level: self.index };
+        let y: SMatrix<T, N, M> = ctx.chol.solve_tr(&self.work.level.task.j);
+        let mut a: SMatrix<T, M, M> = self.work.level.task.j * y;
+        crate::linalg::symmetrize(&mut a);
+        crate::linalg::Cholesky::new(&a)
+            .map(|c| c.inverse())
+            .ok_or(fail)
+    }
+
+    /// For a last level that is a task on all joints (`x_r = q`, the
+    /// Justin-like level 3), the modal design on the inertia of what the
+    /// levels above leave free: `P_rᵀ M P_r = M P_r` (docs/tasks.md §6;
+    /// `M Z_iᵀ = J̄_iᵀ Λ_i` makes the two equal), of rank `n − Σ_{i<r} m_i`,
+    /// as a factor `F Fᵀ` ([`crate::linalg::psd_factor`]) for
+    /// [`Damping::matrix_from_factor`]. Damping then acts only where the level
+    /// can move, and the design costs `O(rank · n²)` instead of an `n × n`
+    /// eigen-decomposition. Returns `false` (nothing done) for every other
+    /// level.
+    ///
+    /// This and [`Self::modal_from_inertia`] are kept out of line: one of
+    /// them runs per cycle, and inlined into the caller their `M × M`
+    /// temporaries would add up on the control stack.
+    #[inline(never)]
+    fn modal_from_remaining(
+        &mut self,
+        ctx: &LawContext<'_, T, N>,
+        stiffness: &SMatrix<T, M, M>,
+    ) -> Result<bool, Error> {
+        let all_joints = match &self.work.level.structure {
+            Structure::Selection(idx) => M == N && idx.iter().enumerate().all(|(k, &j)| k == j),
+            Structure::Dense => false,
+        };
+        if !(self.work.level.is_last() && all_joints) {
+            return Ok(false);
+        }
+        let fail = Error::DampingDesign { level: self.index };
+        let mp = ctx.mass * self.work.level.p();
+        let mut mp =
+            SMatrix::<T, M, M>::from_fn(|r, c| mp.get((r, c)).copied().unwrap_or_else(T::zero));
+        crate::linalg::symmetrize(&mut mp);
+        let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free).ok_or(fail)?;
+        self.params
+            .damping
+            .matrix_from_factor(&f, rank, stiffness, &mut self.work.damping_matrix)
+            .map_err(|_| fail)?;
+        Ok(true)
+    }
+
+    /// The modal design on `Λ_i` (or [`Self::task_inertia`] on the last level).
+    #[inline(never)]
+    fn modal_from_inertia(
+        &mut self,
+        ctx: &LawContext<'_, T, N>,
+        stiffness: &SMatrix<T, M, M>,
+    ) -> Result<(), Error> {
+        let design = match self.work.level.lambda() {
+            Some(lambda) => {
+                self.params
+                    .damping
+                    .matrix(lambda, stiffness, &mut self.work.damping_matrix)
+            }
+            None => {
+                let lambda = self.task_inertia(ctx)?;
+                self.params
+                    .damping
+                    .matrix(&lambda, stiffness, &mut self.work.damping_matrix)
+            }
+        };
+        design.map_err(|_| Error::DampingDesign { level: self.index })
+    }
+}

@@ -1,0 +1,207 @@
+//! What a cycle returns: the torque and the energies (docs/tanks.md).
+
+use nalgebra::SVector;
+
+use super::MAX_LEVELS;
+use crate::Real;
+
+/// What one level reports per cycle (units: J, W, m or rad as the task).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct LevelDiagnostics<T> {
+    /// Level kinetic energy `T_i` \[J\].
+    pub kinetic: T,
+    /// Spring potential `V_i` \[J\] (at `x̂_i` where the level has a tank).
+    pub potential: T,
+    /// Local tank energy `E_i` \[J\], if the level has a local tank.
+    pub tank: Option<T>,
+    /// Storage `S_i = T_i + V_i + E_i` \[J\].
+    pub storage: T,
+    /// Clutch `β_i` (1 without tank).
+    pub beta: T,
+    /// Valve `α_i` (0 without tank).
+    pub alpha: T,
+    /// Task error `‖x_i − x_i^d‖` as the spring measures it.
+    pub task_error: T,
+    /// Deviation `‖x̂_i − x_i‖` (0 without tank).
+    pub deviation: T,
+    /// Port power `q̇ᵀ τ_i^p` \[W\].
+    pub port_power: T,
+    /// Potential rate `V̇_i = G_iᵀ x̂̇_i` (or `G_iᵀ ẋ_i`) \[W\].
+    pub potential_rate: T,
+    /// Tank rate `Ė_i` \[W\] of a local tank (0 otherwise).
+    pub tank_rate: T,
+    /// Flow towards the tank `p_i(β) = p0_i + β p1_i` \[W\] (0 without tank).
+    pub tank_power: T,
+    /// Energy the level delivered to the robot over the last period,
+    /// `W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1})` \[J\] (0 unless
+    /// [`Controller::step`](super::Controller::step) booked the period, docs/tanks.md §9).
+    pub delivered: T,
+    /// Kinetic energy the level received over the last period beyond what it
+    /// delivered, `T_{i,k} − T_{i,k−1} − W_{i,k−1}` \[J\] (same condition).
+    pub kinetic_leak: T,
+    /// The part of this cycle's debit the local tank could not pay because it
+    /// was empty \[J\] (≥ 0; energy the level generated).
+    pub unpaid: T,
+    /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
+    /// torque limits let through (1 without limits).
+    pub torque_scale: T,
+    /// Relative conditioning `c_i` of the level (levels above the last):
+    /// `λ_min(J̄_i M⁻¹ J̄_iᵀ)` over the task's mean mobility
+    /// `tr(J_i M⁻¹ J_iᵀ)/m_i` ([`crate::hierarchy::Level::relative_conditioning`]);
+    /// below [`crate::hierarchy::NEAR_SINGULAR`] the level is near an
+    /// algorithmic singularity.
+    pub conditioning: Option<T>,
+    /// Whether the level is active; an inactive (faded-out) level owns no
+    /// motion and commands nothing (docs/singularities.md).
+    pub active: bool,
+    /// Kinetic energy \[J\] handed to this level by mode switches that its
+    /// tank could not pay, summed since [`Controller::reset`](super::Controller::reset)
+    /// (docs/singularities.md §3; 0 for a level that never received any).
+    pub unpaid_transfer: T,
+}
+
+/// What the global tank reports per cycle.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GlobalDiagnostics<T> {
+    /// Tank energy `E_g` \[J\].
+    pub energy: T,
+    /// Clutch `β` shared by the levels `i ≥ 2`.
+    pub beta: T,
+    /// Valve `α`.
+    pub alpha: T,
+    /// Total flow `Σ p_i(β)` \[W\].
+    pub power: T,
+    /// Tank rate `Ė_g` \[W\].
+    pub rate: T,
+    /// The part of this cycle's debit the global tank could not pay \[J\] (≥ 0).
+    pub unpaid: T,
+}
+
+/// Everything a cycle reports.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Diagnostics<T> {
+    /// Per level, highest priority first; entries past `count` are unused
+    /// ([`Diagnostics::levels`] is the slice in use).
+    pub(super) levels: [LevelDiagnostics<T>; MAX_LEVELS],
+    /// Number of levels `r`.
+    pub(super) count: usize,
+    /// The global tank, under [`Policy::GlobalTank`](super::Policy::GlobalTank).
+    pub global: Option<GlobalDiagnostics<T>>,
+    /// `Σ T_i = ½ q̇ᵀ M q̇` \[J\].
+    pub kinetic: T,
+    /// `Σ V_i` \[J\].
+    pub potential: T,
+    /// All tank energies, local and global \[J\].
+    pub tanks: T,
+    /// Total storage `S = Σ S_i (+ E_g)` \[J\] (gravity excluded).
+    pub storage: T,
+    /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
+    pub coriolis_power: T,
+}
+
+impl<T> Diagnostics<T> {
+    /// The levels in use.
+    pub fn levels(&self) -> &[LevelDiagnostics<T>] {
+        self.levels.get(..self.count).unwrap_or(&[])
+    }
+
+    /// Level `i` (0-based, highest priority first), `None` past the last.
+    pub fn level(&self, i: usize) -> Option<&LevelDiagnostics<T>> {
+        self.levels().get(i)
+    }
+}
+
+/// The result of one cycle.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Output<T: Real, const N: usize> {
+    /// Commanded joint torque `τ = g + τ_μ + Σ τ_i^p` (N·m / N); from
+    /// [`Controller::step`](super::Controller::step) with [`TorqueLimits`](super::TorqueLimits) the limited torque
+    /// `g + τ_μ + Σ s_i τ_i^p` ([`LevelDiagnostics::torque_scale`]; clamped
+    /// per joint where `g + τ_μ` alone exceeds a limit).
+    pub torque: SVector<T, N>,
+    /// The gravity compensation part `g(q)`.
+    pub gravity: SVector<T, N>,
+    /// The decoupling part `τ_μ`.
+    pub tau_mu: SVector<T, N>,
+    /// Energies, clutches, errors and conditioning.
+    pub diagnostics: Diagnostics<T>,
+}
+
+impl<T: Real, const N: usize> Default for Output<T, N> {
+    fn default() -> Self {
+        Self {
+            torque: SVector::zeros(),
+            gravity: SVector::zeros(),
+            tau_mu: SVector::zeros(),
+            diagnostics: Diagnostics {
+                levels: [LevelDiagnostics::zeroed(); MAX_LEVELS],
+                count: 0,
+                global: None,
+                kinetic: T::zero(),
+                potential: T::zero(),
+                tanks: T::zero(),
+                storage: T::zero(),
+                coriolis_power: T::zero(),
+            },
+        }
+    }
+}
+
+impl<T: Real> LevelDiagnostics<T> {
+    pub(super) fn zeroed() -> Self {
+        Self {
+            kinetic: T::zero(),
+            potential: T::zero(),
+            tank: None,
+            storage: T::zero(),
+            beta: T::one(),
+            alpha: T::zero(),
+            task_error: T::zero(),
+            deviation: T::zero(),
+            port_power: T::zero(),
+            potential_rate: T::zero(),
+            tank_rate: T::zero(),
+            tank_power: T::zero(),
+            delivered: T::zero(),
+            kinetic_leak: T::zero(),
+            unpaid: T::zero(),
+            torque_scale: T::one(),
+            conditioning: None,
+            active: true,
+            unpaid_transfer: T::zero(),
+        }
+    }
+}
+
+/// The safe fallback torque for a cycle in which the controller returned an
+/// error: gravity compensation plus joint damping, `τ_j = g_j − d q̇_j`
+/// (`d` in N·m·s/rad; dissipative, so it never generates energy).
+///
+/// It is what reaches the motors when everything else failed, so it is
+/// finite for any input: a non-finite `g_j` or `q̇_j` contributes nothing to
+/// joint `j`, and a non-finite or negative `d` is taken as 0. Prefer
+/// [`Controller::fallback_torque`](super::Controller::fallback_torque), which uses the gravity of the last good
+/// cycle ([`Controller::dynamics`](super::Controller::dynamics) may be partly written after a model
+/// error).
+pub fn fallback_torque<T: Real, const N: usize>(
+    gravity: &SVector<T, N>,
+    qd: &SVector<T, N>,
+    damping: T,
+) -> SVector<T, N> {
+    let finite_or_zero = |x: T| if x.is_finite() { x } else { T::zero() };
+    let d = if damping.is_finite() && damping > T::zero() {
+        damping
+    } else {
+        T::zero()
+    };
+    SVector::from_fn(|j, _| {
+        let g = gravity.get(j).copied().map_or_else(T::zero, finite_or_zero);
+        let v = qd.get(j).copied().map_or_else(T::zero, finite_or_zero);
+        // g and d·v are finite; only their sum could overflow.
+        finite_or_zero(g - d * v)
+    })
+}

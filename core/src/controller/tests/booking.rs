@@ -1,0 +1,229 @@
+//! Measured booking (sampled-data passivity, docs/tanks.md §9).
+
+use super::*;
+
+/// One step's checks of the measured booking against the previous step's
+/// diagnostics (same references): every local-tank level's storage
+/// `S_i = T_i + V_i + E_i` (Storage) or controller storage `V_i + E_i`
+/// plus the delivered `W_i` (Port) does not rise by more than the unpaid
+/// debit; the global tank's `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank
+/// in `[0, E^max]`; the delivered energy is what the held torque did.
+fn booking_checks(
+    acc: crate::controller::Accounting,
+    prev: &crate::controller::Diagnostics<f64>,
+    now: &crate::controller::Diagnostics<f64>,
+    tanks: &[Tank<f64>],
+) -> Result<(), TestCaseError> {
+    for t in tanks {
+        // A measured booking may take a tank below E^min: range only.
+        let check = t.check_step(t.energy(), false);
+        prop_assert!(check.is_ok(), "{check:?}");
+    }
+    let tol = |x: f64| 1e-10 * (1.0 + x.abs());
+    for (i, (a, b)) in prev.levels().iter().zip(now.levels()).enumerate() {
+        prop_assert!(b.unpaid >= 0.0 && b.unpaid.is_finite());
+        let (Some(ea), Some(eb)) = (a.tank, b.tank) else {
+            prop_assert_eq!(b.unpaid, 0.0);
+            continue;
+        };
+        let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs() + b.kinetic_leak.abs();
+        match acc {
+            crate::controller::Accounting::Storage => prop_assert!(
+                b.storage <= a.storage + b.unpaid + tol(scale),
+                "level {}: S {} -> {} (unpaid {})",
+                i + 1,
+                a.storage,
+                b.storage,
+                b.unpaid
+            ),
+            _ => prop_assert!(
+                b.potential + eb + b.delivered <= a.potential + ea + b.unpaid + tol(scale),
+                "level {}: V + E {} -> {} with W {}",
+                i + 1,
+                a.potential + ea,
+                b.potential + eb,
+                b.delivered
+            ),
+        }
+        // The kinetic leak is what it says.
+        prop_assert!((b.kinetic - a.kinetic - b.delivered - b.kinetic_leak).abs() <= tol(scale));
+    }
+    if let (Some(ga), Some(gb)) = (prev.global, now.global) {
+        let lower = |d: &crate::controller::Diagnostics<f64>, kin: bool| -> f64 {
+            d.levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential + if kin { l.kinetic } else { -l.delivered })
+                .sum()
+        };
+        let kin = acc == crate::controller::Accounting::Storage;
+        let before = lower(prev, kin) + ga.energy;
+        let mut after = lower(now, kin) + gb.energy;
+        if !kin {
+            // V + E_g + Σ W against V + E_g of the previous sample
+            after = now
+                .levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential + l.delivered)
+                .sum::<f64>()
+                + gb.energy;
+        }
+        let before = if kin {
+            before
+        } else {
+            prev.levels()
+                .iter()
+                .skip(1)
+                .map(|l| l.potential)
+                .sum::<f64>()
+                + ga.energy
+        };
+        prop_assert!(
+            after <= before + gb.unpaid + tol(before.abs() + after.abs()),
+            "global: {before} -> {after} (unpaid {})",
+            gb.unpaid
+        );
+    }
+    Ok(())
+}
+
+/// A smooth sample path with occasional jumps (finite only): `q` integrates
+/// `q̇` over `H`, `q̇` is a random walk, sometimes `q` or `q̇` jumps.
+fn wander<const N: usize>(rng: &mut Rng, q: &mut SVector<f64, N>, qd: &mut SVector<f64, N>) {
+    match rng.index(25) {
+        0 => *q += SVector::from_fn(|_, _| rng.sym(0.2)),
+        1 => *qd = SVector::from_fn(|_, _| rng.sym(10.0)),
+        _ => {
+            for i in 0..N {
+                qd[i] = (qd[i] + rng.sym(0.3)).clamp(-3.0, 3.0);
+                q[i] += H * qd[i];
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// Measured booking (Storage and Port) over random states, references,
+    /// tank energies and sample paths with jumps: the storages of
+    /// `booking_checks` never rise by more than the reported unpaid debit.
+    #[test]
+    fn measured_booking_never_generates_planar(seed in any::<u64>()) {
+        let model = planar_model();
+        for acc in [crate::controller::Accounting::Storage, crate::controller::Accounting::Port] {
+            for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+                let mut rng = Rng(seed);
+                let mut ctl = planar(kind);
+                ctl.set_accounting(acc);
+                let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
+                let mut prev: Option<crate::controller::Diagnostics<f64>> = None;
+                for _ in 0..200 {
+                    wander(&mut rng, &mut q, &mut qd);
+                    match ctl.step(&model, &q, &qd) {
+                        Ok(o) => {
+                            prop_assert!(o.torque.iter().all(|t| t.is_finite()));
+                            let d = o.diagnostics;
+                            if let Some(p) = prev.as_ref() {
+                                booking_checks(acc, p, &d, &planar_tanks(&ctl))?;
+                            }
+                            prev = Some(d);
+                        }
+                        Err(_) => prev = None,
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn measured_booking_never_generates_justin(seed in any::<u64>()) {
+        let model = justin_model();
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let acc = crate::controller::Accounting::Storage;
+            let mut rng = Rng(seed);
+            let mut ctl = justin(kind, &model);
+            let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
+            let mut prev: Option<crate::controller::Diagnostics<f64>> = None;
+            for _ in 0..40 {
+                wander(&mut rng, &mut q, &mut qd);
+                match ctl.step(&model, &q, &qd) {
+                    Ok(o) => {
+                        let d = o.diagnostics;
+                        if let Some(p) = prev.as_ref() {
+                            booking_checks(acc, p, &d, &justin_tanks(&ctl))?;
+                        }
+                        prev = Some(d);
+                    }
+                    Err(_) => prev = None,
+                }
+            }
+        }
+    }
+}
+
+/// The Euler accounting is the old `step` exactly: the tank energy after a
+/// step is `E + h Ė` of the plan; the default books nothing on the first step
+/// and then the measured debit.
+#[test]
+fn euler_accounting_is_the_paper_step_and_storage_books_the_port() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::from_fn(|i, _| 0.2 * (i as f64 - 2.5));
+    let mut euler = planar(Kind::LocalTanks);
+    euler.set_accounting(crate::controller::Accounting::Euler);
+    let mut storage = planar(Kind::LocalTanks);
+    assert_eq!(storage.accounting(), crate::controller::Accounting::Storage);
+    for c in [&mut euler, &mut storage] {
+        c.reset(&model, &q0).expect("reset");
+    }
+    let e0 = euler
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    let o = *euler.step(&model, &q0, &qd).expect("step");
+    let rate = o.diagnostics.levels[1].tank_rate;
+    let e1 = euler
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    assert_eq!(e1, (e0 + H * rate).clamp(0.0, f64::INFINITY));
+    // First step: nothing to book, the energy stays.
+    storage.step(&model, &q0, &qd).expect("step");
+    let s1 = storage
+        .levels()
+        .1
+        .tank()
+        .map(|t| t.energy())
+        .unwrap_or(f64::NAN);
+    assert_eq!(s1, e0);
+    let tau_prev = *storage.levels().1.projected_torque();
+    let v_prev = storage.output().diagnostics.levels[1].potential;
+    let t_prev = storage.output().diagnostics.levels[1].kinetic;
+    // Second step at q0 + h q̇: delivered W = τ^pᵀ Δq, and the tank pays
+    // W + ΔV + max(0, leak).
+    let q1 = q0 + qd * H;
+    let o = *storage.step(&model, &q1, &qd).expect("step");
+    let l = o.diagnostics.levels[1];
+    assert!((l.delivered - tau_prev.dot(&(qd * H))).abs() < 1e-15);
+    let v_xhat_prev = v_prev; // same reference, spring and x̂_{k−1}
+    let debit =
+        l.delivered + l.potential - v_xhat_prev + (l.kinetic - t_prev - l.delivered).max(0.0);
+    let e2 = l.tank.unwrap_or(f64::NAN);
+    assert!(
+        (e2 - (s1 - debit).min(
+            storage
+                .levels()
+                .1
+                .tank()
+                .map_or(0.0, |t| t.params().e_max())
+        ))
+        .abs()
+            < 1e-14
+    );
+}

@@ -1,0 +1,84 @@
+//! Loop robustness: bad samples leave the controller untouched.
+
+use super::*;
+
+/// NaN/∞ measurements and a singular level 1 give typed errors, leave state
+/// and output untouched, and the next good sample works again.
+#[test]
+fn bad_samples_leave_the_controller_untouched() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd0 = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    for kind in KINDS {
+        let mut ctl = planar(kind);
+        ctl.reset(&model, &q0).expect("reset");
+        for _ in 0..5 {
+            ctl.step(&model, &q0, &qd0).expect("step");
+        }
+        let (s0, o0) = (snapshot(&ctl), *ctl.output());
+        let mut cases: Vec<(SVector<f64, 6>, SVector<f64, 6>, Error)> = Vec::new();
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for j in [0, 3, 5] {
+                let mut q = q0;
+                q[j] = bad;
+                cases.push((q, qd0, Error::NonFinite(Quantity::Position)));
+                let mut qd = qd0;
+                qd[j] = bad;
+                cases.push((q0, qd, Error::NonFinite(Quantity::Velocity)));
+            }
+        }
+        // Arm stretched straight up (perpendicular to the slider): all TCP
+        // Jacobian columns are parallel to x, rank 1, level 1 singular.
+        let straight = SVector::from([0.4, core::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0]);
+        cases.push((straight, qd0, Error::SingularLevel { level: 1 }));
+        // Bent at joint 3 but links 3–6 aligned: the TCP, Σq and q_2 levels
+        // leave no way to move the slider, so level 4 (q_1) is singular.
+        let mut aligned = straight;
+        aligned[2] = 0.3;
+        cases.push((aligned, qd0, Error::SingularLevel { level: 4 }));
+        for (q, qd, want) in cases {
+            assert_eq!(ctl.step(&model, &q, &qd).map(|_| ()), Err(want));
+            assert_eq!(snapshot(&ctl), s0, "{kind:?}: state changed by {want:?}");
+            assert_eq!(*ctl.output(), o0, "{kind:?}: output changed by {want:?}");
+            assert_eq!(ctl.evaluate(&model, &q, &qd).map(|_| ()), Err(want));
+            assert_eq!(snapshot(&ctl), s0);
+        }
+        // Near (not at) those poses the levels are merely ill-conditioned.
+        let mut near = aligned;
+        near[4] = 0.2;
+        assert!(ctl.step(&model, &near, &qd0).is_ok());
+        if kind != Kind::Classical {
+            assert_ne!(snapshot(&ctl), s0);
+        }
+        // And a good sample resumes.
+        let o = *ctl.step(&model, &q0, &qd0).expect("resume");
+        assert!(o.torque.iter().all(|t| t.is_finite()));
+    }
+    // Justin-like: non-finite input.
+    let model = justin_model();
+    let mut ctl = justin(Kind::LocalTanks, &model);
+    let q0 = paper::justin_q0::<f64>();
+    ctl.reset(&model, &q0).expect("reset");
+    let qd = SVector::<f64, 17>::from_element(0.1);
+    ctl.step(&model, &q0, &qd).expect("step");
+    let (s0, o0) = (snapshot(&ctl), *ctl.output());
+    let mut q = q0;
+    q[10] = f64::NAN;
+    assert_eq!(
+        ctl.step(&model, &q, &qd).map(|_| ()),
+        Err(Error::NonFinite(Quantity::Position))
+    );
+    assert_eq!((snapshot(&ctl), *ctl.output()), (s0, o0));
+    ctl.step(&model, &q0, &qd).expect("resume");
+}
+
+#[test]
+fn fallback_torque_is_gravity_plus_joint_damping() {
+    let g = SVector::<f64, 3>::new(1.0, -2.0, 3.0);
+    let qd = SVector::<f64, 3>::new(0.5, 1.0, -4.0);
+    let tau = fallback_torque(&g, &qd, 2.0);
+    assert_eq!(tau, SVector::<f64, 3>::new(0.0, -4.0, 11.0));
+    // It never generates energy: q̇ᵀ (τ − g) = −d ‖q̇‖² ≤ 0.
+    assert!((qd.dot(&(tau - g)) + 2.0 * qd.norm_squared()).abs() < 1e-12);
+    assert_eq!(fallback_torque(&g, &qd, 0.0), g);
+}
