@@ -748,7 +748,7 @@ fn stream(sc: &Scenario, kind: Kind, csv: Option<&Path>, plots: bool) -> Result<
     })
 }
 
-/// Derived tanks (SPEC §7) from a classical run's figures, checked.
+/// Derived tanks (docs/experiments.md §1, "Deriving the tanks") from a classical run's figures, checked.
 fn derive(sc: &Scenario, classical: &Done) -> Result<(Vec<Tank>, Tank)> {
     let (local, global) = run::derive_tanks_from(&classical.figures.max_level_energy);
     if sc.derive_tanks {

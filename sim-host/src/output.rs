@@ -1,4 +1,4 @@
-//! CSV time series and the JSON summary (SPEC §8).
+//! CSV time series and the JSON summary (docs/experiments.md §3).
 
 use std::path::Path;
 

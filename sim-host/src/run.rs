@@ -459,7 +459,7 @@ pub fn run_streaming(
     }
 }
 
-/// Tanks derived from a classical run (SPEC §7): per level `i ≥ 2`,
+/// Tanks derived from a classical run (docs/experiments.md §1, "Deriving the tanks"): per level `i ≥ 2`,
 /// `E^init = E^max = 25 %` of `max_t (T_i + V_i)`, `E^min = 10 %` of `E^init`;
 /// the global tank holds the sums. Returns (local tanks of levels 2..r, global).
 pub fn derive_tanks(classical: &Run) -> (Vec<Tank>, Tank) {

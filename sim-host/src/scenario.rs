@@ -321,7 +321,7 @@ pub struct Scenario {
     pub limits_exclude_gravity: bool,
     /// Time between CSV rows \[s\].
     pub record_every: f64,
-    /// Derive the tanks from a classical run (SPEC §7).
+    /// Derive the tanks from a classical run (docs/experiments.md §1, "Deriving the tanks").
     pub derive_tanks: bool,
     /// Initial configuration (at rest).
     pub q0: Vec<f64>,

@@ -54,7 +54,7 @@ use crate::scenario::{Gravity, Mode, Pulse};
 /// The model type of the simulator.
 pub type Tree<const N: usize, const F: usize> = KinematicTree<f64, N, F>;
 
-/// One level's recorded quantities at one instant (SPEC §8).
+/// One level's recorded quantities at one instant (docs/experiments.md §3).
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct LevelSample {
     /// `T_i` \[J\].

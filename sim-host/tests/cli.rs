@@ -43,7 +43,7 @@ fn dynamics_prints_json() {
     assert_eq!(v["g"].as_array().expect("g").len(), 6);
     let levels = v["levels"].as_array().expect("levels");
     assert_eq!(levels.len(), 5);
-    // Level 1: TCP x, y at q0 (SPEC §6: 1.34 m, 1.836 m).
+    // Level 1: TCP x, y at q0 (docs/model.md §4: 1.34 m, 1.836 m).
     let x = levels[0]["x"].as_array().expect("x");
     assert!((x[0].as_f64().expect("x") - 1.34).abs() < 1e-3);
     assert!((x[1].as_f64().expect("y") - 1.836).abs() < 1e-3);

@@ -1,5 +1,5 @@
 //! Sect. V-A (Table I, planar arm) in continuous time: the paper's claims on
-//! energy and hierarchy (SPEC §7), measured against the integrator's error.
+//! energy and hierarchy (docs/experiments.md §1), measured against the integrator's error.
 
 use nalgebra::SVector;
 use phic::paper::{Kind, PlanarController};
@@ -127,7 +127,7 @@ fn planar_table1_energy_and_hierarchy() {
     println!("global total {:e}", fg.energy_generated);
     println!("hierarchy residuals {res_c:e} {res_l:e} {res_g:e}");
 
-    // Classical: energy generated on the total and on levels 2-5 (SPEC §7
+    // Classical: energy generated on the total and on levels 2-5 (docs/experiments.md §1
     // reference: 0.055 J total, 0.418, 0.270, 0.040, 0.007 J).
     assert!(
         fc.energy_generated > 0.05,
