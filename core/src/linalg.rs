@@ -581,27 +581,33 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
 /// refuse a matrix that is not symmetric by construction.
 pub const SYMMETRY_TOLERANCE: f64 = 64.0;
 
-/// Whether `a` is symmetric to [`SYMMETRY_TOLERANCE`] (a non-finite entry:
-/// no).
+/// Whether `a` is symmetric to [`SYMMETRY_TOLERANCE`] (a NaN off the
+/// diagonal: no; check finiteness separately, as [`is_spd`] does).
 pub fn is_symmetric<T: Real, const N: usize>(a: &SMatrix<T, N, N>) -> bool {
-    if !finite(a) {
-        return false;
-    }
-    let scale = a.iter().fold(T::zero(), |m, v| m.max(v.abs()));
+    let cols = &a.data.0;
+    let scale = cols
+        .iter()
+        .flatten()
+        .fold(T::zero(), |m, v| m.max(v.abs()));
     let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(SYMMETRY_TOLERANCE);
-    (0..N).all(|r| {
-        ((r + 1)..N).all(|c| match (a.get((r, c)), a.get((c, r))) {
-            (Some(x), Some(y)) => (*x - *y).abs() <= tol,
-            _ => false,
-        })
-    })
+    // Column c below the diagonal against row c right of it.
+    for (c, col) in cols.iter().enumerate() {
+        for (r, x) in col.iter().enumerate().skip(c + 1) {
+            let y = cols.get(r).and_then(|col_r| col_r.get(c));
+            match y {
+                Some(y) if (*x - *y).abs() <= tol => {}
+                _ => return false,
+            }
+        }
+    }
+    true
 }
 
 /// Whether `a` is finite, symmetric ([`is_symmetric`]) and positive definite
 /// (its [`Cholesky`] factorisation succeeds): the check of every SPD
 /// parameter and of the mass matrix.
 pub fn is_spd<T: Real, const N: usize>(a: &SMatrix<T, N, N>) -> bool {
-    is_symmetric(a) && Cholesky::new(a).is_some()
+    finite(a) && is_symmetric(a) && Cholesky::new(a).is_some()
 }
 
 #[cfg(test)]
