@@ -585,10 +585,7 @@ pub const SYMMETRY_TOLERANCE: f64 = 64.0;
 /// diagonal: no; check finiteness separately, as [`is_spd`] does).
 pub fn is_symmetric<T: Real, const N: usize>(a: &SMatrix<T, N, N>) -> bool {
     let cols = &a.data.0;
-    let scale = cols
-        .iter()
-        .flatten()
-        .fold(T::zero(), |m, v| m.max(v.abs()));
+    let scale = cols.iter().flatten().fold(T::zero(), |m, v| m.max(v.abs()));
     let tol = scale * T::default_epsilon() * nalgebra::convert::<f64, T>(SYMMETRY_TOLERANCE);
     // Column c below the diagonal against row c right of it.
     for (c, col) in cols.iter().enumerate() {
@@ -775,5 +772,27 @@ mod tests {
         let diag = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from([3.0, -1.0, 2.0]));
         let min = min_eigenvalue(&diag).expect("finite");
         assert!((min + 1.0).abs() <= 4.0 * 4.0 * f64::EPSILON, "{min}");
+    }
+
+    /// The one symmetry test: rounding-level asymmetry (below 64ε of the
+    /// largest entry) passes, anything above fails, and so does a NaN off
+    /// the diagonal; `is_spd` also refuses non-finite and indefinite matrices.
+    #[test]
+    fn symmetry_and_spd_checks() {
+        let a = SMatrix::<f64, 3, 3>::new(4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0);
+        assert!(is_symmetric(&a) && is_spd(&a));
+        let mut b = a;
+        b[(0, 1)] += 32.0 * f64::EPSILON * 4.0;
+        assert!(is_symmetric(&b) && is_spd(&b));
+        b[(0, 1)] = 1.0 + 128.0 * f64::EPSILON * 4.0;
+        assert!(!is_symmetric(&b) && !is_spd(&b));
+        let mut n = a;
+        n[(2, 0)] = f64::NAN;
+        assert!(!is_symmetric(&n) && !is_spd(&n));
+        let mut d = a;
+        d[(1, 1)] = f64::INFINITY;
+        assert!(!is_spd(&d));
+        let indefinite = SMatrix::<f64, 2, 2>::new(1.0, 2.0, 2.0, 1.0);
+        assert!(is_symmetric(&indefinite) && !is_spd(&indefinite));
     }
 }
