@@ -159,6 +159,25 @@ where
         self.global.as_mut()
     }
 
+    /// Every tank of the controller with where it sits: the local tanks in
+    /// level order ([`Site::Level`]), then the global tank
+    /// ([`Site::GlobalTank`]). Copies, for monitoring (e.g.
+    /// [`Tank::check_step`] on each after a step).
+    pub fn tanks(&self) -> heapless::Vec<(Site, Tank<T>), { MAX_LEVELS + 1 }> {
+        let mut out = heapless::Vec::new();
+        self.levels.each_ref(|i, l| {
+            if let Some(t) = l.local_tank() {
+                let site = Site::Level(u8::try_from(i + 1).unwrap_or(u8::MAX));
+                // At most MAX_LEVELS local tanks: the push cannot fail.
+                let _ = out.push((site, *t));
+            }
+        });
+        if let Some(g) = self.global {
+            let _ = out.push((Site::GlobalTank, g));
+        }
+        out
+    }
+
     /// `M`, `C`, `g` of the last evaluation.
     pub fn dynamics(&self) -> &Dynamics<T, N> {
         &self.dynamics

@@ -5,11 +5,15 @@ use core::ops::Range;
 use super::{ControlLevels, Controller, LevelFade, TaskLevel, MAX_LEVELS, MAX_LEVEL_SWITCHES};
 use crate::error::{Field, Quantity, Site};
 use crate::model::RobotModel;
+use crate::tank::Tank;
 use crate::task::Spring;
 use crate::{Error, Real};
 
 /// A level's chunk of the flat controller state.
 pub trait LevelState<T: Real, const N: usize> {
+    /// The level's local tank, if it has one and uses it.
+    fn local_tank(&self) -> Option<&Tank<T>>;
+
     /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
     fn state_len(&self) -> usize;
 
@@ -42,6 +46,10 @@ where
     T: Real,
     Sp: Spring<T, M>,
 {
+    fn local_tank(&self) -> Option<&Tank<T>> {
+        self.state.tank.as_ref().filter(|_| self.uses_tank)
+    }
+
     fn state_len(&self) -> usize {
         if self.uses_tank {
             M + usize::from(self.state.tank.is_some())

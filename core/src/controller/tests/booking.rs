@@ -126,7 +126,7 @@ proptest! {
                             prop_assert!(o.torque.iter().all(|t| t.is_finite()));
                             let d = o.diagnostics;
                             if let Some(p) = prev.as_ref() {
-                                booking_checks(acc, p, &d, &planar_tanks(&ctl))?;
+                                booking_checks(acc, p, &d, &tanks_of(&ctl))?;
                             }
                             prev = Some(d);
                         }
@@ -152,7 +152,7 @@ proptest! {
                     Ok(o) => {
                         let d = o.diagnostics;
                         if let Some(p) = prev.as_ref() {
-                            booking_checks(acc, p, &d, &justin_tanks(&ctl))?;
+                            booking_checks(acc, p, &d, &tanks_of(&ctl))?;
                         }
                         prev = Some(d);
                     }

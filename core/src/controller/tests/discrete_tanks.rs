@@ -75,13 +75,13 @@ proptest! {
                     l.1.set_reference(SVector::from([rng.sym(3.0)])).expect("ref");
                     l.3.set_reference(SVector::from([rng.sym(2.0)])).expect("ref");
                 }
-                let prev: Vec<f64> = planar_tanks(&ctl).iter().map(Tank::energy).collect();
+                let prev: Vec<f64> = tanks_of(&ctl).iter().map(Tank::energy).collect();
                 let s0 = snapshot(&ctl);
                 match ctl.step(&model, &q, &qd) {
                     Ok(o) => {
                         prop_assert!(o.torque.iter().all(|t| t.is_finite()));
                         let d = o.diagnostics;
-                        tank_checks(&planar_tanks(&ctl), &prev, &d)?;
+                        tank_checks(&tanks_of(&ctl), &prev, &d)?;
                     }
                     Err(_) => prop_assert_eq!(snapshot(&ctl), s0),
                 }
@@ -100,17 +100,42 @@ proptest! {
             let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 2.0);
             for _ in 0..60 {
                 adversarial(&mut rng, &mut q, &mut qd, &q0);
-                let prev: Vec<f64> = justin_tanks(&ctl).iter().map(Tank::energy).collect();
+                let prev: Vec<f64> = tanks_of(&ctl).iter().map(Tank::energy).collect();
                 let s0 = snapshot(&ctl);
                 match ctl.step(&model, &q, &qd) {
                     Ok(o) => {
                         prop_assert!(o.torque.iter().all(|t| t.is_finite()));
                         let d = o.diagnostics;
-                        tank_checks(&justin_tanks(&ctl), &prev, &d)?;
+                        tank_checks(&tanks_of(&ctl), &prev, &d)?;
                     }
                     Err(_) => prop_assert_eq!(snapshot(&ctl), s0),
                 }
             }
         }
     }
+}
+
+/// `Controller::tanks` lists every tank where it sits: the planar local
+/// tanks of levels 2–5 in order, the global tank alone, none for the
+/// classical law.
+#[test]
+fn tanks_are_listed_with_their_site() {
+    use crate::error::Site;
+    let sites = |kind| -> Vec<Site> { planar(kind).tanks().iter().map(|(s, _)| *s).collect() };
+    assert_eq!(
+        sites(Kind::LocalTanks),
+        [2, 3, 4, 5].map(Site::Level).to_vec()
+    );
+    assert_eq!(sites(Kind::GlobalTank), vec![Site::GlobalTank]);
+    assert!(sites(Kind::Classical).is_empty());
+    let ctl = planar(Kind::LocalTanks);
+    let energies: Vec<f64> = ctl.tanks().iter().map(|(_, t)| t.energy()).collect();
+    let direct = [
+        ctl.levels().1.tank(),
+        ctl.levels().2.tank(),
+        ctl.levels().3.tank(),
+        ctl.levels().4.tank(),
+    ]
+    .map(|t| t.expect("local tank").energy());
+    assert_eq!(energies, direct.to_vec());
 }

@@ -348,28 +348,13 @@ where
     s
 }
 
-/// The tanks of a planar controller: local tanks of levels 2–5, then the global one.
-fn planar_tanks(ctl: &PlanarCtl) -> Vec<Tank<f64>> {
-    let l = ctl.levels();
-    [
-        l.1.tank(),
-        l.2.tank(),
-        l.3.tank(),
-        l.4.tank(),
-        ctl.global_tank(),
-    ]
-    .iter()
-    .filter_map(|t| t.copied())
-    .collect()
-}
-
-/// The tanks of a Justin-like controller: local tanks of levels 2–3, then the global one.
-fn justin_tanks(ctl: &JustinCtl) -> Vec<Tank<f64>> {
-    let l = ctl.levels();
-    [l.1.tank(), l.2.tank(), ctl.global_tank()]
-        .iter()
-        .filter_map(|t| t.copied())
-        .collect()
+/// The tanks of a controller: local tanks in level order, then the global one.
+fn tanks_of<Mdl, L, const N: usize>(ctl: &Controller<f64, Mdl, L, N>) -> Vec<Tank<f64>>
+where
+    Mdl: RobotModel<f64, N>,
+    L: crate::controller::ControlLevels<f64, Mdl, N>,
+{
+    ctl.tanks().iter().map(|(_, t)| *t).collect()
 }
 
 mod booking;
