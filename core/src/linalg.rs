@@ -51,6 +51,13 @@ fn sub_scaled<T: Real, const K: usize>(x: &mut [T; K], s: T, y: &[T; K]) {
     }
 }
 
+/// `x ← x − s y` on slices (the shorter length).
+fn sub_scaled_slice<T: Real>(x: &mut [T], s: T, y: &[T]) {
+    for (a, b) in x.iter_mut().zip(y) {
+        *a -= s * *b;
+    }
+}
+
 fn scale<T: Real, const K: usize>(x: &mut [T; K], s: T) {
     for a in x.iter_mut() {
         *a *= s;
@@ -260,9 +267,10 @@ pub const QL_MAX_ITERATIONS: usize = 30;
 ///
 /// Householder step `k`: `v` (zero in `0..=k`) with `H = I − 2vvᵀ`,
 /// `S ← H S H = S − 2 v wᵀ − 2 w vᵀ` with `p = S v`, `w = p − (vᵀp) v`.
-/// The loops run over whole fixed-length columns (`v` is zero where a
-/// column lies outside the trailing block; row `k`, the only one that picks
-/// up anything outside it, is overwritten at the end of the step).
+/// Step `k` touches only the trailing block (rows and columns `k+1..M`):
+/// `v` is zero in `0..=k`, so nothing outside it would change except row and
+/// column `k`, of which only `α` at `(k+1, k)` is read again — about `M³`
+/// multiply-adds in all rather than `3M³/2` on whole columns.
 fn tridiagonalize<T: Real, const M: usize>(
     a: &SMatrix<T, M, M>,
     vectors: bool,
@@ -298,30 +306,30 @@ fn tridiagonalize<T: Real, const M: usize>(
             continue;
         }
         scale(&mut v, T::one() / vnorm);
-        // p = S v over the trailing columns, then w = p − (vᵀ p) v.
+        // Only the trailing block (rows and columns k+1..M) is read again:
+        // p = S v and the update are restricted to it (v is zero in 0..=k,
+        // so the rows above it would only receive zeros).
+        let vt = v.get(k + 1..).unwrap_or(&[]);
         let mut w = [T::zero(); M];
-        for (col, vj) in cols.iter().zip(v.iter()).skip(k + 1) {
-            sub_scaled(&mut w, -*vj, col);
+        let wt = w.get_mut(k + 1..).unwrap_or_default();
+        // p = S v over the trailing columns, then w = p − (vᵀ p) v.
+        for (col, vj) in cols.iter().skip(k + 1).zip(vt) {
+            sub_scaled_slice(wt, -*vj, col.get(k + 1..).unwrap_or(&[]));
         }
-        let kk = v
+        let kk = vt
             .iter()
-            .zip(w.iter())
+            .zip(wt.iter())
             .fold(T::zero(), |acc, (x, y)| acc + *x * *y);
-        sub_scaled(&mut w, kk, &v);
-        for ((col, vj), wj) in cols.iter_mut().zip(v.iter()).zip(w.iter()).skip(k + 1) {
-            sub_scaled(col, two * *wj, &v);
-            sub_scaled(col, two * *vj, &w);
+        sub_scaled_slice(wt, kk, vt);
+        for ((col, vj), wj) in cols.iter_mut().skip(k + 1).zip(vt).zip(wt.iter()) {
+            let ct = col.get_mut(k + 1..).unwrap_or_default();
+            sub_scaled_slice(ct, two * *wj, vt);
+            sub_scaled_slice(ct, two * *vj, wt);
         }
-        // Column and row k of the reduced matrix: α at (k+1, k), zeros below.
-        if let Some(col_k) = cols.get_mut(k) {
-            for (i, x) in col_k.iter_mut().enumerate().skip(k + 1) {
-                *x = if i == k + 1 { alpha } else { T::zero() };
-            }
-        }
-        for (j, col) in cols.iter_mut().enumerate().skip(k + 1) {
-            if let Some(x) = col.get_mut(k) {
-                *x = if j == k + 1 { alpha } else { T::zero() };
-            }
+        // Column k of the reduced matrix: α at (k+1, k) (the rest of row and
+        // column k is never read again).
+        if let Some(x) = cols.get_mut(k).and_then(|c| c.get_mut(k + 1)) {
+            *x = alpha;
         }
         if vectors {
             // Q ← Q H = Q − 2 (Q v) vᵀ.
@@ -438,11 +446,20 @@ fn put<T: Real>(v: &mut [T], i: usize, x: T) {
 /// Whether every value is finite, without a branch per value: `Σ v · 0` is
 /// `0` while all `v` are finite and NaN from the first `±∞` or NaN on
 /// (`∞ · 0 = NaN`), and a sum of zeros cannot overflow.
+///
+/// Four interleaved sums, so that the additions do not wait for each other
+/// (one chain of dependent additions costs its latency per value).
 pub(crate) fn all_finite<'a, T: Real>(values: impl IntoIterator<Item = &'a T>) -> bool {
-    values
-        .into_iter()
-        .fold(T::zero(), |acc, &v| acc + v * T::zero())
-        == T::zero()
+    let mut acc = [T::zero(); 4];
+    let mut it = values.into_iter();
+    loop {
+        for a in acc.iter_mut() {
+            let Some(&v) = it.next() else {
+                return acc.iter().fold(T::zero(), |s, &x| s + x) == T::zero();
+            };
+            *a += v * T::zero();
+        }
+    }
 }
 
 /// Whether every entry of `a` is finite.
@@ -537,8 +554,10 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
     }
     let eps = T::default_epsilon();
     let pivmin = eps * width.max(hi.abs());
-    let below = |x: T| -> usize {
-        let mut count = 0;
+    // Whether `ν(x) ≥ 1`, i.e. some pivot `qᵢ` is negative: the recurrence
+    // stops at the first one (the pivots before it, and so the answer, are
+    // those of the full count).
+    let any_below = |x: T| -> bool {
         let mut q = T::one();
         let mut e_prev = T::zero();
         for (di, ei) in d.iter().zip(e) {
@@ -553,11 +572,11 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
                 q = -pivmin;
             }
             if q < T::zero() {
-                count += 1;
+                return true;
             }
             e_prev = *ei;
         }
-        count
+        false
     };
     let two = T::one() + T::one();
     for _ in 0..BISECTION_MAX_STEPS {
@@ -565,7 +584,7 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
             break;
         }
         let mid = lo + (hi - lo) / two;
-        if below(mid) >= 1 {
+        if any_below(mid) {
             hi = mid;
         } else {
             lo = mid;
