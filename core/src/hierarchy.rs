@@ -52,7 +52,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::error::Quantity;
-use crate::linalg::{self, all_finite, finite, symmetrize, Cholesky};
+use crate::linalg::{self, all_finite_slice, finite, symmetrize, Cholesky};
 
 /// Below this relative conditioning `c_i` ([`Level::relative_conditioning`])
 /// a level is near an algorithmic singularity: its inertia `Λ_i` is `10³`
@@ -253,8 +253,9 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
     }
 
     fn check_inputs(&self, level: u8) -> Result<(), Error> {
-        let j = self.task.j.as_slice().iter();
-        if !all_finite(j.chain(self.task.jdot.as_slice())) {
+        if !(all_finite_slice(self.task.j.as_slice())
+            && all_finite_slice(self.task.jdot.as_slice()))
+        {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
         if let Structure::Selection(idx) = self.structure {

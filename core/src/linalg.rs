@@ -51,13 +51,6 @@ fn sub_scaled<T: Real, const K: usize>(x: &mut [T; K], s: T, y: &[T; K]) {
     }
 }
 
-/// `x ← x − s y` on slices (the shorter length).
-fn sub_scaled_slice<T: Real>(x: &mut [T], s: T, y: &[T]) {
-    for (a, b) in x.iter_mut().zip(y) {
-        *a -= s * *b;
-    }
-}
-
 fn scale<T: Real, const K: usize>(x: &mut [T; K], s: T) {
     for a in x.iter_mut() {
         *a *= s;
@@ -267,10 +260,9 @@ pub const QL_MAX_ITERATIONS: usize = 30;
 ///
 /// Householder step `k`: `v` (zero in `0..=k`) with `H = I − 2vvᵀ`,
 /// `S ← H S H = S − 2 v wᵀ − 2 w vᵀ` with `p = S v`, `w = p − (vᵀp) v`.
-/// Step `k` touches only the trailing block (rows and columns `k+1..M`):
-/// `v` is zero in `0..=k`, so nothing outside it would change except row and
-/// column `k`, of which only `α` at `(k+1, k)` is read again — about `M³`
-/// multiply-adds in all rather than `3M³/2` on whole columns.
+/// The loops run over whole fixed-length columns (`v` is zero where a
+/// column lies outside the trailing block; row `k`, the only one that picks
+/// up anything outside it, is overwritten at the end of the step).
 fn tridiagonalize<T: Real, const M: usize>(
     a: &SMatrix<T, M, M>,
     vectors: bool,
@@ -306,30 +298,30 @@ fn tridiagonalize<T: Real, const M: usize>(
             continue;
         }
         scale(&mut v, T::one() / vnorm);
-        // Only the trailing block (rows and columns k+1..M) is read again:
-        // p = S v and the update are restricted to it (v is zero in 0..=k,
-        // so the rows above it would only receive zeros).
-        let vt = v.get(k + 1..).unwrap_or(&[]);
-        let mut w = [T::zero(); M];
-        let wt = w.get_mut(k + 1..).unwrap_or_default();
         // p = S v over the trailing columns, then w = p − (vᵀ p) v.
-        for (col, vj) in cols.iter().skip(k + 1).zip(vt) {
-            sub_scaled_slice(wt, -*vj, col.get(k + 1..).unwrap_or(&[]));
+        let mut w = [T::zero(); M];
+        for (col, vj) in cols.iter().zip(v.iter()).skip(k + 1) {
+            sub_scaled(&mut w, -*vj, col);
         }
-        let kk = vt
+        let kk = v
             .iter()
-            .zip(wt.iter())
+            .zip(w.iter())
             .fold(T::zero(), |acc, (x, y)| acc + *x * *y);
-        sub_scaled_slice(wt, kk, vt);
-        for ((col, vj), wj) in cols.iter_mut().skip(k + 1).zip(vt).zip(wt.iter()) {
-            let ct = col.get_mut(k + 1..).unwrap_or_default();
-            sub_scaled_slice(ct, two * *wj, vt);
-            sub_scaled_slice(ct, two * *vj, wt);
+        sub_scaled(&mut w, kk, &v);
+        for ((col, vj), wj) in cols.iter_mut().zip(v.iter()).zip(w.iter()).skip(k + 1) {
+            sub_scaled(col, two * *wj, &v);
+            sub_scaled(col, two * *vj, &w);
         }
-        // Column k of the reduced matrix: α at (k+1, k) (the rest of row and
-        // column k is never read again).
-        if let Some(x) = cols.get_mut(k).and_then(|c| c.get_mut(k + 1)) {
-            *x = alpha;
+        // Column and row k of the reduced matrix: α at (k+1, k), zeros below.
+        if let Some(col_k) = cols.get_mut(k) {
+            for (i, x) in col_k.iter_mut().enumerate().skip(k + 1) {
+                *x = if i == k + 1 { alpha } else { T::zero() };
+            }
+        }
+        for (j, col) in cols.iter_mut().enumerate().skip(k + 1) {
+            if let Some(x) = col.get_mut(k) {
+                *x = if j == k + 1 { alpha } else { T::zero() };
+            }
         }
         if vectors {
             // Q ← Q H = Q − 2 (Q v) vᵀ.
@@ -446,25 +438,35 @@ fn put<T: Real>(v: &mut [T], i: usize, x: T) {
 /// Whether every value is finite, without a branch per value: `Σ v · 0` is
 /// `0` while all `v` are finite and NaN from the first `±∞` or NaN on
 /// (`∞ · 0 = NaN`), and a sum of zeros cannot overflow.
-///
-/// Four interleaved sums, so that the additions do not wait for each other
-/// (one chain of dependent additions costs its latency per value).
 pub(crate) fn all_finite<'a, T: Real>(values: impl IntoIterator<Item = &'a T>) -> bool {
+    values
+        .into_iter()
+        .fold(T::zero(), |acc, &v| acc + v * T::zero())
+        == T::zero()
+}
+
+/// [`all_finite`] on a slice, with four interleaved sums over chunks of
+/// four (the same answer): one chain of dependent additions costs an
+/// addition's latency per value, four chains a quarter of that. On x86-64
+/// this took ≈ 11 % off the CPU time of a Justin-like step (a few thousand
+/// values are checked per step); on the Cortex-M4F the instructions per step
+/// changed by less than 1 % (SPEED_NOTES.md, issue 15).
+pub(crate) fn all_finite_slice<T: Real>(values: &[T]) -> bool {
     let mut acc = [T::zero(); 4];
-    let mut it = values.into_iter();
-    loop {
-        for a in acc.iter_mut() {
-            let Some(&v) = it.next() else {
-                return acc.iter().fold(T::zero(), |s, &x| s + x) == T::zero();
-            };
-            *a += v * T::zero();
+    let chunks = values.chunks_exact(4);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (a, v) in acc.iter_mut().zip(chunk) {
+            *a += *v * T::zero();
         }
     }
+    let [a0, a1, a2, a3] = acc;
+    (a0 + a1) + (a2 + a3) + rest.iter().fold(T::zero(), |s, &v| s + v * T::zero()) == T::zero()
 }
 
 /// Whether every entry of `a` is finite.
 pub(crate) fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {
-    all_finite(a.as_slice())
+    all_finite_slice(a.as_slice())
 }
 
 /// `A ← (A + Aᵀ) / 2`, in place.
@@ -746,6 +748,23 @@ mod tests {
             check::<3>(&seed, shift);
             check::<12>(&seed, shift);
             check::<17>(&seed, shift);
+        }
+    }
+
+    /// The four-sum check agrees with the single sum for every length and
+    /// every position of a NaN or infinity.
+    #[test]
+    fn all_finite_slice_finds_every_non_finite_value() {
+        for len in 0..11 {
+            let ok: std::vec::Vec<f64> = (0..len).map(|i| i as f64 - 3.5).collect();
+            assert!(all_finite_slice(&ok) && all_finite(&ok));
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                for at in 0..len {
+                    let mut v = ok.clone();
+                    v[at] = bad;
+                    assert!(!all_finite_slice(&v) && !all_finite(&v), "{len} {at} {bad}");
+                }
+            }
         }
     }
 

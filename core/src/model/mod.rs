@@ -84,13 +84,13 @@ impl<T: Real, const N: usize> Dynamics<T, N> {
     /// Checks that every entry is finite.
     pub fn check_finite(&self) -> Result<(), Error> {
         use crate::error::Quantity;
-        if !crate::linalg::all_finite(self.mass.as_slice().iter()) {
+        if !crate::linalg::all_finite_slice(self.mass.as_slice()) {
             return Err(Error::NonFinite(Quantity::MassMatrix));
         }
-        if !crate::linalg::all_finite(self.coriolis.as_slice().iter()) {
+        if !crate::linalg::all_finite_slice(self.coriolis.as_slice()) {
             return Err(Error::NonFinite(Quantity::Coriolis));
         }
-        if !crate::linalg::all_finite(self.gravity.as_slice().iter()) {
+        if !crate::linalg::all_finite_slice(self.gravity.as_slice()) {
             return Err(Error::NonFinite(Quantity::Gravity));
         }
         Ok(())
