@@ -445,9 +445,28 @@ pub(crate) fn all_finite<'a, T: Real>(values: impl IntoIterator<Item = &'a T>) -
         == T::zero()
 }
 
+/// [`all_finite`] on a slice, with four interleaved sums over chunks of
+/// four (the same answer): one chain of dependent additions costs an
+/// addition's latency per value, four chains a quarter of that. On x86-64
+/// this took ≈ 11 % off the CPU time of a Justin-like step (a few thousand
+/// values are checked per step); on the Cortex-M4F the instructions per step
+/// changed by less than 1 % (SPEED_NOTES.md, issue 15).
+pub(crate) fn all_finite_slice<T: Real>(values: &[T]) -> bool {
+    let mut acc = [T::zero(); 4];
+    let chunks = values.chunks_exact(4);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (a, v) in acc.iter_mut().zip(chunk) {
+            *a += *v * T::zero();
+        }
+    }
+    let [a0, a1, a2, a3] = acc;
+    (a0 + a1) + (a2 + a3) + rest.iter().fold(T::zero(), |s, &v| s + v * T::zero()) == T::zero()
+}
+
 /// Whether every entry of `a` is finite.
 pub(crate) fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, C>) -> bool {
-    all_finite(a.as_slice())
+    all_finite_slice(a.as_slice())
 }
 
 /// `A ← (A + Aᵀ) / 2`, in place.
@@ -537,8 +556,10 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
     }
     let eps = T::default_epsilon();
     let pivmin = eps * width.max(hi.abs());
-    let below = |x: T| -> usize {
-        let mut count = 0;
+    // Whether `ν(x) ≥ 1`, i.e. some pivot `qᵢ` is negative: the recurrence
+    // stops at the first one (the pivots before it, and so the answer, are
+    // those of the full count).
+    let any_below = |x: T| -> bool {
         let mut q = T::one();
         let mut e_prev = T::zero();
         for (di, ei) in d.iter().zip(e) {
@@ -553,11 +574,11 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
                 q = -pivmin;
             }
             if q < T::zero() {
-                count += 1;
+                return true;
             }
             e_prev = *ei;
         }
-        count
+        false
     };
     let two = T::one() + T::one();
     for _ in 0..BISECTION_MAX_STEPS {
@@ -565,7 +586,7 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
             break;
         }
         let mid = lo + (hi - lo) / two;
-        if below(mid) >= 1 {
+        if any_below(mid) {
             hi = mid;
         } else {
             lo = mid;
@@ -760,6 +781,23 @@ mod tests {
             check::<3>(&seed, shift);
             check::<12>(&seed, shift);
             check::<17>(&seed, shift);
+        }
+    }
+
+    /// The four-sum check agrees with the single sum for every length and
+    /// every position of a NaN or infinity.
+    #[test]
+    fn all_finite_slice_finds_every_non_finite_value() {
+        for len in 0..11 {
+            let ok: std::vec::Vec<f64> = (0..len).map(|i| i as f64 - 3.5).collect();
+            assert!(all_finite_slice(&ok) && all_finite(&ok));
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                for at in 0..len {
+                    let mut v = ok.clone();
+                    v[at] = bad;
+                    assert!(!all_finite_slice(&v) && !all_finite(&v), "{len} {at} {bad}");
+                }
+            }
         }
     }
 
