@@ -68,8 +68,9 @@
 //! stack-allocated `nalgebra::SMatrix` and no heap is needed. A hierarchy of
 //! `r` levels of *different* dimensions is a tuple of levels. The recursion of
 //! docs/hierarchy.md §2 only passes `n × n` matrices and `n`-vectors from one level to the
-//! next, so the tuple is walked through an object-safe per-level trait
-//! ([`hierarchy::LevelOps`]) whose methods only take `N`-sized arguments. This
+//! next, so the tuple ([`hierarchy::LevelSet`], [`controller::ControlLevels`])
+//! is walked through object-safe per-level traits whose methods only take
+//! `N`-sized arguments (crate-internal: both tuple traits are sealed). This
 //! works on stable Rust (no `generic_const_exprs`), gives each level its own
 //! exact dimension, and costs one indirect call per level and cycle. The total
 //! `Σ m_i ≥ n` is an associated constant of the tuple and is checked at compile

@@ -6,6 +6,7 @@
 //! share no code with the recursion under test.
 
 use super::*;
+use crate::task::Structure;
 use crate::testing::Rng;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
