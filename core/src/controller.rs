@@ -61,6 +61,7 @@ use core::ops::Range;
 
 use nalgebra::{SMatrix, SVector};
 
+use crate::barrier::JointLimitBarrier;
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::{AsLevel, Hierarchy, Level, LevelOps, LevelSet};
 use crate::model::{Dynamics, RobotModel};
@@ -358,6 +359,9 @@ pub struct Diagnostics<T> {
     pub storage: T,
     /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
     pub coriolis_power: T,
+    /// The joint-limit barrier, if set ([`Controller::set_joint_limits`]);
+    /// its potential is part of [`Diagnostics::storage`].
+    pub barrier: Option<crate::barrier::BarrierDiagnostics<T>>,
 }
 
 impl<T> Diagnostics<T> {
@@ -399,6 +403,7 @@ impl<T: Real, const N: usize> Default for Output<T, N> {
                 tanks: T::zero(),
                 storage: T::zero(),
                 coriolis_power: T::zero(),
+                barrier: None,
             },
         }
     }
@@ -1463,6 +1468,10 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     free_damping: SVector<T, N>,
     /// The torque the last successful step returned (for the slew limit).
     prev_applied: Option<SVector<T, N>>,
+    /// Joint-limit barrier hook (crate::barrier): the barrier and its torque
+    /// `τ_b` of the last evaluation.
+    barrier: Option<JointLimitBarrier<T, N>>,
+    barrier_torque: SVector<T, N>,
     hierarchy: Hierarchy<T, N>,
     dynamics: Dynamics<T, N>,
     output: Output<T, N>,
@@ -1526,6 +1535,8 @@ where
             limits: None,
             free_damping: SVector::zeros(),
             prev_applied: None,
+            barrier: None,
+            barrier_torque: SVector::zeros(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -1578,6 +1589,21 @@ where
     /// [`Controller::step`]. [`Controller::evaluate`] is the unlimited law.
     pub fn set_torque_limits(&mut self, limits: Option<TorqueLimits<T, N>>) {
         self.limits = limits;
+    }
+
+    /// The joint-limit barrier, if any.
+    pub fn joint_limits(&self) -> Option<&JointLimitBarrier<T, N>> {
+        self.barrier.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the joint-limit barrier
+    /// (docs/joint_limits.md) of [`Controller::evaluate`] and
+    /// [`Controller::step`]: `τ_b` is added to the torque outside the
+    /// hierarchy, its potential `V_b` to the total storage, and torque
+    /// limits keep it in their base with `τ_μ`.
+    pub fn set_joint_limits(&mut self, barrier: Option<JointLimitBarrier<T, N>>) {
+        self.barrier = barrier;
+        self.evaluated = false;
     }
 
     /// The global tank, under [`Policy::GlobalTank`].
@@ -1969,7 +1995,7 @@ where
     fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
         let g = self.output.gravity;
         // τ_f (faded levels, dissipative) belongs to the base with τ_μ.
-        let mut acc = self.output.tau_mu + self.free_damping;
+        let mut acc = self.output.tau_mu + self.free_damping + self.barrier_torque;
         if !lim.gravity_excluded {
             acc += g;
         }
@@ -2085,6 +2111,10 @@ where
         }
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
+        // Joint-limit barrier (crate::barrier): outside the hierarchy.
+        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
+        self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
+        torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
 
         // Diagnostics.
@@ -2097,7 +2127,9 @@ where
             tanks: T::zero(),
             storage: T::zero(),
             coriolis_power: qd.dot(self.hierarchy.tau_mu()),
+            barrier: barrier.map(|b| b.diagnostics()),
         };
+        d.storage += barrier.map_or_else(T::zero, |b| b.potential);
         for (i, slot) in d.levels.iter_mut().enumerate().take(L::COUNT) {
             if let Some(l) = self.levels.control_ref(i) {
                 *slot = *l.level_diagnostics();

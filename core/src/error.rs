@@ -28,6 +28,8 @@ pub enum Site {
     Frame(u16),
     /// A kinematic tree as a whole (its gravity vector).
     Model,
+    /// Joint `j` of a robot, counted from 0 (a joint-limit barrier).
+    Joint(u16),
 }
 
 impl fmt::Display for Site {
@@ -40,6 +42,7 @@ impl fmt::Display for Site {
             Site::Body(k) => write!(f, "body {k}"),
             Site::Frame(k) => write!(f, "frame {k}"),
             Site::Model => f.write_str("the model"),
+            Site::Joint(j) => write!(f, "joint {j}"),
         }
     }
 }
@@ -91,6 +94,16 @@ pub enum Field {
     TorqueLimit,
     /// A per-joint torque slew limit (finite, ≥ 0; N·m/s or N/s).
     SlewLimit,
+    /// The bounds of a joint-limit barrier (`q_min < q_max`, not NaN; a
+    /// bound may be infinite on its own side).
+    JointLimit,
+    /// The zone width `δ` of a joint-limit barrier (finite, `> 0`,
+    /// `2δ ≤ q_max − q_min`).
+    BarrierZone,
+    /// The stiffness `k` of a joint-limit barrier (finite, ≥ 0; N·m/rad).
+    BarrierStiffness,
+    /// The damping `d` of a joint-limit barrier (finite, ≥ 0; N·m·s/rad).
+    BarrierDamping,
 }
 
 /// Which input of a computation was not finite.
@@ -269,6 +282,10 @@ impl Field {
             }
             Field::TorqueLimit => "torque limit (finite, ≥ 0)",
             Field::SlewLimit => "torque slew limit (finite, ≥ 0)",
+            Field::JointLimit => "joint-limit bounds (q_min < q_max, not NaN)",
+            Field::BarrierZone => "barrier zone width δ (finite, > 0, 2δ ≤ q_max − q_min)",
+            Field::BarrierStiffness => "barrier stiffness k (finite, ≥ 0)",
+            Field::BarrierDamping => "barrier damping d (finite, ≥ 0)",
         }
     }
 }

@@ -25,6 +25,7 @@
 //! | [`hierarchy`] | projectors `P_i`, `J̄_i`, `Λ_i`, `Z_i`, `κ_i`, `w_i`, `T_i`, exact `J̄̇_i`, `τ_μ` | hierarchy.md |
 //! | [`task`] | tasks (`x_i`, `J_i`, `J̇_i`), springs (potentials), damping designs | tasks.md |
 //! | [`tank`] | clutch `β`, valve `α`, continuous and discrete tank law | tanks.md |
+//! | [`barrier`] | passive joint-limit barrier `τ_b = −∂V_b/∂q − D(q) q̇` | joint_limits.md |
 //! | [`controller`] | `τ = g + τ_μ + Σ τ_i^p`, the three policies, diagnostics | tasks.md, tanks.md |
 //! | [`paper`] | Table I and Sect. V-B as ready-made controllers | experiments.md |
 //! | [`linalg`] | bounded symmetric eigen-decomposition | — |
@@ -99,6 +100,7 @@
 #[cfg(any(feature = "std", test))]
 extern crate std;
 
+pub mod barrier;
 pub mod controller;
 pub mod error;
 pub mod hierarchy;
