@@ -284,7 +284,8 @@ pub fn units(sc: &Scenario) -> Units {
 }
 
 /// The CSV header for `levels` levels and `joints` joints.
-pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
+/// With `barrier`, the joint-limit barrier's `V_b` and power follow `S`.
+pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) -> Vec<String> {
     let mut header = vec!["t[s]".to_string()];
     for i in 1..=levels {
         let u = units.task.get(i - 1).copied().unwrap_or("-");
@@ -307,6 +308,10 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize) -> Vec<String> {
     }
     for name in ["T[J]", "V[J]", "E[J]", "E_global[J]", "S[J]"] {
         header.push(name.into());
+    }
+    if barrier {
+        header.push("V_barrier[J]".into());
+        header.push("P_barrier[W]".into());
     }
     for (prefix, lin, rot) in [
         ("q", "m", "rad"),
@@ -374,6 +379,10 @@ impl CsvStream {
         row.push(f(x.tanks));
         row.push(x.global_tank.map(f).unwrap_or_default());
         row.push(f(x.storage));
+        if let Some((v, p)) = x.barrier {
+            row.push(f(v));
+            row.push(f(p));
+        }
         for v in x.q.iter().chain(&x.qd).chain(&x.tau) {
             row.push(f(*v));
         }
@@ -385,7 +394,7 @@ impl CsvStream {
     /// Feeds one sample.
     pub fn push(&mut self, x: &Sample) -> Result<()> {
         if !self.header {
-            let header = csv_header(&self.units, x.levels.len(), x.q.len());
+            let header = csv_header(&self.units, x.levels.len(), x.q.len(), x.barrier.is_some());
             self.writer
                 .write_record(&header)
                 .with_context(|| format!("cannot write `{}`", self.path.display()))?;

@@ -61,6 +61,27 @@ pub fn torque_limits<const N: usize>(
         .map_err(|e| anyhow!("torque limits: {e}"))
 }
 
+/// The scenario's joint-limit barrier for `N` joints (none if not given).
+pub fn joint_limits<const N: usize>(
+    sc: &Scenario,
+) -> Result<Option<phic::barrier::JointLimitBarrier<f64, N>>> {
+    let Some(jl) = &sc.joint_limits else {
+        return Ok(None);
+    };
+    if jl.lower.len() != N || jl.upper.len() != N {
+        return Err(anyhow!("joint_limits: bounds for {N} joints expected"));
+    }
+    phic::barrier::JointLimitBarrier::uniform(
+        &SVector::from_column_slice(&jl.lower),
+        &SVector::from_column_slice(&jl.upper),
+        jl.zone,
+        jl.stiffness,
+        jl.damping,
+    )
+    .map(Some)
+    .map_err(|e| anyhow!("joint_limits: {e}"))
+}
+
 /// The planar plant, controller and start of a scenario.
 pub fn planar_setup(
     sc: &Scenario,
@@ -75,6 +96,7 @@ pub fn planar_setup(
         .map_err(|e| anyhow!("planar controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
     ctl.set_torque_limits(torque_limits(sc)?);
+    ctl.set_joint_limits(joint_limits(sc)?);
     Ok((plant, ctl, SVector::from_column_slice(&sc.q0)))
 }
 
@@ -94,6 +116,7 @@ pub fn justin_setup(
             .map_err(|e| anyhow!("justin controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
     ctl.set_torque_limits(torque_limits(sc)?);
+    ctl.set_joint_limits(joint_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 
@@ -135,6 +158,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
     .map_err(|e| anyhow!("panda controller: {e}"))?;
     ctl.set_accounting(sc.accounting.into());
     ctl.set_torque_limits(torque_limits(sc)?);
+    ctl.set_joint_limits(joint_limits(sc)?);
     Ok((plant, ctl, q0))
 }
 

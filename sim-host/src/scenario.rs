@@ -343,6 +343,25 @@ pub struct Scenario {
     /// Reference steps (Justin, Panda).
     #[serde(default)]
     pub steps: Vec<Step>,
+    /// A passive joint-limit barrier (docs/joint_limits.md; none if absent).
+    #[serde(default)]
+    pub joint_limits: Option<JointLimits>,
+}
+
+/// `[joint_limits]`: a passive barrier near each joint bound (docs/joint_limits.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLimits {
+    /// Lower bounds per joint (rad, m for a prismatic joint; `-inf`: none).
+    pub lower: Vec<f64>,
+    /// Upper bounds per joint (`inf`: none).
+    pub upper: Vec<f64>,
+    /// Zone width `δ` inside each bound (rad or m).
+    pub zone: f64,
+    /// Stiffness `k` at the zone edge (N·m/rad or N/m).
+    pub stiffness: f64,
+    /// Damping `d` in the zone (N·m·s/rad or N·s/m).
+    pub damping: f64,
 }
 
 fn default_rtol() -> f64 {
@@ -696,6 +715,21 @@ impl Scenario {
         }
         if self.torque_limits.is_empty() && !self.slew_limits.is_empty() {
             bail!("slew_limits need torque_limits");
+        }
+        if let Some(jl) = &self.joint_limits {
+            let n = self.q0.len();
+            if jl.lower.len() != n || jl.upper.len() != n {
+                bail!(
+                    "joint_limits: {} lower and {} upper bounds, the robot has {n} joints",
+                    jl.lower.len(),
+                    jl.upper.len()
+                );
+            }
+            for (j, ((lo, hi), q)) in jl.lower.iter().zip(&jl.upper).zip(&self.q0).enumerate() {
+                if !(lo < q && q < hi) {
+                    bail!("joint_limits: q0[{j}] = {q} is not inside ({lo}, {hi})");
+                }
+            }
         }
         if self.mode == Mode::Continuous && self.gravity == Gravity::Sampled {
             bail!(

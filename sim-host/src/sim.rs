@@ -129,6 +129,9 @@ pub struct Sample {
     pub global_tank: Option<f64>,
     /// Sampled mode: debit the global tank could not pay this cycle \[J\].
     pub global_unpaid: f64,
+    /// Joint-limit barrier: `(V_b [J], q̇ᵀ τ_b [W])`, if one is set
+    /// (`V_b` is part of `storage`).
+    pub barrier: Option<(f64, f64)>,
     /// Configuration.
     pub q: Vec<f64>,
     /// Velocity.
@@ -175,6 +178,7 @@ impl Sample {
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
+            barrier: d.barrier.map(|b| (b.potential, b.power)),
             q: q.to_vec(),
             qd: qd.to_vec(),
             tau: tau.to_vec(),
