@@ -1,0 +1,179 @@
+//! The passive joint-limit barrier (docs/joint_limits.md, issue 12 item 3).
+//!
+//! The planar arm of Table I (start `q_2 = −0.40 rad`, level-3 reference
+//! `q_2^d = −0.55 rad`) behind a lower bound `q_2 ≥ −0.5 rad` (zone
+//! 0.05 rad, k = 100 N·m/rad, d = 1 N·m·s/rad): level 3 drives joint 2 into
+//! its limit.
+
+use phic::paper::Kind;
+use phic_sim::output::figures;
+use phic_sim::run::{self, Run};
+use phic_sim::scenario::{Mode, Scenario};
+
+const Q2_MIN: f64 = -0.5;
+/// Joint 2 of the planar arm (0-based index 1).
+const J: usize = 1;
+
+fn scenario(barrier: bool, mode: Mode, rate: f64) -> Scenario {
+    scenario_with(barrier, mode, rate, &[])
+}
+
+fn scenario_with(barrier: bool, mode: Mode, rate: f64, extra: &[&str]) -> Scenario {
+    let mut sets: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+    if barrier {
+        sets.extend([
+            format!("joint_limits.lower=[-inf, {Q2_MIN}, -inf, -inf, -inf, -inf]"),
+            "joint_limits.upper=[inf, inf, inf, inf, inf, inf]".into(),
+            "joint_limits.zone=0.05".into(),
+            "joint_limits.stiffness=100.0".into(),
+            "joint_limits.damping=10.0".into(),
+        ]);
+    }
+    let mut sc = Scenario::load("planar", None, &sets).expect("scenario");
+    sc.mode = mode;
+    sc.rate = rate;
+    sc.duration = 4.0;
+    sc
+}
+
+fn run(barrier: bool, kind: Kind, mode: Mode, rate: f64) -> Run {
+    run::run(&scenario(barrier, mode, rate), kind, false).expect("run")
+}
+
+fn min_q2(r: &Run) -> f64 {
+    r.samples
+        .iter()
+        .map(|s| s.q[J])
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn max_barrier(r: &Run) -> f64 {
+    r.samples
+        .iter()
+        .filter_map(|s| s.barrier.map(|b| b.0))
+        .fold(0.0, f64::max)
+}
+
+/// Without the barrier the reference takes joint 2 well past −0.5 rad (so
+/// the tests below can fail), for every controller.
+#[test]
+fn without_the_barrier_the_joint_crosses_its_limit() {
+    for kind in [Kind::Classical, Kind::LocalTanks, Kind::GlobalTank] {
+        let r = run(false, kind, Mode::Continuous, 1000.0);
+        let q = min_q2(&r);
+        println!("{kind:?} without barrier: min q_2 = {q:.4} rad");
+        assert!(q < Q2_MIN - 0.03, "{kind:?}: min q_2 = {q}");
+        assert!(r.samples.iter().all(|s| s.barrier.is_none()));
+    }
+}
+
+/// Continuous time (the law of `evaluate`): with the barrier joint 2 stays
+/// inside `[−0.5, ∞)` throughout, the barrier works (its potential is
+/// nonzero), and the total storage including `V_b` does not rise beyond the
+/// 1e-9 J the planar continuous tests allow (local and global tanks). The
+/// closest approach is inside the bound the storage guarantees.
+#[test]
+fn continuous_stays_inside_and_generates_nothing() {
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        // With the global tank the arm meets a singularity of level 4 at
+        // t ≈ 1.1 s on its way along the limit: it passes with the fade band
+        // (docs/singularities.md).
+        let fade: &[&str] = match kind {
+            Kind::GlobalTank => &["planar.fade=[0.01, 0.05]"],
+            _ => &[],
+        };
+        let sc = scenario_with(true, Mode::Continuous, 1000.0, fade);
+        let r = run::run(&sc, kind, false).expect("run");
+        let f = figures(&r);
+        let q = min_q2(&r);
+        let vb = max_barrier(&r);
+        println!(
+            "{kind:?} continuous with barrier: min q_2 = {q:.4} rad, max V_b = {vb:.4e} J, \
+             total rise {:e} J, final errors {:?}",
+            f.energy_generated, f.final_task_error
+        );
+        assert!(q > Q2_MIN, "{kind:?}: joint 2 at {q} crossed {Q2_MIN}");
+        assert!(vb > 1e-3, "{kind:?}: the barrier never acted ({vb})");
+        assert!(
+            f.energy_generated < 1e-9,
+            "{kind:?}: total storage rise {}",
+            f.energy_generated
+        );
+    }
+}
+
+/// Sampled mode (`step`, measured booking) with local tanks at 1 kHz and
+/// 250 Hz: the joint stays inside, and the total storage including `V_b`
+/// rises by at most 5e-5 J at 1 kHz and 1e-3 J at 250 Hz (measured 1.3e-5
+/// and 3.4e-4 J: the barrier's own zero-order-hold error, O(h²), which no
+/// tank books; docs/joint_limits.md §6).
+#[test]
+fn sampled_stays_inside() {
+    for rate in [1000.0, 250.0] {
+        let kind = Kind::LocalTanks;
+        let r = run(true, kind, Mode::Sampled, rate);
+        let f = figures(&r);
+        let q = min_q2(&r);
+        println!(
+            "{kind:?} sampled {rate} Hz with barrier: min q_2 = {q:.4} rad, max V_b = {:.4e} J, \
+             total rise {:e} J, level rises {:?}",
+            max_barrier(&r),
+            f.energy_generated,
+            f.level_energy_generated
+        );
+        assert!(q > Q2_MIN, "{kind:?} {rate} Hz: joint 2 at {q}");
+        let budget = if rate == 1000.0 { 5e-5 } else { 1e-3 };
+        assert!(
+            f.energy_generated < budget,
+            "{kind:?} {rate} Hz: total storage rise {}",
+            f.energy_generated
+        );
+    }
+}
+
+/// Outside its zone the barrier changes nothing: with the bound at −0.9 rad
+/// (zone edge −0.85 rad, never reached: the unlimited run stays above
+/// −0.68 rad) every sample equals the unlimited run's, bit for bit, in
+/// both modes.
+#[test]
+fn outside_its_zone_the_barrier_changes_nothing() {
+    for mode in [Mode::Continuous, Mode::Sampled] {
+        let free = run::run(&scenario(false, mode, 1000.0), Kind::LocalTanks, false).expect("run");
+        let mut sc = scenario(true, mode, 1000.0);
+        if let Some(jl) = sc.joint_limits.as_mut() {
+            jl.lower[J] = -0.9;
+        }
+        let far = run::run(&sc, Kind::LocalTanks, false).expect("run");
+        assert_eq!(free.samples.len(), far.samples.len());
+        for (a, b) in free.samples.iter().zip(&far.samples) {
+            assert_eq!(b.barrier, Some((0.0, 0.0)), "t = {}", b.t);
+            assert_eq!(
+                (&a.q, &a.qd, &a.tau, a.storage),
+                (&b.q, &b.qd, &b.tau, b.storage),
+                "t = {}",
+                a.t
+            );
+        }
+    }
+}
+
+/// Sampled mode with the global tank (fade band as in the continuous test):
+/// the joint stays inside at 1 kHz and 250 Hz. Only that is checked: the
+/// total storage rises here (measured 0.013 J at 1 kHz, 0.046 J at 250 Hz),
+/// because the barrier's rebounds are booked as kinetic leak and drain the
+/// global tank (docs/joint_limits.md §6, an open point).
+#[test]
+fn sampled_global_tank_stays_inside() {
+    for rate in [1000.0, 250.0] {
+        let sc = scenario_with(true, Mode::Sampled, rate, &["planar.fade=[0.01, 0.05]"]);
+        let r = run::run(&sc, Kind::GlobalTank, false).expect("run");
+        let f = figures(&r);
+        let q = min_q2(&r);
+        println!(
+            "GlobalTank sampled {rate} Hz with barrier: min q_2 = {q:.4} rad, total rise {:e} J, \
+             faded samples {:?}",
+            f.energy_generated, f.faded_samples
+        );
+        assert!(q > Q2_MIN, "{rate} Hz: joint 2 at {q}");
+    }
+}
