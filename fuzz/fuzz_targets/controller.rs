@@ -14,11 +14,16 @@
 //! configurations carry levels into algorithmic singularities: a faded level
 //! owns no motion and only dissipates, the reported unpaid transfers are
 //! finite and non-negative, and the loop keeps all the promises above.
+//! With an arbitrary joint-limit barrier (docs/joint_limits.md; invalid
+//! parameters must be refused, valid ones accepted): its reported potential,
+//! power and dissipation are finite, `V_b ≥ 0`, `q̇ᵀ D q̇ ≥ 0`,
+//! `q̇ᵀ τ_b = −V̇_b − q̇ᵀ D q̇`, and the promises above still hold.
 #![no_main]
 
 use arbitrary::Arbitrary;
 use libfuzzer_sys::fuzz_target;
 use nalgebra::SVector;
+use phic::barrier::JointLimitBarrier;
 use phic::controller::{Accounting, Diagnostics, TorqueLimits};
 use phic::error::Field;
 use phic::model::planar_arm;
@@ -72,6 +77,8 @@ struct Input {
     ramp: Val,
     period: Option<Val>,
     fade: Option<(Val, Val)>,
+    /// Joint-limit barrier: bounds relative to the start, zone, stiffness, damping.
+    barrier: Option<([Val; 6], [Val; 6], Val, Val, Val)>,
     ops: Vec<Op>,
 }
 
@@ -186,6 +193,33 @@ fn run<T: Real>(input: &Input) {
                 !(valid(&m) && r.as_ref().is_none_or(valid)),
                 "limits refused"
             ),
+        }
+    }
+    if let Some((lo, hi, zone, k, d)) = input.barrier.as_ref() {
+        let (lo, hi): (SVector<T, 6>, SVector<T, 6>) = (vec6(lo, Some(&q0)), vec6(hi, Some(&q0)));
+        let (zone, k, d): (T, T, T) = (c(zone.get()), c(k.get()), c(d.get()));
+        let two: T = c(2.0);
+        let bounds_ok = |a: T, b: T| {
+            let unlimited = !a.is_finite() && a < T::zero() && !b.is_finite() && b > T::zero();
+            unlimited
+                || ((a.is_finite() || a < T::zero())
+                    && (b.is_finite() || b > T::zero())
+                    && a < b
+                    && zone.is_finite()
+                    && zone > T::zero()
+                    && !(a.is_finite() && b.is_finite() && two * zone > b - a)
+                    && k.is_finite()
+                    && k >= T::zero()
+                    && d.is_finite()
+                    && d >= T::zero())
+        };
+        let valid = lo.iter().zip(hi.iter()).all(|(a, b)| bounds_ok(*a, *b));
+        match JointLimitBarrier::uniform(&lo, &hi, zone, k, d) {
+            Ok(b) => {
+                assert!(valid, "bad barrier accepted");
+                ctl.set_joint_limits(Some(b));
+            }
+            Err(_) => assert!(!valid, "valid barrier refused"),
         }
     }
     let euler = accounting == Accounting::Euler;
@@ -382,6 +416,24 @@ fn step<T: Real>(
         }
     }
     let d = &o.diagnostics;
+    if let Some(b) = d.barrier {
+        let mag = T::one() + b.potential_rate.abs() + b.dissipation;
+        let eps: T = c(64.0 * f64::from(f32::EPSILON));
+        assert!(
+            b.potential.is_finite() && b.potential >= T::zero(),
+            "V_b {:?}",
+            b.potential
+        );
+        assert!(b.dissipation.is_finite() && b.dissipation >= T::zero());
+        assert!(
+            b.power.is_finite() && (b.power + b.potential_rate + b.dissipation).abs() <= eps * mag,
+            "barrier power {:?}, V̇ {:?}, dissipation {:?}",
+            b.power,
+            b.potential_rate,
+            b.dissipation
+        );
+        assert!(d.storage.is_finite(), "storage {:?}", d.storage);
+    }
     for l in d.levels() {
         assert!(
             unit(l.beta) && unit(l.alpha),
