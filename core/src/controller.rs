@@ -1792,7 +1792,7 @@ where
         match self.law(model, q, qd, Some(h)) {
             Ok(()) => {
                 if self.any_wants_switch() {
-                    self.switch_modes(model, q, qd, Some(h))?;
+                    self.switch_modes(q, qd, Some(h))?;
                 }
             }
             // A fadeable level that became singular between two samples
@@ -1837,7 +1837,7 @@ where
             return Ok(0);
         }
         let undo = self.undo_point();
-        let count = match self.switch_modes(model, q, qd, None) {
+        let count = match self.switch_modes(q, qd, None) {
             Ok(count) => count,
             Err(e) => {
                 self.restore(&undo);
@@ -1924,11 +1924,11 @@ where
     /// Flips the levels that want it (the law evaluated at the old modes),
     /// re-evaluates, lets the tanks pay the kinetic energy each level
     /// received, and evaluates once more with the paid tanks. At most three
-    /// evaluations of the law; on error the caller restores its
-    /// [`Undo`] point.
+    /// evaluations of the law, the last two from the decomposition on (the
+    /// model and the tasks of the first stand); on error the caller restores
+    /// its [`Undo`] point.
     fn switch_modes(
         &mut self,
-        model: &Mdl,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         period: Option<T>,
@@ -1944,10 +1944,12 @@ where
                 }
             }
         }
-        self.law(model, q, qd, period)?;
+        // Same (q, q̇): the model and the tasks of the evaluation at the old
+        // modes stand (the caller evaluated the law there).
+        self.law_from_inputs(q, qd, period)?;
         if self.pays_transfers(period) {
             self.pay_against(&before);
-            self.law(model, q, qd, period)?;
+            self.law_from_inputs(q, qd, period)?;
         }
         Ok(count)
     }
@@ -2046,6 +2048,19 @@ where
                 l.evaluate_task(model, q, qd)?;
             }
         }
+        self.law_from_inputs(q, qd, period)
+    }
+
+    /// [`Self::law`] from the decomposition on, with `M`, `C`, `g` and the
+    /// tasks already evaluated at `(q, q̇)` (they do not depend on the
+    /// modes: a mode switch re-evaluates only this part).
+    fn law_from_inputs(
+        &mut self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        period: Option<T>,
+    ) -> Result<(), Error> {
+        self.evaluated = false;
         self.hierarchy
             .decompose(&mut self.levels, &self.dynamics, qd)?;
 
