@@ -22,7 +22,7 @@ echo "== refgen (host, f64 closed loop; f32/f64 replays)"
 gen="$(mktemp -d)"
 trap 'rm -rf "$gen"' EXIT
 (cd "$here/refgen" && cargo run --release --quiet -- "$gen")
-for f in planar.bin justin.bin panda.bin; do
+for f in planar.bin planar_fade.bin justin.bin panda.bin; do
     if ! cmp -s "$gen/$f" "$here/data/$f"; then
         echo "run.sh: FAIL: regenerated $f differs from firmware/data/$f" \
              "(regenerate: cd firmware/refgen && cargo run --release -- ../data)"
@@ -37,7 +37,7 @@ elf="$CARGO_TARGET_DIR/thumbv7em-none-eabihf/release/phic-firmware"
 fw="$gen/phic-firmware.elf"   # a copy: the optional defmt build below replaces $elf
 cp "$elf" "$fw"
 python3 "$here/elfsize.py" "$fw"
-echo "size: of which reference data (rodata): $(( $(stat -c %s "$here/data/planar.bin") + $(stat -c %s "$here/data/justin.bin") + $(stat -c %s "$here/data/panda.bin") )) B"
+echo "size: of which reference data (rodata): $(( $(stat -c %s "$here/data/planar.bin") + $(stat -c %s "$here/data/planar_fade.bin") + $(stat -c %s "$here/data/justin.bin") + $(stat -c %s "$here/data/panda.bin") )) B"
 
 echo "== type-check with phic's defmt feature (defmt::Format derives on the target)"
 (cd "$here" && cargo check --release --quiet --features defmt)

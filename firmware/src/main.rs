@@ -51,6 +51,8 @@ use phic::paper::{
 };
 
 static PLANAR: &[u8] = include_bytes!("../data/planar.bin");
+/// The planar fade scenario (issue 16 item 5; `planar_fade_params`).
+static PLANAR_FADE: &[u8] = include_bytes!("../data/planar_fade.bin");
 static JUSTIN: &[u8] = include_bytes!("../data/justin.bin");
 static PANDA: &[u8] = include_bytes!("../data/panda.bin");
 
@@ -61,6 +63,12 @@ const INSTR_PER_TICK: u32 = 40;
 const TOL_F32: f32 = 1e-4;
 /// Torque tolerance against the host f64 run (see README for the derivation).
 const TOL_F64: f32 = 1e-3;
+/// Torque tolerance against the host f64 run in the planar fade scenario:
+/// next to an algorithmic singularity the level inertias are ill-conditioned
+/// by up to `1/c_i` (relative conditioning down to `c_off = 0.05` on the
+/// fading level, 0.1 on the others), so the f32 forward error is up to
+/// ~20 × that of the regular scenarios (measured on the host: 5.2e-3).
+const TOL_F64_FADE: f32 = 1e-2;
 
 /// Limits of one scenario: instructions per step and RAM (static + stack).
 struct Budget {
@@ -91,6 +99,12 @@ const PLANAR_CEILING: Budget = Budget {
     instructions: 33_000,
     ram: 11 * 1024,
 };
+/// The planar fade scenario (measured 47.1 k instructions at a mode-switch
+/// step, 31.9 k mean; 11.1 KiB) plus about 10 %, capped at the budget.
+const PLANAR_FADE_CEILING: Budget = Budget {
+    instructions: 52_000,
+    ram: 12 * 1024 + 512,
+};
 const JUSTIN_CEILING: Budget = Budget {
     instructions: 470_000,
     ram: 64 * 1024,
@@ -101,6 +115,14 @@ const PANDA_CEILING: Budget = Budget {
     instructions: 54_000,
     ram: 17 * 1024,
 };
+
+/// The modes as a bit mask (bit `i`: level `i + 1` active).
+fn modes(active: &[bool; phic::controller::MAX_LEVELS]) -> u8 {
+    active
+        .iter()
+        .enumerate()
+        .fold(0u8, |m, (i, &a)| m | (u8::from(a) << i))
+}
 
 /// Little-endian reader over the reference data (format: see refgen).
 struct Reader<'a> {
@@ -147,6 +169,10 @@ struct Figures {
     stack: usize,
     /// Stack depth at the entry of `replay` (main and the scenario's frames) [B].
     entry_depth: usize,
+    /// The tolerance against the host f64 run.
+    tol64: f32,
+    /// Mode switches (a level fading out or back in) seen during the replay.
+    switches: usize,
 }
 
 /// Reads SysTick (counts down, 24 bit).
@@ -168,6 +194,8 @@ trait Scenario<const N: usize> {
         qd: &SVector<f32, N>,
     ) -> (SVector<f32, N>, f32, [f32; 4]);
     fn state_len(&self) -> usize;
+    /// The levels' modes (bit `i`: level `i + 1` active).
+    fn modes(&self) -> u8;
     /// Logs the last output's diagnostics as a defmt frame (feature `defmt`).
     fn log(&self, seg: usize, k: usize);
 }
@@ -179,7 +207,7 @@ fn rel_err<const N: usize>(a: &SVector<f32, N>, b: &SVector<f32, N>) -> f32 {
 
 /// Replays every segment of `data` through `s`, checking and timing each step.
 #[inline(never)]
-fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> Figures {
+fn replay<const N: usize>(name: &str, data: &[u8], tol64: f32, s: &mut dyn Scenario<N>) -> Figures {
     let mut r = Reader { b: data, at: 0 };
     assert!(&r.bytes::<4>() == b"PHIC", "{name}: bad magic");
     assert!(r.u32() == 1, "{name}: version");
@@ -194,6 +222,7 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
     let segments = r.u32();
     let mut f = Figures {
         entry_depth: stack::top() - cortex_m::register::msp::read() as usize,
+        tol64,
         ..Figures::default()
     };
     for seg in 0..segments {
@@ -203,6 +232,7 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
         let mut state = [0f32; 64];
         state.iter_mut().take(state_len).for_each(|x| *x = r.f32());
         let mut started = false;
+        let mut modes = 0u8;
         for k in 0..steps {
             let q = r.vec::<N>();
             let qd = r.vec::<N>();
@@ -227,6 +257,11 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
             if probe {
                 f.stack = f.stack.max(stack::high_water());
             }
+            let now_modes = s.modes();
+            if k > 0 && now_modes != modes {
+                f.switches += 1;
+            }
+            modes = now_modes;
             let instr = ticks * INSTR_PER_TICK;
             f.max_instr = f.max_instr.max(instr);
             f.sum_instr += u64::from(instr);
@@ -236,7 +271,7 @@ fn replay<const N: usize>(name: &str, data: &[u8], s: &mut dyn Scenario<N>) -> F
             f.err32 = f.err32.max(d32);
             f.err64 = f.err64.max(d64);
             f.tank_err32 = f.tank_err32.max(de);
-            let bad = !(d32 <= TOL_F32 && d64 <= TOL_F64 && de <= TOL_F32);
+            let bad = !(d32 <= TOL_F32 && d64 <= tol64 && de <= TOL_F32);
             if bad {
                 f.failures += 1;
             }
@@ -319,6 +354,9 @@ impl Scenario<6> for Planar {
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
     }
+    fn modes(&self) -> u8 {
+        modes(&self.ctrl.active_levels())
+    }
     fn log(&self, _seg: usize, _k: usize) {
         log_output("planar", _seg, _k, self.ctrl.output());
     }
@@ -350,6 +388,9 @@ impl Scenario<17> for Justin {
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
+    }
+    fn modes(&self) -> u8 {
+        modes(&self.ctrl.active_levels())
     }
     fn log(&self, _seg: usize, _k: usize) {
         log_output("justin", _seg, _k, self.ctrl.output());
@@ -396,6 +437,9 @@ impl Scenario<7> for Panda {
     }
     fn state_len(&self) -> usize {
         self.ctrl.state_len()
+    }
+    fn modes(&self) -> u8 {
+        modes(&self.ctrl.active_levels())
     }
     fn log(&self, _seg: usize, _k: usize) {
         log_output("panda", _seg, _k, self.ctrl.output());
@@ -448,16 +492,40 @@ fn init_panda() -> &'static mut Panda {
 
 /// The construction (in `init_*`, whose frames are gone by then) is kept out
 /// of the frames that are live during the steps.
-fn run_planar() -> (Figures, usize) {
-    let f = replay("planar", PLANAR, init_planar());
+fn run_planar() -> (Figures, Figures, usize) {
+    let p = init_planar();
+    let f = replay("planar", PLANAR, TOL_F64, p);
+    // The fade scenario re-uses the planar singleton (same type, other
+    // parameters): no RAM beyond the planar scenario's.
+    refit_planar_fade(p);
+    let g = replay("planar_fade", PLANAR_FADE, TOL_F64_FADE, p);
     (
         f,
+        g,
         core::mem::size_of::<(core::mem::MaybeUninit<Planar>, bool)>(),
     )
 }
 
+/// Table I with `q_2^d = −1.0 rad` and the fade band `[0.05, 0.2]` on the
+/// fadeable levels; must equal refgen's `planar_fade_params`.
+fn planar_fade_params() -> PlanarParams {
+    PlanarParams {
+        q2_goal: -1.0,
+        fade: Some([0.05, 0.2]),
+        ..PlanarParams::default()
+    }
+}
+
+/// Replaces the planar controller by the fade scenario's (constructed in
+/// this frame, gone before the first step).
+#[inline(never)]
+fn refit_planar_fade(p: &mut Planar) {
+    p.ctrl = planar_controller(&planar_fade_params(), Kind::LocalTanks, 1e-3)
+        .expect("planar fade controller");
+}
+
 fn run_justin() -> (Figures, usize) {
-    let f = replay("justin", JUSTIN, init_justin());
+    let f = replay("justin", JUSTIN, TOL_F64, init_justin());
     (
         f,
         core::mem::size_of::<(core::mem::MaybeUninit<Justin>, bool)>(),
@@ -465,7 +533,7 @@ fn run_justin() -> (Figures, usize) {
 }
 
 fn run_panda() -> (Figures, usize) {
-    let f = replay("panda", PANDA, init_panda());
+    let f = replay("panda", PANDA, TOL_F64, init_panda());
     (
         f,
         core::mem::size_of::<(core::mem::MaybeUninit<Panda>, bool)>(),
@@ -507,7 +575,12 @@ fn report(
     say!(
         "{}: {} steps; instructions/step max {} mean {} (budget {}, ceiling {}); RAM: stack high-water {} B (of which {} B above the replay loop) + static {} B (of which model+controller {} B) = {} B (budget {} B, ceiling {} B); max rel torque diff vs host f32 {:.2e} (tol {:.0e}), vs host f64 {:.2e} (tol {:.0e}); max rel tank-energy diff vs host f32 {:.2e}; {} failed steps",
         name, f.steps, f.max_instr, mean, b.instructions, ceiling.instructions, f.stack, f.entry_depth, statics, obj, ram, b.ram, ceiling.ram,
-        f.err32, TOL_F32, f.err64, TOL_F64, f.tank_err32, f.failures
+        f.err32, TOL_F32, f.err64, f.tol64, f.tank_err32, f.failures
+    );
+    say!(
+        "{}: {} mode switches (fade out / back in) during the replay",
+        name,
+        f.switches
     );
     let checks = f.failures == 0 && f.steps > 0;
     let within = |l: &Budget| (f.max_instr < l.instructions, ram < l.ram);
@@ -546,7 +619,7 @@ fn main() -> ! {
         if cal_ok { "ok" } else { "MISMATCH" }
     );
 
-    let (fp, op) = run_planar();
+    let (fp, ff, op) = run_planar();
     let (fj, oj) = run_justin();
     let (fa, oa) = run_panda();
     say!(
@@ -565,6 +638,14 @@ fn main() -> ! {
         &PLANAR_BUDGET,
         &PLANAR_CEILING,
     );
+    let fade_ok = report(
+        "planar_fade",
+        &ff,
+        op,
+        statics - oj - oa,
+        &PLANAR_BUDGET,
+        &PLANAR_FADE_CEILING,
+    ) && ff.switches >= 1;
     let justin_ok = report(
         "justin",
         &fj,
@@ -592,7 +673,7 @@ fn main() -> ! {
     profile::kernels(&qj);
     profile::hierarchy(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
 
-    let ok = cal_ok && planar_ok && justin_ok && panda_ok;
+    let ok = cal_ok && planar_ok && fade_ok && justin_ok && panda_ok;
     say!(
         "firmware: {}",
         if ok {

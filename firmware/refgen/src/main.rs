@@ -92,6 +92,9 @@ struct Cycle<const N: usize> {
     ctrl_state: Vec<f64>,
     /// Sum of the local tanks' rates in this cycle [W].
     tank_rate: f64,
+    /// The levels' modes after this cycle's step (bit `i`: level `i + 1`
+    /// active).
+    modes: u8,
 }
 
 struct Segment<const N: usize> {
@@ -207,16 +210,92 @@ struct PlanarReplay<T: phic::Real> {
 
 impl<T: phic::Real + From<f32> + Into<f64>> PlanarReplay<T> {
     fn new() -> Self {
+        Self::with(&PlanarParams::default())
+    }
+    fn with(params: &PlanarParams) -> Self {
         Self {
             model: planar_arm().expect("model"),
-            ctrl: planar_controller(
-                &PlanarParams::default(),
-                Kind::LocalTanks,
-                nalgebra::convert(H),
-            )
-            .expect("controller"),
+            ctrl: planar_controller(params, Kind::LocalTanks, nalgebra::convert(H))
+                .expect("controller"),
         }
     }
+}
+
+/// The planar fade scenario (issue 16 item 5): Table I with the level-3
+/// reference `q_2^d = −1.0 rad`, which drives level 3 towards an algorithmic
+/// singularity (continuous time, without a fade band: singular at
+/// t ≈ 0.67 s), and the fade band `[c_off, c_on] = [0.05, 0.2]` on the
+/// fadeable levels 2–4. In the sampled f64 loop level 3 fades out at cycle 93
+/// and back in at cycle 143 (and again out at 504, in at 618). Must equal the
+/// firmware's `planar_fade_params`.
+fn planar_fade_params() -> PlanarParams {
+    PlanarParams {
+        q2_goal: -1.0,
+        fade: Some([0.05, 0.2]),
+        ..PlanarParams::default()
+    }
+}
+
+/// `planar_fade.bin`: one segment of the sampled f64 closed loop of
+/// [`planar_fade_params`], starting with every level active (so that
+/// `reset` + `set_state` restore the controller) `STEPS/5` cycles before the
+/// first mode switch of the run: level 3 fades out (cycle 93) and back in
+/// (cycle 143) inside it. (The next window, around cycle 504, has level 1
+/// at a relative conditioning of 0.027, where f32 and f64 differ by 7 %:
+/// level 1 cannot fade, and that is not what this scenario checks.)
+fn planar_fade(out: &Path) {
+    let params = planar_fade_params();
+    let model = planar_arm::<f64>().expect("model");
+    let mut ctrl = planar_controller::<f64>(&params, Kind::LocalTanks, H).expect("controller");
+    let cycles = closed_loop(&model, &mut ctrl, planar_q0::<f64>(), 3000);
+    let n = ctrl.state_len();
+    let all = cycles[0].modes;
+    let mut starts = Vec::new();
+    let mut from = 1;
+    while starts.is_empty() {
+        // The first cycle at or after `from` whose step changed the modes.
+        let Some(k) = (from..cycles.len()).find(|&k| cycles[k].modes != cycles[k - 1].modes) else {
+            break;
+        };
+        // Start STEPS/5 cycles before, at a cycle entered with every level
+        // active (the modes after the previous cycle's step).
+        let mut s = k.saturating_sub(STEPS / 5).max(from);
+        while s > 1 && s < k && cycles[s - 1].modes != all {
+            s += 1;
+        }
+        let s = s.min(cycles.len() - STEPS);
+        if cycles[s.saturating_sub(1)].modes == all || s == 0 {
+            let switches = (s + 1..s + STEPS)
+                .filter(|&j| cycles[j].modes != cycles[j - 1].modes)
+                .count();
+            println!(
+                "refgen: planar_fade: segment at cycle {s} (t = {:.3} s): {switches} mode switches, modes {:05b} -> {:05b}",
+                s as f64 * H,
+                cycles[s].modes,
+                cycles[s + STEPS - 1].modes
+            );
+            starts.push(s);
+        }
+        from = s + STEPS;
+        // Skip to the next cycle entered with every level active.
+        while from < cycles.len() && cycles[from - 1].modes != all {
+            from += 1;
+        }
+        if from + STEPS > cycles.len() {
+            break;
+        }
+    }
+    assert!(!starts.is_empty(), "planar_fade: no mode switch in the run");
+    let segs: Vec<Segment<6>> = starts.iter().map(|&k| cut(&cycles, k, vec![])).collect();
+    write_scenario(
+        "planar_fade",
+        &segs,
+        n,
+        0,
+        &mut PlanarReplay::<f32>::with(&params),
+        &mut PlanarReplay::<f64>::with(&params),
+        out,
+    );
 }
 
 impl<T: phic::Real + From<f32> + Into<f64>> Replay<6> for PlanarReplay<T> {
@@ -261,11 +340,18 @@ where
         ctrl.state(&mut s).expect("state");
         let o = ctrl.step(model, &q, &qd).expect("step");
         let tau = o.torque;
+        let tank_rate = tank_rate(&o.diagnostics);
+        let modes = ctrl
+            .active_levels()
+            .iter()
+            .enumerate()
+            .fold(0u8, |m, (i, &a)| m | (u8::from(a) << i));
         cycles.push(Cycle {
             q,
             qd,
             ctrl_state: s,
-            tank_rate: tank_rate(&o.diagnostics),
+            tank_rate,
+            modes,
         });
         rk4(model, &mut q, &mut qd, &tau, H);
     }
@@ -513,6 +599,7 @@ fn main() {
     let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "data".into()));
     fs::create_dir_all(&out).expect("create output directory");
     planar(&out);
+    planar_fade(&out);
     justin_scenario(&out);
     panda_scenario(&out);
 }
