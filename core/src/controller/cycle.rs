@@ -8,6 +8,7 @@ use super::{
     check_finite, fallback_torque, Accounting, ControlLevels, Diagnostics, GlobalDiagnostics,
     LawContext, LevelDiagnostics, Output, Policy, TorqueLimits, MAX_LEVELS,
 };
+use crate::barrier::JointLimitBarrier;
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::Hierarchy;
 use crate::model::{Dynamics, RobotModel};
@@ -35,6 +36,10 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     pub(super) free_damping: SVector<T, N>,
     /// The torque the last successful step returned (for the slew limit).
     pub(super) prev_applied: Option<SVector<T, N>>,
+    /// The joint-limit barrier (crate::barrier), if any, and its torque `τ_b`
+    /// of the last evaluation.
+    pub(super) barrier: Option<JointLimitBarrier<T, N>>,
+    pub(super) barrier_torque: SVector<T, N>,
     pub(super) hierarchy: Hierarchy<T, N>,
     pub(super) dynamics: Dynamics<T, N>,
     pub(super) output: Output<T, N>,
@@ -95,6 +100,8 @@ where
             limits: None,
             free_damping: SVector::zeros(),
             prev_applied: None,
+            barrier: None,
+            barrier_torque: SVector::zeros(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -147,6 +154,21 @@ where
     /// [`Controller::step`]. [`Controller::evaluate`] is the unlimited law.
     pub fn set_torque_limits(&mut self, limits: Option<TorqueLimits<T, N>>) {
         self.limits = limits;
+    }
+
+    /// The joint-limit barrier, if any.
+    pub fn joint_limits(&self) -> Option<&JointLimitBarrier<T, N>> {
+        self.barrier.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the joint-limit barrier
+    /// (docs/joint_limits.md) of [`Controller::evaluate`] and
+    /// [`Controller::step`]: `τ_b` is added to the torque outside the
+    /// hierarchy, its potential `V_b` to the total storage, and torque
+    /// limits keep it in their base with `τ_μ`.
+    pub fn set_joint_limits(&mut self, barrier: Option<JointLimitBarrier<T, N>>) {
+        self.barrier = barrier;
+        self.evaluated = false;
     }
 
     /// The global tank, under [`Policy::GlobalTank`].
@@ -287,6 +309,19 @@ where
         // public API on its own).
         model.dynamics(q, qd, &mut self.dynamics)?;
         self.levels.try_each(|_, l| l.evaluate_task(model, q, qd))?;
+        self.law_from_inputs(q, qd, period)
+    }
+
+    /// [`Self::law`] from the decomposition on, with `M`, `C`, `g` and the
+    /// tasks already evaluated at `(q, q̇)` (they do not depend on the modes:
+    /// a mode switch re-evaluates only this part).
+    pub(super) fn law_from_inputs(
+        &mut self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        period: Option<T>,
+    ) -> Result<(), Error> {
+        self.evaluated = false;
         self.hierarchy
             .decompose(&mut self.levels, &self.dynamics, qd)?;
 
@@ -350,6 +385,10 @@ where
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
+        // Joint-limit barrier (crate::barrier): outside the hierarchy.
+        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
+        self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
+        torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
 
         // Diagnostics.
@@ -362,7 +401,9 @@ where
             tanks: T::zero(),
             storage: T::zero(),
             coriolis_power: qd.dot(self.hierarchy.tau_mu()),
+            barrier: barrier.map(|b| b.diagnostics()),
         };
+        d.storage += barrier.map_or_else(T::zero, |b| b.potential);
         self.levels.each_ref(|i, l| {
             let slot = *l.level_diagnostics();
             d.kinetic += slot.kinetic;

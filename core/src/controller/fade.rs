@@ -221,7 +221,7 @@ where
         match self.law(model, q, qd, Some(h)) {
             Ok(()) => {
                 if self.any_wants_switch() {
-                    self.switch_modes(model, q, qd, Some(h))?;
+                    self.switch_modes(q, qd, Some(h))?;
                 }
             }
             // A fadeable level that became singular between two samples
@@ -266,7 +266,7 @@ where
             return Ok(0);
         }
         let undo = self.undo_point();
-        let count = match self.switch_modes(model, q, qd, None) {
+        let count = match self.switch_modes(q, qd, None) {
             Ok(count) => count,
             Err(e) => {
                 self.restore(&undo);
@@ -359,11 +359,11 @@ where
     /// Flips the levels that want it (the law evaluated at the old modes),
     /// re-evaluates, lets the tanks pay the kinetic energy each level
     /// received, and evaluates once more with the paid tanks. At most three
-    /// evaluations of the law; on error the caller restores its
-    /// [`Undo`] point.
+    /// evaluations of the law, the last two from the decomposition on (the
+    /// model and the tasks of the first stand); on error the caller restores
+    /// its [`Undo`] point.
     fn switch_modes(
         &mut self,
-        model: &Mdl,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         period: Option<T>,
@@ -379,10 +379,12 @@ where
                 count += 1;
             }
         });
-        self.law(model, q, qd, period)?;
+        // Same (q, q̇): the model and the tasks of the evaluation at the old
+        // modes stand (the caller evaluated the law there).
+        self.law_from_inputs(q, qd, period)?;
         if self.pays_transfers(period) {
             self.pay_against(&before);
-            self.law(model, q, qd, period)?;
+            self.law_from_inputs(q, qd, period)?;
         }
         Ok(count)
     }

@@ -150,7 +150,7 @@ where
     pub(super) fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
         let g = self.output.gravity;
         // τ_f (faded levels, dissipative) belongs to the base with τ_μ.
-        let mut acc = self.output.tau_mu + self.free_damping;
+        let mut acc = self.output.tau_mu + self.free_damping + self.barrier_torque;
         if !lim.gravity_excluded {
             acc += g;
         }

@@ -100,6 +100,9 @@ pub struct Diagnostics<T> {
     pub storage: T,
     /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
     pub coriolis_power: T,
+    /// The joint-limit barrier, if set ([`Controller::set_joint_limits`](super::Controller::set_joint_limits));
+    /// its potential is part of [`Diagnostics::storage`].
+    pub barrier: Option<crate::barrier::BarrierDiagnostics<T>>,
 }
 
 impl<T> Diagnostics<T> {
@@ -146,6 +149,7 @@ impl<T: Real, const N: usize> Default for Output<T, N> {
                 tanks: T::zero(),
                 storage: T::zero(),
                 coriolis_power: T::zero(),
+                barrier: None,
             },
         }
     }
