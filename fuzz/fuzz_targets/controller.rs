@@ -90,19 +90,9 @@ fn vec6<T: Real>(v: &[Val; 6], base: Option<&[f64; 6]>) -> SVector<T, 6> {
     SVector::from_fn(|i, _| c(v[i].get() + base.map_or(0.0, |b| b[i])))
 }
 
-/// Tank energies with their parameters: local tanks of levels 2–5, then the global one.
-fn tanks<T: Real>(ctl: &PlanarController<T>) -> Vec<(T, T, T)> {
-    let l = ctl.levels();
-    [
-        l.1.tank(),
-        l.2.tank(),
-        l.3.tank(),
-        l.4.tank(),
-        ctl.global_tank(),
-    ]
-    .iter()
-    .filter_map(|t| t.map(|t| (t.energy(), t.params().e_min(), t.params().e_max())))
-    .collect()
+/// Every tank's energy before a step (local tanks in level order, then the global one).
+fn energies<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
+    ctl.tanks().iter().map(|(_, t)| t.energy()).collect()
 }
 
 fn snapshot<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
@@ -111,20 +101,16 @@ fn snapshot<T: Real>(ctl: &PlanarController<T>) -> Vec<T> {
     s
 }
 
-fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[(T, T, T)], euler: bool) {
-    let now = tanks(ctl);
+/// The tank promises of one step, checked by the library's own
+/// `Tank::check_step` (the unit tests use the same check): finite, in
+/// `[0, E^max]`, and under the Euler booking no fall below `E^min` from at
+/// or above it.
+fn check_tanks<T: Real>(ctl: &PlanarController<T>, before: &[T], euler: bool) {
+    let now = ctl.tanks();
     assert_eq!(now.len(), before.len());
-    for ((e, e_min, e_max), (e0, _, _)) in now.iter().zip(before) {
-        assert!(e.is_finite(), "tank energy {e:?}");
-        assert!(
-            *e >= T::zero() && *e <= *e_max,
-            "tank energy {e:?} ∉ [0, {e_max:?}]"
-        );
-        if euler && *e0 >= *e_min {
-            assert!(
-                *e >= *e_min,
-                "tank fell from {e0:?} to {e:?} < E_min {e_min:?}"
-            );
+    for ((site, t), e0) in now.iter().zip(before) {
+        if let Err(v) = t.check_step(*e0, euler) {
+            panic!("{site:?}: {v:?}");
         }
     }
 }
@@ -238,7 +224,7 @@ fn run<T: Real>(input: &Input) {
                 let q: SVector<T, 6> = vec6(q, (!absolute).then_some(&q0));
                 let qd: SVector<T, 6> = vec6(qd, None);
                 for _ in 0..=(repeat % 8) {
-                    let before = tanks(&ctl);
+                    let before = energies(&ctl);
                     let s0 = snapshot(&ctl);
                     let o0 = *ctl.output();
                     match step(&mut ctl, &model, &q, &qd) {
@@ -290,8 +276,10 @@ fn run<T: Real>(input: &Input) {
                 prev = None;
                 match ctl.set_state(&s) {
                     Ok(()) => {
-                        for (e, _, e_max) in tanks(&ctl) {
-                            assert!(e >= T::zero() && e <= e_max);
+                        for (site, t) in ctl.tanks() {
+                            if let Err(v) = t.check_step(t.energy(), false) {
+                                panic!("{site:?} after set_state: {v:?}");
+                            }
                         }
                     }
                     Err(_) => assert_eq!(snapshot(&ctl), s0, "state changed by a failed set_state"),
