@@ -672,6 +672,7 @@ fn main() -> ! {
     profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
     profile::kernels(&qj);
     profile::hierarchy(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
+    profile::panda(&SVector::from(PANDA_Q0), &SVector::from_fn(|i, _| 0.1 * (i as f32 - 3.0)));
 
     let ok = cal_ok && planar_ok && fade_ok && justin_ok && panda_ok;
     say!(

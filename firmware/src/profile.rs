@@ -384,3 +384,51 @@ pub fn hierarchy(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
         }),
     );
 }
+
+/// The Panda preset (hand position, elbow, posture; local tanks) at the
+/// home posture: where its step goes.
+#[inline(never)]
+pub fn panda(q: &SVector<f32, 7>, qd: &SVector<f32, 7>) {
+    let model = phic::model::KinematicTree::new(&crate::panda_model::PANDA).expect("panda model");
+    let mut d = Dynamics::<f32, 7>::default();
+    line(
+        "panda: model.dynamics (M, C, g)",
+        measure(|| {
+            model.dynamics(q, qd, &mut d).expect("dynamics");
+            black_box(&d);
+        }),
+    );
+    let mut c = phic::paper::panda_controller(
+        &phic::paper::PandaParams::default(),
+        phic::paper::Kind::LocalTanks,
+        &model,
+        crate::panda_model::PANDA_PANDA_HAND,
+        crate::PANDA_ELBOW,
+        q,
+        1e-3,
+    )
+    .expect("controller");
+    c.reset(&model, q).expect("reset");
+    line(
+        "panda: controller.evaluate (continuous law)",
+        measure(|| {
+            black_box(c.evaluate(&model, q, qd).expect("evaluate"));
+        }),
+    );
+    line(
+        "panda: controller.step, modal damping",
+        measure(|| {
+            black_box(c.step(&model, q, qd).expect("step"));
+        }),
+    );
+    let l = c.levels_mut();
+    l.0.set_damping(Damping::isotropic(20.0).expect("damping"));
+    l.1.set_damping(Damping::isotropic(10.0).expect("damping"));
+    l.2.set_damping(Damping::isotropic(5.0).expect("damping"));
+    line(
+        "panda: controller.step, constant damping instead",
+        measure(|| {
+            black_box(c.step(&model, q, qd).expect("step"));
+        }),
+    );
+}
