@@ -291,22 +291,14 @@ pub fn acceleration<const N: usize, const F: usize>(
     Ok(qdd)
 }
 
+/// One RK4 step of the plant ([`phic::model::rk4_step`]).
 fn rk4_plant<const N: usize>(
     q: &mut SVector<f64, N>,
     qd: &mut SVector<f64, N>,
     h: f64,
-    mut acc: impl FnMut(f64, &SVector<f64, N>, &SVector<f64, N>) -> Result<SVector<f64, N>>,
+    acc: impl FnMut(f64, &SVector<f64, N>, &SVector<f64, N>) -> Result<SVector<f64, N>>,
 ) -> Result<()> {
-    let a1 = acc(0.0, q, qd)?;
-    let (q2, v2) = (*q + *qd * (h / 2.0), *qd + a1 * (h / 2.0));
-    let a2 = acc(h / 2.0, &q2, &v2)?;
-    let (q3, v3) = (*q + v2 * (h / 2.0), *qd + a2 * (h / 2.0));
-    let a3 = acc(h / 2.0, &q3, &v3)?;
-    let (q4, v4) = (*q + v3 * h, *qd + a3 * h);
-    let a4 = acc(h, &q4, &v4)?;
-    *q += (*qd + v2 * 2.0 + v3 * 2.0 + v4) * (h / 6.0);
-    *qd += (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
-    Ok(())
+    phic::model::rk4_step(q, qd, h, acc)
 }
 
 /// Free motion (τ = 0, no gravity) with RK4 at step `h` for `steps` steps from

@@ -39,6 +39,7 @@ pub mod coriolis;
 pub mod crba;
 pub mod dynamics;
 pub mod gravity;
+mod integrate;
 pub mod justin;
 pub mod kinematics;
 pub mod planar;
@@ -49,6 +50,7 @@ mod tests;
 pub mod tree;
 pub mod urdf;
 
+pub use integrate::rk4_step;
 pub use justin::{justin, JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND};
 pub use planar::{planar_arm, PLANAR_ARM, TCP};
 pub use tree::{BodyDesc, FrameDesc, JointKind, KinematicTree, Placement, TreeDesc};
