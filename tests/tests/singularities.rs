@@ -1,11 +1,12 @@
 //! Algorithmic singularities passed by fading a level out
 //! (docs/singularities.md): planar campaign cases that stop at a singular
-//! level without a fade band run through with one.
+//! level without a fade band run through with one; so do Panda campaign
+//! cases and Justin-like reaches that cross a torso (level 2) singularity.
 
 use phic::paper::Kind;
 use phic_sim::campaign::{self, Case, Status};
 use phic_sim::run;
-use phic_sim::scenario::Mode;
+use phic_sim::scenario::{Mode, Step};
 use phic_sim::sim::Sample;
 
 /// Planar campaign seeds whose hierarchy reaches an algorithmic
@@ -142,6 +143,125 @@ fn panda_references_through_an_elbow_singularity() {
                 "Panda seed {seed} {kind:?}: faded {} unpaid {:?} rises {:?}",
                 o.faded, o.unpaid, o.level_rises
             );
+        }
+    }
+}
+
+/// Justin-like cases: the campaign draw of `seed` (gains, damping ratio,
+/// drift gains, tanks, start, pulse; `campaign::justin_case(seed, 3.0)`)
+/// with its first reference step replaced by a reach at t = 0 — hand
+/// offsets `left`, `right` (0.40–0.43 m), far beyond the campaign's
+/// ±0.08 m — and a return to the drawn offsets at 1.5 s. Stretching an arm
+/// takes the torso motion the hand task needs, and level 2 (the torso) loses
+/// rank in `J̄_2 = J_2 P_2`: without a band the runs stop with "level 2 is
+/// near a singularity" at 0.41–0.80 s (seed 6 under the global tank: 1.59 s,
+/// after the return), `c_2` fallen from 0.041–0.049 at the start to
+/// 6e-8…2e-5. Random campaign references (±0.08 m, ±0.2 rad) do not get
+/// there: seeds 1000–1039 at 1.5 s all completed with every c_i above
+/// 7.8e-4 (as did the 30 of an earlier search).
+type Reach = (u64, [f64; 3], [f64; 3]);
+const JUSTIN_REACHES: [Reach; 3] = [
+    // Left hand forward and to the left.
+    (0, [0.3, 0.3, 0.0], [0.0, 0.0, 0.0]),
+    // Both hands up and out, with a drawn torque pulse.
+    (6, [0.0, 0.3, 0.3], [0.0, -0.3, 0.3]),
+    // Right hand out to the right.
+    (7, [0.0, 0.0, 0.0], [0.0, -0.4, 0.0]),
+];
+
+fn justin_reach((seed, left, right): Reach, kind: Kind, fade: Option<[f64; 2]>) -> Case {
+    let mut c = campaign::justin_case(seed, 3.0).expect("case");
+    let drawn = c.scenario.steps[0];
+    c.scenario.steps = vec![
+        Step {
+            time: 0.0,
+            left_hand: left,
+            right_hand: right,
+            ..drawn
+        },
+        Step { time: 1.5, ..drawn },
+    ];
+    c.kind = kind;
+    campaign::set_fade(&mut c.scenario, fade);
+    c.scenario.validate().expect("valid");
+    c
+}
+
+#[test]
+fn justin_reaches_stop_at_a_singular_torso_level_without_a_band() {
+    for reach in JUSTIN_REACHES {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let o = campaign::run_case(&justin_reach(reach, kind, None));
+            println!("Justin seed {} {kind:?}: {:?}", reach.0, o.status);
+            assert!(
+                matches!(&o.status, Status::Singular(m) if m.contains("level 2")),
+                "seed {} {kind:?}: {:?}",
+                reach.0,
+                o.status
+            );
+        }
+    }
+}
+
+#[test]
+fn justin_reaches_pass_the_torso_singularity_with_a_band() {
+    for reach in JUSTIN_REACHES {
+        let seed = reach.0;
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let c = justin_reach(reach, kind, Some(BAND));
+            let (s, r) = samples(&c);
+            assert!(r.is_ok(), "seed {seed} {kind:?}: {r:?}");
+            let o = campaign::run_case(&c);
+            assert_eq!(o.status, Status::Completed, "seed {seed} {kind:?}");
+            assert!(!o.violates(), "seed {seed} {kind:?}: {o:?}");
+            let tol = campaign::tolerance(o.largest_storage);
+            // The total storage never rises beyond the pulse's work.
+            assert!(
+                o.total_rise <= tol,
+                "seed {seed} {kind:?}: total rise {}",
+                o.total_rise
+            );
+            // Level 2 faded out: it went below c_off on the way.
+            let min2 = s
+                .iter()
+                .filter_map(|x| x.levels[1].conditioning)
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                s.iter().any(|x| !x.levels[1].active),
+                "seed {seed} {kind:?}: level 2 never faded (c_2 ≥ {min2:.1e})"
+            );
+            // The level above is not affected by the fade: the hand level's
+            // storage T_1 + V_1 (no tank) never rises outside the pulse,
+            // under either policy (a fade switch hands the torso's kinetic
+            // energy to level 3 only), so its error stays bounded by its
+            // storage at each step.
+            assert!(
+                o.level_rises[0] <= tol,
+                "seed {seed} {kind:?}: level-1 rise {}",
+                o.level_rises[0]
+            );
+            if kind == Kind::LocalTanks {
+                let last = s.last().expect("samples");
+                for (i, rise) in o.level_rises.iter().enumerate() {
+                    let unpaid = last.levels[i].unpaid_transfer;
+                    assert!(
+                        *rise <= unpaid + tol,
+                        "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
+                        i + 1
+                    );
+                }
+            }
+            // Torques stay bounded: no more than 25× the peak of the first
+            // 0.1 s (the reach transient, c_2 ≈ 0.05, far from the
+            // singularity); measured at most 3.3×.
+            let start: Vec<Sample> = s.iter().take_while(|x| x.t <= 0.1).cloned().collect();
+            let ratio = peak_torque(&s) / peak_torque(&start);
+            println!(
+                "Justin seed {seed} {kind:?}: min c_2 {min2:.1e}, torque peak / start peak = \
+                 {ratio:.2}, total rise {:.1e} J, rises {:?}, unpaid {:?}",
+                o.total_rise, o.level_rises, o.unpaid
+            );
+            assert!(ratio < 25.0, "seed {seed} {kind:?}: torque ratio {ratio}");
         }
     }
 }
