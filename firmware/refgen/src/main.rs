@@ -67,22 +67,11 @@ fn rk4<const N: usize, const F: usize>(
     h: f64,
 ) {
     let z = SVector::<f64, N>::zeros();
-    let f = |q: &SVector<f64, N>, v: &SVector<f64, N>| {
+    phic::model::rk4_step(q, qd, h, |_, q, v| {
         let mut a = SVector::<f64, N>::zeros();
-        m.forward_dynamics(q, v, tau, &z, &mut a)
-            .expect("forward dynamics");
-        a
-    };
-    let (q0, v0) = (*q, *qd);
-    let a1 = f(&q0, &v0);
-    let (q1, v1) = (q0 + v0 * (h / 2.0), v0 + a1 * (h / 2.0));
-    let a2 = f(&q1, &v1);
-    let (q2, v2) = (q0 + v1 * (h / 2.0), v0 + a2 * (h / 2.0));
-    let a3 = f(&q2, &v2);
-    let (q3, v3) = (q0 + v2 * h, v0 + a3 * h);
-    let a4 = f(&q3, &v3);
-    *q = q0 + (v0 + v1 * 2.0 + v2 * 2.0 + v3) * (h / 6.0);
-    *qd = v0 + (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+        m.forward_dynamics(q, v, tau, &z, &mut a).map(|()| a)
+    })
+    .expect("forward dynamics");
 }
 
 /// One recorded cycle of the f64 closed loop: the state before the cycle.
