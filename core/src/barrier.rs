@@ -225,6 +225,23 @@ pub struct BarrierDiagnostics<T> {
     pub potential_rate: T,
     /// `q̇ᵀ D q̇ ≥ 0` \[W\].
     pub dissipation: T,
+    /// Sampled mode ([`crate::controller::Controller::step`] with a measured
+    /// booking): the held barrier torque's work on the robot over the last
+    /// period, `W_b = τ_{b,k−1}ᵀ (q_k − q_{k−1})` \[J\] (0 if the period was
+    /// not booked).
+    pub work: T,
+    /// Sampled mode: the hold error of the last period,
+    /// `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\] (`V_b` of the barrier set
+    /// now on both ends): positive, energy the held barrier torque
+    /// generated; negative, what its damping and the hold dissipated.
+    pub hold_error: T,
+    /// Sampled mode: the sum since [`crate::controller::Controller::reset`]
+    /// of the hold errors no tank paid, `Σ max(0, e_b)` \[J\], this period's
+    /// included. Under [`crate::controller::Policy::GlobalTank`] with
+    /// [`crate::controller::Accounting::Storage`] the global tank pays
+    /// `e_b` (netted with the kinetic leak) and this stays 0; otherwise
+    /// nothing pays it (docs/joint_limits.md §6).
+    pub unpaid: T,
 }
 
 impl<T: Real, const N: usize> BarrierTerms<T, N> {
@@ -235,6 +252,9 @@ impl<T: Real, const N: usize> BarrierTerms<T, N> {
             power: self.power,
             potential_rate: self.potential_rate,
             dissipation: self.dissipation,
+            work: T::zero(),
+            hold_error: T::zero(),
+            unpaid: T::zero(),
         }
     }
 }

@@ -85,6 +85,9 @@ pub struct LevelSample {
     /// Kinetic energy received in mode switches that the level's tank could
     /// not pay, since the start \[J\].
     pub unpaid_transfer: f64,
+    /// Sampled mode: the joint-limit barrier's work on the level over the
+    /// last period \[J\] (`phic::controller::LevelDiagnostics::barrier_work`).
+    pub barrier_work: f64,
 }
 
 impl Default for LevelSample {
@@ -104,6 +107,7 @@ impl Default for LevelSample {
             active: true,
             unpaid: 0.0,
             unpaid_transfer: 0.0,
+            barrier_work: 0.0,
         }
     }
 }
@@ -132,6 +136,10 @@ pub struct Sample {
     /// Joint-limit barrier: `(V_b [J], q̇ᵀ τ_b [W])`, if one is set
     /// (`V_b` is part of `storage`).
     pub barrier: Option<(f64, f64)>,
+    /// Joint-limit barrier, sampled mode: its hold errors no tank paid since
+    /// the start \[J\] (`phic::barrier::BarrierDiagnostics::unpaid`; 0
+    /// without a barrier).
+    pub barrier_unpaid: f64,
     /// Configuration.
     pub q: Vec<f64>,
     /// Velocity.
@@ -166,6 +174,7 @@ impl Sample {
                 conditioning: l.conditioning,
                 active: l.active,
                 unpaid_transfer: l.unpaid_transfer,
+                barrier_work: l.barrier_work,
             })
             .collect();
         Self {
@@ -179,6 +188,7 @@ impl Sample {
             global_tank: d.global.map(|g| g.energy),
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
             barrier: d.barrier.map(|b| (b.potential, b.power)),
+            barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
             q: q.to_vec(),
             qd: qd.to_vec(),
             tau: tau.to_vec(),

@@ -6,7 +6,7 @@
 //! its limit.
 
 use phic::paper::Kind;
-use phic_sim::output::figures;
+use phic_sim::output::{figures, max_rise};
 use phic_sim::run::{self, Run};
 use phic_sim::scenario::{Mode, Scenario};
 
@@ -103,33 +103,64 @@ fn continuous_stays_inside_and_generates_nothing() {
 }
 
 /// Sampled mode (`step`, measured booking) with local tanks at 1 kHz and
-/// 250 Hz: the joint stays inside, and the total storage including `V_b`
-/// rises by at most 5e-5 J at 1 kHz and 1e-3 J at 250 Hz (measured 1.3e-5
-/// and 3.4e-4 J: the barrier's own zero-order-hold error, O(h²), which no
-/// tank books; docs/joint_limits.md §6).
+/// 250 Hz: the joint stays inside; every tank level's storage
+/// `S_i − Σ W_{b,i}` (the barrier's work on the level is an external port)
+/// rises by no more than its tank's unpaid debits + 1e-9 J; and the total
+/// storage with `V_b` rises by no more than the levels' unpaid debits plus
+/// the barrier's reported unpaid hold error (`BarrierDiagnostics::unpaid`)
+/// plus `TOTAL_SLACK` (level 1, which no tank books, and rounding).
 #[test]
-fn sampled_stays_inside() {
+fn sampled_local_tanks_book_the_barrier() {
     for rate in [1000.0, 250.0] {
         let kind = Kind::LocalTanks;
         let r = run(true, kind, Mode::Sampled, rate);
         let f = figures(&r);
         let q = min_q2(&r);
+        let n = r.samples[0].levels.len();
+        let mut level_beyond = vec![0.0; n];
+        let mut unpaid = vec![0.0; n];
+        for (i, (beyond, u)) in level_beyond.iter_mut().zip(unpaid.iter_mut()).enumerate() {
+            let (mut acc, mut work) = (0.0, 0.0);
+            *beyond = max_rise(r.samples.iter().map(|s| {
+                acc += s.levels[i].unpaid;
+                work += s.levels[i].barrier_work;
+                (s.segment, s.levels[i].storage - work - acc)
+            }));
+            *u = acc;
+        }
+        let barrier_unpaid = r.samples.last().map_or(0.0, |s| s.barrier_unpaid);
+        let total_beyond = {
+            let mut u = 0.0;
+            max_rise(r.samples.iter().map(|s| {
+                u += s.levels.iter().map(|l| l.unpaid).sum::<f64>();
+                (s.segment, s.storage - u - s.barrier_unpaid)
+            }))
+        };
         println!(
             "{kind:?} sampled {rate} Hz with barrier: min q_2 = {q:.4} rad, max V_b = {:.4e} J, \
-             total rise {:e} J, level rises {:?}",
+             total rise {:e} J, level rises {:?}, level rises beyond W_b,i + unpaid {:?}, \
+             unpaid {:?}, barrier unpaid {barrier_unpaid:e} J, total rise beyond unpaid \
+             {total_beyond:e} J",
             max_barrier(&r),
             f.energy_generated,
-            f.level_energy_generated
+            f.level_energy_generated,
+            level_beyond,
+            unpaid
         );
         assert!(q > Q2_MIN, "{kind:?} {rate} Hz: joint 2 at {q}");
-        let budget = if rate == 1000.0 { 5e-5 } else { 1e-3 };
+        for (i, b) in level_beyond.iter().enumerate().skip(1) {
+            assert!(*b <= 1e-9, "{rate} Hz level {}: rise {b:e} J", i + 1);
+        }
         assert!(
-            f.energy_generated < budget,
-            "{kind:?} {rate} Hz: total storage rise {}",
-            f.energy_generated
+            total_beyond <= TOTAL_SLACK,
+            "{rate} Hz: total storage rose {total_beyond:e} J beyond the unpaid"
         );
     }
 }
+
+/// The slack of the total-storage bounds \[J\]: level 1 has no tank and is
+/// not booked (docs/tanks.md §9), plus rounding.
+const TOTAL_SLACK: f64 = 1e-6;
 
 /// Outside its zone the barrier changes nothing: with the bound at −0.9 rad
 /// (zone edge −0.85 rad, never reached: the unlimited run stays above
@@ -157,23 +188,66 @@ fn outside_its_zone_the_barrier_changes_nothing() {
     }
 }
 
-/// Sampled mode with the global tank (fade band as in the continuous test):
-/// the joint stays inside at 1 kHz and 250 Hz. Only that is checked: the
-/// total storage rises here (measured 0.013 J at 1 kHz, 0.046 J at 250 Hz),
-/// because the barrier's rebounds are booked as kinetic leak and drain the
-/// global tank (docs/joint_limits.md §6, an open point).
+/// `max_t (x(t) − min_{s≤t} x(s))` of `S − U`, `S` the total storage
+/// (with `V_b`) and `U` the running sum of `unpaid(sample)` \[J\]: how much the
+/// total storage rose beyond what was reported unpaid.
+fn rise_beyond(r: &Run, unpaid: impl Fn(&phic_sim::sim::Sample) -> f64) -> f64 {
+    let mut u = 0.0;
+    max_rise(r.samples.iter().map(|s| {
+        u += unpaid(s);
+        (s.segment, s.storage - u)
+    }))
+}
+
+/// Sampled mode with the global tank (fade band as in the continuous test)
+/// at 1 kHz and 250 Hz: the joint stays inside, and
+///
+/// - what the global tank books, `Σ_{i≥2} S_i + E_g + V_b` plus the
+///   barrier's work on level 1 summed (`Σ W_{b,1}`, energy that left through
+///   the barrier's port to level 1), rises by no more than the global tank's
+///   reported unpaid debits + 1e-9 J (rounding; measured ≤ 2e-15 J);
+/// - the total storage `S = Σ S_i + E_g + V_b` rises by no more than the
+///   unpaid debits + `TOTAL_SLACK` at 1 kHz and + 1e-3 J at 250 Hz: the rest
+///   is level 1's own sampled-impedance error, which no tank books
+///   (docs/tanks.md §9; measured 7.8e-10 J and 6.9e-4 J).
+///
+/// Before the barrier was booked as a port its rebounds were charged to the
+/// tank as kinetic leak and the total rose by 0.013 J (1 kHz) and 0.046 J
+/// (250 Hz) with nothing unpaid (docs/joint_limits.md §6).
 #[test]
-fn sampled_global_tank_stays_inside() {
+fn sampled_global_tank_books_the_barrier() {
     for rate in [1000.0, 250.0] {
         let sc = scenario_with(true, Mode::Sampled, rate, &["planar.fade=[0.01, 0.05]"]);
         let r = run::run(&sc, Kind::GlobalTank, false).expect("run");
         let f = figures(&r);
         let q = min_q2(&r);
+        let unpaid: f64 = r.samples.iter().map(|s| s.global_unpaid).sum();
+        let beyond = rise_beyond(&r, |s| s.global_unpaid);
+        let (mut u, mut w1) = (0.0, 0.0);
+        let without_level_1 = max_rise(r.samples.iter().map(|s| {
+            u += s.global_unpaid;
+            w1 += s.levels[0].barrier_work;
+            (s.segment, s.storage - s.levels[0].storage + w1 - u)
+        }));
         println!(
-            "GlobalTank sampled {rate} Hz with barrier: min q_2 = {q:.4} rad, total rise {:e} J, \
-             faded samples {:?}",
-            f.energy_generated, f.faded_samples
+            "GlobalTank sampled {rate} Hz with barrier: min q_2 = {q:.4} rad, max V_b = {:.4e} J, \
+             total rise {:e} J, unpaid {unpaid:e} J, rise beyond unpaid {beyond:e} J \
+             (booked part: {without_level_1:e} J), faded samples {:?}",
+            max_barrier(&r),
+            f.energy_generated,
+            f.faded_samples
         );
         assert!(q > Q2_MIN, "{rate} Hz: joint 2 at {q}");
+        assert!(max_barrier(&r) > 1e-3, "{rate} Hz: the barrier never acted");
+        assert!(
+            without_level_1 <= 1e-9,
+            "{rate} Hz: the booked storage rose {without_level_1:e} J beyond the unpaid \
+             {unpaid:e} J"
+        );
+        let slack = if rate == 1000.0 { TOTAL_SLACK } else { 1e-3 };
+        assert!(
+            beyond <= slack,
+            "{rate} Hz: total storage rose {beyond:e} J beyond the unpaid {unpaid:e} J"
+        );
     }
 }

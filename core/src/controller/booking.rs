@@ -14,6 +14,8 @@ pub(super) struct Booking<T> {
     pub(super) delivered: T,
     pub(super) leak: T,
     pub(super) unpaid: T,
+    /// `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq`, the barrier's work on the level.
+    pub(super) barrier: T,
 }
 
 /// A level's side of the measured booking and of the commit of a step.
@@ -23,18 +25,23 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// e.g. the first step or [`Accounting::Euler`]). A local tank is debited
     /// into a copy that [`Self::commit`] keeps; returns, for a level
     /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
-    /// `ΔT_i − W_i` \[J\] (for the global tank), else zeros.
+    /// `ΔT_i − W_i − W_{b,i}` \[J\] (for the global tank), else zeros.
+    /// With `barrier` (a barrier torque `τ_b` was held over the period) the
+    /// barrier's share `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq` is an external port of the
+    /// level: it is taken out of the kinetic leak.
     fn settle(
         &mut self,
         dq: Option<&SVector<T, N>>,
         accounting: Accounting,
+        barrier: bool,
     ) -> Result<(T, T), Error>;
 
     /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
     /// (`measured`) the tank booked by [`Self::settle`]; remembers
     /// the applied `s τ^p_i` (`scale` `s` of the torque limits), `x̂_i`, `T_i`
-    /// for the next booking.
-    fn commit(&mut self, h: T, measured: bool, scale: T);
+    /// and, with a `barrier` torque `τ_b`, the level's share of it
+    /// `Q_iᵀ τ_b` (`Q_i = Z_iᵀ J̄_i`, `Q_r = P_r`) for the next booking.
+    fn commit(&mut self, h: T, measured: bool, scale: T, barrier: Option<&SVector<T, N>>);
 
     /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
     fn reset_state(&mut self);
@@ -55,6 +62,7 @@ where
         &mut self,
         dq: Option<&SVector<T, N>>,
         accounting: Accounting,
+        barrier: bool,
     ) -> Result<(T, T), Error> {
         let zero = T::zero();
         self.work.settled = None;
@@ -65,7 +73,14 @@ where
         // W_{i,k−1} = (τ^p_{i,k−1})ᵀ (q_k − q_{k−1}): exact work of the held
         // torque over the period, whatever happened inside it.
         let delivered = self.state.prev_torque.dot(dq);
-        let leak = self.work.level.kinetic_energy() - self.state.prev_kinetic - delivered;
+        let mut leak = self.work.level.kinetic_energy() - self.state.prev_kinetic - delivered;
+        if barrier {
+            // W_{b,i} = τ_bᵀ Q_i Δq: the barrier's power into the level is an
+            // external port, not a leak (docs/tanks.md §9).
+            let share = self.state.prev_barrier.dot(dq);
+            leak -= share;
+            self.work.booking.barrier = share;
+        }
         self.work.booking.delivered = delivered;
         self.work.booking.leak = leak;
         if !self.uses_tank {
@@ -95,8 +110,19 @@ where
         Ok((port, leak))
     }
 
-    fn commit(&mut self, h: T, measured: bool, scale: T) {
+    fn commit(&mut self, h: T, measured: bool, scale: T, barrier: Option<&SVector<T, N>>) {
         self.state.prev_torque = self.work.torque * scale;
+        if let Some(tau) = barrier {
+            // Q_iᵀ τ_b = J̄_iᵀ (Z_i τ_b) above the last level, P_rᵀ τ_b on it
+            // (an inactive level has Z_i = 0: no share). N- and M-vectors
+            // only, no N×N temporary.
+            let level = &self.work.level;
+            self.state.prev_barrier = if level.is_last() {
+                level.p().tr_mul(tau)
+            } else {
+                level.jbar().tr_mul(&level.zt_raw().tr_mul(tau))
+            };
+        }
         self.state.prev_xhat = self.state.xhat;
         self.state.prev_kinetic = self.work.level.kinetic_energy();
         if self.uses_tank {

@@ -40,6 +40,14 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// of the last evaluation.
     pub(super) barrier: Option<JointLimitBarrier<T, N>>,
     pub(super) barrier_torque: SVector<T, N>,
+    /// `τ_b` of the last committed step, if a barrier was set then (held
+    /// over the period the next step books, docs/tanks.md §9).
+    pub(super) barrier_held: Option<SVector<T, N>>,
+    /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
+    /// added to `barrier_unpaid` by the commit of the step).
+    pub(super) barrier_pending: T,
+    /// `Σ max(0, e_b)` no tank paid since the last reset \[J\].
+    pub(super) barrier_unpaid: T,
     pub(super) hierarchy: Hierarchy<T, N>,
     pub(super) dynamics: Dynamics<T, N>,
     pub(super) output: Output<T, N>,
@@ -102,6 +110,9 @@ where
             prev_applied: None,
             barrier: None,
             barrier_torque: SVector::zeros(),
+            barrier_held: None,
+            barrier_pending: T::zero(),
+            barrier_unpaid: T::zero(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -222,6 +233,7 @@ where
         self.evaluated = false;
         self.prev_q = None;
         self.prev_applied = None;
+        self.barrier_unpaid = T::zero();
         let zero = SVector::zeros();
         self.levels
             .try_each(|_, l| l.evaluate_task(model, q, &zero))?;
@@ -281,9 +293,17 @@ where
         if let Some(lim) = self.limits {
             self.limit(&lim, &mut scales, h);
         }
+        let held = self.barrier.as_ref().map(|_| self.barrier_torque);
         self.levels.each(|i, l| {
-            l.commit(h, measured, scales.get(i).copied().unwrap_or_else(T::one));
+            l.commit(
+                h,
+                measured,
+                scales.get(i).copied().unwrap_or_else(T::one),
+                held.as_ref(),
+            );
         });
+        self.barrier_held = held;
+        self.barrier_unpaid += self.barrier_pending;
         if measured {
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
                 *g = booked;
@@ -341,25 +361,60 @@ where
             p1 += b;
             Ok::<(), Error>(())
         })?;
+        // Joint-limit barrier (crate::barrier): outside the hierarchy; its
+        // potential enters the booking below.
+        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
         // Sampled mode: book the period that just ended (docs/tanks.md §9).
         self.global_settled = None;
         self.global_unpaid = T::zero();
+        self.barrier_pending = T::zero();
+        let mut barrier_booking = None;
         if period.is_some() {
-            let dq = match (self.accounting, self.prev_q.as_ref()) {
-                (Accounting::Euler, _) | (_, None) => None,
-                (_, Some(prev)) => Some(q - prev),
+            let (dq, prev) = match (self.accounting, self.prev_q.as_ref()) {
+                (Accounting::Euler, _) | (_, None) => (None, None),
+                (_, Some(prev)) => (Some(q - prev), Some(prev)),
             };
+            let held = self.barrier_held.as_ref().filter(|_| dq.is_some());
             let (mut port, mut leak) = (T::zero(), T::zero());
             let accounting = self.accounting;
             self.levels.try_each(|_, l| {
-                let (a, b) = l.settle(dq.as_ref(), accounting)?;
+                let (a, b) = l.settle(dq.as_ref(), accounting, held.is_some())?;
                 port += a;
                 leak += b;
                 Ok::<(), Error>(())
             })?;
+            // The barrier as a port: W_b = τ_bᵀ Δq went to the levels
+            // (taken out of their leaks above); its hold error
+            // e_b = W_b + ΔV_b is what the held barrier torque generated.
+            let mut hold = T::zero();
+            if let (Some(tau), Some(dq), Some(prev)) = (held, dq.as_ref(), prev) {
+                let work = tau.dot(dq);
+                let v_prev = self
+                    .barrier
+                    .as_ref()
+                    .map_or_else(T::zero, |b| b.potential(prev));
+                let v_now = barrier.as_ref().map_or_else(T::zero, |b| b.potential);
+                hold = work + v_now - v_prev;
+                if !hold.is_finite() {
+                    return Err(Error::NonFinite(Quantity::ControllerState));
+                }
+                barrier_booking = Some((work, hold));
+            }
+            let global_pays = self.global.is_some() && self.accounting == Accounting::Storage;
+            if !global_pays {
+                // Local tanks (or no tank, or the port booking): no payer.
+                self.barrier_pending = hold.max(T::zero());
+            }
             if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
                 let debit = match self.accounting {
-                    Accounting::Storage => port + leak.max(T::zero()),
+                    Accounting::Storage => {
+                        // The global tank pays e_b, netted with the leak.
+                        let net = match barrier_booking {
+                            Some((_, e)) => leak + e,
+                            None => leak,
+                        };
+                        port + net.max(T::zero())
+                    }
                     _ => port,
                 };
                 let mut booked = *g;
@@ -385,8 +440,6 @@ where
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
-        // Joint-limit barrier (crate::barrier): outside the hierarchy.
-        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
         self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
         torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
@@ -401,7 +454,15 @@ where
             tanks: T::zero(),
             storage: T::zero(),
             coriolis_power: qd.dot(self.hierarchy.tau_mu()),
-            barrier: barrier.map(|b| b.diagnostics()),
+            barrier: barrier.map(|b| {
+                let mut diag = b.diagnostics();
+                if let Some((work, hold)) = barrier_booking {
+                    diag.work = work;
+                    diag.hold_error = hold;
+                }
+                diag.unpaid = self.barrier_unpaid + self.barrier_pending;
+                diag
+            }),
         };
         d.storage += barrier.map_or_else(T::zero, |b| b.potential);
         self.levels.each_ref(|i, l| {

@@ -323,6 +323,7 @@ where
             },
             delivered: booking.delivered,
             kinetic_leak: booking.leak,
+            barrier_work: booking.barrier,
             unpaid: booking.unpaid,
             torque_scale: T::one(),
             conditioning: self.work.level.relative_conditioning(),

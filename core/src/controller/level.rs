@@ -56,6 +56,9 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
     pub(super) prev_kinetic: T,
+    /// `Q_iᵀ τ_b` of the last committed step with a barrier (`Q_i = Z_iᵀ J̄_i`,
+    /// `Q_r = P_r`): the level's share of the held barrier torque.
+    pub(super) prev_barrier: SVector<T, N>,
 }
 
 /// What every evaluation recomputes from `(q, q̇)`, the parameters and the state.
@@ -107,6 +110,7 @@ where
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
                 prev_kinetic: T::zero(),
+                prev_barrier: SVector::zeros(),
             },
             work: Workspace {
                 level: Level::default(),

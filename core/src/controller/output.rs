@@ -38,8 +38,15 @@ pub struct LevelDiagnostics<T> {
     /// [`Controller::step`](super::Controller::step) booked the period, docs/tanks.md §9).
     pub delivered: T,
     /// Kinetic energy the level received over the last period beyond what it
-    /// delivered, `T_{i,k} − T_{i,k−1} − W_{i,k−1}` \[J\] (same condition).
+    /// delivered and beyond the joint-limit barrier's work on it,
+    /// `T_{i,k} − T_{i,k−1} − W_{i,k−1} − W_{b,i,k−1}` \[J\] (same condition).
     pub kinetic_leak: T,
+    /// The joint-limit barrier's work on the level over the last period,
+    /// `W_{b,i,k−1} = τ_{b,k−1}ᵀ Q_{i,k−1} (q_k − q_{k−1})` with
+    /// `Q_i = Z_iᵀ J̄_i` (`Q_r = P_r`; `Σ_i W_{b,i} = W_b`,
+    /// [`crate::barrier::BarrierDiagnostics::work`]) \[J\] (0 without a barrier;
+    /// docs/tanks.md §9).
+    pub barrier_work: T,
     /// The part of this cycle's debit the local tank could not pay because it
     /// was empty \[J\] (≥ 0; energy the level generated).
     pub unpaid: T,
@@ -172,6 +179,7 @@ impl<T: Real> LevelDiagnostics<T> {
             tank_power: T::zero(),
             delivered: T::zero(),
             kinetic_leak: T::zero(),
+            barrier_work: T::zero(),
             unpaid: T::zero(),
             torque_scale: T::one(),
             conditioning: None,

@@ -100,6 +100,11 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         (!self.last).then_some(&self.zt)
     }
 
+    /// `Z_iᵀ` as stored (zero on the last level and on inactive levels).
+    pub(crate) fn zt_raw(&self) -> &SMatrix<T, N, M> {
+        &self.zt
+    }
+
     /// Projector `P_i` onto the velocities that levels `1..i−1` leave free (`P_1 = I`).
     pub fn p(&self) -> &SMatrix<T, N, N> {
         &self.p

@@ -227,3 +227,64 @@ fn euler_accounting_is_the_paper_step_and_storage_books_the_port() {
             < 1e-14
     );
 }
+
+/// The barrier as a port of the sampled booking (docs/tanks.md §9): with
+/// every joint of the planar arm in a barrier zone, over one period
+/// `W_b = τ_{b,k}ᵀ Δq` is the held barrier torque's work, its shares
+/// `W_{b,i} = τ_{b,k}ᵀ Q_{i,k} Δq` sum to `W_b` to rounding
+/// (`Σ_i Q_i = I`), each level's kinetic leak is `ΔT_i − W_i − W_{b,i}`, and
+/// the hold error is `W_b + V_b(q_{k+1}) − V_b(q_k)`; for the three
+/// policies and random states.
+#[test]
+fn barrier_work_splits_over_the_levels() {
+    let model = planar_model();
+    let mut rng = Rng(0xB0B);
+    for kind in KINDS {
+        for _ in 0..20 {
+            let mut ctl = planar(kind);
+            let (q0, qd0) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
+            // Every joint 0.02 rad above a lower bound (zone 0.05 rad).
+            let lo = q0 - SVector::from_fn(|_, _| 0.02);
+            let hi = SVector::from_fn(|_, _| f64::INFINITY);
+            let b = crate::barrier::JointLimitBarrier::uniform(&lo, &hi, 0.05, 100.0, 2.0)
+                .expect("barrier");
+            ctl.set_joint_limits(Some(b));
+            ctl.reset(&model, &q0).expect("reset");
+            let a = ctl.step(&model, &q0, &qd0).expect("step").diagnostics;
+            let tau_b = ctl.barrier_torque;
+            assert!(tau_b.norm() > 1.0, "the barrier does not act: {tau_b}");
+            let dq = SVector::<f64, 6>::from_fn(|_, _| rng.sym(0.01));
+            let q1 = q0 + dq;
+            let qd1 = qd0 + SVector::from_fn(|_, _| rng.sym(0.1));
+            let Ok(out) = ctl.step(&model, &q1, &qd1) else {
+                continue; // a singular draw
+            };
+            let d = out.diagnostics;
+            let bd = d.barrier.expect("barrier diagnostics");
+            // What the controller measures: q_{k+1} − q_k (not dq: rounding).
+            let wb = tau_b.dot(&(q1 - q0));
+            assert_eq!(bd.work, wb);
+            let split: f64 = d.levels().iter().map(|l| l.barrier_work).sum();
+            let scale: f64 = 1.0 + d.levels().iter().map(|l| l.barrier_work.abs()).sum::<f64>();
+            assert!(
+                (split - wb).abs() <= 1e-10 * scale,
+                "{kind:?}: Σ W_b,i = {split} != W_b = {wb}"
+            );
+            for (i, (la, lb)) in a.levels().iter().zip(d.levels()).enumerate() {
+                let r = lb.kinetic - la.kinetic - lb.delivered - lb.barrier_work - lb.kinetic_leak;
+                assert!(
+                    r.abs() <= 1e-10 * (1.0 + la.kinetic + lb.kinetic),
+                    "level {}: {r}",
+                    i + 1
+                );
+            }
+            let hold = wb + b.potential(&q1) - b.potential(&q0);
+            assert!((bd.hold_error - hold).abs() <= 1e-12 * (1.0 + hold.abs()));
+            // Only the global tank (Storage booking) pays the hold error.
+            match kind {
+                Kind::GlobalTank => assert_eq!(bd.unpaid, 0.0),
+                _ => assert_eq!(bd.unpaid, hold.max(0.0)),
+            }
+        }
+    }
+}
