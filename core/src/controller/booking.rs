@@ -53,6 +53,25 @@ pub trait LevelBooking<T: Real, const N: usize> {
     fn set_ledger(&mut self, ledger: (Option<T>, T));
 }
 
+impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp> {
+    /// Keeps the level's share of the held barrier torque,
+    /// `Q_iᵀ τ_b = J̄_iᵀ (Z_i τ_b)` above the last level, `P_rᵀ τ_b` on it (an
+    /// inactive level has `Z_i = 0`: no share), written in place: an
+    /// `m_i`-vector temporary, no `N × N` one. Out of line: a step without
+    /// barrier does not carry its frame.
+    #[inline(never)]
+    fn remember_barrier_share(&mut self, tau: &SVector<T, N>) {
+        let level = &self.work.level;
+        let (one, zero) = (T::one(), T::zero());
+        if level.is_last() {
+            self.state.prev_barrier.gemv_tr(one, level.p(), tau, zero);
+        } else {
+            let z = level.zt_raw().tr_mul(tau);
+            self.state.prev_barrier.gemv_tr(one, level.jbar(), &z, zero);
+        }
+    }
+}
+
 impl<T, const N: usize, const M: usize, Tk, Sp> LevelBooking<T, N> for TaskLevel<T, N, M, Tk, Sp>
 where
     T: Real,
@@ -113,15 +132,7 @@ where
     fn commit(&mut self, h: T, measured: bool, scale: T, barrier: Option<&SVector<T, N>>) {
         self.state.prev_torque = self.work.torque * scale;
         if let Some(tau) = barrier {
-            // Q_iᵀ τ_b = J̄_iᵀ (Z_i τ_b) above the last level, P_rᵀ τ_b on it
-            // (an inactive level has Z_i = 0: no share). N- and M-vectors
-            // only, no N×N temporary.
-            let level = &self.work.level;
-            self.state.prev_barrier = if level.is_last() {
-                level.p().tr_mul(tau)
-            } else {
-                level.jbar().tr_mul(&level.zt_raw().tr_mul(tau))
-            };
+            self.remember_barrier_share(tau);
         }
         self.state.prev_xhat = self.state.xhat;
         self.state.prev_kinetic = self.work.level.kinetic_energy();

@@ -293,16 +293,16 @@ where
         if let Some(lim) = self.limits {
             self.limit(&lim, &mut scales, h);
         }
-        let held = self.barrier.as_ref().map(|_| self.barrier_torque);
+        let held = self.barrier.as_ref().map(|_| &self.barrier_torque);
         self.levels.each(|i, l| {
             l.commit(
                 h,
                 measured,
                 scales.get(i).copied().unwrap_or_else(T::one),
-                held.as_ref(),
+                held,
             );
         });
-        self.barrier_held = held;
+        self.barrier_held = self.barrier.as_ref().map(|_| self.barrier_torque);
         self.barrier_unpaid += self.barrier_pending;
         if measured {
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
@@ -361,9 +361,6 @@ where
             p1 += b;
             Ok::<(), Error>(())
         })?;
-        // Joint-limit barrier (crate::barrier): outside the hierarchy; its
-        // potential enters the booking below.
-        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
         // Sampled mode: book the period that just ended (docs/tanks.md §9).
         self.global_settled = None;
         self.global_unpaid = T::zero();
@@ -388,16 +385,8 @@ where
             // e_b = W_b + ΔV_b is what the held barrier torque generated.
             let mut hold = T::zero();
             if let (Some(tau), Some(dq), Some(prev)) = (held, dq.as_ref(), prev) {
-                let work = tau.dot(dq);
-                let v_prev = self
-                    .barrier
-                    .as_ref()
-                    .map_or_else(T::zero, |b| b.potential(prev));
-                let v_now = barrier.as_ref().map_or_else(T::zero, |b| b.potential);
-                hold = work + v_now - v_prev;
-                if !hold.is_finite() {
-                    return Err(Error::NonFinite(Quantity::ControllerState));
-                }
+                let (work, e) = self.barrier_hold(tau, dq, q, prev)?;
+                hold = e;
                 barrier_booking = Some((work, hold));
             }
             let global_pays = self.global.is_some() && self.accounting == Accounting::Storage;
@@ -440,6 +429,8 @@ where
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
+        // Joint-limit barrier (crate::barrier): outside the hierarchy.
+        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
         self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
         torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
@@ -496,6 +487,30 @@ where
         };
         self.evaluated = true;
         Ok(())
+    }
+
+    /// The held barrier torque's work `W_b = τ_bᵀ Δq` over the last period
+    /// and its hold error `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\], with the
+    /// barrier set now on both ends (none: `V_b = 0`). Out of line: a step
+    /// without barrier does not carry its frame.
+    #[inline(never)]
+    fn barrier_hold(
+        &self,
+        tau: &SVector<T, N>,
+        dq: &SVector<T, N>,
+        q: &SVector<T, N>,
+        prev: &SVector<T, N>,
+    ) -> Result<(T, T), Error> {
+        let work = tau.dot(dq);
+        let (v_now, v_prev) = self.barrier.as_ref().map_or((T::zero(), T::zero()), |b| {
+            (b.potential(q), b.potential(prev))
+        });
+        let hold = work + v_now - v_prev;
+        if hold.is_finite() {
+            Ok((work, hold))
+        } else {
+            Err(Error::NonFinite(Quantity::ControllerState))
+        }
     }
 
     /// The safe torque for a cycle in which [`Controller::step`] or
