@@ -110,10 +110,14 @@ const JUSTIN_CEILING: Budget = Budget {
     ram: 64 * 1024,
 };
 /// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about
-/// 10 %, capped at the budget.
+/// 10 %, capped at the budget. RAM raised from 17 KiB to 18 KiB with the
+/// joint-limit barrier as a port of the sampled booking (docs/tanks.md §9):
+/// measured 16.9 KiB before it (112 B under the old ceiling), 17.3 KiB after
+/// (+160 B static: the levels' `Q_iᵀ τ_b`, `LevelDiagnostics::barrier_work`;
+/// +256 B stack: the larger diagnostics), far inside the 40 KiB budget.
 const PANDA_CEILING: Budget = Budget {
     instructions: 54_000,
-    ram: 17 * 1024,
+    ram: 18 * 1024,
 };
 
 /// The modes as a bit mask (bit `i`: level `i + 1` active).

@@ -36,6 +36,10 @@ pub trait LevelBooking<T: Real, const N: usize> {
         barrier: bool,
     ) -> Result<(T, T), Error>;
 
+    /// The barrier's work on the level booked by the last [`Self::settle`],
+    /// `W_{b,i}` \[J\] (0 if none).
+    fn barrier_work(&self) -> T;
+
     /// Commits `x̂ ← x̂ + h x̂̇` and the local tank: the Euler step, or
     /// (`measured`) the tank booked by [`Self::settle`]; remembers
     /// the applied `s τ^p_i` (`scale` `s` of the torque limits), `x̂_i`, `T_i`
@@ -127,6 +131,10 @@ where
             self.work.settled = Some(t);
         }
         Ok((port, leak))
+    }
+
+    fn barrier_work(&self) -> T {
+        self.work.booking.barrier
     }
 
     fn commit(&mut self, h: T, measured: bool, scale: T, barrier: Option<&SVector<T, N>>) {

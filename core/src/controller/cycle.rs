@@ -40,9 +40,11 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// of the last evaluation.
     pub(super) barrier: Option<JointLimitBarrier<T, N>>,
     pub(super) barrier_torque: SVector<T, N>,
-    /// `τ_b` of the last committed step, if a barrier was set then (held
-    /// over the period the next step books, docs/tanks.md §9).
-    pub(super) barrier_held: Option<SVector<T, N>>,
+    /// Whether a barrier torque `τ_b` was held over the period the next
+    /// step books (a barrier was set at the last commit; its levels' shares
+    /// `Q_iᵀ τ_b` are kept by the levels, and `Σ_i Q_i = I` gives the whole:
+    /// `W_b = Σ_i W_{b,i}`, docs/tanks.md §9).
+    pub(super) barrier_held: bool,
     /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
     /// added to `barrier_unpaid` by the commit of the step).
     pub(super) barrier_pending: T,
@@ -110,7 +112,7 @@ where
             prev_applied: None,
             barrier: None,
             barrier_torque: SVector::zeros(),
-            barrier_held: None,
+            barrier_held: false,
             barrier_pending: T::zero(),
             barrier_unpaid: T::zero(),
             hierarchy: Hierarchy::new(),
@@ -302,7 +304,7 @@ where
                 held,
             );
         });
-        self.barrier_held = self.barrier.as_ref().map(|_| self.barrier_torque);
+        self.barrier_held = held.is_some();
         self.barrier_unpaid += self.barrier_pending;
         if measured {
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
@@ -371,21 +373,22 @@ where
                 (Accounting::Euler, _) | (_, None) => (None, None),
                 (_, Some(prev)) => (Some(q - prev), Some(prev)),
             };
-            let held = self.barrier_held.as_ref().filter(|_| dq.is_some());
-            let (mut port, mut leak) = (T::zero(), T::zero());
+            let held = self.barrier_held && dq.is_some();
+            let (mut port, mut leak, mut work) = (T::zero(), T::zero(), T::zero());
             let accounting = self.accounting;
             self.levels.try_each(|_, l| {
-                let (a, b) = l.settle(dq.as_ref(), accounting, held.is_some())?;
+                let (a, b) = l.settle(dq.as_ref(), accounting, held)?;
                 port += a;
                 leak += b;
+                work += l.barrier_work();
                 Ok::<(), Error>(())
             })?;
             // The barrier as a port: W_b = τ_bᵀ Δq went to the levels
             // (taken out of their leaks above); its hold error
             // e_b = W_b + ΔV_b is what the held barrier torque generated.
             let mut hold = T::zero();
-            if let (Some(tau), Some(dq), Some(prev)) = (held, dq.as_ref(), prev) {
-                let (work, e) = self.barrier_hold(tau, dq, q, prev)?;
+            if let (true, Some(prev)) = (held, prev) {
+                let e = self.barrier_hold(work, q, prev)?;
                 hold = e;
                 barrier_booking = Some((work, hold));
             }
@@ -489,25 +492,18 @@ where
         Ok(())
     }
 
-    /// The held barrier torque's work `W_b = τ_bᵀ Δq` over the last period
-    /// and its hold error `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\], with the
-    /// barrier set now on both ends (none: `V_b = 0`). Out of line: a step
-    /// without barrier does not carry its frame.
+    /// The hold error `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\] of the held
+    /// barrier torque, whose work over the last period was `work` (`W_b`),
+    /// with the barrier set now on both ends (none: `V_b = 0`). Out of line:
+    /// a step without barrier does not carry its frame.
     #[inline(never)]
-    fn barrier_hold(
-        &self,
-        tau: &SVector<T, N>,
-        dq: &SVector<T, N>,
-        q: &SVector<T, N>,
-        prev: &SVector<T, N>,
-    ) -> Result<(T, T), Error> {
-        let work = tau.dot(dq);
+    fn barrier_hold(&self, work: T, q: &SVector<T, N>, prev: &SVector<T, N>) -> Result<T, Error> {
         let (v_now, v_prev) = self.barrier.as_ref().map_or((T::zero(), T::zero()), |b| {
             (b.potential(q), b.potential(prev))
         });
         let hold = work + v_now - v_prev;
         if hold.is_finite() {
-            Ok((work, hold))
+            Ok(hold)
         } else {
             Err(Error::NonFinite(Quantity::ControllerState))
         }

@@ -263,8 +263,8 @@ fn barrier_work_splits_over_the_levels() {
             let bd = d.barrier.expect("barrier diagnostics");
             // What the controller measures: q_{k+1} − q_k (not dq: rounding).
             let wb = tau_b.dot(&(q1 - q0));
-            assert_eq!(bd.work, wb);
             let split: f64 = d.levels().iter().map(|l| l.barrier_work).sum();
+            assert_eq!(bd.work, split);
             let scale: f64 = 1.0 + d.levels().iter().map(|l| l.barrier_work.abs()).sum::<f64>();
             assert!(
                 (split - wb).abs() <= 1e-10 * scale,
@@ -279,11 +279,11 @@ fn barrier_work_splits_over_the_levels() {
                 );
             }
             let hold = wb + b.potential(&q1) - b.potential(&q0);
-            assert!((bd.hold_error - hold).abs() <= 1e-12 * (1.0 + hold.abs()));
+            assert!((bd.hold_error - hold).abs() <= 1e-10 * scale);
             // Only the global tank (Storage booking) pays the hold error.
             match kind {
                 Kind::GlobalTank => assert_eq!(bd.unpaid, 0.0),
-                _ => assert_eq!(bd.unpaid, hold.max(0.0)),
+                _ => assert_eq!(bd.unpaid, bd.hold_error.max(0.0)),
             }
         }
     }
