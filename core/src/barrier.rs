@@ -227,8 +227,10 @@ pub struct BarrierDiagnostics<T> {
     pub dissipation: T,
     /// Sampled mode ([`crate::controller::Controller::step`] with a measured
     /// booking): the held barrier torque's work on the robot over the last
-    /// period, `W_b = τ_{b,k−1}ᵀ (q_k − q_{k−1})` \[J\] (0 if the period was
-    /// not booked).
+    /// period, `W_b = τ_{b,k−1}ᵀ (q_k − q_{k−1})` \[J\], booked as the sum of
+    /// the levels' shares `Σ_i W_{b,i}`
+    /// ([`crate::controller::LevelDiagnostics::barrier_work`], equal to
+    /// rounding) (0 if the period was not booked).
     pub work: T,
     /// Sampled mode: the hold error of the last period,
     /// `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\] (`V_b` of the barrier set
