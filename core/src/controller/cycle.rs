@@ -40,6 +40,16 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// of the last evaluation.
     pub(super) barrier: Option<JointLimitBarrier<T, N>>,
     pub(super) barrier_torque: SVector<T, N>,
+    /// Whether a barrier torque `τ_b` was held over the period the next
+    /// step books (a barrier was set at the last commit; its levels' shares
+    /// `Q_iᵀ τ_b` are kept by the levels, and `Σ_i Q_i = I` gives the whole:
+    /// `W_b = Σ_i W_{b,i}`, docs/tanks.md §9).
+    pub(super) barrier_held: bool,
+    /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
+    /// added to `barrier_unpaid` by the commit of the step).
+    pub(super) barrier_pending: T,
+    /// `Σ max(0, e_b)` no tank paid since the last reset \[J\].
+    pub(super) barrier_unpaid: T,
     pub(super) hierarchy: Hierarchy<T, N>,
     pub(super) dynamics: Dynamics<T, N>,
     pub(super) output: Output<T, N>,
@@ -102,6 +112,9 @@ where
             prev_applied: None,
             barrier: None,
             barrier_torque: SVector::zeros(),
+            barrier_held: false,
+            barrier_pending: T::zero(),
+            barrier_unpaid: T::zero(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -222,6 +235,7 @@ where
         self.evaluated = false;
         self.prev_q = None;
         self.prev_applied = None;
+        self.barrier_unpaid = T::zero();
         let zero = SVector::zeros();
         self.levels
             .try_each(|_, l| l.evaluate_task(model, q, &zero))?;
@@ -281,9 +295,17 @@ where
         if let Some(lim) = self.limits {
             self.limit(&lim, &mut scales, h);
         }
+        let held = self.barrier.as_ref().map(|_| &self.barrier_torque);
         self.levels.each(|i, l| {
-            l.commit(h, measured, scales.get(i).copied().unwrap_or_else(T::one));
+            l.commit(
+                h,
+                measured,
+                scales.get(i).copied().unwrap_or_else(T::one),
+                held,
+            );
         });
+        self.barrier_held = held.is_some();
+        self.barrier_unpaid += self.barrier_pending;
         if measured {
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
                 *g = booked;
@@ -344,22 +366,47 @@ where
         // Sampled mode: book the period that just ended (docs/tanks.md §9).
         self.global_settled = None;
         self.global_unpaid = T::zero();
+        self.barrier_pending = T::zero();
+        let mut barrier_booking = None;
         if period.is_some() {
-            let dq = match (self.accounting, self.prev_q.as_ref()) {
-                (Accounting::Euler, _) | (_, None) => None,
-                (_, Some(prev)) => Some(q - prev),
+            let (dq, prev) = match (self.accounting, self.prev_q.as_ref()) {
+                (Accounting::Euler, _) | (_, None) => (None, None),
+                (_, Some(prev)) => (Some(q - prev), Some(prev)),
             };
-            let (mut port, mut leak) = (T::zero(), T::zero());
+            let held = self.barrier_held && dq.is_some();
+            let (mut port, mut leak, mut work) = (T::zero(), T::zero(), T::zero());
             let accounting = self.accounting;
             self.levels.try_each(|_, l| {
-                let (a, b) = l.settle(dq.as_ref(), accounting)?;
+                let (a, b) = l.settle(dq.as_ref(), accounting, held)?;
                 port += a;
                 leak += b;
+                work += l.barrier_work();
                 Ok::<(), Error>(())
             })?;
+            // The barrier as a port: W_b = τ_bᵀ Δq went to the levels
+            // (taken out of their leaks above); its hold error
+            // e_b = W_b + ΔV_b is what the held barrier torque generated.
+            let mut hold = T::zero();
+            if let (true, Some(prev)) = (held, prev) {
+                let e = self.barrier_hold(work, q, prev)?;
+                hold = e;
+                barrier_booking = Some((work, hold));
+            }
+            let global_pays = self.global.is_some() && self.accounting == Accounting::Storage;
+            if !global_pays {
+                // Local tanks (or no tank, or the port booking): no payer.
+                self.barrier_pending = hold.max(T::zero());
+            }
             if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
                 let debit = match self.accounting {
-                    Accounting::Storage => port + leak.max(T::zero()),
+                    Accounting::Storage => {
+                        // The global tank pays e_b, netted with the leak.
+                        let net = match barrier_booking {
+                            Some((_, e)) => leak + e,
+                            None => leak,
+                        };
+                        port + net.max(T::zero())
+                    }
                     _ => port,
                 };
                 let mut booked = *g;
@@ -401,7 +448,15 @@ where
             tanks: T::zero(),
             storage: T::zero(),
             coriolis_power: qd.dot(self.hierarchy.tau_mu()),
-            barrier: barrier.map(|b| b.diagnostics()),
+            barrier: barrier.map(|b| {
+                let mut diag = b.diagnostics();
+                if let Some((work, hold)) = barrier_booking {
+                    diag.work = work;
+                    diag.hold_error = hold;
+                }
+                diag.unpaid = self.barrier_unpaid + self.barrier_pending;
+                diag
+            }),
         };
         d.storage += barrier.map_or_else(T::zero, |b| b.potential);
         self.levels.each_ref(|i, l| {
@@ -435,6 +490,23 @@ where
         };
         self.evaluated = true;
         Ok(())
+    }
+
+    /// The hold error `e_b = W_b + V_b(q_k) − V_b(q_{k−1})` \[J\] of the held
+    /// barrier torque, whose work over the last period was `work` (`W_b`),
+    /// with the barrier set now on both ends (none: `V_b = 0`). Out of line:
+    /// a step without barrier does not carry its frame.
+    #[inline(never)]
+    fn barrier_hold(&self, work: T, q: &SVector<T, N>, prev: &SVector<T, N>) -> Result<T, Error> {
+        let (v_now, v_prev) = self.barrier.as_ref().map_or((T::zero(), T::zero()), |b| {
+            (b.potential(q), b.potential(prev))
+        });
+        let hold = work + v_now - v_prev;
+        if hold.is_finite() {
+            Ok(hold)
+        } else {
+            Err(Error::NonFinite(Quantity::ControllerState))
+        }
     }
 
     /// The safe torque for a cycle in which [`Controller::step`] or
