@@ -226,16 +226,18 @@ where
             }
             // A fadeable level that became singular between two samples
             // (it jumped past its band): fade it out now; the kinetic
-            // energy it hands on is taken from the last good cycle.
+            // energy it hands on is taken from the last good cycle. Only the
+            // decomposition reports a singular level, so the model and the
+            // tasks of the failed evaluation stand (same q, q̇).
             Err(Error::SingularLevel { level }) if self.fade_out_singular(level) => {
                 let mut before = [T::zero(); MAX_LEVELS];
                 for (b, d) in before.iter_mut().zip(self.output.diagnostics.levels()) {
                     *b = d.kinetic;
                 }
-                self.law(model, q, qd, Some(h))?;
+                self.law_from_inputs(q, qd, Some(h))?;
                 if self.pays_transfers(Some(h)) {
                     self.pay_against(&before);
-                    self.law(model, q, qd, Some(h))?;
+                    self.law_from_inputs(q, qd, Some(h))?;
                 }
             }
             Err(e) => return Err(e),
