@@ -1,4 +1,4 @@
-//! Tests of `tank.rs`.
+//! Tests of the tank.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 

@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
 
 use super::*;
+use crate::error::{Field, Site};
 use crate::model::{JUSTIN, PLANAR_ARM};
 
 fn err(site: Site, field: Field) -> Result<(), Error> {

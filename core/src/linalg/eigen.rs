@@ -1,0 +1,300 @@
+//! The symmetric eigenproblem: Householder reduction to tridiagonal form,
+//! implicit QL for the spectrum, Sturm bisection for the smallest eigenvalue.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::{finite, scale, sub_scaled};
+use crate::Real;
+
+/// Maximal number of implicit QL iterations per eigenvalue (typically 1–3
+/// are needed; 30 is the classical safe cap).
+pub const QL_MAX_ITERATIONS: usize = 30;
+
+/// Reduces symmetric `a` (upper triangle read) to tridiagonal form
+/// `Qᵀ A Q = T`, returning the diagonal `d`, the sub-diagonal `e`
+/// (`e[k]` couples `k` and `k+1`, `e[M−1] = 0`), and `Q` if `vectors`.
+///
+/// Householder step `k`: `v` (zero in `0..=k`) with `H = I − 2vvᵀ`,
+/// `S ← H S H = S − 2 v wᵀ − 2 w vᵀ` with `p = S v`, `w = p − (vᵀp) v`.
+/// The loops run over whole fixed-length columns (`v` is zero where a
+/// column lies outside the trailing block; row `k`, the only one that picks
+/// up anything outside it, is overwritten at the end of the step).
+fn tridiagonalize<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+    vectors: bool,
+) -> (SVector<T, M>, SVector<T, M>, SMatrix<T, M, M>) {
+    // Full symmetric copy from the upper triangle.
+    let mut s = SMatrix::<T, M, M>::from_fn(|i, j| {
+        let (r, c) = if i <= j { (i, j) } else { (j, i) };
+        a.get((r, c)).copied().unwrap_or_else(T::zero)
+    });
+    let mut qm = SMatrix::<T, M, M>::identity();
+    let two = T::one() + T::one();
+    for k in 0..M.saturating_sub(2) {
+        let cols = &mut s.data.0;
+        let Some(col_k) = cols.get(k) else {
+            break;
+        };
+        // Householder vector v (entries k+1..M) with H x = α e_{k+1}.
+        let mut v = [T::zero(); M];
+        for (vi, x) in v.iter_mut().zip(col_k).skip(k + 1) {
+            *vi = *x;
+        }
+        let norm = v.iter().fold(T::zero(), |acc, x| acc + *x * *x).sqrt();
+        if norm == T::zero() {
+            continue;
+        }
+        let x0 = v.get(k + 1).copied().unwrap_or_else(T::zero);
+        let alpha = if x0 >= T::zero() { -norm } else { norm };
+        if let Some(v1) = v.get_mut(k + 1) {
+            *v1 = x0 - alpha;
+        }
+        let vnorm = v.iter().fold(T::zero(), |acc, x| acc + *x * *x).sqrt();
+        if vnorm == T::zero() {
+            continue;
+        }
+        scale(&mut v, T::one() / vnorm);
+        // p = S v over the trailing columns, then w = p − (vᵀ p) v.
+        let mut w = [T::zero(); M];
+        for (col, vj) in cols.iter().zip(v.iter()).skip(k + 1) {
+            sub_scaled(&mut w, -*vj, col);
+        }
+        let kk = v
+            .iter()
+            .zip(w.iter())
+            .fold(T::zero(), |acc, (x, y)| acc + *x * *y);
+        sub_scaled(&mut w, kk, &v);
+        for ((col, vj), wj) in cols.iter_mut().zip(v.iter()).zip(w.iter()).skip(k + 1) {
+            sub_scaled(col, two * *wj, &v);
+            sub_scaled(col, two * *vj, &w);
+        }
+        // Column and row k of the reduced matrix: α at (k+1, k), zeros below.
+        if let Some(col_k) = cols.get_mut(k) {
+            for (i, x) in col_k.iter_mut().enumerate().skip(k + 1) {
+                *x = if i == k + 1 { alpha } else { T::zero() };
+            }
+        }
+        for (j, col) in cols.iter_mut().enumerate().skip(k + 1) {
+            if let Some(x) = col.get_mut(k) {
+                *x = if j == k + 1 { alpha } else { T::zero() };
+            }
+        }
+        if vectors {
+            // Q ← Q H = Q − 2 (Q v) vᵀ.
+            let mut qv = [T::zero(); M];
+            for (col, vj) in qm.data.0.iter().zip(v.iter()).skip(k + 1) {
+                sub_scaled(&mut qv, -*vj, col);
+            }
+            for (col, vj) in qm.data.0.iter_mut().zip(v.iter()).skip(k + 1) {
+                sub_scaled(col, two * *vj, &qv);
+            }
+        }
+    }
+    let d = SVector::<T, M>::from_fn(|i, _| s.get((i, i)).copied().unwrap_or_else(T::zero));
+    let e = SVector::<T, M>::from_fn(|i, _| s.get((i + 1, i)).copied().unwrap_or_else(T::zero));
+    (d, e, qm)
+}
+
+/// Implicit QL on the tridiagonal `(d, e)`, accumulating rotations into `z`
+/// if given. Returns `false` if an eigenvalue did not converge.
+///
+/// Rotation lengths use `√(f² + g²)` rather than a scaled `hypot`: entries
+/// beyond `√T::MAX` would overflow to ∞ and end as a non-finite result that
+/// the callers reject, never as a wrong finite one.
+fn tridiagonal_ql<T: Real, const M: usize>(
+    d: &mut SVector<T, M>,
+    e: &mut SVector<T, M>,
+    mut z: Option<&mut SMatrix<T, M, M>>,
+) -> bool {
+    let (d, e) = (d.as_mut_slice(), e.as_mut_slice());
+    let eps = T::default_epsilon();
+    let two = T::one() + T::one();
+    for l in 0..M {
+        let mut iter = 0;
+        loop {
+            let mut m = l;
+            while m + 1 < M {
+                let dd = at(d, m).abs() + at(d, m + 1).abs();
+                if at(e, m).abs() <= eps * dd {
+                    break;
+                }
+                m += 1;
+            }
+            if m == l {
+                break;
+            }
+            if iter == QL_MAX_ITERATIONS {
+                return false;
+            }
+            iter += 1;
+            let mut g = (at(d, l + 1) - at(d, l)) / (two * at(e, l));
+            let mut r = (g * g + T::one()).sqrt();
+            let signed_r = if g >= T::zero() { r } else { -r };
+            g = at(d, m) - at(d, l) + at(e, l) / (g + signed_r);
+            let (mut s, mut c, mut p) = (T::one(), T::one(), T::zero());
+            let mut underflow = false;
+            let mut i = m;
+            while i > l {
+                i -= 1;
+                let f = s * at(e, i);
+                let b = c * at(e, i);
+                r = (f * f + g * g).sqrt();
+                put(e, i + 1, r);
+                if r == T::zero() {
+                    put(d, i + 1, at(d, i + 1) - p);
+                    put(e, m, T::zero());
+                    underflow = true;
+                    break;
+                }
+                s = f / r;
+                c = g / r;
+                g = at(d, i + 1) - p;
+                r = (at(d, i) - g) * s + two * c * b;
+                p = s * r;
+                put(d, i + 1, g + p);
+                g = c * r - b;
+                if let Some(z) = z.as_deref_mut() {
+                    // Columns i and i+1 of the column-major storage.
+                    let Some((left, right)) = z.as_mut_slice().split_at_mut_checked((i + 1) * M)
+                    else {
+                        return false;
+                    };
+                    let zi = left.get_mut(i * M..).unwrap_or_default();
+                    let zi1 = right.get_mut(..M).unwrap_or_default();
+                    for (zk, zk1) in zi.iter_mut().zip(zi1.iter_mut()) {
+                        let (a, b) = (*zk, *zk1);
+                        *zk1 = s * a + c * b;
+                        *zk = c * a - s * b;
+                    }
+                }
+            }
+            if underflow {
+                continue;
+            }
+            put(d, l, at(d, l) - p);
+            put(e, l, g);
+            put(e, m, T::zero());
+        }
+    }
+    true
+}
+
+/// `v[i]`, or zero past the end (never, for the loop bounds used here).
+fn at<T: Real>(v: &[T], i: usize) -> T {
+    v.get(i).copied().unwrap_or_else(T::zero)
+}
+
+/// `v[i] = x` (no-op past the end).
+fn put<T: Real>(v: &mut [T], i: usize, x: T) {
+    if let Some(s) = v.get_mut(i) {
+        *s = x;
+    }
+}
+
+/// Eigen-decomposition `A = V diag(λ) Vᵀ` of a symmetric matrix (only the
+/// upper triangle of `a` is read); `V` is orthogonal.
+///
+/// Returns `None` if `a` is not finite or an eigenvalue did not converge
+/// within [`QL_MAX_ITERATIONS`] iterations.
+pub fn symmetric_eigen<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+) -> Option<(SVector<T, M>, SMatrix<T, M, M>)> {
+    if !finite(a) {
+        return None;
+    }
+    let (mut d, mut e, mut q) = tridiagonalize(a, true);
+    let ok = tridiagonal_ql(&mut d, &mut e, Some(&mut q)) && finite(&d) && finite(&q);
+    ok.then_some((d, q))
+}
+
+/// Eigenvalues of a symmetric matrix (unordered; see [`symmetric_eigen`]).
+pub fn symmetric_eigenvalues<T: Real, const M: usize>(
+    a: &SMatrix<T, M, M>,
+) -> Option<SVector<T, M>> {
+    if !finite(a) {
+        return None;
+    }
+    let (mut d, mut e, _) = tridiagonalize(a, false);
+    let ok = tridiagonal_ql(&mut d, &mut e, None) && finite(&d);
+    ok.then_some(d)
+}
+
+/// Bisection steps of [`min_eigenvalue`] at most (the loop stops earlier,
+/// once the bracket is `ε` times the Gershgorin width).
+pub const BISECTION_MAX_STEPS: usize = 64;
+
+/// Smallest eigenvalue of a symmetric matrix (only the upper triangle is
+/// read): Householder reduction to tridiagonal `(d, e)`, then bisection of the
+/// Gershgorin interval `[lo, hi]` on the Sturm count
+///
+/// ```text
+/// ν(x) = #{i : qᵢ < 0},  q₀ = d₀ − x,  qᵢ = dᵢ − x − eᵢ₋₁² / qᵢ₋₁,
+/// ```
+///
+/// the number of eigenvalues below `x`, until the bracket is `ε (hi − lo)`
+/// wide (at most [`BISECTION_MAX_STEPS`] steps of `O(M)`, no square roots):
+/// the absolute accuracy of a backward-stable solver, for a fraction of the
+/// cost of the full spectrum. `None` if `a` is not finite.
+pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T> {
+    if M == 1 {
+        return a.get((0, 0)).copied().filter(|v| v.is_finite());
+    }
+    if !finite(a) {
+        return None;
+    }
+    let (d, e, _) = tridiagonalize(a, false);
+    let (d, e) = (d.as_slice(), e.as_slice());
+    // Gershgorin bounds of the tridiagonal: |e_{i−1}| + |e_i| around d_i.
+    let mut lo = T::max_value()?;
+    let mut hi = -lo;
+    let mut prev = T::zero();
+    for (di, ei) in d.iter().zip(e) {
+        let r = prev + ei.abs();
+        lo = lo.min(*di - r);
+        hi = hi.max(*di + r);
+        prev = ei.abs();
+    }
+    let width = hi - lo;
+    if !width.is_finite() {
+        return None;
+    }
+    let eps = T::default_epsilon();
+    let pivmin = eps * width.max(hi.abs());
+    // Whether `ν(x) ≥ 1`, i.e. some pivot `qᵢ` is negative: the recurrence
+    // stops at the first one (the pivots before it, and so the answer, are
+    // those of the full count).
+    let any_below = |x: T| -> bool {
+        let mut q = T::one();
+        let mut e_prev = T::zero();
+        for (di, ei) in d.iter().zip(e) {
+            q = *di
+                - x
+                - if q == T::zero() {
+                    T::zero()
+                } else {
+                    e_prev * e_prev / q
+                };
+            if q.abs() < pivmin {
+                q = -pivmin;
+            }
+            if q < T::zero() {
+                return true;
+            }
+            e_prev = *ei;
+        }
+        false
+    };
+    let two = T::one() + T::one();
+    for _ in 0..BISECTION_MAX_STEPS {
+        if hi - lo <= eps * width {
+            break;
+        }
+        let mid = lo + (hi - lo) / two;
+        if any_below(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(lo + (hi - lo) / two)
+}
