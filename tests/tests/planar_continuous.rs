@@ -130,13 +130,13 @@ fn planar_table1_energy_and_hierarchy() {
     // Classical: energy generated on the total and on levels 2-5 (docs/experiments.md §1
     // reference: 0.055 J total, 0.418, 0.270, 0.040, 0.007 J).
     assert!(
-        fc.energy_generated > 0.05,
+        (fc.energy_generated - 0.055).abs() < 1e-3,
         "classical total rise {}",
         fc.energy_generated
     );
     for (got, want) in rc.iter().zip([0.418, 0.270, 0.040, 0.007]) {
         assert!(
-            (got - want).abs() < 2e-3,
+            (got - want).abs() < 1e-3,
             "classical level rise {got} vs {want}"
         );
     }

@@ -360,7 +360,6 @@ where
 mod booking;
 mod decoupling;
 mod discrete_tanks;
-mod figures;
 mod limits;
 mod passivity;
 mod precision;
