@@ -51,9 +51,11 @@ fn justin_sampled_generates_only_what_it_reports() {
                 i + 1
             );
         }
-        // The booking removes most of what the Euler tank generates (level 2:
-        // measured 0.095 J -> 0.0087 J at 1 kHz, 0.85 J -> 0.074 J at 250 Hz).
-        assert!(f.level_energy_generated[1] < 0.2 * euler.level_energy_generated[1]);
+        // The booking removes almost all of what the Euler tank generates
+        // (level 2: measured 0.095 J -> 3.8e-6 J at 1 kHz, 0.85 J -> 9.6e-4 J
+        // at 250 Hz; with `x̂` integrated by Euler inside the booking it kept
+        // 0.0087 and 0.074 J, docs/tanks.md §9).
+        assert!(f.level_energy_generated[1] < 2e-3 * euler.level_energy_generated[1]);
         // Level 1 (no tank) still tracks.
         assert!(f.final_task_error[0] < 1e-3);
 

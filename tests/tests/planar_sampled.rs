@@ -31,10 +31,12 @@ fn sampled(kind: Kind, rate: f64, accounting: &str) -> (Figures, Vec<f64>, f64) 
     (figures(&r), unpaid, global)
 }
 
-/// Local tanks at 1 kHz and 250 Hz: every tank level's storage rise is
-/// bounded by what its tank could not pay (and is rounding only where the
-/// tank always could); the paper's Euler tank generates energy (the bug the
-/// booking removes). Global tank: the total storage does not rise.
+/// Local tanks at 1 kHz and 250 Hz: no tank ever fails to pay and no tank
+/// level's storage rises by more than 1e-6 J (rounding: measured ≤ 7e-16 J);
+/// the paper's Euler tank generates energy (the bug the booking removes).
+/// With `x̂` integrated by Euler inside the booking, the level-5 tank ran
+/// empty at 250 Hz and level 5 rose by 3.7e-3 J (docs/tanks.md §9).
+/// Global tank: the total storage does not rise.
 #[test]
 fn measured_booking_generates_nothing() {
     for rate in [1000.0, 250.0] {
@@ -52,21 +54,10 @@ fn measured_booking_generates_nothing() {
         // Euler: the held torque generates energy on level 2 (measured
         // 0.031 J at 1 kHz, 0.12 J at 250 Hz).
         assert!(euler.level_energy_generated[1] > 1e-2);
-        let levels = f.level_energy_generated.iter().zip(&unpaid).enumerate();
-        for (i, (&rise, &unpaid)) in levels.skip(1) {
-            assert!(
-                rise <= unpaid + 1e-9,
-                "{rate} Hz level {}: rise {rise} > unpaid {unpaid}",
-                i + 1
-            );
-            if unpaid == 0.0 {
-                assert!(rise <= 1e-6, "{rate} Hz level {}: rise {rise}", i + 1);
-            }
+        for (i, &rise) in f.level_energy_generated.iter().enumerate().skip(1) {
+            assert!(rise <= 1e-6, "{rate} Hz level {}: rise {rise}", i + 1);
         }
-        if rate == 1000.0 {
-            // At 1 kHz every tank can always pay: no level generates anything.
-            assert!(unpaid.iter().all(|&u| u == 0.0), "{unpaid:?}");
-        }
+        assert!(unpaid.iter().all(|&u| u == 0.0), "{unpaid:?}");
         // Tracking still works: level 1 converges as with the Euler tank.
         assert!(f.final_task_error[0] < 1e-3, "{:?}", f.final_task_error);
 
