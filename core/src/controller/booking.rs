@@ -142,10 +142,15 @@ where
         if let Some(tau) = barrier {
             self.remember_barrier_share(tau);
         }
-        self.state.prev_xhat = self.state.xhat;
+        self.state.prev_xhat = self.work.xhat;
         self.state.prev_kinetic = self.work.level.kinetic_energy();
+        self.state.prev_motion = None;
         if self.uses_tank {
-            self.state.xhat += self.work.xhat_dot * h;
+            self.state.xhat = self.work.xhat + self.work.xhat_dot * h;
+            if measured && self.work.level.is_active() {
+                self.state.prev_motion = Some(self.work.level.kappa() * h);
+                self.state.prev_jbar = *self.work.level.jbar();
+            }
         }
         if measured {
             if let (Some(tank), Some(booked)) = (self.state.tank.as_mut(), self.work.settled.take())
@@ -164,6 +169,7 @@ where
         self.work.level.set_active(true);
         self.state.unpaid_transfer = T::zero();
         self.state.xhat = self.work.level.task.x;
+        self.state.prev_motion = None;
         if let Some(t) = self.state.tank.as_mut() {
             t.reset();
         }

@@ -351,10 +351,15 @@ where
             Some(i) => self.levels.control_ref(i).map_or(0, |l| l.dim()),
             None => 0,
         };
+        let (dq, prev) = match (period, self.accounting, self.prev_q.as_ref()) {
+            (None, _, _) | (_, Accounting::Euler, _) | (_, _, None) => (None, None),
+            (Some(_), _, Some(prev)) => (Some(q - prev), Some(prev)),
+        };
         let ctx = LawContext {
             chol: self.hierarchy.mass_cholesky(),
             mass: &self.dynamics.mass,
             free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
+            dq: dq.as_ref(),
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());
         self.levels.try_each(|_, l| {
@@ -369,10 +374,6 @@ where
         self.barrier_pending = T::zero();
         let mut barrier_booking = None;
         if period.is_some() {
-            let (dq, prev) = match (self.accounting, self.prev_q.as_ref()) {
-                (Accounting::Euler, _) | (_, None) => (None, None),
-                (_, Some(prev)) => (Some(q - prev), Some(prev)),
-            };
             let held = self.barrier_held && dq.is_some();
             let (mut port, mut leak, mut work) = (T::zero(), T::zero(), T::zero());
             let accounting = self.accounting;

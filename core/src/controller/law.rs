@@ -26,6 +26,9 @@ pub struct LawContext<'a, T: Real, const N: usize> {
     pub(super) mass: &'a SMatrix<T, N, N>,
     /// Joints the levels above the last leave free, `n − Σ_{i<r} m_i`.
     pub(super) free: usize,
+    /// `Δq = q_k − q_{k−1}` of the period the measured booking books
+    /// (`None`: no booking this cycle).
+    pub(super) dq: Option<&'a SVector<T, N>>,
 }
 
 /// The per-level law through which [`Controller`] evaluates a level.
@@ -151,6 +154,16 @@ where
     }
 
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
+        self.work.xhat = self.state.xhat;
+        if let (Some(dq), Some(motion), true) = (
+            ctx.dq,
+            self.state.prev_motion.as_ref(),
+            self.work.level.is_active(),
+        ) {
+            // The level's motion over the period as measured, `J̄_i Δq`,
+            // in place of its Euler estimate `h κ_{i,k−1}` (docs/tanks.md §9).
+            self.work.xhat += self.state.prev_jbar * dq - motion;
+        }
         if !self.work.level.is_active() {
             // Faded out: the spring keeps its energy (at x̂, frozen, on tank
             // levels), the level neither follows nor fills its tank:
@@ -158,7 +171,7 @@ where
             // `Λ_i`, which does not exist here) for the free-motion damping
             // (`faded_damping`); a constant design is evaluated as usual.
             let at = if self.uses_tank {
-                self.state.xhat
+                self.work.xhat
             } else {
                 self.work.level.task.x
             };
@@ -196,11 +209,11 @@ where
             let (v, g) = self
                 .params
                 .spring
-                .potential(&self.state.xhat, &self.params.reference);
+                .potential(&self.work.xhat, &self.params.reference);
             self.work.potential = v;
             self.work.spring_gradient = g;
             let kp = self.params.drift.unwrap_or_else(SMatrix::zeros);
-            self.work.drift_compensated = self.work.level.w() + kp * (x - self.state.xhat);
+            self.work.drift_compensated = self.work.level.w() + kp * (x - self.work.xhat);
             let kappa = *self.work.level.kappa();
             let dk = self.work.damping_matrix * kappa;
             self.work.p0 = kappa.dot(&dk);
@@ -303,7 +316,7 @@ where
             alpha: flow.map_or_else(T::zero, |f| f.alpha),
             task_error: self.params.spring.error(&x, &self.params.reference),
             deviation: if self.uses_tank {
-                (self.state.xhat - x).norm()
+                (self.work.xhat - x).norm()
             } else {
                 T::zero()
             },

@@ -56,6 +56,14 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
     pub(super) prev_kinetic: T,
+    /// `h κ_i` of the last committed step: the part of `x̂_i`'s Euler
+    /// step that the next measured booking replaces by the measured
+    /// `J̄_i Δq` (`None`: the level did not integrate `κ_i` then).
+    pub(super) prev_motion: Option<SVector<T, M>>,
+    /// `J̄_i` of the last committed step: the measured level motion of the
+    /// period is `J̄_{i,k} Δq_k`, in the coordinates the held force `F_{i,k}`
+    /// worked in (`W_{i,k} = F_{i,k}ᵀ J̄_{i,k} Δq_k`).
+    pub(super) prev_jbar: SMatrix<T, M, N>,
     /// `Q_iᵀ τ_b` of the last committed step with a barrier (`Q_i = Z_iᵀ J̄_i`,
     /// `Q_r = P_r`): the level's share of the held barrier torque.
     pub(super) prev_barrier: SVector<T, N>,
@@ -66,6 +74,9 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
 pub(super) struct Workspace<T: Real, const N: usize, const M: usize> {
     /// The hierarchy's quantities of the level (its mode included).
     pub(super) level: Level<T, N, M>,
+    /// `x̂_i` of this cycle: the state's, with the measured level motion of
+    /// the last period in place of its Euler estimate (docs/tanks.md §9).
+    pub(super) xhat: SVector<T, M>,
     /// `D_i` of this cycle.
     pub(super) damping_matrix: SMatrix<T, M, M>,
     /// `G_i = (∂V_i/∂x)ᵀ` at `x̂_i` (tank levels) or `x_i`.
@@ -110,10 +121,13 @@ where
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
                 prev_kinetic: T::zero(),
+                prev_motion: None,
+                prev_jbar: SMatrix::zeros(),
                 prev_barrier: SVector::zeros(),
             },
             work: Workspace {
                 level: Level::default(),
+                xhat: SVector::zeros(),
                 damping_matrix: SMatrix::zeros(),
                 spring_gradient: SVector::zeros(),
                 potential: T::zero(),
@@ -236,6 +250,7 @@ where
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         self.state.xhat = xhat;
+        self.state.prev_motion = None;
         Ok(())
     }
 

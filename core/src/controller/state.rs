@@ -86,6 +86,7 @@ where
             t.set_energy(clamped)?;
         }
         self.state.xhat = xhat;
+        self.state.prev_motion = None;
         Ok(())
     }
 
