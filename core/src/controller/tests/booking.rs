@@ -288,3 +288,41 @@ fn barrier_work_splits_over_the_levels() {
         }
     }
 }
+
+/// With the measured booking `x̂_i` moves by the measured level motion
+/// `J̄_{i,k} Δq_k` (docs/tanks.md §9): for a loaded spring at rest (`κ = ŵ = 0`,
+/// so `x̂̇ = 0`) the port debit `W + ΔV` of a period is exactly the hold error
+/// `½ δᵀ K δ`, `δ = J̄_{i,k} Δq`, three orders below the work `W` the spring
+/// delivered (with `x̂` advanced by `h x̂̇ = 0` the debit would be all of `W`).
+#[test]
+fn measured_xhat_cancels_the_held_spring_work() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let zero = SVector::<f64, 6>::zeros();
+    let mut c = planar(Kind::LocalTanks);
+    c.reset(&model, &q0).expect("reset");
+    let r = *c.levels().1.reference() + SVector::repeat(0.05);
+    c.levels_mut().1.set_reference(r).expect("reference");
+    let o1 = *c.step(&model, &q0, &zero).expect("step");
+    let jbar = *c.levels().1.hierarchy().jbar();
+    let k = c.levels().1.spring().stiffness();
+    let v1 = o1.diagnostics.levels()[1].potential;
+    let tau = *c.levels().1.projected_torque();
+    let dq = SVector::<f64, 6>::from_fn(|i, _| 1e-4 * (1.0 + i as f64));
+    let o2 = *c.step(&model, &(q0 + dq), &zero).expect("step");
+    let l = o2.diagnostics.levels()[1];
+    assert!((l.delivered - tau.dot(&dq)).abs() < 1e-15);
+    let port = l.delivered + l.potential - v1;
+    let delta = jbar * dq;
+    let hold = 0.5 * delta.dot(&(k * delta));
+    assert!(
+        l.delivered.abs() > 1e3 * hold,
+        "W {} hold {hold}",
+        l.delivered
+    );
+    assert!(
+        (port - hold).abs() < 1e-9 * l.delivered.abs(),
+        "W + ΔV = {port:e}, ½δᵀKδ = {hold:e}, W = {:e}",
+        l.delivered
+    );
+}
