@@ -80,9 +80,17 @@
 //!    since `p` is affine in `β`, `β = (p* − p0)/p1` (one division, clamped to
 //!    `[0, β_n]`, only when `p1 < 0`, i.e. when a smaller `β` drains less).
 //!    Then `Ė = max(p(β), p*)`: the tank lands exactly on `E_min`.
-//! 3. **Below the threshold.** If `E_k ≤ E_min`, then `β = 0`, so
-//!    `p = p0 ≥ 0` and the tank only fills; the tank never pays out there:
-//!    `Ė = max(p0, 0)`.
+//! 3. **At or below the threshold.** If `E_k ≤ E_min`, then `β = 0`, so
+//!    `p = p0 ≥ 0` and the tank only fills — unless this period's inflow
+//!    lifts it above the threshold (`E_k + h p0 > E_min`, `p1 < 0`): then
+//!    the excess may be spent with the switch clutch (`δ = 0`; a ramp is
+//!    continuous at `E_min` and keeps `β = 0`): `β = (p* − p0)/p1` with
+//!    `p* = (E_min − E_k)/h` (clamped to `[0, 1]`), and the tank lands on `E_min`.
+//!    On the threshold this is the sliding clutch `β = −p0/p1` of the
+//!    continuous law; without it a sampled tank at `E_min` alternates
+//!    between `β = 0` and a full scaled payout every other period (a
+//!    period-2 chatter of the torque). The tank never pays out below `E_k`
+//!    there: `Ė ≥ 0`.
 //! 4. **Valve clamp.** If `p > 0` and `E_k ≥ E_max` or `E_k + h p > E_max`,
 //!    the valve discards the excess: `Ė = (E_max − E_k)/h` and
 //!    `α = 1 − Ė/p ∈ (0, 1]` (the fraction of the inflow that is dissipated),
@@ -344,7 +352,8 @@ impl<T: Real> Tank<T> {
 
     /// Discrete-time law over one control period `h` \[s\] from the stored
     /// energy (module docs, steps 1–4): nominal clutch, scaled down when a
-    /// full step would cross `E^min`, no payout at or below `E^min`, valve
+    /// full step would cross `E^min`, at or below `E^min` no payout beyond
+    /// this period's inflow above it (the sliding clutch), valve
     /// opened so that the tank lands on `E^max`.
     ///
     /// Does not change the tank; apply the result with [`Tank::commit`] and
@@ -388,7 +397,18 @@ impl<T: Real> Tank<T> {
                 floor = Some(target);
             }
         } else {
-            // 3. At or below E_min: beta_n = 0, no payout.
+            // 3. At or below E_min: no payout. With the switch (δ = 0), if
+            //    this period's inflow p0 lifts the tank above E_min, the
+            //    excess may be spent: the tank lands on E_min instead of
+            //    switching between β = 0 and a full payout every other
+            //    period (the sampled sliding regime; E_min itself stays a
+            //    reserve the plan never spends). A ramp is continuous at
+            //    E_min (β = 0 there) and does not chatter.
+            let target = (e_min - e) / h;
+            if self.params.ramp == zero && p1 < zero && p0 > target {
+                beta = clamp((target - p0) / p1, zero, one);
+                power = p0 + beta * p1;
+            }
             floor = Some(zero);
         }
         if !power.is_finite() {

@@ -310,14 +310,24 @@ fn check_step<T: Real + Debug>(
     prop_assert!(f.beta >= zero && f.beta <= one);
     prop_assert!(f.alpha >= zero && f.alpha <= one);
     let beta_n = tank.clutch(e);
-    prop_assert!(f.beta <= beta_n);
     prop_assert_eq!(f.power, p0 + f.beta * p1);
+    // At or below E_min the tank pays out only the excess of this period's
+    // inflow over E_min (β ≤ the clutch at the predicted energy), so that it
+    // lands on E_min; otherwise β = 0 there (15).
+    let slides = e <= e_min && tank.params().ramp() == zero && p1 < zero && p0 > (e_min - e) / h;
+    if slides {
+        let landing = e + h * f.power;
+        let tol = (e_max + h * (p0.abs() + p1.abs())) * c(8.0) * eps::<T>();
+        prop_assert!(landing >= e_min - tol, "{:?} -> {:?}", e, landing);
+    } else {
+        prop_assert!(f.beta <= beta_n);
+    }
     // β = β_n unless the nominal step would cross E_min
     let crosses = e > e_min && e + h * (p0 + beta_n * p1) < e_min;
-    if !crosses {
+    if !crosses && !slides {
         prop_assert_eq!(f.beta, beta_n);
     }
-    if e <= e_min {
+    if e <= e_min && !slides {
         prop_assert_eq!(f.beta, zero);
     }
     // rate = (1 − α) p up to rounding, except where the tank withholds
@@ -399,9 +409,11 @@ fn drain_and_fill<T: Real + Debug>() {
     let mut tank = Tank::new(params::<T>(1.0, 0.2, 2.0, 0.0).unwrap());
     let h: T = c(1e-3);
     // payout 10 W: after ~80 steps the tank reaches E_min; from then on it
-    // alternates between filling by p0 at E_min (β = 0) and a scaled step
-    // back onto E_min
-    for _ in 0..1000 {
+    // slides on E_min, spending exactly the inflow p0 (β = p0/|p1|, the
+    // discrete Filippov clutch), instead of alternating between β = 0 and a
+    // scaled step
+    let beta_eq = 0.5 / 10.5;
+    for k in 0..1000 {
         let e = tank.energy();
         let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
         tank.commit(&f, h);
@@ -409,13 +421,20 @@ fn drain_and_fill<T: Real + Debug>() {
         if f.beta > T::zero() && f.beta < T::one() {
             assert_eq!(tank.energy(), c(0.2), "scaled from {e:?}");
         }
+        if k > 100 {
+            let b = f.beta.to_subset().unwrap_or(f64::NAN);
+            assert!((b - beta_eq).abs() < 1e-4, "step {k}: β = {b}, not sliding");
+        }
     }
-    assert!(tank.energy() <= c(0.2 + 0.5e-3 * 1.001));
-    tank.set_energy(c(0.2)).unwrap();
-    // at E_min: β = 0, only p0 = 0.5 W flows in
+    assert_eq!(tank.energy(), c(0.2));
+    // at E_min: β = β_eq, the tank neither fills nor pays
     let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
-    assert_eq!(f.beta, T::zero());
-    assert_eq!(f.rate, c(0.5));
+    assert!((f.beta.to_subset().unwrap_or(f64::NAN) - beta_eq).abs() < 1e-6);
+    assert!(f.rate.abs() <= c::<T>(16.0) * eps::<T>());
+    // below it, p0 refills the deficit first: β = 0 while h p0 cannot
+    tank.set_energy(c(0.1)).unwrap();
+    let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
+    assert_eq!((f.beta, f.rate), (T::zero(), c(0.5)));
     // filling stops at E_max with the valve
     for _ in 0..10_000 {
         let f = tank.plan(c(1000.0), c(0.0), h).unwrap();
@@ -427,7 +446,7 @@ fn drain_and_fill<T: Real + Debug>() {
 }
 
 /// The Filippov clutch on `E == E^min` (δ = 0), the switching functions
-/// and the thresholds; `plan` keeps the discrete-time law (β = 0 there).
+/// and the thresholds; `plan` slides on it the same way.
 fn filippov_sliding<T: Real + Debug>() {
     let tank = Tank::new(params::<T>(0.5, 0.5, 2.0, 0.0).unwrap());
     let (zero, one) = (T::zero(), T::one());
@@ -459,9 +478,11 @@ fn filippov_sliding<T: Real + Debug>() {
     let ramped = Tank::new(params::<T>(0.5, 0.5, 2.0, 0.1).unwrap());
     let f = ramped.evaluate(c(0.5), c(0.5), c(-2.0));
     assert_eq!((f.beta, f.rate), (zero, c(0.5)));
-    // The discrete-time law is unchanged on the threshold.
+    // The discrete-time law on the threshold is the same sliding clutch:
+    // β = −p0/p1, no flow.
     let f = tank.plan(c(0.5), c(-2.0), c(1e-3)).unwrap();
-    assert_eq!((f.beta, f.rate), (zero, c(0.5)));
+    assert_eq!(f.beta, c(0.25));
+    assert!(f.rate.abs() <= c::<T>(4.0) * eps::<T>());
 
     // A crossing located and put onto the surface stays there exactly:
     // explicit Euler of (22) with the snap at the crossing.
