@@ -51,12 +51,13 @@ where
 
 /// The f32 controller agrees with the f64 one along a smooth motion (same
 /// measurements): torque error relative to `1 + ‖τ‖∞` below 1e-4 (measured
-/// about 1.5e-5 on both set-ups), per step from the same state and free-running from their
-/// own resets, with the smooth clutch (δ > 0). With the paper's switch
-/// (δ = 0) the torque jumps with `E` at `E^min`, and the discrete tank
-/// chatters there with period 2 (β alternating between 0 and the scaled
-/// value), so one rounding step of `E` flips β and the comparison is
-/// ill-posed (measured: 6.6e-2 relative on the planar set-up).
+/// about 1.5e-5 on both set-ups), per step from the same state and
+/// free-running from their own resets, with the smooth clutch (δ > 0) and,
+/// on the planar set-up, with the paper's switch (δ = 0). With the switch
+/// the torque jumps with `E` at `E^min`; before the sampled plan slid on
+/// `E^min` (docs/tanks.md §8 step 3) the discrete tank chattered there with
+/// period 2 (β alternating between 0 and the scaled value), one rounding
+/// step of `E` flipped β and the two differed by 6.6e-2 (now 1.7e-5).
 #[test]
 fn f32_step_agrees_with_f64() {
     const PLANAR_TOL: f64 = 1e-4;
@@ -66,7 +67,9 @@ fn f32_step_agrees_with_f64() {
     // rounding of the booked energy differences (ε·S per step, rectified
     // by max(0, leak) on this non-physical sample path), which moves the
     // smooth clutch (tolerance 10×; measured 2.5e-4 planar).
-    const CASES: [(f64, bool, crate::controller::Accounting, f64); 3] = [
+    const CASES: [(f64, bool, crate::controller::Accounting, f64); 5] = [
+        (0.0, true, crate::controller::Accounting::Storage, 1.0),
+        (0.0, false, crate::controller::Accounting::Storage, 10.0),
         (5e-4, true, crate::controller::Accounting::Storage, 1.0),
         (5e-4, false, crate::controller::Accounting::Euler, 1.0),
         (5e-4, false, crate::controller::Accounting::Storage, 10.0),
