@@ -299,13 +299,19 @@ fn check_plan<T: F>(tank: &Tank<T>, f: &Flow<T>, p0: T, p1: T, h: T) {
     assert!(f.beta >= zero && f.beta <= one, "{f:?}");
     assert!(f.alpha >= zero && f.alpha <= one, "{f:?}");
     let beta_n = tank.clutch(e);
-    assert!(f.beta <= beta_n, "{f:?}");
     assert_eq!(f.power, p0 + f.beta * p1);
+    // At or below E_min with the switch clutch the plan spends only this
+    // period's inflow above E_min (it lands on E_min, the sliding clutch);
+    // otherwise β = 0 there.
+    let slides = e <= e_min && tank.params().ramp() == zero && p1 < zero && p0 > (e_min - e) / h;
+    if !slides {
+        assert!(f.beta <= beta_n, "{f:?}");
+    }
     let crosses = e > e_min && e + h * (p0 + beta_n * p1) < e_min;
-    if !crosses {
+    if !crosses && !slides {
         assert_eq!(f.beta, beta_n, "β changed without crossing: {f:?}");
     }
-    if e <= e_min {
+    if e <= e_min && !slides {
         assert_eq!(f.beta, zero);
     }
     if f.alpha == one {

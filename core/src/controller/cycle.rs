@@ -27,6 +27,8 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     pub(super) accounting: Accounting,
     /// `q` of the last committed step (`None`: the next step books nothing).
     pub(super) prev_q: Option<SVector<T, N>>,
+    /// `q̇` of the last committed step (read only with `prev_q`).
+    pub(super) prev_qd: SVector<T, N>,
     /// The global tank after booking the last period (step path only).
     pub(super) global_settled: Option<Tank<T>>,
     pub(super) global_unpaid: T,
@@ -105,6 +107,7 @@ where
             period,
             accounting: Accounting::default(),
             prev_q: None,
+            prev_qd: SVector::zeros(),
             global_settled: None,
             global_unpaid: T::zero(),
             limits: None,
@@ -314,6 +317,7 @@ where
             g.commit(flow, h);
         }
         self.prev_q = Some(*q);
+        self.prev_qd = *qd;
         Ok(&self.output)
     }
 
@@ -355,11 +359,17 @@ where
             (None, _, _) | (_, Accounting::Euler, _) | (_, _, None) => (None, None),
             (Some(_), _, Some(prev)) => (Some(q - prev), Some(prev)),
         };
+        // The measured motion moves x̂ only where Δq agrees with the
+        // measured velocities (a position jump is booked, not followed).
+        let motion = match (dq.as_ref(), period) {
+            (Some(d), Some(h)) if consistent_motion(d, &self.prev_qd, qd, h) => Some(d),
+            _ => None,
+        };
         let ctx = LawContext {
             chol: self.hierarchy.mass_cholesky(),
             mass: &self.dynamics.mass,
             free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
-            dq: dq.as_ref(),
+            dq: motion,
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());
         self.levels.try_each(|_, l| {
@@ -517,4 +527,34 @@ where
     pub fn fallback_torque(&self, qd: &SVector<T, N>, damping: T) -> SVector<T, N> {
         fallback_torque(&self.output.gravity, qd, damping)
     }
+}
+
+/// Whether the displacement `Δq = q_{k+1} − q_k` over the period `h` agrees
+/// with the measured velocities at its ends, joint by joint:
+///
+/// ```text
+/// |Δq_j − ½ h (q̇_{k,j} + q̇_{k+1,j})| ≤ h |q̇_{k+1,j} − q̇_{k,j}| + 8 ε (|Δq_j| + h |q̇_{k,j}| + h |q̇_{k+1,j}|)
+/// ```
+///
+/// The trapezoid is exact for a constant acceleration and `O(h³)` for a
+/// smooth motion; velocities from a backward difference of `q` sit at half
+/// the bound. A jump of the position that the velocities do not show (a
+/// glitch, or arbitrary samples) fails it: the booking still books the
+/// period, but `x̂` keeps its Euler step instead of following the jump
+/// (docs/tanks.md §9).
+fn consistent_motion<T: Real, const N: usize>(
+    dq: &SVector<T, N>,
+    qd0: &SVector<T, N>,
+    qd1: &SVector<T, N>,
+    h: T,
+) -> bool {
+    let half = nalgebra::convert::<f64, T>(0.5);
+    let slack = nalgebra::convert::<f64, T>(8.0) * T::default_epsilon();
+    dq.iter()
+        .zip(qd0.iter())
+        .zip(qd1.iter())
+        .all(|((d, a), b)| {
+            let r = (*d - half * h * (*a + *b)).abs();
+            r <= h * (*b - *a).abs() + slack * (d.abs() + h * a.abs() + h * b.abs())
+        })
 }

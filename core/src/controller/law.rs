@@ -26,8 +26,9 @@ pub struct LawContext<'a, T: Real, const N: usize> {
     pub(super) mass: &'a SMatrix<T, N, N>,
     /// Joints the levels above the last leave free, `n − Σ_{i<r} m_i`.
     pub(super) free: usize,
-    /// `Δq = q_k − q_{k−1}` of the period the measured booking books
-    /// (`None`: no booking this cycle).
+    /// `Δq = q_k − q_{k−1}` of the period the measured booking books, if it
+    /// agrees with the measured velocities (`None`: no booking this cycle,
+    /// or a position jump, which `x̂` does not follow).
     pub(super) dq: Option<&'a SVector<T, N>>,
 }
 

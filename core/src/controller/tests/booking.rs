@@ -293,7 +293,8 @@ fn barrier_work_splits_over_the_levels() {
 /// `J̄_{i,k} Δq_k` (docs/tanks.md §9): for a loaded spring at rest (`κ = ŵ = 0`,
 /// so `x̂̇ = 0`) the port debit `W + ΔV` of a period is exactly the hold error
 /// `½ δᵀ K δ`, `δ = J̄_{i,k} Δq`, three orders below the work `W` the spring
-/// delivered (with `x̂` advanced by `h x̂̇ = 0` the debit would be all of `W`).
+/// delivered (with `x̂` advanced by `h x̂̇ = 0` the debit would be all of `W`);
+/// a position jump that the velocities do not show leaves `x̂` alone.
 #[test]
 fn measured_xhat_cancels_the_held_spring_work() {
     let model = planar_model();
@@ -309,7 +310,15 @@ fn measured_xhat_cancels_the_held_spring_work() {
     let v1 = o1.diagnostics.levels()[1].potential;
     let tau = *c.levels().1.projected_torque();
     let dq = SVector::<f64, 6>::from_fn(|i, _| 1e-4 * (1.0 + i as f64));
-    let o2 = *c.step(&model, &(q0 + dq), &zero).expect("step");
+    // A jump the velocities do not show is booked but not followed: x̂
+    // stays where it was (the potential is the one of step 1).
+    let mut jumped = c.clone();
+    let oj = *jumped.step(&model, &(q0 + dq), &zero).expect("step");
+    assert_eq!(oj.diagnostics.levels()[1].potential, v1);
+    // The same Δq from a constant acceleration out of rest:
+    // Δq = ½ h (0 + q̇_1).
+    let qd1 = dq * (2.0 / H);
+    let o2 = *c.step(&model, &(q0 + dq), &qd1).expect("step");
     let l = o2.diagnostics.levels()[1];
     assert!((l.delivered - tau.dot(&dq)).abs() < 1e-15);
     let port = l.delivered + l.potential - v1;
