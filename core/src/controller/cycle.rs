@@ -362,7 +362,9 @@ where
         // The measured motion moves x̂ only where Δq agrees with the
         // measured velocities (a position jump is booked, not followed).
         let motion = match (dq.as_ref(), period) {
-            (Some(d), Some(h)) if consistent_motion(d, &self.prev_qd, qd, h) => Some(d),
+            (Some(d), Some(h)) if super::booking::consistent_motion(d, &self.prev_qd, qd, h) => {
+                Some(d)
+            }
             _ => None,
         };
         let ctx = LawContext {
@@ -527,34 +529,4 @@ where
     pub fn fallback_torque(&self, qd: &SVector<T, N>, damping: T) -> SVector<T, N> {
         fallback_torque(&self.output.gravity, qd, damping)
     }
-}
-
-/// Whether the displacement `Δq = q_{k+1} − q_k` over the period `h` agrees
-/// with the measured velocities at its ends, joint by joint:
-///
-/// ```text
-/// |Δq_j − ½ h (q̇_{k,j} + q̇_{k+1,j})| ≤ h |q̇_{k+1,j} − q̇_{k,j}| + 8 ε (|Δq_j| + h |q̇_{k,j}| + h |q̇_{k+1,j}|)
-/// ```
-///
-/// The trapezoid is exact for a constant acceleration and `O(h³)` for a
-/// smooth motion; velocities from a backward difference of `q` sit at half
-/// the bound. A jump of the position that the velocities do not show (a
-/// glitch, or arbitrary samples) fails it: the booking still books the
-/// period, but `x̂` keeps its Euler step instead of following the jump
-/// (docs/tanks.md §9).
-fn consistent_motion<T: Real, const N: usize>(
-    dq: &SVector<T, N>,
-    qd0: &SVector<T, N>,
-    qd1: &SVector<T, N>,
-    h: T,
-) -> bool {
-    let half = nalgebra::convert::<f64, T>(0.5);
-    let slack = nalgebra::convert::<f64, T>(8.0) * T::default_epsilon();
-    dq.iter()
-        .zip(qd0.iter())
-        .zip(qd1.iter())
-        .all(|((d, a), b)| {
-            let r = (*d - half * h * (*a + *b)).abs();
-            r <= h * (*b - *a).abs() + slack * (d.abs() + h * a.abs() + h * b.abs())
-        })
 }
