@@ -91,6 +91,9 @@
 //!   `core::error::Error` either way).
 //! - `defmt`: derives `defmt::Format` on the public types (errors,
 //!   parameters, diagnostics, outputs, tasks, springs, levels).
+//! - `testing`: the `testing` module, the reproducible random generator
+//!   of the tests and of the simulator's campaigns (not used by the
+//!   controller).
 //!
 //! ## Guarantees
 //!
@@ -110,8 +113,8 @@ pub mod model;
 pub mod paper;
 pub mod tank;
 pub mod task;
-#[cfg(test)]
-mod testing;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 
 pub use error::Error;
 

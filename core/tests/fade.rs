@@ -9,13 +9,12 @@ use phic::model::planar::planar_arm;
 use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
 use phic::Error;
 
-mod common;
-use common::Lcg;
+use phic::testing::Rng;
 
 #[test]
 fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
     let arm = planar_arm::<f64>().expect("arm");
-    let mut rng = Lcg(7);
+    let mut rng = Rng::new(7);
     for kind in [Kind::LocalTanks, Kind::GlobalTank] {
         for _ in 0..50 {
             // A band above every ordinary conditioning: every fadeable level

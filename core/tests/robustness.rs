@@ -10,8 +10,7 @@ use phic::paper::{justin_controller, JustinParams, Kind};
 use phic::task::{Damping, FramePosition, JointTask, LinearSpring};
 use phic::{Error, Real};
 
-mod common;
-use common::Lcg;
+use phic::testing::Rng;
 
 const Z: [f64; 3] = [0.0, 0.0, 1.0];
 const Y: [f64; 3] = [0.0, 1.0, 0.0];
@@ -109,7 +108,7 @@ fn zyz_controller<T: Real>(
 /// A z-y-z-y-z-y-z arm with random link offsets and masses; every third one
 /// made of point masses (no rotational inertia), every fifth with the
 /// centres of mass on the joint axes.
-fn random_arm(rng: &mut Lcg, k: usize) -> TreeDesc<7, 1> {
+fn random_arm(rng: &mut Rng, k: usize) -> TreeDesc<7, 1> {
     let mut d = ZYZ_ARM;
     for b in d.bodies.iter_mut().skip(1) {
         b.origin.xyz = [rng.uniform(-0.1, 0.1), 0.0, rng.uniform(0.05, 0.4)];
@@ -175,7 +174,7 @@ fn check_overfull_design<T: Real>(desc: &TreeDesc<7, 1>, q: &SVector<f64, 7>, wh
 #[test]
 fn modal_damping_on_overfull_last_level_at_ordinary_poses() {
     let reported = SVector::from([0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0]);
-    let mut rng = Lcg(3);
+    let mut rng = Rng::new(3);
     let mut checked = 0;
     for k in 0..300 {
         let desc = random_arm(&mut rng, k);
@@ -238,7 +237,7 @@ fn justin_overfull_design_at_random_poses() {
         }
     }
     let q0 = SVector::<f64, 17>::from_row_slice(&phic::model::JUSTIN_Q0);
-    let mut rng = Lcg(11);
+    let mut rng = Rng::new(11);
     let mut checked = 0;
     for _ in 0..100 {
         let q = q0 + SVector::<f64, 17>::from_fn(|_, _| rng.uniform(-0.6, 0.6));

@@ -1,5 +1,6 @@
-//! Pins the f64 law against values captured from the code before the speed
-//! work of issue 15 (core/tests/data/speed_reference.txt): the torques of the
+//! Pins the f64 law against values captured from the code (first before the
+//! speed work of issue 15, last when the draws moved to `phic::testing::Rng`;
+//! core/tests/data/speed_reference.txt): the torques of the
 //! planar and Justin-like controllers (every policy, and the planar one with
 //! a fade band that switches levels) over 40 deterministic steps each must
 //! equal the stored ones within 1e-12 relative (per joint, relative to the
@@ -13,8 +14,7 @@ use nalgebra::SVector;
 use phic::model::{justin, planar_arm};
 use phic::paper::{self, Kind};
 
-mod common;
-use common::Lcg;
+use phic::testing::Rng;
 
 const STEPS: usize = 40;
 const TOL: f64 = 1e-12;
@@ -67,7 +67,7 @@ fn compute() -> Vec<Record> {
             if *name == "planar-fade" && kind == Kind::Classical {
                 continue;
             }
-            let mut rng = Lcg(11);
+            let mut rng = Rng::new(11);
             let mut ctl = paper::planar_controller::<f64>(params, kind, 1e-3).expect("ctl");
             let q0 = paper::planar_q0::<f64>();
             ctl.reset(&arm, &q0).expect("reset");
@@ -82,7 +82,7 @@ fn compute() -> Vec<Record> {
     }
     let model = justin::<f64>().expect("justin");
     for (kind, kname) in KINDS {
-        let mut rng = Lcg(23);
+        let mut rng = Rng::new(23);
         let q0 = paper::justin_q0::<f64>();
         let mut ctl = paper::justin_controller::<f64>(
             &paper::JustinParams::default(),

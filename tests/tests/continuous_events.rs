@@ -4,9 +4,10 @@
 //! error, and runs that cannot be integrated say why.
 
 use phic::paper::{Kind, PlanarController};
+use phic::testing::Rng;
 use phic_sim::output::figures;
 use phic_sim::run::{self, Run};
-use phic_sim::scenario::{Scenario, Tank};
+use phic_sim::scenario::{PlanarSection, Scenario, Tank};
 use phic_sim::sim::{simulate, simulate_with_stats, Hooks, Sample};
 
 fn planar(sets: &[String]) -> Scenario {
@@ -74,21 +75,9 @@ fn tanks_never_cross_their_threshold() {
     }
 }
 
-/// A tiny linear congruential generator (Knuth's MMIX constants).
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Log-uniform in `[a, b]`.
-    fn log(&mut self, a: f64, b: f64) -> f64 {
-        (a.ln() + (b.ln() - a.ln()) * self.next()).exp()
-    }
+/// Log-uniform in `[a, b]`.
+fn log_uniform(r: &mut Rng, a: f64, b: f64) -> f64 {
+    (a.ln() + (b.ln() - a.ln()) * r.unit()).exp()
 }
 
 /// The planar scenario (4 s) with random but reasonable parameters: gains
@@ -97,18 +86,26 @@ impl Lcg {
 /// it, the global tank their sums.
 fn random_scenario(seed: u64) -> Scenario {
     let mut sc = planar(&["duration=4.0".to_string()]);
-    let mut r = Lcg(seed);
+    let mut r = Rng::new(seed);
     let p = sc.planar.as_mut().expect("planar table");
     for i in 0..5 {
-        p.stiffness[i] = r.log(5.0, 200.0);
-        p.damping[i] = r.log(0.2, 12.0);
+        p.stiffness[i] = log_uniform(&mut r, 5.0, 200.0);
+        p.damping[i] = log_uniform(&mut r, 0.2, 12.0);
     }
     for g in p.drift_gain.iter_mut() {
-        *g = r.log(1.0, 20.0);
+        *g = log_uniform(&mut r, 1.0, 20.0);
     }
-    for t in p.tanks.iter_mut() {
-        let max = r.log(0.01, 0.6);
-        let min = (0.02 + 0.28 * r.next()) * max;
+    let tanks = [(); 4].map(|_| {
+        let max = log_uniform(&mut r, 0.01, 0.6);
+        ((0.02 + 0.28 * r.unit()) * max, max)
+    });
+    full_tanks(p, tanks);
+    sc
+}
+
+/// Local tanks `(E^min, E^max)` that start full, the global tank their sums.
+fn full_tanks(p: &mut PlanarSection, tanks: [(f64, f64); 4]) {
+    for (t, (min, max)) in p.tanks.iter_mut().zip(tanks) {
         *t = Tank {
             init: max,
             min,
@@ -121,7 +118,6 @@ fn random_scenario(seed: u64) -> Scenario {
         min: sum(|t| t.min),
         max: sum(|t| t.max),
     };
-    sc
 }
 
 /// What a run at the scenario's tolerances and at half of them says.
@@ -208,9 +204,10 @@ fn figures_converge_and_levels_stay_passive() {
     }
     let mut singular = Vec::new();
     let mut converged = 0;
-    // Seed 10 is left out: it stalls in a sliding regime (see
-    // `sliding_regime_stall_seed_10`).
-    for seed in (1..=14).filter(|&s| s != 10) {
+    // Seed 11 is left out: its run stalls with the step cap at t = 1.13 s
+    // ("too stiff", no level near a singularity), the failure that
+    // `sliding_regime_stall` keeps visible.
+    for seed in (1..=14).filter(|&s| s != 11) {
         match compare(&random_scenario(seed), Kind::LocalTanks) {
             Outcome::Converged {
                 change,
@@ -238,15 +235,27 @@ fn figures_converge_and_levels_stay_passive() {
     assert!(converged >= 8, "most random runs integrate");
 }
 
-/// Known open problem, kept visible: with random seed 10 three local tanks
-/// slide on `E^min` at once and level 4's equivalent clutch falls towards 0
-/// (`β_eq ≈ 1e-6`) near t = 1.12 s; the error control then needs steps of
-/// ~1e-10 s and the run stops with the step cap ("simulation stalled … too
-/// stiff"), although no level is near a singularity.
+/// Known open problem, kept visible: with these parameters (drawn as seed 10
+/// by an earlier generator of this file) three local tanks slide on `E^min`
+/// at once and level 4's equivalent clutch falls towards 0 (`β_eq ≈ 1e-6`)
+/// near t = 1.12 s; the error control then needs steps of ~1e-10 s and the
+/// run stops with the step cap ("simulation stalled … too stiff"), although
+/// no level is near a singularity.
 #[test]
-#[ignore = "open: step-size collapse in a sliding regime (seed 10)"]
-fn sliding_regime_stall_seed_10() {
-    let sc = random_scenario(10);
+#[ignore = "open: step-size collapse in a sliding regime"]
+fn sliding_regime_stall() {
+    let mut sc = planar(&["duration=4.0".to_string()]);
+    let p = sc.planar.as_mut().expect("planar table");
+    p.stiffness = [35.091362, 5.7034544, 31.838773, 105.79158, 6.0599345];
+    p.damping = [0.41585106, 0.48765459, 10.078353, 1.2643603, 10.406504];
+    p.drift_gain = [9.6848829, 1.2364078, 3.3052892, 2.4180334];
+    let tanks = [
+        (0.0054199135, 0.024461599),
+        (0.037129772, 0.12993804),
+        (0.0040861778, 0.035616699),
+        (0.0028015592, 0.079778187),
+    ];
+    full_tanks(p, tanks);
     let (run, _) = go(&sc, Kind::LocalTanks).expect("integrates");
     assert!(figures(&run).energy_generated < 1e-9);
 }

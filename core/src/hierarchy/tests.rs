@@ -36,7 +36,7 @@ type JacEntry = (f64, DVector<f64>, f64);
 
 impl Synth {
     fn new(seed: u64, n: usize, dims: &[usize]) -> Self {
-        let mut rng = Rng(seed);
+        let mut rng = Rng::new(seed);
         let a = (0..n * n)
             .map(|_| (rng.vec(n) * 0.7, rng.sym(1.0) * 3.0))
             .collect();
@@ -245,7 +245,7 @@ fn last_basis(
     nr: usize,
     seed: u64,
 ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
-    let mut rng = Rng(seed ^ 0xABCD);
+    let mut rng = Rng::new(seed ^ 0xABCD);
     let n = p_r.nrows();
     let g = DMatrix::from_fn(n, nr, |_, _| rng.sym(1.0));
     // An orthonormal basis of range(P_r G): a random G can be badly
@@ -473,7 +473,7 @@ fn tau_mu_block(
 }
 
 fn random_state(seed: u64, n: usize) -> (DVector<f64>, DVector<f64>) {
-    let mut rng = Rng(seed.wrapping_mul(31).wrapping_add(5));
+    let mut rng = Rng::new(seed.wrapping_mul(31).wrapping_add(5));
     (rng.vec(n) * 2.0, rng.vec(n) * 1.5)
 }
 
@@ -609,7 +609,7 @@ fn rank_deficient_level_is_an_error() {
         Level::<f64, 6, 1>::default(),
         Level::<f64, 6, 4>::default(),
     );
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     levels.0.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
     levels.1.task.j = levels.0.task.j.fixed_rows::<1>(1).into_owned() * 2.0;
     levels.2.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
@@ -622,7 +622,7 @@ fn rank_deficient_level_is_an_error() {
 #[test]
 fn rank_deficient_last_level_is_fine() {
     let mut levels = (Level::<f64, 6, 5>::default(), Level::<f64, 6, 1>::default());
-    let mut rng = Rng(4);
+    let mut rng = Rng::new(4);
     levels.0.task.j = SMatrix::from_fn(|_, _| rng.sym(1.0));
     let dynamics = Dynamics::<f64, 6>::default();
     let qd = SVector::from_fn(|_, _| rng.sym(1.0));

@@ -114,7 +114,7 @@ proptest! {
         let model = planar_model();
         for acc in [crate::controller::Accounting::Storage, crate::controller::Accounting::Port] {
             for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-                let mut rng = Rng(seed);
+                let mut rng = Rng::new(seed);
                 let mut ctl = planar(kind);
                 ctl.set_accounting(acc);
                 let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
@@ -142,7 +142,7 @@ proptest! {
         let model = justin_model();
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let acc = crate::controller::Accounting::Storage;
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut ctl = justin(kind, &model);
             let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
             let mut prev: Option<crate::controller::Diagnostics<f64>> = None;
@@ -238,7 +238,7 @@ fn euler_accounting_is_the_paper_step_and_storage_books_the_port() {
 #[test]
 fn barrier_work_splits_over_the_levels() {
     let model = planar_model();
-    let mut rng = Rng(0xB0B);
+    let mut rng = Rng::new(0xB0B);
     for kind in KINDS {
         for _ in 0..20 {
             let mut ctl = planar(kind);

@@ -142,7 +142,7 @@ proptest! {
         let model = planar_model();
         let zero = SVector::<f64, 6>::zeros();
         for kind in KINDS {
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut ctl = planar(kind);
             let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
             let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };
@@ -169,7 +169,7 @@ proptest! {
         let model = justin_model();
         let zero = SVector::<f64, 17>::zeros();
         for kind in KINDS {
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut ctl = justin(kind, &model);
             let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
             let Ok(o) = ctl.evaluate(&model, &q, &qd) else { continue };

@@ -63,7 +63,7 @@ proptest! {
         let model = planar_model();
         let q0 = paper::planar_q0::<f64>();
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut ctl = planar(kind);
             // The E_min promise is the Euler tank's (docs/tanks.md §8).
             ctl.set_accounting(crate::controller::Accounting::Euler);
@@ -94,7 +94,7 @@ proptest! {
         let model = justin_model();
         let q0 = paper::justin_q0::<f64>();
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut ctl = justin(kind, &model);
             ctl.set_accounting(crate::controller::Accounting::Euler);
             let (mut q, mut qd) = justin_random(&mut rng, &model, &mut ctl, kind, 2.0);

@@ -290,7 +290,7 @@ fn planar_balance(seed: u64, kind: Kind) -> Option<Balance> {
     let model = planar_model();
     let ramp = [0.0, 0.004, 0.012][(seed % 3) as usize];
     let mut ctl = planar_ramp(kind, ramp);
-    let mut rng = Rng(seed);
+    let mut rng = Rng::new(seed);
     let (q, qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.5);
     ctl.evaluate(&model, &q, &qd).ok()?;
     let mut rates = vec![0.0; ctl.state_len()];
@@ -304,7 +304,7 @@ fn justin_balance(seed: u64, kind: Kind) -> Option<Balance> {
     let model = justin_model();
     let ramp = [0.0, 0.5, 3.0][(seed % 3) as usize];
     let mut ctl = justin_ramp(kind, &model, ramp);
-    let mut rng = Rng(seed);
+    let mut rng = Rng::new(seed);
     let (q, qd) = justin_random(&mut rng, &model, &mut ctl, kind, 1.0);
     ctl.evaluate(&model, &q, &qd).ok()?;
     let mut rates = vec![0.0; ctl.state_len()];
