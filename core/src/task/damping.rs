@@ -173,10 +173,11 @@ impl<T: Real, const M: usize> Damping<T, M> {
     /// the matrix geometric mean `2ζ Λ # K`: `D K⁻¹ D = 4ζ² Λ`, and for a
     /// positive definite `Λ` the same matrix as [`Damping::matrix`] (in the
     /// modal coordinates of `(Λ, K)` each mode gets `2ζ√kⱼ`); directions
-    /// without inertia get no damping. Work: `O(rank · M²)` plus a
-    /// `rank × rank` eigen-decomposition — for the Justin-like level 3
-    /// (`M = 17`, rank 2) about 1/10 of the full `17 × 17` design. Modes with
-    /// `sⱼ ≤ M ε · max s` (a column of `F` that is rounding) are left out.
+    /// without inertia get no damping. Work: `O(rank · M²)` plus the
+    /// eigen-decomposition of `S`: in closed form for `rank ≤ 2` (one Jacobi
+    /// rotation; the Justin-like level 3 has `M = 17`, rank 2), else on `S`
+    /// padded with the identity. Modes with `sⱼ ≤ M ε · max s` (a column of
+    /// `F` that is rounding) are left out.
     ///
     /// Errors: non-finite inputs, `rank > M`, `K` not positive definite, or
     /// no convergence: `Error::DampingDesign { level: 0 }`.
@@ -212,38 +213,60 @@ impl<T: Real, const M: usize> Damping<T, M> {
                 .ok_or(fail)?
                 .solve_lower_mut(&mut g);
         }
-        // S = Gᵀ G on the leading rank × rank block, the identity elsewhere
-        // (decoupled: its modes have no F component and add nothing below).
+        // S = Gᵀ G on the leading rank × rank block.
         let gc = &g.data.0;
-        let s = SMatrix::<T, M, M>::from_fn(|i, j| match (gc.get(i), gc.get(j)) {
-            (Some(a), Some(b)) if i < rank && j < rank => {
-                a.iter().zip(b).fold(T::zero(), |acc, (x, y)| acc + *x * *y)
-            }
-            _ if i == j => T::one(),
+        let gram = |i: usize, j: usize| match (gc.get(i), gc.get(j)) {
+            (Some(a), Some(b)) => a.iter().zip(b).fold(T::zero(), |acc, (x, y)| acc + *x * *y),
             _ => T::zero(),
-        });
-        let (e, v) = crate::linalg::symmetric_eigen(&s).ok_or(fail)?;
-        let max = e.as_slice().iter().fold(T::zero(), |m, x| m.max(*x));
-        let floor = nalgebra::convert::<f64, T>(M as f64) * T::default_epsilon() * max;
+        };
         let two_zeta = nalgebra::convert::<f64, T>(2.0) * zeta;
         out.fill(T::zero());
-        for (s_j, v_j) in e.as_slice().iter().zip(v.data.0.iter()) {
-            let block = v_j.iter().take(rank);
-            if *s_j <= floor || block.clone().all(|x| *x == T::zero()) {
-                continue;
+        if rank <= 2 {
+            // Closed form (a level left with one or two directions, as the
+            // Justin-like last level): s = g₀ᵀg₀, or the Jacobi rotation of
+            // the 2 × 2 block [a b; b c].
+            let (a, b, c) = (gram(0, 0), gram(0, 1), gram(1, 1));
+            let modes = if rank < 2 || b == T::zero() {
+                [(a, [T::one(), T::zero()]), (c, [T::zero(), T::one()])]
+            } else {
+                let two = T::one() + T::one();
+                let tau = (c - a) / (two * b);
+                let t = tau.signum() / (tau.abs() + (T::one() + tau * tau).sqrt());
+                let cs = T::one() / (T::one() + t * t).sqrt();
+                let sn = t * cs;
+                [(a - t * b, [cs, -sn]), (c + t * b, [sn, cs])]
+            };
+            let modes = modes.get(..rank).unwrap_or_default();
+            let max = modes.iter().fold(T::zero(), |m, (s_j, _)| m.max(*s_j));
+            for (s_j, v_j) in modes {
+                add_mode(out, f, *s_j, v_j, max, two_zeta);
             }
-            // h = F v_j (only the first rank columns of F are nonzero).
-            let mut h = [T::zero(); M];
-            for (f_i, v_ij) in f.data.0.iter().zip(block) {
-                for (hk, fk) in h.iter_mut().zip(f_i) {
-                    *hk += *v_ij * *fk;
-                }
-            }
-            let w = two_zeta / s_j.sqrt();
-            for (col, hc) in out.data.0.iter_mut().zip(h.iter()) {
-                let wc = w * *hc;
-                for (o, hr) in col.iter_mut().zip(h.iter()) {
-                    *o += wc * *hr;
+        } else {
+            // The identity outside the block: decoupled modes with no F
+            // component, which add nothing below.
+            let s = SMatrix::<T, M, M>::from_fn(|i, j| match (i < rank && j < rank, i == j) {
+                (true, _) => gram(i, j),
+                (false, true) => T::one(),
+                (false, false) => T::zero(),
+            });
+            let (e, v) = crate::linalg::symmetric_eigen(&s).ok_or(fail)?;
+            let in_block = |v_j: &[T; M]| v_j.iter().take(rank).any(|x| *x != T::zero());
+            let max = e
+                .as_slice()
+                .iter()
+                .zip(v.data.0.iter())
+                .filter(|(_, v_j)| in_block(v_j))
+                .fold(T::zero(), |m, (s_j, _)| m.max(*s_j));
+            for (s_j, v_j) in e.as_slice().iter().zip(v.data.0.iter()) {
+                if in_block(v_j) {
+                    add_mode(
+                        out,
+                        f,
+                        *s_j,
+                        v_j.get(..rank).unwrap_or_default(),
+                        max,
+                        two_zeta,
+                    );
                 }
             }
         }
@@ -251,6 +274,37 @@ impl<T: Real, const M: usize> Damping<T, M> {
             Ok(())
         } else {
             Err(fail)
+        }
+    }
+}
+
+/// Adds the mode `(s_j, v_j)` of `S = Fᵀ K⁻¹ F` (`v_j` its first `rank`
+/// entries, the only ones that meet nonzero columns of `F`) to the factored
+/// design: `D += 2ζ s_j^{-½} (F v_j)(F v_j)ᵀ`, unless `s_j ≤ M ε max` (a
+/// direction of `F` that is rounding).
+fn add_mode<T: Real, const M: usize>(
+    out: &mut SMatrix<T, M, M>,
+    f: &SMatrix<T, M, M>,
+    s_j: T,
+    v_j: &[T],
+    max: T,
+    two_zeta: T,
+) {
+    let floor = nalgebra::convert::<f64, T>(M as f64) * T::default_epsilon() * max;
+    if s_j <= floor {
+        return;
+    }
+    let mut h = [T::zero(); M];
+    for (f_i, v_ij) in f.data.0.iter().zip(v_j) {
+        for (hk, fk) in h.iter_mut().zip(f_i) {
+            *hk += *v_ij * *fk;
+        }
+    }
+    let w = two_zeta / s_j.sqrt();
+    for (col, hc) in out.data.0.iter_mut().zip(h.iter()) {
+        let wc = w * *hc;
+        for (o, hr) in col.iter_mut().zip(h.iter()) {
+            *o += wc * *hr;
         }
     }
 }
@@ -507,6 +561,44 @@ mod tests {
         let mut d_f = SMatrix::zeros();
         m.matrix_from_factor(&f, 2, &k, &mut d_f).unwrap();
         assert!((d_f - d).abs().max() < 1e-9 * d.norm());
+    }
+
+    /// The closed form of the factored design (rank ≤ 2) on the blocks a
+    /// rotation can get wrong: `S` a multiple of the identity (`b = 0`),
+    /// equal diagonal with coupling (`τ = 0`), a tiny coupling, and rank 1:
+    /// each solves `D K⁻¹ D = 4ζ² F Fᵀ` and vanishes off the columns of `F`.
+    #[test]
+    fn factored_design_closed_form_degenerate() {
+        let m = Damping::<f64, 5>::modal(0.6).unwrap();
+        let k = SMatrix::<f64, 5, 5>::from_diagonal(&SVector::from_column_slice(&[
+            4.0, 9.0, 1.0, 16.0, 25.0,
+        ]));
+        let kinv = k.try_inverse().unwrap();
+        let cols: [([f64; 5], [f64; 5], usize); 4] = [
+            // G = L_K⁻¹ F with orthogonal columns of equal norm: S = 2 I.
+            ([2.0, 3.0, 0.0, 0.0, 0.0], [2.0, -3.0, 0.0, 0.0, 0.0], 2),
+            // Equal norms, coupled: a = c, b ≠ 0.
+            ([2.0, 0.0, 1.0, 0.0, 0.0], [0.0, 3.0, 1.0, 0.0, 0.0], 2),
+            // Nearly orthogonal: b of rounding size against a, c.
+            ([2.0, 0.0, 0.0, 0.0, 0.0], [1e-9, 3.0, 0.0, 0.0, 0.0], 2),
+            ([0.0, 1.0, 0.5, 2.0, 0.0], [0.0; 5], 1),
+        ];
+        for (c0, c1, rank) in cols {
+            let f = SMatrix::<f64, 5, 5>::from_fn(|i, j| match j {
+                0 => c0[i],
+                1 => c1[i],
+                _ => 0.0,
+            });
+            let lam = f * f.transpose();
+            let mut d = SMatrix::zeros();
+            m.matrix_from_factor(&f, rank, &k, &mut d).unwrap();
+            let err = (d * kinv * d - lam * (4.0 * 0.36)).norm();
+            assert!(err < 1e-12 * lam.norm(), "rank {rank}: {err:e}");
+            assert!((d - d.transpose()).norm() <= 1e-14 * d.norm());
+            // No damping where Λ has no inertia: D v = 0 for v ⊥ columns of F.
+            let v = SVector::<f64, 5>::from_column_slice(&[0.0, 0.0, 0.0, 0.0, 1.0]);
+            assert!((d * v).norm() <= 1e-14 * d.norm());
+        }
     }
 
     proptest! {
