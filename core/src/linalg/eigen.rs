@@ -1,5 +1,5 @@
 //! The symmetric eigenproblem: Householder reduction to tridiagonal form,
-//! implicit QL for the spectrum, Sturm bisection for the smallest eigenvalue.
+//! implicit QL for the spectrum, Laguerre's method for the smallest eigenvalue.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -219,22 +219,32 @@ pub fn symmetric_eigenvalues<T: Real, const M: usize>(
     ok.then_some(d)
 }
 
-/// Bisection steps of [`min_eigenvalue`] at most (the loop stops earlier,
-/// once the bracket is `ε` times the Gershgorin width).
-pub const BISECTION_MAX_STEPS: usize = 64;
+/// Laguerre steps of [`min_eigenvalue`] at most (the loop stops earlier,
+/// once a step is below `ε` times the Gershgorin width; a simple smallest
+/// eigenvalue takes 3–6, a double one converges linearly by a factor ≤ 0.3
+/// per step).
+pub const LAGUERRE_MAX_STEPS: usize = 32;
 
 /// Smallest eigenvalue of a symmetric matrix (only the upper triangle is
-/// read): Householder reduction to tridiagonal `(d, e)`, then bisection of the
-/// Gershgorin interval `[lo, hi]` on the Sturm count
+/// read): Householder reduction to tridiagonal `T = (d, e)`, then Laguerre's
+/// method on the characteristic polynomial `f(x) = det(T − x I)` from the
+/// Gershgorin lower bound `x₀ = minᵢ (dᵢ − |eᵢ₋₁| − |eᵢ|)`:
 ///
 /// ```text
-/// ν(x) = #{i : qᵢ < 0},  q₀ = d₀ − x,  qᵢ = dᵢ − x − eᵢ₋₁² / qᵢ₋₁,
+/// G = Σⱼ 1/(λⱼ − x) = −f′/f,   H = Σⱼ 1/(λⱼ − x)² = G² − f″/f,
+/// x ← x + M / (G + √((M − 1)(M H − G²))),
 /// ```
 ///
-/// the number of eigenvalues below `x`, until the bracket is `ε (hi − lo)`
-/// wide (at most [`BISECTION_MAX_STEPS`] steps of `O(M)`, no square roots):
-/// the absolute accuracy of a backward-stable solver, for a fraction of the
-/// cost of the full spectrum. `None` if `a` is not finite.
+/// with `f′/f` and `f″/f` from the pivots of `T − x I = L D Lᵀ`,
+/// `q₀ = d₀ − x`, `qᵢ = dᵢ − x − eᵢ₋₁² / qᵢ₋₁` (`f = Πᵢ qᵢ`) and their
+/// derivatives. All roots of `f` are real, so from the left of them the
+/// iterates rise monotonically to `λ_min` (cubically for a simple one): the
+/// result is a lower bound up to rounding, which keeps the singularity test
+/// that uses it conservative. It stops when a step is below `ε (hi − lo)`,
+/// when a pivot is not positive (`x` has reached `λ_min` within rounding),
+/// or after [`LAGUERRE_MAX_STEPS`] steps of `O(M)`; the accuracy is that of
+/// a backward-stable solver, a few `ε ‖A‖`, for a fraction of the cost of
+/// the full spectrum. `None` if `a` is not finite.
 pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T> {
     if M == 1 {
         return a.get((0, 0)).copied().filter(|v| v.is_finite());
@@ -258,43 +268,41 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
     if !width.is_finite() {
         return None;
     }
-    let eps = T::default_epsilon();
-    let pivmin = eps * width.max(hi.abs());
-    // Whether `ν(x) ≥ 1`, i.e. some pivot `qᵢ` is negative: the recurrence
-    // stops at the first one (the pivots before it, and so the answer, are
-    // those of the full count).
-    let any_below = |x: T| -> bool {
-        let mut q = T::one();
+    let tol = T::default_epsilon() * width;
+    let (one, two) = (T::one(), T::one() + T::one());
+    let n = nalgebra::convert::<f64, T>(M as f64);
+    let mut x = lo;
+    for _ in 0..LAGUERRE_MAX_STEPS {
+        // G and H at x from the pivots qᵢ and their derivatives q′ᵢ, q″ᵢ:
+        // f′/f = Σ q′ᵢ/qᵢ, (f′/f)′ = Σ (q″ᵢ/qᵢ − (q′ᵢ/qᵢ)²).
+        let (mut g, mut h) = (T::zero(), T::zero());
+        let (mut q, mut dq, mut ddq) = (one, T::zero(), T::zero());
         let mut e_prev = T::zero();
         for (di, ei) in d.iter().zip(e) {
-            q = *di
-                - x
-                - if q == T::zero() {
-                    T::zero()
-                } else {
-                    e_prev * e_prev / q
-                };
-            if q.abs() < pivmin {
-                q = -pivmin;
+            let r = one / q;
+            let e2r2 = e_prev * e_prev * r * r;
+            let next_dq = -one + e2r2 * dq;
+            ddq = e2r2 * (ddq - two * dq * dq * r);
+            q = *di - x - e_prev * e_prev * r;
+            dq = next_dq;
+            if q <= T::zero() || !q.is_finite() {
+                // x is at λ_min within rounding (or past it by rounding).
+                return Some(x);
             }
-            if q < T::zero() {
-                return true;
-            }
+            let u = dq / q;
+            g -= u;
+            h += u * u - ddq / q;
             e_prev = *ei;
         }
-        false
-    };
-    let two = T::one() + T::one();
-    for _ in 0..BISECTION_MAX_STEPS {
-        if hi - lo <= eps * width {
+        let disc = ((n - one) * (n * h - g * g)).max(T::zero());
+        let step = n / (g + disc.sqrt());
+        if !(step > T::zero() && step.is_finite()) {
             break;
         }
-        let mid = lo + (hi - lo) / two;
-        if any_below(mid) {
-            hi = mid;
-        } else {
-            lo = mid;
+        x += step;
+        if step <= tol {
+            break;
         }
     }
-    Some(lo + (hi - lo) / two)
+    Some(x)
 }

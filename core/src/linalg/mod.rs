@@ -11,7 +11,10 @@
 //!   const `M` on stable Rust. Householder reduction to tridiagonal form, then
 //!   the implicit QL method with Wilkinson-type shifts, with a fixed cap of
 //!   [`QL_MAX_ITERATIONS`] iterations per eigenvalue, so the work per call is
-//!   bounded (`O(M³)`, about `(4/3)M³` flops for the values alone).
+//!   bounded (`O(M³)`, about `(4/3)M³` flops for the values alone). The
+//!   smallest eigenvalue alone ([`min_eigenvalue`]) takes Laguerre's method
+//!   on the tridiagonal form instead of QL, with a fixed cap of
+//!   [`LAGUERRE_MAX_STEPS`] steps.
 //!
 //! All loops run over slices and iterators: no indexing that could panic.
 //!
@@ -30,7 +33,7 @@ mod eigen;
 
 pub use cholesky::{psd_factor, Cholesky};
 pub use eigen::{
-    min_eigenvalue, symmetric_eigen, symmetric_eigenvalues, BISECTION_MAX_STEPS, QL_MAX_ITERATIONS,
+    min_eigenvalue, symmetric_eigen, symmetric_eigenvalues, LAGUERRE_MAX_STEPS, QL_MAX_ITERATIONS,
 };
 
 /// `x ← x − s y` on fixed-length columns.

@@ -128,11 +128,11 @@ fn psd_factor_refuses_indefinite_and_non_finite() {
 }
 
 proptest! {
-    /// The bisection's smallest eigenvalue agrees with nalgebra's solver
+    /// Laguerre's smallest eigenvalue agrees with nalgebra's solver
     /// to a few ε of the matrix norm, also for indefinite and
     /// nearly singular matrices.
     #[test]
-    fn min_eigenvalue_by_bisection(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17), shift in -1.0f64..1.0) {
+    fn min_eigenvalue_by_laguerre(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17), shift in -1.0f64..1.0) {
         fn check<const M: usize>(seed: &[f64], shift: f64) {
             let b = random_sym::<M>(seed);
             let theirs0 = nalgebra::DMatrix::from_fn(M, M, |r, c| b[(r, c)]).symmetric_eigenvalues().min();
@@ -169,6 +169,38 @@ fn all_finite_slice_finds_every_non_finite_value() {
                 assert!(!all_finite_slice(&v) && !all_finite(&v), "{len} {at} {bad}");
             }
         }
+    }
+}
+
+/// Laguerre's method converges only linearly to a multiple eigenvalue: a
+/// double and a triple smallest eigenvalue, and a pair split by 1e-9, are
+/// still found to a few ε within the step cap (a rotated diagonal, so the
+/// tridiagonal form is not already diagonal).
+#[test]
+fn min_eigenvalue_of_multiple_and_clustered_eigenvalues() {
+    let angles: [f64; 6] = [0.3, -0.7, 1.1, 0.4, -0.2, 0.9];
+    let mut q = SMatrix::<f64, 5, 5>::identity();
+    for (k, t) in angles.iter().enumerate() {
+        let (i, j) = (k % 5, (k + 2) % 5);
+        let mut g = SMatrix::<f64, 5, 5>::identity();
+        g[(i, i)] = t.cos();
+        g[(j, j)] = t.cos();
+        g[(i, j)] = -t.sin();
+        g[(j, i)] = t.sin();
+        q *= g;
+    }
+    for spectrum in [
+        [0.5, 0.5, 2.0, 3.0, 7.0],
+        [-1.0, -1.0, -1.0, 4.0, 6.0],
+        [1e-3, 1e-3 + 1e-9, 1.0, 2.0, 3.0],
+        [2.0, 2.0, 2.0, 2.0, 2.0],
+    ] {
+        let a = q * SMatrix::from_diagonal(&SVector::from(spectrum)) * q.transpose();
+        let ours = min_eigenvalue(&a).expect("finite");
+        assert!(
+            (ours - spectrum[0]).abs() <= 40.0 * f64::EPSILON * 7.0,
+            "{spectrum:?}: {ours}"
+        );
     }
 }
 
