@@ -93,8 +93,10 @@ const PANDA_BUDGET: Budget = Budget {
 /// Regression ceilings, always enforced: the measured figures plus about
 /// 10 %, capped at the budgets (planar 30.9 k instructions / 10.0 KiB with the
 /// sampled-data booking, issue "Passivity in the real control loop"; it was
-/// 29.7 k / 9.0 KB before; Justin-like 0.42 M / 59.8 KiB). A change that
-/// makes a step slower or bigger than this fails.
+/// 29.7 k / 9.0 KB before; Justin-like 0.40 M / 59.1 KiB since the
+/// closed-form rank-2 damping design and Laguerre's `λ_min`, 0.42 M /
+/// 63.5 KiB before them). A change that makes a step slower or bigger than
+/// this fails.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 33_000,
     ram: 11 * 1024,
@@ -106,7 +108,7 @@ const PLANAR_FADE_CEILING: Budget = Budget {
     ram: 12 * 1024 + 512,
 };
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 470_000,
+    instructions: 440_000,
     ram: 64 * 1024,
 };
 /// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about
