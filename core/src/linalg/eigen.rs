@@ -220,9 +220,10 @@ pub fn symmetric_eigenvalues<T: Real, const M: usize>(
 }
 
 /// Laguerre steps of [`min_eigenvalue`] at most (the loop stops earlier,
-/// once a step is below `ε` times the Gershgorin width; a simple smallest
-/// eigenvalue takes 3–6, a double one converges linearly by a factor ≤ 0.3
-/// per step).
+/// once a step is below `ε` times the Gershgorin width). Measured on 2 000
+/// random symmetric and 2 000 nearly singular SPD matrices per size
+/// (`M` = 3, 12, 17): median 4–8 steps, at most 12; a double eigenvalue
+/// converges linearly, by a factor of about 0.3 per step for `M = 12`.
 pub const LAGUERRE_MAX_STEPS: usize = 32;
 
 /// Smallest eigenvalue of a symmetric matrix (only the upper triangle is

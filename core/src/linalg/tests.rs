@@ -153,6 +153,28 @@ proptest! {
         check::<12>(&seed, shift);
         check::<17>(&seed, shift);
     }
+
+    /// The same in `f32` (the firmware's scalar, where the singularity test
+    /// runs on this value): within a few `ε_f32` of the norm of the `f64`
+    /// answer, and never above it by more than that (a lower bound up to
+    /// rounding).
+    #[test]
+    fn min_eigenvalue_in_f32(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17), shift in -1.0f64..1.0) {
+        fn check<const M: usize>(seed: &[f64], shift: f64) {
+            let b = random_sym::<M>(seed);
+            let lo = min_eigenvalue(&b).expect("finite");
+            for a in [b, b - SMatrix::<f64, M, M>::identity() * (lo - shift * 1e-3)] {
+                let exact = min_eigenvalue(&a).expect("finite");
+                let norm = a.norm();
+                let ours = f64::from(min_eigenvalue(&a.cast::<f32>()).expect("finite"));
+                let tol = 8.0 * f64::from(f32::EPSILON) * norm.max(1.0) * M as f64;
+                assert!((ours - exact).abs() <= tol, "M = {M}: {ours} vs {exact} (tol {tol:e})");
+            }
+        }
+        check::<3>(&seed, shift);
+        check::<12>(&seed, shift);
+        check::<17>(&seed, shift);
+    }
 }
 
 /// The four-sum check agrees with the single sum for every length and
