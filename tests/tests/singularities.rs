@@ -104,16 +104,109 @@ fn the_firmware_path_passes_it_too() {
     for seed in SINGULAR_SEEDS {
         let mut c = case(seed, Kind::LocalTanks, Some(BAND));
         c.scenario.mode = Mode::Sampled;
-        // The singular configurations are reached in 0.28–0.49 s. (Seed 10
-        // held at 1 kHz later loses stability on its own — its last
-        // level's kinetic energy grows from 10 J to 7 kJ in 0.15 s with all
-        // levels active — which is the sampled loop's energy, not the fade.)
+        // The singular configurations are reached in 0.28–0.49 s (the
+        // whole 3 s, and what the energy does, in
+        // `the_sampled_loop_near_a_singularity_stays_bounded`).
         c.scenario.duration = 1.0;
         let (s, r) = samples(&c);
         assert!(r.is_ok(), "seed {seed}: {r:?}");
         assert!(s.iter().all(|x| x.storage.is_finite()));
         let faded = (0..s[0].levels.len()).any(|i| s.iter().any(|x| !x.levels[i].active));
         assert!(faded, "seed {seed}: no level faded in sampled mode");
+    }
+}
+
+/// The held decoupling torque near a singularity (docs/tanks.md §9, "The
+/// held decoupling torque"): `τ_μ` grows like `|q̇|²/c` there, and held over
+/// a period it lengthens `q̇` by `½ h² τ_μᵀ M⁻¹ τ_μ`, which feeds on itself.
+/// Without `step`'s hold compensation the planar fade scenario (level 3
+/// driven towards its singularity, `q_2^d = −1`, band `[0.05, 0.2]`) ran
+/// away at 1 kHz under the global tank (7 MN·m at 2.45 s) and generated
+/// 5.8 J with local tanks, and the campaign seeds above, held at 1 kHz,
+/// lost stability after the crossing (seed 10: 10 J to 7 kJ in 0.15 s). With
+/// it: every run completes, the torque stays bounded, and the storage rises
+/// only by what the tanks report unpaid, plus level 1's own sampled error
+/// (level 1 has no tank).
+#[test]
+fn the_sampled_loop_near_a_singularity_stays_bounded() {
+    let fade_scenario = || {
+        let sets = [
+            "mode=\"sampled\"".to_string(),
+            "planar.q2_goal=-1".to_string(),
+            "planar.fade=[0.05, 0.2]".to_string(),
+        ];
+        phic_sim::scenario::Scenario::load("planar", None, &sets).expect("scenario")
+    };
+    let mut cases: Vec<(String, Case)> = Vec::new();
+    for kind in [Kind::GlobalTank, Kind::LocalTanks] {
+        cases.push((
+            format!("fade scenario {kind:?}"),
+            Case {
+                scenario: fade_scenario(),
+                kind,
+                ..case(0, kind, None)
+            },
+        ));
+        for seed in SINGULAR_SEEDS {
+            let mut c = case(seed, kind, Some(BAND));
+            c.scenario.mode = Mode::Sampled;
+            cases.push((format!("seed {seed} {kind:?}"), c));
+        }
+    }
+    for (name, c) in &cases {
+        let (s, r) = samples(c);
+        let mut acc = phic_sim::output::Accumulator::default();
+        s.iter().for_each(|x| acc.push(x));
+        let f = acc.figures();
+        let unpaid: f64 = s
+            .iter()
+            .map(|x| x.global_unpaid + x.levels.iter().map(|l| l.unpaid).sum::<f64>())
+            .sum();
+        let s1 = f.level_energy_generated[0];
+        let start: Vec<Sample> = s.iter().take_while(|x| x.t <= 0.1).cloned().collect();
+        let ratio = peak_torque(&s) / peak_torque(&start);
+        println!(
+            "{name}: peak torque {:.3e} ({ratio:.1} × the first 0.1 s), total rise {:.3e}, \
+             unpaid {unpaid:.3e}, level-1 rise {s1:.3e}",
+            peak_torque(&s),
+            f.energy_generated
+        );
+        assert!(r.is_ok(), "{name}: {r:?}");
+        // Measured: the campaign seeds at most 3.3 ×; the fade scenario,
+        // whose start transient is gentle (28 N·m) and whose level 1, which
+        // cannot fade, reaches c₁ ≈ 0.03 with a period that resolves the
+        // decoupling only to h·ω_μ ≈ 1.4, 115 × (global) and 76 × (local).
+        let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
+        assert!(
+            ratio < bound,
+            "{name}: peak torque {ratio} × the start transient"
+        );
+        if c.kind == Kind::GlobalTank {
+            // The total rises by what the global tank reports unpaid, plus
+            // level 1's own rise, at most (measured: ≤ 6.4e-6 J beyond
+            // level 1; without the compensation 0.29–1.6 J).
+            assert!(
+                f.energy_generated <= s1 + unpaid + 1e-9,
+                "{name}: total rise {} > {s1} + {unpaid}",
+                f.energy_generated
+            );
+        }
+        // Beyond level 1 (no tank) the total storage rises by at most
+        // 1e-5 J under the global tank; with local tanks by at most 0.05 J
+        // (the fade scenario, 4.7e-2 J: the kinetic leak into levels 4 and 5
+        // while their tanks are empty, near t = 1.7 s and 3.0 s, reported
+        // unpaid). Without the compensation seeds 9 and 10 rose by 0.15
+        // and 0.10 J with local tanks and 0.29 and 1.6 J with the global one.
+        let allowed = if c.kind == Kind::GlobalTank {
+            1e-5
+        } else {
+            0.06
+        };
+        assert!(
+            f.energy_generated <= s1 + allowed,
+            "{name}: total rise {} beyond level 1's {s1}",
+            f.energy_generated
+        );
     }
 }
 
