@@ -1,5 +1,6 @@
 //! Pins the f64 law against values captured from the code (first before the
-//! speed work of issue 15, last when the draws moved to `phic::testing::Rng`;
+//! speed work of issue 15, last when `step` began compensating the hold of
+//! `τ_μ` (docs/tanks.md §9);
 //! core/tests/data/speed_reference.txt): the torques of the
 //! planar and Justin-like controllers (every policy, and the planar one with
 //! a fade band that switches levels) over 40 deterministic steps each must

@@ -36,6 +36,9 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// The free-motion damping `τ_f` of the last evaluation (zero unless a
     /// level is faded out, docs/singularities.md §2).
     pub(super) free_damping: SVector<T, N>,
+    /// The hold compensation `τ_h` of the last evaluation (zero outside
+    /// `step` with a measured booking; `hold.rs`).
+    pub(super) hold_damping: SVector<T, N>,
     /// The torque the last successful step returned (for the slew limit).
     pub(super) prev_applied: Option<SVector<T, N>>,
     /// The joint-limit barrier (crate::barrier), if any, and its torque `τ_b`
@@ -112,6 +115,7 @@ where
             global_unpaid: T::zero(),
             limits: None,
             free_damping: SVector::zeros(),
+            hold_damping: SVector::zeros(),
             prev_applied: None,
             barrier: None,
             barrier_torque: SVector::zeros(),
@@ -445,6 +449,13 @@ where
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
+        // The held τ_μ lengthens q̇ by ½ h² τ_μᵀ M⁻¹ τ_μ (hold.rs).
+        let (hold_damping, decoupling_hold) = match period {
+            Some(h) if self.compensates_hold() => self.hold_compensation(qd, h)?,
+            _ => (SVector::zeros(), T::zero()),
+        };
+        self.hold_damping = hold_damping;
+        torque += hold_damping;
         // Joint-limit barrier (crate::barrier): outside the hierarchy.
         let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
         self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
@@ -461,6 +472,7 @@ where
             tanks: T::zero(),
             storage: T::zero(),
             coriolis_power: qd.dot(self.hierarchy.tau_mu()),
+            decoupling_hold,
             barrier: barrier.map(|b| {
                 let mut diag = b.diagnostics();
                 if let Some((work, hold)) = barrier_booking {

@@ -138,8 +138,8 @@ where
     L: ControlLevels<T, Mdl, N>,
 {
     /// Limits the torque of the last law evaluation (docs/tanks.md §9): with
-    /// `base = g + τ_μ + τ_f` (without `g` with limits on `τ − g`; `τ_f` the
-    /// free-motion damping of faded levels), the levels in priority
+    /// `base = g + τ_μ + τ_f + τ_h` (without `g` with limits on `τ − g`; `τ_f` the
+    /// free-motion damping of faded levels, `τ_h` the hold compensation), the levels in priority
     /// order get the largest scale `s_i ∈ [0, 1]` that keeps
     /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
     /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
@@ -149,8 +149,10 @@ where
     #[inline(never)]
     pub(super) fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
         let g = self.output.gravity;
-        // τ_f (faded levels, dissipative) belongs to the base with τ_μ.
-        let mut acc = self.output.tau_mu + self.free_damping + self.barrier_torque;
+        // τ_f (faded levels) and τ_h (the hold compensation), both
+        // dissipative, belong to the base with τ_μ.
+        let mut acc =
+            self.output.tau_mu + self.free_damping + self.hold_damping + self.barrier_torque;
         if !lim.gravity_excluded {
             acc += g;
         }

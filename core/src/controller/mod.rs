@@ -64,6 +64,7 @@
 //! | `level.rs` | [`TaskLevel`]: what one level holds (parameters, state `x̂_i`, tank, workspace) and its builders |
 //! | `law.rs` | the per-level law: spring `V_i`, `G_i`, damping design `D_i`, `ŵ_i`, `p0_i`, `p1_i`, the clutch, `x̂̇_i` (14), `F_i` (16), `τ_i^p` |
 //! | `booking.rs` | a level's measured booking over a period, `W_{i,k}`, `ΔV_i`, the kinetic leak (docs/tanks.md §9), and the commit of a step |
+//! | `hold.rs` | the held `τ_μ`: its hold work `½ h² τ_μᵀ M⁻¹ τ_μ` and the compensation `τ_h = −(γ/h) M q̇` of `step` (docs/tanks.md §9) |
 //! | `fade.rs` | fading levels out and in: modes, transfers, free-motion damping `τ_f`, undo (docs/singularities.md) |
 //! | `state.rs` | the flat state `(x̂, E)`, its rates and switching functions (docs/tanks.md §7) |
 //! | `limits.rs` | [`TorqueLimits`] and the priority-ordered scaling of `step` |
@@ -74,6 +75,7 @@
 mod booking;
 mod cycle;
 mod fade;
+mod hold;
 mod law;
 mod level;
 mod limits;

@@ -107,6 +107,11 @@ pub struct Diagnostics<T> {
     pub storage: T,
     /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
     pub coriolis_power: T,
+    /// Kinetic energy the held `τ_μ` would add over the coming period,
+    /// `½ h² τ_μᵀ M⁻¹ τ_μ` \[J\], which [`Controller::step`](super::Controller::step)
+    /// removes with a damping along `M q̇` under the tank policies and a
+    /// measured booking (docs/tanks.md §9; 0 where it is not applied).
+    pub decoupling_hold: T,
     /// The joint-limit barrier, if set ([`Controller::set_joint_limits`](super::Controller::set_joint_limits));
     /// its potential is part of [`Diagnostics::storage`].
     pub barrier: Option<crate::barrier::BarrierDiagnostics<T>>,
@@ -156,6 +161,7 @@ impl<T: Real, const N: usize> Default for Output<T, N> {
                 tanks: T::zero(),
                 storage: T::zero(),
                 coriolis_power: T::zero(),
+                decoupling_hold: T::zero(),
                 barrier: None,
             },
         }

@@ -215,7 +215,7 @@ impl<T: phic::Real + From<f32> + Into<f64>> PlanarReplay<T> {
 /// singularity (continuous time, without a fade band: singular at
 /// t ≈ 0.67 s), and the fade band `[c_off, c_on] = [0.05, 0.2]` on the
 /// fadeable levels 2–4. In the sampled f64 loop level 3 fades out at cycle 93
-/// and back in at cycle 143 (and again out at 504, in at 618). Must equal the
+/// and back in at cycle 143 (and again out at 505, in at 618). Must equal the
 /// firmware's `planar_fade_params`.
 fn planar_fade_params() -> PlanarParams {
     PlanarParams {

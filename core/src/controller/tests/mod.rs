@@ -360,6 +360,7 @@ where
 mod booking;
 mod decoupling;
 mod discrete_tanks;
+mod hold;
 mod limits;
 mod passivity;
 mod precision;
