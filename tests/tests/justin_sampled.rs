@@ -51,11 +51,17 @@ fn justin_sampled_generates_only_what_it_reports() {
                 i + 1
             );
         }
-        // The booking removes almost all of what the Euler tank generates
-        // (level 2: measured 0.095 J -> 3.8e-6 J at 1 kHz, 0.85 J -> 9.6e-4 J
-        // at 250 Hz; with `x̂` integrated by Euler inside the booking it kept
-        // 0.0087 and 0.074 J, docs/tanks.md §9).
-        assert!(f.level_energy_generated[1] < 2e-3 * euler.level_energy_generated[1]);
+        // Level 2 generates nothing beyond 1e-6 J (the Euler tank: 0.095 J at
+        // 1 kHz, 0.85 J at 250 Hz). What was left, 3.8e-6 and 9.6e-4 J, all
+        // fell in the first period after the 0.5 s reference step, where the
+        // level starts from rest with an empty tank: the hold error of the
+        // spring, which `step` now evaluates half-way along the motion its
+        // force causes (controller/hold.rs; measured 1.3e-8 and 1.8e-15 J).
+        assert!(
+            f.level_energy_generated[1] <= 1e-6,
+            "{rate} Hz: level 2 rose by {} J",
+            f.level_energy_generated[1]
+        );
         // Level 1 (no tank) still tracks.
         assert!(f.final_task_error[0] < 1e-3);
 
@@ -70,6 +76,13 @@ fn justin_sampled_generates_only_what_it_reports() {
         // The total rises by at most the unpaid debits plus level 1's own
         // rise (level 1 has no tank).
         assert!(gf.energy_generated <= gu + s1 + 1e-9);
+        // Beyond level 1 the total rises by at most 1e-6 J (measured 0 J at
+        // both rates; it was 3.8e-6 J at 1 kHz, the level-2 hold error).
+        assert!(
+            gf.energy_generated <= s1 + 1e-6,
+            "{rate} Hz global: total rise {} beyond level 1's {s1}",
+            gf.energy_generated
+        );
     }
 }
 
