@@ -91,24 +91,25 @@ const PANDA_BUDGET: Budget = Budget {
     ram: 40 * 1024,
 };
 /// Regression ceilings, always enforced: the measured figures plus about
-/// 10 %, capped at the budgets (planar 30.9 k instructions / 10.0 KiB with the
-/// sampled-data booking, issue "Passivity in the real control loop"; it was
-/// 29.7 k / 9.0 KB before; Justin-like 0.40 M / 59.1 KiB since the
-/// closed-form rank-2 damping design and Laguerre's `λ_min`, 0.42 M /
+/// 10 %, capped at the budgets (planar 32.7 k instructions / 10.5 KiB with the
+/// hold compensation and the midpoint spring of `step`, controller/hold.rs;
+/// 30.9 k with the sampled-data booking alone, 29.7 k / 9.0 KB before it;
+/// Justin-like 0.42 M / 59.2 KiB with the hold compensation, 0.40 M since
+/// the closed-form rank-2 damping design and Laguerre's `λ_min`, 0.42 M /
 /// 63.5 KiB before them). A change that makes a step slower or bigger than
 /// this fails.
 const PLANAR_CEILING: Budget = Budget {
-    instructions: 33_000,
+    instructions: 36_000,
     ram: 11 * 1024,
 };
-/// The planar fade scenario (measured 47.1 k instructions at a mode-switch
-/// step, 31.9 k mean; 11.1 KiB) plus about 10 %, capped at the budget.
+/// The planar fade scenario (measured 49.8 k instructions at a mode-switch
+/// step, 33.2 k mean; 11.6 KiB) plus about 10 %, capped at the budget.
 const PLANAR_FADE_CEILING: Budget = Budget {
-    instructions: 52_000,
+    instructions: 55_000,
     ram: 12 * 1024 + 512,
 };
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 440_000,
+    instructions: 460_000,
     ram: 64 * 1024,
 };
 /// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about

@@ -119,7 +119,7 @@ fn the_firmware_path_passes_it_too() {
 /// The held decoupling torque near a singularity (docs/tanks.md §9, "The
 /// held decoupling torque"): `τ_μ` grows like `|q̇|²/c` there, and held over
 /// a period it lengthens `q̇` by `½ h² τ_μᵀ M⁻¹ τ_μ`, which feeds on itself.
-/// Without `step`'s hold compensation the planar fade scenario (level 3
+/// Without `step`'s hold compensation (`controller/hold.rs`) the planar fade scenario (level 3
 /// driven towards its singularity, `q_2^d = −1`, band `[0.05, 0.2]`) ran
 /// away at 1 kHz under the global tank (7 MN·m at 2.45 s) and generated
 /// 5.8 J with local tanks, and the campaign seeds above, held at 1 kHz,
@@ -175,28 +175,26 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
         // Measured: the campaign seeds at most 3.3 ×; the fade scenario,
         // whose start transient is gentle (28 N·m) and whose level 1, which
         // cannot fade, reaches c₁ ≈ 0.03 with a period that resolves the
-        // decoupling only to h·ω_μ ≈ 1.4, 115 × (global) and 76 × (local).
+        // decoupling only to h·ω_μ ≈ 1.4, 108 × (global) and 107 × (local).
         let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
         assert!(
             ratio < bound,
             "{name}: peak torque {ratio} × the start transient"
         );
-        if c.kind == Kind::GlobalTank {
-            // The total rises by what the global tank reports unpaid, plus
-            // level 1's own rise, at most (measured: ≤ 6.4e-6 J beyond
-            // level 1; without the compensation 0.29–1.6 J).
-            assert!(
-                f.energy_generated <= s1 + unpaid + 1e-9,
-                "{name}: total rise {} > {s1} + {unpaid}",
-                f.energy_generated
-            );
-        }
-        // Beyond level 1 (no tank) the total storage rises by at most
-        // 1e-5 J under the global tank; with local tanks by at most 0.05 J
-        // (the fade scenario, 4.7e-2 J: the kinetic leak into levels 4 and 5
-        // while their tanks are empty, near t = 1.7 s and 3.0 s, reported
-        // unpaid). Without the compensation seeds 9 and 10 rose by 0.15
-        // and 0.10 J with local tanks and 0.29 and 1.6 J with the global one.
+        // The total rises by what the tanks report unpaid, plus level 1's
+        // own rise, at most.
+        assert!(
+            f.energy_generated <= s1 + unpaid + 1e-9,
+            "{name}: total rise {} > {s1} + {unpaid}",
+            f.energy_generated
+        );
+        // Beyond level 1 (no tank) it rises by at most 1e-5 J under the
+        // global tank (measured ≤ 6.4e-6 J) and by at most 0.06 J with local
+        // tanks (the fade scenario, 0.029 J: kinetic leak into levels whose
+        // tanks are empty; the figure is chaotic, it moved between 2e-3 and
+        // 4.7e-2 J with the variants of the law tried). Without the
+        // compensation seeds 9 and 10 rose by 0.15 and 0.10 J with local
+        // tanks and 0.29 and 1.6 J with the global one.
         let allowed = if c.kind == Kind::GlobalTank {
             1e-5
         } else {

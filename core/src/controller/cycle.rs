@@ -443,16 +443,21 @@ where
             None => None,
         };
         let mut torque = self.dynamics.gravity + self.hierarchy.tau_mu();
+        // Under zero-order hold the springs act at their own
+        // force's midpoint (hold.rs).
+        let held = period.filter(|_| self.compensates_hold());
+        let chol = self.hierarchy.mass_cholesky();
         self.levels.try_each(|_, l| {
-            torque += l.finish(global_flow, period, qd)?;
+            let held = held.map(|h| super::hold::Held { h, chol });
+            torque += l.finish(global_flow, period, qd, held)?;
             Ok::<(), Error>(())
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
         // The held τ_μ lengthens q̇ by ½ h² τ_μᵀ M⁻¹ τ_μ (hold.rs).
-        let (hold_damping, decoupling_hold) = match period {
-            Some(h) if self.compensates_hold() => self.hold_compensation(qd, h)?,
-            _ => (SVector::zeros(), T::zero()),
+        let (hold_damping, decoupling_hold) = match held {
+            Some(h) => self.hold_compensation(qd, h)?,
+            None => (SVector::zeros(), T::zero()),
         };
         self.hold_damping = hold_damping;
         torque += hold_damping;

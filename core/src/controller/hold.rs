@@ -1,43 +1,116 @@
-//! The held decoupling torque and its compensation (docs/tanks.md §9).
+//! What the zero-order hold changes in `step` (docs/tanks.md §9): the held
+//! spring acts where its own force moves the level by mid-period, and the
+//! held decoupling torque's lengthening of `q̇` is removed.
 //!
-//! `τ_μ` is workless at the sample (`q̇_kᵀ τ_μ,k = 0`), but held over the
-//! period it accelerates the robot by `h M⁻¹ τ_μ`, perpendicular (in the
-//! metric `M`) to `q̇_k`: like any explicit step of a gyroscopic force it
-//! lengthens the velocity, by the kinetic energy
+//! **The spring at the force's midpoint.** A spring force held over the
+//! period is not the spring's integral: from `x̂` it delivers
+//! `W = −G(x̂)ᵀ δ` while the potential changes by `G(x̂)ᵀ δ + ½ δᵀ K δ`, so the
+//! storage rises by the hold error `½ δᵀ K δ` (`δ` the period's change of
+//! `x̂`). While the level moves, its damping pays that (`h κᵀ D κ` against
+//! `½ h² κᵀ K κ`, and `D ≻ ½ h K` for any sensible rate). From rest it does
+//! not: `κ = 0`, the damping gives nothing, and the force alone moves the
+//! level by `δ ≈ ½ h² J̄ M⁻¹ J̄ᵀ F`, whose hold error `⅛ h⁴ Fᵀ A K A F`
+//! (`A = J̄ M⁻¹ J̄ᵀ`) is generated energy where the tank is empty (the
+//! Justin-like level 2 after a reference step: 3.8e-6 J at 1 kHz, 9.6e-4 J at
+//! 250 Hz). So the spring is evaluated half-way along that motion:
+//!
+//! ```text
+//! δ̂_i = ½ h² J̄_i M⁻¹ J̄_iᵀ F_i⁰,     F_i⁰ = −G_i(x̂_i) − D_i x̂̇_i   (16)
+//! F_i = −G_i(x̂_i + ½ δ̂_i) − D_i x̂̇_i
+//! ```
+//!
+//! on every level with a tank (a level without one is not booked: level 1,
+//! whose figure it would halve at the cost of a second evaluation of its
+//! spring, 17 k instructions per step on the Justin-like hands). For a
+//! linear spring,
+//! `W + ΔV = ½ (δ − δ̂)ᵀ K δ`: from rest only the prediction error remains,
+//! of order `h⁵`. The force changes by `O(h²)`: `¼ h² K A F⁰`. `V_i` and the
+//! tank's flow stay those of the sample. (Predicting the velocity part
+//! `h x̂̇` too, the classic half-period lead, removes no more of this
+//! figure and made a near-singular campaign case worse: seed 10 of
+//! `tests/singularities`, sampled, torque peak 2.8 → 14× its start.)
+//!
+//! **The held decoupling torque.** `τ_μ` is workless at the sample
+//! (`q̇_kᵀ τ_μ,k = 0`), but held over the period it accelerates the robot
+//! by `h M⁻¹ τ_μ`, perpendicular (in the metric `M`) to `q̇_k`: like any
+//! explicit step of a gyroscopic force it lengthens the velocity, by the
+//! kinetic energy
 //!
 //! ```text
 //! w_k = ½ h² τ_μ,kᵀ M⁻¹ τ_μ,k ≥ 0        [J]     (Diagnostics::decoupling_hold)
 //! ```
 //!
-//! per period. It grows like `|q̇|⁴ / c²` towards an algorithmic singularity
-//! (`τ_μ` carries `J̄̇` and `Λ̇`), and there, at a rate that resolves the
-//! rest of the motion, it feeds on itself: more kinetic energy, a larger
-//! `τ_μ`, a larger `w`. The compensation removes it where it arises, with a
-//! damping along the momentum `M q̇`,
+//! per period. Towards an algorithmic singularity `τ_μ` carries `J̄̇` and
+//! `Λ̇`, which grow like `|q̇|/c`, and there `w` feeds on itself: more
+//! kinetic energy, a larger `τ_μ`, a larger `w`. It is removed where it
+//! arises, with a damping along the momentum `M q̇`,
 //!
 //! ```text
 //! τ_h = −(γ/h) M q̇,     (1 − γ)² = 1 − w/T,   γ = (w/T) / (1 + √(1 − w/T)) ∈ [0, 1]
 //! ```
 //!
-//! (`T = ½ q̇ᵀ M q̇`; `γ = 1` for `w ≥ T`): the velocity `(1 − γ) q̇ + h M⁻¹ τ_μ`
-//! at the end of the period then has the kinetic energy `T` it had, to the
-//! order `h²` of the prediction (`M` held, `τ_μ` alone). Because
+//! (`T = ½ q̇ᵀ M q̇`; `γ = 1` for `w ≥ T`): the velocity
+//! `(1 − γ) q̇ + h M⁻¹ τ_μ` predicted for the end of the period has the
+//! kinetic energy `T` that `q̇` had (`M` held, `τ_μ` alone). Because
 //! `M q̇ = Σ_i J̄_iᵀ Λ_i κ_i` (the levels' momenta), `τ_h` damps every level
-//! in its own task coordinates by the same fraction `γ` and couples none:
-//! the hierarchy is unchanged, only the speed of every level is trimmed by
-//! `γ ≈ ½ (h ω_μ)²`, `ω_μ² = τ_μᵀ M⁻¹ τ_μ / 2T`. Its work is negative and is
-//! not any level's port: it lands in the levels' kinetic leaks, where the
-//! leak of `τ_μ` it cancels lands too. Applied by [`Controller::step`] with a
-//! measured booking ([`Accounting::Port`], [`Accounting::Storage`]) under
-//! the tank policies; [`Accounting::Euler`] (the paper's sampled law), the
-//! classical law and [`Controller::evaluate`] do not apply it.
+//! in its own task coordinates by the same fraction `γ ≈ ½ (h ω_μ)²`,
+//! `ω_μ² = τ_μᵀ M⁻¹ τ_μ / 2T`, and couples none: the hierarchy is unchanged.
+//! Its work is negative and belongs to no level's port: it lands in the
+//! levels' kinetic leaks, where the leak of `τ_μ` it cancels lands too.
+//!
+//! **Where.** Both apply in [`Controller::step`] under the tank policies
+//! with a measured booking ([`Accounting::Port`], [`Accounting::Storage`]).
+//! [`Accounting::Euler`] (the paper's sampled law), the classical law and
+//! [`Controller::evaluate`] (continuous time, nothing is held) use neither.
 
 use nalgebra::SVector;
 
 use super::{Accounting, ControlLevels, Controller, Policy};
 use crate::error::{Error, Quantity};
+use crate::hierarchy::Level;
+use crate::linalg::Cholesky;
 use crate::model::RobotModel;
 use crate::Real;
+
+/// What a level's law needs under zero-order hold (`step` with
+/// [`Controller::compensates_hold`]): the period and the Cholesky factor of
+/// `M`.
+#[derive(Copy, Clone)]
+pub struct Held<'a, T: Real, const N: usize> {
+    pub(super) h: T,
+    pub(super) chol: &'a Cholesky<T, N>,
+}
+
+/// The fraction `γ ∈ [0, 1]` by which trimming a velocity of kinetic
+/// energy `kinetic` to `(1 − γ)` times itself removes `removed` of it,
+/// `(1 − γ)² = 1 − removed/kinetic` (`γ = 1` for `removed ≥ kinetic`; 0
+/// for nothing to remove or no motion).
+fn trim<T: Real>(removed: T, kinetic: T) -> T {
+    if !(removed > T::zero() && kinetic > T::zero()) {
+        return T::zero();
+    }
+    let x = removed / kinetic;
+    if x >= T::one() {
+        T::one()
+    } else {
+        x / (T::one() + (T::one() - x).sqrt())
+    }
+}
+
+/// How far the held force `F_i⁰` of (16) alone moves level `i` over the
+/// period, `δ̂_i = ½ h² J̄_i M⁻¹ J̄_iᵀ F_i⁰` (module doc), from the level's
+/// `J̄_i` and the factor of `M`.
+pub(super) fn force_motion<T: Real, const N: usize, const M: usize>(
+    level: &Level<T, N, M>,
+    chol: &Cholesky<T, N>,
+    force: &SVector<T, M>,
+    h: T,
+) -> SVector<T, M> {
+    let mut a = level.projected_torque(force);
+    chol.solve_mut(&mut a);
+    let two = T::one() + T::one();
+    level.jbar() * a * (h * h / two)
+}
 
 impl<T, Mdl, L, const N: usize> Controller<T, Mdl, L, N>
 where
@@ -45,8 +118,8 @@ where
     Mdl: RobotModel<T, N> + ?Sized,
     L: ControlLevels<T, Mdl, N>,
 {
-    /// Whether [`Controller::step`] compensates the hold of `τ_μ` (a tank
-    /// policy with a measured booking).
+    /// Whether [`Controller::step`] compensates the hold (a tank policy
+    /// with a measured booking): springs at their force's midpoint, `τ_h`.
     pub(super) fn compensates_hold(&self) -> bool {
         !matches!(self.policy, Policy::Classical) && self.accounting != Accounting::Euler
     }
@@ -69,15 +142,6 @@ where
         if !(w.is_finite() && kinetic.is_finite()) {
             return Err(Error::NonFinite(Quantity::Torque));
         }
-        if !(w > T::zero() && kinetic > T::zero()) {
-            return Ok((SVector::zeros(), w.max(T::zero())));
-        }
-        let x = w / kinetic;
-        let gamma = if x >= T::one() {
-            T::one()
-        } else {
-            x / (T::one() + (T::one() - x).sqrt())
-        };
-        Ok((momentum * (-gamma / h), w))
+        Ok((momentum * (-trim(w, kinetic) / h), w.max(T::zero())))
     }
 }

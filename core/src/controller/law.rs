@@ -2,6 +2,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use super::hold::Held;
 use super::{Booking, LevelDiagnostics, Policy, TaskLevel};
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::LevelOps;
@@ -56,12 +57,15 @@ pub trait LevelLaw<T: Real, Mdl: ?Sized, const N: usize> {
     /// without tank) after the decomposition.
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error>;
 
-    /// Completes the law with the clutch decision; returns `τ_i^p`.
+    /// Completes the law with the clutch decision; returns `τ_i^p`. With
+    /// `held` (`step` under zero-order hold, `hold.rs`) the spring force is
+    /// the one half-way along the motion it causes over the period.
     fn finish(
         &mut self,
         clutch_global: Option<Flow<T>>,
         period: Option<T>,
         qd: &SVector<T, N>,
+        held: Option<Held<'_, T, N>>,
     ) -> Result<SVector<T, N>, Error>;
 
     /// `τ_i^p` of the last evaluation.
@@ -238,6 +242,7 @@ where
         global: Option<Flow<T>>,
         period: Option<T>,
         qd: &SVector<T, N>,
+        held: Option<Held<'_, T, N>>,
     ) -> Result<SVector<T, N>, Error> {
         let clutch = match (self.uses_tank, global, &self.state.tank) {
             (false, _, _) => Clutch::None,
@@ -283,8 +288,24 @@ where
             self.work.xhat_dot = self.work.drift_compensated * beta + self.work.level.kappa();
         }
         if active {
-            self.work.force =
-                -self.work.spring_gradient - self.work.damping_matrix * self.work.xhat_dot;
+            let damping = self.work.damping_matrix * self.work.xhat_dot;
+            self.work.force = -self.work.spring_gradient - damping;
+            if let (Some(held), true) = (held, self.uses_tank) {
+                // (16) with the spring at x̂ + ½ δ̂, half-way along the
+                // motion the held force itself causes (hold.rs; tank levels).
+                let delta = super::hold::force_motion(
+                    &self.work.level,
+                    held.chol,
+                    &self.work.force,
+                    held.h,
+                );
+                let half = (T::one() + T::one()).recip();
+                let (_, g) = self
+                    .params
+                    .spring
+                    .potential(&(self.work.xhat + delta * half), &self.params.reference);
+                self.work.force = -g - damping;
+            }
             self.work.torque = self.work.level.projected_torque(&self.work.force);
         } else {
             self.work.xhat_dot.fill(T::zero());

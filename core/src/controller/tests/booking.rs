@@ -291,10 +291,12 @@ fn barrier_work_splits_over_the_levels() {
 
 /// With the measured booking `x̂_i` moves by the measured level motion
 /// `J̄_{i,k} Δq_k` (docs/tanks.md §9): for a loaded spring at rest (`κ = ŵ = 0`,
-/// so `x̂̇ = 0`) the port debit `W + ΔV` of a period is exactly the hold error
-/// `½ δᵀ K δ`, `δ = J̄_{i,k} Δq`, three orders below the work `W` the spring
-/// delivered (with `x̂` advanced by `h x̂̇ = 0` the debit would be all of `W`);
-/// a position jump that the velocities do not show leaves `x̂` alone.
+/// so `x̂̇ = 0`), held half-way along the motion its force causes (`hold.rs`), the
+/// port debit `W + ΔV` of a period is exactly `½ (δ − δ̂)ᵀ K δ`,
+/// `δ = J̄_{i,k} Δq`, three orders below the work `W` the spring delivered
+/// (with `x̂` advanced by `h x̂̇ = 0` the debit would be all of `W`), and zero
+/// for the predicted motion (held at `x̂` it would be `½ δᵀ K δ`); a position
+/// jump that the velocities do not show leaves `x̂` alone.
 #[test]
 fn measured_xhat_cancels_the_held_spring_work() {
     let model = planar_model();
@@ -309,29 +311,51 @@ fn measured_xhat_cancels_the_held_spring_work() {
     let k = c.levels().1.spring().stiffness();
     let v1 = o1.diagnostics.levels()[1].potential;
     let tau = *c.levels().1.projected_torque();
+    // From rest x̂̇ = 0: the force of (16) is the spring's at x̂, and the
+    // period's predicted motion δ̂ = ½ h² J̄ M⁻¹ J̄ᵀ F⁰ (hold.rs).
+    let f0 = -(k * (c.levels().1.xhat() - r));
+    let mut m = SMatrix::<f64, 6, 6>::zeros();
+    model.mass_matrix(&q0, &mut m).expect("mass");
+    let minv_tau0 = m.cholesky().expect("SPD").solve(&(jbar.transpose() * f0));
+    let predicted = minv_tau0 * (0.5 * H * H);
+    let delta_hat = jbar * predicted;
+    // The held force is the spring's half-way along δ̂.
+    let f_mid = -(k * (c.levels().1.xhat() + delta_hat * 0.5 - r));
+    assert!((c.levels().1.force() - f_mid).amax() < 1e-12 * f_mid.amax());
     let dq = SVector::<f64, 6>::from_fn(|i, _| 1e-4 * (1.0 + i as f64));
     // A jump the velocities do not show is booked but not followed: x̂
     // stays where it was (the potential is the one of step 1).
     let mut jumped = c.clone();
     let oj = *jumped.step(&model, &(q0 + dq), &zero).expect("step");
     assert_eq!(oj.diagnostics.levels()[1].potential, v1);
-    // The same Δq from a constant acceleration out of rest:
-    // Δq = ½ h (0 + q̇_1).
-    let qd1 = dq * (2.0 / H);
-    let o2 = *c.step(&model, &(q0 + dq), &qd1).expect("step");
-    let l = o2.diagnostics.levels()[1];
-    assert!((l.delivered - tau.dot(&dq)).abs() < 1e-15);
-    let port = l.delivered + l.potential - v1;
-    let delta = jbar * dq;
-    let hold = 0.5 * delta.dot(&(k * delta));
-    assert!(
-        l.delivered.abs() > 1e3 * hold,
-        "W {} hold {hold}",
-        l.delivered
-    );
-    assert!(
-        (port - hold).abs() < 1e-9 * l.delivered.abs(),
-        "W + ΔV = {port:e}, ½δᵀKδ = {hold:e}, W = {:e}",
-        l.delivered
-    );
+    // A Δq from a constant acceleration out of rest, Δq = ½ h (0 + q̇_1):
+    // W + ΔV = ½ (δ − δ̂)ᵀ K δ with δ = J̄ Δq. For the predicted motion itself
+    // that is zero, where the spring held at x̂ leaves ½ δᵀ K δ.
+    for (dq, name) in [(dq, "arbitrary"), (predicted, "predicted")] {
+        let mut c = c.clone();
+        let qd1 = dq * (2.0 / H);
+        let o2 = *c.step(&model, &(q0 + dq), &qd1).expect("step");
+        let l = o2.diagnostics.levels()[1];
+        assert!((l.delivered - tau.dot(&dq)).abs() < 1e-15);
+        let port = l.delivered + l.potential - v1;
+        let delta = jbar * dq;
+        let hold = 0.5 * delta.dot(&(k * delta));
+        let expected = 0.5 * (delta - delta_hat).dot(&(k * delta));
+        assert!(
+            l.delivered.abs() > 1e3 * hold,
+            "{name}: W {} hold {hold}",
+            l.delivered
+        );
+        assert!(
+            (port - expected).abs() < 1e-9 * l.delivered.abs(),
+            "{name}: W + ΔV = {port:e}, ½(δ − δ̂)ᵀKδ = {expected:e}, W = {:e}",
+            l.delivered
+        );
+        if name == "predicted" {
+            assert!(
+                port.abs() < 1e-3 * hold,
+                "W + ΔV = {port:e}, ½δᵀKδ = {hold:e}"
+            );
+        }
+    }
 }

@@ -4,14 +4,15 @@ use super::*;
 use crate::controller::{Accounting, Output};
 use crate::model::Dynamics;
 
-/// Checks one step's compensation against an independent computation:
-/// the difference between `step` with the measured booking and with
-/// `Accounting::Euler` (which does not compensate) is `−(γ/h) M q̇` with
-/// `γ ∈ [0, 1]`, `decoupling_hold` is `½ h² τ_μᵀ M⁻¹ τ_μ` (nalgebra's
-/// Cholesky), and the velocity `q̇ + h M⁻¹ (τ_μ + τ_h)` predicted for the end
-/// of the period has the kinetic energy `q̇` had (where `w < T`).
+/// Checks one step's compensation `τ_h` against an independent
+/// computation: it is `−(γ/h) M q̇` with `γ ∈ [0, 1]`, `decoupling_hold` is
+/// `½ h² τ_μᵀ M⁻¹ τ_μ` (nalgebra's Cholesky), and the velocity
+/// `q̇ + h M⁻¹ (τ_μ + τ_h)` predicted for the end of the period has the
+/// kinetic energy `q̇` had (where `w < T`); `step` with `Accounting::Euler`
+/// does not compensate.
 fn check<const N: usize>(
     with: &Output<f64, N>,
+    tau_h: SVector<f64, N>,
     without: &Output<f64, N>,
     dynamics: &Dynamics<f64, N>,
     qd: &SVector<f64, N>,
@@ -27,7 +28,6 @@ fn check<const N: usize>(
         "w {hold} vs {w}"
     );
     prop_assert_eq!(without.diagnostics.decoupling_hold, 0.0);
-    let tau_h = with.torque - without.torque;
     let momentum = m * qd;
     let kinetic = 0.5 * qd.dot(&momentum);
     // τ_h = −(γ/h) M q̇: γ from the component along M q̇, and nothing else.
@@ -67,11 +67,12 @@ proptest! {
             e.set_accounting(Accounting::Euler);
             let with = *c.step(&model, &q, &qd).expect("step");
             let without = *e.step(&model, &q, &qd).expect("step");
+            prop_assert_eq!(e.hold_damping, SVector::<f64, 6>::zeros());
             if kind == Kind::Classical {
                 prop_assert_eq!(with.torque, without.torque);
                 prop_assert_eq!(with.diagnostics.decoupling_hold, 0.0);
             } else {
-                check(&with, &without, c.dynamics(), &qd)?;
+                check(&with, c.hold_damping, &without, c.dynamics(), &qd)?;
             }
         }
         let model = justin_model();
@@ -82,7 +83,8 @@ proptest! {
             e.set_accounting(Accounting::Euler);
             let with = *c.step(&model, &q, &qd).expect("step");
             let without = *e.step(&model, &q, &qd).expect("step");
-            check(&with, &without, c.dynamics(), &qd)?;
+            prop_assert_eq!(e.hold_damping, SVector::<f64, 17>::zeros());
+            check(&with, c.hold_damping, &without, c.dynamics(), &qd)?;
         }
     }
 }
