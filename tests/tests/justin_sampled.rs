@@ -62,6 +62,20 @@ fn justin_sampled_generates_only_what_it_reports() {
             "{rate} Hz: level 2 rose by {} J",
             f.level_energy_generated[1]
         );
+        // Level 3, the last level, whose tank is empty after the 3.0 s and
+        // 5.5 s steps (E₃ = 0 < E₃^min, β₃ = 0): its x̂ follows only its own
+        // measured motion J̄₃Δq. Taken through the projector of the sample
+        // alone, that motion contains a first-order share of the higher
+        // levels' fast motion (P₃ turns while they move): x̂₃ drifted from
+        // its reference, V₃ grew, and the level rose by 1.46e-5 J at 1 kHz
+        // and 2.5e-4 J at 250 Hz, all of it unpaid. At most 5e-6 and 1e-4 J
+        // now.
+        let bound3 = if rate > 500.0 { 5e-6 } else { 1e-4 };
+        assert!(
+            f.level_energy_generated[2] <= bound3,
+            "{rate} Hz: level 3 rose by {} J",
+            f.level_energy_generated[2]
+        );
         // Level 1 (no tank) still tracks.
         assert!(f.final_task_error[0] < 1e-3);
 
