@@ -68,8 +68,9 @@ fn justin_sampled_generates_only_what_it_reports() {
         // alone, that motion contains a first-order share of the higher
         // levels' fast motion (P₃ turns while they move): x̂₃ drifted from
         // its reference, V₃ grew, and the level rose by 1.46e-5 J at 1 kHz
-        // and 2.5e-4 J at 250 Hz, all of it unpaid. At most 5e-6 and 1e-4 J
-        // now.
+        // and 2.5e-4 J at 250 Hz, all of it unpaid. The last level's motion
+        // is now measured through the period's mean projector (docs/tanks.md
+        // §9): 2.6e-6 and 4.6e-5 J measured.
         let bound3 = if rate > 500.0 { 5e-6 } else { 1e-4 };
         assert!(
             f.level_energy_generated[2] <= bound3,

@@ -29,6 +29,8 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     pub(super) prev_q: Option<SVector<T, N>>,
     /// `q̇` of the last committed step (read only with `prev_q`).
     pub(super) prev_qd: SVector<T, N>,
+    /// The levels' modes at the last committed step (read only with `prev_q`).
+    pub(super) prev_modes: [bool; MAX_LEVELS],
     /// The global tank after booking the last period (step path only).
     pub(super) global_settled: Option<Tank<T>>,
     pub(super) global_unpaid: T,
@@ -111,6 +113,7 @@ where
             accounting: Accounting::default(),
             prev_q: None,
             prev_qd: SVector::zeros(),
+            prev_modes: [true; MAX_LEVELS],
             global_settled: None,
             global_unpaid: T::zero(),
             limits: None,
@@ -322,6 +325,7 @@ where
         }
         self.prev_q = Some(*q);
         self.prev_qd = *qd;
+        self.prev_modes = self.active_levels();
         Ok(&self.output)
     }
 
@@ -376,6 +380,7 @@ where
             mass: &self.dynamics.mass,
             free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
             dq: motion,
+            same_modes: self.prev_modes == self.active_levels(),
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());
         self.levels.try_each(|_, l| {

@@ -31,6 +31,10 @@ pub struct LawContext<'a, T: Real, const N: usize> {
     /// agrees with the measured velocities (`None`: no booking this cycle,
     /// or a position jump, which `x̂` does not follow).
     pub(super) dq: Option<&'a SVector<T, N>>,
+    /// Whether the levels' modes (active or faded out) are those of the
+    /// step that held the torque: then every `J̄_i` of this decomposition
+    /// continues the one kept at the commit.
+    pub(super) same_modes: bool,
 }
 
 /// The per-level law through which [`Controller`] evaluates a level.
@@ -167,7 +171,16 @@ where
         ) {
             // The level's motion over the period as measured, `J̄_i Δq`,
             // in place of its Euler estimate `h κ_{i,k−1}` (docs/tanks.md §9).
-            self.work.xhat += self.state.prev_jbar * dq - motion;
+            // The last level takes the period's mean projector: through
+            // `J̄_{r,k}` alone its motion would contain a first-order share of
+            // the higher levels' (`P_r` turns while they move).
+            if self.work.level.is_last() && ctx.same_modes {
+                let half = (T::one() + T::one()).recip();
+                let mean = (self.state.prev_jbar + self.work.level.jbar()) * half;
+                self.work.xhat += mean * dq - motion;
+            } else {
+                self.work.xhat += self.state.prev_jbar * dq - motion;
+            }
         }
         if !self.work.level.is_active() {
             // Faded out: the spring keeps its energy (at x̂, frozen, on tank

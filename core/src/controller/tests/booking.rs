@@ -359,3 +359,93 @@ fn measured_xhat_cancels_the_held_spring_work() {
         }
     }
 }
+
+/// `∫₀ʰ f(t) dt` by Simpson's rule on 64 intervals.
+fn simpson<const M: usize>(h: f64, mut f: impl FnMut(f64) -> SVector<f64, M>) -> SVector<f64, M> {
+    let n = 64;
+    let dt = h / n as f64;
+    let mut sum = f(0.0) + f(h);
+    for i in 1..n {
+        sum += f(i as f64 * dt) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    sum * (dt / 3.0)
+}
+
+/// Over one period `h` (the controller's) of a motion of constant
+/// acceleration, `q(t) = q_k + t q̇_k + ½ t² a`: the error of the last
+/// level's measured motion against the exact `∫ J̄_r(q(t)) q̇(t) dt`, and
+/// the error `J̄_{r,k} Δq` would have. The measured motion is read from `x̂`
+/// at the two commits, `x̂_{k+1} = x̂_k + h β ŵ + (measured motion)`:
+/// it is `(x̂ committed at k+1 − h x̂̇_{k+1}) − (x̂ committed at k) + h κ_k`.
+macro_rules! last_level_motion_errors {
+    ($ctl:expr, $model:expr, $q:expr, $qd:expr, $a:expr, $i:tt) => {{
+        let (q, qd, a) = ($q, $qd, $a);
+        let mut ctl = $ctl;
+        let h = ctl.period();
+        ctl.step($model, &q, &qd).expect("step k");
+        let committed = *ctl.levels().$i.xhat();
+        let kappa = *ctl.levels().$i.hierarchy().kappa();
+        let jbar = *ctl.levels().$i.hierarchy().jbar();
+        let mut probe = ctl.clone();
+        let exact = simpson(h, |t| {
+            let (qt, qdt) = (q + qd * t + a * (0.5 * t * t), qd + a * t);
+            probe.evaluate($model, &qt, &qdt).expect("evaluate");
+            probe.levels().$i.hierarchy().jbar() * qdt
+        });
+        let (q1, qd1) = (q + qd * h + a * (0.5 * h * h), qd + a * h);
+        ctl.step($model, &q1, &qd1).expect("step k+1");
+        let refined = ctl.levels().$i.xhat() - ctl.levels().$i.xhat_dot() * h;
+        let measured = refined - committed + kappa * h;
+        ((measured - exact).amax(), (jbar * (q1 - q) - exact).amax())
+    }};
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, .. ProptestConfig::default() })]
+
+    /// The last level's `x̂` follows its own motion over a period to
+    /// second order: its measured motion is taken through the period's mean
+    /// projector `½ (J̄_{r,k} + J̄_{r,k+1})`, whose error per period falls
+    /// like `h³` (halving the period divides it by about 8), where
+    /// `J̄_{r,k} Δq` errs by the first-order share of the higher levels'
+    /// motion while `P_r` turns (falls like `h²`, by 4). That share made the
+    /// Justin-like level 3 drift from its reference (tests/justin_sampled).
+    #[test]
+    fn the_last_level_follows_its_motion_to_second_order(seed in any::<u64>()) {
+        let planar_at = |h: f64| {
+            let mut rng = Rng::new(seed);
+            let model = planar_model();
+            let p = paper::PlanarParams::default();
+            let mut ctl = paper::planar_controller::<f64>(&p, Kind::LocalTanks, h).expect("planar");
+            let (q, qd) = planar_random(&mut rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
+            let a = SVector::<f64, 6>::from_fn(|_, _| rng.sym(20.0));
+            last_level_motion_errors!(ctl, &model, q, qd, a, 4)
+        };
+        let ((mean, held), (mean2, held2)) = (planar_at(H), planar_at(0.5 * H));
+        prop_assert!(
+            mean > 6.0 * mean2,
+            "planar: mean {mean:e} → {mean2:e}, held {held:e} → {held2:e}"
+        );
+
+        let justin_at = |h: f64| {
+            let mut rng = Rng::new(seed);
+            let model = justin_model();
+            let mut ctl = paper::justin_controller::<f64>(
+                &paper::JustinParams::default(),
+                Kind::LocalTanks,
+                &model,
+                &paper::justin_q0(),
+                h,
+            )
+            .expect("justin");
+            let (q, qd) = justin_random(&mut rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
+            let a = SVector::<f64, 17>::from_fn(|_, _| rng.sym(20.0));
+            last_level_motion_errors!(ctl, &model, q, qd, a, 2)
+        };
+        let ((mean, held), (mean2, held2)) = (justin_at(H), justin_at(0.5 * H));
+        prop_assert!(
+            mean > 6.0 * mean2,
+            "Justin-like: mean {mean:e} → {mean2:e}, held {held:e} → {held2:e}"
+        );
+    }
+}
