@@ -302,11 +302,22 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
             "conditioning_{i}[-]",
             "active_{i}[-]",
             "unpaid_transfer_{i}[J]",
+            "delivered_{i}[J]",
+            "kinetic_leak_{i}[J]",
+            "unpaid_{i}[J]",
         ] {
             header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
     }
-    for name in ["T[J]", "V[J]", "E[J]", "E_global[J]", "S[J]"] {
+    for name in [
+        "T[J]",
+        "V[J]",
+        "E[J]",
+        "E_global[J]",
+        "S[J]",
+        "unpaid_global[J]",
+        "decoupling_hold[J]",
+    ] {
         header.push(name.into());
     }
     if barrier {
@@ -373,12 +384,18 @@ impl CsvStream {
             // 1 while the level is active, 0 while it is faded out.
             row.push(u8::from(l.active).to_string());
             row.push(f(l.unpaid_transfer));
+            // Sampled-mode booking of the last period (0 in continuous mode).
+            row.push(f(l.delivered));
+            row.push(f(l.kinetic_leak));
+            row.push(f(l.unpaid));
         }
         row.push(f(x.kinetic));
         row.push(f(x.potential));
         row.push(f(x.tanks));
         row.push(x.global_tank.map(f).unwrap_or_default());
         row.push(f(x.storage));
+        row.push(f(x.global_unpaid));
+        row.push(f(x.decoupling_hold));
         if let Some((v, p)) = x.barrier {
             row.push(f(v));
             row.push(f(p));
@@ -632,6 +649,80 @@ mod tests {
                 assert_eq!(figures(&r), batch(&r), "{} {kind:?}", sc.scenario);
             }
         }
+    }
+
+    #[test]
+    fn sampled_csv_books_each_level_period_by_period() {
+        // Property: in a sampled run recorded every period, each level's row
+        // states its period's balance, `T_i,k − T_i,k−1 = delivered_i,k +
+        // kinetic_leak_i,k` (no barrier), the delivered energy summed over the
+        // run is the port power's work (trapezoid, within 3 %; 1.3 % measured), and
+        // the hold of the decoupling torque (≥ 0) in its own column. A column
+        // written from the wrong field or in the wrong row breaks the sum.
+        let sc = Scenario::load(
+            "planar",
+            None,
+            &[
+                "duration=0.05".into(),
+                "mode=\"sampled\"".into(),
+                "record_every=0.001".into(),
+            ],
+        )
+        .expect("planar");
+        let r = run::run(&sc, Kind::LocalTanks, false).expect("run");
+        let path = std::env::temp_dir().join(format!("phic-booking-{}.csv", std::process::id()));
+        write_csv(&path, &r, 1, units(&sc)).expect("csv");
+        let text = std::fs::read_to_string(&path).expect("read");
+        let _ = std::fs::remove_file(&path);
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let rows: Vec<Vec<f64>> = lines
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        assert!(rows.len() > 40, "{} rows", rows.len());
+        let col = |name: &str| {
+            header
+                .iter()
+                .position(|h| *h == name)
+                .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+        };
+        for i in 1..=5 {
+            let (t, w, leak) = (
+                col(&format!("T_{i}[J]")),
+                col(&format!("delivered_{i}[J]")),
+                col(&format!("kinetic_leak_{i}[J]")),
+            );
+            let (unpaid, power) = (
+                col(&format!("unpaid_{i}[J]")),
+                col(&format!("port_power_{i}[W]")),
+            );
+            let (mut moved, mut work, mut power_work) = (0.0, 0.0, 0.0);
+            for k in 1..rows.len() {
+                work += rows[k][w];
+                power_work += 0.5e-3 * (rows[k - 1][power] + rows[k][power]); // h = 1 ms
+            }
+            assert!(
+                (work - power_work).abs() <= 0.03 * work.abs(),
+                "level {i}: delivered {work:e} J against the port power's {power_work:e} J"
+            );
+            for k in 1..rows.len() {
+                let (a, b) = (&rows[k - 1], &rows[k]);
+                let scale = a[t].abs() + b[t].abs() + b[w].abs() + 1e-12;
+                let gap = b[t] - a[t] - b[w] - b[leak];
+                assert!(gap.abs() <= 1e-8 * scale, "level {i}, row {k}: gap {gap:e}");
+                assert!(b[unpaid] >= 0.0, "level {i}, row {k}: unpaid {}", b[unpaid]);
+                moved += b[w].abs();
+            }
+            assert!(moved > 0.0, "level {i} delivered nothing");
+        }
+        let hold = col("decoupling_hold[J]");
+        assert!(rows.iter().all(|r| r[hold] >= 0.0 && r[hold].is_finite()));
+        assert!(rows.iter().any(|r| r[hold] > 0.0), "no hold booked");
+        assert!(rows.iter().all(|r| r[col("unpaid_global[J]")] == 0.0));
     }
 
     #[test]

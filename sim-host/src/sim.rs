@@ -88,6 +88,14 @@ pub struct LevelSample {
     /// Sampled mode: the joint-limit barrier's work on the level over the
     /// last period \[J\] (`phic::controller::LevelDiagnostics::barrier_work`).
     pub barrier_work: f64,
+    /// Sampled mode: the energy the level delivered to the robot over the
+    /// last period, `(τ^p_{i,k−1})ᵀ (q_k − q_{k−1})` \[J\]
+    /// (`phic::controller::LevelDiagnostics::delivered`; 0 in continuous mode).
+    pub delivered: f64,
+    /// Sampled mode: the kinetic energy the level received over the last
+    /// period beyond what it delivered and the barrier's work on it \[J\]
+    /// (`phic::controller::LevelDiagnostics::kinetic_leak`; 0 in continuous mode).
+    pub kinetic_leak: f64,
 }
 
 impl Default for LevelSample {
@@ -108,6 +116,8 @@ impl Default for LevelSample {
             unpaid: 0.0,
             unpaid_transfer: 0.0,
             barrier_work: 0.0,
+            delivered: 0.0,
+            kinetic_leak: 0.0,
         }
     }
 }
@@ -133,6 +143,10 @@ pub struct Sample {
     pub global_tank: Option<f64>,
     /// Sampled mode: debit the global tank could not pay this cycle \[J\].
     pub global_unpaid: f64,
+    /// Sampled mode: kinetic energy the held decoupling torque would add over
+    /// the coming period, which `step` removes \[J\]
+    /// (`phic::controller::Diagnostics::decoupling_hold`; 0 in continuous mode).
+    pub decoupling_hold: f64,
     /// Joint-limit barrier: `(V_b [J], q̇ᵀ τ_b [W])`, if one is set
     /// (`V_b` is part of `storage`).
     pub barrier: Option<(f64, f64)>,
@@ -175,6 +189,8 @@ impl Sample {
                 active: l.active,
                 unpaid_transfer: l.unpaid_transfer,
                 barrier_work: l.barrier_work,
+                delivered: l.delivered,
+                kinetic_leak: l.kinetic_leak,
             })
             .collect();
         Self {
@@ -187,6 +203,7 @@ impl Sample {
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
+            decoupling_hold: d.decoupling_hold,
             barrier: d.barrier.map(|b| (b.potential, b.power)),
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
             q: q.to_vec(),
