@@ -693,6 +693,15 @@ fn report(runs: &[Done]) {
             fmt_list(&f.level_energy_generated),
             fmt_list(&f.final_task_error)
         );
+        // Sampled mode: what the measured booking could not charge to a tank.
+        if f.unpaid_booked.iter().any(|&u| u > 0.0) || f.unpaid_booked_global > 0.0 {
+            println!(
+                "{:>9}  unpaid (generated, no tank paid) {} J, global {:.3e} J",
+                "",
+                fmt_list(&f.unpaid_booked),
+                f.unpaid_booked_global
+            );
+        }
     }
 }
 

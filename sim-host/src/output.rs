@@ -83,6 +83,13 @@ pub struct Figures {
     pub unpaid: Vec<f64>,
     /// Per level, the number of samples in which it was faded out.
     pub faded_samples: Vec<u64>,
+    /// Per level, the debits of the sampled loop's measured booking that its
+    /// local tank could not pay, summed over the run \[J\]: energy the level
+    /// generated (docs/tanks.md §9; 0 in continuous mode, and for a level
+    /// without a tank, whose generated energy is its rise).
+    pub unpaid_booked: Vec<f64>,
+    /// The same for the global tank \[J\].
+    pub unpaid_booked_global: f64,
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -144,6 +151,8 @@ pub struct Accumulator {
     convergence: Vec<Convergence>,
     unpaid: Vec<f64>,
     faded: Vec<u64>,
+    unpaid_booked: Vec<f64>,
+    unpaid_booked_global: f64,
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -166,6 +175,7 @@ impl Accumulator {
             self.min_tank = vec![None; r];
             self.unpaid = vec![0.0; r];
             self.faded = vec![0; r];
+            self.unpaid_booked = vec![0.0; r];
             self.convergence = vec![
                 Convergence {
                     segment: usize::MAX,
@@ -180,6 +190,7 @@ impl Accumulator {
         self.samples += 1;
         self.total.push(x.segment, x.storage);
         self.min_global = min_opt(self.min_global, x.global_tank);
+        self.unpaid_booked_global += x.global_unpaid;
         for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
             self.level_rise[i].push(x.segment, l.storage);
             self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
@@ -189,6 +200,7 @@ impl Accumulator {
             self.convergence[i].push(x.segment, x.t, l.task_error);
             self.unpaid[i] = l.unpaid_transfer;
             self.faded[i] += u64::from(!l.active);
+            self.unpaid_booked[i] += l.unpaid;
         }
     }
 
@@ -210,6 +222,8 @@ impl Accumulator {
             convergence_time: self.convergence.iter().map(Convergence::value).collect(),
             unpaid: self.unpaid.clone(),
             faded_samples: self.faded.clone(),
+            unpaid_booked: self.unpaid_booked.clone(),
+            unpaid_booked_global: self.unpaid_booked_global,
         }
     }
 }
@@ -237,6 +251,8 @@ impl Figures {
             "convergence_time": self.convergence_time,
             "unpaid_transfer": self.unpaid,
             "faded_samples": self.faded_samples,
+            "unpaid_booked": self.unpaid_booked,
+            "unpaid_booked_global": self.unpaid_booked_global,
         })
     }
 }
@@ -546,6 +562,8 @@ mod tests {
             convergence_time: vec![],
             unpaid: vec![],
             faded_samples: vec![],
+            unpaid_booked: vec![],
+            unpaid_booked_global: s.iter().map(|x| x.global_unpaid).sum(),
         };
         let last_seg = s.last().map_or(0, |x| x.segment);
         for i in 0..r {
@@ -564,6 +582,8 @@ mod tests {
                 .push(s.last().map_or(0.0, |x| x.levels[i].unpaid_transfer));
             fig.faded_samples
                 .push(s.iter().filter(|x| !x.levels[i].active).count() as u64);
+            fig.unpaid_booked
+                .push(s.iter().map(|x| x.levels[i].unpaid).sum());
             let seg: Vec<&Sample> = s.iter().filter(|x| x.segment == last_seg).collect();
             let peak = seg
                 .iter()
@@ -646,7 +666,13 @@ mod tests {
         for (sc, kinds) in [(&planar, &Kind::ALL[..]), (&justin, &Kind::ALL[1..2])] {
             for &kind in kinds {
                 let r = run::run(sc, kind, false).expect("run");
-                assert_eq!(figures(&r), batch(&r), "{} {kind:?}", sc.scenario);
+                let online = figures(&r);
+                assert_eq!(online, batch(&r), "{} {kind:?}", sc.scenario);
+                if sc.mode == Mode::Sampled {
+                    // The sums are exercised: the Justin-like last level (its
+                    // tank empty) leaves debits unpaid every period.
+                    assert!(online.unpaid_booked[2] > 0.0, "{:?}", online.unpaid_booked);
+                }
             }
         }
     }
