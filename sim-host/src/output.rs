@@ -190,7 +190,7 @@ impl Accumulator {
         self.samples += 1;
         self.total.push(x.segment, x.storage);
         self.min_global = min_opt(self.min_global, x.global_tank);
-        self.unpaid_booked_global += x.global_unpaid;
+        self.unpaid_booked_global = x.global_unpaid_total;
         for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
             self.level_rise[i].push(x.segment, l.storage);
             self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
@@ -200,7 +200,7 @@ impl Accumulator {
             self.convergence[i].push(x.segment, x.t, l.task_error);
             self.unpaid[i] = l.unpaid_transfer;
             self.faded[i] += u64::from(!l.active);
-            self.unpaid_booked[i] += l.unpaid;
+            self.unpaid_booked[i] = l.unpaid_total;
         }
     }
 

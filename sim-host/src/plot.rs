@@ -17,7 +17,7 @@ use plotters::style::FontStyle;
 use phic::paper::Kind;
 
 use crate::run::Run;
-use crate::scenario::Scenario;
+use crate::scenario::{Mode, Scenario};
 use crate::sim::Sample;
 
 /// Power above which an interval counts as "rising" in the shaded plots \[W\].
@@ -169,7 +169,9 @@ fn combine(a: &mut Sample, b: &Sample, f: fn(f64, f64) -> f64) {
         l.deviation = f(l.deviation, m.deviation);
         l.port_power = f(l.port_power, m.port_power);
         l.conditioning = opt(l.conditioning, m.conditioning);
+        l.unpaid_total = f(l.unpaid_total, m.unpaid_total);
     }
+    a.global_unpaid_total = f(a.global_unpaid_total, b.global_unpaid_total);
 }
 
 impl Bucket {
@@ -533,6 +535,9 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
         other => bail!("no plots for scenario `{other}`"),
     }
     conditioning(runs, dir, &mut files)?;
+    if sc.mode == Mode::Sampled {
+        unpaid(runs, dir, &mut files)?;
+    }
     Ok(files)
 }
 
@@ -907,6 +912,57 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
                     shade.push((t0, last.t));
                 }
                 panel(a, label(run), "log₁₀ c_i", &lines, &shade, &marks)?;
+            }
+        }
+    );
+    Ok(())
+}
+
+/// Sampled mode: the energy each tank could not pay, summed since the start
+/// ([`crate::sim::LevelSample::unpaid_total`], docs/tanks.md §9), one panel
+/// per tank controller: a flat zero is a run in which the tank controller
+/// generated nothing; a step shows when and on which level it did.
+fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+    let tanked: Vec<&PlotRun> = runs.iter().filter(|r| r.kind != Kind::Classical).collect();
+    if tanked.is_empty() {
+        return Ok(());
+    }
+    let n = tanked.len();
+    let marks = runs
+        .first()
+        .map(|r| r.step_times.clone())
+        .unwrap_or_default();
+    both!(
+        dir,
+        "fig_unpaid",
+        (1000, 260 * n as u32 + 40),
+        files,
+        |root| {
+            let area = title_area(
+                &root,
+                "Energy generated that no tank paid, summed since the start (sampled loop's booking; grey: steps)",
+            )?;
+            for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
+                let first = run.samples.first();
+                let mut lines: Vec<Line> = first
+                    .map(|s| s.levels.iter().enumerate())
+                    .into_iter()
+                    .flatten()
+                    .filter(|(_, l)| l.tank.is_some())
+                    .map(|(i, _)| Line {
+                        name: format!("level {}", i + 1),
+                        color: color(i),
+                        points: series(&run.samples, |s| s.levels[i].unpaid_total),
+                    })
+                    .collect();
+                if first.is_some_and(|s| s.global_tank.is_some()) {
+                    lines.push(Line {
+                        name: "global tank".into(),
+                        color: color(0),
+                        points: series(&run.samples, |s| s.global_unpaid_total),
+                    });
+                }
+                panel(a, label(run), "[J]", &lines, &[], &marks)?;
             }
         }
     );

@@ -96,6 +96,9 @@ pub struct LevelSample {
     /// period beyond what it delivered and the barrier's work on it \[J\]
     /// (`phic::controller::LevelDiagnostics::kinetic_leak`; 0 in continuous mode).
     pub kinetic_leak: f64,
+    /// Sampled mode: [`LevelSample::unpaid`] summed since the start \[J\]:
+    /// the energy the level generated that its tank could not pay.
+    pub unpaid_total: f64,
 }
 
 impl Default for LevelSample {
@@ -118,6 +121,7 @@ impl Default for LevelSample {
             barrier_work: 0.0,
             delivered: 0.0,
             kinetic_leak: 0.0,
+            unpaid_total: 0.0,
         }
     }
 }
@@ -143,6 +147,8 @@ pub struct Sample {
     pub global_tank: Option<f64>,
     /// Sampled mode: debit the global tank could not pay this cycle \[J\].
     pub global_unpaid: f64,
+    /// Sampled mode: [`Sample::global_unpaid`] summed since the start \[J\].
+    pub global_unpaid_total: f64,
     /// Sampled mode: kinetic energy the held decoupling torque would add over
     /// the coming period, which `step` removes \[J\]
     /// (`phic::controller::Diagnostics::decoupling_hold`; 0 in continuous mode).
@@ -191,6 +197,7 @@ impl Sample {
                 barrier_work: l.barrier_work,
                 delivered: l.delivered,
                 kinetic_leak: l.kinetic_leak,
+                unpaid_total: 0.0,
             })
             .collect();
         Self {
@@ -203,6 +210,7 @@ impl Sample {
             storage: d.storage,
             global_tank: d.global.map(|g| g.energy),
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
+            global_unpaid_total: 0.0,
             decoupling_hold: d.decoupling_hold,
             barrier: d.barrier.map(|b| (b.potential, b.power)),
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
@@ -210,6 +218,27 @@ impl Sample {
             qd: qd.to_vec(),
             tau: tau.to_vec(),
         }
+    }
+}
+
+/// The sampled loop's unpaid debits summed since the start, per level and
+/// for the global tank.
+#[derive(Default)]
+struct UnpaidTotals {
+    levels: Vec<f64>,
+    global: f64,
+}
+
+impl UnpaidTotals {
+    /// Adds this cycle's unpaid debits and writes the totals into `x`.
+    fn add(&mut self, x: &mut Sample) {
+        self.levels.resize(x.levels.len(), 0.0);
+        for (total, l) in self.levels.iter_mut().zip(x.levels.iter_mut()) {
+            *total += l.unpaid;
+            l.unpaid_total = *total;
+        }
+        self.global += x.global_unpaid;
+        x.global_unpaid_total = self.global;
     }
 }
 
@@ -820,6 +849,7 @@ where
     let mut qd = SVector::<f64, N>::zeros();
     let mut segment = 0;
     let mut health = Health::default();
+    let mut unpaid = UnpaidTotals::default();
     for k in 0..=steps {
         let t = k as f64 * h;
         if events(t, ctl)? {
@@ -829,14 +859,16 @@ where
             .step(model, &q, &qd)
             .map_err(|e| health.explain(t, &e))?;
         health.record(t, &o.diagnostics);
-        samples.push(Sample::from_diag(
+        let mut sample = Sample::from_diag(
             t,
             segment,
             &o.diagnostics,
             q.as_slice(),
             qd.as_slice(),
             o.torque.as_slice(),
-        ))?;
+        );
+        unpaid.add(&mut sample);
+        samples.push(sample)?;
         // Torque held over the period, in the plant's convention.
         let (held, exact) = match opts.gravity {
             Gravity::Exact => (o.torque - o.gravity, true),

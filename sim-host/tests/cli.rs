@@ -575,6 +575,48 @@ fn compare_panda_writes_csv_json_and_the_figures() {
     for f in ["fig7_energies", "fig8_deviations", "fig_conditioning"] {
         assert!(dir.join(format!("{f}.png")).exists(), "{f}");
     }
+    // Continuous mode books nothing: no figure of unpaid debits.
+    assert!(!dir.join("fig_unpaid.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sampled_compare_reports_and_plots_the_unpaid_debits() {
+    // Property: in sampled mode the debits no tank could pay are in the
+    // summary (per level and global), printed when non-zero, and plotted.
+    // The Justin-like last level at 250 Hz has an empty tank after the
+    // 5.5 s step and leaves debits unpaid; the global tank pays all.
+    let dir = temp("unpaid");
+    let out = bin()
+        .args(["compare", "justin", "--mode", "sampled", "--rate", "250"])
+        .args(["--duration", "6", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let local = &summary["controllers"]["local"]["unpaid_booked"];
+    let level3 = local[2].as_f64().expect("unpaid_booked[2]");
+    assert!(level3 > 1e-5, "level 3 unpaid {level3}");
+    assert_eq!(local[0].as_f64(), Some(0.0), "level 1 has no tank");
+    let global = &summary["controllers"]["global"]["unpaid_booked_global"];
+    assert!(
+        global.as_f64().is_some_and(|g| (0.0..1e-9).contains(&g)),
+        "{global}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("unpaid (generated, no tank paid)"),
+        "{stdout}"
+    );
+    for f in ["fig_unpaid.png", "fig_unpaid.svg"] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
