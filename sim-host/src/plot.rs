@@ -871,7 +871,7 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
         |root| {
             let area = title_area(
                 &root,
-                "Conditioning log₁₀ c_i of the levels above the last (shaded: a level faded out, or below NEAR_SINGULAR = 1e-3)",
+                "Conditioning log₁₀ c_i above the last level (shaded: faded out, or c_i < NEAR_SINGULAR = 1e-3)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
                 let mut lines: Vec<Line> = (0..r.saturating_sub(1))
@@ -940,7 +940,7 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
         |root| {
             let area = title_area(
                 &root,
-                "Energy generated that no tank paid, summed since the start (sampled loop's booking; grey: steps)",
+                "Debits no tank could pay (energy generated), summed since the start (grey: steps)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
                 let first = run.samples.first();
