@@ -677,6 +677,30 @@ mod tests {
         }
     }
 
+    /// The CSV [`write_csv`] writes for `r` (one row every `every` samples),
+    /// read back: the header and the rows as numbers.
+    fn csv_of(r: &Run, every: usize, sc: &Scenario, tag: &str) -> (Vec<String>, Vec<Vec<f64>>) {
+        let path = std::env::temp_dir().join(format!("phic-{tag}-{}.csv", std::process::id()));
+        write_csv(&path, r, every, units(sc)).expect("csv");
+        let text = std::fs::read_to_string(&path).expect("read");
+        let _ = std::fs::remove_file(&path);
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .expect("header")
+            .split(',')
+            .map(String::from)
+            .collect();
+        let rows = lines
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        (header, rows)
+    }
+
     #[test]
     fn sampled_csv_books_each_level_period_by_period() {
         // Property: in a sampled run recorded every period, each level's row
@@ -696,19 +720,7 @@ mod tests {
         )
         .expect("planar");
         let r = run::run(&sc, Kind::LocalTanks, false).expect("run");
-        let path = std::env::temp_dir().join(format!("phic-booking-{}.csv", std::process::id()));
-        write_csv(&path, &r, 1, units(&sc)).expect("csv");
-        let text = std::fs::read_to_string(&path).expect("read");
-        let _ = std::fs::remove_file(&path);
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-        let rows: Vec<Vec<f64>> = lines
-            .map(|l| {
-                l.split(',')
-                    .map(|v| v.parse().unwrap_or(f64::NAN))
-                    .collect()
-            })
-            .collect();
+        let (header, rows) = csv_of(&r, 1, &sc, "booking");
         assert!(rows.len() > 40, "{} rows", rows.len());
         let col = |name: &str| {
             header
@@ -758,12 +770,7 @@ mod tests {
         let sc = Scenario::load("planar", None, &["duration=0.01".into()]).expect("planar");
         let r = run::run(&sc, Kind::LocalTanks, false).expect("run");
         assert_eq!(r.samples.len(), 11);
-        let path = std::env::temp_dir().join(format!("phic-csv-{}.csv", std::process::id()));
-        write_csv(&path, &r, 4, units(&sc)).expect("csv");
-        let text = std::fs::read_to_string(&path).expect("read");
-        let _ = std::fs::remove_file(&path);
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let (header, rows) = csv_of(&r, 4, &sc, "stream");
         for col in [
             "task_error_1[m]",
             "task_error_2[rad]",
@@ -776,15 +783,11 @@ mod tests {
             "tau_1[N]",
             "tau_6[Nm]",
         ] {
-            assert!(header.contains(&col), "no column {col} in {header:?}");
+            assert!(
+                header.iter().any(|h| h == col),
+                "no column {col} in {header:?}"
+            );
         }
-        let rows: Vec<Vec<f64>> = lines
-            .map(|l| {
-                l.split(',')
-                    .map(|v| v.parse().unwrap_or(f64::NAN))
-                    .collect()
-            })
-            .collect();
         let times: Vec<f64> = rows.iter().map(|r| r[0]).collect();
         assert_eq!(times, [0.0, 0.004, 0.008, 0.01]);
         let q = header.iter().position(|h| *h == "q_3[rad]").expect("q_3");
