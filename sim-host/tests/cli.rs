@@ -826,3 +826,91 @@ fn robot_arguments_are_checked() {
         &["robot.joint = \"elbow\": no movable joint of that name"],
     );
 }
+
+/// The planar fade scenario in sampled mode, where the classical law diverges
+/// at t ≈ 4.03 s while both tank controllers pass the singular passages.
+const CLASSICAL_DIVERGES: [&str; 9] = [
+    "compare",
+    "planar",
+    "--mode",
+    "sampled",
+    "--duration",
+    "5",
+    "--set",
+    "planar.q2_goal=-1",
+    "--set=planar.fade=[0.05,0.2]",
+];
+
+fn last_time(csv: &std::path::Path) -> f64 {
+    let text = std::fs::read_to_string(csv).expect("csv");
+    let row = text.lines().last().expect("rows");
+    row.split(',').next().expect("t").parse().expect("number")
+}
+
+#[test]
+fn compare_records_a_controller_that_diverges_and_runs_the_others() {
+    // Property: in `compare`, one controller's divergence is a result of the
+    // comparison, not a failure of the command: the diverged run's CSV, figures
+    // and plots cover it up to the divergence, summary.json says when and why
+    // it ended (`ended_early`), a warning says so, and the other controllers
+    // run to the end.
+    let dir = temp("classical-diverges");
+    let out = bin()
+        .args(CLASSICAL_DIVERGES)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: planar classical: the simulation diverged"),
+        "{err}"
+    );
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let c = &summary["controllers"];
+    let ended = &c["classical"]["ended_early"];
+    let t = ended["t"].as_f64().expect("classical ended_early.t");
+    assert!((4.0..4.1).contains(&t), "classical ended at {t}");
+    let reason = ended["reason"].as_str().expect("reason");
+    assert!(reason.contains("diverged"), "{reason}");
+    for kind in ["local", "global"] {
+        assert!(c[kind]["ended_early"].is_null(), "{kind}: {}", c[kind]);
+        assert!(
+            c[kind]["energy_generated"]
+                .as_f64()
+                .is_some_and(|e| e < 1e-6),
+            "{kind}: {}",
+            c[kind]
+        );
+        let end = last_time(&dir.join(format!("{kind}.csv")));
+        assert!((end - 5.0).abs() < 1e-9, "{kind} ends at {end}");
+    }
+    let end = last_time(&dir.join("classical.csv"));
+    assert!(
+        (end - t).abs() < 1e-9,
+        "classical.csv ends at {end}, summary {t}"
+    );
+    for f in ["fig4_total_energy.png", "fig6_level_storages.svg"] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn compare_fails_clean_when_nothing_is_left_to_compare() {
+    // Property: tanks cannot be derived from a classical run that diverged,
+    // so `--derive-tanks` on such a run is an error that leaves nothing
+    // behind (the case where every controller diverges is
+    // `a_diverging_simulation_is_reported_as_such`).
+    let mut args = CLASSICAL_DIVERGES.to_vec();
+    args.extend(["--derive-tanks", "--no-plots"]);
+    fails_clean(
+        &args,
+        &[
+            "cannot derive the tanks",
+            "planar classical: the simulation diverged",
+        ],
+    );
+}
