@@ -722,18 +722,36 @@ struct Done {
     kind: Kind,
     figures: output::Figures,
     plot: plot::PlotRun,
+    /// Set when the run ended before its duration and that was kept as its
+    /// result (`compare`); the figures and plots then cover it up to the end.
+    ended: Option<run::EndedEarly>,
+}
+
+/// What [`stream`] does with a run that ends early ([`run::EndedEarly`]).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum EarlyEnd {
+    /// An error (`run`: the one run asked for did not complete).
+    Fails,
+    /// A result of that controller (`compare`: the others still run).
+    Kept,
 }
 
 /// Runs one controller, streaming its samples to the CSV (when `csv` is
 /// given), the summary figures and the bounded plot trace.
-fn stream(sc: &Scenario, kind: Kind, csv: Option<&Path>, plots: bool) -> Result<Done> {
+fn stream(
+    sc: &Scenario,
+    kind: Kind,
+    csv: Option<&Path>,
+    plots: bool,
+    early: EarlyEnd,
+) -> Result<Done> {
     let mut writer = match csv {
         Some(p) => Some(output::CsvStream::create(p, every(sc), output::units(sc))?),
         None => None,
     };
     let mut acc = output::Accumulator::default();
     let mut trace = plots.then(plot::Trace::default);
-    let step_times = run::run_streaming(sc, kind, progress(), &mut |x| {
+    let result = run::run_streaming(sc, kind, progress(), &mut |x| {
         if let Some(w) = writer.as_mut() {
             w.push(x)?;
         }
@@ -742,18 +760,30 @@ fn stream(sc: &Scenario, kind: Kind, csv: Option<&Path>, plots: bool) -> Result<
             t.push(x);
         }
         Ok(())
-    })?;
+    });
+    let (step_times, ended) = match result {
+        Ok(step_times) => (step_times, None),
+        Err(e) if early == EarlyEnd::Kept && e.is::<run::EndedEarly>() => {
+            match e.downcast::<run::EndedEarly>() {
+                Ok(end) => (end.step_times.clone(), Some(end)),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(e) => return Err(e),
+    };
     if let Some(w) = writer {
         w.finish()?;
     }
-    let plot = match &trace {
+    let mut plot = match &trace {
         Some(t) => plot::PlotRun::from_trace(kind, t, step_times),
         None => plot::PlotRun::from_trace(kind, &plot::Trace::with_buckets(2), step_times),
     };
+    plot.ended = ended.as_ref().map(|e| e.t);
     Ok(Done {
         kind,
         figures: acc.figures(),
         plot,
+        ended,
     })
 }
 
@@ -799,18 +829,36 @@ pub fn compare(name: &str, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
     header(&sc);
     let plots = !o.no_plots;
     let path = dir.file("classical.csv")?;
-    let classical = stream(&sc, Kind::Classical, Some(&path), plots)?;
-    let (local, global) = derive(&sc, &classical)?;
-    let derived = tanks_json(&local, &global);
-    if sc.derive_tanks {
-        run::apply_tanks(&mut sc, &local, global)?;
-    }
+    let classical = stream(&sc, Kind::Classical, Some(&path), plots, EarlyEnd::Kept)?;
+    // Tanks are derived from a classical run that completed; one that
+    // diverged has no meaningful peak energies.
+    let derived = match (&classical.ended, sc.derive_tanks) {
+        (Some(end), true) => bail!(
+            "cannot derive the tanks (--derive-tanks) from a classical run that ended \
+             early: {end}"
+        ),
+        (Some(_), false) => None,
+        (None, _) => {
+            let (local, global) = derive(&sc, &classical)?;
+            if sc.derive_tanks {
+                run::apply_tanks(&mut sc, &local, global)?;
+            }
+            Some(tanks_json(&local, &global))
+        }
+    };
     let mut runs = vec![classical];
     for kind in &Kind::ALL[1..] {
         let path = dir.file(&format!("{}.csv", kind.name()))?;
-        runs.push(stream(&sc, *kind, Some(&path), plots)?);
+        runs.push(stream(&sc, *kind, Some(&path), plots, EarlyEnd::Kept)?);
     }
-    finish(&sc, &runs, &mut dir, Some(derived), o.no_plots)?;
+    if runs.iter().all(|r| r.ended.is_some()) {
+        let mut text = String::from("every controller's simulation ended early:");
+        for end in runs.iter().filter_map(|r| r.ended.as_ref()) {
+            let _ = write!(text, "\n  {end}");
+        }
+        bail!(text);
+    }
+    finish(&sc, &runs, &mut dir, derived, o.no_plots)?;
     eprintln!("phic-sim: done in {:.1} s", start.elapsed().as_secs_f64());
     Ok(())
 }
@@ -823,8 +871,10 @@ fn finish(
     no_plots: bool,
 ) -> Result<()> {
     let (lt, gt) = current_tanks(sc);
-    let figures: Vec<(Kind, output::Figures)> =
-        runs.iter().map(|r| (r.kind, r.figures.clone())).collect();
+    let figures: Vec<(Kind, &output::Figures, Option<&run::EndedEarly>)> = runs
+        .iter()
+        .map(|r| (r.kind, &r.figures, r.ended.as_ref()))
+        .collect();
     let step_times = runs
         .first()
         .map(|r| r.plot.step_times.clone())
@@ -835,6 +885,13 @@ fn finish(
         .with_context(|| format!("cannot write `{}`", path.display()))?;
     dir.commit()?;
     report(runs);
+    for end in runs.iter().filter_map(|r| r.ended.as_ref()) {
+        eprintln!(
+            "phic-sim: warning: {end} (its CSV, figures and plots cover t ≤ {:.6} s; \
+             summary.json: ended_early)",
+            end.t
+        );
+    }
     if !no_plots {
         let plot_runs: Vec<plot::PlotRun> = runs.iter().map(|r| r.plot.clone()).collect();
         match plot::plots(sc, &plot_runs, &dir.dir) {
@@ -860,13 +917,13 @@ pub fn run_one(name: &str, kind: Kind, out: Option<PathBuf>, o: &Overrides) -> R
     header(&sc);
     let mut derived = None;
     if sc.derive_tanks && kind != Kind::Classical {
-        let classical = stream(&sc, Kind::Classical, None, false)?;
+        let classical = stream(&sc, Kind::Classical, None, false, EarlyEnd::Fails)?;
         let (local, global) = derive(&sc, &classical)?;
         derived = Some(tanks_json(&local, &global));
         run::apply_tanks(&mut sc, &local, global)?;
     }
     let path = dir.file(&format!("{}.csv", kind.name()))?;
-    let r = stream(&sc, kind, Some(&path), !o.no_plots)?;
+    let r = stream(&sc, kind, Some(&path), !o.no_plots, EarlyEnd::Fails)?;
     if kind == Kind::Classical {
         let (local, global) = derive(&sc, &r)?;
         derived = Some(tanks_json(&local, &global));

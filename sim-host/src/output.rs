@@ -498,14 +498,19 @@ pub fn tanks_json(local: &[Tank], global: &Tank) -> Value {
 /// The summary document of `runs`: (controller, figures) in order.
 pub fn summary(
     sc: &Scenario,
-    runs: &[(Kind, Figures)],
+    runs: &[(Kind, &Figures, Option<&crate::run::EndedEarly>)],
     step_times: &[f64],
     derived: Option<Value>,
     tanks_used: Value,
 ) -> Value {
     let mut controllers = serde_json::Map::new();
-    for (kind, f) in runs {
-        controllers.insert(kind.name().into(), f.to_json());
+    for (kind, f, ended) in runs {
+        let mut c = f.to_json();
+        c["ended_early"] = match ended {
+            Some(e) => json!({"t": e.t, "reason": e.reason}),
+            None => Value::Null,
+        };
+        controllers.insert(kind.name().into(), c);
     }
     json!({
         "scenario": sc.scenario,

@@ -316,6 +316,8 @@ pub struct PlotRun {
     pub rising_total: Vec<(f64, f64)>,
     /// Where each level storage rises.
     pub rising_levels: Vec<Vec<(f64, f64)>>,
+    /// When the run ended before its duration (diverged, stopped), in `compare` \[s\].
+    pub ended: Option<f64>,
 }
 
 impl PlotRun {
@@ -332,6 +334,7 @@ impl PlotRun {
                 .iter()
                 .map(|r| r.intervals.clone())
                 .collect(),
+            ended: None,
         }
     }
 
@@ -446,7 +449,7 @@ fn panel<DB: DrawingBackend>(
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 14))
         .y_label_formatter(&|v| {
-            if v.abs() >= 1e-3 || *v == 0.0 {
+            if (1e-3..1e4).contains(&v.abs()) || *v == 0.0 {
                 format!("{v:.3}")
             } else {
                 format!("{v:.1e}")
@@ -541,11 +544,16 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
     Ok(files)
 }
 
-fn label(run: &PlotRun) -> &'static str {
-    match run.kind.name() {
+/// The controller's name in titles and legends; a run that ended early says when.
+fn label(run: &PlotRun) -> String {
+    let name = match run.kind.name() {
         "classical" => "classical",
         "local" => "local tanks",
         _ => "global tank",
+    };
+    match run.ended {
+        Some(t) => format!("{name} (ended early at t = {t:.3} s)"),
+        None => name.into(),
     }
 }
 
@@ -586,7 +594,7 @@ fn planar(sc: &Scenario, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) 
                         points: series(&run.samples, |s| s.tanks),
                     });
                 }
-                panel(a, label(run), "S [J]", &lines, &shade, &[])?;
+                panel(a, &label(run), "S [J]", &lines, &shade, &[])?;
             }
         }
     );
@@ -613,7 +621,7 @@ fn planar(sc: &Scenario, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) 
                     .iter()
                     .enumerate()
                     .map(|(k, run)| Line {
-                        name: label(run).into(),
+                        name: label(run),
                         color: color(k),
                         points: series(&run.samples, |s| s.levels[i].task_error),
                     })
@@ -802,7 +810,7 @@ fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -
                     points: series(&run.samples, |s| s.storage),
                 });
                 let shade = run.rising_total.clone();
-                panel(a, label(run), "[J]", &lines, &shade, &marks)?;
+                panel(a, &label(run), "[J]", &lines, &shade, &marks)?;
             }
         }
     );
@@ -837,7 +845,7 @@ fn justin(runs: &[PlotRun], dir: &Path, level2: &str, files: &mut Vec<String>) -
                 .iter()
                 .enumerate()
                 .map(|(k, run)| Line {
-                    name: label(run).into(),
+                    name: label(run),
                     color: color(k),
                     points: series(&run.samples, f),
                 })
@@ -911,7 +919,7 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
                 if let (Some(t0), Some(last)) = (start, run.samples.last()) {
                     shade.push((t0, last.t));
                 }
-                panel(a, label(run), "log₁₀ c_i", &lines, &shade, &marks)?;
+                panel(a, &label(run), "log₁₀ c_i", &lines, &shade, &marks)?;
             }
         }
     );
@@ -962,7 +970,7 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                         points: series(&run.samples, |s| s.global_unpaid_total),
                     });
                 }
-                panel(a, label(run), "[J]", &lines, &[], &marks)?;
+                panel(a, &label(run), "[J]", &lines, &[], &marks)?;
             }
         }
     );

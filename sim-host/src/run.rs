@@ -306,13 +306,47 @@ impl Watch {
 /// Torques beyond this \[N·m\] mean the run has left physics.
 const MAX_TORQUE: f64 = 1e6;
 
+/// A run that started and ended before its duration: it diverged, stopped
+/// at a singular level, or its integration failed. [`run_streaming`] returns
+/// it as the error; `compare` keeps it as that controller's result.
+#[derive(Debug)]
+pub struct EndedEarly {
+    /// Time of the last sample the run produced \[s\].
+    pub t: f64,
+    /// Times of the reference steps before the end \[s\].
+    pub step_times: Vec<f64>,
+    /// What happened, when, and what to try.
+    pub reason: String,
+}
+
+impl std::fmt::Display for EndedEarly {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reason)
+    }
+}
+
+impl std::error::Error for EndedEarly {}
+
 /// Why a run failed, for a robot-control engineer: which controller, when,
-/// and what to try.
-fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Error {
+/// and what to try. A run that produced samples ends as [`EndedEarly`].
+fn explain(
+    sc: &Scenario,
+    kind: Kind,
+    w: &Watch,
+    e: anyhow::Error,
+    step_times: Vec<f64>,
+) -> anyhow::Error {
     let who = format!("{} {}", sc.scenario, kind.name());
     if w.samples == 0 {
         return e.context(format!("{who}: the simulation could not start"));
     }
+    let ended = |reason: String| {
+        anyhow::Error::new(EndedEarly {
+            t: w.t,
+            step_times,
+            reason,
+        })
+    };
     let h = sc.period();
     let when = format!(
         "in control step {} (between t = {:.6} s and t = {:.6} s)",
@@ -332,11 +366,11 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
     // A level at (or stalled near) an algorithmic singularity is not a
     // divergence: the integrator stops it on purpose and says which level.
     if text.contains("singular") {
-        return anyhow!(
+        return ended(format!(
             "{who}: the simulation stopped {when}: {text}. The task hierarchy has no \
              decomposition there (a level lost the directions it needs from the levels \
              above); other goals or starts avoid it"
-        );
+        ));
     }
     let numeric = text.contains("positive definite") || text.contains("finite");
     if w.blew_up() || numeric {
@@ -349,9 +383,9 @@ fn explain(sc: &Scenario, kind: Kind, w: &Watch, e: anyhow::Error) -> anyhow::Er
         } else {
             format!("at t = {:.6} s the state was no longer finite", w.t)
         };
-        anyhow!("{who}: the simulation diverged {when}: {state}. {advice} (the integration then stopped with: {text})")
+        ended(format!("{who}: the simulation diverged {when}: {state}. {advice} (the integration then stopped with: {text})"))
     } else {
-        anyhow!("{who}: the simulation failed {when}: {text}. If the motion was becoming violent: {advice}")
+        ended(format!("{who}: the simulation failed {when}: {text}. If the motion was becoming violent: {advice}"))
     }
 }
 
@@ -396,7 +430,7 @@ where
 /// Runs one controller on a scenario, handing every sample to `sink` as it is
 /// produced (memory independent of the duration); returns the times of the
 /// reference steps. A failure names the controller and the time; a diverging
-/// simulation is reported as such.
+/// simulation is reported as such, as an [`EndedEarly`] error.
 pub fn run_streaming(
     sc: &Scenario,
     kind: Kind,
@@ -479,7 +513,7 @@ pub fn run_streaming(
     match result {
         Ok(_) => Ok(step_times),
         Err(e) if sink_failed => Err(e),
-        Err(e) => Err(explain(sc, kind, &watch, e)),
+        Err(e) => Err(explain(sc, kind, &watch, e, step_times)),
     }
 }
 

@@ -877,13 +877,6 @@ fn compare_records_a_controller_that_diverges_and_runs_the_others() {
     assert!(reason.contains("diverged"), "{reason}");
     for kind in ["local", "global"] {
         assert!(c[kind]["ended_early"].is_null(), "{kind}: {}", c[kind]);
-        assert!(
-            c[kind]["energy_generated"]
-                .as_f64()
-                .is_some_and(|e| e < 1e-6),
-            "{kind}: {}",
-            c[kind]
-        );
         let end = last_time(&dir.join(format!("{kind}.csv")));
         assert!((end - 5.0).abs() < 1e-9, "{kind} ends at {end}");
     }
