@@ -34,7 +34,7 @@ pub struct Cli {
 /// Scenario overrides shared by `compare` and `run`.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct Overrides {
-    /// Simulated time [s] (default 10 s; at most 1e9 control steps).
+    /// Simulated time in seconds (default 10 s; at most 1e9 control steps).
     #[arg(long, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// TOML file overriding fields of the embedded scenario.
@@ -47,7 +47,7 @@ pub struct Overrides {
     /// torques held, plant in RK4 sub-steps).
     #[arg(long)]
     pub mode: Option<Mode>,
-    /// Control rate [Hz] (default 1000, at most 1 MHz).
+    /// Control rate in Hz (default 1000, at most 1 MHz).
     #[arg(long, value_name = "HZ", allow_hyphen_values = true)]
     pub rate: Option<f64>,
     /// Gravity compensation: `exact` (inside the plant; the paper's energies
@@ -177,7 +177,7 @@ pub enum Command {
         /// Output directory (default `out/<scenario>`; `all`: `out/contact`).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
-        /// Simulated time [s] (default: the scenario's).
+        /// Simulated time in seconds (default: the scenario's).
         #[arg(long)]
         duration: Option<f64>,
         /// MuJoCo steps per 1 ms control period (default 4: dt = 0.25 ms).
@@ -196,7 +196,7 @@ pub enum Command {
         /// A URDF file to load and summarise.
         #[arg(long, value_name = "FILE.urdf")]
         robot: Option<PathBuf>,
-        /// Take locks, frames and gravity from this hierarchy TOML's [robot] table.
+        /// Take locks, frames and gravity from this hierarchy TOML's `[robot]` table.
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
         /// Lock a joint (repeatable; added to the config's locks).
@@ -239,7 +239,7 @@ pub enum Command {
         /// `--seed S --cases 1`).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Simulated time of a planar case [s] (Justin-like: half of it).
+        /// Simulated time of a planar case in seconds (Justin-like: half of it).
         #[arg(long, default_value_t = 3.0)]
         duration: f64,
         /// Invalid parameter sets to check (each refused with its typed error).
