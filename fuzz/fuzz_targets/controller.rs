@@ -67,6 +67,9 @@ enum Op {
     Reset { q: [Val; 6] },
 }
 
+/// Joint-limit barrier: bounds relative to the start, zone, stiffness, damping.
+type BarrierInput = ([Val; 6], [Val; 6], Val, Val, Val);
+
 #[derive(Arbitrary, Debug)]
 struct Input {
     policy: u8,
@@ -77,8 +80,7 @@ struct Input {
     ramp: Val,
     period: Option<Val>,
     fade: Option<(Val, Val)>,
-    /// Joint-limit barrier: bounds relative to the start, zone, stiffness, damping.
-    barrier: Option<([Val; 6], [Val; 6], Val, Val, Val)>,
+    barrier: Option<BarrierInput>,
     ops: Vec<Op>,
 }
 
@@ -307,6 +309,7 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
     } else {
         eps
     };
+    let tank_policy = a.global.is_some() || a.levels().iter().any(|l| l.tank.is_some());
     for (i, (la, lb)) in a.levels().iter().zip(b.levels()).enumerate() {
         assert!(
             lb.unpaid.is_finite() && lb.unpaid >= T::zero(),
@@ -314,6 +317,25 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             lb.unpaid
         );
         let (Some(ea), Some(eb)) = (la.tank, lb.tank) else {
+            // Level 1 has no tank: under a tank policy what its storage
+            // gained (beyond the barrier's work on it, an external port) is
+            // its unpaid debit.
+            if i == 0 && tank_policy && acc == Accounting::Storage {
+                let mag = la.kinetic.abs()
+                    + lb.kinetic.abs()
+                    + la.potential.abs()
+                    + lb.potential.abs()
+                    + lb.delivered.abs()
+                    + lb.barrier_work.abs()
+                    + T::one();
+                assert!(
+                    lb.storage - lb.barrier_work <= la.storage + lb.unpaid + eps * mag,
+                    "level 1: {:?} -> {:?} (unpaid {:?})",
+                    la.storage,
+                    lb.storage,
+                    lb.unpaid
+                );
+            }
             continue;
         };
         let mag = la.kinetic.abs()
@@ -323,9 +345,11 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             + ea.abs()
             + eb.abs()
             + lb.delivered.abs()
+            + lb.barrier_work.abs()
             + T::one();
         let (before, after) = match acc {
-            Accounting::Storage => (la.storage, lb.storage),
+            // The barrier's work on the level is an external port.
+            Accounting::Storage => (la.storage, lb.storage - lb.barrier_work),
             _ => (la.potential + ea, lb.potential + eb + lb.delivered),
         };
         assert!(

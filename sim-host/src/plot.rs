@@ -952,21 +952,28 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
                 let first = run.samples.first();
+                let global = first.is_some_and(|s| s.global_tank.is_some());
+                // Every level with a local tank, and level 1 (no tank), whose
+                // gains are reported.
                 let mut lines: Vec<Line> = first
                     .map(|s| s.levels.iter().enumerate())
                     .into_iter()
                     .flatten()
-                    .filter(|(_, l)| l.tank.is_some())
-                    .map(|(i, _)| Line {
-                        name: format!("level {}", i + 1),
+                    .filter(|(i, l)| l.tank.is_some() || *i == 0)
+                    .map(|(i, l)| Line {
+                        name: if l.tank.is_some() {
+                            format!("level {}", i + 1)
+                        } else {
+                            format!("level {} (no tank)", i + 1)
+                        },
                         color: color(i),
                         points: series(&run.samples, |s| s.levels[i].unpaid_total),
                     })
                     .collect();
-                if first.is_some_and(|s| s.global_tank.is_some()) {
+                if global {
                     lines.push(Line {
                         name: "global tank".into(),
-                        color: color(0),
+                        color: color(lines.len()),
                         points: series(&run.samples, |s| s.global_unpaid_total),
                     });
                 }

@@ -585,7 +585,9 @@ fn sampled_compare_reports_and_plots_the_unpaid_debits() {
     // Property: in sampled mode the debits no tank could pay are in the
     // summary (per level and global), printed when non-zero, and plotted.
     // The Justin-like last level at 250 Hz has an empty tank after the
-    // 5.5 s step and leaves debits unpaid; the global tank pays all.
+    // 5.5 s step and leaves debits unpaid; level 1 (no tank) reports what
+    // its held spring gained after the steps; the global tank pays all the
+    // rest: the total rises by no more than level 1's report.
     let dir = temp("unpaid");
     let out = bin()
         .args(["compare", "justin", "--mode", "sampled", "--rate", "250"])
@@ -603,12 +605,14 @@ fn sampled_compare_reports_and_plots_the_unpaid_debits() {
     let local = &summary["controllers"]["local"]["unpaid_booked"];
     let level3 = local[2].as_f64().expect("unpaid_booked[2]");
     assert!(level3 > 1e-5, "level 3 unpaid {level3}");
-    assert_eq!(local[0].as_f64(), Some(0.0), "level 1 has no tank");
-    let global = &summary["controllers"]["global"]["unpaid_booked_global"];
-    assert!(
-        global.as_f64().is_some_and(|g| (0.0..1e-9).contains(&g)),
-        "{global}"
-    );
+    let level1 = local[0].as_f64().expect("unpaid_booked[0]");
+    assert!(level1 > 1e-5, "level 1 unpaid {level1}");
+    let g = &summary["controllers"]["global"];
+    let unpaid = g["unpaid_booked_global"].as_f64().expect("global unpaid");
+    assert!((0.0..1e-9).contains(&unpaid), "{g}");
+    let level1 = g["unpaid_booked"][0].as_f64().expect("level 1 unpaid");
+    let rise = g["energy_generated"].as_f64().expect("global rise");
+    assert!(level1 > 1e-5 && rise <= level1 + unpaid + 1e-9, "{g}");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("unpaid (generated, no tank paid)"),

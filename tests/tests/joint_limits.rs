@@ -108,7 +108,8 @@ fn continuous_stays_inside_and_generates_nothing() {
 /// rises by no more than its tank's unpaid debits + 1e-9 J; and the total
 /// storage with `V_b` rises by no more than the levels' unpaid debits plus
 /// the barrier's reported unpaid hold error (`BarrierDiagnostics::unpaid`)
-/// plus `TOTAL_SLACK` (level 1, which no tank books, and rounding).
+/// plus `TOTAL_SLACK` (rounding; level 1, which has no tank, reports its
+/// gains as its unpaid debits).
 #[test]
 fn sampled_local_tanks_book_the_barrier() {
     for rate in [1000.0, 250.0] {
@@ -158,9 +159,9 @@ fn sampled_local_tanks_book_the_barrier() {
     }
 }
 
-/// The slack of the total-storage bounds \[J\]: level 1 has no tank and is
-/// not booked (docs/tanks.md §9), plus rounding.
-const TOTAL_SLACK: f64 = 1e-6;
+/// The slack of the total-storage bounds \[J\]: rounding (before level 1
+/// reported its gains, 1e-6 J held level 1's own sampled error).
+const TOTAL_SLACK: f64 = 1e-9;
 
 /// Outside its zone the barrier changes nothing: with the bound at −0.9 rad
 /// (zone edge −0.85 rad, never reached: the unlimited run stays above
@@ -207,9 +208,9 @@ fn rise_beyond(r: &Run, unpaid: impl Fn(&phic_sim::sim::Sample) -> f64) -> f64 {
 ///   the barrier's port to level 1), rises by no more than the global tank's
 ///   reported unpaid debits + 1e-9 J (rounding; measured ≤ 2e-15 J);
 /// - the total storage `S = Σ S_i + E_g + V_b` rises by no more than the
-///   unpaid debits + `TOTAL_SLACK` at 1 kHz and + 1e-3 J at 250 Hz: the rest
-///   is level 1's own sampled-impedance error, which no tank books
-///   (docs/tanks.md §9; measured 7.8e-10 J and 6.9e-4 J).
+///   global tank's unpaid debits and level 1's (no tank: what it gained,
+///   its own sampled-impedance error, docs/tanks.md §9; the total rose by
+///   7.8e-10 J and 3.4e-4 J) + `TOTAL_SLACK`.
 ///
 /// Before the barrier was booked as a port its rebounds were charged to the
 /// tank as kinetic leak and the total rose by 0.013 J (1 kHz) and 0.046 J
@@ -222,7 +223,7 @@ fn sampled_global_tank_books_the_barrier() {
         let f = figures(&r);
         let q = min_q2(&r);
         let unpaid: f64 = r.samples.iter().map(|s| s.global_unpaid).sum();
-        let beyond = rise_beyond(&r, |s| s.global_unpaid);
+        let beyond = rise_beyond(&r, |s| s.global_unpaid + s.levels[0].unpaid);
         let (mut u, mut w1) = (0.0, 0.0);
         let without_level_1 = max_rise(r.samples.iter().map(|s| {
             u += s.global_unpaid;
@@ -244,9 +245,8 @@ fn sampled_global_tank_books_the_barrier() {
             "{rate} Hz: the booked storage rose {without_level_1:e} J beyond the unpaid \
              {unpaid:e} J"
         );
-        let slack = if rate == 1000.0 { TOTAL_SLACK } else { 1e-3 };
         assert!(
-            beyond <= slack,
+            beyond <= TOTAL_SLACK,
             "{rate} Hz: total storage rose {beyond:e} J beyond the unpaid {unpaid:e} J"
         );
     }

@@ -40,12 +40,7 @@ fn justin_sampled_generates_only_what_it_reports() {
         );
         // Every level, level 1 included: level 1 has no tank, so what its
         // storage gains over a period is reported as unpaid (generated).
-        for (i, (rise, unpaid)) in f
-            .level_energy_generated
-            .iter()
-            .zip(&unpaid)
-            .enumerate()
-        {
+        for (i, (rise, unpaid)) in f.level_energy_generated.iter().zip(&unpaid).enumerate() {
             assert!(
                 *rise <= unpaid + 1e-9,
                 "{rate} Hz level {}: rise {rise} > unpaid {unpaid}",
@@ -89,18 +84,23 @@ fn justin_sampled_generates_only_what_it_reports() {
             "justin {rate} Hz global: total rise {:e}, unpaid {gu:e}, level-1 rise {s1:e}",
             gf.energy_generated
         );
-        // The global tank also pays what level 1 (no tank of its own)
-        // generated: the total rises by at most the debits the global tank
-        // could not pay. (It rose with level 1's hold error, s1 = 2.7e-7 J at
-        // 1 kHz and 7.0e-5 J at 250 Hz, while the global tank was full.)
+        // The total rises by at most the unpaid debits: the global tank's
+        // and level 1's (no tank; what its held spring gained is reported).
+        let u1: f64 = g.samples.iter().map(|s| s.levels[0].unpaid).sum();
         assert!(
-            gf.energy_generated <= gu + 1e-9,
-            "{rate} Hz global: total rise {} > unpaid {gu} (level 1 rose by {s1})",
-            gf.energy_generated
+            u1 >= s1,
+            "{rate} Hz global: level 1 rose {s1}, reported {u1}"
         );
         assert!(
-            gf.energy_generated <= 1e-9,
-            "{rate} Hz global: total rise {}",
+            gf.energy_generated <= gu + u1 + 1e-9,
+            "{rate} Hz global: total rise {} > unpaid {gu} + level 1's {u1}",
+            gf.energy_generated
+        );
+        // Beyond level 1 the total rises by at most 1e-6 J (measured 0 J at
+        // both rates; it was 3.8e-6 J at 1 kHz, the level-2 hold error).
+        assert!(
+            gf.energy_generated <= s1 + 1e-6,
+            "{rate} Hz global: total rise {} beyond level 1's {s1}",
             gf.energy_generated
         );
     }

@@ -36,7 +36,7 @@ fn sampled(kind: Kind, rate: f64, accounting: &str) -> (Figures, Vec<f64>, f64) 
 /// the paper's Euler tank generates energy (the bug the booking removes).
 /// With `x̂` integrated by Euler inside the booking, the level-5 tank ran
 /// empty at 250 Hz and level 5 rose by 3.7e-3 J (docs/tanks.md §9).
-/// Global tank: the total storage does not rise.
+/// Global tank: the total storage rises only by level 1's reported gains.
 #[test]
 fn measured_booking_generates_nothing() {
     for rate in [1000.0, 250.0] {
@@ -57,12 +57,16 @@ fn measured_booking_generates_nothing() {
         for (i, &rise) in f.level_energy_generated.iter().enumerate().skip(1) {
             assert!(rise <= 1e-6, "{rate} Hz level {}: rise {rise}", i + 1);
         }
-        assert!(unpaid.iter().all(|&u| u == 0.0), "{unpaid:?}");
+        assert!(unpaid.iter().skip(1).all(|&u| u == 0.0), "{unpaid:?}");
+        // Level 1 has no tank: its hold error of the first periods (from
+        // rest, far from its goal) is reported as its unpaid debit.
+        let s1 = f.level_energy_generated[0];
+        assert!(s1 > 0.0 && s1 <= unpaid[0] + 1e-12, "{s1} {unpaid:?}");
         // Tracking still works: level 1 converges as with the Euler tank.
         assert!(f.final_task_error[0] < 1e-3, "{:?}", f.final_task_error);
 
         let (ge, _, _) = sampled(Kind::GlobalTank, rate, "euler");
-        let (g, _, gu) = sampled(Kind::GlobalTank, rate, "storage");
+        let (g, gunpaid, gu) = sampled(Kind::GlobalTank, rate, "storage");
         println!(
             "{rate} Hz global tank: total rise euler {:e} storage {:e} (unpaid {gu:e}); \
              final task errors euler {:?} storage {:?}",
@@ -73,6 +77,14 @@ fn measured_booking_generates_nothing() {
         assert!(
             g.energy_generated <= 1e-6,
             "total rise {}",
+            g.energy_generated
+        );
+        // What the total gains (7.8e-10 J at 1 kHz, 2.0e-7 J at 250 Hz) is
+        // level 1's hold error, reported as level 1's unpaid debit.
+        let (gu1, s1) = (gunpaid[0], g.level_energy_generated[0]);
+        assert!(
+            g.energy_generated <= gu1 + 1e-12 && s1 <= gu1 + 1e-12,
+            "total rise {}, level 1 rise {s1}, reported {gu1}",
             g.energy_generated
         );
     }

@@ -125,8 +125,8 @@ fn the_firmware_path_passes_it_too() {
 /// 5.8 J with local tanks, and the campaign seeds above, held at 1 kHz,
 /// lost stability after the crossing (seed 10: 10 J to 7 kJ in 0.15 s). With
 /// it: every run completes, the torque stays bounded, and the storage rises
-/// only by what the tanks report unpaid, plus level 1's own sampled error
-/// (level 1 has no tank).
+/// only by what the tanks and level 1 (no tank: its own sampled error)
+/// report unpaid.
 #[test]
 fn the_sampled_loop_near_a_singularity_stays_bounded() {
     let fade_scenario = || {
@@ -181,11 +181,11 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
             ratio < bound,
             "{name}: peak torque {ratio} × the start transient"
         );
-        // The total rises by what the tanks report unpaid, plus level 1's
-        // own rise, at most.
+        // The total rises by what the tanks and level 1 (no tank: what it
+        // gained) report unpaid, at most.
         assert!(
-            f.energy_generated <= s1 + unpaid + 1e-9,
-            "{name}: total rise {} > {s1} + {unpaid}",
+            f.energy_generated <= unpaid + 1e-9,
+            "{name}: total rise {} > {unpaid} (level 1 rose by {s1})",
             f.energy_generated
         );
         // Beyond level 1 (no tank) it rises by at most 1e-5 J under the

@@ -26,6 +26,8 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// into a copy that [`Self::commit`] keeps; returns, for a level
     /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
     /// `ΔT_i − W_i − W_{b,i}` \[J\] (for the global tank), else zeros.
+    /// Level 1 has no tank: under a tank policy (Storage booking) what its
+    /// storage gained, `max(0, W_1 + ΔV_1 + L_1)`, is its unpaid debit.
     /// With `barrier` (a barrier torque `τ_b` was held over the period) the
     /// barrier's share `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq` is an external port of the
     /// level: it is taken out of the kinetic leak.
@@ -106,19 +108,35 @@ where
         }
         self.work.booking.delivered = delivered;
         self.work.booking.leak = leak;
-        if !self.uses_tank {
+        if !self.under_tanks {
             return Ok((zero, zero));
         }
         // ΔV_i with this cycle's spring and reference on both ends: a
         // reference or gain change between the samples is the user's
-        // command, not energy the level generated.
-        let (v_prev, _) = self
-            .params
-            .spring
-            .potential(&self.state.prev_xhat, &self.params.reference);
+        // command, not energy the level generated. (Without a tank the
+        // spring sits at `x_i`: `prev_xhat` holds `x_{i,k−1}` then.)
+        let v_prev = match self.state.prev_potential {
+            // Spring and reference unchanged since the commit: the same
+            // evaluation, done then.
+            Some(v) => v,
+            None => {
+                self.params
+                    .spring
+                    .potential(&self.state.prev_xhat, &self.params.reference)
+                    .0
+            }
+        };
         let port = delivered + self.work.potential - v_prev;
         if !(port.is_finite() && leak.is_finite()) {
             return Err(Error::NonFinite(Quantity::ControllerState));
+        }
+        if !self.uses_tank {
+            // Level 1: S_1 = T_1 + V_1 changed by port + leak, and no tank
+            // pays it (docs/tanks.md §9, "Level 1").
+            if accounting == Accounting::Storage {
+                self.work.booking.unpaid = (port + leak).max(zero);
+            }
+            return Ok((zero, zero));
         }
         if let Some(tank) = self.state.tank.as_ref() {
             let debit = match accounting {
@@ -142,7 +160,13 @@ where
         if let Some(tau) = barrier {
             self.remember_barrier_share(tau);
         }
-        self.state.prev_xhat = self.work.xhat;
+        // Where the spring sat: at x̂_i on a tank level, at x_i without a tank.
+        self.state.prev_xhat = if self.uses_tank {
+            self.work.xhat
+        } else {
+            self.work.level.task.x
+        };
+        self.state.prev_potential = Some(self.work.potential);
         self.state.prev_kinetic = self.work.level.kinetic_energy();
         self.state.prev_motion = None;
         if self.uses_tank {

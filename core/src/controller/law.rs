@@ -106,7 +106,8 @@ where
         if !crate::linalg::finite(&self.params.reference) {
             return Err(invalid(Field::Reference));
         }
-        self.uses_tank = index >= 2 && !matches!(policy, Policy::Classical);
+        self.under_tanks = !matches!(policy, Policy::Classical);
+        self.uses_tank = index >= 2 && self.under_tanks;
         if self.state.tank.is_some() && (index == 1 || !matches!(policy, Policy::LocalTanks)) {
             // Level 1 has no tank in the paper's design (nothing above it to
             // track), and the other policies would not use it: a tank the

@@ -23,6 +23,9 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     pub(super) index: u8,
     /// Whether the level runs with a tank (`i ≥ 2` under a tank policy).
     pub(super) uses_tank: bool,
+    /// Whether the controller runs a tank policy (local or global tanks):
+    /// then `step` books every level's sampled exchange, level 1's included.
+    pub(super) under_tanks: bool,
 }
 
 /// What the user sets; the law reads it and never writes it.
@@ -55,6 +58,10 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step (docs/tanks.md §9).
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
+    /// `V_i` at `prev_xhat` with the spring and reference of the last
+    /// committed step; `None` after [`TaskLevel::set_spring`] or
+    /// [`TaskLevel::set_reference`], when the booking evaluates it anew.
+    pub(super) prev_potential: Option<T>,
     pub(super) prev_kinetic: T,
     /// `h κ_i` of the last committed step: the part of `x̂_i`'s Euler
     /// step that the next measured booking replaces by the measured
@@ -120,6 +127,7 @@ where
                 unpaid_transfer: T::zero(),
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
+                prev_potential: None,
                 prev_kinetic: T::zero(),
                 prev_motion: None,
                 prev_jbar: SMatrix::zeros(),
@@ -144,6 +152,7 @@ where
             },
             index: 0,
             uses_tank: false,
+            under_tanks: false,
         }
     }
 
@@ -209,6 +218,7 @@ where
     /// Replaces the spring (a gain change; takes effect next cycle).
     pub fn set_spring(&mut self, spring: Sp) {
         self.params.spring = spring;
+        self.state.prev_potential = None;
     }
 
     /// The damping design.
@@ -236,6 +246,7 @@ where
             });
         }
         self.params.reference = reference;
+        self.state.prev_potential = None;
         Ok(())
     }
 

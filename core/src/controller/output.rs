@@ -48,7 +48,10 @@ pub struct LevelDiagnostics<T> {
     /// docs/tanks.md §9).
     pub barrier_work: T,
     /// The part of this cycle's debit the local tank could not pay because it
-    /// was empty \[J\] (≥ 0; energy the level generated).
+    /// was empty \[J\] (≥ 0; energy the level generated). On level 1, which
+    /// has no tank, under a tank policy: what its storage `T_1 + V_1` gained
+    /// over the last period, `max(0, W_1 + ΔV_1 + L_1)` (docs/tanks.md §9,
+    /// "Level 1").
     pub unpaid: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
     /// torque limits let through (1 without limits).

@@ -6,8 +6,10 @@ use super::*;
 /// diagnostics (same references): every local-tank level's storage
 /// `S_i = T_i + V_i + E_i` (Storage) or controller storage `V_i + E_i`
 /// plus the delivered `W_i` (Port) does not rise by more than the unpaid
-/// debit; the global tank's `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank
-/// in `[0, E^max]`; the delivered energy is what the held torque did.
+/// debit; so does level 1's `S_1 = T_1 + V_1` (Storage; it has no tank, its
+/// unpaid debit is what it gained); the global tank's
+/// `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank in `[0, E^max]`; the
+/// delivered energy is what the held torque did.
 fn booking_checks(
     acc: crate::controller::Accounting,
     prev: &crate::controller::Diagnostics<f64>,
@@ -23,7 +25,19 @@ fn booking_checks(
     for (i, (a, b)) in prev.levels().iter().zip(now.levels()).enumerate() {
         prop_assert!(b.unpaid >= 0.0 && b.unpaid.is_finite());
         let (Some(ea), Some(eb)) = (a.tank, b.tank) else {
-            prop_assert_eq!(b.unpaid, 0.0);
+            let level1_reports = i == 0 && acc == crate::controller::Accounting::Storage;
+            if level1_reports {
+                let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs();
+                prop_assert!(
+                    b.storage <= a.storage + b.unpaid + tol(scale),
+                    "level 1: S {} -> {} (unpaid {})",
+                    a.storage,
+                    b.storage,
+                    b.unpaid
+                );
+            } else {
+                prop_assert_eq!(b.unpaid, 0.0);
+            }
             continue;
         };
         let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs() + b.kinetic_leak.abs();
@@ -448,4 +462,57 @@ proptest! {
             "Justin-like: mean {mean:e} → {mean2:e}, held {held:e} → {held2:e}"
         );
     }
+}
+
+/// The booking's `V_i(x̂_k)` is the potential the last committed step
+/// evaluated, kept instead of evaluated again (`State::prev_potential`): it
+/// must equal the fresh evaluation, and a new reference or spring between
+/// two steps must be booked with the new one on both ends (a command, not a
+/// debit). Checked against controllers whose kept potential is dropped, so
+/// that they evaluate it anew: tank energies, torques and unpaid debits agree
+/// bit for bit.
+#[test]
+fn the_kept_potential_is_the_fresh_one() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::from_fn(|i, _| 0.2 - 0.05 * i as f64);
+    let mut c = planar(Kind::LocalTanks);
+    c.reset(&model, &q0).expect("reset");
+    let mut q = q0;
+    for _ in 0..3 {
+        c.step(&model, &q, &qd).expect("step");
+        q += qd * H;
+    }
+    let forget = |c: &mut PlanarCtl| {
+        let l = c.levels_mut();
+        l.0.state.prev_potential = None;
+        l.1.state.prev_potential = None;
+        l.2.state.prev_potential = None;
+        l.3.state.prev_potential = None;
+        l.4.state.prev_potential = None;
+    };
+    let same = |a: &mut PlanarCtl, b: &mut PlanarCtl| {
+        let oa = *a.step(&model, &q, &qd).expect("step");
+        let ob = *b.step(&model, &q, &qd).expect("step");
+        assert_eq!(oa.torque, ob.torque);
+        for (la, lb) in oa.diagnostics.levels().iter().zip(ob.diagnostics.levels()) {
+            assert_eq!((la.tank, la.unpaid), (lb.tank, lb.unpaid));
+        }
+    };
+    // Unchanged spring and reference: kept = fresh.
+    let (mut kept, mut fresh) = (c.clone(), c.clone());
+    forget(&mut fresh);
+    same(&mut kept, &mut fresh);
+    // A new reference (level 2) and a new spring (level 3) between steps.
+    let change = |c: &mut PlanarCtl| {
+        let l = c.levels_mut();
+        let r = *l.1.reference() + SVector::repeat(0.3);
+        l.1.set_reference(r).expect("reference");
+        l.2.set_spring(LinearSpring::isotropic(77.0).expect("spring"));
+    };
+    let (mut kept, mut fresh) = (c.clone(), c.clone());
+    change(&mut kept);
+    change(&mut fresh);
+    forget(&mut fresh);
+    same(&mut kept, &mut fresh);
 }
