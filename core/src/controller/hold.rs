@@ -19,9 +19,10 @@
 //! F_i = −G_i(x̂_i + ½ δ̂_i) − D_i x̂̇_i
 //! ```
 //!
-//! on every level with a tank (a level without one is not booked: level 1,
-//! whose figure it would halve at the cost of a second evaluation of its
-//! spring, 17 k instructions per step on the Justin-like hands). For a
+//! on every level with a tank (not on level 1, which has none and only
+//! reports what it gains: there it would halve the figure at the cost of a
+//! second evaluation of its spring, 17 k instructions per step on the
+//! Justin-like hands). For a
 //! linear spring,
 //! `W + ΔV = ½ (δ − δ̂)ᵀ K δ`: from rest only the prediction error remains,
 //! of order `h⁵`. The force changes by `O(h²)`: `¼ h² K A F⁰`. `V_i` and the
