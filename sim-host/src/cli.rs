@@ -763,12 +763,10 @@ fn stream(
     });
     let (step_times, ended) = match result {
         Ok(step_times) => (step_times, None),
-        Err(e) if early == EarlyEnd::Kept && e.is::<run::EndedEarly>() => {
-            match e.downcast::<run::EndedEarly>() {
-                Ok(end) => (end.step_times.clone(), Some(end)),
-                Err(e) => return Err(e),
-            }
-        }
+        Err(e) if early == EarlyEnd::Kept => match e.downcast::<run::EndedEarly>() {
+            Ok(end) => (end.step_times.clone(), Some(end)),
+            Err(e) => return Err(e),
+        },
         Err(e) => return Err(e),
     };
     if let Some(w) = writer {

@@ -495,7 +495,7 @@ pub fn tanks_json(local: &[Tank], global: &Tank) -> Value {
 }
 
 /// The summary document.
-/// The summary document of `runs`: (controller, figures) in order.
+/// The summary document of `runs`: (controller, figures, how it ended early if it did) in order.
 pub fn summary(
     sc: &Scenario,
     runs: &[(Kind, &Figures, Option<&crate::run::EndedEarly>)],
