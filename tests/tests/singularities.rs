@@ -297,62 +297,126 @@ fn justin_reaches_stop_at_a_singular_torso_level_without_a_band() {
 #[test]
 fn justin_reaches_pass_the_torso_singularity_with_a_band() {
     for reach in JUSTIN_REACHES {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            passes_with_a_band(&justin_reach(reach, kind, Some(BAND)));
+        }
+    }
+}
+
+/// Reaches that stalled right after the return step at 1.5 s while level 2
+/// was faded out (the drawn clutch is the paper's switch, `δ = 0`). The
+/// stall is not the faded level, which commands nothing: a tank (level 3's,
+/// or the global one) slides on `E^min`, and its equivalent clutch
+/// `β = −p0/p1` swings from 1e-3 to 1 within microseconds, which the
+/// integrator follows in steps of 1e-8 s (measured: seed 5, left hand
+/// `[0, 0.4, 0]`, local tanks, `β₃` 2e-3 → 0.5 in 3 µs at t = 1.50142 s).
+const JUSTIN_STALLING_REACHES: [Reach; 4] = [
+    (5, [0.0, 0.4, 0.0], [0.0, 0.0, 0.0]),
+    (5, [0.0, 0.3, -0.3], [0.0, 0.0, 0.0]),
+    (5, [0.0, 0.3, 0.3], [0.0, -0.3, 0.3]),
+    (6, [0.0, 0.4, 0.0], [0.0, 0.0, 0.0]),
+];
+
+#[test]
+fn a_stall_at_a_sliding_clutch_is_not_blamed_on_a_faded_level() {
+    let mut stalled = 0;
+    for reach in JUSTIN_STALLING_REACHES {
         let seed = reach.0;
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let c = justin_reach(reach, kind, Some(BAND));
-            let (s, r) = samples(&c);
-            assert!(r.is_ok(), "seed {seed} {kind:?}: {r:?}");
+            assert_eq!(c.scenario.justin.as_ref().map(|j| j.clutch_ramp), Some(0.0));
             let o = campaign::run_case(&c);
-            assert_eq!(o.status, Status::Completed, "seed {seed} {kind:?}");
+            println!("Justin seed {seed} {kind:?}: {:?}", o.status);
             assert!(!o.violates(), "seed {seed} {kind:?}: {o:?}");
-            let tol = campaign::tolerance(o.largest_storage);
-            // The total storage never rises beyond the pulse's work.
-            assert!(
-                o.total_rise <= tol,
-                "seed {seed} {kind:?}: total rise {}",
-                o.total_rise
-            );
-            // Level 2 faded out: it went below c_off on the way.
-            let min2 = s
-                .iter()
-                .filter_map(|x| x.levels[1].conditioning)
-                .fold(f64::INFINITY, f64::min);
-            assert!(
-                s.iter().any(|x| !x.levels[1].active),
-                "seed {seed} {kind:?}: level 2 never faded (c_2 ≥ {min2:.1e})"
-            );
-            // The level above is not affected by the fade: the hand level's
-            // storage T_1 + V_1 (no tank) never rises outside the pulse,
-            // under either policy (a fade switch hands the torso's kinetic
-            // energy to level 3 only), so its error stays bounded by its
-            // storage at each step.
-            assert!(
-                o.level_rises[0] <= tol,
-                "seed {seed} {kind:?}: level-1 rise {}",
-                o.level_rises[0]
-            );
-            if kind == Kind::LocalTanks {
-                let last = s.last().expect("samples");
-                for (i, rise) in o.level_rises.iter().enumerate() {
-                    let unpaid = last.levels[i].unpaid_transfer;
+            match &o.status {
+                Status::Completed => {}
+                // The stop says what it is, a tank at its threshold, and
+                // the remedies; never "level 2 is near a singularity".
+                Status::Stopped(m) => {
+                    stalled += 1;
                     assert!(
-                        *rise <= unpaid + tol,
-                        "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
-                        i + 1
+                        m.contains("max_steps") && m.contains("clutch_ramp"),
+                        "seed {seed} {kind:?}: {m}"
                     );
                 }
+                Status::Singular(m) => panic!("seed {seed} {kind:?}: blamed on a level: {m}"),
             }
-            // Torques stay bounded: no more than 25× the peak of the first
-            // 0.1 s (the reach transient, c_2 ≈ 0.05, far from the
-            // singularity); measured at most 3.3×.
-            let start: Vec<Sample> = s.iter().take_while(|x| x.t <= 0.1).cloned().collect();
-            let ratio = peak_torque(&s) / peak_torque(&start);
-            println!(
-                "Justin seed {seed} {kind:?}: min c_2 {min2:.1e}, torque peak / start peak = \
-                 {ratio:.2}, total rise {:.1e} J, rises {:?}, unpaid {:?}",
-                o.total_rise, o.level_rises, o.unpaid
-            );
-            assert!(ratio < 25.0, "seed {seed} {kind:?}: torque ratio {ratio}");
         }
     }
+    // The stall is there to be named (measured: 5 of the 8 runs), else
+    // this test would not see the message.
+    assert!(stalled >= 3, "only {stalled} runs stalled");
+}
+
+#[test]
+fn with_a_clutch_ramp_the_stalling_reaches_pass() {
+    for reach in JUSTIN_STALLING_REACHES {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let mut c = justin_reach(reach, kind, Some(BAND));
+            if let Some(j) = c.scenario.justin.as_mut() {
+                j.clutch_ramp = 0.01;
+            }
+            passes_with_a_band(&c);
+        }
+    }
+}
+
+/// A Justin-like reach with a fade band: level 2 fades out, the run
+/// completes, neither the total storage nor level 1's rises, a local level
+/// rises at most by its unpaid transfers, the torques stay bounded.
+fn passes_with_a_band(c: &Case) {
+    let (seed, kind) = (c.seed, c.kind);
+    let (s, r) = samples(c);
+    assert!(r.is_ok(), "seed {seed} {kind:?}: {r:?}");
+    let o = campaign::run_case(c);
+    assert_eq!(o.status, Status::Completed, "seed {seed} {kind:?}");
+    assert!(!o.violates(), "seed {seed} {kind:?}: {o:?}");
+    let tol = campaign::tolerance(o.largest_storage);
+    // The total storage never rises beyond the pulse's work.
+    assert!(
+        o.total_rise <= tol,
+        "seed {seed} {kind:?}: total rise {}",
+        o.total_rise
+    );
+    // Level 2 faded out: it went below c_off on the way.
+    let min2 = s
+        .iter()
+        .filter_map(|x| x.levels[1].conditioning)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        s.iter().any(|x| !x.levels[1].active),
+        "seed {seed} {kind:?}: level 2 never faded (c_2 ≥ {min2:.1e})"
+    );
+    // The level above is not affected by the fade: the hand level's
+    // storage T_1 + V_1 (no tank) never rises outside the pulse,
+    // under either policy (a fade switch hands the torso's kinetic
+    // energy to level 3 only), so its error stays bounded by its
+    // storage at each step.
+    assert!(
+        o.level_rises[0] <= tol,
+        "seed {seed} {kind:?}: level-1 rise {}",
+        o.level_rises[0]
+    );
+    if kind == Kind::LocalTanks {
+        let last = s.last().expect("samples");
+        for (i, rise) in o.level_rises.iter().enumerate() {
+            let unpaid = last.levels[i].unpaid_transfer;
+            assert!(
+                *rise <= unpaid + tol,
+                "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
+                i + 1
+            );
+        }
+    }
+    // Torques stay bounded: no more than 25× the peak of the first
+    // 0.1 s (the reach transient, c_2 ≈ 0.05, far from the
+    // singularity); measured at most 3.3×.
+    let start: Vec<Sample> = s.iter().take_while(|x| x.t <= 0.1).cloned().collect();
+    let ratio = peak_torque(&s) / peak_torque(&start);
+    println!(
+        "Justin seed {seed} {kind:?}: min c_2 {min2:.1e}, torque peak / start peak = \
+         {ratio:.2}, total rise {:.1e} J, rises {:?}, unpaid {:?}",
+        o.total_rise, o.level_rises, o.unpaid
+    );
+    assert!(ratio < 25.0, "seed {seed} {kind:?}: torque ratio {ratio}");
 }
