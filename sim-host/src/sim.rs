@@ -34,9 +34,12 @@
 //! - **Bounded work, honest errors.** At most [`SimOptions::max_steps`]
 //!   attempts per control period and steps no smaller than
 //!   [`SimOptions::min_step`]; otherwise the run stops with an error that says
-//!   whether it diverged (state not finite) or stalled, at which time, and
-//!   which level was near a singularity (its conditioning `λ_min(J̄_i M⁻¹ J̄_iᵀ)`
-//!   fallen far below its initial value), from the last good sample.
+//!   whether it diverged (state not finite) or stalled, at which time, which
+//!   active level was near a singularity (its conditioning
+//!   `λ_min(J̄_i M⁻¹ J̄_iᵀ)` fallen far below its initial value; a faded-out
+//!   level commands nothing and is no cause), and which tanks slid on their
+//!   threshold `E^min` (a sliding clutch can swing within microseconds), from
+//!   the last good sample.
 //!
 //! # Sampled mode (as on a robot)
 //!
@@ -429,11 +432,19 @@ impl Samples<'_> {
 }
 
 /// The levels' conditioning at the start and at the last good sample, to
-/// name the level near a singularity when a run fails.
+/// name the level near a singularity when a run fails, and the tanks whose
+/// clutch was partly engaged then.
 #[derive(Default)]
 struct Health {
     initial: Vec<Option<f64>>,
     last: Vec<Option<f64>>,
+    /// Per level at the last sample: active (a faded-out level commands
+    /// nothing, so its conditioning is no cause of a failure).
+    active: Vec<bool>,
+    /// At the last sample, the tanks sliding on `E^min` (the paper's
+    /// switching clutch: `Ė = 0` with `0 < β < 1`): 1-based level, `None`
+    /// for the global tank, and the clutch.
+    sliding: Vec<(Option<usize>, f64)>,
     t_last: f64,
 }
 
@@ -444,15 +455,34 @@ impl Health {
             self.initial = c.clone();
         }
         self.last = c;
+        self.active = d.levels().iter().map(|l| l.active).collect();
+        // A clutch ramp (δ > 0) has no sliding mode: there `Ė = p0 + β p1`
+        // is not zero for a β inside (0, 1).
+        let slides = |beta: f64, rate: f64| beta > 0.0 && beta < 1.0 && rate == 0.0;
+        self.sliding = d
+            .levels()
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.tank.is_some() && slides(l.beta, l.tank_rate))
+            .map(|(i, l)| (Some(i + 1), l.beta))
+            .chain(
+                d.global
+                    .filter(|g| slides(g.beta, g.rate))
+                    .map(|g| (None, g.beta)),
+            )
+            .collect();
         self.t_last = t;
     }
 
-    /// The level (1-based) whose conditioning fell most relative to its
-    /// initial value, if by more than three orders of magnitude: (level,
+    /// The active level (1-based) whose conditioning fell most relative to
+    /// its initial value, if by more than three orders of magnitude: (level,
     /// last, initial).
     fn singular(&self) -> Option<(usize, f64, f64)> {
         let mut worst: Option<(usize, f64, f64, f64)> = None;
         for (i, (now, init)) in self.last.iter().zip(&self.initial).enumerate() {
+            if !self.active.get(i).copied().unwrap_or(true) {
+                continue;
+            }
             if let (Some(now), Some(init)) = (now, init) {
                 if *init > 0.0 {
                     let ratio = now / init;
@@ -474,6 +504,35 @@ impl Health {
                 self.t_last
             )
         })
+    }
+
+    /// Why an integration may crawl with a tank sliding on `E^min`
+    /// (docs/tanks.md §7): with the paper's switching clutch the sliding
+    /// clutch `β = −p0/p1` can swing between 0 and 1 within microseconds.
+    /// `more` is a further remedy for the way the integration failed.
+    fn clutch_note(&self, more: &str) -> Option<String> {
+        let (first, rest) = self.sliding.split_first()?;
+        let name = |&(level, beta): &(Option<usize>, f64)| match level {
+            Some(i) => format!("level {i}'s tank (β = {beta:.1e})"),
+            None => format!("the global tank (β = {beta:.1e})"),
+        };
+        let names = core::iter::once(first)
+            .chain(rest)
+            .map(name)
+            .collect::<Vec<_>>()
+            .join(", ");
+        let its = if rest.is_empty() {
+            "its threshold"
+        } else {
+            "their thresholds"
+        };
+        Some(format!(
+            "at t = {:.4} s {names} slid on {its} E_min: with the paper's \
+             switching clutch the sliding clutch β = −p0/p1 can swing between 0 and 1 \
+             within microseconds; a clutch ramp (clutch_ramp > 0 J, docs/tanks.md §4) \
+             makes it smooth{more}",
+            self.t_last
+        ))
     }
 
     /// The error of a failed controller or plant evaluation at `t` (both modes).
@@ -521,17 +580,29 @@ impl Health {
             ),
             FailureKind::Evaluation => "the law cannot be evaluated there".to_string(),
         };
-        match (diverged, self.note()) {
-            (true, Some(n)) => anyhow!(
+        // A crawl along a sliding clutch is named as such.
+        let clutch = match f.kind {
+            FailureKind::MinStep => self.clutch_note(""),
+            FailureKind::StepCap => {
+                self.clutch_note(", or allow more integrator steps (max_steps)")
+            }
+            FailureKind::Evaluation => None,
+        };
+        match (diverged, self.note(), clutch) {
+            (true, Some(n), _) => anyhow!(
                 "simulation diverged at t = {t:.4} s (state not finite): {n}; {what}{cause}"
             ),
-            (true, None) => anyhow!(
+            (true, None, _) => anyhow!(
                 "simulation diverged at t = {t:.4} s (state not finite): {what}{cause}; try lower gains or tighter tolerances"
             ),
-            (false, Some(n)) => {
-                anyhow!("simulation stalled at t = {t:.4} s: {n}; {what}{cause}")
+            (false, Some(n), c) => {
+                let c = c.map(|c| format!("; {c}")).unwrap_or_default();
+                anyhow!("simulation stalled at t = {t:.4} s: {n}; {what}{cause}{c}")
             }
-            (false, None) => anyhow!(
+            (false, None, Some(c)) => {
+                anyhow!("simulation stalled at t = {t:.4} s: {what}{cause}; {c}")
+            }
+            (false, None, None) => anyhow!(
                 "simulation stalled at t = {t:.4} s: {what}{cause}; the closed loop is too stiff here for rtol = {:.0e}, atol = {:.0e}: try lower gains",
                 opts.rtol,
                 opts.atol

@@ -142,10 +142,12 @@ fn compare(sc: &Scenario, kind: Kind) -> Outcome {
     let (a, steps, b) = match (a, b) {
         (Ok((a, steps)), Ok((b, _))) => (a, steps, b),
         (Err(e), _) | (_, Err(e)) => {
-            // Honest errors only: the time, and the singular level.
+            // Honest errors only: the time, and the singular level or the
+            // tanks sliding on their thresholds.
             assert!(
-                e.contains(" at t = ") && e.contains("near a singularity"),
-                "a run failed without naming a singularity: {e}"
+                e.contains(" at t = ")
+                    && (e.contains("near a singularity") || e.contains("E_min: with the paper's")),
+                "a run failed without naming a singularity or a sliding tank: {e}"
             );
             return Outcome::Singular(e);
         }
@@ -204,10 +206,7 @@ fn figures_converge_and_levels_stay_passive() {
     }
     let mut singular = Vec::new();
     let mut converged = 0;
-    // Seed 11 is left out: its run stalls with the step cap at t = 1.13 s
-    // ("too stiff", no level near a singularity), the failure that
-    // `sliding_regime_stall` keeps visible.
-    for seed in (1..=14).filter(|&s| s != 11) {
+    for seed in 1..=14 {
         match compare(&random_scenario(seed), Kind::LocalTanks) {
             Outcome::Converged {
                 change,
@@ -231,19 +230,21 @@ fn figures_converge_and_levels_stay_passive() {
             }
         }
     }
-    println!("{converged} random runs converged; singularities at seeds {singular:?}");
+    println!("{converged} random runs converged; stopped at a singular level or a sliding tank: seeds {singular:?}");
     assert!(converged >= 8, "most random runs integrate");
 }
 
-/// Known open problem, kept visible: with these parameters (drawn as seed 10
-/// by an earlier generator of this file) three local tanks slide on `E^min`
-/// at once and level 4's equivalent clutch falls towards 0 (`β_eq ≈ 1e-6`)
-/// near t = 1.12 s; the error control then needs steps of ~1e-10 s and the
-/// run stops with the step cap ("simulation stalled … too stiff"), although
-/// no level is near a singularity.
+/// With these parameters (drawn as seed 10 by an earlier generator of this
+/// file) three local tanks (levels 2, 4, 5) slide on `E^min` at once near
+/// t = 1.12 s while level 4 drifts towards an algorithmic singularity, and
+/// level 4's sliding clutch falls towards 0 (`β_eq ≈ 1e-6`): the error
+/// control needs steps of ~1e-10 s (below `min_step = 1e-12` s with a step
+/// budget of 200 000). The stop says that tanks slid on their thresholds and
+/// names them; it used to say "too stiff". With a fade band for the levels
+/// that may fade, the run integrates (6 557 steps) and generates nothing;
+/// with a 0.003 J clutch ramp as well, too.
 #[test]
-#[ignore = "open: step-size collapse in a sliding regime"]
-fn sliding_regime_stall() {
+fn a_sliding_regime_stall_names_the_sliding_tanks() {
     let mut sc = planar(&["duration=4.0".to_string()]);
     let p = sc.planar.as_mut().expect("planar table");
     p.stiffness = [35.091362, 5.7034544, 31.838773, 105.79158, 6.0599345];
@@ -256,8 +257,30 @@ fn sliding_regime_stall() {
         (0.0028015592, 0.079778187),
     ];
     full_tanks(p, tanks);
-    let (run, _) = go(&sc, Kind::LocalTanks).expect("integrates");
-    assert!(figures(&run).energy_generated < 1e-9);
+    assert_eq!(p.clutch_ramp, 0.0);
+    let e = go(&sc, Kind::LocalTanks).expect_err("stalls");
+    println!("{e}");
+    assert!(
+        e.contains("max_steps = 2000")
+            && e.contains("level 4's tank")
+            && e.contains("slid on their thresholds E_min")
+            && e.contains("clutch_ramp")
+            && !e.contains("too stiff"),
+        "{e}"
+    );
+    for ramp in [0.0, 0.003] {
+        let mut sc = sc.clone();
+        let p = sc.planar.as_mut().expect("planar table");
+        p.fade = Some([1e-2, 5e-2]);
+        p.clutch_ramp = ramp;
+        let (run, steps) = go(&sc, Kind::LocalTanks).expect("integrates");
+        let generated = figures(&run).energy_generated;
+        println!("clutch ramp {ramp} J, fade band: {steps} steps, generated {generated:e} J");
+        assert!(
+            generated < 1e-9,
+            "clutch ramp {ramp} J: generated {generated:e} J"
+        );
+    }
 }
 
 /// Every sample goes to the sink (and none is collected), the same samples
