@@ -327,6 +327,12 @@ fn inputs_that_were_silently_ignored_are_errors() {
         &["compare", "planar", "--set", "record_every=1.0"],
         &["record_every = 1 s is longer than duration = 0.05 s"],
     );
+    // A control period longer than the run would run no control step at
+    // all (it used to write a run of one sample and report its start).
+    case(
+        &["compare", "planar", "--rate", "10"],
+        &["rate = 10 Hz", "period of 0.1 s is longer than duration = 0.05 s"],
+    );
 }
 
 #[test]
