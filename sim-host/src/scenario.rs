@@ -648,6 +648,15 @@ impl Scenario {
                 self.rate
             );
         }
+        if 1.0 / self.rate > self.duration {
+            bail!(
+                "rate = {} Hz: its control period of {} s is longer than duration = {} s: \
+                 the run would hold no control step; raise the rate or lengthen the run",
+                self.rate,
+                1.0 / self.rate,
+                self.duration
+            );
+        }
         let steps = self.duration * self.rate;
         if steps > MAX_STEPS {
             bail!(

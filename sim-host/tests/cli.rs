@@ -331,7 +331,10 @@ fn inputs_that_were_silently_ignored_are_errors() {
     // all (it used to write a run of one sample and report its start).
     case(
         &["compare", "planar", "--rate", "10"],
-        &["rate = 10 Hz", "period of 0.1 s is longer than duration = 0.05 s"],
+        &[
+            "rate = 10 Hz",
+            "period of 0.1 s is longer than duration = 0.05 s",
+        ],
     );
 }
 
