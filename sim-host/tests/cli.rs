@@ -920,3 +920,31 @@ fn compare_fails_clean_when_nothing_is_left_to_compare() {
         ],
     );
 }
+
+#[test]
+fn a_goal_out_of_reach_is_a_kinematic_singularity_of_level_1() {
+    // Property (honest errors): level 1 has no level above it, so when it
+    // stops near a singularity the cause is its own task Jacobian (here a
+    // hand goal 2 m away, beyond the Panda's reach), not the hierarchy.
+    let urdf = repo("urdf/data/panda.urdf");
+    let config = repo("sim-host/robots/panda-pose_posture.toml");
+    let (urdf, config) = (urdf.to_str().expect("path"), config.to_str().expect("path"));
+    let err = fails_clean(
+        &[
+            "run",
+            "--controller",
+            "global",
+            "--robot",
+            urdf,
+            "--config",
+            config,
+            "--duration",
+            "0.5",
+            "--no-plots",
+            "--set",
+            "steps=[{time=0.1, hand=[2,0,0], rotation=[0,0,0]}]",
+        ],
+        &["level 1 is near a singularity", "kinematic singularity"],
+    );
+    assert!(!err.contains("levels above"), "{err}");
+}
