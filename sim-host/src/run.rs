@@ -363,14 +363,10 @@ fn explain(
     // A valid model has a positive definite M(q) for every finite q: when the
     // integration produced a q where it fails, or a non-finite one, the state ran away.
     let text = format!("{e:#}");
-    // A level at (or stalled near) an algorithmic singularity is not a
-    // divergence: the integrator stops it on purpose and says which level.
+    // A level at (or stalled near) a singularity is not a divergence: the
+    // integrator stops it on purpose and says which level and why.
     if text.contains("singular") {
-        return ended(format!(
-            "{who}: the simulation stopped {when}: {text}. The task hierarchy has no \
-             decomposition there (a level lost the directions it needs from the levels \
-             above); other goals or starts avoid it"
-        ));
+        return ended(format!("{who}: the simulation stopped {when}: {text}"));
     }
     let numeric = text.contains("positive definite") || text.contains("finite");
     if w.blew_up() || numeric {

@@ -506,6 +506,25 @@ impl Health {
         })
     }
 
+    /// What a stop near or at a singular level ends with: the cause, which
+    /// for level 1 (no level above it) is its own task Jacobian.
+    fn cause(level: usize) -> &'static str {
+        if level <= 1 {
+            ". Level 1 has no level above it: its own task Jacobian lost rank there \
+             (a kinematic singularity, such as an arm stretched towards a goal out of \
+             reach); a reachable goal or another start avoids it"
+        } else {
+            ". The task hierarchy has no decomposition there (the level lost directions \
+             it needs to the levels above); other goals or starts avoid it, or a fade \
+             band lets the level pass (docs/singularities.md)"
+        }
+    }
+
+    /// [`Health::cause`] of the level the note names, if any.
+    fn note_cause(&self) -> &'static str {
+        self.singular().map_or("", |(i, _, _)| Self::cause(i))
+    }
+
     /// Why an integration may crawl with a tank sliding on `E^min`
     /// (docs/tanks.md §7): with the paper's switching clutch the sliding
     /// clutch `β = −p0/p1` can swing between 0 and 1 within microseconds.
@@ -540,12 +559,17 @@ impl Health {
         let note = self.note().map(|n| format!("; {n}")).unwrap_or_default();
         match e {
             phic::Error::SingularLevel { level } => anyhow!(
-                "level {level} singular at t = {t:.4} s (J̄ M⁻¹ J̄ᵀ not positive definite){note}"
+                "level {level} singular at t = {t:.4} s (J̄ M⁻¹ J̄ᵀ not positive definite){note}{}",
+                Self::cause(usize::from(*level))
             ),
             phic::Error::NonFinite(_) | phic::Error::MassMatrixNotPositiveDefinite => anyhow!(
-                "simulation diverged at t = {t:.4} s (state not finite: {e}){note}; try a higher rate, lower gains or tighter tolerances"
+                "simulation diverged at t = {t:.4} s (state not finite: {e}){note}; try a higher rate, lower gains or tighter tolerances{}",
+                self.note_cause()
             ),
-            other => anyhow!("controller failed at t = {t:.4} s: {other}{note}"),
+            other => anyhow!(
+                "controller failed at t = {t:.4} s: {other}{note}{}",
+                self.note_cause()
+            ),
         }
     }
 
@@ -590,14 +614,18 @@ impl Health {
         };
         match (diverged, self.note(), clutch) {
             (true, Some(n), _) => anyhow!(
-                "simulation diverged at t = {t:.4} s (state not finite): {n}; {what}{cause}"
+                "simulation diverged at t = {t:.4} s (state not finite): {n}; {what}{cause}{}",
+                self.note_cause()
             ),
             (true, None, _) => anyhow!(
                 "simulation diverged at t = {t:.4} s (state not finite): {what}{cause}; try lower gains or tighter tolerances"
             ),
             (false, Some(n), c) => {
                 let c = c.map(|c| format!("; {c}")).unwrap_or_default();
-                anyhow!("simulation stalled at t = {t:.4} s: {n}; {what}{cause}{c}")
+                anyhow!(
+                    "simulation stalled at t = {t:.4} s: {n}; {what}{cause}{c}{}",
+                    self.note_cause()
+                )
             }
             (false, None, Some(c)) => {
                 anyhow!("simulation stalled at t = {t:.4} s: {what}{cause}; {c}")
