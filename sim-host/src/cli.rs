@@ -883,6 +883,21 @@ fn finish(
         .with_context(|| format!("cannot write `{}`", path.display()))?;
     dir.commit()?;
     report(runs);
+    if let Some(robot) = sc.robot.as_ref() {
+        let mut any = false;
+        for r in runs {
+            for line in robot.outside_limits(&r.figures.joint_range)? {
+                eprintln!("phic-sim: warning: {}: {line}", r.kind.name());
+                any = true;
+            }
+        }
+        if any {
+            eprintln!(
+                "phic-sim: the simulated robot has no joint limits of its own; \
+                 [joint_limits] adds a passive barrier (docs/joint_limits.md)"
+            );
+        }
+    }
     for end in runs.iter().filter_map(|r| r.ended.as_ref()) {
         eprintln!(
             "phic-sim: warning: {end} (its CSV, figures and plots cover t ≤ {:.6} s; \

@@ -85,11 +85,14 @@ pub struct Figures {
     pub faded_samples: Vec<u64>,
     /// Per level, the debits of the sampled loop's measured booking that its
     /// local tank could not pay, summed over the run \[J\]: energy the level
-    /// generated (docs/tanks.md §9; 0 in continuous mode, and for a level
-    /// without a tank, whose generated energy is its rise).
+    /// generated (docs/tanks.md §9; 0 in continuous mode and under the
+    /// classical law; level 1, which has no tank, reports what its storage
+    /// gained under the tank policies).
     pub unpaid_booked: Vec<f64>,
     /// The same for the global tank \[J\].
     pub unpaid_booked_global: f64,
+    /// Per joint, the range `[min, max]` of `q` over the run (rad or m).
+    pub joint_range: Vec<[f64; 2]>,
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -153,6 +156,7 @@ pub struct Accumulator {
     faded: Vec<u64>,
     unpaid_booked: Vec<f64>,
     unpaid_booked_global: f64,
+    joint_range: Vec<[f64; 2]>,
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -176,6 +180,7 @@ impl Accumulator {
             self.unpaid = vec![0.0; r];
             self.faded = vec![0; r];
             self.unpaid_booked = vec![0.0; r];
+            self.joint_range = vec![[f64::INFINITY, f64::NEG_INFINITY]; x.q.len()];
             self.convergence = vec![
                 Convergence {
                     segment: usize::MAX,
@@ -191,6 +196,9 @@ impl Accumulator {
         self.total.push(x.segment, x.storage);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;
+        for (range, q) in self.joint_range.iter_mut().zip(&x.q) {
+            *range = [range[0].min(*q), range[1].max(*q)];
+        }
         for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
             self.level_rise[i].push(x.segment, l.storage);
             self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
@@ -224,6 +232,7 @@ impl Accumulator {
             faded_samples: self.faded.clone(),
             unpaid_booked: self.unpaid_booked.clone(),
             unpaid_booked_global: self.unpaid_booked_global,
+            joint_range: self.joint_range.clone(),
         }
     }
 }
@@ -253,6 +262,7 @@ impl Figures {
             "faded_samples": self.faded_samples,
             "unpaid_booked": self.unpaid_booked,
             "unpaid_booked_global": self.unpaid_booked_global,
+            "joint_range": self.joint_range,
         })
     }
 }
@@ -569,6 +579,15 @@ mod tests {
             faded_samples: vec![],
             unpaid_booked: vec![],
             unpaid_booked_global: s.iter().map(|x| x.global_unpaid).sum(),
+            joint_range: (0..s.first().map_or(0, |x| x.q.len()))
+                .map(|j| {
+                    let q = || s.iter().map(move |x| x.q[j]);
+                    [
+                        q().fold(f64::INFINITY, f64::min),
+                        q().fold(f64::NEG_INFINITY, f64::max),
+                    ]
+                })
+                .collect(),
         };
         let last_seg = s.last().map_or(0, |x| x.segment);
         for i in 0..r {

@@ -269,6 +269,32 @@ impl RobotSection {
         })
     }
 
+    /// The joints whose range over a run, `range[j] = [min, max]` of `q_j`,
+    /// left their URDF position limits, one line each. Joints without a
+    /// range (`continuous`, or an omitted `<limit>` read as `lower ≥ upper`)
+    /// are skipped.
+    pub fn outside_limits(&self, range: &[[f64; 2]]) -> Result<Vec<String>> {
+        let parts = self.parts()?;
+        let mut out = Vec::new();
+        for (joint, [min, max]) in parts.joints.iter().zip(range) {
+            let phic_urdf::JointLimits { lower, upper, .. } = joint.limits;
+            let has_range = lower < upper;
+            if !has_range || (*min >= lower && *max <= upper) {
+                continue;
+            }
+            let unit = match joint.kind {
+                phic::model::JointKind::Prismatic => "m",
+                phic::model::JointKind::Revolute => "rad",
+            };
+            out.push(format!(
+                "joint `{}` left its URDF range [{lower}, {upper}] {unit}: it moved \
+                 over [{min:.4}, {max:.4}] {unit}",
+                joint.name
+            ));
+        }
+        Ok(out)
+    }
+
     /// The robot with `N` joints.
     pub fn robot<const N: usize>(&self) -> Result<phic_urdf::Robot<N, 2>> {
         let parts = self.parts()?;

@@ -948,3 +948,51 @@ fn a_goal_out_of_reach_is_a_kinematic_singularity_of_level_1() {
     );
     assert!(!err.contains("levels above"), "{err}");
 }
+
+#[test]
+fn a_joint_leaving_its_urdf_range_is_warned() {
+    // Property (the user's robot): the simulated plant has no joint limits,
+    // so a run that carries a joint beyond its URDF range says which joint,
+    // the range and how far it went (here a 10⁶ N/m hand spring flips the
+    // Panda's wrist, joint 6, by a full turn); summary.json keeps each
+    // controller's joint ranges. A run inside the ranges warns nothing.
+    let run = |sets: &[&str], name: &str| {
+        let dir = temp(name);
+        let out = bin()
+            .args(["compare", "--robot"])
+            .arg(repo("urdf/data/panda.urdf"))
+            .arg("--config")
+            .arg(repo("sim-host/robots/panda-pose_posture.toml"))
+            .args(["--duration", "1", "--no-plots"])
+            .args(sets)
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+        let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+        let _ = std::fs::remove_dir_all(&dir);
+        (err, summary)
+    };
+    let (err, summary) = run(&["--set", "robot.position_stiffness=1e6"], "urdf-range");
+    for c in ["classical", "local", "global"] {
+        assert!(
+            err.contains(&format!(
+                "warning: {c}: joint `panda_joint6` left its URDF range [-0.0175, 3.7525] rad"
+            )),
+            "{err}"
+        );
+        let max6 = summary["controllers"][c]["joint_range"][5][1]
+            .as_f64()
+            .expect("joint range");
+        assert!(max6 > 3.7525, "{c}: {max6}");
+    }
+    assert!(
+        err.contains("[joint_limits] adds a passive barrier"),
+        "{err}"
+    );
+    let (err, _) = run(&[], "urdf-range-inside");
+    assert!(!err.contains("left its URDF range"), "{err}");
+}
