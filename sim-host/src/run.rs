@@ -380,6 +380,9 @@ fn explain(
             format!("at t = {:.6} s the state was no longer finite", w.t)
         };
         ended(format!("{who}: the simulation diverged {when}: {state}. {advice} (the integration then stopped with: {text})"))
+    } else if text.contains("E_min: with the paper's switching clutch") {
+        // A stall along a sliding clutch already names its remedies.
+        ended(format!("{who}: the simulation failed {when}: {text}"))
     } else {
         ended(format!("{who}: the simulation failed {when}: {text}. If the motion was becoming violent: {advice}"))
     }

@@ -335,7 +335,9 @@ fn a_stall_at_a_sliding_clutch_is_not_blamed_on_a_faded_level() {
                 Status::Stopped(m) => {
                     stalled += 1;
                     assert!(
-                        m.contains("max_steps") && m.contains("clutch_ramp"),
+                        m.contains("max_steps")
+                            && m.contains("clutch_ramp")
+                            && !m.contains("motion was becoming violent"),
                         "seed {seed} {kind:?}: {m}"
                     );
                 }
