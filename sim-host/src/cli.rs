@@ -883,6 +883,17 @@ fn finish(
         .with_context(|| format!("cannot write `{}`", path.display()))?;
     dir.commit()?;
     report(runs);
+    for r in runs {
+        if let (n @ 1.., Some(t)) = r.figures.clamped {
+            eprintln!(
+                "phic-sim: warning: {}: the torque limits clamped g + τ_μ (the gravity \
+                 load and the decoupling) alone in {n} samples from t = {t:.4} s; no \
+                 controller is passive there, and that work shows as generated \
+                 (docs/tanks.md §9)",
+                r.kind.name()
+            );
+        }
+    }
     if let Some(robot) = sc.robot.as_ref() {
         let mut any = false;
         for r in runs {

@@ -93,6 +93,10 @@ pub struct Figures {
     pub unpaid_booked_global: f64,
     /// Per joint, the range `[min, max]` of `q` over the run (rad or m).
     pub joint_range: Vec<[f64; 2]>,
+    /// Samples in which the torque limits clamped the base `g + τ_μ + …`
+    /// alone (sampled mode; [`Sample::clamped_joints`] > 0), and the first
+    /// such time \[s\].
+    pub clamped: (u64, Option<f64>),
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -157,6 +161,7 @@ pub struct Accumulator {
     unpaid_booked: Vec<f64>,
     unpaid_booked_global: f64,
     joint_range: Vec<[f64; 2]>,
+    clamped: (u64, Option<f64>),
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -196,6 +201,9 @@ impl Accumulator {
         self.total.push(x.segment, x.storage);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;
+        if x.clamped_joints > 0 {
+            self.clamped = (self.clamped.0 + 1, self.clamped.1.or(Some(x.t)));
+        }
         for (range, q) in self.joint_range.iter_mut().zip(&x.q) {
             *range = [range[0].min(*q), range[1].max(*q)];
         }
@@ -233,6 +241,7 @@ impl Accumulator {
             unpaid_booked: self.unpaid_booked.clone(),
             unpaid_booked_global: self.unpaid_booked_global,
             joint_range: self.joint_range.clone(),
+            clamped: self.clamped,
         }
     }
 }
@@ -263,6 +272,8 @@ impl Figures {
             "unpaid_booked": self.unpaid_booked,
             "unpaid_booked_global": self.unpaid_booked_global,
             "joint_range": self.joint_range,
+            "clamped_samples": self.clamped.0,
+            "first_clamp_t": self.clamped.1,
         })
     }
 }
@@ -588,6 +599,10 @@ mod tests {
                     ]
                 })
                 .collect(),
+            clamped: (
+                s.iter().filter(|x| x.clamped_joints > 0).count() as u64,
+                s.iter().find(|x| x.clamped_joints > 0).map(|x| x.t),
+            ),
         };
         let last_seg = s.last().map_or(0, |x| x.segment);
         for i in 0..r {

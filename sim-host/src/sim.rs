@@ -163,6 +163,10 @@ pub struct Sample {
     /// the start \[J\] (`phic::barrier::BarrierDiagnostics::unpaid`; 0
     /// without a barrier).
     pub barrier_unpaid: f64,
+    /// Sampled mode with torque limits: the joints where the limits clamped
+    /// the base `g + τ_μ + …` alone this cycle, which no storage books
+    /// (`phic::controller::Diagnostics::clamped_joints`).
+    pub clamped_joints: usize,
     /// Configuration.
     pub q: Vec<f64>,
     /// Velocity.
@@ -217,6 +221,7 @@ impl Sample {
             decoupling_hold: d.decoupling_hold,
             barrier: d.barrier.map(|b| (b.potential, b.power)),
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
+            clamped_joints: d.clamped_joints,
             q: q.to_vec(),
             qd: qd.to_vec(),
             tau: tau.to_vec(),

@@ -996,3 +996,56 @@ fn a_joint_leaving_its_urdf_range_is_warned() {
     let (err, _) = run(&[], "urdf-range-inside");
     assert!(!err.contains("left its URDF range"), "{err}");
 }
+
+#[test]
+fn torque_limits_below_the_gravity_load_are_warned() {
+    // Property (the saturated loop, docs/tanks.md §9): where the limits clamp
+    // the gravity compensation and the decoupling torque themselves, no
+    // controller is passive and that work shows as generated; the run says
+    // so per controller, and summary.json counts the samples. Limits on
+    // τ − g (gravity carried elsewhere) clamp nothing of the kind.
+    let run = |sets: &[&str], name: &str| {
+        let dir = temp(name);
+        let out = bin()
+            .args([
+                "compare",
+                "planar",
+                "--mode",
+                "sampled",
+                "--duration",
+                "0.2",
+            ])
+            .args(["--no-plots", "--set", "torque_limits=[1,1,1,1,1,1]"])
+            .args(sets)
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+        let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+        let _ = std::fs::remove_dir_all(&dir);
+        (err, summary)
+    };
+    let (err, summary) = run(&[], "clamped");
+    for c in ["classical", "local", "global"] {
+        assert!(
+            err.contains(&format!(
+                "warning: {c}: the torque limits clamped g + τ_μ (the gravity load and the \
+                 decoupling) alone in"
+            )),
+            "{err}"
+        );
+        let n = summary["controllers"][c]["clamped_samples"]
+            .as_u64()
+            .expect("count");
+        assert!(n > 0, "{c}: {n}");
+    }
+    let (err, summary) = run(
+        &["--set", "limits_exclude_gravity=true"],
+        "clamped-excluded",
+    );
+    assert!(!err.contains("clamped g + τ_μ"), "{err}");
+    assert_eq!(summary["controllers"]["local"]["clamped_samples"], 0);
+}

@@ -492,6 +492,7 @@ where
                 diag.unpaid = self.barrier_unpaid + self.barrier_pending;
                 diag
             }),
+            clamped_joints: 0,
         };
         d.storage += barrier.map_or_else(T::zero, |b| b.potential);
         self.levels.each_ref(|i, l| {

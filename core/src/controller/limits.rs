@@ -90,6 +90,17 @@ impl<T: Real, const N: usize> TorqueLimits<T, N> {
         }
     }
 
+    /// The joints where `base` is outside the box.
+    fn outside(&self, base: &SVector<T, N>, prev: Option<&SVector<T, N>>, h: T) -> usize {
+        (0..N)
+            .filter(|&j| {
+                let (lo, hi) = self.bounds(j, prev, h);
+                let a = base.get(j).copied().unwrap_or_else(T::zero);
+                !(a >= lo && a <= hi)
+            })
+            .count()
+    }
+
     /// The largest `s ∈ [0, 1]` with `base + s · dir` inside the box on every
     /// joint where `base` is inside it.
     fn fit(
@@ -143,8 +154,9 @@ where
     /// order get the largest scale `s_i ∈ [0, 1]` that keeps
     /// `base + Σ_{j≤i} s_j τ_j^p` inside the limits, and once a level is
     /// scaled (`s_i < 1`) every lower level gets `s = 0`; a joint where
-    /// `base` alone is outside is clamped. Writes the torque and the
-    /// per-level `torque_scale` into the output. Out of line: its `N`-vector
+    /// `base` alone is outside is clamped (counted in
+    /// `Diagnostics::clamped_joints`). Writes the torque, the per-level
+    /// `torque_scale` and the clamped count into the output. Out of line: its `N`-vector
     /// temporaries stay off the stack of a step without limits.
     #[inline(never)]
     pub(super) fn limit(&mut self, lim: &TorqueLimits<T, N>, scales: &mut [T; MAX_LEVELS], h: T) {
@@ -157,6 +169,7 @@ where
             acc += g;
         }
         let prev = self.prev_applied;
+        self.output.diagnostics.clamped_joints = lim.outside(&acc, prev.as_ref(), h);
         let mut open = true;
         let diagnostics = &mut self.output.diagnostics.levels;
         self.levels.each_ref(|i, l| {

@@ -118,6 +118,14 @@ pub struct Diagnostics<T> {
     /// The joint-limit barrier, if set ([`Controller::set_joint_limits`](super::Controller::set_joint_limits));
     /// its potential is part of [`Diagnostics::storage`].
     pub barrier: Option<crate::barrier::BarrierDiagnostics<T>>,
+    /// [`Controller::step`](super::Controller::step) with
+    /// [`TorqueLimits`](super::TorqueLimits): the joints where the base
+    /// `g + τ_μ + τ_f + τ_h + τ_b` alone (without `g` for limits on `τ − g`)
+    /// was outside the limits and was clamped this cycle. There no
+    /// controller is passive: a clamped gravity compensation or decoupling
+    /// torque does work that no storage books (docs/tanks.md §9). 0 without
+    /// limits.
+    pub clamped_joints: usize,
 }
 
 impl<T> Diagnostics<T> {
@@ -166,6 +174,7 @@ impl<T: Real, const N: usize> Default for Output<T, N> {
                 coriolis_power: T::zero(),
                 decoupling_hold: T::zero(),
                 barrier: None,
+                clamped_joints: 0,
             },
         }
     }

@@ -96,3 +96,40 @@ fn torque_limits_scale_levels_in_priority_order() {
     let f = *free.evaluate(&model, &q0, &qd).expect("evaluate");
     assert_eq!(e.torque, f.torque);
 }
+
+/// `Diagnostics::clamped_joints` counts the joints where the base
+/// (`g + τ_μ + …`) alone is outside the limits: limits below the gravity
+/// load clamp exactly the joints whose `|g_j|` exceeds them, limits on
+/// `τ − g` or ample limits clamp none, and a step without limits reports 0.
+#[test]
+fn clamped_joints_count_where_the_base_alone_is_outside() {
+    use crate::controller::TorqueLimits;
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd = SVector::<f64, 6>::zeros();
+    let mut free = planar(Kind::LocalTanks);
+    free.reset(&model, &q0).expect("reset");
+    let o = *free.step(&model, &q0, &qd).expect("step");
+    assert_eq!(o.diagnostics.clamped_joints, 0);
+    // From rest τ_μ = 0 (no velocity), so the base is g: limits at half of
+    // the largest |g_j| clamp the joints above that.
+    let g = o.gravity;
+    let half = 0.5 * g.amax();
+    let expected = g.iter().filter(|x| x.abs() > half).count();
+    assert!(expected > 0 && expected < 6, "{g}");
+    let run = |max: f64, excluded: bool| {
+        let lim = TorqueLimits::new(SVector::from_element(max), None)
+            .expect("limits")
+            .with_gravity_excluded(excluded);
+        let mut ctl = planar(Kind::LocalTanks);
+        ctl.set_torque_limits(Some(lim));
+        ctl.reset(&model, &q0).expect("reset");
+        ctl.step(&model, &q0, &qd)
+            .expect("step")
+            .diagnostics
+            .clamped_joints
+    };
+    assert_eq!(run(half, false), expected);
+    assert_eq!(run(half, true), 0);
+    assert_eq!(run(2.0 * g.amax(), false), 0);
+}
