@@ -345,7 +345,7 @@ fn a_stall_at_a_sliding_clutch_is_not_blamed_on_a_faded_level() {
             }
         }
     }
-    // The stall is there to be named (measured: 5 of the 8 runs), else
+    // The stall is there to be named (measured: 6 of the 8 runs), else
     // this test would not see the message.
     assert!(stalled >= 3, "only {stalled} runs stalled");
 }
