@@ -437,8 +437,8 @@ impl Samples<'_> {
 }
 
 /// The levels' conditioning at the start and at the last good sample, to
-/// name the level near a singularity when a run fails, and the tanks whose
-/// clutch was partly engaged then.
+/// name the level near a singularity when a run fails, and the tanks that
+/// slid on their threshold then.
 #[derive(Default)]
 struct Health {
     initial: Vec<Option<f64>>,
@@ -535,17 +535,15 @@ impl Health {
     /// clutch `β = −p0/p1` can swing between 0 and 1 within microseconds.
     /// `more` is a further remedy for the way the integration failed.
     fn clutch_note(&self, more: &str) -> Option<String> {
-        let (first, rest) = self.sliding.split_first()?;
+        if self.sliding.is_empty() {
+            return None;
+        }
         let name = |&(level, beta): &(Option<usize>, f64)| match level {
             Some(i) => format!("level {i}'s tank (β = {beta:.1e})"),
             None => format!("the global tank (β = {beta:.1e})"),
         };
-        let names = core::iter::once(first)
-            .chain(rest)
-            .map(name)
-            .collect::<Vec<_>>()
-            .join(", ");
-        let its = if rest.is_empty() {
+        let names = self.sliding.iter().map(name).collect::<Vec<_>>().join(", ");
+        let its = if self.sliding.len() == 1 {
             "its threshold"
         } else {
             "their thresholds"

@@ -956,25 +956,16 @@ fn a_joint_leaving_its_urdf_range_is_warned() {
     // the range and how far it went (here a 10⁶ N/m hand spring flips the
     // Panda's wrist, joint 6, by a full turn); summary.json keeps each
     // controller's joint ranges. A run inside the ranges warns nothing.
+    let (urdf, config) = (
+        repo("urdf/data/panda.urdf"),
+        repo("sim-host/robots/panda-pose_posture.toml"),
+    );
+    let (urdf, config) = (urdf.to_str().expect("path"), config.to_str().expect("path"));
     let run = |sets: &[&str], name: &str| {
-        let dir = temp(name);
-        let out = bin()
-            .args(["compare", "--robot"])
-            .arg(repo("urdf/data/panda.urdf"))
-            .arg("--config")
-            .arg(repo("sim-host/robots/panda-pose_posture.toml"))
-            .args(["--duration", "1", "--no-plots"])
-            .args(sets)
-            .arg("--out")
-            .arg(&dir)
-            .output()
-            .expect("run");
-        let err = String::from_utf8_lossy(&out.stderr).to_string();
-        assert!(out.status.success(), "{err}");
-        let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
-        let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
-        let _ = std::fs::remove_dir_all(&dir);
-        (err, summary)
+        let mut args = vec!["compare", "--robot", urdf, "--config", config];
+        args.extend(["--duration", "1", "--no-plots"]);
+        args.extend(sets);
+        compare_summary(&args, name)
     };
     let (err, summary) = run(&["--set", "robot.position_stiffness=1e6"], "urdf-range");
     for c in ["classical", "local", "global"] {
@@ -1005,28 +996,17 @@ fn torque_limits_below_the_gravity_load_are_warned() {
     // so per controller, and summary.json counts the samples. Limits on
     // τ − g (gravity carried elsewhere) clamp nothing of the kind.
     let run = |sets: &[&str], name: &str| {
-        let dir = temp(name);
-        let out = bin()
-            .args([
-                "compare",
-                "planar",
-                "--mode",
-                "sampled",
-                "--duration",
-                "0.2",
-            ])
-            .args(["--no-plots", "--set", "torque_limits=[1,1,1,1,1,1]"])
-            .args(sets)
-            .arg("--out")
-            .arg(&dir)
-            .output()
-            .expect("run");
-        let err = String::from_utf8_lossy(&out.stderr).to_string();
-        assert!(out.status.success(), "{err}");
-        let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
-        let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
-        let _ = std::fs::remove_dir_all(&dir);
-        (err, summary)
+        let mut args = vec![
+            "compare",
+            "planar",
+            "--mode",
+            "sampled",
+            "--duration",
+            "0.2",
+        ];
+        args.extend(["--no-plots", "--set", "torque_limits=[1,1,1,1,1,1]"]);
+        args.extend(sets);
+        compare_summary(&args, name)
     };
     let (err, summary) = run(&[], "clamped");
     for c in ["classical", "local", "global"] {
@@ -1048,4 +1028,22 @@ fn torque_limits_below_the_gravity_load_are_warned() {
     );
     assert!(!err.contains("clamped g + τ_μ"), "{err}");
     assert_eq!(summary["controllers"]["local"]["clamped_samples"], 0);
+}
+
+/// Runs a `compare` that must succeed into a fresh directory `name`; returns
+/// its stderr and its summary.json (the directory is removed).
+fn compare_summary(args: &[&str], name: &str) -> (String, serde_json::Value) {
+    let dir = temp(name);
+    let out = bin()
+        .args(args)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{args:?}: {err}");
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let _ = std::fs::remove_dir_all(&dir);
+    (err, summary)
 }
