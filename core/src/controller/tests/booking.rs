@@ -414,6 +414,28 @@ macro_rules! last_level_motion_errors {
     }};
 }
 
+/// The median of `STATES` ratios `e(h) / e(h/2)` of a per-period error
+/// `e`, for states drawn one after another from `rng`.
+///
+/// One state is a poor judge of an error's order: the planar last level is
+/// one-dimensional, so its error is one signed number whose `h³` and `h⁴`
+/// terms can cancel near a given `h`, and some states are still far from
+/// the asymptotic regime at the paper's period (about 0.3 % of random
+/// states give a ratio below 6 there, found by CI on seed
+/// 6078681478145018291: 5.93). The median of nine is below 6 only if five
+/// of them are, while a first-order error gives about 4 for every state.
+fn median_ratio(rng: &mut Rng, mut errors: impl FnMut(&mut Rng, f64) -> f64) -> f64 {
+    const STATES: usize = 9;
+    let mut ratios = [0.0; STATES];
+    for r in &mut ratios {
+        // The same state at both periods; the second call moves `rng` on.
+        let coarse = errors(&mut rng.clone(), H);
+        *r = coarse / errors(rng, 0.5 * H);
+    }
+    ratios.sort_by(f64::total_cmp);
+    ratios[STATES / 2]
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 16, .. ProptestConfig::default() })]
 
@@ -424,25 +446,21 @@ proptest! {
     /// `J̄_{r,k} Δq` errs by the first-order share of the higher levels'
     /// motion while `P_r` turns (falls like `h²`, by 4). That share made the
     /// Justin-like level 3 drift from its reference (tests/justin_sampled).
+    /// The ratio is the median over nine random states (`median_ratio`).
     #[test]
     fn the_last_level_follows_its_motion_to_second_order(seed in any::<u64>()) {
-        let planar_at = |h: f64| {
-            let mut rng = Rng::new(seed);
+        let mut rng = Rng::new(seed);
+        let planar = median_ratio(&mut rng, |rng, h| {
             let model = planar_model();
             let p = paper::PlanarParams::default();
             let mut ctl = paper::planar_controller::<f64>(&p, Kind::LocalTanks, h).expect("planar");
-            let (q, qd) = planar_random(&mut rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
+            let (q, qd) = planar_random(rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
             let a = SVector::<f64, 6>::from_fn(|_, _| rng.sym(20.0));
-            last_level_motion_errors!(ctl, &model, q, qd, a, 4)
-        };
-        let ((mean, held), (mean2, held2)) = (planar_at(H), planar_at(0.5 * H));
-        prop_assert!(
-            mean > 6.0 * mean2,
-            "planar: mean {mean:e} → {mean2:e}, held {held:e} → {held2:e}"
-        );
+            last_level_motion_errors!(ctl, &model, q, qd, a, 4).0
+        });
+        prop_assert!(planar > 6.0, "planar: median e(h) / e(h/2) = {planar}");
 
-        let justin_at = |h: f64| {
-            let mut rng = Rng::new(seed);
+        let justin = median_ratio(&mut rng, |rng, h| {
             let model = justin_model();
             let mut ctl = paper::justin_controller::<f64>(
                 &paper::JustinParams::default(),
@@ -452,15 +470,11 @@ proptest! {
                 h,
             )
             .expect("justin");
-            let (q, qd) = justin_random(&mut rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
+            let (q, qd) = justin_random(rng, &model, &mut ctl, Kind::LocalTanks, 1.0);
             let a = SVector::<f64, 17>::from_fn(|_, _| rng.sym(20.0));
-            last_level_motion_errors!(ctl, &model, q, qd, a, 2)
-        };
-        let ((mean, held), (mean2, held2)) = (justin_at(H), justin_at(0.5 * H));
-        prop_assert!(
-            mean > 6.0 * mean2,
-            "Justin-like: mean {mean:e} → {mean2:e}, held {held:e} → {held2:e}"
-        );
+            last_level_motion_errors!(ctl, &model, q, qd, a, 2).0
+        });
+        prop_assert!(justin > 6.0, "Justin-like: median e(h) / e(h/2) = {justin}");
     }
 }
 
