@@ -420,7 +420,7 @@ macro_rules! last_level_motion_errors {
 /// One state is a poor judge of an error's order: the planar last level is
 /// one-dimensional, so its error is one signed number whose `h³` and `h⁴`
 /// terms can cancel near a given `h`, and some states are still far from
-/// the asymptotic regime at the paper's period (about 0.3 % of random
+/// the asymptotic regime at the paper's period (about 0.2 % of random
 /// states give a ratio below 6 there, found by CI on seed
 /// 6078681478145018291: 5.93). The median of nine is below 6 only if five
 /// of them are, while a first-order error gives about 4 for every state.
