@@ -129,6 +129,9 @@ pub enum Quantity {
     ControllerState,
     /// A computed torque (overflow of intermediate results).
     Torque,
+    /// An energy of the balance (a level's kinetic or potential energy, a
+    /// tank, the total storage) overflowed while the torque stayed finite.
+    Energy,
 }
 
 /// Everything that can go wrong in `phic`.

@@ -72,6 +72,43 @@ fn bad_samples_leave_the_controller_untouched() {
     ctl.step(&model, &q0, &qd).expect("resume");
 }
 
+/// An energy of the balance that overflows while the torque stays finite is
+/// an error, not an `Ok` with an infinite storage (found by the controller
+/// fuzz target: a huge `x̂` from `set_state` made `V_i` infinite). Classical:
+/// a joint at 1e160 rad gives `V = ½ k (x − x^d)²` = ∞ with `F = −k (x − x^d)`
+/// finite; tank levels: the spring is at `x̂`, so `x̂₂` = 1e160 from
+/// `set_state`. The error leaves state and output untouched, and a good
+/// state resumes.
+#[test]
+fn an_overflowing_energy_is_an_error_and_leaves_the_controller_untouched() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let qd0 = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    for kind in KINDS {
+        let mut ctl = planar(kind);
+        ctl.reset(&model, &q0).expect("reset");
+        ctl.step(&model, &q0, &qd0).expect("step");
+        let good = snapshot(&ctl);
+        let mut q = q0;
+        if kind == Kind::Classical {
+            q[1] = 1e160;
+        } else {
+            let mut s = good.clone();
+            s[0] = 1e160; // x̂ of level 2 (Σq)
+            ctl.set_state(&s).expect("finite state");
+        }
+        let (s0, o0) = (snapshot(&ctl), *ctl.output());
+        let want = Err(Error::NonFinite(Quantity::Energy));
+        assert_eq!(ctl.step(&model, &q, &qd0).map(|_| ()), want, "{kind:?}");
+        assert_eq!(snapshot(&ctl), s0, "{kind:?}: state changed");
+        assert_eq!(*ctl.output(), o0, "{kind:?}: output changed");
+        assert_eq!(ctl.evaluate(&model, &q, &qd0).map(|_| ()), want);
+        ctl.set_state(&good).expect("state");
+        let o = *ctl.step(&model, &q0, &qd0).expect("resume");
+        assert!(o.diagnostics.storage.is_finite());
+    }
+}
+
 #[test]
 fn fallback_torque_is_gravity_plus_joint_damping() {
     let g = SVector::<f64, 3>::new(1.0, -2.0, 3.0);
