@@ -444,8 +444,9 @@ fn step<T: Real>(
             b.potential_rate,
             b.dissipation
         );
-        assert!(d.storage.is_finite(), "storage {:?}", d.storage);
     }
+    // Every energy of the balance is finite (an overflow is an error).
+    assert!(d.storage.is_finite(), "storage {:?}", d.storage);
     for l in d.levels() {
         assert!(
             unit(l.beta) && unit(l.alpha),

@@ -517,6 +517,11 @@ where
             d.tanks += g.energy();
             d.storage += g.energy();
         }
+        // The terms of S are all ≥ 0: an infinite S is an energy (or their sum)
+        // that overflowed, which no booking can use.
+        if !d.storage.is_finite() {
+            return Err(Error::NonFinite(Quantity::Energy));
+        }
         self.global_flow = global_flow;
         self.output = Output {
             torque,

@@ -74,10 +74,13 @@ fn bad_samples_leave_the_controller_untouched() {
 
 /// An energy of the balance that overflows while the torque stays finite is
 /// an error, not an `Ok` with an infinite storage (found by the controller
-/// fuzz target: a huge `x̂` from `set_state` made `V_i` infinite). Classical:
-/// a joint at 1e160 rad gives `V = ½ k (x − x^d)²` = ∞ with `F = −k (x − x^d)`
-/// finite; tank levels: the spring is at `x̂`, so `x̂₂` = 1e160 from
-/// `set_state`. The error leaves state and output untouched, and a good
+/// fuzz target, in f32: a huge `x̂` from `set_state` made a level's `V_i`
+/// infinite; the input is in fuzz/corpus/controller). Classical: a joint at
+/// 1e160 rad gives `V = ½ k (x − x^d)²` = ∞ with `F = −k (x − x^d)` finite.
+/// Tank levels hold their spring at `x̂`: with `x̂₂` = 1e160 from `set_state`,
+/// `step` already refuses the tank's overflowing planned powers as a
+/// non-finite controller state, while `evaluate` (no period to plan) met the
+/// infinite storage. Each error leaves state and output untouched, and a good
 /// state resumes.
 #[test]
 fn an_overflowing_energy_is_an_error_and_leaves_the_controller_untouched() {
@@ -98,11 +101,18 @@ fn an_overflowing_energy_is_an_error_and_leaves_the_controller_untouched() {
             ctl.set_state(&s).expect("finite state");
         }
         let (s0, o0) = (snapshot(&ctl), *ctl.output());
-        let want = Err(Error::NonFinite(Quantity::Energy));
+        let want = Err(Error::NonFinite(if kind == Kind::Classical {
+            Quantity::Energy
+        } else {
+            Quantity::ControllerState
+        }));
         assert_eq!(ctl.step(&model, &q, &qd0).map(|_| ()), want, "{kind:?}");
         assert_eq!(snapshot(&ctl), s0, "{kind:?}: state changed");
         assert_eq!(*ctl.output(), o0, "{kind:?}: output changed");
-        assert_eq!(ctl.evaluate(&model, &q, &qd0).map(|_| ()), want);
+        // The continuous-time law plans no period: its storage overflows.
+        let energy = Err(Error::NonFinite(Quantity::Energy));
+        assert_eq!(ctl.evaluate(&model, &q, &qd0).map(|_| ()), energy);
+        assert_eq!(snapshot(&ctl), s0, "{kind:?}: state changed");
         ctl.set_state(&good).expect("state");
         let o = *ctl.step(&model, &q0, &qd0).expect("resume");
         assert!(o.diagnostics.storage.is_finite());
