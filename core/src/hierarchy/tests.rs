@@ -247,11 +247,22 @@ fn last_basis(
 ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let mut rng = Rng::new(seed ^ 0xABCD);
     let n = p_r.nrows();
-    let g = DMatrix::from_fn(n, nr, |_, _| rng.sym(1.0));
+    // A random G can meet P_r badly: for a drawn Justin-shape case the
+    // smallest singular value of P_r G was 8.5e-6 (typically 0.1–1), and
+    // the block form of τ_μ built on it was off by 1.5e-8. Such a G is
+    // drawn again (at most 16 times; the last draw is kept).
+    let mut pg = p_r * DMatrix::from_fn(n, nr, |_, _| rng.sym(1.0));
+    for _ in 0..16 {
+        let sv = pg.singular_values();
+        if sv.min() > 1e-2 * sv.max() {
+            break;
+        }
+        pg = p_r * DMatrix::from_fn(n, nr, |_, _| rng.sym(1.0));
+    }
     // An orthonormal basis of range(P_r G): a random G can be badly
     // conditioned, and in f32 the reference would then amplify the rounding
     // of P_r (a drawn case gave 0.094 against a tolerance of 0.041).
-    let zt = (p_r * g).qr().q();
+    let zt = pg.qr().q();
     let lam = zt.transpose() * mass * &zt;
     let jbar = inv(&lam) * zt.transpose() * mass;
     (zt, jbar, lam)
