@@ -88,6 +88,16 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                     if let Some(e) = a.tank {
                         assert!(e >= 0.0);
                     }
+                    // What the tank could not pay, the spring paid: only a
+                    // spring with nothing left to give (V = 0) leaves some
+                    // unpaid.
+                    assert!(
+                        a.unpaid_transfer <= tol || a.potential <= tol,
+                        "level {}: unpaid {} while V = {}",
+                        i + 1,
+                        a.unpaid_transfer,
+                        a.potential
+                    );
                 }
             }
             // The state written back holds the paid tanks.

@@ -6,7 +6,9 @@ use super::*;
 /// diagnostics (same references): every local-tank level's storage
 /// `S_i = T_i + V_i + E_i` (Storage) or controller storage `V_i + E_i`
 /// plus the delivered `W_i` (Port) does not rise by more than the unpaid
-/// debit; so does level 1's `S_1 = T_1 + V_1` (Storage; it has no tank, its
+/// debit, and a local-tank level reports an unpaid debit only once its
+/// spring has given up all of its potential (Storage: `V_i = 0`, docs/tanks.md
+/// §9, "An empty tank"); so does level 1's `S_1 = T_1 + V_1` (Storage; it has no tank, its
 /// unpaid debit is what it gained); the global tank's
 /// `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank in `[0, E^max]`; the
 /// delivered energy is what the held torque did.
@@ -42,14 +44,25 @@ fn booking_checks(
         };
         let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs() + b.kinetic_leak.abs();
         match acc {
-            crate::controller::Accounting::Storage => prop_assert!(
-                b.storage <= a.storage + b.unpaid + tol(scale),
-                "level {}: S {} -> {} (unpaid {})",
-                i + 1,
-                a.storage,
-                b.storage,
-                b.unpaid
-            ),
+            crate::controller::Accounting::Storage => {
+                prop_assert!(
+                    b.storage <= a.storage + b.unpaid + tol(scale),
+                    "level {}: S {} -> {} (unpaid {})",
+                    i + 1,
+                    a.storage,
+                    b.storage,
+                    b.unpaid
+                );
+                prop_assert!(
+                    // (Up to the rounding of V: a debit below it cannot
+                    // move x̂.)
+                    b.unpaid <= tol(scale) || b.potential <= tol(scale),
+                    "level {}: unpaid {} while the spring holds V = {}",
+                    i + 1,
+                    b.unpaid,
+                    b.potential
+                );
+            }
             _ => prop_assert!(
                 b.potential + eb + b.delivered <= a.potential + ea + b.unpaid + tol(scale),
                 "level {}: V + E {} -> {} with W {}",
