@@ -98,6 +98,7 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                         a.unpaid_transfer,
                         a.potential
                     );
+                    assert!(a.spring_payment >= 0.0);
                 }
             }
             // The state written back holds the paid tanks.

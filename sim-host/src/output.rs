@@ -81,6 +81,9 @@ pub struct Figures {
     /// Per level, the kinetic energy fade switches handed to it that its
     /// local tank could not pay, at the end \[J\] (docs/singularities.md).
     pub unpaid: Vec<f64>,
+    /// Per level, the potential its spring gave up to pay what its local tank
+    /// could not, at the end \[J\] (docs/tanks.md §9, "An empty tank").
+    pub spring_payment: Vec<f64>,
     /// Per level, the number of samples in which it was faded out.
     pub faded_samples: Vec<u64>,
     /// Per level, the debits of the sampled loop's measured booking that its
@@ -157,6 +160,7 @@ pub struct Accumulator {
     min_global: Option<f64>,
     convergence: Vec<Convergence>,
     unpaid: Vec<f64>,
+    spring_payment: Vec<f64>,
     faded: Vec<u64>,
     unpaid_booked: Vec<f64>,
     unpaid_booked_global: f64,
@@ -183,6 +187,7 @@ impl Accumulator {
             self.max_deviation = vec![0.0; r];
             self.min_tank = vec![None; r];
             self.unpaid = vec![0.0; r];
+            self.spring_payment = vec![0.0; r];
             self.faded = vec![0; r];
             self.unpaid_booked = vec![0.0; r];
             self.joint_range = vec![[f64::INFINITY, f64::NEG_INFINITY]; x.q.len()];
@@ -215,6 +220,7 @@ impl Accumulator {
             self.min_tank[i] = min_opt(self.min_tank[i], l.tank);
             self.convergence[i].push(x.segment, x.t, l.task_error);
             self.unpaid[i] = l.unpaid_transfer;
+            self.spring_payment[i] = l.spring_payment;
             self.faded[i] += u64::from(!l.active);
             self.unpaid_booked[i] = l.unpaid_total;
         }
@@ -237,6 +243,7 @@ impl Accumulator {
             min_global_tank_energy: self.min_global,
             convergence_time: self.convergence.iter().map(Convergence::value).collect(),
             unpaid: self.unpaid.clone(),
+            spring_payment: self.spring_payment.clone(),
             faded_samples: self.faded.clone(),
             unpaid_booked: self.unpaid_booked.clone(),
             unpaid_booked_global: self.unpaid_booked_global,
@@ -268,6 +275,7 @@ impl Figures {
             "min_global_tank_energy": self.min_global_tank_energy,
             "convergence_time": self.convergence_time,
             "unpaid_transfer": self.unpaid,
+            "spring_payment": self.spring_payment,
             "faded_samples": self.faded_samples,
             "unpaid_booked": self.unpaid_booked,
             "unpaid_booked_global": self.unpaid_booked_global,
@@ -339,6 +347,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
             "conditioning_{i}[-]",
             "active_{i}[-]",
             "unpaid_transfer_{i}[J]",
+            "spring_payment_{i}[J]",
             "delivered_{i}[J]",
             "kinetic_leak_{i}[J]",
             "unpaid_{i}[J]",
@@ -421,6 +430,7 @@ impl CsvStream {
             // 1 while the level is active, 0 while it is faded out.
             row.push(u8::from(l.active).to_string());
             row.push(f(l.unpaid_transfer));
+            row.push(f(l.spring_payment));
             // Sampled-mode booking of the last period (0 in continuous mode).
             row.push(f(l.delivered));
             row.push(f(l.kinetic_leak));
@@ -587,6 +597,7 @@ mod tests {
             min_global_tank_energy: s.iter().filter_map(|x| x.global_tank).reduce(f64::min),
             convergence_time: vec![],
             unpaid: vec![],
+            spring_payment: vec![],
             faded_samples: vec![],
             unpaid_booked: vec![],
             unpaid_booked_global: s.iter().map(|x| x.global_unpaid).sum(),
@@ -619,6 +630,8 @@ mod tests {
                 .push(s.iter().filter_map(|x| x.levels[i].tank).reduce(f64::min));
             fig.unpaid
                 .push(s.last().map_or(0.0, |x| x.levels[i].unpaid_transfer));
+            fig.spring_payment
+                .push(s.last().map_or(0.0, |x| x.levels[i].spring_payment));
             fig.faded_samples
                 .push(s.iter().filter(|x| !x.levels[i].active).count() as u64);
             fig.unpaid_booked

@@ -85,9 +85,13 @@ pub struct LevelSample {
     pub conditioning: Option<f64>,
     /// The level is active (not faded out, docs/singularities.md).
     pub active: bool,
-    /// Kinetic energy received in mode switches that the level's tank could
-    /// not pay, since the start \[J\].
+    /// Kinetic energy received in mode switches that neither the level's
+    /// tank nor its spring could pay, since the start \[J\].
     pub unpaid_transfer: f64,
+    /// Potential the level's spring gave up to pay what its local tank could
+    /// not, since the start \[J\]
+    /// (`phic::controller::LevelDiagnostics::spring_payment`).
+    pub spring_payment: f64,
     /// Sampled mode: the joint-limit barrier's work on the level over the
     /// last period \[J\] (`phic::controller::LevelDiagnostics::barrier_work`).
     pub barrier_work: f64,
@@ -121,6 +125,7 @@ impl Default for LevelSample {
             active: true,
             unpaid: 0.0,
             unpaid_transfer: 0.0,
+            spring_payment: 0.0,
             barrier_work: 0.0,
             delivered: 0.0,
             kinetic_leak: 0.0,
@@ -201,6 +206,7 @@ impl Sample {
                 conditioning: l.conditioning,
                 active: l.active,
                 unpaid_transfer: l.unpaid_transfer,
+                spring_payment: l.spring_payment,
                 barrier_work: l.barrier_work,
                 delivered: l.delivered,
                 kinetic_leak: l.kinetic_leak,

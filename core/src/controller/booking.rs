@@ -2,6 +2,7 @@
 
 use nalgebra::SVector;
 
+use super::level::Ledger;
 use super::{Accounting, TaskLevel};
 use crate::error::Quantity;
 use crate::tank::{Settlement, Tank};
@@ -14,6 +15,8 @@ pub(super) struct Booking<T> {
     pub(super) delivered: T,
     pub(super) leak: T,
     pub(super) unpaid: T,
+    /// Potential the spring gave up for what the tank could not pay.
+    pub(super) spring: T,
     /// `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq`, the barrier's work on the level.
     pub(super) barrier: T,
 }
@@ -52,11 +55,12 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// Sets `x̂_i = x_i` (task evaluated last) and refills the local tank.
     fn reset_state(&mut self);
 
-    /// The local tank's energy (if any) and the unpaid sum, for undo.
-    fn ledger(&self) -> (Option<T>, T);
+    /// Keeps what a mode switch may pay from (the local tank, `x̂_i`, the
+    /// unpaid and spring sums) for [`Self::restore_ledger`].
+    fn keep_ledger(&mut self);
 
-    /// Puts back what [`Self::ledger`] returned.
-    fn set_ledger(&mut self, ledger: (Option<T>, T));
+    /// Puts back what [`Self::keep_ledger`] kept.
+    fn restore_ledger(&mut self);
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp> {
@@ -145,8 +149,13 @@ where
             };
             let mut t = *tank;
             let Settlement { unpaid, .. } = t.settle(debit)?;
-            self.work.booking.unpaid = unpaid;
             self.work.settled = Some(t);
+            // What the empty tank cannot pay, the spring gives up: x̂_i moves
+            // towards x_i^d (docs/tanks.md §9, "An empty tank").
+            let given = self.spring_pays(unpaid);
+            self.work.booking.unpaid = (unpaid - given).max(zero);
+            self.work.booking.spring = given;
+            return Ok((port - given, leak));
         }
         Ok((port, leak))
     }
@@ -181,6 +190,10 @@ where
             {
                 *tank = booked;
             }
+            let sum = self.state.spring_payment + self.work.booking.spring;
+            if sum.is_finite() {
+                self.state.spring_payment = sum;
+            }
         } else if let (Some(tank), Some(flow)) = (self.state.tank.as_mut(), self.work.flow.as_ref())
         {
             if self.uses_tank {
@@ -192,6 +205,7 @@ where
     fn reset_state(&mut self) {
         self.work.level.set_active(true);
         self.state.unpaid_transfer = T::zero();
+        self.state.spring_payment = T::zero();
         self.state.xhat = self.work.level.task.x;
         self.state.prev_motion = None;
         if let Some(t) = self.state.tank.as_mut() {
@@ -199,19 +213,24 @@ where
         }
     }
 
-    fn ledger(&self) -> (Option<T>, T) {
-        (
-            self.state.tank.as_ref().map(Tank::energy),
-            self.state.unpaid_transfer,
-        )
+    fn keep_ledger(&mut self) {
+        self.work.undo = Ledger {
+            tank: self.state.tank.as_ref().map(Tank::energy),
+            xhat: self.state.xhat,
+            unpaid_transfer: self.state.unpaid_transfer,
+            spring_payment: self.state.spring_payment,
+        };
     }
 
-    fn set_ledger(&mut self, ledger: (Option<T>, T)) {
-        if let (Some(t), Some(e)) = (self.state.tank.as_mut(), ledger.0) {
+    fn restore_ledger(&mut self) {
+        let kept = self.work.undo;
+        if let (Some(t), Some(e)) = (self.state.tank.as_mut(), kept.tank) {
             // The energy came from this tank: it is in [0, E^max].
             let _ = t.set_energy(e);
         }
-        self.state.unpaid_transfer = ledger.1;
+        self.state.xhat = kept.xhat;
+        self.state.unpaid_transfer = kept.unpaid_transfer;
+        self.state.spring_payment = kept.spring_payment;
     }
 }
 

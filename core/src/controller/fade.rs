@@ -45,9 +45,10 @@ pub trait LevelFade<T: Real, const N: usize> {
     fn faded_damping(&mut self, u: &SVector<T, N>) -> Option<SVector<T, N>>;
 
     /// A mode switch handed `received` \[J\] of kinetic energy to this level:
-    /// its local tank pays what it holds above `E^min`, the rest is counted
-    /// as unpaid.
-    fn pay_transfer(&mut self, received: T);
+    /// its local tank pays what it holds above `E^min`, with `spring` its
+    /// spring what the tank cannot (`x̂_i` moves towards `x_i^d`), and what
+    /// is left is counted as unpaid.
+    fn pay_transfer(&mut self, received: T, spring: bool);
 }
 
 impl<T, const N: usize, const M: usize, Tk, Sp> LevelFade<T, N> for TaskLevel<T, N, M, Tk, Sp>
@@ -109,7 +110,7 @@ where
         Some(self.work.level.task.j.tr_mul(&dju))
     }
 
-    fn pay_transfer(&mut self, received: T) {
+    fn pay_transfer(&mut self, received: T, spring: bool) {
         // Nothing received, or kinetic energies beyond the range of `T`
         // (an absurd `q̇`): no bookkeeping to do.
         if !(received > T::zero() && received.is_finite()) {
@@ -132,7 +133,23 @@ where
             // Only a local tank makes a per-level claim (docs/singularities.md §3).
             None => return,
         };
-        let unpaid = self.state.unpaid_transfer + (received - paid);
+        // What the tank cannot pay, the spring gives up (docs/singularities.md
+        // §3). It moves this cycle's x̂_i; the next evaluation starts from the
+        // state, which takes the same step.
+        let rest = received - paid;
+        let before = self.work.xhat;
+        let given = if spring {
+            self.spring_pays(rest)
+        } else {
+            T::zero()
+        };
+        let xhat = self.state.xhat + (self.work.xhat - before);
+        let spring = self.state.spring_payment + given;
+        if crate::linalg::finite(&xhat) && spring.is_finite() {
+            self.state.xhat = xhat;
+            self.state.spring_payment = spring;
+        }
+        let unpaid = self.state.unpaid_transfer + (rest - given).max(T::zero());
         if unpaid.is_finite() {
             self.state.unpaid_transfer = unpaid;
         }
@@ -144,7 +161,6 @@ where
 #[derive(Copy, Clone, Debug)]
 pub(super) struct Undo<T: Real, const N: usize> {
     pub(super) modes: [bool; MAX_LEVELS],
-    pub(super) ledgers: [(Option<T>, T); MAX_LEVELS],
     pub(super) output: Output<T, N>,
     pub(super) global_flow: Option<Flow<T>>,
 }
@@ -155,18 +171,13 @@ where
     Mdl: RobotModel<T, N> + ?Sized,
     L: ControlLevels<T, Mdl, N>,
 {
-    /// What a failed cycle restores: the modes, every local tank's energy
-    /// and unpaid sum (a switch may have paid), and the last good output.
-    fn undo_point(&self) -> Undo<T, N> {
-        let mut ledgers = [(None, T::zero()); MAX_LEVELS];
-        self.levels.each_ref(|i, l| {
-            if let Some(x) = ledgers.get_mut(i) {
-                *x = l.ledger();
-            }
-        });
+    /// What a failed cycle restores: the modes, the last good output and,
+    /// kept by each level, what a switch may pay from (its local tank, `x̂_i`,
+    /// its unpaid and spring sums).
+    fn undo_point(&mut self) -> Undo<T, N> {
+        self.levels.each(|_, l| l.keep_ledger());
         Undo {
             modes: self.active_levels(),
-            ledgers,
             output: self.output,
             global_flow: self.global_flow,
         }
@@ -174,8 +185,8 @@ where
 
     fn restore(&mut self, undo: &Undo<T, N>) {
         self.levels.each(|i, l| {
-            if let (Some(x), Some(&m)) = (undo.ledgers.get(i), undo.modes.get(i)) {
-                l.set_ledger(*x);
+            l.restore_ledger();
+            if let Some(&m) = undo.modes.get(i) {
                 if l.is_active() != m {
                     l.toggle();
                 }
@@ -236,7 +247,7 @@ where
                 }
                 self.law_from_inputs(q, qd, Some(h))?;
                 if self.pays_transfers(Some(h)) {
-                    self.pay_against(&before);
+                    self.pay_against(&before, Some(h));
                     self.law_from_inputs(q, qd, Some(h))?;
                 }
             }
@@ -385,7 +396,7 @@ where
         // modes stand (the caller evaluated the law there).
         self.law_from_inputs(q, qd, period)?;
         if self.pays_transfers(period) {
-            self.pay_against(&before);
+            self.pay_against(&before, period);
             self.law_from_inputs(q, qd, period)?;
         }
         Ok(count)
@@ -411,10 +422,16 @@ where
         period.is_none() || self.accounting != Accounting::Storage
     }
 
-    fn pay_against(&mut self, before: &[T; MAX_LEVELS]) {
+    /// Lets every level pay the kinetic energy it received since `before`.
+    /// Its spring pays too where no booking sees its potential fall:
+    /// continuous time and [`Accounting::Euler`]. (The port booking,
+    /// [`Accounting::Port`], books `ΔV_i` of the period, so a fall of `V_i`
+    /// would come back to the tank as a credit; it makes no claim on `T_i`.)
+    fn pay_against(&mut self, before: &[T; MAX_LEVELS], period: Option<T>) {
+        let spring = period.is_none() || self.accounting == Accounting::Euler;
         self.levels.each(|i, l| {
             if let Some(b) = before.get(i) {
-                l.pay_transfer(l.kinetic() - *b);
+                l.pay_transfer(l.kinetic() - *b, spring);
             }
         });
     }

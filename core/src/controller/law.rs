@@ -223,7 +223,6 @@ where
                 .matrix(&SMatrix::zeros(), &stiffness, &mut self.work.damping_matrix)
                 .map_err(|_| Error::DampingDesign { level: self.index })?;
         }
-        let x = self.work.level.task.x;
         if self.uses_tank {
             let (v, g) = self
                 .params
@@ -231,17 +230,10 @@ where
                 .potential(&self.work.xhat, &self.params.reference);
             self.work.potential = v;
             self.work.spring_gradient = g;
-            let kp = self.params.drift.unwrap_or_else(SMatrix::zeros);
-            self.work.drift_compensated = self.work.level.w() + kp * (x - self.work.xhat);
-            let kappa = *self.work.level.kappa();
-            let dk = self.work.damping_matrix * kappa;
-            self.work.p0 = kappa.dot(&dk);
-            self.work.p1 = self
-                .work
-                .drift_compensated
-                .dot(&(dk - self.work.spring_gradient));
+            self.tank_flow_parts();
             Ok((self.work.p0, self.work.p1))
         } else {
+            let x = self.work.level.task.x;
             let (v, g) = self.params.spring.potential(&x, &self.params.reference);
             self.work.potential = v;
             self.work.spring_gradient = g;
@@ -378,6 +370,7 @@ where
             conditioning: self.work.level.relative_conditioning(),
             active,
             unpaid_transfer: self.state.unpaid_transfer,
+            spring_payment: self.state.spring_payment + booking.spring,
         };
         Ok(self.work.torque)
     }
@@ -392,6 +385,58 @@ where
 
     fn kinetic(&self) -> T {
         self.work.level.kinetic_energy()
+    }
+}
+
+/// What the spring of a tank level gives up (docs/tanks.md §9, "An empty tank").
+impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
+where
+    Sp: Spring<T, M>,
+{
+    /// On an active tank level, from `x̂_i`, `G_i` and `D_i` of this cycle:
+    /// `ŵ_i = w_i + K_P,i (x_i − x̂_i)`, `p0_i = κ_iᵀ D_i κ_i` and
+    /// `p1_i = ŵ_iᵀ (D_i κ_i − G_i)` ((14), (18); [`crate::tank`]).
+    fn tank_flow_parts(&mut self) {
+        let x = self.work.level.task.x;
+        let kp = self.params.drift.unwrap_or_else(SMatrix::zeros);
+        self.work.drift_compensated = self.work.level.w() + kp * (x - self.work.xhat);
+        let kappa = *self.work.level.kappa();
+        let dk = self.work.damping_matrix * kappa;
+        self.work.p0 = kappa.dot(&dk);
+        self.work.p1 = self
+            .work
+            .drift_compensated
+            .dot(&(dk - self.work.spring_gradient));
+    }
+
+    /// The spring pays `debt` \[J\] (≥ 0) that the level's tank cannot:
+    /// this cycle's `x̂_i` moves towards `x_i^d` until `V_i` has fallen by
+    /// `debt`, or to `x_i^d` ([`crate::task::give_up`]), and `V_i`, `G_i`
+    /// and the flow parts follow. Returns the potential given up \[J\]
+    /// (0 without a debt, on a level without tank, or on a result out of
+    /// range, which leaves everything as it was).
+    pub(super) fn spring_pays(&mut self, debt: T) -> T {
+        let zero = T::zero();
+        if !(self.uses_tank && debt > zero && debt.is_finite()) {
+            return zero;
+        }
+        let (xhat, v, g, given) = crate::task::give_up(
+            &self.params.spring,
+            &self.work.xhat,
+            &self.params.reference,
+            debt,
+        );
+        let finite = crate::linalg::finite(&xhat) && crate::linalg::finite(&g) && v.is_finite();
+        if !(finite && given >= zero && given.is_finite()) {
+            return zero;
+        }
+        self.work.xhat = xhat;
+        self.work.potential = v;
+        self.work.spring_gradient = g;
+        if self.work.level.is_active() {
+            self.tank_flow_parts();
+        }
+        given
     }
 }
 

@@ -53,8 +53,12 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     pub(super) xhat: SVector<T, M>,
     /// The local tank `E_i` with its parameters.
     pub(super) tank: Option<Tank<T>>,
-    /// Kinetic energy received in mode switches that the tank could not pay \[J\].
+    /// Kinetic energy received in mode switches that neither the tank nor
+    /// the spring could pay \[J\].
     pub(super) unpaid_transfer: T,
+    /// Potential the spring gave up to pay what the tank could not, summed
+    /// since the reset \[J\] ([`crate::task::give_up`]).
+    pub(super) spring_payment: T,
     /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step (docs/tanks.md §9).
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
@@ -103,6 +107,18 @@ pub(super) struct Workspace<T: Real, const N: usize, const M: usize> {
     /// The local tank after booking the last period (step path only).
     pub(super) settled: Option<Tank<T>>,
     pub(super) booking: Booking<T>,
+    /// What a mode switch may change in the state (the tank, `x̂_i`, the
+    /// sums), kept for a cycle that fails after it ([`super::fade`]).
+    pub(super) undo: Ledger<T, M>,
+}
+
+/// The part of a level's [`State`] a mode switch pays from.
+#[derive(Copy, Clone, Debug)]
+pub(super) struct Ledger<T: Real, const M: usize> {
+    pub(super) tank: Option<T>,
+    pub(super) xhat: SVector<T, M>,
+    pub(super) unpaid_transfer: T,
+    pub(super) spring_payment: T,
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
@@ -125,6 +141,7 @@ where
                 xhat: SVector::zeros(),
                 tank: None,
                 unpaid_transfer: T::zero(),
+                spring_payment: T::zero(),
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
                 prev_potential: None,
@@ -149,6 +166,12 @@ where
                 diag: LevelDiagnostics::zeroed(),
                 settled: None,
                 booking: Booking::default(),
+                undo: Ledger {
+                    tank: None,
+                    xhat: SVector::zeros(),
+                    unpaid_transfer: T::zero(),
+                    spring_payment: T::zero(),
+                },
             },
             index: 0,
             uses_tank: false,

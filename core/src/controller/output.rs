@@ -48,7 +48,9 @@ pub struct LevelDiagnostics<T> {
     /// docs/tanks.md §9).
     pub barrier_work: T,
     /// The part of this cycle's debit the local tank could not pay because it
-    /// was empty \[J\] (≥ 0; energy the level generated). On level 1, which
+    /// was empty, and the spring could not either (its `V_i` given up to 0,
+    /// [`Self::spring_payment`]) \[J\] (≥ 0; energy the level generated); under
+    /// the global tank, 0 (the global tank books the total). On level 1, which
     /// has no tank, under a tank policy: what its storage `T_1 + V_1` gained
     /// over the last period, `max(0, W_1 + ΔV_1 + L_1)` (docs/tanks.md §9,
     /// "Level 1").
@@ -65,10 +67,17 @@ pub struct LevelDiagnostics<T> {
     /// Whether the level is active; an inactive (faded-out) level owns no
     /// motion and commands nothing (docs/singularities.md).
     pub active: bool,
-    /// Kinetic energy \[J\] handed to this level by mode switches that its
-    /// tank could not pay, summed since [`Controller::reset`](super::Controller::reset)
-    /// (docs/singularities.md §3; 0 for a level that never received any).
+    /// Kinetic energy \[J\] handed to this level by mode switches that
+    /// neither its tank nor its spring could pay, summed since
+    /// [`Controller::reset`](super::Controller::reset) (docs/singularities.md
+    /// §3; 0 for a level that never received any).
     pub unpaid_transfer: T,
+    /// Potential \[J\] the level's spring gave up to pay what its local tank
+    /// could not (a mode switch's transfer; in [`Controller::step`](super::Controller::step)
+    /// also an empty tank's debit): `x̂_i` was moved towards `x_i^d` by that
+    /// much `V_i`, summed since the reset (docs/tanks.md §9, "An empty tank";
+    /// 0 without local tank).
+    pub spring_payment: T,
 }
 
 /// What the global tank reports per cycle.
@@ -203,6 +212,7 @@ impl<T: Real> LevelDiagnostics<T> {
             conditioning: None,
             active: true,
             unpaid_transfer: T::zero(),
+            spring_payment: T::zero(),
         }
     }
 }

@@ -17,7 +17,7 @@ mod manipulability;
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod scenarios;
 mod spring;
-pub(crate) use spring::check_spd;
+pub(crate) use spring::{check_spd, give_up};
 #[cfg(test)]
 pub(crate) mod test_model;
 

@@ -41,6 +41,91 @@ pub trait Spring<T: Real, const M: usize> {
     }
 }
 
+/// Bisection steps of [`give_up`] at most (its work per call is bounded).
+const GIVE_UP_STEPS: usize = 32;
+
+/// The spring of a tank level gives up `debt` \[J\] of its potential, to pay
+/// what its tank cannot (docs/tanks.md §10): the deviated coordinate moves
+/// along the straight line to the reference,
+///
+/// ```text
+/// x̂' = x^d + s (x̂ − x^d),   s ∈ [0, 1] the largest found with V(x̂') ≤ V(x̂) − debt
+/// ```
+///
+/// (`s = 0`, `x̂' = x^d`, where `V(x̂)` does not cover the debt). Moving `x̂`
+/// does no work on the robot: the potential it removes is dissipated
+/// virtual energy. For the quadratic springs (`V(s) = s² V(x̂)`: linear,
+/// one-sided) `s = sqrt(1 − debt / V)` is tried first, then once more
+/// corrected by the `V` it gave (rounding); otherwise at most
+/// [`GIVE_UP_STEPS`] bisection steps on `[0, s]` keep the invariant
+/// `V(x̂') ≤ V(x̂) − debt` (the spring may give up slightly more, never less
+/// than it can). Assumes `V` grows along the line from `x^d` (true for the
+/// convex springs of tank levels, which are Euclidean).
+///
+/// Returns `(x̂', V(x̂'), G(x̂'), V(x̂) − V(x̂'))`.
+pub(crate) fn give_up<T, Sp, const M: usize>(
+    spring: &Sp,
+    xhat: &SVector<T, M>,
+    xd: &SVector<T, M>,
+    debt: T,
+) -> (SVector<T, M>, T, SVector<T, M>, T)
+where
+    T: Real,
+    Sp: Spring<T, M> + ?Sized,
+{
+    let zero = T::zero();
+    let (v, g) = spring.potential(xhat, xd);
+    if !(debt > zero && v > zero && v.is_finite()) {
+        return (*xhat, v, g, zero);
+    }
+    let d = xhat - xd;
+    let target = v - debt;
+    let at = |s: T| xd + d * s;
+    if target <= zero {
+        let (v0, g0) = spring.potential(xd, xd);
+        return (*xd, v0, g0, v - v0);
+    }
+    // Close enough: within the rounding of V (a sum of about M² products)
+    // below the target.
+    let terms = nalgebra::convert::<f64, T>(4.0 * (M * M + 1) as f64);
+    let slack = terms * T::default_epsilon() * v;
+    let half = nalgebra::convert::<f64, T>(0.5);
+    // The bracket V(x^d + lo d) ≤ target < V(x^d + hi d), and V at lo.
+    let (mut lo, mut hi) = (zero, T::one());
+    let mut best = None;
+    // Exact for V(s) = s² V; a second guess corrects the first for the
+    // rounding of V (or a spring that is nearly quadratic).
+    let below_one = T::one() - nalgebra::convert::<f64, T>(4.0) * T::default_epsilon();
+    // (A debt below the rounding of V: the first step below s = 1.)
+    let mut guess = (target / v).sqrt().min(below_one);
+    for step in 0..2 + GIVE_UP_STEPS {
+        if !(guess > lo && guess < hi) {
+            guess = (lo + hi) * half;
+        }
+        let (vs, gs) = spring.potential(&at(guess), xd);
+        let quadratic = step < 2 && vs > zero;
+        let shave = if vs > target { below_one } else { T::one() };
+        let next = if quadratic {
+            guess * (target / vs).sqrt() * shave
+        } else {
+            zero
+        };
+        if vs <= target {
+            lo = guess;
+            best = Some((vs, gs));
+            if vs >= target - slack {
+                break;
+            }
+        } else {
+            hi = guess;
+        }
+        // Past the two guesses (or without one): bisection.
+        guess = if quadratic { next } else { (lo + hi) * half };
+    }
+    let (best_v, best_g) = best.unwrap_or_else(|| spring.potential(xd, xd));
+    (at(lo), best_v, best_g, v - best_v)
+}
+
 fn invalid_stiffness() -> Error {
     Error::InvalidParameter {
         site: Site::Part,
@@ -492,6 +577,102 @@ mod tests {
         assert!((v - 0.5 * 20.0 * d.norm_squared()).abs() < 1e-12);
         for i in 0..3 {
             assert!((g[3 + i] - 20.0 * d[i]).abs() < 1e-9);
+        }
+    }
+
+    /// A convex spring that is not quadratic along a line (`V = ¼ k ‖x̃‖⁴`):
+    /// `give_up` must bisect.
+    struct Quartic(f64);
+
+    impl Spring<f64, 2> for Quartic {
+        fn potential(&self, x: &SVector<f64, 2>, xd: &SVector<f64, 2>) -> (f64, SVector<f64, 2>) {
+            let e = x - xd;
+            let n2 = e.norm_squared();
+            (0.25 * self.0 * n2 * n2, e * (self.0 * n2))
+        }
+        fn stiffness(&self) -> SMatrix<f64, 2, 2> {
+            SMatrix::zeros()
+        }
+        fn error(&self, x: &SVector<f64, 2>, xd: &SVector<f64, 2>) -> f64 {
+            (x - xd).norm()
+        }
+    }
+
+    /// `give_up`'s promises: `x̂'` on the segment from `x^d` to `x̂`, the
+    /// potential fallen by at least the debt (`V' ≤ V − debt`), by at most
+    /// a little more (`tight` relative), everything where the debt exceeds
+    /// `V`, the returned `V'`, `G'` those at `x̂'`.
+    fn check_give_up<const M: usize>(
+        sp: &dyn Spring<f64, M>,
+        xhat: SVector<f64, M>,
+        xd: SVector<f64, M>,
+        debt: f64,
+        tight: f64,
+    ) -> Result<(), TestCaseError> {
+        let (v, _) = sp.potential(&xhat, &xd);
+        let (x2, v2, g2, given) = give_up(sp, &xhat, &xd, debt);
+        let (v_at, g_at) = sp.potential(&x2, &xd);
+        prop_assert_eq!(v2, v_at);
+        prop_assert_eq!(g2, g_at);
+        prop_assert_eq!(given, v - v2);
+        let d = xhat - xd;
+        let s = if d.norm() > 0.0 {
+            (x2 - xd).dot(&d) / d.norm_squared()
+        } else {
+            0.0
+        };
+        prop_assert!((-1e-15..=1.0).contains(&s), "s = {s}");
+        prop_assert!(((x2 - xd) - d * s).norm() <= 1e-12 * (1.0 + d.norm()));
+        if !(debt > 0.0 && v > 0.0) {
+            // Nothing owed or nothing to give.
+            prop_assert_eq!(x2, xhat);
+            prop_assert_eq!(given, 0.0);
+        } else if debt >= v {
+            prop_assert_eq!(x2, xd);
+            prop_assert_eq!(v2, 0.0);
+        } else {
+            prop_assert!(v2 <= v - debt, "V {v} debt {debt}: V' {v2}");
+            prop_assert!(v2 >= v - debt - tight * v, "V {v} debt {debt}: V' {v2}");
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn the_spring_gives_up_what_it_owes(
+            x in v6(), xd in v6(), k in spd3(), frac in 0.0..1.2f64, tiny in 0u8..4,
+        ) {
+            let mut k6 = SMatrix::<f64, 6, 6>::identity();
+            k6.fixed_view_mut::<3, 3>(0, 0).copy_from(&k);
+            let lin = LinearSpring::new(k6).unwrap();
+            let (v, _) = lin.potential(&x, &xd);
+            // Debts from far below the rounding of V to beyond V.
+            let debt = frac * v * [1.0, 1e-9, 1e-17, 1e-30][usize::from(tiny)];
+            check_give_up(&lin, x, xd, debt, 1e-12)?;
+            let uni = UnilateralSpring::new(k[(0, 0)]).unwrap();
+            let (x1, xd1) = (SVector::from([x[0]]), SVector::from([xd[0]]));
+            let (vu, _) = uni.potential(&x1, &xd1);
+            check_give_up(&uni, x1, xd1, frac * vu, 1e-12)?;
+            // 32 bisection steps: within 2⁻³¹ of the crossing in s.
+            let q = Quartic(k[(0, 0)]);
+            let (x2, xd2) = (SVector::from([x[0], x[1]]), SVector::from([xd[0], xd[1]]));
+            let (vq, _) = q.potential(&x2, &xd2);
+            check_give_up(&q, x2, xd2, frac * vq, 1e-8)?;
+        }
+    }
+
+    #[test]
+    fn a_spring_without_potential_or_debt_gives_nothing() {
+        let uni = UnilateralSpring::new(100.0).unwrap();
+        // Above the one-sided spring's reference: V = 0.
+        let (x, xd) = (SVector::from([0.5]), SVector::from([0.2]));
+        assert_eq!(give_up(&uni, &x, &xd, 1.0), (x, 0.0, SVector::zeros(), 0.0));
+        let lin = LinearSpring::<f64, 1>::isotropic(10.0).unwrap();
+        let (v, g) = lin.potential(&x, &xd);
+        for debt in [0.0, -1.0, f64::NAN] {
+            assert_eq!(give_up(&lin, &x, &xd, debt), (x, v, g, 0.0));
         }
     }
 }

@@ -364,7 +364,10 @@ fn measured_xhat_cancels_the_held_spring_work() {
         let o2 = *c.step(&model, &(q0 + dq), &qd1).expect("step");
         let l = o2.diagnostics.levels()[1];
         assert!((l.delivered - tau.dot(&dq)).abs() < 1e-15);
-        let port = l.delivered + l.potential - v1;
+        // The arbitrary Δq's kinetic leak empties the tank: the spring pays
+        // the rest from V (docs/tanks.md §9, "An empty tank"); the held
+        // spring's work is about V before that payment.
+        let port = l.delivered + l.potential + l.spring_payment - v1;
         let delta = jbar * dq;
         let hold = 0.5 * delta.dot(&(k * delta));
         let expected = 0.5 * (delta - delta_hat).dot(&(k * delta));
