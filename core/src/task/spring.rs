@@ -85,11 +85,16 @@ where
         let (v0, g0) = spring.potential(xd, xd);
         return (*xd, v0, g0, v - v0);
     }
-    // Close enough: within the rounding of V (a sum of about M² products)
-    // below the target.
-    let terms = nalgebra::convert::<f64, T>(4.0 * (M * M + 1) as f64);
-    let slack = terms * T::default_epsilon() * v;
+    // Close enough: within the rounding of V below the target (a sum of
+    // about M² products, of x − x^d formed from x = x^d + s d, which loses
+    // the digits of |x^d| / |d|).
+    let terms = nalgebra::convert::<f64, T>((M * M + 1) as f64);
+    let cancel = (xd.amax() + d.amax()) / d.amax();
+    let eight = nalgebra::convert::<f64, T>(8.0);
+    let slack = eight * (terms + cancel) * T::default_epsilon() * v;
     let half = nalgebra::convert::<f64, T>(0.5);
+    // Aim half the slack below the target: rounding then lands in the window.
+    let aim = target - slack * half;
     // The bracket V(x^d + lo d) ≤ target < V(x^d + hi d), and V at lo.
     let (mut lo, mut hi) = (zero, T::one());
     let mut best = None;
@@ -97,16 +102,15 @@ where
     // rounding of V (or a spring that is nearly quadratic).
     let below_one = T::one() - nalgebra::convert::<f64, T>(4.0) * T::default_epsilon();
     // (A debt below the rounding of V: the first step below s = 1.)
-    let mut guess = (target / v).sqrt().min(below_one);
+    let mut guess = (aim / v).sqrt().min(below_one);
     for step in 0..2 + GIVE_UP_STEPS {
         if !(guess > lo && guess < hi) {
             guess = (lo + hi) * half;
         }
         let (vs, gs) = spring.potential(&at(guess), xd);
         let quadratic = step < 2 && vs > zero;
-        let shave = if vs > target { below_one } else { T::one() };
         let next = if quadratic {
-            guess * (target / vs).sqrt() * shave
+            guess * (aim / vs).sqrt()
         } else {
             zero
         };
@@ -600,7 +604,8 @@ mod tests {
 
     /// `give_up`'s promises: `x̂'` on the segment from `x^d` to `x̂`, the
     /// potential fallen by at least the debt (`V' ≤ V − debt`), by at most
-    /// a little more (`tight` relative), everything where the debt exceeds
+    /// a little more (`tight` relative, beyond the rounding of `V`),
+    /// everything where the debt exceeds
     /// `V`, the returned `V'`, `G'` those at `x̂'`.
     fn check_give_up<const M: usize>(
         sp: &dyn Spring<f64, M>,
@@ -632,7 +637,14 @@ mod tests {
             prop_assert_eq!(v2, 0.0);
         } else {
             prop_assert!(v2 <= v - debt, "V {v} debt {debt}: V' {v2}");
-            prop_assert!(v2 >= v - debt - tight * v, "V {v} debt {debt}: V' {v2}");
+            // Rounding: V is a sum of about M² products of x − x^d, formed
+            // from x = x^d + s d (losing the digits of |x^d| / |d|).
+            let cancel = (xd.amax() + d.amax()) / d.amax();
+            let rounding = 16.0 * ((M * M + 1) as f64 + cancel) * f64::EPSILON;
+            prop_assert!(
+                v2 >= v - debt - (tight + rounding) * v,
+                "V {v} debt {debt}: V' {v2}"
+            );
         }
         Ok(())
     }
