@@ -145,10 +145,13 @@ where
         };
         let xhat = self.state.xhat + (self.work.xhat - before);
         let spring = self.state.spring_payment + given;
-        if crate::linalg::finite(&xhat) && spring.is_finite() {
+        let given = if crate::linalg::finite(&xhat) && spring.is_finite() {
             self.state.xhat = xhat;
             self.state.spring_payment = spring;
-        }
+            given
+        } else {
+            T::zero()
+        };
         let unpaid = self.state.unpaid_transfer + (rest - given).max(T::zero());
         if unpaid.is_finite() {
             self.state.unpaid_transfer = unpaid;
