@@ -148,13 +148,24 @@ where
                 _ => port,
             };
             let mut t = *tank;
+            let energy = t.energy();
             let Settlement { unpaid, .. } = t.settle(debit)?;
             self.work.settled = Some(t);
             // What the empty tank cannot pay, the spring gives up: x̂_i moves
             // towards x_i^d (docs/tanks.md §9, "An empty tank").
             let given = self.spring_pays(unpaid);
-            self.work.booking.unpaid = (unpaid - given).max(zero);
             self.work.booking.spring = given;
+            self.work.booking.unpaid = if given > zero {
+                // What is left, d − E − (V_i − V_i'), formed without V_i
+                // before the payment, which may dwarf the rest.
+                let rest = match accounting {
+                    Accounting::Storage => delivered - v_prev + leak.max(zero),
+                    _ => delivered - v_prev,
+                };
+                (rest - energy + self.work.potential).max(zero)
+            } else {
+                unpaid
+            };
             return Ok((port - given, leak));
         }
         Ok((port, leak))
