@@ -45,7 +45,7 @@ pub trait Spring<T: Real, const M: usize> {
 const GIVE_UP_STEPS: usize = 32;
 
 /// The spring of a tank level gives up `debt` \[J\] of its potential, to pay
-/// what its tank cannot (docs/tanks.md §10): the deviated coordinate moves
+/// what its tank cannot (docs/tanks.md §9, "An empty tank"): the deviated coordinate moves
 /// along the straight line to the reference,
 ///
 /// ```text
