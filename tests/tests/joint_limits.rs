@@ -105,11 +105,14 @@ fn continuous_stays_inside_and_generates_nothing() {
 /// Sampled mode (`step`, measured booking) with local tanks at 1 kHz and
 /// 250 Hz: the joint stays inside; every tank level's storage
 /// `S_i − Σ W_{b,i}` (the barrier's work on the level is an external port)
-/// rises by no more than its tank's unpaid debits + 1e-9 J; and the total
+/// rises by no more than its tank's unpaid debits + 1e-9 J; the total
 /// storage with `V_b` rises by no more than the levels' unpaid debits plus
 /// the barrier's reported unpaid hold error (`BarrierDiagnostics::unpaid`)
 /// plus `TOTAL_SLACK` (rounding; level 1, which has no tank, reports its
-/// gains as its unpaid debits).
+/// gains as its unpaid debits); and what the held barrier generated beyond
+/// what it had dissipated, its unpaid hold error, is below 1e-5 J (1 kHz) and
+/// 1e-4 J (250 Hz) (docs/joint_limits.md §6: with its gradient at the sample
+/// and no reserve it was 5.5e-4 J and 8.4e-2 J).
 #[test]
 fn sampled_local_tanks_book_the_barrier() {
     for rate in [1000.0, 250.0] {
@@ -155,6 +158,11 @@ fn sampled_local_tanks_book_the_barrier() {
         assert!(
             total_beyond <= TOTAL_SLACK,
             "{rate} Hz: total storage rose {total_beyond:e} J beyond the unpaid"
+        );
+        let bound = if rate >= 1000.0 { 1e-5 } else { 1e-4 };
+        assert!(
+            barrier_unpaid <= bound,
+            "{rate} Hz: the barrier generated {barrier_unpaid:e} J that nothing paid (> {bound:e} J)"
         );
     }
 }
