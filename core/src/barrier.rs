@@ -189,15 +189,17 @@ impl<T: Real> JointLimit<T> {
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct BarrierTerms<T: Real, const N: usize> {
-    /// `τ_b = −∂V/∂q − D(q) q̇` \[N·m\].
+    /// `τ_b = −∂V/∂q − D(q) q̇` \[N·m\] (held: the gradient half a period
+    /// ahead, [`JointLimitBarrier::evaluate_held`]).
     pub torque: SVector<T, N>,
     /// `V_b(q) = Σ_j V_j(q_j)` \[J\].
     pub potential: T,
     /// `V̇_b = (∂V/∂q) q̇` \[W\].
     pub potential_rate: T,
-    /// Port power `q̇ᵀ τ_b = −V̇_b − q̇ᵀ D q̇` \[W\].
+    /// Port power `q̇ᵀ τ_b = −V̇_b − dissipation` \[W\].
     pub power: T,
-    /// `q̇ᵀ D q̇ ≥ 0` \[W\].
+    /// `q̇ᵀ D q̇ ≥ 0` \[W\] (held: plus the lead's share, see
+    /// [`JointLimitBarrier::evaluate_held`]).
     pub dissipation: T,
 }
 
@@ -238,12 +240,37 @@ pub struct BarrierDiagnostics<T> {
     /// generated; negative, what its damping and the hold dissipated.
     pub hold_error: T,
     /// Sampled mode: the sum since [`crate::controller::Controller::reset`]
-    /// of the hold errors no tank paid, `Σ max(0, e_b)` \[J\], this period's
-    /// included. Under [`crate::controller::Policy::GlobalTank`] with
+    /// of the hold errors nothing paid \[J\], this period's included. Under
+    /// [`crate::controller::Policy::GlobalTank`] with
     /// [`crate::controller::Accounting::Storage`] the global tank pays
-    /// `e_b` (netted with the kinetic leak) and this stays 0; otherwise
-    /// nothing pays it (docs/joint_limits.md §6).
+    /// `e_b` (netted with the kinetic leak) and this stays 0; otherwise the
+    /// barrier's reserve pays it ([`BarrierDiagnostics::reserve`]), and
+    /// what the reserve cannot pay is summed here (docs/joint_limits.md §6).
     pub unpaid: T,
+    /// Sampled mode, where the global tank does not pay the barrier: the
+    /// barrier's reserve `E_b` after booking the last period \[J\] (part of
+    /// the total storage): what its damping and hold dissipated, up to
+    /// [`JointLimitBarrier::reserve_capacity`], less the hold errors it paid.
+    /// 0 after a reset and after [`crate::controller::Controller::set_joint_limits`].
+    pub reserve: T,
+}
+
+/// Books one period's hold error `e_b` \[J\] against the barrier's reserve
+/// `E_b ∈ [0, E_b^max]` (docs/joint_limits.md §6): returns `(E_b', unpaid)`,
+///
+/// ```text
+/// e_b ≤ 0 (dissipated):  E_b' = min(E_b − e_b, E_b^max),      unpaid = 0
+/// e_b > 0 (generated):   E_b' = E_b − min(E_b, e_b),          unpaid = e_b − min(E_b, e_b)
+/// ```
+///
+/// so `V_b + E_b` rises by no more than `unpaid` over the period.
+pub(crate) fn book_hold_error<T: Real>(reserve: T, hold_error: T, capacity: T) -> (T, T) {
+    if hold_error <= T::zero() {
+        ((reserve - hold_error).min(capacity), T::zero())
+    } else {
+        let paid = reserve.min(hold_error);
+        (reserve - paid, hold_error - paid)
+    }
 }
 
 impl<T: Real, const N: usize> BarrierTerms<T, N> {
@@ -257,17 +284,20 @@ impl<T: Real, const N: usize> BarrierTerms<T, N> {
             work: T::zero(),
             hold_error: T::zero(),
             unpaid: T::zero(),
+            reserve: T::zero(),
         }
     }
 }
 
 /// The controller's hook: the terms of `barrier` at `(q, q̇)`, zero without one.
+/// (`lead`: see [`JointLimitBarrier::evaluate_held`], 0 for the continuous law.)
 pub(crate) fn terms<T: Real, const N: usize>(
     barrier: Option<&JointLimitBarrier<T, N>>,
     q: &SVector<T, N>,
     qd: &SVector<T, N>,
+    lead: T,
 ) -> Result<Option<BarrierTerms<T, N>>, Error> {
-    barrier.map(|b| b.evaluate(q, qd)).transpose()
+    barrier.map(|b| b.evaluate_held(q, qd, lead)).transpose()
 }
 
 /// Joint-limit barriers of an `N`-joint robot; a joint without one is
@@ -339,6 +369,14 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
             .reduce(|a, b| a.min(b))
     }
 
+    /// The capacity `E_b^max` of the barrier's reserve (docs/joint_limits.md
+    /// §6): [`Self::potential_at_limits`], 0 without a stiff joint \[J\].
+    /// Whatever the reserve gives back as hold error is then less than the
+    /// potential that keeps a motion off the nearest bound.
+    pub fn reserve_capacity(&self) -> T {
+        self.potential_at_limits().unwrap_or_else(T::zero)
+    }
+
     /// The potential `V_b(q)` \[J\] (no finiteness check).
     pub fn potential(&self, q: &SVector<T, N>) -> T {
         let mut v = T::zero();
@@ -362,6 +400,36 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
     ) -> Result<BarrierTerms<T, N>, Error> {
+        self.evaluate_held(q, qd, T::zero())
+    }
+
+    /// The barrier as [`Controller::step`](crate::controller::Controller::step)
+    /// holds it over a period `h` (docs/joint_limits.md §6): the same, but
+    /// with each joint's potential gradient taken a time `t_l` ahead along
+    /// its velocity (`step` uses `t_l = ½ h`, half-way along the period's
+    /// motion),
+    ///
+    /// ```text
+    /// τ_b,j = −∂V_j/∂q_j (q_j + t_l q̇_j) − d_j(q_j) q̇_j
+    /// ```
+    ///
+    /// so that the held torque's work over the period matches the change of
+    /// `V_b` to second order instead of first (a held spring of stiffness
+    /// `K` is off by about `½ K Δq²` per period). `V_j` is convex, so the
+    /// lead only adds dissipation: [`BarrierTerms::dissipation`] includes
+    /// `Σ_j q̇_j (∂V_j/∂q_j (q_j + t_l q̇_j) − ∂V_j/∂q_j (q_j)) ≥ 0` and
+    /// `power = −V̇_b − dissipation` still holds. `t_l = 0` is
+    /// [`Self::evaluate`].
+    ///
+    /// # Errors
+    ///
+    /// As [`Self::evaluate`].
+    pub fn evaluate_held(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        lead: T,
+    ) -> Result<BarrierTerms<T, N>, Error> {
         if !crate::linalg::finite(q) {
             return Err(Error::NonFinite(Quantity::Position));
         }
@@ -377,10 +445,18 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
         {
             let Some(l) = l else { continue };
             let (v, g, d) = l.evaluate(*qj);
-            *tj = -g - d * *vj;
+            // ∂V/∂q_j at q_j + t_l q̇_j; its excess over ∂V/∂q_j has the
+            // sign of q̇_j (V_j is convex), so it dissipates.
+            let (g_lead, lead_loss) = if lead > T::zero() {
+                let g_lead = l.evaluate(*qj + lead * *vj).1;
+                (g_lead, ((g_lead - g) * *vj).max(T::zero()))
+            } else {
+                (g, T::zero())
+            };
+            *tj = -g_lead - d * *vj;
             out.potential += v;
             out.potential_rate += g * *vj;
-            out.dissipation += d * *vj * *vj;
+            out.dissipation += d * *vj * *vj + lead_loss;
         }
         out.power = -out.potential_rate - out.dissipation;
         if !(crate::linalg::finite(&out.torque)
@@ -537,6 +613,75 @@ mod tests {
                 let g = match b.joint(j) { Some(l) => l.evaluate(q[j]).1, None => 0.0 };
                 prop_assert!((fd - g).abs() <= 1e-4 * (1.0 + g.abs()), "joint {} {} {}", j, fd, g);
             }
+        }
+    }
+
+    proptest! {
+        /// The held barrier (`evaluate_held`, lead `t_l`): at `t_l = 0` it is
+        /// `evaluate` bit for bit; for `t_l > 0` the torque takes each
+        /// gradient at `q_j + t_l q̇_j`, the lead only adds dissipation
+        /// (`dissipation ≥ q̇ᵀ D q̇`), and `q̇ᵀ τ_b = −V̇_b − dissipation` to
+        /// rounding; `V_b` and `V̇_b` are those at `q`. Over one period of
+        /// constant velocity `q̇` (`Δq = h q̇`) the work of the torque held
+        /// with `t_l = ½ h` matches `−ΔV_b` (without damping) to second order:
+        /// its error is at most a quarter of the error at `t_l = 0`, plus
+        /// rounding, where no joint crosses the zone edge or comes near the
+        /// core (kinks of `V''` and `V'''`).
+        #[test]
+        fn held_barrier_leads_by_half_a_period(
+            q in proptest::array::uniform3(-1.0f64..1.0),
+            qd in proptest::array::uniform3(-2.0f64..2.0),
+            k in 1.0f64..500.0,
+            d in 0.0f64..20.0,
+            zone in 0.05f64..0.5,
+            h in 1e-4f64..4e-3,
+        ) {
+            let l = JointLimit::new(-1.05, 1.05, zone, k, d).unwrap();
+            let b = JointLimitBarrier::new([Some(l); 3]);
+            let q = SVector::<f64, 3>::from(q);
+            let qd = SVector::<f64, 3>::from(qd);
+            prop_assert_eq!(b.evaluate_held(&q, &qd, 0.0).unwrap(), b.evaluate(&q, &qd).unwrap());
+            let at = b.evaluate(&q, &qd).unwrap();
+            let held = b.evaluate_held(&q, &qd, 0.5 * h).unwrap();
+            prop_assert_eq!((held.potential, held.potential_rate), (at.potential, at.potential_rate));
+            prop_assert!(held.dissipation >= at.dissipation);
+            let scale = 1.0 + held.potential_rate.abs() + held.dissipation;
+            prop_assert!((qd.dot(&held.torque) - held.power).abs() <= 1e-9 * scale);
+            // Without damping: the hold error e = τᵀ Δq + ΔV over Δq = h q̇.
+            let spring = JointLimitBarrier::new([Some(JointLimit::new(-1.05, 1.05, zone, k, 0.0).unwrap()); 3]);
+            let dq = qd * h;
+            let dv = spring.potential(&(q + dq)) - spring.potential(&q);
+            let e0 = spring.evaluate(&q, &qd).unwrap().torque.dot(&dq) + dv;
+            let e1 = spring.evaluate_held(&q, &qd, 0.5 * h).unwrap().torque.dot(&dq) + dv;
+            // u = s/δ at both ends: V'' jumps at the zone edge (u = 1, V is
+            // C¹ there) and V''' at the core (u_c), where the midpoint is
+            // only first-order.
+            let u = |x: f64| (x + 1.05).min(1.05 - x) / zone;
+            let kink = |a: f64, b: f64| {
+                let (lo, hi) = (u(a).min(u(b)), u(a).max(u(b)));
+                (lo < 1.0 && hi >= 1.0) || lo < 2.0 * CORE
+            };
+            if !(0..3).any(|j| kink(q[j], q[j] + dq[j])) {
+                prop_assert!(e1.abs() <= 0.25 * e0.abs() + 1e-12 * (1.0 + dv.abs()), "e(½h) = {} e(0) = {}", e1, e0);
+            }
+        }
+
+        /// The reserve (`book_hold_error`): from `E_b ∈ [0, E_b^max]` it stays
+        /// in `[0, E_b^max]`; `ΔE_b + e_b ≤ unpaid` (so `V_b + E_b` rises by
+        /// no more than the unpaid part); `0 ≤ unpaid ≤ max(0, e_b)`, and
+        /// unpaid only once the reserve is empty.
+        #[test]
+        fn reserve_pays_what_it_holds(
+            cap in 0.0f64..10.0,
+            fill in 0.0f64..1.0,
+            hold in -20.0f64..20.0,
+        ) {
+            let e = cap * fill;
+            let (e1, unpaid) = book_hold_error(e, hold, cap);
+            prop_assert!((0.0..=cap).contains(&e1));
+            prop_assert!(e1 - e + hold <= unpaid + 1e-12 * (1.0 + cap + hold.abs()));
+            prop_assert!(unpaid >= 0.0 && unpaid <= hold.max(0.0));
+            prop_assert!(unpaid == 0.0 || e1 == 0.0);
         }
     }
 

@@ -16,8 +16,9 @@
 //! finite and non-negative, and the loop keeps all the promises above.
 //! With an arbitrary joint-limit barrier (docs/joint_limits.md; invalid
 //! parameters must be refused, valid ones accepted): its reported potential,
-//! power and dissipation are finite, `V_b ≥ 0`, `q̇ᵀ D q̇ ≥ 0`,
-//! `q̇ᵀ τ_b = −V̇_b − q̇ᵀ D q̇`, and the promises above still hold.
+//! power and dissipation are finite, `V_b ≥ 0`, dissipation `≥ 0`,
+//! `q̇ᵀ τ_b = −V̇_b − dissipation`, its reserve in `[0, E_b^max]`, and the
+//! promises above still hold.
 #![no_main]
 
 use arbitrary::Arbitrary;
@@ -401,6 +402,7 @@ fn step<T: Real>(
     qd: &SVector<T, 6>,
 ) -> Result<(), Error> {
     let limits = ctl.torque_limits().copied();
+    let capacity = ctl.joint_limits().map(|b| b.reserve_capacity());
     let o = ctl.step(model, q, qd)?;
     assert!(
         o.torque.iter().all(|t| t.is_finite()),
@@ -437,6 +439,12 @@ fn step<T: Real>(
             b.potential
         );
         assert!(b.dissipation.is_finite() && b.dissipation >= T::zero());
+        let cap = capacity.unwrap_or_else(T::zero);
+        assert!(
+            b.reserve >= T::zero() && b.reserve <= cap,
+            "barrier reserve {:?} outside [0, {cap:?}]",
+            b.reserve
+        );
         assert!(
             b.power.is_finite() && (b.power + b.potential_rate + b.dissipation).abs() <= eps * mag,
             "barrier power {:?}, V̇ {:?}, dissipation {:?}",

@@ -329,7 +329,7 @@ pub fn units(sc: &Scenario) -> Units {
 }
 
 /// The CSV header for `levels` levels and `joints` joints.
-/// With `barrier`, the joint-limit barrier's `V_b` and power follow `S`.
+/// With `barrier`, the joint-limit barrier's `V_b`, power and reserve `E_b` follow `S`.
 pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) -> Vec<String> {
     let mut header = vec!["t[s]".to_string()];
     for i in 1..=levels {
@@ -369,6 +369,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
     if barrier {
         header.push("V_barrier[J]".into());
         header.push("P_barrier[W]".into());
+        header.push("E_barrier[J]".into());
     }
     for (prefix, lin, rot) in [
         ("q", "m", "rad"),
@@ -446,6 +447,7 @@ impl CsvStream {
         if let Some((v, p)) = x.barrier {
             row.push(f(v));
             row.push(f(p));
+            row.push(f(x.barrier_reserve));
         }
         for v in x.q.iter().chain(&x.qd).chain(&x.tau) {
             row.push(f(*v));

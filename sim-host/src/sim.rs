@@ -168,6 +168,10 @@ pub struct Sample {
     /// the start \[J\] (`phic::barrier::BarrierDiagnostics::unpaid`; 0
     /// without a barrier).
     pub barrier_unpaid: f64,
+    /// Joint-limit barrier, sampled mode: its reserve `E_b` \[J\]
+    /// (`phic::barrier::BarrierDiagnostics::reserve`, part of `storage`; 0
+    /// without a barrier).
+    pub barrier_reserve: f64,
     /// Sampled mode with torque limits: the joints where the limits clamped
     /// the base `g + τ_μ + …` alone this cycle, which no storage books
     /// (`phic::controller::Diagnostics::clamped_joints`).
@@ -227,6 +231,7 @@ impl Sample {
             decoupling_hold: d.decoupling_hold,
             barrier: d.barrier.map(|b| (b.potential, b.power)),
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
+            barrier_reserve: d.barrier.map_or(0.0, |b| b.reserve),
             clamped_joints: d.clamped_joints,
             q: q.to_vec(),
             qd: qd.to_vec(),

@@ -218,7 +218,7 @@ fn rise_beyond(r: &Run, unpaid: impl Fn(&phic_sim::sim::Sample) -> f64) -> f64 {
 /// - the total storage `S = Σ S_i + E_g + V_b` rises by no more than the
 ///   global tank's unpaid debits and level 1's (no tank: what it gained,
 ///   its own sampled-impedance error, docs/tanks.md §9; the total rose by
-///   7.8e-10 J and 3.4e-4 J) + `TOTAL_SLACK`.
+///   7.8e-10 J and 2.0e-7 J) + `TOTAL_SLACK`.
 ///
 /// Before the barrier was booked as a port its rebounds were charged to the
 /// tank as kinetic leak and the total rose by 0.013 J (1 kHz) and 0.046 J

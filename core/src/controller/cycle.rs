@@ -55,8 +55,14 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
     /// added to `barrier_unpaid` by the commit of the step).
     pub(super) barrier_pending: T,
-    /// `Σ max(0, e_b)` no tank paid since the last reset \[J\].
+    /// The hold errors nothing paid since the last reset \[J\].
     pub(super) barrier_unpaid: T,
+    /// The barrier's reserve `E_b` after the last committed booking \[J\]
+    /// (docs/joint_limits.md §6).
+    pub(super) barrier_reserve: T,
+    /// `E_b` after this evaluation's booking (made `barrier_reserve` by the
+    /// commit of the step).
+    pub(super) barrier_reserve_next: T,
     pub(super) hierarchy: Hierarchy<T, N>,
     pub(super) dynamics: Dynamics<T, N>,
     pub(super) output: Output<T, N>,
@@ -125,6 +131,8 @@ where
             barrier_held: false,
             barrier_pending: T::zero(),
             barrier_unpaid: T::zero(),
+            barrier_reserve: T::zero(),
+            barrier_reserve_next: T::zero(),
             hierarchy: Hierarchy::new(),
             dynamics: Dynamics::default(),
             output: Output::default(),
@@ -189,8 +197,11 @@ where
     /// [`Controller::step`]: `τ_b` is added to the torque outside the
     /// hierarchy, its potential `V_b` to the total storage, and torque
     /// limits keep it in their base with `τ_μ`.
+    /// The barrier's reserve starts empty.
     pub fn set_joint_limits(&mut self, barrier: Option<JointLimitBarrier<T, N>>) {
         self.barrier = barrier;
+        self.barrier_reserve = T::zero();
+        self.barrier_reserve_next = T::zero();
         self.evaluated = false;
     }
 
@@ -246,6 +257,8 @@ where
         self.prev_q = None;
         self.prev_applied = None;
         self.barrier_unpaid = T::zero();
+        self.barrier_reserve = T::zero();
+        self.barrier_reserve_next = T::zero();
         let zero = SVector::zeros();
         self.levels
             .try_each(|_, l| l.evaluate_task(model, q, &zero))?;
@@ -316,6 +329,7 @@ where
         });
         self.barrier_held = held.is_some();
         self.barrier_unpaid += self.barrier_pending;
+        self.barrier_reserve = self.barrier_reserve_next;
         if measured {
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
                 *g = booked;
@@ -393,6 +407,7 @@ where
         self.global_settled = None;
         self.global_unpaid = T::zero();
         self.barrier_pending = T::zero();
+        self.barrier_reserve_next = self.barrier_reserve;
         let mut barrier_booking = None;
         if period.is_some() {
             let held = self.barrier_held && dq.is_some();
@@ -416,8 +431,16 @@ where
             }
             let global_pays = self.global.is_some() && self.accounting == Accounting::Storage;
             if !global_pays {
-                // Local tanks (or no tank, or the port booking): no payer.
-                self.barrier_pending = hold.max(T::zero());
+                // Local tanks (or no tank, or the port booking): the
+                // barrier's own reserve pays (docs/joint_limits.md §6).
+                let capacity = self
+                    .barrier
+                    .as_ref()
+                    .map_or_else(T::zero, JointLimitBarrier::reserve_capacity);
+                let (reserve, unpaid) =
+                    crate::barrier::book_hold_error(self.barrier_reserve, hold, capacity);
+                self.barrier_reserve_next = reserve;
+                self.barrier_pending = unpaid;
             }
             if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
                 let debit = match self.accounting {
@@ -467,7 +490,10 @@ where
         self.hold_damping = hold_damping;
         torque += hold_damping;
         // Joint-limit barrier (crate::barrier): outside the hierarchy.
-        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd)?;
+        // Held, its potential's gradient is taken half a period ahead
+        // (crate::barrier, docs/joint_limits.md §6).
+        let lead = held.map_or_else(T::zero, |h| h * nalgebra::convert::<f64, T>(0.5));
+        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd, lead)?;
         self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
         torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
@@ -490,11 +516,15 @@ where
                     diag.hold_error = hold;
                 }
                 diag.unpaid = self.barrier_unpaid + self.barrier_pending;
+                diag.reserve = self.barrier_reserve_next;
                 diag
             }),
             clamped_joints: 0,
         };
-        d.storage += barrier.map_or_else(T::zero, |b| b.potential);
+        if barrier.is_some() {
+            d.storage += barrier.map_or_else(T::zero, |b| b.potential) + self.barrier_reserve_next;
+            d.tanks += self.barrier_reserve_next;
+        }
         self.levels.each_ref(|i, l| {
             let slot = *l.level_diagnostics();
             d.kinetic += slot.kinetic;

@@ -113,9 +113,11 @@ pub struct Diagnostics<T> {
     pub kinetic: T,
     /// `Σ V_i` \[J\].
     pub potential: T,
-    /// All tank energies, local and global \[J\].
+    /// All tank energies, local and global, and the joint-limit barrier's
+    /// reserve `E_b` \[J\].
     pub tanks: T,
-    /// Total storage `S = Σ S_i (+ E_g)` \[J\] (gravity excluded).
+    /// Total storage `S = Σ S_i (+ E_g) (+ V_b + E_b)` \[J\] (gravity
+    /// excluded; `V_b`, `E_b` with a joint-limit barrier).
     pub storage: T,
     /// Power of the decoupling torque `q̇ᵀ τ_μ` \[W\] (zero up to rounding).
     pub coriolis_power: T,

@@ -260,8 +260,9 @@ fn euler_accounting_is_the_paper_step_and_storage_books_the_port() {
 /// `W_b = τ_{b,k}ᵀ Δq` is the held barrier torque's work, its shares
 /// `W_{b,i} = τ_{b,k}ᵀ Q_{i,k} Δq` sum to `W_b` to rounding
 /// (`Σ_i Q_i = I`), each level's kinetic leak is `ΔT_i − W_i − W_{b,i}`, and
-/// the hold error is `W_b + V_b(q_{k+1}) − V_b(q_k)`; for the three
-/// policies and random states.
+/// the hold error is `W_b + V_b(q_{k+1}) − V_b(q_k)`, booked against the
+/// global tank or the barrier's reserve (docs/joint_limits.md §6); for the
+/// three policies and random states.
 #[test]
 fn barrier_work_splits_over_the_levels() {
     let model = planar_model();
@@ -307,11 +308,22 @@ fn barrier_work_splits_over_the_levels() {
             }
             let hold = wb + b.potential(&q1) - b.potential(&q0);
             assert!((bd.hold_error - hold).abs() <= 1e-10 * scale);
-            // Only the global tank (Storage booking) pays the hold error.
+            // The global tank (Storage booking) pays the hold error; else the
+            // barrier's reserve, empty after the reset, keeps what it
+            // dissipated (up to its capacity) and cannot pay a gain yet.
             match kind {
-                Kind::GlobalTank => assert_eq!(bd.unpaid, 0.0),
-                _ => assert_eq!(bd.unpaid, bd.hold_error.max(0.0)),
+                Kind::GlobalTank => assert_eq!((bd.unpaid, bd.reserve), (0.0, 0.0)),
+                _ => {
+                    assert_eq!(bd.unpaid, bd.hold_error.max(0.0));
+                    let kept = (-bd.hold_error).max(0.0).min(b.reserve_capacity());
+                    assert_eq!(bd.reserve, kept);
+                }
             }
+            // The reserve is part of the total storage.
+            let levels: f64 = d.levels().iter().map(|l| l.storage).sum();
+            let global = d.global.map_or(0.0, |g| g.energy);
+            let total = levels + global + bd.potential + bd.reserve;
+            assert!((d.storage - total).abs() <= 1e-12 * (1.0 + total));
         }
     }
 }
