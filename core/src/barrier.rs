@@ -189,8 +189,8 @@ impl<T: Real> JointLimit<T> {
 #[derive(Copy, Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct BarrierTerms<T: Real, const N: usize> {
-    /// `τ_b = −∂V/∂q − D(q) q̇` \[N·m\] (held: the gradient half a period
-    /// ahead, [`JointLimitBarrier::evaluate_held`]).
+    /// `τ_b = −∂V/∂q − D(q) q̇` \[N·m\] (held: the secant of `V` over the
+    /// period's motion, [`JointLimitBarrier::evaluate_held`]).
     pub torque: SVector<T, N>,
     /// `V_b(q) = Σ_j V_j(q_j)` \[J\].
     pub potential: T,
@@ -198,7 +198,7 @@ pub struct BarrierTerms<T: Real, const N: usize> {
     pub potential_rate: T,
     /// Port power `q̇ᵀ τ_b = −V̇_b − dissipation` \[W\].
     pub power: T,
-    /// `q̇ᵀ D q̇ ≥ 0` \[W\] (held: plus the lead's share, see
+    /// `q̇ᵀ D q̇ ≥ 0` \[W\] (held: plus the secant's share, see
     /// [`JointLimitBarrier::evaluate_held`]).
     pub dissipation: T,
 }
@@ -290,14 +290,15 @@ impl<T: Real, const N: usize> BarrierTerms<T, N> {
 }
 
 /// The controller's hook: the terms of `barrier` at `(q, q̇)`, zero without one.
-/// (`lead`: see [`JointLimitBarrier::evaluate_held`], 0 for the continuous law.)
+/// (`h`: the held period of [`JointLimitBarrier::evaluate_held`], 0 for the
+/// continuous law.)
 pub(crate) fn terms<T: Real, const N: usize>(
     barrier: Option<&JointLimitBarrier<T, N>>,
     q: &SVector<T, N>,
     qd: &SVector<T, N>,
-    lead: T,
+    h: T,
 ) -> Result<Option<BarrierTerms<T, N>>, Error> {
-    barrier.map(|b| b.evaluate_held(q, qd, lead)).transpose()
+    barrier.map(|b| b.evaluate_held(q, qd, h)).transpose()
 }
 
 /// Joint-limit barriers of an `N`-joint robot; a joint without one is
@@ -404,22 +405,24 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
     }
 
     /// The barrier as [`Controller::step`](crate::controller::Controller::step)
-    /// holds it over a period `h` (docs/joint_limits.md §6): the same, but
-    /// with each joint's potential gradient taken a time `t_l` ahead along
-    /// its velocity (`step` uses `t_l = ½ h`, half-way along the period's
-    /// motion),
+    /// holds it over a period `h` \[s\] (docs/joint_limits.md §6): the same,
+    /// but each joint's spring force is the secant of its potential over the
+    /// motion `Δ_j = h q̇_j` the period would make at the sampled velocity (a
+    /// discrete gradient),
     ///
     /// ```text
-    /// τ_b,j = −∂V_j/∂q_j (q_j + t_l q̇_j) − d_j(q_j) q̇_j
+    /// τ_b,j = −(V_j(q_j + Δ_j) − V_j(q_j)) / Δ_j − d_j(q_j) q̇_j        (|Δ_j| > √ε δ_j)
+    /// τ_b,j = −∂V_j/∂q_j (q_j + ½ Δ_j) − d_j(q_j) q̇_j                   (else: no cancellation)
     /// ```
     ///
-    /// so that the held torque's work over the period matches the change of
-    /// `V_b` to second order instead of first (a held spring of stiffness
-    /// `K` is off by about `½ K Δq²` per period). `V_j` is convex, so the
-    /// lead only adds dissipation: [`BarrierTerms::dissipation`] includes
-    /// `Σ_j q̇_j (∂V_j/∂q_j (q_j + t_l q̇_j) − ∂V_j/∂q_j (q_j)) ≥ 0` and
-    /// `power = −V̇_b − dissipation` still holds. `t_l = 0` is
-    /// [`Self::evaluate`].
+    /// so that, if the joint moves by `Δ_j`, the held spring's work is
+    /// exactly `−ΔV_j`, also across the zone edge where `V_j''` jumps; what
+    /// is left is of the order of how far the actual motion strays from `Δ`
+    /// (a spring held at the sample is off by about `½ K Δq²` per period).
+    /// `V_j` is convex, so the secant's excess over `∂V_j/∂q_j (q_j)` has the
+    /// sign of `q̇_j` and only adds dissipation: [`BarrierTerms::dissipation`]
+    /// includes `Σ_j q̇_j (secant_j − ∂V_j/∂q_j (q_j)) ≥ 0` and
+    /// `power = −V̇_b − dissipation` still holds. `h = 0` is [`Self::evaluate`].
     ///
     /// # Errors
     ///
@@ -428,7 +431,7 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
         &self,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
-        lead: T,
+        h: T,
     ) -> Result<BarrierTerms<T, N>, Error> {
         if !crate::linalg::finite(q) {
             return Err(Error::NonFinite(Quantity::Position));
@@ -436,6 +439,7 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
         if !crate::linalg::finite(qd) {
             return Err(Error::NonFinite(Quantity::Velocity));
         }
+        let half: T = nalgebra::convert(0.5);
         let mut out = BarrierTerms::<T, N>::default();
         for ((l, (qj, vj)), tj) in self
             .joints
@@ -445,18 +449,23 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
         {
             let Some(l) = l else { continue };
             let (v, g, d) = l.evaluate(*qj);
-            // ∂V/∂q_j at q_j + t_l q̇_j; its excess over ∂V/∂q_j has the
+            // The secant over Δ = h q̇_j; its excess over ∂V/∂q_j has the
             // sign of q̇_j (V_j is convex), so it dissipates.
-            let (g_lead, lead_loss) = if lead > T::zero() {
-                let g_lead = l.evaluate(*qj + lead * *vj).1;
-                (g_lead, ((g_lead - g) * *vj).max(T::zero()))
+            let (g_held, held_loss) = if h > T::zero() {
+                let delta = h * *vj;
+                let g_held = if delta.abs() > T::default_epsilon().sqrt() * l.zone {
+                    (l.evaluate(*qj + delta).0 - v) / delta
+                } else {
+                    l.evaluate(*qj + half * delta).1
+                };
+                (g_held, ((g_held - g) * *vj).max(T::zero()))
             } else {
                 (g, T::zero())
             };
-            *tj = -g_lead - d * *vj;
+            *tj = -g_held - d * *vj;
             out.potential += v;
             out.potential_rate += g * *vj;
-            out.dissipation += d * *vj * *vj + lead_loss;
+            out.dissipation += d * *vj * *vj + held_loss;
         }
         out.power = -out.potential_rate - out.dissipation;
         if !(crate::linalg::finite(&out.torque)
@@ -617,18 +626,16 @@ mod tests {
     }
 
     proptest! {
-        /// The held barrier (`evaluate_held`, lead `t_l`): at `t_l = 0` it is
-        /// `evaluate` bit for bit; for `t_l > 0` the torque takes each
-        /// gradient at `q_j + t_l q̇_j`, the lead only adds dissipation
-        /// (`dissipation ≥ q̇ᵀ D q̇`), and `q̇ᵀ τ_b = −V̇_b − dissipation` to
-        /// rounding; `V_b` and `V̇_b` are those at `q`. Over one period of
-        /// constant velocity `q̇` (`Δq = h q̇`) the work of the torque held
-        /// with `t_l = ½ h` matches `−ΔV_b` (without damping) to second order:
-        /// its error is at most a quarter of the error at `t_l = 0`, plus
-        /// rounding, where no joint crosses the zone edge or comes near the
-        /// core (kinks of `V''` and `V'''`).
+        /// The held barrier (`evaluate_held`, period `h`): at `h = 0` it is
+        /// `evaluate` bit for bit; for `h > 0` `V_b` and `V̇_b` are those at
+        /// `q`, the secant only adds dissipation (`dissipation ≥ q̇ᵀ D q̇`),
+        /// and `q̇ᵀ τ_b = −V̇_b − dissipation` to rounding. Without damping,
+        /// over the motion `Δq = h q̇` the held torque's work is `−ΔV_b` to
+        /// rounding (the hold error `e = τᵀ Δq + ΔV_b` vanishes), also
+        /// across the zone edge and the core, where the gradient at the
+        /// sample is off by about `½ K Δq²`.
         #[test]
-        fn held_barrier_leads_by_half_a_period(
+        fn held_barrier_is_a_discrete_gradient(
             q in proptest::array::uniform3(-1.0f64..1.0),
             qd in proptest::array::uniform3(-2.0f64..2.0),
             k in 1.0f64..500.0,
@@ -642,28 +649,18 @@ mod tests {
             let qd = SVector::<f64, 3>::from(qd);
             prop_assert_eq!(b.evaluate_held(&q, &qd, 0.0).unwrap(), b.evaluate(&q, &qd).unwrap());
             let at = b.evaluate(&q, &qd).unwrap();
-            let held = b.evaluate_held(&q, &qd, 0.5 * h).unwrap();
+            let held = b.evaluate_held(&q, &qd, h).unwrap();
             prop_assert_eq!((held.potential, held.potential_rate), (at.potential, at.potential_rate));
             prop_assert!(held.dissipation >= at.dissipation);
             let scale = 1.0 + held.potential_rate.abs() + held.dissipation;
             prop_assert!((qd.dot(&held.torque) - held.power).abs() <= 1e-9 * scale);
-            // Without damping: the hold error e = τᵀ Δq + ΔV over Δq = h q̇.
+            // Without damping: the hold error over Δq = h q̇.
             let spring = JointLimitBarrier::new([Some(JointLimit::new(-1.05, 1.05, zone, k, 0.0).unwrap()); 3]);
             let dq = qd * h;
-            let dv = spring.potential(&(q + dq)) - spring.potential(&q);
-            let e0 = spring.evaluate(&q, &qd).unwrap().torque.dot(&dq) + dv;
-            let e1 = spring.evaluate_held(&q, &qd, 0.5 * h).unwrap().torque.dot(&dq) + dv;
-            // u = s/δ at both ends: V'' jumps at the zone edge (u = 1, V is
-            // C¹ there) and V''' at the core (u_c), where the midpoint is
-            // only first-order.
-            let u = |x: f64| (x + 1.05).min(1.05 - x) / zone;
-            let kink = |a: f64, b: f64| {
-                let (lo, hi) = (u(a).min(u(b)), u(a).max(u(b)));
-                (lo < 1.0 && hi >= 1.0) || lo < 2.0 * CORE
-            };
-            if !(0..3).any(|j| kink(q[j], q[j] + dq[j])) {
-                prop_assert!(e1.abs() <= 0.25 * e0.abs() + 1e-12 * (1.0 + dv.abs()), "e(½h) = {} e(0) = {}", e1, e0);
-            }
+            let (v0, v1) = (spring.potential(&q), spring.potential(&(q + dq)));
+            let e0 = spring.evaluate(&q, &qd).unwrap().torque.dot(&dq) + v1 - v0;
+            let e1 = spring.evaluate_held(&q, &qd, h).unwrap().torque.dot(&dq) + v1 - v0;
+            prop_assert!(e1.abs() <= 1e-12 * (1.0 + v0 + v1), "e(held) = {} e(sample) = {}", e1, e0);
         }
 
         /// The reserve (`book_hold_error`): from `E_b ∈ [0, E_b^max]` it stays

@@ -110,9 +110,9 @@ fn continuous_stays_inside_and_generates_nothing() {
 /// the barrier's reported unpaid hold error (`BarrierDiagnostics::unpaid`)
 /// plus `TOTAL_SLACK` (rounding; level 1, which has no tank, reports its
 /// gains as its unpaid debits); and what the held barrier generated beyond
-/// what it had dissipated, its unpaid hold error, is below 1e-5 J (1 kHz) and
-/// 1e-4 J (250 Hz) (docs/joint_limits.md §6: with its gradient at the sample
-/// and no reserve it was 5.5e-4 J and 8.4e-2 J).
+/// what it had dissipated, its unpaid hold error, is below 1e-6 J (1 kHz) and
+/// 5e-5 J (250 Hz) (docs/joint_limits.md §6: measured 7.7e-8 / 1.2e-5 J; with
+/// its gradient at the sample and no reserve it was 5.5e-4 J and 8.4e-2 J).
 #[test]
 fn sampled_local_tanks_book_the_barrier() {
     for rate in [1000.0, 250.0] {
@@ -159,7 +159,7 @@ fn sampled_local_tanks_book_the_barrier() {
             total_beyond <= TOTAL_SLACK,
             "{rate} Hz: total storage rose {total_beyond:e} J beyond the unpaid"
         );
-        let bound = if rate >= 1000.0 { 1e-5 } else { 1e-4 };
+        let bound = if rate >= 1000.0 { 1e-6 } else { 5e-5 };
         assert!(
             barrier_unpaid <= bound,
             "{rate} Hz: the barrier generated {barrier_unpaid:e} J that nothing paid (> {bound:e} J)"

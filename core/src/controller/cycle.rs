@@ -490,10 +490,10 @@ where
         self.hold_damping = hold_damping;
         torque += hold_damping;
         // Joint-limit barrier (crate::barrier): outside the hierarchy.
-        // Held, its potential's gradient is taken half a period ahead
+        // Held, its spring force is the secant over the period's motion
         // (crate::barrier, docs/joint_limits.md §6).
-        let lead = held.map_or_else(T::zero, |h| h * nalgebra::convert::<f64, T>(0.5));
-        let barrier = crate::barrier::terms(self.barrier.as_ref(), q, qd, lead)?;
+        let barrier =
+            crate::barrier::terms(self.barrier.as_ref(), q, qd, held.unwrap_or_else(T::zero))?;
         self.barrier_torque = barrier.map_or_else(SVector::zeros, |b| b.torque);
         torque += self.barrier_torque;
         check_finite(&torque, Quantity::Torque)?;
