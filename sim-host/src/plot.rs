@@ -172,6 +172,12 @@ fn combine(a: &mut Sample, b: &Sample, f: fn(f64, f64) -> f64) {
         l.unpaid_total = f(l.unpaid_total, m.unpaid_total);
     }
     a.global_unpaid_total = f(a.global_unpaid_total, b.global_unpaid_total);
+    a.barrier = match (a.barrier, b.barrier) {
+        (Some((v, p)), Some((w, r))) => Some((f(v, w), f(p, r))),
+        (x, y) => x.or(y),
+    };
+    a.barrier_unpaid = f(a.barrier_unpaid, b.barrier_unpaid);
+    a.barrier_reserve = f(a.barrier_reserve, b.barrier_reserve);
 }
 
 impl Bucket {
@@ -540,6 +546,9 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
     conditioning(runs, dir, &mut files)?;
     if sc.mode == Mode::Sampled {
         unpaid(runs, dir, &mut files)?;
+    }
+    if sc.joint_limits.is_some() {
+        barrier(sc.mode, runs, dir, &mut files)?;
     }
     Ok(files)
 }
@@ -975,6 +984,54 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                         name: "global tank".into(),
                         color: color(lines.len()),
                         points: series(&run.samples, |s| s.global_unpaid_total),
+                    });
+                }
+                panel(a, &label(run), "[J]", &lines, &[], &marks)?;
+            }
+        }
+    );
+    Ok(())
+}
+
+/// The joint-limit barrier (docs/joint_limits.md), one panel per controller:
+/// its potential `V_b`, and in sampled mode its reserve `E_b` and the hold
+/// error the reserve could not pay, summed since the start (§6; a flat zero
+/// is a run in which the held barrier generated nothing).
+fn barrier(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+    let n = runs.len();
+    let marks = runs
+        .first()
+        .map(|r| r.step_times.clone())
+        .unwrap_or_default();
+    both!(
+        dir,
+        "fig_barrier",
+        (1000, 260 * n as u32 + 40),
+        files,
+        |root| {
+            let title = match mode {
+                Mode::Sampled => {
+                    "Joint-limit barrier: potential V_b, reserve E_b, hold error unpaid since the start (grey: steps)"
+                }
+                Mode::Continuous => "Joint-limit barrier: potential V_b (grey: steps)",
+            };
+            let area = title_area(&root, title)?;
+            for (a, run) in area.split_evenly((n, 1)).iter().zip(runs) {
+                let mut lines = vec![Line {
+                    name: "V_b".into(),
+                    color: color(0),
+                    points: series(&run.samples, |s| s.barrier.map_or(0.0, |b| b.0)),
+                }];
+                if mode == Mode::Sampled {
+                    lines.push(Line {
+                        name: "E_b (reserve)".into(),
+                        color: color(1),
+                        points: series(&run.samples, |s| s.barrier_reserve),
+                    });
+                    lines.push(Line {
+                        name: "unpaid".into(),
+                        color: color(2),
+                        points: series(&run.samples, |s| s.barrier_unpaid),
                     });
                 }
                 panel(a, &label(run), "[J]", &lines, &[], &marks)?;
