@@ -133,6 +133,70 @@ fn the_robot_path_reproduces_the_panda_scenario() {
     }
 }
 
+#[test]
+fn the_robot_path_takes_the_loop_settings_of_the_scenario() {
+    // Property: the scenario-wide settings of the real loop (sampled mode,
+    // the tank booking `accounting`, torque limits without gravity, and a
+    // joint-limit barrier that the elbow step drives `panda_joint4` into)
+    // act on the user's robot as on the built-in panda scenario: the same
+    // samples. The settings matter: without them the built-in run differs.
+    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
+                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
+    let inf = "inf";
+    let real_loop = [
+        "duration=3.0".to_string(),
+        "mode=\"sampled\"".into(),
+        "accounting=\"port\"".into(),
+        "torque_limits=[40.0, 40.0, 40.0, 40.0, 6.0, 6.0, 6.0]".into(),
+        "limits_exclude_gravity=true".into(),
+        format!("joint_limits.lower=[-{inf}, -{inf}, -{inf}, -{inf}, -{inf}, -{inf}, -{inf}]"),
+        format!("joint_limits.upper=[{inf}, {inf}, {inf}, -2.05, {inf}, {inf}, {inf}]"),
+        "joint_limits.zone=0.1".into(),
+        "joint_limits.stiffness=50.0".into(),
+        "joint_limits.damping=5.0".into(),
+    ];
+    let builtin = Scenario::load("panda", None, &real_loop).expect("panda");
+    let plain = Scenario::load("panda", None, &real_loop[..2]).expect("panda, sampled");
+    let mut sets: Vec<&str> = real_loop.iter().map(String::as_str).collect();
+    sets.push(steps);
+    let sc = load("position_joint_posture", &sets).expect("robot");
+    for kind in Kind::ALL {
+        let a = run::run(&builtin, kind, false).expect("panda run");
+        let p = run::run(&plain, kind, false).expect("plain panda run");
+        let b = run::run(&sc, kind, false).expect("robot run");
+        assert!(
+            a.samples
+                .iter()
+                .any(|s| s.barrier.is_some_and(|v| v.0 > 0.0)),
+            "{kind:?}: the barrier never acted"
+        );
+        assert!(
+            a.samples
+                .iter()
+                .zip(&p.samples)
+                .any(|(x, y)| x.tau != y.tau),
+            "{kind:?}: the settings change nothing"
+        );
+        assert_eq!(a.samples.len(), b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples) {
+            assert_eq!(
+                x.barrier.is_some(),
+                y.barrier.is_some(),
+                "{kind:?} t = {}",
+                x.t
+            );
+            for (u, v) in x.tau.iter().zip(&y.tau) {
+                assert!(
+                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
+                    "{kind:?} t = {}: {u} vs {v}",
+                    x.t
+                );
+            }
+            assert!((x.storage - y.storage).abs() <= 1e-9 * (1.0 + x.storage.abs()));
+        }
+    }
+}
+
 fn refused(template: &str, sets: &[&str], needle: &str) {
     let e = load(template, sets).expect_err(needle);
     let msg = format!("{e:#}");
