@@ -854,8 +854,9 @@ pub fn setup<L: Levels<N>, const N: usize>(
     let plant = Plant::new(&robot.desc)?;
     let q0 = SVector::<f64, N>::from_iterator(sc.q0.iter().copied());
     let levels = L::build(sec, kind, &plant.model, &q0)?;
-    let ctl = Controller::new(levels, policy(kind, sec)?, sc.period())
+    let mut ctl = Controller::new(levels, policy(kind, sec)?, sc.period())
         .map_err(|e| anyhow!("robot controller: {e}"))?;
+    crate::run::apply_loop_settings(&mut ctl, sc)?;
     Ok((plant, ctl, q0))
 }
 

@@ -82,6 +82,23 @@ pub fn joint_limits<const N: usize>(
     .map_err(|e| anyhow!("joint_limits: {e}"))
 }
 
+/// The scenario-wide settings of the real loop, the same for every scenario
+/// (built-in or the user's robot): the tank booking (`accounting`), the
+/// torque and slew limits and the joint-limit barrier.
+pub fn apply_loop_settings<Mdl, L, const N: usize>(
+    ctl: &mut phic::controller::Controller<f64, Mdl, L, N>,
+    sc: &Scenario,
+) -> Result<()>
+where
+    Mdl: phic::model::RobotModel<f64, N> + ?Sized,
+    L: phic::controller::ControlLevels<f64, Mdl, N>,
+{
+    ctl.set_accounting(sc.accounting.into());
+    ctl.set_torque_limits(torque_limits(sc)?);
+    ctl.set_joint_limits(joint_limits(sc)?);
+    Ok(())
+}
+
 /// The planar plant, controller and start of a scenario.
 pub fn planar_setup(
     sc: &Scenario,
@@ -94,9 +111,7 @@ pub fn planar_setup(
     let plant = Plant::new(&PLANAR_ARM)?;
     let mut ctl = paper::planar_controller::<f64>(&sec.params(), kind, sc.period())
         .map_err(|e| anyhow!("planar controller: {e}"))?;
-    ctl.set_accounting(sc.accounting.into());
-    ctl.set_torque_limits(torque_limits(sc)?);
-    ctl.set_joint_limits(joint_limits(sc)?);
+    apply_loop_settings(&mut ctl, sc)?;
     Ok((plant, ctl, SVector::from_column_slice(&sc.q0)))
 }
 
@@ -114,9 +129,7 @@ pub fn justin_setup(
     let mut ctl =
         paper::justin_controller::<f64>(&sec.params(), kind, &plant.model, &q0, sc.period())
             .map_err(|e| anyhow!("justin controller: {e}"))?;
-    ctl.set_accounting(sc.accounting.into());
-    ctl.set_torque_limits(torque_limits(sc)?);
-    ctl.set_joint_limits(joint_limits(sc)?);
+    apply_loop_settings(&mut ctl, sc)?;
     Ok((plant, ctl, q0))
 }
 
@@ -156,9 +169,7 @@ pub fn panda_setup(sc: &Scenario, kind: Kind) -> Result<(Plant<7, 2>, PandaCtl, 
         sc.period(),
     )
     .map_err(|e| anyhow!("panda controller: {e}"))?;
-    ctl.set_accounting(sc.accounting.into());
-    ctl.set_torque_limits(torque_limits(sc)?);
-    ctl.set_joint_limits(joint_limits(sc)?);
+    apply_loop_settings(&mut ctl, sc)?;
     Ok((plant, ctl, q0))
 }
 
