@@ -24,6 +24,11 @@
 //!
 //! The barrier torque is `τ_b = −∂V/∂q − D(q) q̇` with `D = diag d_j(q)`, so
 //! `q̇ᵀ τ_b = −V̇ − q̇ᵀ D q̇ ≤ −V̇`: the barrier is passive with storage `V`.
+//!
+//! Held over a control period by `Controller::step`, its spring force is the
+//! secant of `V` over the period's motion ([`JointLimitBarrier::evaluate_held`]),
+//! and what the hold still generates is paid from a reserve of what the
+//! barrier dissipated ([`BarrierDiagnostics::reserve`], docs/joint_limits.md §6).
 
 use nalgebra::SVector;
 
