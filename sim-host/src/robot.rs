@@ -212,6 +212,11 @@ pub struct RobotSection {
     /// Smooth clutch width `δ` \[J\].
     #[serde(default)]
     pub clutch_ramp: f64,
+    /// Fade band `[c_off, c_on]` of level 2 where it lies above the posture
+    /// level (three-level templates; docs/singularities.md); absent: a
+    /// singular level stops the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade: Option<[f64; 2]>,
     /// Local tanks of levels 2.. (one per level below the first) \[J\].
     pub tanks: Vec<Tank>,
     /// The global tank \[J\].
@@ -219,6 +224,11 @@ pub struct RobotSection {
 }
 
 impl RobotSection {
+    /// [`RobotSection::fade`] as the controller takes it.
+    fn fade_band(&self) -> Option<(f64, f64)> {
+        self.fade.map(|[off, on]| (off, on))
+    }
+
     /// The URDF load options: locks, the frames `[frame, point or frame]`, gravity.
     pub fn options(&self) -> Options {
         Options {
@@ -344,6 +354,13 @@ pub fn validate(sec: &RobotSection, steps: &[Step]) -> Result<usize> {
     if sec.point_axis.is_some() && !t.point() {
         bail!("robot.point_axis is not used by template {name}: remove it");
     }
+    if sec.fade.is_some() && t.levels() < 3 {
+        bail!(
+            "robot.fade is not used by template {name}: its level 2 is the posture level, \
+             which has no singularity to fade through; remove it"
+        );
+    }
+    crate::scenario::validate_fade("robot.fade", sec.fade)?;
     sec.axis()?;
     positive("robot.position_stiffness", sec.position_stiffness)?;
     for (entry, v) in [
@@ -633,7 +650,7 @@ fn joint_level<const N: usize>(
             Damping::modal(sec.damping_ratio)?,
             SVector::<f64, 1>::new(t.joint),
         );
-        lower(level, sec, kind, 2)
+        lower(level.with_optional_fade(sec.fade_band()), sec, kind, 2)
     })()
     .map_err(level_err(2))
 }
@@ -736,7 +753,7 @@ impl<const N: usize> Levels<N> for PositionOrientationPosture<N> {
                 Damping::modal(sec.damping_ratio)?,
                 t.chart(),
             );
-            lower(level, sec, kind, 2)
+            lower(level.with_optional_fade(sec.fade_band()), sec, kind, 2)
         })()
         .map_err(level_err(2))?;
         Ok((position_level(sec, &t)?, l2, posture(sec, kind, q0, 3)?))
@@ -792,7 +809,7 @@ impl<const N: usize> Levels<N> for PosePointPosture<N> {
                 Damping::modal(sec.damping_ratio)?,
                 SVector::<f64, 1>::new(t.point),
             );
-            lower(level, sec, kind, 2)
+            lower(level.with_optional_fade(sec.fade_band()), sec, kind, 2)
         })()
         .map_err(level_err(2))?;
         Ok((pose_level(sec, &t)?, l2, posture(sec, kind, q0, 3)?))

@@ -902,7 +902,7 @@ fn validate_ramp(entry: &str, ramp: f64) -> Result<()> {
 }
 
 /// A fade band (docs/singularities.md): `0 < c_off < c_on ≤ 1`.
-fn validate_fade(entry: &str, fade: Option<[f64; 2]>) -> Result<()> {
+pub(crate) fn validate_fade(entry: &str, fade: Option<[f64; 2]>) -> Result<()> {
     if let Some([off, on]) = fade {
         if !(off > 0.0 && off < on && on <= 1.0) {
             bail!("{entry} = [{off}, {on}]: the fade band needs 0 < c_off < c_on <= 1");

@@ -197,6 +197,62 @@ fn the_robot_path_takes_the_loop_settings_of_the_scenario() {
     }
 }
 
+#[test]
+fn the_robot_path_fades_level_2_like_the_panda_scenario() {
+    // Property: `robot.fade` gives level 2 of a three-level template the
+    // fade band of docs/singularities.md, as `panda.fade` does on the
+    // built-in panda scenario: the same samples. The band acts: the elbow's
+    // conditioning stays in 0.52–0.81 on this run, so with [0.55, 0.9] it is
+    // partly faded throughout and the torques differ from a run without it.
+    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
+                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
+    let plain = Scenario::load("panda", None, &["duration=3.0".into()]).expect("panda");
+    let builtin = Scenario::load(
+        "panda",
+        None,
+        &["duration=3.0".into(), "panda.fade=[0.55, 0.9]".into()],
+    )
+    .expect("panda with a band");
+    let sc = load(
+        "position_joint_posture",
+        &["duration=3.0", steps, "robot.fade=[0.55, 0.9]"],
+    )
+    .expect("robot with a band");
+    for kind in Kind::ALL {
+        let a = run::run(&builtin, kind, false).expect("panda run");
+        let p = run::run(&plain, kind, false).expect("plain panda run");
+        let b = run::run(&sc, kind, false).expect("robot run");
+        assert!(
+            a.samples
+                .iter()
+                .zip(&p.samples)
+                .any(|(x, y)| x.tau != y.tau),
+            "{kind:?}: the band changes nothing"
+        );
+        assert_eq!(a.samples.len(), b.samples.len());
+        for (x, y) in a.samples.iter().zip(&b.samples) {
+            for (u, v) in x.tau.iter().zip(&y.tau) {
+                assert!(
+                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
+                    "{kind:?} t = {}: {u} vs {v}",
+                    x.t
+                );
+            }
+        }
+    }
+    // A band where level 2 is the posture level is refused by name.
+    refused(
+        "pose_posture",
+        &["robot.fade=[0.05, 0.2]"],
+        "robot.fade is not used",
+    );
+    refused(
+        "pose_joint_posture",
+        &["robot.fade=[0.2, 0.1]"],
+        "robot.fade = [0.2, 0.1]",
+    );
+}
+
 fn refused(template: &str, sets: &[&str], needle: &str) {
     let e = load(template, sets).expect_err(needle);
     let msg = format!("{e:#}");
