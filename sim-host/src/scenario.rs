@@ -353,8 +353,12 @@ pub struct Scenario {
 #[serde(deny_unknown_fields)]
 pub struct JointLimits {
     /// Lower bounds per joint (rad, m for a prismatic joint; `-inf`: none).
+    /// Without `lower` and `upper`: the URDF's position limits (the robot
+    /// and panda scenarios; [`Scenario::load`]).
+    #[serde(default)]
     pub lower: Vec<f64>,
     /// Upper bounds per joint (`inf`: none).
+    #[serde(default)]
     pub upper: Vec<f64>,
     /// Zone width `δ` inside each bound (rad or m).
     pub zone: f64,
@@ -477,10 +481,50 @@ impl Scenario {
         for s in sets {
             set(&mut table, s)?;
         }
-        let sc: Scenario = table
+        let mut sc: Scenario = table
             .try_into()
             .context("invalid scenario (check field names and types)")?;
+        sc.bounds_from_urdf()?;
         Ok(sc)
+    }
+
+    /// A `[joint_limits]` table without `lower` and `upper` takes the
+    /// position limits of the robot's URDF (robot: `robot.urdf`; panda: the
+    /// Panda URDF); a joint without a range there (`continuous`, or no
+    /// `<limit>`) is unlimited. Other scenarios have no URDF: an error.
+    fn bounds_from_urdf(&mut self) -> Result<()> {
+        let Some(jl) = self.joint_limits.as_ref() else {
+            return Ok(());
+        };
+        if !(jl.lower.is_empty() && jl.upper.is_empty()) {
+            return Ok(());
+        }
+        let joints = match (self.scenario.as_str(), self.robot.as_ref()) {
+            ("robot", Some(r)) => r.parts()?.joints,
+            ("panda", _) => phic_urdf::panda::load()
+                .map_err(|e| anyhow!("panda URDF: {e}"))?
+                .joints
+                .to_vec(),
+            (other, _) => bail!(
+                "joint_limits needs lower and upper: the {other} scenario has no URDF to take \
+                 them from"
+            ),
+        };
+        let (lower, upper) = joints
+            .iter()
+            .map(|j| {
+                let l = j.limits;
+                if l.lower < l.upper {
+                    (l.lower, l.upper)
+                } else {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                }
+            })
+            .unzip();
+        if let Some(jl) = self.joint_limits.as_mut() {
+            (jl.lower, jl.upper) = (lower, upper);
+        }
+        Ok(())
     }
 
     /// What a valid scenario does that its author may not expect (printed

@@ -253,6 +253,35 @@ fn the_robot_path_fades_level_2_like_the_panda_scenario() {
     );
 }
 
+#[test]
+fn joint_limits_default_to_the_urdf() {
+    // Property: a [joint_limits] table with only the barrier's design (zone,
+    // stiffness, damping) takes its bounds from the URDF, on the user's robot
+    // and on the built-in panda scenario alike (panda_joint4: [-3.0718,
+    // -0.0698] rad in the Panda URDF); the controller's barrier has those
+    // bounds; a scenario without a URDF asks for them.
+    let design = [
+        "joint_limits.zone=0.1",
+        "joint_limits.stiffness=50.0",
+        "joint_limits.damping=5.0",
+    ];
+    let sc = load("position_joint_posture", &design).expect("robot");
+    let jl = sc.joint_limits.as_ref().expect("joint limits");
+    assert_eq!((jl.lower[3], jl.upper[3]), (-3.0718, -0.0698));
+    assert_eq!((jl.lower[0], jl.upper[0]), (-2.8973, 2.8973));
+    let b = run::joint_limits::<7>(&sc)
+        .expect("barrier")
+        .expect("a barrier");
+    let j4 = b.joint(3).expect("joint 4 limited");
+    assert_eq!((j4.q_min(), j4.q_max()), (-3.0718, -0.0698));
+    let sets: Vec<String> = design.iter().map(|s| s.to_string()).collect();
+    let panda = Scenario::load("panda", None, &sets).expect("panda");
+    let pj = panda.joint_limits.as_ref().expect("panda joint limits");
+    assert_eq!((&pj.lower, &pj.upper), (&jl.lower, &jl.upper));
+    let e = Scenario::load("planar", None, &sets).expect_err("planar has no URDF");
+    assert!(format!("{e:#}").contains("no URDF"), "{e:#}");
+}
+
 fn refused(template: &str, sets: &[&str], needle: &str) {
     let e = load(template, sets).expect_err(needle);
     let msg = format!("{e:#}");
