@@ -310,7 +310,9 @@ pub struct Scenario {
     #[serde(default)]
     pub accounting: Accounting,
     /// Sampled mode: per-joint torque limits `|τ_j| ≤ τ_j^max` (N·m or N,
-    /// including gravity compensation; empty: none).
+    /// including gravity compensation; empty: none). In a scenario file or
+    /// `--set`, `torque_limits = "urdf"` takes the URDF's `effort` limits
+    /// (robot and panda scenarios; [`Scenario::load`]).
     #[serde(default)]
     pub torque_limits: Vec<f64>,
     /// Sampled mode: per-joint slew limits (N·m/s or N/s; empty: none).
@@ -481,11 +483,48 @@ impl Scenario {
         for s in sets {
             set(&mut table, s)?;
         }
+        let efforts = match table.get("torque_limits") {
+            Some(toml::Value::String(s)) if s == "urdf" => {
+                table.remove("torque_limits");
+                true
+            }
+            Some(toml::Value::String(s)) => {
+                bail!("torque_limits = \"{s}\": a list of limits per joint, or \"urdf\"")
+            }
+            _ => false,
+        };
         let mut sc: Scenario = table
             .try_into()
             .context("invalid scenario (check field names and types)")?;
+        if efforts {
+            let what = "torque_limits = \"urdf\"";
+            sc.torque_limits = sc
+                .urdf_joints(what)?
+                .iter()
+                .map(|j| match j.limits.effort {
+                    e if e > 0.0 && e.is_finite() => Ok(e),
+                    e => Err(anyhow!(
+                        "{what}: joint `{}` has effort = {e} in the URDF (no limit to take)",
+                        j.name
+                    )),
+                })
+                .collect::<Result<_>>()?;
+        }
         sc.bounds_from_urdf()?;
         Ok(sc)
+    }
+
+    /// The movable joints of the scenario's URDF (robot: `robot.urdf`; panda:
+    /// the Panda URDF); `what` names the entry that needs them.
+    fn urdf_joints(&self, what: &str) -> Result<Vec<phic_urdf::JointInfo>> {
+        match (self.scenario.as_str(), self.robot.as_ref()) {
+            ("robot", Some(r)) => Ok(r.parts()?.joints),
+            ("panda", _) => Ok(phic_urdf::panda::load()
+                .map_err(|e| anyhow!("panda URDF: {e}"))?
+                .joints
+                .to_vec()),
+            (other, _) => bail!("{what}: the {other} scenario has no URDF to take them from"),
+        }
     }
 
     /// A `[joint_limits]` table without `lower` and `upper` takes the
@@ -499,17 +538,7 @@ impl Scenario {
         if !(jl.lower.is_empty() && jl.upper.is_empty()) {
             return Ok(());
         }
-        let joints = match (self.scenario.as_str(), self.robot.as_ref()) {
-            ("robot", Some(r)) => r.parts()?.joints,
-            ("panda", _) => phic_urdf::panda::load()
-                .map_err(|e| anyhow!("panda URDF: {e}"))?
-                .joints
-                .to_vec(),
-            (other, _) => bail!(
-                "joint_limits needs lower and upper: the {other} scenario has no URDF to take \
-                 them from"
-            ),
-        };
+        let joints = self.urdf_joints("joint_limits needs lower and upper")?;
         let (lower, upper) = joints
             .iter()
             .map(|j| {

@@ -282,6 +282,32 @@ fn joint_limits_default_to_the_urdf() {
     assert!(format!("{e:#}").contains("no URDF"), "{e:#}");
 }
 
+#[test]
+fn torque_limits_from_the_urdf() {
+    // Property: `torque_limits = "urdf"` takes each movable joint's URDF
+    // `effort` (Panda: 87 N·m on joints 1–4, 12 N·m on 5–7), on the user's
+    // robot and on the built-in panda scenario alike, and a sampled run
+    // takes them (its |τ_j| within them); a scenario without a URDF refuses
+    // it, and so does another word than "urdf".
+    let sets = ["mode=\"sampled\"", "duration=1.0", "torque_limits=\"urdf\""];
+    let sc = load("position_joint_posture", &sets).expect("robot");
+    let effort = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
+    assert_eq!(sc.torque_limits, effort);
+    let owned: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let panda = Scenario::load("panda", None, &owned).expect("panda");
+    assert_eq!(panda.torque_limits, effort);
+    let r = run::run(&sc, Kind::LocalTanks, false).expect("robot run");
+    for s in &r.samples {
+        for (t, m) in s.tau.iter().zip(effort) {
+            assert!(t.abs() <= m, "t = {}: |τ| = {t} > {m}", s.t);
+        }
+    }
+    let e = Scenario::load("planar", None, &owned).expect_err("planar has no URDF");
+    assert!(format!("{e:#}").contains("no URDF"), "{e:#}");
+    let e = load("position_joint_posture", &["torque_limits=\"effort\""]).expect_err("typo");
+    assert!(format!("{e:#}").contains("or \"urdf\""), "{e:#}");
+}
+
 fn refused(template: &str, sets: &[&str], needle: &str) {
     let e = load(template, sets).expect_err(needle);
     let msg = format!("{e:#}");
