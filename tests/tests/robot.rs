@@ -6,7 +6,7 @@
 use phic::paper::Kind;
 use phic_sim::campaign::tolerance;
 use phic_sim::output::figures;
-use phic_sim::run;
+use phic_sim::run::{self, Run};
 use phic_sim::scenario::Scenario;
 
 const TEMPLATES: [&str; 5] = [
@@ -106,30 +106,51 @@ fn a_six_joint_robot_runs_too() {
     no_energy_generated(&sc, "6 joints");
 }
 
+/// The panda scenario's reference steps as the robot path's `steps`.
+const PANDA_STEPS: &str = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
+                           {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
+
+/// `a` (the built-in panda scenario) and `b` (the robot path) give the same
+/// samples: step times, torques and storage to 1e-9 relative, and a barrier
+/// in both or neither.
+fn same_samples(a: &Run, b: &Run, kind: Kind) {
+    assert_eq!(a.step_times, b.step_times, "{kind:?}");
+    assert_eq!(a.samples.len(), b.samples.len(), "{kind:?}");
+    for (x, y) in a.samples.iter().zip(&b.samples) {
+        assert_eq!(
+            x.barrier.is_some(),
+            y.barrier.is_some(),
+            "{kind:?} t = {}",
+            x.t
+        );
+        for (u, v) in x.tau.iter().zip(&y.tau) {
+            assert!(
+                (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
+                "{kind:?} t = {}: {u} vs {v}",
+                x.t
+            );
+        }
+        assert!(
+            (x.storage - y.storage).abs() <= 1e-9 * (1.0 + x.storage.abs()),
+            "{kind:?} t = {}: storage {} vs {}",
+            x.t,
+            x.storage,
+            y.storage
+        );
+    }
+}
+
 #[test]
 fn the_robot_path_reproduces_the_panda_scenario() {
     // Property: the Panda URDF through --robot with template
     // position_joint_posture, the panda scenario's gains, tanks and steps is
     // the built-in panda scenario: one closed-loop path, the same samples.
     let builtin = Scenario::load("panda", None, &["duration=3.0".into()]).expect("panda");
-    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
-                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
-    let sc = load("position_joint_posture", &["duration=3.0", steps]).expect("robot");
+    let sc = load("position_joint_posture", &["duration=3.0", PANDA_STEPS]).expect("robot");
     for kind in Kind::ALL {
         let a = run::run(&builtin, kind, false).expect("panda run");
         let b = run::run(&sc, kind, false).expect("robot run");
-        assert_eq!(a.step_times, b.step_times);
-        assert_eq!(a.samples.len(), b.samples.len());
-        for (x, y) in a.samples.iter().zip(&b.samples) {
-            for (u, v) in x.tau.iter().zip(&y.tau) {
-                assert!(
-                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
-                    "{kind:?} t = {}: {u} vs {v}",
-                    x.t
-                );
-            }
-            assert!((x.storage - y.storage).abs() <= 1e-9 * (1.0 + x.storage.abs()));
-        }
+        same_samples(&a, &b, kind);
     }
 }
 
@@ -140,8 +161,6 @@ fn the_robot_path_takes_the_loop_settings_of_the_scenario() {
     // joint-limit barrier that the elbow step drives `panda_joint4` into)
     // act on the user's robot as on the built-in panda scenario: the same
     // samples. The settings matter: without them the built-in run differs.
-    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
-                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
     let inf = "inf";
     let real_loop = [
         "duration=3.0".to_string(),
@@ -158,7 +177,7 @@ fn the_robot_path_takes_the_loop_settings_of_the_scenario() {
     let builtin = Scenario::load("panda", None, &real_loop).expect("panda");
     let plain = Scenario::load("panda", None, &real_loop[..2]).expect("panda, sampled");
     let mut sets: Vec<&str> = real_loop.iter().map(String::as_str).collect();
-    sets.push(steps);
+    sets.push(PANDA_STEPS);
     let sc = load("position_joint_posture", &sets).expect("robot");
     for kind in Kind::ALL {
         let a = run::run(&builtin, kind, false).expect("panda run");
@@ -177,23 +196,7 @@ fn the_robot_path_takes_the_loop_settings_of_the_scenario() {
                 .any(|(x, y)| x.tau != y.tau),
             "{kind:?}: the settings change nothing"
         );
-        assert_eq!(a.samples.len(), b.samples.len());
-        for (x, y) in a.samples.iter().zip(&b.samples) {
-            assert_eq!(
-                x.barrier.is_some(),
-                y.barrier.is_some(),
-                "{kind:?} t = {}",
-                x.t
-            );
-            for (u, v) in x.tau.iter().zip(&y.tau) {
-                assert!(
-                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
-                    "{kind:?} t = {}: {u} vs {v}",
-                    x.t
-                );
-            }
-            assert!((x.storage - y.storage).abs() <= 1e-9 * (1.0 + x.storage.abs()));
-        }
+        same_samples(&a, &b, kind);
     }
 }
 
@@ -204,8 +207,6 @@ fn the_robot_path_fades_level_2_like_the_panda_scenario() {
     // built-in panda scenario: the same samples. The band acts: the elbow's
     // conditioning stays in 0.52–0.81 on this run, so with [0.55, 0.9] it is
     // partly faded throughout and the torques differ from a run without it.
-    let steps = "steps=[{time=0.5,hand=[0.10,0.0,0.0],joint=0.2},\
-                 {time=2.5,hand=[0.10,0.10,0.05],joint=0.4}]";
     let plain = Scenario::load("panda", None, &["duration=3.0".into()]).expect("panda");
     let builtin = Scenario::load(
         "panda",
@@ -215,7 +216,7 @@ fn the_robot_path_fades_level_2_like_the_panda_scenario() {
     .expect("panda with a band");
     let sc = load(
         "position_joint_posture",
-        &["duration=3.0", steps, "robot.fade=[0.55, 0.9]"],
+        &["duration=3.0", PANDA_STEPS, "robot.fade=[0.55, 0.9]"],
     )
     .expect("robot with a band");
     for kind in Kind::ALL {
@@ -229,16 +230,7 @@ fn the_robot_path_fades_level_2_like_the_panda_scenario() {
                 .any(|(x, y)| x.tau != y.tau),
             "{kind:?}: the band changes nothing"
         );
-        assert_eq!(a.samples.len(), b.samples.len());
-        for (x, y) in a.samples.iter().zip(&b.samples) {
-            for (u, v) in x.tau.iter().zip(&y.tau) {
-                assert!(
-                    (u - v).abs() <= 1e-9 * (1.0 + u.abs()),
-                    "{kind:?} t = {}: {u} vs {v}",
-                    x.t
-                );
-            }
-        }
+        same_samples(&a, &b, kind);
     }
     // A band where level 2 is the posture level is refused by name.
     refused(
