@@ -619,12 +619,13 @@ mod tests {
             let e = 1e-7;
             let fd = (b.potential(&(q + qd * e)) - b.potential(&(q - qd * e))) / (2.0 * e);
             prop_assert!((fd - t.potential_rate).abs() <= 1e-4 * (1.0 + fd.abs()), "{} {}", fd, t.potential_rate);
-            // Per joint: ∂V/∂q_j.
+            // Per joint: ∂V_j/∂q_j, from that joint's own potential (the
+            // others' can be large beyond their bounds, and their rounding
+            // would swamp the difference).
             for j in 0..3 {
-                let mut ej = SVector::<f64, 3>::zeros();
-                ej[j] = e;
-                let fd = (b.potential(&(q + ej)) - b.potential(&(q - ej))) / (2.0 * e);
-                let g = match b.joint(j) { Some(l) => l.evaluate(q[j]).1, None => 0.0 };
+                let Some(l) = b.joint(j) else { continue };
+                let fd = (l.evaluate(q[j] + e).0 - l.evaluate(q[j] - e).0) / (2.0 * e);
+                let g = l.evaluate(q[j]).1;
                 prop_assert!((fd - g).abs() <= 1e-4 * (1.0 + g.abs()), "joint {} {} {}", j, fd, g);
             }
         }
