@@ -701,4 +701,41 @@ mod tests {
             assert!((f64::from(g32) - g64).abs() <= 1e-5 * (1.0 + g64.abs()));
         }
     }
+
+    /// The held barrier in `f32` (the firmware's `step`) gives the `f64`
+    /// torque to 1e-3 relative of its scale (the firmware's torque
+    /// tolerance) over the zone, the core and beyond the bound, for
+    /// velocities whose period motion `h q̇` spans both sides of the
+    /// secant's switch `√ε δ` (f32: 3.5e-4 δ): the secant's rounding there
+    /// is about `√ε` of the spring force.
+    #[test]
+    fn held_f32_matches_f64() {
+        let b32 = JointLimitBarrier::new([Some(
+            JointLimit::<f32>::new(-1.0, 1.0, 0.1, 200.0, 5.0).unwrap(),
+        )]);
+        let b64 = JointLimitBarrier::new([Some(limit(-1.0, 1.0))]);
+        let h = 1e-3;
+        for i in 0..=400 {
+            let q = 0.85 + 0.2 * f64::from(i) / 400.0;
+            for qd in [-3.0, -0.5, -0.05, -0.03, -0.01, 1e-4, 0.02, 0.04, 0.3, 2.0] {
+                let (q32, qd32) = (q as f32, qd as f32);
+                let t32 = b32
+                    .evaluate_held(&SVector::from([q32]), &SVector::from([qd32]), h as f32)
+                    .unwrap()
+                    .torque[0];
+                let t64 = b64
+                    .evaluate_held(
+                        &SVector::from([f64::from(q32)]),
+                        &SVector::from([f64::from(qd32)]),
+                        f64::from(h as f32),
+                    )
+                    .unwrap()
+                    .torque[0];
+                assert!(
+                    (f64::from(t32) - t64).abs() <= 1e-3 * (1.0 + t64.abs()),
+                    "q = {q}, q̇ = {qd}: f32 {t32} f64 {t64}"
+                );
+            }
+        }
+    }
 }
