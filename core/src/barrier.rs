@@ -457,9 +457,14 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
             // The secant over Δ = h q̇_j; its excess over ∂V/∂q_j has the
             // sign of q̇_j (V_j is convex), so it dissipates.
             let (g_held, held_loss) = if h > T::zero() {
+                // Over the step the arguments really span, `(q + Δ) − q`,
+                // not over Δ, which `q + Δ` rounds (by ε |q| / |Δ|
+                // relative: 1e-3 in f32 at the switch).
                 let delta = h * *vj;
-                let g_held = if delta.abs() > T::default_epsilon().sqrt() * l.zone {
-                    (l.evaluate(*qj + delta).0 - v) / delta
+                let end = *qj + delta;
+                let step = end - *qj;
+                let g_held = if step.abs() > T::default_epsilon().sqrt() * l.zone {
+                    (l.evaluate(end).0 - v) / step
                 } else {
                     l.evaluate(*qj + half * delta).1
                 };
