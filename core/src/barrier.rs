@@ -420,8 +420,10 @@ impl<T: Real, const N: usize> JointLimitBarrier<T, N> {
     /// τ_b,j = −∂V_j/∂q_j (q_j + ½ Δ_j) − d_j(q_j) q̇_j                   (else: no cancellation)
     /// ```
     ///
-    /// so that, if the joint moves by `Δ_j`, the held spring's work is
-    /// exactly `−ΔV_j`, also across the zone edge where `V_j''` jumps; what
+    /// (the secant divided by the step its arguments really span,
+    /// `(q_j + Δ_j) − q_j`), so that, if the joint moves by `Δ_j`, the held
+    /// spring's work is exactly `−ΔV_j`, also across the zone edge where
+    /// `V_j''` jumps; what
     /// is left is of the order of how far the actual motion strays from `Δ`
     /// (a spring held at the sample is off by about `½ K Δq²` per period).
     /// `V_j` is convex, so the secant's excess over `∂V_j/∂q_j (q_j)` has the
