@@ -497,21 +497,28 @@ impl Scenario {
             .try_into()
             .context("invalid scenario (check field names and types)")?;
         if efforts {
-            let what = "torque_limits = \"urdf\"";
-            sc.torque_limits = sc
-                .urdf_joints(what)?
-                .iter()
-                .map(|j| match j.limits.effort {
-                    e if e > 0.0 && e.is_finite() => Ok(e),
-                    e => Err(anyhow!(
-                        "{what}: joint `{}` has effort = {e} in the URDF (no limit to take)",
-                        j.name
-                    )),
-                })
-                .collect::<Result<_>>()?;
+            sc.efforts_from_urdf()?;
         }
         sc.bounds_from_urdf()?;
         Ok(sc)
+    }
+
+    /// `torque_limits = "urdf"`: each movable joint's URDF `effort` limit
+    /// (a joint without one is an error).
+    fn efforts_from_urdf(&mut self) -> Result<()> {
+        let what = "torque_limits = \"urdf\"";
+        self.torque_limits = self
+            .urdf_joints(what)?
+            .iter()
+            .map(|j| match j.limits.effort {
+                e if e > 0.0 && e.is_finite() => Ok(e),
+                e => Err(anyhow!(
+                    "{what}: joint `{}` has effort = {e} in the URDF (no limit to take)",
+                    j.name
+                )),
+            })
+            .collect::<Result<_>>()?;
+        Ok(())
     }
 
     /// The movable joints of the scenario's URDF (robot: `robot.urdf`; panda:

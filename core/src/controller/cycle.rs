@@ -521,8 +521,8 @@ where
             }),
             clamped_joints: 0,
         };
-        if barrier.is_some() {
-            d.storage += barrier.map_or_else(T::zero, |b| b.potential) + self.barrier_reserve_next;
+        if let Some(b) = barrier.as_ref() {
+            d.storage += b.potential + self.barrier_reserve_next;
             d.tanks += self.barrier_reserve_next;
         }
         self.levels.each_ref(|i, l| {
