@@ -154,13 +154,13 @@ fn tridiagonal_ql<T: Real, const M: usize>(
                 put(d, i + 1, g + p);
                 g = c * r - b;
                 if let Some(z) = z.as_deref_mut() {
-                    // Columns i and i+1 of the column-major storage.
-                    let Some((left, right)) = z.as_mut_slice().split_at_mut_checked((i + 1) * M)
-                    else {
+                    // Columns i and i+1, as fixed-length arrays.
+                    let Some((left, right)) = z.data.0.split_at_mut_checked(i + 1) else {
                         return false;
                     };
-                    let zi = left.get_mut(i * M..).unwrap_or_default();
-                    let zi1 = right.get_mut(..M).unwrap_or_default();
+                    let (Some(zi), Some(zi1)) = (left.last_mut(), right.first_mut()) else {
+                        return false;
+                    };
                     for (zk, zk1) in zi.iter_mut().zip(zi1.iter_mut()) {
                         let (a, b) = (*zk, *zk1);
                         *zk1 = s * a + c * b;
