@@ -464,10 +464,12 @@ where
     /// Justin-like level 3), the modal design on the inertia of what the
     /// levels above leave free: `P_rᵀ M P_r = M P_r` (docs/tasks.md §6;
     /// `M Z_iᵀ = J̄_iᵀ Λ_i` makes the two equal), of rank `n − Σ_{i<r} m_i`,
-    /// as a factor `F Fᵀ` ([`crate::linalg::psd_factor`]) for
-    /// [`Damping::matrix_from_factor`]. Damping then acts only where the level
-    /// can move, and the design costs `O(rank · n²)` instead of an `n × n`
-    /// eigen-decomposition. Returns `false` (nothing done) for every other
+    /// as a factor `F Fᵀ` (pivoted Cholesky, [`crate::linalg::psd_factor`])
+    /// for [`Damping::matrix_from_factor`]. Damping then acts only where the
+    /// level can move. The factor reads only the diagonal and the `rank`
+    /// pivot columns of `M P_r`, so neither the product nor the design costs
+    /// more than `O(rank · n²)` (no `n × n` product, no `n × n`
+    /// eigen-decomposition). Returns `false` (nothing done) for every other
     /// level.
     ///
     /// This and [`Self::modal_from_inertia`] are kept out of line: one of
@@ -487,11 +489,21 @@ where
             return Ok(false);
         }
         let fail = Error::DampingDesign { level: self.index };
-        let mp = ctx.mass * self.work.level.p();
-        let mut mp =
-            SMatrix::<T, M, M>::from_fn(|r, c| mp.get((r, c)).copied().unwrap_or_else(T::zero));
-        crate::linalg::symmetrize(&mut mp);
-        let (f, rank) = crate::linalg::psd_factor(&mp, ctx.free).ok_or(fail)?;
+        // The factor reads the symmetric part of `M P_r`, and of it only the
+        // diagonal and the pivot columns.
+        let (mass, p) = (ctx.mass, self.work.level.p());
+        let diag = SVector::<T, M>::from_fn(|i, _| {
+            let row = mass_row(mass, i);
+            p.data.0.get(i).map_or_else(T::zero, |p_i| dot(&row, p_i))
+        });
+        let column = |k: usize| {
+            let sym = remaining_inertia_column(mass, p, k);
+            Some(core::array::from_fn(|i| {
+                sym.get(i).copied().unwrap_or_else(T::zero)
+            }))
+        };
+        let (f, rank) =
+            crate::linalg::psd_factor_of_columns(&diag, column, ctx.free).ok_or(fail)?;
         self.params
             .damping
             .matrix_from_factor(&f, rank, stiffness, &mut self.work.damping_matrix)
@@ -520,5 +532,89 @@ where
             }
         };
         design.map_err(|_| Error::DampingDesign { level: self.index })
+    }
+}
+
+/// Row `i` of the mass matrix.
+fn mass_row<T: Real, const N: usize>(mass: &SMatrix<T, N, N>, i: usize) -> [T; N] {
+    let cols = &mass.data.0;
+    core::array::from_fn(|l| {
+        cols.get(l)
+            .and_then(|c| c.get(i))
+            .copied()
+            .unwrap_or_else(T::zero)
+    })
+}
+
+/// `Σ_l a_l b_l`, summed in the order of a matrix product's entry.
+fn dot<T: Real, const N: usize>(a: &[T; N], b: &[T; N]) -> T {
+    let mut terms = a.iter().zip(b.iter());
+    let first = terms.next().map_or_else(T::zero, |(x, y)| *x * *y);
+    terms.fold(first, |acc, (x, y)| acc + *x * *y)
+}
+
+/// Column `k` of the symmetric part of the remaining inertia,
+/// `((M P)_ik + (M P)_ki) / 2`, each product entry summed in the order of
+/// the matrix product `M P` (so the factor equals the one of the whole
+/// symmetrised product, bit for bit).
+fn remaining_inertia_column<T: Real, const N: usize>(
+    mass: &SMatrix<T, N, N>,
+    p: &SMatrix<T, N, N>,
+    k: usize,
+) -> [T; N] {
+    let zero = [T::zero(); N];
+    let p_k = p.data.0.get(k).unwrap_or(&zero);
+    // (M P)_ik for all i at once: Σ_l M_l P_lk over the columns M_l of M.
+    let mut col = [T::zero(); N];
+    let mut terms = mass.data.0.iter().zip(p_k.iter());
+    if let Some((m_0, p_0k)) = terms.next() {
+        for (c, m) in col.iter_mut().zip(m_0) {
+            *c = *m * *p_0k;
+        }
+    }
+    for (m_l, p_lk) in terms {
+        for (c, m) in col.iter_mut().zip(m_l) {
+            *c += *m * *p_lk;
+        }
+    }
+    // (M P)_ki = (row k of M) · P_i.
+    let row = mass_row(mass, k);
+    let half = nalgebra::convert::<f64, T>(0.5);
+    for (i, (c, p_i)) in col.iter_mut().zip(p.data.0.iter()).enumerate() {
+        if i != k {
+            *c = (*c + dot(&row, p_i)) * half;
+        }
+    }
+    col
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Each column of the remaining inertia is the column of the
+        /// symmetrised product `M P`, bit for bit (any `M`, symmetric or
+        /// not), and the diagonal the product's diagonal.
+        #[test]
+        fn remaining_inertia_column_is_the_symmetrised_product(
+            m in proptest::collection::vec(-3.0f64..3.0, 7 * 7),
+            p in proptest::collection::vec(-1.5f64..1.5, 7 * 7),
+        ) {
+            let m = SMatrix::<f64, 7, 7>::from_column_slice(&m);
+            let p = SMatrix::<f64, 7, 7>::from_column_slice(&p);
+            let mut full = m * p;
+            for i in 0..7 {
+                prop_assert_eq!(dot(&mass_row(&m, i), &p.data.0[i]).to_bits(), full[(i, i)].to_bits());
+            }
+            crate::linalg::symmetrize(&mut full);
+            for k in 0..7 {
+                let col = remaining_inertia_column(&m, &p, k);
+                for i in 0..7 {
+                    prop_assert_eq!(col[i].to_bits(), full[(i, k)].to_bits());
+                }
+            }
+        }
     }
 }

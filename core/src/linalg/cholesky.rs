@@ -165,8 +165,11 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
 /// `A ≈ F Fᵀ` with `F` `N × N` whose columns from `r` on are zero, by
 /// Cholesky with diagonal pivoting stopped after `rank` steps.
 ///
-/// Step `j`: the largest remaining diagonal `w_pp` is the pivot,
-/// `f_j = w_p / √w_pp`, `W ← W − f_j f_jᵀ` (`N²` multiply-adds per step).
+/// Step `j`: the largest remaining diagonal `w_pp` of `W = A − Σ_{l<j} f_l f_lᵀ`
+/// is the pivot, `f_j = w_p / √w_pp`. Only the pivot's column of `W` is
+/// formed (left-looking, `N j` multiply-adds) and the diagonal updated; the
+/// result is the right-looking factor (the whole `W` updated each step) bit
+/// for bit.
 /// The factorisation stops early at a pivot `≤ N ε tr(A)` (what remains is
 /// rounding), so `r ≤ rank`; it returns `(F, r)`. Rows keep their order (no
 /// permutation is stored). `a` must be symmetric (both triangles are read).
@@ -184,24 +187,41 @@ pub fn psd_factor<T: Real, const N: usize>(
     if !finite(a) {
         return None;
     }
+    psd_factor_of_columns(&a.diagonal(), |p| a.data.0.get(p).copied(), rank)
+}
+
+/// [`psd_factor`] of a matrix given by its diagonal and its columns on
+/// demand (`column(p)`, called once per pivot `p`): a rank-`r` factor then
+/// needs `r` columns instead of all `N²` entries (the remaining inertia
+/// `M P_r`, whose product is the costly part). The same arithmetic in the
+/// same order as on the whole matrix: step `j` forms only the pivot's
+/// column of the updated `W`, `w_p − Σ_{l<j} f_l[p] f_l` (left-looking), and
+/// updates the diagonal. Non-finite values are caught in the diagonal, the
+/// pivot columns and the factor.
+pub(crate) fn psd_factor_of_columns<T: Real, const N: usize>(
+    diag: &SVector<T, N>,
+    mut column: impl FnMut(usize) -> Option<[T; N]>,
+    rank: usize,
+) -> Option<(SMatrix<T, N, N>, usize)> {
+    if !finite(diag) {
+        return None;
+    }
     let n = nalgebra::convert::<f64, T>(N as f64);
-    let tol = n * T::default_epsilon() * a.trace().abs();
-    let diag = a.diagonal();
+    let trace = diag.iter().fold(T::zero(), |acc, d| acc + *d);
+    let tol = n * T::default_epsilon() * trace.abs();
     let max = diag.as_slice().iter().fold(T::zero(), |m, d| m.max(*d));
     let indefinite = -T::default_epsilon().sqrt() * max;
     if diag.as_slice().iter().any(|d| *d < indefinite) {
         return None;
     }
-    let mut w = *a;
+    let [mut w] = diag.data.0;
     let mut f = SMatrix::<T, N, N>::zeros();
     let mut used = 0;
-    for f_j in f.data.0.iter_mut().take(rank) {
-        let cols = &mut w.data.0;
+    for j in 0..rank.min(N) {
         let mut best: Option<(usize, T)> = None;
-        for (i, col) in cols.iter().enumerate() {
-            let d = col.get(i).copied().unwrap_or_else(T::zero);
-            if best.is_none_or(|(_, b)| d > b) {
-                best = Some((i, d));
+        for (i, d) in w.iter().enumerate() {
+            if best.is_none_or(|(_, b)| *d > b) {
+                best = Some((i, *d));
             }
         }
         let Some((p, pivot)) = best else {
@@ -210,14 +230,24 @@ pub fn psd_factor<T: Real, const N: usize>(
         if pivot <= tol {
             break;
         }
-        let Some(col_p) = cols.get(p) else {
+        let Some(mut col) = column(p) else {
+            break;
+        };
+        let Some((done, rest)) = f.data.0.split_at_mut_checked(j) else {
+            break;
+        };
+        for f_l in done.iter() {
+            let s = f_l.get(p).copied().unwrap_or_else(T::zero);
+            sub_scaled(&mut col, s, f_l);
+        }
+        let Some(f_j) = rest.first_mut() else {
             break;
         };
         let inv = T::one() / pivot.sqrt();
-        *f_j = *col_p;
+        *f_j = col;
         scale(f_j, inv);
-        for (col, s) in cols.iter_mut().zip(f_j.iter()) {
-            sub_scaled(col, *s, f_j);
+        for (d, x) in w.iter_mut().zip(f_j.iter()) {
+            *d -= *x * *x;
         }
         used += 1;
     }

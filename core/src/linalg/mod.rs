@@ -31,6 +31,7 @@ use crate::Real;
 mod cholesky;
 mod eigen;
 
+pub(crate) use cholesky::psd_factor_of_columns;
 pub use cholesky::{psd_factor, Cholesky};
 pub use eigen::{
     min_eigenvalue, symmetric_eigen, symmetric_eigenvalues, LAGUERRE_MAX_STEPS, QL_MAX_ITERATIONS,

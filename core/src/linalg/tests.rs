@@ -117,6 +117,54 @@ proptest! {
     }
 }
 
+/// The textbook right-looking pivoted Cholesky (the whole Schur complement
+/// updated at every step), the reference of the left-looking
+/// [`psd_factor`]: the same operations on every entry, in the same order.
+fn psd_factor_right_looking<const N: usize>(a: &SMatrix<f64, N, N>, rank: usize) -> (SMatrix<f64, N, N>, usize) {
+    let tol = N as f64 * f64::EPSILON * a.trace().abs();
+    let mut w = *a;
+    let mut f = SMatrix::<f64, N, N>::zeros();
+    let mut used = 0;
+    for j in 0..rank.min(N) {
+        let mut p = 0;
+        for i in 1..N {
+            if w[(i, i)] > w[(p, p)] {
+                p = i;
+            }
+        }
+        if w[(p, p)] <= tol {
+            break;
+        }
+        let inv = 1.0 / w[(p, p)].sqrt();
+        for r in 0..N {
+            f[(r, j)] = w[(r, p)] * inv;
+        }
+        for c in 0..N {
+            for r in 0..N {
+                w[(r, c)] -= f[(c, j)] * f[(r, j)];
+            }
+        }
+        used += 1;
+    }
+    (f, used)
+}
+
+proptest! {
+    /// The left-looking factor (pivot columns only) is the right-looking
+    /// one bit for bit, for every rank asked, on matrices of rank 1–17.
+    #[test]
+    fn psd_factor_is_the_right_looking_factor(seed in proptest::collection::vec(-2.0f64..2.0, 17 * 17), r in 1usize..18, asked in 1usize..18) {
+        let b = SMatrix::<f64, 17, 17>::from_fn(|i, j| if j < r { seed[i * 17 + j] } else { 0.0 });
+        let a = b * b.transpose();
+        let (f, used) = psd_factor(&a, asked).expect("PSD");
+        let (g, k) = psd_factor_right_looking(&a, asked);
+        prop_assert_eq!(used, k);
+        for (x, y) in f.iter().zip(g.iter()) {
+            prop_assert_eq!(x.to_bits(), y.to_bits());
+        }
+    }
+}
+
 #[test]
 fn psd_factor_refuses_indefinite_and_non_finite() {
     let mut a = SMatrix::<f64, 2, 2>::new(1.0, 0.0, 0.0, -1.0);
