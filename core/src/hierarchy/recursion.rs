@@ -160,74 +160,95 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
 
         // Ṗ_{i+1}, only where a later level above the last needs it.
         if rec.need_pdot_next {
-            // B = J̄̇ᵀ − Ṁ Y, so that Ẏ = M⁻¹ B.
-            let mdy: SMatrix<T, N, M> = shared.mdot * y;
-            let b: SMatrix<T, N, M> = self.jbar_dot.transpose() - mdy;
-            // Ȧ = J̄̇ Y + (J̄̇ Y)ᵀ − Yᵀ Ṁ Y
-            let jdy: SMatrix<T, M, M> = self.jbar_dot * y;
-            let mut adot: SMatrix<T, M, M> = jdy + jdy.transpose();
-            adot.gemm_tr(-T::one(), &y, &mdy, T::one());
-            symmetrize(&mut adot);
             // The row-restricted path pays off only when the rows are few
             // against the level's size (multiply-add counts of the two paths).
             let rows_path = rec.pdot_rows.filter(|&count| {
                 let chunks = count.div_ceil(4);
-                4 * chunks * (N * N + 3 * N * M + 2 * M * M) < 3 * N * N * M + 2 * N * M * M
+                4 * chunks * (2 * N * N + 6 * N * M + M * M) < 4 * N * N * M + 4 * N * M * M
             });
             match rows_path {
-                None => {
-                    let mut ydot = b;
-                    shared.chol.solve_mut(&mut ydot);
-                    // Żᵀ = Ẏ Λ + Y Λ̇ with Λ̇ = −Λ Ȧ Λ, i.e. Żᵀ = (Ẏ − Zᵀ Ȧ) Λ
-                    let mut t: SMatrix<T, N, M> = ydot;
-                    t.gemm(-T::one(), &self.zt, &adot, T::one());
-                    let zt_dot: SMatrix<T, N, M> = t * self.lambda;
-                    // Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇  (Ṗ_1 = 0 is already in place)
-                    rec.pdot.gemm(-T::one(), &zt_dot, &self.jbar, T::one());
-                    rec.pdot.gemm(-T::one(), &self.zt, &self.jbar_dot, T::one());
-                }
-                Some(count) => {
-                    // Only the rows the next (selection) level reads, four at
-                    // a time: rows of M⁻¹ by a right solve, then the same
-                    // formulas restricted to those rows.
-                    let rows = rec.rows.get(..count).unwrap_or(&[]);
-                    for chunk in rows.chunks(4) {
-                        let pick = |r: usize| chunk.get(r).copied();
-                        let mut minv = SMatrix::<T, 4, N>::from_fn(|r, c| {
-                            if pick(r) == Some(c) {
-                                T::one()
-                            } else {
-                                T::zero()
-                            }
-                        });
-                        shared.chol.right_solve_mut(&mut minv);
-                        let zt_rows = SMatrix::<T, 4, M>::from_fn(|r, c| {
-                            pick(r)
-                                .and_then(|k| self.zt.get((k, c)).copied())
-                                .unwrap_or_else(T::zero)
-                        });
-                        let mut t: SMatrix<T, 4, M> = minv * b;
-                        t.gemm(-T::one(), &zt_rows, &adot, T::one());
-                        let zt_dot: SMatrix<T, 4, M> = t * self.lambda;
-                        let mut pd: SMatrix<T, 4, N> = zt_dot * self.jbar;
-                        pd.gemm(T::one(), &zt_rows, &self.jbar_dot, T::one());
-                        for (r, &k) in chunk.iter().enumerate() {
-                            for c in 0..N {
-                                if let (Some(dst), Some(v)) =
-                                    (rec.pdot.get_mut((k, c)), pd.get((r, c)))
-                                {
-                                    *dst -= *v;
-                                }
-                            }
-                        }
-                    }
-                }
+                None => self.pdot_full(shared, rec, &y),
+                Some(count) => self.pdot_rows(shared, rec, &y, count),
             }
         }
         // P_{i+1} = P_i − Zᵀ J̄
         rec.p.gemm(-T::one(), &self.zt, &self.jbar, T::one());
         rec.first = false;
         Ok(())
+    }
+
+    /// All of `Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇` (docs/hierarchy.md §6). Out of
+    /// line, as [`Self::pdot_rows`].
+    #[inline(never)]
+    fn pdot_full(&self, shared: &Shared<T, N>, rec: &mut Recursion<T, N>, y: &SMatrix<T, N, M>) {
+        // B = J̄̇ᵀ − Ṁ Y, so that Ẏ = M⁻¹ B.
+        let mdy: SMatrix<T, N, M> = shared.mdot * y;
+        let b: SMatrix<T, N, M> = self.jbar_dot.transpose() - mdy;
+        // Ȧ = J̄̇ Y + (J̄̇ Y)ᵀ − Yᵀ Ṁ Y
+        let jdy: SMatrix<T, M, M> = self.jbar_dot * y;
+        let mut adot: SMatrix<T, M, M> = jdy + jdy.transpose();
+        adot.gemm_tr(-T::one(), y, &mdy, T::one());
+        symmetrize(&mut adot);
+        let mut ydot = b;
+        shared.chol.solve_mut(&mut ydot);
+        // Żᵀ = Ẏ Λ + Y Λ̇ with Λ̇ = −Λ Ȧ Λ, i.e. Żᵀ = (Ẏ − Zᵀ Ȧ) Λ
+        let mut t: SMatrix<T, N, M> = ydot;
+        t.gemm(-T::one(), &self.zt, &adot, T::one());
+        let zt_dot: SMatrix<T, N, M> = t * self.lambda;
+        // Ṗ_{i+1} = Ṗ_i − Żᵀ J̄ − Zᵀ J̄̇  (Ṗ_1 = 0 is already in place)
+        rec.pdot.gemm(-T::one(), &zt_dot, &self.jbar, T::one());
+        rec.pdot.gemm(-T::one(), &self.zt, &self.jbar_dot, T::one());
+    }
+
+    /// The rows `rec.rows[..count]` of `Ṗ_{i+1}` (the next level, the last
+    /// one that needs `Ṗ`, selects those joints), four at a time, with no
+    /// `n × n` or `m × m` intermediate: with `Q = M⁻¹ − Zᵀ Yᵀ` restricted to
+    /// those rows (the rows of `P_{i+1} M⁻¹`), the rows of `Ẏ − Zᵀ Ȧ` are
+    /// `Q J̄̇ᵀ − (Q Ṁ + Zᵀ J̄̇) Y` (`Ẏ` and `Ȧ` written out, docs/hierarchy.md
+    /// §6). Out of line: its temporaries stay off the stack of the levels
+    /// that do not take it.
+    #[inline(never)]
+    fn pdot_rows(
+        &self,
+        shared: &Shared<T, N>,
+        rec: &mut Recursion<T, N>,
+        y: &SMatrix<T, N, M>,
+        count: usize,
+    ) {
+        let rows = rec.rows.get(..count).unwrap_or(&[]);
+        let yt = y.transpose();
+        let jdt = self.jbar_dot.transpose();
+        for chunk in rows.chunks(4) {
+            let pick = |r: usize| chunk.get(r).copied();
+            let mut q = SMatrix::<T, 4, N>::from_fn(|r, c| {
+                if pick(r) == Some(c) {
+                    T::one()
+                } else {
+                    T::zero()
+                }
+            });
+            shared.chol.right_solve_mut(&mut q);
+            let zt_rows = SMatrix::<T, 4, M>::from_fn(|r, c| {
+                pick(r)
+                    .and_then(|k| self.zt.get((k, c)).copied())
+                    .unwrap_or_else(T::zero)
+            });
+            q.gemm(-T::one(), &zt_rows, &yt, T::one());
+            let zj: SMatrix<T, 4, N> = zt_rows * self.jbar_dot;
+            let mut g: SMatrix<T, 4, N> = q * shared.mdot;
+            g += zj;
+            let mut t: SMatrix<T, 4, M> = q * jdt;
+            t.gemm(-T::one(), &g, y, T::one());
+            let zt_dot: SMatrix<T, 4, M> = t * self.lambda;
+            let pd: SMatrix<T, 4, N> = zt_dot * self.jbar + zj;
+            for (r, &k) in chunk.iter().enumerate() {
+                for c in 0..N {
+                    if let (Some(dst), Some(v)) = (rec.pdot.get_mut((k, c)), pd.get((r, c))) {
+                        *dst -= *v;
+                    }
+                }
+            }
+        }
     }
 
     fn decompose_last(&mut self, shared: &Shared<T, N>, rec: &mut Recursion<T, N>) {

@@ -120,7 +120,10 @@ proptest! {
 /// The textbook right-looking pivoted Cholesky (the whole Schur complement
 /// updated at every step), the reference of the left-looking
 /// [`psd_factor`]: the same operations on every entry, in the same order.
-fn psd_factor_right_looking<const N: usize>(a: &SMatrix<f64, N, N>, rank: usize) -> (SMatrix<f64, N, N>, usize) {
+fn psd_factor_right_looking<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+    rank: usize,
+) -> (SMatrix<f64, N, N>, usize) {
     let tol = N as f64 * f64::EPSILON * a.trace().abs();
     let mut w = *a;
     let mut f = SMatrix::<f64, N, N>::zeros();
