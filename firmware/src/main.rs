@@ -96,8 +96,9 @@ const PANDA_BUDGET: Budget = Budget {
 /// 30.9 k with the sampled-data booking alone, 29.7 k / 9.0 KB before it;
 /// Justin-like 0.42 M / 59.2 KiB with the hold compensation, 0.40 M since
 /// the closed-form rank-2 damping design and Laguerre's `λ_min`, 0.42 M /
-/// 63.5 KiB before them). A change that makes a step slower or bigger than
-/// this fails.
+/// 63.5 KiB before them; 0.39 M / 59.3 KiB since the row formula of `Ṗ₂`
+/// and the pivot-column factor of level 3, docs/performance.md). A change
+/// that makes a step slower or bigger than this fails.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 36_000,
     ram: 11 * 1024,
@@ -109,7 +110,7 @@ const PLANAR_FADE_CEILING: Budget = Budget {
     ram: 12 * 1024 + 512,
 };
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 460_000,
+    instructions: 430_000,
     ram: 64 * 1024,
 };
 /// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about
