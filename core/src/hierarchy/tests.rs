@@ -210,6 +210,8 @@ fn detect_selection<T: Real, const N: usize, const M: usize>(j: &SMatrix<T, M, N
 
 shape!(Planar, 6, [2 => 0, 1 => 1, 1 => 2, 1 => 3, 1 => 4]);
 shape!(Justin, 17, [12 => 0, 3 => 1, 17 => 2]);
+// A wider level 2 (six rows of Ṗ₂ read: two chunks of the row path).
+shape!(Wide, 17, [10 => 0, 6 => 1, 17 => 2]);
 
 fn eye(n: usize) -> DMatrix<f64> {
     DMatrix::identity(n, n)
@@ -611,6 +613,7 @@ macro_rules! shape_tests {
 
 shape_tests!(planar_shape, Planar);
 shape_tests!(justin_shape, Justin);
+shape_tests!(wide_shape, Wide);
 
 /// A level that repeats a row of a higher level is singular: typed error naming it.
 #[test]
