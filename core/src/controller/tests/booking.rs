@@ -8,8 +8,8 @@ use super::*;
 /// plus the delivered `W_i` (Port) does not rise by more than the unpaid
 /// debit, and a local-tank level reports an unpaid debit only once its
 /// spring has given up all of its potential (Storage: `V_i = 0`, docs/tanks.md
-/// §9, "An empty tank"); so does level 1's `S_1 = T_1 + V_1` (Storage; it has no tank, its
-/// unpaid debit is what it gained); the global tank's
+/// §9, "An empty tank"); so does level 1's `S_1 = T_1 + σ_1 V_1` (Storage) or
+/// `σ_1 V_1 + W_1` (Port), whose spring softens instead (it has no tank); the global tank's
 /// `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank in `[0, E^max]`; the
 /// delivered energy is what the held torque did.
 fn booking_checks(
@@ -27,15 +27,34 @@ fn booking_checks(
     for (i, (a, b)) in prev.levels().iter().zip(now.levels()).enumerate() {
         prop_assert!(b.unpaid >= 0.0 && b.unpaid.is_finite());
         let (Some(ea), Some(eb)) = (a.tank, b.tank) else {
-            let level1_reports = i == 0 && acc == crate::controller::Accounting::Storage;
-            if level1_reports {
+            if i == 0 {
+                // Level 1 has no tank: its spring softens (σ₁ V₁) by what
+                // its storage would gain, and an unpaid debit is left only
+                // once it holds nothing (docs/tanks.md §9, "Level 1").
                 let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs();
+                if acc == crate::controller::Accounting::Storage {
+                    prop_assert!(
+                        b.storage <= a.storage + b.unpaid + tol(scale),
+                        "level 1: S {} -> {} (unpaid {})",
+                        a.storage,
+                        b.storage,
+                        b.unpaid
+                    );
+                } else {
+                    prop_assert!(
+                        b.potential + b.delivered <= a.potential + b.unpaid + tol(scale),
+                        "level 1: V {} -> {} with W {} (unpaid {})",
+                        a.potential,
+                        b.potential,
+                        b.delivered,
+                        b.unpaid
+                    );
+                }
                 prop_assert!(
-                    b.storage <= a.storage + b.unpaid + tol(scale),
-                    "level 1: S {} -> {} (unpaid {})",
-                    a.storage,
-                    b.storage,
-                    b.unpaid
+                    b.unpaid <= tol(scale) || b.potential <= tol(scale),
+                    "level 1: unpaid {} while the spring holds σV = {}",
+                    b.unpaid,
+                    b.potential
                 );
             } else {
                 prop_assert_eq!(b.unpaid, 0.0);
