@@ -318,10 +318,11 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             lb.unpaid
         );
         let (Some(ea), Some(eb)) = (la.tank, lb.tank) else {
-            // Level 1 has no tank: under a tank policy what its storage
-            // gained (beyond the barrier's work on it, an external port) is
-            // its unpaid debit.
-            if i == 0 && tank_policy && acc == Accounting::Storage {
+            // Level 1 has no tank: under a tank policy its spring softens
+            // (σ₁ V₁) by what its storage would gain (beyond the barrier's
+            // work on it, an external port); what is left once σ₁ = 0 is its
+            // unpaid debit.
+            if i == 0 && tank_policy && acc != Accounting::Euler {
                 let mag = la.kinetic.abs()
                     + lb.kinetic.abs()
                     + la.potential.abs()
@@ -329,12 +330,20 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
                     + lb.delivered.abs()
                     + lb.barrier_work.abs()
                     + T::one();
+                let (before, after) = match acc {
+                    Accounting::Storage => (la.storage, lb.storage - lb.barrier_work),
+                    _ => (la.potential, lb.potential + lb.delivered),
+                };
                 assert!(
-                    lb.storage - lb.barrier_work <= la.storage + lb.unpaid + eps * mag,
-                    "level 1: {:?} -> {:?} (unpaid {:?})",
-                    la.storage,
-                    lb.storage,
+                    after <= before + lb.unpaid + eps * mag,
+                    "level 1: {before:?} -> {after:?} (unpaid {:?})",
                     lb.unpaid
+                );
+                assert!(
+                    lb.unpaid <= eps * mag || lb.potential <= eps * mag,
+                    "level 1: unpaid {:?} while its spring holds {:?}",
+                    lb.unpaid,
+                    lb.potential
                 );
             }
             continue;
@@ -465,6 +474,7 @@ fn step<T: Real>(
         if let Some(e) = l.tank {
             assert!(e.is_finite());
         }
+        assert!(unit(l.spring_scale), "σ {:?}", l.spring_scale);
         assert!(
             l.unpaid_transfer.is_finite() && l.unpaid_transfer >= T::zero(),
             "unpaid transfer {:?}",

@@ -84,6 +84,10 @@ pub struct Figures {
     /// Per level, the potential its spring gave up to pay what its local tank
     /// could not, at the end \[J\] (docs/tanks.md §9, "An empty tank").
     pub spring_payment: Vec<f64>,
+    /// Per level, the smallest share `σ_i` of its spring the level held
+    /// (level 1 under the tank policies in sampled mode; 1 elsewhere;
+    /// docs/tanks.md §9, "Level 1").
+    pub min_spring_scale: Vec<f64>,
     /// Per level, the number of samples in which it was faded out.
     pub faded_samples: Vec<u64>,
     /// Per level, the debits of the sampled loop's measured booking that its
@@ -161,6 +165,7 @@ pub struct Accumulator {
     convergence: Vec<Convergence>,
     unpaid: Vec<f64>,
     spring_payment: Vec<f64>,
+    min_spring_scale: Vec<f64>,
     faded: Vec<u64>,
     unpaid_booked: Vec<f64>,
     unpaid_booked_global: f64,
@@ -188,6 +193,7 @@ impl Accumulator {
             self.min_tank = vec![None; r];
             self.unpaid = vec![0.0; r];
             self.spring_payment = vec![0.0; r];
+            self.min_spring_scale = vec![1.0; r];
             self.faded = vec![0; r];
             self.unpaid_booked = vec![0.0; r];
             self.joint_range = vec![[f64::INFINITY, f64::NEG_INFINITY]; x.q.len()];
@@ -221,6 +227,7 @@ impl Accumulator {
             self.convergence[i].push(x.segment, x.t, l.task_error);
             self.unpaid[i] = l.unpaid_transfer;
             self.spring_payment[i] = l.spring_payment;
+            self.min_spring_scale[i] = self.min_spring_scale[i].min(l.spring_scale);
             self.faded[i] += u64::from(!l.active);
             self.unpaid_booked[i] = l.unpaid_total;
         }
@@ -244,6 +251,7 @@ impl Accumulator {
             convergence_time: self.convergence.iter().map(Convergence::value).collect(),
             unpaid: self.unpaid.clone(),
             spring_payment: self.spring_payment.clone(),
+            min_spring_scale: self.min_spring_scale.clone(),
             faded_samples: self.faded.clone(),
             unpaid_booked: self.unpaid_booked.clone(),
             unpaid_booked_global: self.unpaid_booked_global,
@@ -276,6 +284,7 @@ impl Figures {
             "convergence_time": self.convergence_time,
             "unpaid_transfer": self.unpaid,
             "spring_payment": self.spring_payment,
+            "min_spring_scale": self.min_spring_scale,
             "faded_samples": self.faded_samples,
             "unpaid_booked": self.unpaid_booked,
             "unpaid_booked_global": self.unpaid_booked_global,
@@ -348,6 +357,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
             "active_{i}[-]",
             "unpaid_transfer_{i}[J]",
             "spring_payment_{i}[J]",
+            "spring_scale_{i}[-]",
             "delivered_{i}[J]",
             "kinetic_leak_{i}[J]",
             "unpaid_{i}[J]",
@@ -432,6 +442,7 @@ impl CsvStream {
             row.push(u8::from(l.active).to_string());
             row.push(f(l.unpaid_transfer));
             row.push(f(l.spring_payment));
+            row.push(f(l.spring_scale));
             // Sampled-mode booking of the last period (0 in continuous mode).
             row.push(f(l.delivered));
             row.push(f(l.kinetic_leak));
@@ -600,6 +611,7 @@ mod tests {
             convergence_time: vec![],
             unpaid: vec![],
             spring_payment: vec![],
+            min_spring_scale: vec![],
             faded_samples: vec![],
             unpaid_booked: vec![],
             unpaid_booked_global: s.iter().map(|x| x.global_unpaid).sum(),
@@ -634,6 +646,8 @@ mod tests {
                 .push(s.last().map_or(0.0, |x| x.levels[i].unpaid_transfer));
             fig.spring_payment
                 .push(s.last().map_or(0.0, |x| x.levels[i].spring_payment));
+            fig.min_spring_scale
+                .push(level(i, |x, i| x.levels[i].spring_scale).fold(1.0, f64::min));
             fig.faded_samples
                 .push(s.iter().filter(|x| !x.levels[i].active).count() as u64);
             fig.unpaid_booked

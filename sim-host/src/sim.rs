@@ -92,6 +92,10 @@ pub struct LevelSample {
     /// not, since the start \[J\]
     /// (`phic::controller::LevelDiagnostics::spring_payment`).
     pub spring_payment: f64,
+    /// Sampled mode, a level without a tank (level 1) under a tank policy:
+    /// the share `σ_i` of its spring it holds, 1 otherwise
+    /// (`phic::controller::LevelDiagnostics::spring_scale`).
+    pub spring_scale: f64,
     /// Sampled mode: the joint-limit barrier's work on the level over the
     /// last period \[J\] (`phic::controller::LevelDiagnostics::barrier_work`).
     pub barrier_work: f64,
@@ -126,6 +130,7 @@ impl Default for LevelSample {
             unpaid: 0.0,
             unpaid_transfer: 0.0,
             spring_payment: 0.0,
+            spring_scale: 1.0,
             barrier_work: 0.0,
             delivered: 0.0,
             kinetic_leak: 0.0,
@@ -211,6 +216,7 @@ impl Sample {
                 active: l.active,
                 unpaid_transfer: l.unpaid_transfer,
                 spring_payment: l.spring_payment,
+                spring_scale: l.spring_scale,
                 barrier_work: l.barrier_work,
                 delivered: l.delivered,
                 kinetic_leak: l.kinetic_leak,

@@ -614,14 +614,21 @@ fn sampled_compare_reports_and_plots_the_unpaid_debits() {
     let local = &summary["controllers"]["local"]["unpaid_booked"];
     let level3 = local[2].as_f64().expect("unpaid_booked[2]");
     assert!(level3 > 1e-5, "level 3 unpaid {level3}");
+    // Level 1 (no tank) leaves nothing unpaid: its spring softens by what
+    // it would gain (docs/tanks.md §9, "Level 1"); it did, and the summary
+    // says how far.
     let level1 = local[0].as_f64().expect("unpaid_booked[0]");
-    assert!(level1 > 1e-5, "level 1 unpaid {level1}");
+    assert!(level1 == 0.0, "level 1 unpaid {level1}");
+    let sigma = summary["controllers"]["local"]["min_spring_scale"][0]
+        .as_f64()
+        .expect("min_spring_scale[0]");
+    assert!(sigma > 0.0 && sigma < 1.0, "level 1 min σ {sigma}");
     let g = &summary["controllers"]["global"];
     let unpaid = g["unpaid_booked_global"].as_f64().expect("global unpaid");
     assert!((0.0..1e-9).contains(&unpaid), "{g}");
     let level1 = g["unpaid_booked"][0].as_f64().expect("level 1 unpaid");
     let rise = g["energy_generated"].as_f64().expect("global rise");
-    assert!(level1 > 1e-5 && rise <= level1 + unpaid + 1e-9, "{g}");
+    assert!(rise <= level1 + unpaid + 1e-9, "{g}");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("unpaid (generated, no tank paid)"),

@@ -73,7 +73,16 @@ fn justin_sampled_generates_only_what_it_reports() {
             "{rate} Hz: level 3 rose by {} J",
             f.level_energy_generated[2]
         );
-        // Level 1 (no tank) still tracks.
+        // Level 1 has no tank: what its storage would gain, its spring gives
+        // up (σ₁ V₁, docs/tanks.md §9, "Level 1"), and gets back from what
+        // it loses. It rose by 2.7e-7 J (1 kHz) and 7.0e-5 J (250 Hz), all
+        // reported, before its spring paid; it rises by rounding now, and
+        // still tracks.
+        assert!(
+            f.level_energy_generated[0] <= 1e-12,
+            "{rate} Hz: level 1 rose by {} J",
+            f.level_energy_generated[0]
+        );
         assert!(f.final_task_error[0] < 1e-3);
 
         let g = run::run(&load("storage"), Kind::GlobalTank, false).expect("run");
@@ -85,10 +94,10 @@ fn justin_sampled_generates_only_what_it_reports() {
             gf.energy_generated
         );
         // The total rises by at most the unpaid debits: the global tank's
-        // and level 1's (no tank; what its held spring gained is reported).
+        // and level 1's (no tank; its spring pays, down to σ₁ = 0).
         let u1: f64 = g.samples.iter().map(|s| s.levels[0].unpaid).sum();
         assert!(
-            u1 >= s1,
+            s1 <= u1 + 1e-12,
             "{rate} Hz global: level 1 rose {s1}, reported {u1}"
         );
         assert!(
@@ -211,11 +220,32 @@ fn justin_effort_limits_keep_the_balance() {
             );
         }
         // Level 1 has no tank: while its own torque does not fit, it is
-        // scaled (s_1 < 1) and a scaled spring is not passive, so its
-        // storage rises (measured 107 J). Not claimed; reported.
+        // scaled (s_1 < 1), and a scaled spring with its full potential as
+        // storage generates (1 − s_1) G_1ᵀ ẋ_1: its storage rose by 107 J,
+        // and it stayed saturated in 95 % of the cycles (final errors 3.4,
+        // 0.64, 5.5). Its spring now gives up what its storage would gain
+        // (σ₁ V₁) and gets it back from what it loses: nothing is generated,
+        // and the softer spring asks for torques that fit.
         println!(
-            "level-1 storage rise under saturation: {:e} J",
-            f.level_energy_generated[0]
+            "level-1 storage rise under saturation: {:e} J, min σ₁ {}",
+            f.level_energy_generated[0], f.min_spring_scale[0]
+        );
+        // (Under the global tank σ₁ reached 0 once: 2.2e-8 J left unpaid.)
+        assert!(
+            f.level_energy_generated[0] <= unpaid[0] + 1e-12 && unpaid[0] <= 1e-6,
+            "{kind:?}: level 1 rose by {} J under saturation (unpaid {})",
+            f.level_energy_generated[0],
+            unpaid[0]
+        );
+        assert!(f.min_spring_scale[0] < 0.5, "the spring never softened");
+        // ... and its damping gave it back: at the end level 1 is the
+        // paper's again.
+        let last = r.samples.last().expect("samples").levels[0].spring_scale;
+        assert!(last == 1.0, "{kind:?}: σ₁ ends at {last}");
+        assert!(
+            f.final_task_error[0] < 1e-3,
+            "{kind:?}: level 1 ends {} from its goal",
+            f.final_task_error[0]
         );
     }
 }

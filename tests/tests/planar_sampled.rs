@@ -59,9 +59,11 @@ fn measured_booking_generates_nothing() {
         }
         assert!(unpaid.iter().skip(1).all(|&u| u == 0.0), "{unpaid:?}");
         // Level 1 has no tank: its hold error of the first periods (from
-        // rest, far from its goal) is reported as its unpaid debit.
+        // rest, far from its goal) was reported as its unpaid debit
+        // (8.3e-10 J at 1 kHz, 2.1e-7 J at 250 Hz); its spring now softens
+        // by as much (docs/tanks.md §9, "Level 1"), and nothing is left.
         let s1 = f.level_energy_generated[0];
-        assert!(s1 > 0.0 && s1 <= unpaid[0] + 1e-12, "{s1} {unpaid:?}");
+        assert!(s1 <= 1e-12 && unpaid[0] == 0.0, "{s1} {unpaid:?}");
         // Tracking still works: level 1 converges as with the Euler tank.
         assert!(f.final_task_error[0] < 1e-3, "{:?}", f.final_task_error);
 
@@ -79,11 +81,12 @@ fn measured_booking_generates_nothing() {
             "total rise {}",
             g.energy_generated
         );
-        // What the total gains (7.8e-10 J at 1 kHz, 2.0e-7 J at 250 Hz) is
-        // level 1's hold error, reported as level 1's unpaid debit.
+        // What the total gained (7.8e-10 J at 1 kHz, 2.0e-7 J at 250 Hz)
+        // was level 1's hold error, reported as level 1's unpaid debit; its
+        // spring pays it now.
         let (gu1, s1) = (gunpaid[0], g.level_energy_generated[0]);
         assert!(
-            g.energy_generated <= gu1 + 1e-12 && s1 <= gu1 + 1e-12,
+            g.energy_generated <= 1e-12 && s1 <= 1e-12 && gu1 == 0.0,
             "total rise {}, level 1 rise {s1}, reported {gu1}",
             g.energy_generated
         );

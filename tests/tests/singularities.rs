@@ -175,7 +175,7 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
         // Measured: the campaign seeds at most 3.3 ×; the fade scenario,
         // whose start transient is gentle (28 N·m) and whose level 1, which
         // cannot fade, reaches c₁ ≈ 0.03 with a period that resolves the
-        // decoupling only to h·ω_μ ≈ 1.4, 108 × (global) and 107 × (local).
+        // decoupling only to h·ω_μ ≈ 1.4, 129 × (global) and 43 × (local).
         let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
         assert!(
             ratio < bound,

@@ -29,8 +29,10 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// into a copy that [`Self::commit`] keeps; returns, for a level
     /// that uses a tank, its port debit `W_i + ΔV_i` and kinetic leak
     /// `ΔT_i − W_i − W_{b,i}` \[J\] (for the global tank), else zeros.
-    /// Level 1 has no tank: under a tank policy (Storage booking) what its
-    /// storage gained, `max(0, W_1 + ΔV_1 + L_1)`, is its unpaid debit.
+    /// Level 1 has no tank: under a tank policy what its storage would gain,
+    /// `W_1 + ΔV_1 + L_1` (Storage; Port: `W_1 + ΔV_1`), its spring pays by
+    /// softening (`σ_1`, `TaskLevel::spring_softens`); the rest, once
+    /// `σ_1 = 0`, is its unpaid debit.
     /// With `barrier` (a barrier torque `τ_b` was held over the period) the
     /// barrier's share `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq` is an external port of the
     /// level: it is taken out of the kinetic leak.
@@ -40,6 +42,18 @@ pub trait LevelBooking<T: Real, const N: usize> {
         accounting: Accounting,
         barrier: bool,
     ) -> Result<(T, T), Error>;
+
+    /// Under the global tank, after its booking: if the torque limits
+    /// scaled this level's torque over the last period (`s_i < 1`: a scaled
+    /// spring with its full potential as storage generates
+    /// `(1 − s_i) G_iᵀ ẋ_i`), what the tank could not pay, `debt`, its
+    /// spring gives up as far as its potential goes (`x̂_i` towards `x_i^d`,
+    /// as for an empty local tank); returns the potential given up \[J\]
+    /// (0 on a level without tank or not scaled).
+    fn spring_pays_global(&mut self, debt: T) -> T;
+
+    /// This cycle's tank flow parts `(p0_i, p1_i)` (after any payment).
+    fn flow_parts(&self) -> (T, T);
 
     /// The barrier's work on the level booked by the last [`Self::settle`],
     /// `W_{b,i}` \[J\] (0 if none).
@@ -128,6 +142,7 @@ where
                     .spring
                     .potential(&self.state.prev_xhat, &self.params.reference)
                     .0
+                    * self.state.spring_scale
             }
         };
         let port = delivered + self.work.potential - v_prev;
@@ -135,11 +150,16 @@ where
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
         if !self.uses_tank {
-            // Level 1: S_1 = T_1 + V_1 changed by port + leak, and no tank
-            // pays it (docs/tanks.md §9, "Level 1").
-            if accounting == Accounting::Storage {
-                self.work.booking.unpaid = (port + leak).max(zero);
-            }
+            // Level 1: S_1 = T_1 + σ_1 V_1 changed by port + leak (Storage;
+            // Port: σ_1 V_1 + W_1 by port), and no tank pays it: its spring
+            // softens by as much (docs/tanks.md §9, "Level 1").
+            let (debit, rest) = match accounting {
+                Accounting::Storage => (port + leak, delivered - v_prev + leak),
+                _ => (port, delivered - v_prev),
+            };
+            let (given, unpaid) = self.spring_softens(debit, rest);
+            self.work.booking.spring = given;
+            self.work.booking.unpaid = unpaid;
             return Ok((zero, zero));
         }
         if let Some(tank) = self.state.tank.as_ref() {
@@ -171,12 +191,26 @@ where
         Ok((port, leak))
     }
 
+    fn spring_pays_global(&mut self, debt: T) -> T {
+        if self.state.prev_scale >= T::one() {
+            return T::zero();
+        }
+        let given = self.spring_pays(debt);
+        self.work.booking.spring += given;
+        given
+    }
+
+    fn flow_parts(&self) -> (T, T) {
+        (self.work.p0, self.work.p1)
+    }
+
     fn barrier_work(&self) -> T {
         self.work.booking.barrier
     }
 
     fn commit(&mut self, h: T, measured: bool, scale: T, barrier: Option<&SVector<T, N>>) {
         self.state.prev_torque = self.work.torque * scale;
+        self.state.prev_scale = scale;
         if let Some(tau) = barrier {
             self.remember_barrier_share(tau);
         }
@@ -187,6 +221,9 @@ where
             self.work.level.task.x
         };
         self.state.prev_potential = Some(self.work.potential);
+        if measured {
+            self.state.spring_scale = self.work.spring_scale;
+        }
         self.state.prev_kinetic = self.work.level.kinetic_energy();
         self.state.prev_motion = None;
         if self.uses_tank {
@@ -217,6 +254,7 @@ where
         self.work.level.set_active(true);
         self.state.unpaid_transfer = T::zero();
         self.state.spring_payment = T::zero();
+        self.state.spring_scale = T::one();
         self.state.xhat = self.work.level.task.x;
         self.state.prev_motion = None;
         if let Some(t) = self.state.tank.as_mut() {

@@ -395,6 +395,7 @@ where
             free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
             dq: motion,
             same_modes: self.prev_modes == self.active_levels(),
+            measured: period.is_some() && self.accounting != Accounting::Euler,
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());
         self.levels.try_each(|_, l| {
@@ -457,6 +458,29 @@ where
                 let mut booked = *g;
                 self.global_unpaid = booked.settle(debit)?.unpaid;
                 self.global_settled = Some(booked);
+                if self.global_unpaid > T::zero() {
+                    // What the empty tank cannot pay, the springs of its
+                    // levels the torque limits scaled give up, the lowest
+                    // level first (docs/tanks.md §9, "Torque and slew
+                    // limits"); the clutch then plans with their new flow
+                    // parts.
+                    let mut owed = self.global_unpaid;
+                    for i in (1..L::COUNT).rev() {
+                        if owed <= T::zero() {
+                            break;
+                        }
+                        if let Some(l) = self.levels.control(i) {
+                            owed = (owed - l.spring_pays_global(owed)).max(T::zero());
+                        }
+                    }
+                    self.global_unpaid = owed;
+                    (p0, p1) = (T::zero(), T::zero());
+                    self.levels.each(|_, l| {
+                        let (a, b) = l.flow_parts();
+                        p0 += a;
+                        p1 += b;
+                    });
+                }
             }
         }
         let global_tank = match period {

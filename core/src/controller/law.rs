@@ -35,6 +35,10 @@ pub struct LawContext<'a, T: Real, const N: usize> {
     /// step that held the torque: then every `J̄_i` of this decomposition
     /// continues the one kept at the commit.
     pub(super) same_modes: bool,
+    /// Whether this is [`Controller::step`] with a measured booking: then a
+    /// level without a tank holds its spring at the share `σ_i` the booking
+    /// left (docs/tanks.md §9, "Level 1"); else at 1, the paper's law.
+    pub(super) measured: bool,
 }
 
 /// The per-level law through which [`Controller`] evaluates a level.
@@ -165,6 +169,11 @@ where
 
     fn prepare(&mut self, ctx: &LawContext<'_, T, N>) -> Result<(T, T), Error> {
         self.work.xhat = self.state.xhat;
+        self.work.spring_scale = if ctx.measured {
+            self.state.spring_scale
+        } else {
+            T::one()
+        };
         if let (Some(dq), Some(motion), true) = (
             ctx.dq,
             self.state.prev_motion.as_ref(),
@@ -189,14 +198,16 @@ where
             // p0 = p1 = 0. Its damping matrix is kept (the modal design needs
             // `Λ_i`, which does not exist here) for the free-motion damping
             // (`faded_damping`); a constant design is evaluated as usual.
-            let at = if self.uses_tank {
-                self.work.xhat
+            if self.uses_tank {
+                let (v, g) = self
+                    .params
+                    .spring
+                    .potential(&self.work.xhat, &self.params.reference);
+                self.work.potential = v;
+                self.work.spring_gradient = g;
             } else {
-                self.work.level.task.x
-            };
-            let (v, g) = self.params.spring.potential(&at, &self.params.reference);
-            self.work.potential = v;
-            self.work.spring_gradient = g;
+                self.spring_at_x();
+            }
             self.work.drift_compensated.fill(T::zero());
             if !matches!(self.params.damping, Damping::Modal { .. }) {
                 self.params
@@ -233,10 +244,7 @@ where
             self.tank_flow_parts();
             Ok((self.work.p0, self.work.p1))
         } else {
-            let x = self.work.level.task.x;
-            let (v, g) = self.params.spring.potential(&x, &self.params.reference);
-            self.work.potential = v;
-            self.work.spring_gradient = g;
+            self.spring_at_x();
             self.work.p0 = T::zero();
             self.work.p1 = T::zero();
             Ok((T::zero(), T::zero()))
@@ -371,6 +379,7 @@ where
             active,
             unpaid_transfer: self.state.unpaid_transfer,
             spring_payment: self.state.spring_payment + booking.spring,
+            spring_scale: self.work.spring_scale,
         };
         Ok(self.work.torque)
     }
@@ -437,6 +446,65 @@ where
             self.tank_flow_parts();
         }
         given
+    }
+
+    /// A level without a tank: its spring at `x_i`, held at this cycle's
+    /// share `σ_i` (`σ_i V_i`, `σ_i G_i`; docs/tanks.md §9, "Level 1").
+    fn spring_at_x(&mut self) {
+        let (v, g) = self
+            .params
+            .spring
+            .potential(&self.work.level.task.x, &self.params.reference);
+        self.work.full_spring = (v, g);
+        self.rescale_spring(self.work.spring_scale);
+    }
+
+    fn rescale_spring(&mut self, sigma: T) {
+        let (v, g) = &self.work.full_spring;
+        self.work.spring_scale = sigma;
+        self.work.potential = *v * sigma;
+        self.work.spring_gradient = g * sigma;
+    }
+
+    /// A level without a tank (level 1) under the measured booking: its
+    /// storage `S_1 = T_1 + σ_1 V_1` changed by `debit` over the last period
+    /// (docs/tanks.md §9, "Level 1"). A gain softens the spring by as much,
+    /// a loss gives back what an earlier gain took, at most to `σ_1 = 1`:
+    ///
+    /// ```text
+    /// σ_1' = max(0, σ_1 − d / V_1)   (d > 0),     σ_1' = min(1, σ_1 − d / V_1)   (d < 0)
+    /// ```
+    ///
+    /// so `S_1` does not rise. Returns the potential given up \[J\] (the
+    /// payment) and what is left unpaid, `d − σ_1 V_1` once `σ_1' = 0`,
+    /// formed from `rest = d − σ_1 V_1` (given without `σ_1 V_1`, which may
+    /// dwarf it).
+    pub(super) fn spring_softens(&mut self, debit: T, rest: T) -> (T, T) {
+        let (zero, one) = (T::zero(), T::one());
+        let (v, _) = self.work.full_spring;
+        let sigma = self.work.spring_scale;
+        if !(debit.is_finite() && v.is_finite() && v >= zero) {
+            return (zero, debit.max(zero));
+        }
+        if debit > zero {
+            if v <= zero || sigma <= zero {
+                return (zero, debit);
+            }
+            let next = sigma - debit / v;
+            if next > zero {
+                self.rescale_spring(next);
+                return (debit, zero);
+            }
+            let given = self.work.potential;
+            self.rescale_spring(zero);
+            (given, rest.max(zero))
+        } else {
+            if sigma < one {
+                let next = if v > zero { sigma - debit / v } else { one };
+                self.rescale_spring(next.min(one));
+            }
+            (zero, zero)
+        }
     }
 }
 

@@ -59,6 +59,12 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     /// Potential the spring gave up to pay what the tank could not, summed
     /// since the reset \[J\] ([`crate::task::give_up`]).
     pub(super) spring_payment: T,
+    /// `σ_i ∈ [0, 1]`, the share of its potential a level without a tank
+    /// (level 1) holds and pulls with: `σ_i V_i`, `σ_i G_i`
+    /// (docs/tanks.md §9, "Level 1"); 1 on tank levels.
+    pub(super) spring_scale: T,
+    /// The torque limits' scale `s_i` of the last committed step.
+    pub(super) prev_scale: T,
     /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step (docs/tanks.md §9).
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
@@ -92,8 +98,13 @@ pub(super) struct Workspace<T: Real, const N: usize, const M: usize> {
     pub(super) damping_matrix: SMatrix<T, M, M>,
     /// `G_i = (∂V_i/∂x)ᵀ` at `x̂_i` (tank levels) or `x_i`.
     pub(super) spring_gradient: SVector<T, M>,
-    /// `V_i` \[J\].
+    /// `V_i` \[J\] (`σ_i V_i` on a level without a tank).
     pub(super) potential: T,
+    /// `σ_i` of this cycle, after the booking (docs/tanks.md §9, "Level 1").
+    pub(super) spring_scale: T,
+    /// `V_i` and `G_i` of the spring at `x_i` before the scale `σ_i` (a level
+    /// without a tank; the booking rescales them).
+    pub(super) full_spring: (T, SVector<T, M>),
     /// `ŵ_i = w_i + K_P,i (x_i − x̂_i)`, the drift-compensated higher-level velocity.
     pub(super) drift_compensated: SVector<T, M>,
     /// Flow parts `p0_i = κᵀ D κ`, `p1_i = ŵᵀ (D κ − G)` of [`crate::tank`].
@@ -142,6 +153,8 @@ where
                 tank: None,
                 unpaid_transfer: T::zero(),
                 spring_payment: T::zero(),
+                spring_scale: T::one(),
+                prev_scale: T::one(),
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
                 prev_potential: None,
@@ -156,6 +169,8 @@ where
                 damping_matrix: SMatrix::zeros(),
                 spring_gradient: SVector::zeros(),
                 potential: T::zero(),
+                spring_scale: T::one(),
+                full_spring: (T::zero(), SVector::zeros()),
                 drift_compensated: SVector::zeros(),
                 p0: T::zero(),
                 p1: T::zero(),

@@ -41,7 +41,8 @@
 //! # Energies reported ([`Diagnostics`])
 //!
 //! Per level: `T_i` (kinetic, from the hierarchy), `V_i` (at `x̂_i` where the
-//! level has a tank, else at `x_i`), the local tank energy `E_i`, the storage
+//! level has a tank, else at `x_i`; on level 1 under a tank policy in `step`
+//! the share `σ_1 V_1` its spring holds, docs/tanks.md §9), the local tank energy `E_i`, the storage
 //! `S_i = T_i + V_i + E_i`, the port power `q̇ᵀ τ_i^p`, the potential rate
 //! `V̇_i = G_iᵀ x̂̇_i` (or `G_iᵀ ẋ_i`) and `Ė_i`, so that the passivity
 //! inequality (24) `V̇_i + Ė_i ≤ −q̇ᵀ τ_i^p` can be read off each cycle.

@@ -51,8 +51,9 @@ pub struct LevelDiagnostics<T> {
     /// was empty, and the spring could not either (its `V_i` given up to 0,
     /// [`Self::spring_payment`]) \[J\] (≥ 0; energy the level generated); under
     /// the global tank, 0 (the global tank books the total). On level 1, which
-    /// has no tank, under a tank policy: what its storage `T_1 + V_1` gained
-    /// over the last period, `max(0, W_1 + ΔV_1 + L_1)` (docs/tanks.md §9,
+    /// has no tank, under a tank policy: what its storage `T_1 + σ_1 V_1`
+    /// gained over the last period beyond what its spring could give up,
+    /// i.e. only once `σ_1 = 0` ([`Self::spring_scale`]; docs/tanks.md §9,
     /// "Level 1").
     pub unpaid: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
@@ -76,8 +77,15 @@ pub struct LevelDiagnostics<T> {
     /// could not (a mode switch's transfer; in [`Controller::step`](super::Controller::step)
     /// also an empty tank's debit): `x̂_i` was moved towards `x_i^d` by that
     /// much `V_i`, summed since the reset (docs/tanks.md §9, "An empty tank";
-    /// 0 without local tank).
+    /// also what the global tank could not pay; on level 1, which has no
+    /// tank, what softening its spring gave up, [`Self::spring_scale`]).
     pub spring_payment: T,
+    /// `σ_i ∈ [0, 1]`: the share of its spring a level without a tank
+    /// (level 1, under a tank policy in [`Controller::step`](super::Controller::step)
+    /// with a measured booking) holds and pulls with, `σ_i V_i`, `σ_i G_i`.
+    /// What its storage gains over a period softens it, what it loses gives
+    /// that back (docs/tanks.md §9, "Level 1"). 1 on every other level.
+    pub spring_scale: T,
 }
 
 /// What the global tank reports per cycle.
@@ -215,6 +223,7 @@ impl<T: Real> LevelDiagnostics<T> {
             active: true,
             unpaid_transfer: T::zero(),
             spring_payment: T::zero(),
+            spring_scale: T::one(),
         }
     }
 }

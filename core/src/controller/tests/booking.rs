@@ -32,6 +32,7 @@ fn booking_checks(
                 // its storage would gain, and an unpaid debit is left only
                 // once it holds nothing (docs/tanks.md §9, "Level 1").
                 let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs();
+                prop_assert!(b.spring_scale >= 0.0 && b.spring_scale <= 1.0);
                 if acc == crate::controller::Accounting::Storage {
                     prop_assert!(
                         b.storage <= a.storage + b.unpaid + tol(scale),
@@ -130,6 +131,27 @@ fn booking_checks(
             "global: {before} -> {after} (unpaid {})",
             gb.unpaid
         );
+        // What the global tank cannot pay, the springs of the levels the
+        // torque limits scaled give up, the lowest level first: with such a
+        // level, an unpaid debit is left only once they hold nothing
+        // (docs/tanks.md §9, "Torque and slew limits").
+        let scaled = prev.levels().iter().skip(1).map(|l| l.torque_scale < 1.0);
+        let springs: f64 = now
+            .levels()
+            .iter()
+            .skip(1)
+            .zip(scaled.clone())
+            .filter(|(_, s)| *s)
+            .map(|(l, _)| l.potential)
+            .sum();
+        let scale = before.abs() + after.abs();
+        if scaled.into_iter().any(|s| s) {
+            prop_assert!(
+                gb.unpaid <= tol(scale) || springs <= tol(scale),
+                "global: unpaid {} while the scaled levels' springs hold V = {springs}",
+                gb.unpaid
+            );
+        }
     }
     Ok(())
 }
@@ -158,11 +180,24 @@ proptest! {
     #[test]
     fn measured_booking_never_generates_planar(seed in any::<u64>()) {
         let model = planar_model();
-        for acc in [crate::controller::Accounting::Storage, crate::controller::Accounting::Port] {
+        let cases = [
+            (crate::controller::Accounting::Storage, false),
+            (crate::controller::Accounting::Port, false),
+            (crate::controller::Accounting::Storage, true),
+        ];
+        for (acc, limited) in cases {
             for kind in [Kind::LocalTanks, Kind::GlobalTank] {
                 let mut rng = Rng::new(seed);
                 let mut ctl = planar(kind);
                 ctl.set_accounting(acc);
+                if limited {
+                    // Torque limits on τ − g that scale the levels often.
+                    let max = SVector::<f64, 6>::from_fn(|_, _| rng.uniform(0.5, 20.0));
+                    let lim = crate::controller::TorqueLimits::new(max, None)
+                        .expect("limits")
+                        .with_gravity_excluded(true);
+                    ctl.set_torque_limits(Some(lim));
+                }
                 let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
                 let mut prev: Option<crate::controller::Diagnostics<f64>> = None;
                 for _ in 0..200 {
