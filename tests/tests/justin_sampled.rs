@@ -76,8 +76,8 @@ fn justin_sampled_generates_only_what_it_reports() {
         // Level 1 has no tank: what its storage would gain, its spring gives
         // up (σ₁ V₁, docs/tanks.md §9, "Level 1"), and gets back from what
         // it loses. It rose by 2.7e-7 J (1 kHz) and 7.0e-5 J (250 Hz), all
-        // reported, before its spring paid; it rises by rounding now, and
-        // still tracks.
+        // reported, before its spring paid; it rises by rounding now
+        // (8.2e-48 / 3.4e-48 J), and still tracks.
         assert!(
             f.level_energy_generated[0] <= 1e-12,
             "{rate} Hz: level 1 rose by {} J",
@@ -230,7 +230,7 @@ fn justin_effort_limits_keep_the_balance() {
             "level-1 storage rise under saturation: {:e} J, min σ₁ {}",
             f.level_energy_generated[0], f.min_spring_scale[0]
         );
-        // (Under the global tank σ₁ reached 0 once: 2.2e-8 J left unpaid.)
+        // (Under the global tank σ₁ reached 0: 4.4e-9 J left unpaid.)
         assert!(
             f.level_energy_generated[0] <= unpaid[0] + 1e-12 && unpaid[0] <= 1e-6,
             "{kind:?}: level 1 rose by {} J under saturation (unpaid {})",

@@ -138,11 +138,28 @@ where
             // evaluation, done then.
             Some(v) => v,
             None => {
-                self.params
+                let v = self
+                    .params
                     .spring
                     .potential(&self.state.prev_xhat, &self.params.reference)
-                    .0
-                    * self.state.spring_scale
+                    .0;
+                if self.uses_tank {
+                    v
+                } else {
+                    // Level 1 with a new reference or spring keeps the
+                    // joules its spring gave up, `(1 − σ_1) V_1`, not the
+                    // share (docs/tanks.md §9, "Level 1"): this cycle's
+                    // spring, which `prepare` held at the old share, too.
+                    let one = T::one();
+                    let owed = (one - self.state.spring_scale) * self.state.prev_full_potential;
+                    let sigma = if v > zero && owed > zero {
+                        (one - owed / v).max(zero)
+                    } else {
+                        one
+                    };
+                    self.rescale_spring(sigma);
+                    v * sigma
+                }
             }
         };
         let port = delivered + self.work.potential - v_prev;
@@ -221,6 +238,7 @@ where
             self.work.level.task.x
         };
         self.state.prev_potential = Some(self.work.potential);
+        self.state.prev_full_potential = self.work.full_spring.0;
         if measured {
             self.state.spring_scale = self.work.spring_scale;
         }

@@ -459,7 +459,7 @@ where
         self.rescale_spring(self.work.spring_scale);
     }
 
-    fn rescale_spring(&mut self, sigma: T) {
+    pub(super) fn rescale_spring(&mut self, sigma: T) {
         let (v, g) = &self.work.full_spring;
         self.work.spring_scale = sigma;
         self.work.potential = *v * sigma;

@@ -65,6 +65,9 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     pub(super) spring_scale: T,
     /// The torque limits' scale `s_i` of the last committed step.
     pub(super) prev_scale: T,
+    /// A level without a tank: `V_i` at `prev_xhat` before the share
+    /// `σ_i`, with the spring and reference of the last committed step.
+    pub(super) prev_full_potential: T,
     /// `τ^p_i`, `x̂_i`, `T_i` of the last committed step (docs/tanks.md §9).
     pub(super) prev_torque: SVector<T, N>,
     pub(super) prev_xhat: SVector<T, M>,
@@ -155,6 +158,7 @@ where
                 spring_payment: T::zero(),
                 spring_scale: T::one(),
                 prev_scale: T::one(),
+                prev_full_potential: T::zero(),
                 prev_torque: SVector::zeros(),
                 prev_xhat: SVector::zeros(),
                 prev_potential: None,

@@ -612,3 +612,70 @@ fn the_kept_potential_is_the_fresh_one() {
     forget(&mut fresh);
     same(&mut kept, &mut fresh);
 }
+
+/// Level 1 (no tank) pays a gain by softening its spring, and a new
+/// reference keeps the joules it gave up, `(1 − σ₁) V₁`, not the share `σ₁`
+/// (docs/tanks.md §9, "Level 1"): a softened level 1 given a far reference
+/// pulls nearly at full strength, and one given a near reference not at all.
+/// From rest, a jump of `q` away from the goal books the held spring's hold
+/// error `½ Δxᵀ K Δx > 0`, so the spring softens; a period without motion
+/// books nothing, so what the next step shows is the new reference alone.
+#[test]
+fn a_new_reference_keeps_the_joules_level_1_gave_up() {
+    let model = planar_model();
+    let q0 = paper::planar_q0::<f64>();
+    let zero = SVector::<f64, 6>::zeros();
+    let full = |l: &crate::controller::LevelDiagnostics<f64>| l.potential / l.spring_scale;
+    // (Storage booking with q̇ = 0: the gain is ΔS₁ = ΔV₁; a jump towards
+    // the goal would lower it, so the jump goes the other way.)
+    let jump = |ctl: &mut crate::controller::Controller<_, _, _, 6>, d: f64| {
+        ctl.reset(&model, &q0).expect("reset");
+        ctl.step(&model, &q0, &zero).expect("step");
+        let mut q = q0;
+        q[0] += d;
+        (
+            q,
+            ctl.step(&model, &q, &zero)
+                .expect("step")
+                .diagnostics
+                .levels[0],
+        )
+    };
+    for far in [true, false] {
+        let mut ctl = planar(Kind::LocalTanks);
+        let (mut q, mut a) = jump(&mut ctl, 0.05);
+        if a.spring_scale == 1.0 {
+            (q, a) = jump(&mut ctl, -0.05);
+        }
+        assert!(
+            a.spring_scale < 1.0 && a.spring_scale > 0.0,
+            "σ₁ {}",
+            a.spring_scale
+        );
+        let owed = full(&a) - a.potential;
+        let x = ctl.levels().0.hierarchy().task.x;
+        let r = if far {
+            *ctl.levels().0.reference() * 1.5
+        } else {
+            x + (ctl.levels().0.reference() - x) * 1e-3
+        };
+        ctl.levels_mut().0.set_reference(r).expect("reference");
+        let b = ctl
+            .step(&model, &q, &zero)
+            .expect("step")
+            .diagnostics
+            .levels[0];
+        let v = if b.spring_scale > 0.0 { full(&b) } else { 0.0 };
+        if far {
+            assert!(b.spring_scale > a.spring_scale, "{a:?} -> {b:?}");
+            let kept = v - b.potential;
+            assert!(
+                (kept - owed).abs() <= 1e-9 * (1.0 + v),
+                "owed {owed}, kept {kept}"
+            );
+        } else {
+            assert_eq!(b.spring_scale, 0.0, "{b:?}");
+            assert_eq!(b.potential, 0.0);
+        }
+    }
+}
