@@ -336,7 +336,7 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
                 };
                 assert!(
                     after <= before + lb.unpaid + eps * mag,
-                    "level 1: {before:?} -> {after:?} (unpaid {:?})",
+                    "level 1 ({acc:?}): {before:?} -> {after:?} (unpaid {:?}; {la:?} -> {lb:?})",
                     lb.unpaid
                 );
                 assert!(
