@@ -475,33 +475,32 @@ where
     /// σ_1' = max(0, σ_1 − d / V_1)   (d > 0),     σ_1' = min(1, σ_1 − d / V_1)   (d < 0)
     /// ```
     ///
-    /// so `S_1` does not rise. Returns the potential given up \[J\] (the
-    /// payment) and what is left unpaid, `d − σ_1 V_1` once `σ_1' = 0`,
-    /// formed from `rest = d − σ_1 V_1` (given without `σ_1 V_1`, which may
-    /// dwarf it).
+    /// so `S_1` does not rise. `rest = d − σ_1 V_1` is given formed without
+    /// `σ_1 V_1` (which may dwarf `d`): the held potential `σ_1' V_1` is
+    /// `−rest`, and what is left unpaid once `σ_1' = 0` is `rest`. Returns
+    /// the potential given up \[J\] (the payment) and the unpaid rest.
     pub(super) fn spring_softens(&mut self, debit: T, rest: T) -> (T, T) {
         let (zero, one) = (T::zero(), T::one());
         let (v, _) = self.work.full_spring;
         let sigma = self.work.spring_scale;
-        if !(debit.is_finite() && v.is_finite() && v >= zero) {
+        let held = self.work.potential;
+        if !(debit.is_finite() && rest.is_finite() && v.is_finite() && v >= zero) {
             return (zero, debit.max(zero));
         }
         if debit > zero {
             if v <= zero || sigma <= zero {
                 return (zero, debit);
             }
-            let next = sigma - debit / v;
-            if next > zero {
-                self.rescale_spring(next);
-                return (debit, zero);
+            if rest >= zero {
+                self.rescale_spring(zero);
+                return (held, rest);
             }
-            let given = self.work.potential;
-            self.rescale_spring(zero);
-            (given, rest.max(zero))
+            self.rescale_spring((-rest / v).min(sigma));
+            ((held - self.work.potential).max(zero), zero)
         } else {
             if sigma < one {
-                let next = if v > zero { sigma - debit / v } else { one };
-                self.rescale_spring(next.min(one));
+                let next = if v > zero { -rest / v } else { one };
+                self.rescale_spring(next.max(sigma).min(one));
             }
             (zero, zero)
         }
