@@ -198,16 +198,7 @@ where
             // p0 = p1 = 0. Its damping matrix is kept (the modal design needs
             // `Λ_i`, which does not exist here) for the free-motion damping
             // (`faded_damping`); a constant design is evaluated as usual.
-            if self.uses_tank {
-                let (v, g) = self
-                    .params
-                    .spring
-                    .potential(&self.work.xhat, &self.params.reference);
-                self.work.potential = v;
-                self.work.spring_gradient = g;
-            } else {
-                self.spring_at_x();
-            }
+            self.evaluate_spring();
             self.work.drift_compensated.fill(T::zero());
             if !matches!(self.params.damping, Damping::Modal { .. }) {
                 self.params
@@ -234,17 +225,11 @@ where
                 .matrix(&SMatrix::zeros(), &stiffness, &mut self.work.damping_matrix)
                 .map_err(|_| Error::DampingDesign { level: self.index })?;
         }
+        self.evaluate_spring();
         if self.uses_tank {
-            let (v, g) = self
-                .params
-                .spring
-                .potential(&self.work.xhat, &self.params.reference);
-            self.work.potential = v;
-            self.work.spring_gradient = g;
             self.tank_flow_parts();
             Ok((self.work.p0, self.work.p1))
         } else {
-            self.spring_at_x();
             self.work.p0 = T::zero();
             self.work.p1 = T::zero();
             Ok((T::zero(), T::zero()))
@@ -446,6 +431,21 @@ where
             self.tank_flow_parts();
         }
         given
+    }
+
+    /// This cycle's spring `V_i`, `G_i`: at `x̂_i` on a tank level, else at
+    /// `x_i` ([`Self::spring_at_x`]).
+    fn evaluate_spring(&mut self) {
+        if self.uses_tank {
+            let (v, g) = self
+                .params
+                .spring
+                .potential(&self.work.xhat, &self.params.reference);
+            self.work.potential = v;
+            self.work.spring_gradient = g;
+        } else {
+            self.spring_at_x();
+        }
     }
 
     /// A level without a tank: its spring at `x_i`, held at this cycle's
