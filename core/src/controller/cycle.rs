@@ -464,22 +464,25 @@ where
                     // level first (docs/tanks.md §9, "Torque and slew
                     // limits"); the clutch then plans with their new flow
                     // parts.
-                    let mut owed = self.global_unpaid;
+                    let owed = self.global_unpaid;
+                    let mut left = owed;
                     for i in (1..L::COUNT).rev() {
-                        if owed <= T::zero() {
+                        if left <= T::zero() {
                             break;
                         }
                         if let Some(l) = self.levels.control(i) {
-                            owed = (owed - l.spring_pays_global(owed)).max(T::zero());
+                            left = (left - l.spring_pays_global(left)).max(T::zero());
                         }
                     }
-                    self.global_unpaid = owed;
-                    (p0, p1) = (T::zero(), T::zero());
-                    self.levels.each(|_, l| {
-                        let (a, b) = l.flow_parts();
-                        p0 += a;
-                        p1 += b;
-                    });
+                    self.global_unpaid = left;
+                    if left < owed {
+                        (p0, p1) = (T::zero(), T::zero());
+                        self.levels.each(|_, l| {
+                            let (a, b) = l.flow_parts();
+                            p0 += a;
+                            p1 += b;
+                        });
+                    }
                 }
             }
         }

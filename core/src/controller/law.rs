@@ -459,6 +459,7 @@ where
         self.rescale_spring(self.work.spring_scale);
     }
 
+    /// Holds this cycle's spring at the share `sigma` of `full_spring`.
     pub(super) fn rescale_spring(&mut self, sigma: T) {
         let (v, g) = &self.work.full_spring;
         self.work.spring_scale = sigma;
