@@ -66,10 +66,11 @@ fn justin_sampled_generates_only_what_it_reports() {
         // its reference, V₃ grew, and the level rose by 1.46e-5 J at 1 kHz
         // and 2.5e-4 J at 250 Hz, all of it unpaid. The last level's motion
         // is now measured through the period's mean projector (docs/tanks.md
-        // §9): 2.6e-6 and 4.6e-5 J measured.
-        let bound3 = if rate > 500.0 { 5e-6 } else { 1e-4 };
+        // §9): 4.0e-6 and 6.8e-5 J were left, the kinetic leak of the held
+        // torques into a level at rest with an empty tank and no potential.
+        // The goal is 1e-6 J at both rates.
         assert!(
-            f.level_energy_generated[2] <= bound3,
+            f.level_energy_generated[2] <= 1e-6,
             "{rate} Hz: level 3 rose by {} J",
             f.level_energy_generated[2]
         );
