@@ -1,8 +1,12 @@
 //! Pins the f64 law against values captured from the code (first before the
 //! speed work of issue 15, then when `step` began compensating the hold of
-//! `τ_μ` (docs/tanks.md §9), last when the spring of a level began paying
+//! `τ_μ` (docs/tanks.md §9), then when the spring of a level began paying
 //! what its empty local tank cannot (docs/tanks.md §9, "An empty tank": the
-//! local-tank records changed, the others are bit-identical);
+//! local-tank records changed, the others are bit-identical), last when a
+//! local-tank level in debt began damping itself (same section: the
+//! local-tank records changed; seven Justin-like global-tank records moved
+//! by ≤ 5e-16 relative, as a regeneration at the commit before shows too,
+//! an earlier rounding-level change);
 //! core/tests/data/speed_reference.txt): the torques of the
 //! planar and Justin-like controllers (every policy, and the planar one with
 //! a fade band that switches levels) over 40 deterministic steps each must

@@ -98,10 +98,14 @@ const PANDA_BUDGET: Budget = Budget {
 /// the closed-form rank-2 damping design and Laguerre's `λ_min`, 0.42 M /
 /// 63.5 KiB before them; 0.39 M / 59.3 KiB since the row formula of `Ṗ₂`
 /// and the pivot-column factor of level 3, docs/performance.md). A change
-/// that makes a step slower or bigger than this fails.
+/// that makes a step slower or bigger than this fails. Planar RAM raised
+/// from 11 KiB to 11.5 KiB with the levels' debt (docs/tanks.md §9, "A
+/// debt"): measured 11 216 B before it (48 B under the old ceiling),
+/// 11 316 B after (+100 B: `debt` in each level's state, booking and
+/// diagnostics, and in the 8 diagnostics slots), far inside the 16 KiB budget.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 36_000,
-    ram: 11 * 1024,
+    ram: 11 * 1024 + 512,
 };
 /// The planar fade scenario (measured 49.8 k instructions at a mode-switch
 /// step, 33.2 k mean; 11.6 KiB) plus about 10 %, capped at the budget.

@@ -8,7 +8,8 @@
 //! (docs/tanks.md §9), between two consecutive successful steps with the same
 //! references, the delivered energy `W_i` is paid by the storage: per local
 //! tank level `S_i` (Storage) or `V_i + E_i + W_i` (Port) does not rise by
-//! more than the reported unpaid debit (≥ 0, finite), and the same for the
+//! more than the reported unpaid debit (≥ 0, finite), net of its debt not at
+//! all (the debt ≥ 0, only while the tank is empty), and the same for the
 //! global tank; on `Err` state and output unchanged.
 //! With an arbitrary fade band (docs/singularities.md), arbitrary
 //! configurations carry levels into algorithmic singularities: a faded level
@@ -369,6 +370,29 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             lb.unpaid,
             lb.delivered
         );
+        // What the level owes: finite, ≥ 0, only while its tank is empty,
+        // grown by at most this period's unpaid debit; net of it the
+        // storage never rises (docs/tanks.md §9, "A debt").
+        assert!(
+            lb.debt.is_finite() && lb.debt >= T::zero(),
+            "debt {:?}",
+            lb.debt
+        );
+        assert!(
+            lb.debt == T::zero() || eb == T::zero(),
+            "debt {:?} with E {eb:?}",
+            lb.debt
+        );
+        assert!(lb.debt <= la.debt + lb.unpaid + eps * mag);
+        if acc == Accounting::Storage {
+            assert!(
+                after - lb.debt <= before - la.debt + eps * (mag + la.debt),
+                "level {}: S − debt {:?} -> {:?}",
+                i + 1,
+                before - la.debt,
+                after - lb.debt
+            );
+        }
     }
     if let (Some(ga), Some(gb)) = (a.global, b.global) {
         assert!(gb.unpaid.is_finite() && gb.unpaid >= T::zero());

@@ -361,6 +361,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
             "delivered_{i}[J]",
             "kinetic_leak_{i}[J]",
             "unpaid_{i}[J]",
+            "debt_{i}[J]",
         ] {
             header.push(name.replace("{i}", &i.to_string()).replace("{u}", u));
         }
@@ -447,6 +448,7 @@ impl CsvStream {
             row.push(f(l.delivered));
             row.push(f(l.kinetic_leak));
             row.push(f(l.unpaid));
+            row.push(f(l.debt));
         }
         row.push(f(x.kinetic));
         row.push(f(x.potential));

@@ -81,6 +81,9 @@ pub struct LevelSample {
     /// Sampled mode: debit the local tank could not pay this cycle \[J\]
     /// (`phic::controller::LevelDiagnostics::unpaid`).
     pub unpaid: f64,
+    /// Sampled mode: what the level owes after this cycle's booking \[J\],
+    /// paid back by its damping (`phic::controller::LevelDiagnostics::debt`).
+    pub debt: f64,
     /// Condition indicator of `J̄_i M⁻¹ J̄_iᵀ` (levels above the last).
     pub conditioning: Option<f64>,
     /// The level is active (not faded out, docs/singularities.md).
@@ -128,6 +131,7 @@ impl Default for LevelSample {
             conditioning: None,
             active: true,
             unpaid: 0.0,
+            debt: 0.0,
             unpaid_transfer: 0.0,
             spring_payment: 0.0,
             spring_scale: 1.0,
@@ -212,6 +216,7 @@ impl Sample {
                 deviation: l.deviation,
                 port_power: l.port_power,
                 unpaid: l.unpaid,
+                debt: l.debt,
                 conditioning: l.conditioning,
                 active: l.active,
                 unpaid_transfer: l.unpaid_transfer,

@@ -172,10 +172,11 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
             f.energy_generated
         );
         assert!(r.is_ok(), "{name}: {r:?}");
-        // Measured: the campaign seeds at most 3.3 ×; the fade scenario,
+        // Measured: the campaign seeds at most 3.2 ×; the fade scenario,
         // whose start transient is gentle (28 N·m) and whose level 1, which
         // cannot fade, reaches c₁ ≈ 0.03 with a period that resolves the
-        // decoupling only to h·ω_μ ≈ 1.4, 129 × (global) and 43 × (local).
+        // decoupling only to h·ω_μ ≈ 1.4, 129 × (global) and 5.0 × (local;
+        // 43 × before a level in debt damped itself).
         let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
         assert!(
             ratio < bound,
@@ -189,16 +190,18 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
             f.energy_generated
         );
         // Beyond level 1 (no tank) it rises by at most 1e-5 J under the
-        // global tank (measured ≤ 6.4e-6 J) and by at most 0.06 J with local
-        // tanks (the fade scenario, 0.029 J: kinetic leak into levels whose
-        // tanks are empty; the figure is chaotic, it moved between 2e-3 and
-        // 4.7e-2 J with the variants of the law tried). Without the
-        // compensation seeds 9 and 10 rose by 0.15 and 0.10 J with local
-        // tanks and 0.29 and 1.6 J with the global one.
+        // global tank (measured ≤ 6.4e-6 J) and by at most 1e-6 J with local
+        // tanks (measured ≤ 1.1e-8 J). It was 0.029 J on the fade scenario
+        // (kinetic leak into levels whose tanks are empty), 5.7e-3 J once
+        // the springs paid what empty tanks cannot, and fell to 2.6e-11 J
+        // when a level in debt began paying it back with its damping
+        // (docs/tanks.md §9, "A debt"). Without the compensation seeds 9
+        // and 10 rose by 0.15 and 0.10 J with local tanks and 0.29 and
+        // 1.6 J with the global one.
         let allowed = if c.kind == Kind::GlobalTank {
             1e-5
         } else {
-            0.06
+            1e-6
         };
         assert!(
             f.energy_generated <= s1 + allowed,

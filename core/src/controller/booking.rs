@@ -1,6 +1,6 @@
 //! The sampled-mode booking of a level's tank from the measured exchange (docs/tanks.md §9).
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use super::level::Ledger;
 use super::{Accounting, TaskLevel};
@@ -15,10 +15,46 @@ pub(super) struct Booking<T> {
     pub(super) delivered: T,
     pub(super) leak: T,
     pub(super) unpaid: T,
+    /// What is owed after this period (the state's debt, booked).
+    pub(super) debt: T,
     /// Potential the spring gave up for what the tank could not pay.
     pub(super) spring: T,
     /// `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq`, the barrier's work on the level.
     pub(super) barrier: T,
+}
+
+/// How hard a level in debt may damp itself: per period it removes what it
+/// owes, at most this many times what its own damping dissipates,
+/// `ρ h p0_i` (`p0_i = κ_iᵀ D_i κ_i`; [`debt_damping`]).
+const DEBT_DAMPING_RATIO: f64 = 16.0;
+
+/// The damping by which a level pays its debt `d` \[J\] back over the next
+/// period (docs/tanks.md §9, "An empty tank"):
+///
+/// ```text
+/// τ_d,i = −(γ_i/h) M q̇_i,   (1 − γ_i)² = 1 − min(d, ρ h p0_i) / T_i   (ρ = 16)
+/// ```
+///
+/// It trims the level's own velocity `q̇_i = Q_i q̇` (momentum
+/// `M q̇_i = J̄_iᵀ Λ_i κ_i`) so that `T_i` falls by what it owes, at most
+/// `ρ` times what its own damping dissipates over the period (`p0_i` the
+/// flow part of [`crate::tank`], W), and couples no other level. Its work
+/// is part of the level's port: the next booking credits it against the
+/// debt.
+pub(super) fn debt_damping<T: Real, const N: usize, const M: usize>(
+    level: &crate::hierarchy::Level<T, N, M>,
+    mass: &SMatrix<T, N, N>,
+    debt: T,
+    p0: T,
+    h: T,
+) -> SVector<T, N> {
+    let ratio = nalgebra::convert::<f64, T>(DEBT_DAMPING_RATIO);
+    let gamma = super::hold::trim(debt.min(ratio * h * p0), level.kinetic_energy());
+    if gamma > T::zero() {
+        mass * level.qd_level() * (-gamma / h)
+    } else {
+        SVector::zeros()
+    }
 }
 
 /// A level's side of the measured booking and of the commit of a step.
@@ -109,7 +145,10 @@ where
     ) -> Result<(T, T), Error> {
         let zero = T::zero();
         self.work.settled = None;
-        self.work.booking = Booking::default();
+        self.work.booking = Booking {
+            debt: self.state.debt,
+            ..Booking::default()
+        };
         let Some(dq) = dq else {
             return Ok((zero, zero));
         };
@@ -186,23 +225,26 @@ where
             };
             let mut t = *tank;
             let energy = t.energy();
-            let Settlement { unpaid, .. } = t.settle(debit)?;
+            let owed = self.state.debt;
+            let Settlement { unpaid, .. } = t.settle(debit + owed)?;
             self.work.settled = Some(t);
             // What the empty tank cannot pay, the spring gives up: x̂_i moves
             // towards x_i^d (docs/tanks.md §9, "An empty tank").
             let given = self.spring_pays(unpaid);
             self.work.booking.spring = given;
-            self.work.booking.unpaid = if given > zero {
+            let left = if given > zero {
                 // What is left, d − E − (V_i − V_i'), formed without V_i
                 // before the payment, which may dwarf the rest.
                 let rest = match accounting {
                     Accounting::Storage => delivered - v_prev + leak.max(zero),
                     _ => delivered - v_prev,
                 };
-                (rest - energy + self.work.potential).max(zero)
+                (rest + owed - energy + self.work.potential).max(zero)
             } else {
                 unpaid
             };
+            self.work.booking.debt = left;
+            self.work.booking.unpaid = (left - owed).max(zero);
             return Ok((port - given, leak));
         }
         Ok((port, leak))
@@ -260,6 +302,7 @@ where
             if sum.is_finite() {
                 self.state.spring_payment = sum;
             }
+            self.state.debt = self.work.booking.debt;
         } else if let (Some(tank), Some(flow)) = (self.state.tank.as_mut(), self.work.flow.as_ref())
         {
             if self.uses_tank {
@@ -272,6 +315,7 @@ where
         self.work.level.set_active(true);
         self.state.unpaid_transfer = T::zero();
         self.state.spring_payment = T::zero();
+        self.state.debt = T::zero();
         self.state.spring_scale = T::one();
         self.state.xhat = self.work.level.task.x;
         self.state.prev_motion = None;

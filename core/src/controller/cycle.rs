@@ -502,8 +502,9 @@ where
         // force's midpoint (hold.rs).
         let held = period.filter(|_| self.compensates_hold());
         let chol = self.hierarchy.mass_cholesky();
+        let mass = &self.dynamics.mass;
         self.levels.try_each(|_, l| {
-            let held = held.map(|h| super::hold::Held { h, chol });
+            let held = held.map(|h| super::hold::Held { h, chol, mass });
             torque += l.finish(global_flow, period, qd, held)?;
             Ok::<(), Error>(())
         })?;

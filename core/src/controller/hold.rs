@@ -64,7 +64,7 @@
 //! [`Accounting::Euler`] (the paper's sampled law), the classical law and
 //! [`Controller::evaluate`] (continuous time, nothing is held) use neither.
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use super::{Accounting, ControlLevels, Controller, Policy};
 use crate::error::{Error, Quantity};
@@ -74,19 +74,20 @@ use crate::model::RobotModel;
 use crate::Real;
 
 /// What a level's law needs under zero-order hold (`step` with
-/// [`Controller::compensates_hold`]): the period and the Cholesky factor of
-/// `M`.
+/// [`Controller::compensates_hold`]): the period, `M` and its Cholesky
+/// factor.
 #[derive(Copy, Clone)]
 pub struct Held<'a, T: Real, const N: usize> {
     pub(super) h: T,
     pub(super) chol: &'a Cholesky<T, N>,
+    pub(super) mass: &'a SMatrix<T, N, N>,
 }
 
 /// The fraction `γ ∈ [0, 1]` by which trimming a velocity of kinetic
 /// energy `kinetic` to `(1 − γ)` times itself removes `removed` of it,
 /// `(1 − γ)² = 1 − removed/kinetic` (`γ = 1` for `removed ≥ kinetic`; 0
 /// for nothing to remove or no motion).
-fn trim<T: Real>(removed: T, kinetic: T) -> T {
+pub(super) fn trim<T: Real>(removed: T, kinetic: T) -> T {
     if !(removed > T::zero() && kinetic > T::zero()) {
         return T::zero();
     }

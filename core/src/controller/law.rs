@@ -306,6 +306,14 @@ where
                 self.work.force = -g - damping;
             }
             self.work.torque = self.work.level.projected_torque(&self.work.force);
+            // A local tank level in debt pays it back (booking.rs).
+            let debt = self.work.booking.debt;
+            if let (Some(held), Clutch::Local { .. }, true) = (held, clutch, debt > T::zero()) {
+                let level = &self.work.level;
+                let p0 = self.work.p0;
+                self.work.torque +=
+                    super::booking::debt_damping(level, held.mass, debt, p0, held.h);
+            }
         } else {
             self.work.xhat_dot.fill(T::zero());
             self.work.force.fill(T::zero());
@@ -359,6 +367,11 @@ where
             kinetic_leak: booking.leak,
             barrier_work: booking.barrier,
             unpaid: booking.unpaid,
+            debt: if period.is_some() {
+                booking.debt
+            } else {
+                self.state.debt
+            },
             torque_scale: T::one(),
             conditioning: self.work.level.relative_conditioning(),
             active,

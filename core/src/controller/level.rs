@@ -59,6 +59,10 @@ pub(super) struct State<T: Real, const N: usize, const M: usize> {
     /// Potential the spring gave up to pay what the tank could not, summed
     /// since the reset \[J\] ([`crate::task::give_up`]).
     pub(super) spring_payment: T,
+    /// What the level's tank and spring could not pay in the measured
+    /// booking and still owe \[J\] (≥ 0): the level's next credits pay it
+    /// before they fill the tank (docs/tanks.md §9, "An empty tank").
+    pub(super) debt: T,
     /// `σ_i ∈ [0, 1]`, the share of its potential a level without a tank
     /// (level 1) holds and pulls with: `σ_i V_i`, `σ_i G_i`
     /// (docs/tanks.md §9, "Level 1"); 1 on tank levels.
@@ -156,6 +160,7 @@ where
                 tank: None,
                 unpaid_transfer: T::zero(),
                 spring_payment: T::zero(),
+                debt: T::zero(),
                 spring_scale: T::one(),
                 prev_scale: T::one(),
                 prev_full_potential: T::zero(),

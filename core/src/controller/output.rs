@@ -49,13 +49,21 @@ pub struct LevelDiagnostics<T> {
     pub barrier_work: T,
     /// The part of this cycle's debit the local tank could not pay because it
     /// was empty, and the spring could not either (its `V_i` given up to 0,
-    /// [`Self::spring_payment`]) \[J\] (≥ 0; energy the level generated); under
+    /// [`Self::spring_payment`]) \[J\] (≥ 0; energy the level generated, owed
+    /// until its damping pays it back: [`Self::debt`]); under
     /// the global tank, 0 (the global tank books the total). On level 1, which
     /// has no tank, under a tank policy: what its storage `T_1 + σ_1 V_1`
     /// gained over the last period beyond what its spring could give up,
     /// i.e. only once `σ_1 = 0` ([`Self::spring_scale`]; docs/tanks.md §9,
     /// "Level 1").
     pub unpaid: T,
+    /// What the level owes after this cycle's booking \[J\] (≥ 0; sampled
+    /// mode with a local tank): unpaid debits not yet paid back. Its next
+    /// credits pay it before they fill the tank, and while it is positive
+    /// the level damps itself harder to pay it (`τ_d,i`, docs/tanks.md §9,
+    /// "An empty tank"), so `S_i − debt` never rises. Positive only while
+    /// the tank is empty.
+    pub debt: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
     /// torque limits let through (1 without limits).
     pub torque_scale: T,
@@ -218,6 +226,7 @@ impl<T: Real> LevelDiagnostics<T> {
             kinetic_leak: T::zero(),
             barrier_work: T::zero(),
             unpaid: T::zero(),
+            debt: T::zero(),
             torque_scale: T::one(),
             conditioning: None,
             active: true,

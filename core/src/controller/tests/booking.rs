@@ -63,6 +63,17 @@ fn booking_checks(
             continue;
         };
         let scale = a.storage.abs() + b.storage.abs() + b.delivered.abs() + b.kinetic_leak.abs();
+        // A debt is what unpaid debits left, paid back before the tank
+        // fills: positive only while the tank is empty, and the storage net
+        // of it never rises (docs/tanks.md §9, "An empty tank").
+        prop_assert!(b.debt >= 0.0 && b.debt.is_finite());
+        prop_assert!(
+            b.debt == 0.0 || eb == 0.0,
+            "level {}: debt {} with E {eb}",
+            i + 1,
+            b.debt
+        );
+        prop_assert!(b.debt <= a.debt + b.unpaid + tol(scale));
         match acc {
             crate::controller::Accounting::Storage => {
                 prop_assert!(
@@ -72,6 +83,13 @@ fn booking_checks(
                     a.storage,
                     b.storage,
                     b.unpaid
+                );
+                prop_assert!(
+                    b.storage - b.debt <= a.storage - a.debt + tol(scale + a.debt),
+                    "level {}: S − debt {} -> {}",
+                    i + 1,
+                    a.storage - a.debt,
+                    b.storage - b.debt
                 );
                 prop_assert!(
                     // (Up to the rounding of V: a debit below it cannot
@@ -677,5 +695,100 @@ fn a_new_reference_keeps_the_joules_level_1_gave_up() {
             assert_eq!(b.spring_scale, 0.0, "{b:?}");
             assert_eq!(b.potential, 0.0);
         }
+    }
+}
+
+/// Checks `τ_d,i` of `booking::debt_damping` on one level of an evaluated
+/// controller against its definition: held over `H` with `M` it turns the
+/// level's joint velocity `q̇_i` into `(1 − γ) q̇_i` whose kinetic energy is
+/// `T_i − min(d, ρ H p0)`, and it moves no other level (`J̄_j M⁻¹ τ_d = 0`,
+/// `P_r M⁻¹ τ_d = 0` on the last level `r ≠ i`).
+fn check_debt_damping<const N: usize, const M: usize>(
+    level: &crate::hierarchy::Level<f64, N, M>,
+    others: &[SMatrix<f64, 1, N>],
+    mass: &SMatrix<f64, N, N>,
+    rng: &mut Rng,
+) -> Result<(), TestCaseError> {
+    let kinetic = level.kinetic_energy();
+    let debt = kinetic * rng.uniform(0.0, 0.9);
+    let p0 = rng.uniform(0.0, 2.0) * debt / H;
+    let tau = crate::controller::booking::debt_damping(level, mass, debt, p0, H);
+    let removed = debt.min(16.0 * H * p0);
+    let chol = mass.cholesky().expect("SPD");
+    let v = level.qd_level() + chol.solve(&tau) * H;
+    let end = 0.5 * v.dot(&(mass * v));
+    prop_assert!(
+        (end - (kinetic - removed)).abs() <= 1e-9 * kinetic,
+        "T {kinetic} − {removed} vs {end}"
+    );
+    let dir = chol.solve(&tau) * H;
+    let scale = level.qd_level().amax().max(1e-300);
+    for row in others {
+        prop_assert!((row * dir)[0].abs() <= 1e-9 * scale * (1.0 + row.amax()));
+    }
+    // A debt beyond the level's kinetic energy stops it, no more.
+    let all = crate::controller::booking::debt_damping(level, mass, 2.0 * kinetic, 1e9, H);
+    let v = level.qd_level() + chol.solve(&all) * H;
+    prop_assert!(v.amax() <= 1e-9 * scale);
+    Ok(())
+}
+
+/// The rows of every level's `J̄_j` (the last level's `P_r`) except level `skip`'s.
+fn rows_except<const N: usize>(
+    levels: &[Vec<SMatrix<f64, 1, N>>],
+    skip: usize,
+) -> Vec<SMatrix<f64, 1, N>> {
+    levels
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != skip)
+        .flat_map(|(_, r)| r.iter().copied())
+        .collect()
+}
+
+fn rows_of<const R: usize, const N: usize>(m: &SMatrix<f64, R, N>) -> Vec<SMatrix<f64, 1, N>> {
+    m.row_iter().map(|r| r.into_owned()).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+
+    /// `τ_d,i` on random planar and Justin-like states, every level.
+    #[test]
+    fn the_debt_damping_trims_its_level_alone(seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let model = planar_model();
+        let mut c = planar(Kind::LocalTanks);
+        let (q, qd) = planar_random(&mut rng, &model, &mut c, Kind::LocalTanks, 1.0);
+        c.step(&model, &q, &qd).expect("step");
+        let mass = c.dynamics().mass;
+        let l = c.levels();
+        let all = [
+            rows_of(l.0.hierarchy().jbar()),
+            rows_of(l.1.hierarchy().jbar()),
+            rows_of(l.2.hierarchy().jbar()),
+            rows_of(l.3.hierarchy().jbar()),
+            rows_of(l.4.hierarchy().p()),
+        ];
+        check_debt_damping(l.0.hierarchy(), &rows_except(&all, 0), &mass, &mut rng)?;
+        check_debt_damping(l.1.hierarchy(), &rows_except(&all, 1), &mass, &mut rng)?;
+        check_debt_damping(l.2.hierarchy(), &rows_except(&all, 2), &mass, &mut rng)?;
+        check_debt_damping(l.3.hierarchy(), &rows_except(&all, 3), &mass, &mut rng)?;
+        check_debt_damping(l.4.hierarchy(), &rows_except(&all, 4), &mass, &mut rng)?;
+
+        let model = justin_model();
+        let mut c = justin(Kind::LocalTanks, &model);
+        let (q, qd) = justin_random(&mut rng, &model, &mut c, Kind::LocalTanks, 1.0);
+        c.step(&model, &q, &qd).expect("step");
+        let mass = c.dynamics().mass;
+        let l = c.levels();
+        let all = [
+            rows_of(l.0.hierarchy().jbar()),
+            rows_of(l.1.hierarchy().jbar()),
+            rows_of(l.2.hierarchy().p()),
+        ];
+        check_debt_damping(l.0.hierarchy(), &rows_except(&all, 0), &mass, &mut rng)?;
+        check_debt_damping(l.1.hierarchy(), &rows_except(&all, 1), &mass, &mut rng)?;
+        check_debt_damping(l.2.hierarchy(), &rows_except(&all, 2), &mass, &mut rng)?;
     }
 }
