@@ -69,6 +69,12 @@ fn color(i: usize) -> RGBColor {
     ][i % 5]
 }
 
+/// `c` half-way to white.
+fn lighter(c: RGBColor) -> RGBColor {
+    let mix = |x: u8| ((u16::from(x) + 255) / 2) as u8;
+    RGBColor(mix(c.0), mix(c.1), mix(c.2))
+}
+
 const SHADE: RGBColor = RGBColor(255, 190, 190);
 
 /// Largest number of rising intervals kept per series (closer ones are merged).
@@ -938,7 +944,10 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
 /// Sampled mode: the energy each tank could not pay, summed since the start
 /// ([`crate::sim::LevelSample::unpaid_total`], docs/tanks.md §9), one panel
 /// per tank controller: a flat zero is a run in which the tank controller
-/// generated nothing; a step shows when and on which level it did.
+/// generated nothing; a step shows when and on which level it did. With
+/// local tanks, in a lighter shade, what each level still owes
+/// ([`crate::sim::LevelSample::debt`]): it falls back to zero as the
+/// level's damping pays it back (docs/tanks.md §9, "A debt").
 fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     let tanked: Vec<&PlotRun> = runs.iter().filter(|r| r.kind != Kind::Classical).collect();
     if tanked.is_empty() {
@@ -957,7 +966,7 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
         |root| {
             let area = title_area(
                 &root,
-                "Debits no tank could pay (energy generated), summed since the start (grey: steps)",
+                "Debits no tank could pay, summed since the start; light: what is still owed, paid back by damping (grey: steps)",
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
                 let first = run.samples.first();
@@ -979,6 +988,19 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                         points: series(&run.samples, |s| s.levels[i].unpaid_total),
                     })
                     .collect();
+                // What the local-tank levels still owe (lighter shade).
+                let owed: Vec<Line> = first
+                    .map(|s| s.levels.iter().enumerate())
+                    .into_iter()
+                    .flatten()
+                    .filter(|(_, l)| l.tank.is_some())
+                    .map(|(i, _)| Line {
+                        name: format!("level {} owes", i + 1),
+                        color: lighter(color(i)),
+                        points: series(&run.samples, |s| s.levels[i].debt),
+                    })
+                    .collect();
+                lines.extend(owed);
                 if global {
                     lines.push(Line {
                         name: "global tank".into(),
