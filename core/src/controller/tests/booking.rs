@@ -496,6 +496,14 @@ macro_rules! last_level_motion_errors {
         let (q, qd, a) = ($q, $qd, $a);
         let mut ctl = $ctl;
         let h = ctl.period();
+        // A full tank: an empty one would make the spring pay at k+1
+        // (docs/tanks.md §9, "An empty tank"), which moves x̂ by an amount
+        // of order h that is not the level's motion (found by a full test run on seed
+        // 7951312074608257175: five of nine ratios at 2).
+        if let Some(t) = ctl.levels_mut().$i.tank_mut() {
+            let full = t.params().e_max();
+            t.set_energy(full).expect("E^max");
+        }
         ctl.step($model, &q, &qd).expect("step k");
         let committed = *ctl.levels().$i.xhat();
         let kappa = *ctl.levels().$i.hierarchy().kappa();
@@ -510,6 +518,7 @@ macro_rules! last_level_motion_errors {
         ctl.step($model, &q1, &qd1).expect("step k+1");
         let refined = ctl.levels().$i.xhat() - ctl.levels().$i.xhat_dot() * h;
         let measured = refined - committed + kappa * h;
+        assert_eq!(ctl.output().diagnostics.levels()[$i].spring_payment, 0.0);
         ((measured - exact).amax(), (jbar * (q1 - q) - exact).amax())
     }};
 }
