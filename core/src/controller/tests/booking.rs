@@ -217,6 +217,14 @@ proptest! {
                     ctl.set_torque_limits(Some(lim));
                 }
                 let (mut q, mut qd) = planar_random(&mut rng, &model, &mut ctl, kind, 1.0);
+                if rng.index(2) == 0 {
+                    // Debts from 1 to 1e300 J, as arbitrary samples can run
+                    // up: this period's unpaid rest must still be reported
+                    // exactly (found by the fuzz target).
+                    let l = ctl.levels_mut();
+                    l.2.state.debt = 10f64.powf(rng.uniform(0.0, 300.0));
+                    l.4.state.debt = 10f64.powf(rng.uniform(0.0, 300.0));
+                }
                 let mut prev: Option<crate::controller::Diagnostics<f64>> = None;
                 for _ in 0..200 {
                     wander(&mut rng, &mut q, &mut qd);
