@@ -193,7 +193,7 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
         // global tank (measured ≤ 6.4e-6 J) and by at most 1e-6 J with local
         // tanks (measured ≤ 1.1e-8 J). It was 0.029 J on the fade scenario
         // (kinetic leak into levels whose tanks are empty), 5.7e-3 J once
-        // the springs paid what empty tanks cannot, and fell to 2.6e-11 J
+        // the springs paid what empty tanks cannot, and fell to 0 J
         // when a level in debt began paying it back with its damping
         // (docs/tanks.md §9, "A debt"). Without the compensation seeds 9
         // and 10 rose by 0.15 and 0.10 J with local tanks and 0.29 and

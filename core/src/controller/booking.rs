@@ -225,26 +225,38 @@ where
             };
             let mut t = *tank;
             let energy = t.energy();
-            let owed = self.state.debt;
-            let Settlement { unpaid, .. } = t.settle(debit + owed)?;
-            self.work.settled = Some(t);
+            let Settlement { unpaid, .. } = t.settle(debit)?;
             // What the empty tank cannot pay, the spring gives up: x̂_i moves
             // towards x_i^d (docs/tanks.md §9, "An empty tank").
             let given = self.spring_pays(unpaid);
             self.work.booking.spring = given;
-            let left = if given > zero {
+            let unpaid = if given > zero {
                 // What is left, d − E − (V_i − V_i'), formed without V_i
                 // before the payment, which may dwarf the rest.
                 let rest = match accounting {
                     Accounting::Storage => delivered - v_prev + leak.max(zero),
                     _ => delivered - v_prev,
                 };
-                (rest + owed - energy + self.work.potential).max(zero)
+                (rest - energy + self.work.potential).max(zero)
             } else {
                 unpaid
             };
-            self.work.booking.debt = left;
-            self.work.booking.unpaid = (left - owed).max(zero);
+            self.work.booking.unpaid = unpaid;
+            // The level owes what is left, and what its tank holds now pays
+            // the debt first (docs/tanks.md §9, "A debt"). Formed apart from
+            // the period's unpaid rest, which a large debt would swallow.
+            let sum = self.state.debt + unpaid;
+            let owed = if sum.is_finite() {
+                sum
+            } else {
+                self.state.debt
+            };
+            let repaid = owed.min(t.energy());
+            if repaid > zero {
+                t.set_energy(t.energy() - repaid)?;
+            }
+            self.work.booking.debt = owed - repaid;
+            self.work.settled = Some(t);
             return Ok((port - given, leak));
         }
         Ok((port, leak))
