@@ -255,9 +255,19 @@ where
             if repaid > zero {
                 t.set_energy(t.energy() - repaid)?;
             }
-            self.work.booking.debt = owed - repaid;
+            // What the tank cannot pay of it, the spring gives up, as for
+            // the period's own debit.
+            let mut left = owed - repaid;
+            let more = if left > zero {
+                self.spring_pays(left)
+            } else {
+                zero
+            };
+            left = (left - more).max(zero);
+            self.work.booking.spring += more;
+            self.work.booking.debt = left;
             self.work.settled = Some(t);
-            return Ok((port - given, leak));
+            return Ok((port - given - more, leak));
         }
         Ok((port, leak))
     }
