@@ -29,7 +29,7 @@ pub(super) struct Booking<T> {
 const DEBT_DAMPING_RATIO: f64 = 16.0;
 
 /// The damping by which a level pays its debt `d` \[J\] back over the next
-/// period (docs/tanks.md §9, "An empty tank"):
+/// period (docs/tanks.md §9, "A debt, and the damping that pays it"):
 ///
 /// ```text
 /// τ_d,i = −(γ_i/h) M q̇_i,   (1 − γ_i)² = 1 − min(d, ρ h p0_i) / T_i   (ρ = 16)
