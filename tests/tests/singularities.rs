@@ -32,6 +32,31 @@ fn samples(case: &Case) -> (Vec<Sample>, anyhow::Result<()>) {
     (out, r)
 }
 
+/// Per level, the largest rise of `S_i − D_i` (storage net of the level's
+/// debt) outside the case's external pulses, restarting at reference steps
+/// and at pulse edges (the windows of [`campaign::run_case`]).
+fn net_rises(s: &[Sample], case: &Case) -> Vec<f64> {
+    let pulses = &case.scenario.pulses;
+    let inside = |t: f64| {
+        pulses
+            .iter()
+            .any(|p| t >= p.start && t <= p.start + p.length)
+    };
+    let window = |x: &Sample| {
+        let passed = pulses.iter().filter(|p| x.t > p.start).count();
+        x.segment * (pulses.len() + 1) + passed
+    };
+    (0..s.first().map_or(0, |x| x.levels.len()))
+        .map(|i| {
+            phic_sim::output::max_rise(
+                s.iter()
+                    .filter(|x| !inside(x.t))
+                    .map(|x| (window(x), x.levels[i].storage - x.levels[i].debt)),
+            )
+        })
+        .collect()
+}
+
 fn peak_torque(s: &[Sample]) -> f64 {
     s.iter()
         .flat_map(|x| x.tau.iter())
@@ -81,6 +106,16 @@ fn fading_passes_the_singularity_and_generates_no_energy() {
                         *rise <= unpaid + tol,
                         "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
                         i + 1
+                    );
+                }
+                // What it could not pay it owes: its storage net of its
+                // debt, `S_i − D_i`, never rises (docs/singularities.md §3).
+                for (i, rise) in net_rises(&s, &c).iter().enumerate() {
+                    assert!(
+                        *rise <= tol,
+                        "seed {seed} level {}: S_i − D_i rose by {rise} (unpaid {})",
+                        i + 1,
+                        last.levels[i].unpaid_transfer
                     );
                 }
             }
