@@ -99,12 +99,83 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                         a.potential
                     );
                     assert!(a.spring_payment >= 0.0);
+                    // What neither paid the level owes (docs/singularities.md
+                    // §3): net of the debt its storage does not rise, the
+                    // debt came from this switch's unpaid rest and stands
+                    // only on an empty tank.
+                    assert!(
+                        a.storage - a.debt <= b.storage - b.debt + tol,
+                        "level {}: S − D {} -> {}",
+                        i + 1,
+                        b.storage - b.debt,
+                        a.storage - a.debt
+                    );
+                    assert!(a.debt >= 0.0 && a.debt <= a.unpaid_transfer + tol);
+                    if a.debt > 0.0 {
+                        assert_eq!(a.tank, Some(0.0), "level {} owes", i + 1);
+                    }
                 }
             }
             // The state written back holds the paid tanks.
             let mut s2 = vec![0.0; n];
             ctl.state(&mut s2).expect("state");
             assert_eq!(s, s2);
+        }
+    }
+}
+
+/// Continuous time: a level's debt is its tank's state entry below zero,
+/// `E_i − D_i` (docs/singularities.md §3). It round-trips through
+/// `set_state` / `state`, the tank's switching functions are measured at
+/// it, `project_state` keeps it, and the law evaluated at it keeps the
+/// clutch open (`β_i = 0`) with `Ė_i = p0_i ≥ 0` — also with `E^min = 0`,
+/// where the tank at `E = 0` would otherwise slide with `β_eq > 0` and
+/// track with energy it owes.
+#[test]
+fn a_level_in_debt_pays_it_back_before_it_tracks() {
+    let arm = planar_arm::<f64>().expect("arm");
+    let mut rng = Rng::new(11);
+    for frac in [0.0, 0.1] {
+        let mut p = PlanarParams::default();
+        for t in p.tanks.iter_mut() {
+            t.min = frac * t.max;
+        }
+        let e_min = p.tanks[1].min;
+        let mut ctl = planar_controller::<f64>(&p, Kind::LocalTanks, 1e-3).expect("controller");
+        for _ in 0..20 {
+            let q = planar_q0::<f64>()
+                + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.uniform(-1.0, 1.0));
+            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.uniform(-1.0, 1.0));
+            ctl.reset(&arm, &q).expect("reset");
+            let mut s = vec![0.0; ctl.state_len()];
+            ctl.state(&mut s).expect("state");
+            // Level 3 (x̂_2, E_2, x̂_3, E_3: entry 3) owes D; the others keep
+            // their tanks.
+            let debt = rng.uniform(1e-6, 2.0);
+            s[3] = -debt;
+            ctl.set_state(&s).expect("a debt is a valid state");
+            let mut back = vec![0.0; s.len()];
+            ctl.state(&mut back).expect("state");
+            assert_eq!(back, s);
+            let out = *ctl.evaluate(&arm, &q, &qd).expect("law");
+            let l3 = &out.diagnostics.levels()[2];
+            assert_eq!(l3.debt, debt);
+            assert_eq!(l3.tank, Some(0.0));
+            assert_eq!(l3.beta, 0.0, "E^min {e_min}: a level in debt tracks");
+            assert!(l3.tank_rate >= 0.0 && l3.tank_rate == l3.tank_power);
+            let mut r = vec![0.0; s.len()];
+            ctl.rates(&mut r).expect("rates");
+            assert_eq!(r[3], l3.tank_rate, "the debt is paid by Ė = p0");
+            // Level 3's switching functions are those of E − D: the clutch's
+            // E − E^min is first crossed once the debt is paid.
+            let mut g = [0.0; phic::controller::MAX_SWITCHES];
+            ctl.switching(&mut g);
+            assert_eq!(g[2], -debt - e_min);
+            assert_eq!(g[3], -debt - p.tanks[1].max);
+            // An overshoot below 0 is owed, not forgiven.
+            let mut projected = s.clone();
+            ctl.project_state(&mut projected).expect("project");
+            assert_eq!(projected[3], -debt);
         }
     }
 }

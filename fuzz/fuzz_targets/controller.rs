@@ -63,7 +63,7 @@ enum Op {
     },
     /// `set_reference` on level `level % 5 + 1` (first entries of `v`).
     Reference { level: u8, v: [Val; 2] },
-    /// `set_state` from arbitrary values (NaN rejected, energies clamped).
+    /// `set_state` from arbitrary values (NaN rejected, energies clamped to `E^max`, a negative entry a debt).
     SetState { v: Vec<Val> },
     /// `reset` at a configuration relative to the start.
     Reset { q: [Val; 6] },

@@ -14,8 +14,11 @@
 //!   `S(t) − S(s) ≤ W_ext(s, t) + tol` for all `s ≤ t` (restarting at
 //!   reference steps, whose potential jumps are the user's command);
 //! - **local tanks**: the same for the total, and no level's storage
-//!   `S_i = T_i + V_i + E_i` rises outside the pulse (the pulse's work
-//!   reaches the levels through ports this check cannot split);
+//!   net of its debt, `S_i − D_i = T_i + V_i + E_i − D_i`, rises outside
+//!   the pulse (the pulse's work reaches the levels through ports this
+//!   check cannot split; `D_i` is the kinetic energy a fade switch handed
+//!   the level that neither its tank nor its spring could pay, owed until
+//!   its damping pays it back, docs/singularities.md §3);
 //! - **classical**: nothing is promised; the campaign records how much
 //!   energy it generated (the law is not passive: some cases must show it);
 //! - always: no panic, no non-finite value, and a run that stops does so
@@ -114,8 +117,11 @@ pub struct Outcome {
     pub status: Status,
     /// Largest rise of `S − W_ext` \[J\] (restarting at reference steps).
     pub total_rise: f64,
-    /// Per level, the largest rise of `S_i` outside the pulse \[J\].
+    /// Per level, the largest rise of `S_i − D_i` (storage net of the
+    /// level's debt) outside the pulse \[J\].
     pub level_rises: Vec<f64>,
+    /// Per level, the largest debt `D_i` of the run \[J\].
+    pub debts: Vec<f64>,
     /// Work of the external pulse \[J\] (0 without one).
     pub external_work: f64,
     /// A non-finite storage was recorded.
@@ -151,16 +157,9 @@ impl Outcome {
         match self.kind {
             Kind::Classical => false,
             Kind::GlobalTank => self.total_rise > tol,
-            // A level may rise by the unpaid part of the kinetic energy fade
-            // switches handed to it, and by nothing else.
-            Kind::LocalTanks => {
-                self.total_rise > tol
-                    || self
-                        .level_rises
-                        .iter()
-                        .enumerate()
-                        .any(|(i, r)| *r > tol + self.unpaid.get(i).copied().unwrap_or(0.0))
-            }
+            // What a fade switch handed a level unpaid, it owes: the level's
+            // storage net of its debt does not rise.
+            Kind::LocalTanks => self.total_rise > tol || self.level_rises.iter().any(|r| *r > tol),
         }
     }
 }
@@ -417,6 +416,7 @@ pub fn run_case(case: &Case) -> Outcome {
         refined: false,
         faded: false,
         unpaid: vec![],
+        debts: vec![],
     };
     let mut samples = Vec::new();
     let result = run::run_streaming(&case.scenario, case.kind, false, &mut |x: &Sample| {
@@ -468,8 +468,16 @@ pub fn run_case(case: &Case) -> Outcome {
                 samples
                     .iter()
                     .filter(|s| !inside(s.t))
-                    .filter_map(|s| s.levels.get(i).map(|l| (window(s), l.storage))),
+                    .filter_map(|s| s.levels.get(i).map(|l| (window(s), l.storage - l.debt))),
             )
+        })
+        .collect();
+    outcome.debts = (0..r)
+        .map(|i| {
+            samples
+                .iter()
+                .filter_map(|s| s.levels.get(i).map(|l| l.debt))
+                .fold(0.0, f64::max)
         })
         .collect();
     outcome
@@ -704,8 +712,10 @@ pub struct Tally {
     /// Cases in which a level faded out, per controller.
     pub faded: [usize; 3],
     /// Largest unpaid kinetic energy a local-tank level received in fade
-    /// switches, over the campaign \[J\].
+    /// switches, over the campaign \[J\] (summed over a run).
     pub worst_unpaid: f64,
+    /// Largest debt a local-tank level owed at once, over the campaign \[J\].
+    pub worst_debt: f64,
 }
 
 fn slot(kind: Kind) -> usize {
@@ -729,6 +739,7 @@ impl Tally {
         }
         if o.kind == Kind::LocalTanks {
             self.worst_unpaid = o.unpaid.iter().copied().fold(self.worst_unpaid, f64::max);
+            self.worst_debt = o.debts.iter().copied().fold(self.worst_debt, f64::max);
         }
         match o.status {
             Status::Completed => {}

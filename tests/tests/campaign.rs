@@ -50,8 +50,8 @@ fn passivity_campaign() {
 /// The same cases with a fade band on every fadeable level
 /// (docs/singularities.md): no case stops at a singularity any more, and
 /// the tank controllers still generate nothing — the total never rises, and
-/// a local-tank level rises at most by the kinetic energy a fade switch
-/// handed it that its tank could not pay (`Outcome::violates`).
+/// no local-tank level's storage net of its debt rises: what a fade switch
+/// handed a level unpaid, it owes (`Outcome::violates`).
 #[test]
 fn passivity_campaign_with_fading() {
     let opts = CampaignOptions {

@@ -32,29 +32,33 @@ fn samples(case: &Case) -> (Vec<Sample>, anyhow::Result<()>) {
     (out, r)
 }
 
-/// Per level, the largest rise of `S_i − D_i` (storage net of the level's
-/// debt) outside the case's external pulses, restarting at reference steps
-/// and at pulse edges (the windows of [`campaign::run_case`]).
-fn net_rises(s: &[Sample], case: &Case) -> Vec<f64> {
-    let pulses = &case.scenario.pulses;
-    let inside = |t: f64| {
-        pulses
-            .iter()
-            .any(|p| t >= p.start && t <= p.start + p.length)
-    };
-    let window = |x: &Sample| {
-        let passed = pulses.iter().filter(|p| x.t > p.start).count();
-        x.segment * (pulses.len() + 1) + passed
-    };
-    (0..s.first().map_or(0, |x| x.levels.len()))
-        .map(|i| {
-            phic_sim::output::max_rise(
-                s.iter()
-                    .filter(|x| !inside(x.t))
-                    .map(|x| (window(x), x.levels[i].storage - x.levels[i].debt)),
-            )
-        })
-        .collect()
+/// Local tanks: what a fade switch handed a level that neither its tank
+/// nor its spring could pay, the level owes, so its storage net of its
+/// debt, `S_i − D_i`, never rises (`Outcome::level_rises`,
+/// docs/singularities.md §3); and it owes nothing else: its debt never
+/// exceeds the unpaid transfers summed up to then.
+fn owes_only_its_unpaid_transfers(s: &[Sample], o: &campaign::Outcome, tol: f64) {
+    let seed = o.seed;
+    for (i, rise) in o.level_rises.iter().enumerate() {
+        assert!(
+            *rise <= tol,
+            "seed {seed} level {}: S_i − D_i rose by {rise} (debt up to {:?})",
+            i + 1,
+            o.debts.get(i)
+        );
+    }
+    for x in s {
+        for (i, l) in x.levels.iter().enumerate() {
+            assert!(
+                l.debt <= l.unpaid_transfer + tol,
+                "seed {seed} level {} at {}: debt {} > unpaid {}",
+                i + 1,
+                x.t,
+                l.debt,
+                l.unpaid_transfer
+            );
+        }
+    }
 }
 
 fn peak_torque(s: &[Sample]) -> f64 {
@@ -97,27 +101,7 @@ fn fading_passes_the_singularity_and_generates_no_energy() {
                 .count();
             assert!(faded > 0, "seed {seed} {kind:?}: no level faded");
             if kind == Kind::LocalTanks {
-                // Each level's storage rises at most by the kinetic energy
-                // handed to it that its tank could not pay (reported).
-                let last = s.last().expect("samples");
-                for (i, rise) in o.level_rises.iter().enumerate() {
-                    let unpaid = last.levels[i].unpaid_transfer;
-                    assert!(
-                        *rise <= unpaid + tol,
-                        "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
-                        i + 1
-                    );
-                }
-                // What it could not pay it owes: its storage net of its
-                // debt, `S_i − D_i`, never rises (docs/singularities.md §3).
-                for (i, rise) in net_rises(&s, &c).iter().enumerate() {
-                    assert!(
-                        *rise <= tol,
-                        "seed {seed} level {}: S_i − D_i rose by {rise} (unpaid {})",
-                        i + 1,
-                        last.levels[i].unpaid_transfer
-                    );
-                }
+                owes_only_its_unpaid_transfers(&s, &o, tol);
             }
             // Torques stay bounded: no more than 25× the peak of the first
             // 0.1 s (the start transient, far from any singularity). Near
@@ -402,8 +386,8 @@ fn with_a_clutch_ramp_the_stalling_reaches_pass() {
 }
 
 /// A Justin-like reach with a fade band: level 2 fades out, the run
-/// completes, neither the total storage nor level 1's rises, a local level
-/// rises at most by its unpaid transfers, the torques stay bounded.
+/// completes, neither the total storage nor level 1's rises, a local
+/// level's storage net of its debt does not rise, the torques stay bounded.
 fn passes_with_a_band(c: &Case) {
     let (seed, kind) = (c.seed, c.kind);
     let (s, r) = samples(c);
@@ -438,15 +422,7 @@ fn passes_with_a_band(c: &Case) {
         o.level_rises[0]
     );
     if kind == Kind::LocalTanks {
-        let last = s.last().expect("samples");
-        for (i, rise) in o.level_rises.iter().enumerate() {
-            let unpaid = last.levels[i].unpaid_transfer;
-            assert!(
-                *rise <= unpaid + tol,
-                "seed {seed} level {}: rise {rise} > unpaid {unpaid}",
-                i + 1
-            );
-        }
+        owes_only_its_unpaid_transfers(&s, &o, tol);
     }
     // Torques stay bounded: no more than 25× the peak of the first
     // 0.1 s (the reach transient, c_2 ≈ 0.05, far from the

@@ -352,6 +352,7 @@ where
             xhat: self.state.xhat,
             unpaid_transfer: self.state.unpaid_transfer,
             spring_payment: self.state.spring_payment,
+            debt: self.state.debt,
         };
     }
 
@@ -364,6 +365,7 @@ where
         self.state.xhat = kept.xhat;
         self.state.unpaid_transfer = kept.unpaid_transfer;
         self.state.spring_payment = kept.spring_payment;
+        self.state.debt = kept.debt;
     }
 }
 

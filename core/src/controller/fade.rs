@@ -47,8 +47,11 @@ pub trait LevelFade<T: Real, const N: usize> {
     /// A mode switch handed `received` \[J\] of kinetic energy to this level:
     /// its local tank pays what it holds above `E^min`, with `spring` its
     /// spring what the tank cannot (`x̂_i` moves towards `x_i^d`), and what
-    /// is left is counted as unpaid.
-    fn pay_transfer(&mut self, received: T, spring: bool);
+    /// is left is counted as unpaid and, with `owe` (continuous time), added
+    /// to the level's debt, which its damping pays back (docs/singularities.md §3);
+    /// with `owe`, kinetic energy handed away (`received < 0`) pays the
+    /// debt back.
+    fn pay_transfer(&mut self, received: T, spring: bool, owe: bool);
 }
 
 impl<T, const N: usize, const M: usize, Tk, Sp> LevelFade<T, N> for TaskLevel<T, N, M, Tk, Sp>
@@ -110,7 +113,12 @@ where
         Some(self.work.level.task.j.tr_mul(&dju))
     }
 
-    fn pay_transfer(&mut self, received: T, spring: bool) {
+    fn pay_transfer(&mut self, received: T, spring: bool, owe: bool) {
+        // Kinetic energy handed away by a level that owes pays its debt
+        // back: it leaves without a port as it came.
+        if owe && received < T::zero() && received.is_finite() {
+            self.state.debt = (self.state.debt + received).max(T::zero());
+        }
         // Nothing received, or kinetic energies beyond the range of `T`
         // (an absurd `q̇`): no bookkeeping to do.
         if !(received > T::zero() && received.is_finite()) {
@@ -152,9 +160,27 @@ where
         } else {
             T::zero()
         };
-        let unpaid = self.state.unpaid_transfer + (rest - given).max(T::zero());
+        let mut left = (rest - given).max(T::zero());
+        let unpaid = self.state.unpaid_transfer + left;
         if unpaid.is_finite() {
             self.state.unpaid_transfer = unpaid;
+        }
+        if !owe {
+            return;
+        }
+        // Owed: what the tank holds below E^min pays first (as a debt of
+        // the booking does, booking.rs), the rest is the level's debt, so
+        // `D_i > 0` only while `E_i = 0`.
+        if let Some(t) = self.state.tank.as_mut() {
+            let e = t.energy();
+            let reserve = left.min(e);
+            if reserve > T::zero() && t.set_energy(e - reserve).is_ok() {
+                left -= reserve;
+            }
+        }
+        let debt = self.state.debt + left;
+        if debt.is_finite() {
+            self.state.debt = debt;
         }
     }
 }
@@ -430,11 +456,16 @@ where
     /// continuous time and [`Accounting::Euler`]. (The port booking,
     /// [`Accounting::Port`], books `ΔV_i` of the period, so a fall of `V_i`
     /// would come back to the tank as a credit; it makes no claim on `T_i`.)
+    /// In continuous time what neither pays the level owes: the integrated
+    /// tank coordinate carries the debt (`E_i − D_i`, [`super::state`]);
+    /// `step` under [`Accounting::Port`] or [`Accounting::Euler`] makes no
+    /// claim on `T_i` and only counts it.
     fn pay_against(&mut self, before: &[T; MAX_LEVELS], period: Option<T>) {
         let spring = period.is_none() || self.accounting == Accounting::Euler;
+        let owe = period.is_none();
         self.levels.each(|i, l| {
             if let Some(b) = before.get(i) {
-                l.pay_transfer(l.kinetic() - *b, spring);
+                l.pay_transfer(l.kinetic() - *b, spring, owe);
             }
         });
     }

@@ -265,7 +265,11 @@ where
                     })?;
                 let flow = match period {
                     Some(h) => tank.plan(self.work.p0, self.work.p1, h)?,
-                    None => tank.evaluate(tank.energy(), self.work.p0, self.work.p1),
+                    // At the integrated coordinate `E_i − D_i`: a level in
+                    // debt has `β = 0` whatever `E^min` (docs/singularities.md §3).
+                    None => {
+                        tank.evaluate(tank.energy() - self.state.debt, self.work.p0, self.work.p1)
+                    }
                 };
                 (flow.beta, Some(flow))
             }

@@ -137,6 +137,7 @@ pub(super) struct Ledger<T: Real, const M: usize> {
     pub(super) xhat: SVector<T, M>,
     pub(super) unpaid_transfer: T,
     pub(super) spring_payment: T,
+    pub(super) debt: T,
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp>
@@ -194,6 +195,7 @@ where
                     tank: None,
                     xhat: SVector::zeros(),
                     unpaid_transfer: T::zero(),
+                    debt: T::zero(),
                     spring_payment: T::zero(),
                 },
             },

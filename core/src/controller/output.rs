@@ -57,12 +57,17 @@ pub struct LevelDiagnostics<T> {
     /// i.e. only once `σ_1 = 0` ([`Self::spring_scale`]; docs/tanks.md §9,
     /// "Level 1").
     pub unpaid: T,
-    /// What the level owes after this cycle's booking \[J\] (≥ 0; sampled
-    /// mode with a local tank): unpaid debits not yet paid back. Its next
-    /// credits pay it before they fill the tank, and while it is positive
-    /// the level damps itself harder to pay it (`τ_d,i`, docs/tanks.md §9,
-    /// "An empty tank"), so `S_i − debt` never rises. Positive only while
-    /// the tank is empty.
+    /// What the level owes \[J\] (≥ 0; a level with a local tank): in
+    /// sampled mode after this cycle's booking, the unpaid debits not yet
+    /// paid back; its next credits pay it before they fill the tank, and
+    /// while it is positive the level damps itself harder to pay it
+    /// (`τ_d,i`, docs/tanks.md §9, "A debt, and the damping that pays
+    /// it"). In continuous time, the kinetic energy mode switches handed it
+    /// unpaid ([`Self::unpaid_transfer`]), carried in the state as `E_i −
+    /// D_i` and paid back by the level's own damping (`Ė_i = p0_i`, `β_i =
+    /// 0`) and by kinetic energy later switches take away
+    /// (docs/singularities.md §3). Either way `S_i − debt` never rises.
+    /// Positive only while the tank is empty.
     pub debt: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
     /// torque limits let through (1 without limits).

@@ -17,16 +17,20 @@ pub trait LevelState<T: Real, const N: usize> {
     /// Number of state entries (`m_i` for `x̂_i` if the level uses a tank, plus one for a local tank).
     fn state_len(&self) -> usize;
 
-    /// Writes the state `(x̂_i, E_i)` into `out` (length [`Self::state_len`]).
+    /// Writes the state `(x̂_i, E_i − D_i)` into `out` (length
+    /// [`Self::state_len`]): a local tank's entry is its energy less the
+    /// level's debt (one of the two is 0).
     fn read_state(&self, out: &mut [T]);
 
-    /// Reads the state from `s`; the tank energy is clamped into `[0, E^max]`.
+    /// Reads the state from `s`: a non-negative tank entry is the energy
+    /// (clamped to `E^max`), a negative one the level's debt on an empty tank.
     fn write_state(&mut self, s: &[T]) -> Result<(), Error>;
 
     /// Writes the rates `(x̂̇_i, Ė_i)` of the last evaluation into `out`.
     fn read_rates(&self, out: &mut [T]);
 
-    /// Clamps the tank energy in a state chunk into `[0, E^max]`.
+    /// Clamps the tank entry of a state chunk to at most `E^max` (below 0
+    /// it is a debt, kept).
     fn project_state(&self, s: &mut [T]);
 
     /// Writes the level's switching functions of the last evaluation into
@@ -66,7 +70,7 @@ where
             *o = *v;
         }
         if let (Some(t), Some(o)) = (self.state.tank.as_ref(), out.get_mut(M)) {
-            *o = t.energy();
+            *o = t.energy() - self.state.debt;
         }
     }
 
@@ -82,8 +86,9 @@ where
             *x = *v;
         }
         if let (Some(t), Some(e)) = (self.state.tank.as_mut(), s.get(M)) {
-            let clamped = e.max(T::zero()).min(t.params().e_max());
-            t.set_energy(clamped)?;
+            let zero = T::zero();
+            t.set_energy(e.max(zero).min(t.params().e_max()))?;
+            self.state.debt = (-*e).max(zero);
         }
         self.state.xhat = xhat;
         self.state.prev_motion = None;
@@ -104,7 +109,7 @@ where
 
     fn project_state(&self, s: &mut [T]) {
         if let (Some(t), Some(e), true) = (self.state.tank.as_ref(), s.get_mut(M), self.uses_tank) {
-            *e = e.max(T::zero()).min(t.params().e_max());
+            *e = e.min(t.params().e_max());
         }
     }
 
@@ -113,6 +118,11 @@ where
         let tank = self.state.tank.as_ref().filter(|_| self.uses_tank);
         if let Some(t) = tank {
             n = t.switching(out);
+            // At the integrated coordinate `E_i − D_i` (the debt is owed
+            // before the tank refills).
+            for o in out.iter_mut().take(n) {
+                *o -= self.state.debt;
+            }
         }
         let arg = if self.uses_tank {
             &self.state.xhat
@@ -194,9 +204,12 @@ where
     /// Sets the controller state from `s` (layout of [`Controller::state`]).
     /// Non-finite values are rejected and nothing changes.
     ///
-    /// Tank energies outside `[0, E^max]` are clamped for the evaluation, which
-    /// gives the same rates as the unclamped value (at or above `E^max` the
-    /// valve is open for inflow, at or below `0 ≤ E^min` the clutch is
+    /// A local tank's entry is `E_i − D_i`: a negative value is the level's
+    /// debt on an empty tank (docs/singularities.md §3), paid back by the
+    /// level's damping before the tank refills. Tank energies above
+    /// `E^max` (and a global tank's below 0) are clamped for the evaluation,
+    /// which gives the same rates as the unclamped value (at or above `E^max`
+    /// the valve is open for inflow, at or below `0 ≤ E^min` the clutch is
     /// disengaged). An integrator stage may step past the limits by its
     /// truncation error; after each *accepted* step the integrator must apply
     /// [`Controller::project_state`] to its own state, or the energy it
@@ -222,11 +235,14 @@ where
         Ok(())
     }
 
-    /// Projects an integrated state onto the admissible set: every tank energy
-    /// clamped into `[0, E^max]` — in continuous time the valve (21) makes
-    /// `E ≤ E^max` exact and the clutch (15) keeps `E ≥ 0`, so the clamp only
-    /// removes the integrator's overshoot at those switches (and dissipates it,
-    /// as the valve would). Call it after every accepted integration step.
+    /// Projects an integrated state onto the admissible set: every tank entry
+    /// clamped to at most `E^max`, the global tank's also to at least 0 — in
+    /// continuous time the valve (21) makes `E ≤ E^max` exact and the clutch
+    /// (15) keeps `E ≥ 0`, so the clamp only removes the integrator's
+    /// overshoot at those switches (and dissipates it, as the valve would).
+    /// A local tank's entry below 0 is kept: it is the level's debt
+    /// (`E_i − D_i`), and an overshoot below 0 is owed, not forgiven.
+    /// Call it after every accepted integration step.
     pub fn project_state(&self, s: &mut [T]) -> Result<(), Error> {
         self.check_len(s.len())?;
         let (chunks, at) = self.layout();
@@ -275,8 +291,9 @@ where
     /// [`MAX_SWITCHES`](super::MAX_SWITCHES), fewer if `out` is shorter); returns how many.
     ///
     /// Order: per level (highest priority first) that uses a local tank
-    /// `E_i − E_i^min`, `E_i − E_i^max` and, for a clutch ramp `δ > 0`,
-    /// `E_i − (E_i^min + δ)` \[J\] (clutch (15), valve (21), end of the ramp);
+    /// `ℓ_i − E_i^min`, `ℓ_i − E_i^max` and, for a clutch ramp `δ > 0`,
+    /// `ℓ_i − (E_i^min + δ)` \[J\] at its state entry `ℓ_i = E_i − D_i`
+    /// (clutch (15), valve (21), end of the ramp);
     /// then, for a level whose spring has a switch ([`Spring::switching`]),
     /// its value in the units of `x_i` (e.g. `x̂_5 − x_5^d` of the one-sided
     /// spring of Table I level 5, evaluated at `x̂_i` on tank levels, else at
