@@ -516,6 +516,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "fade_band": opts.fade,
         "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
         "worst_unpaid_transfer_local_J": tally.worst_unpaid,
+        "worst_debt_local_J": tally.worst_debt,
         "seconds": start.elapsed().as_secs_f64(),
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -693,6 +694,15 @@ fn report(runs: &[Done]) {
             fmt_list(&f.level_energy_generated),
             fmt_list(&f.final_task_error)
         );
+        // What the levels owe: net of it their storages do not rise.
+        if f.max_debt.iter().any(|&d| d > 0.0) {
+            println!(
+                "{:>9}  level rises net of what they owe {} J (largest debts {} J)",
+                "",
+                fmt_list(&f.level_net_rise),
+                fmt_list(&f.max_debt)
+            );
+        }
         // Sampled mode: what the measured booking could not charge to a tank.
         if f.unpaid_booked.iter().any(|&u| u > 0.0) || f.unpaid_booked_global > 0.0 {
             println!(

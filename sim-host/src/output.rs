@@ -65,6 +65,12 @@ pub struct Figures {
     pub energy_generated: f64,
     /// Largest rise of each `S_i` \[J\].
     pub level_energy_generated: Vec<f64>,
+    /// Largest rise of each `S_i − D_i`, the storage net of what the level
+    /// owes \[J\] (local tanks; equal to the above where nothing is owed;
+    /// docs/singularities.md §3, docs/tanks.md §9 "A debt").
+    pub level_net_rise: Vec<f64>,
+    /// Per level, the largest debt `D_i` of the run \[J\].
+    pub max_debt: Vec<f64>,
     /// `max_t (T_i + V_i)` \[J\].
     pub max_level_energy: Vec<f64>,
     /// Final `‖x_i − x_i^d‖`.
@@ -157,6 +163,8 @@ pub struct Accumulator {
     samples: u64,
     total: Rise,
     level_rise: Vec<Rise>,
+    net_rise: Vec<Rise>,
+    max_debt: Vec<f64>,
     max_level_energy: Vec<f64>,
     final_task_error: Vec<f64>,
     max_deviation: Vec<f64>,
@@ -187,6 +195,8 @@ impl Accumulator {
         let r = x.levels.len();
         if self.samples == 0 {
             self.level_rise = vec![Rise::default(); r];
+            self.net_rise = vec![Rise::default(); r];
+            self.max_debt = vec![0.0; r];
             self.max_level_energy = vec![0.0; r];
             self.final_task_error = vec![f64::NAN; r];
             self.max_deviation = vec![0.0; r];
@@ -220,6 +230,8 @@ impl Accumulator {
         }
         for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
             self.level_rise[i].push(x.segment, l.storage);
+            self.net_rise[i].push(x.segment, l.storage - l.debt);
+            self.max_debt[i] = self.max_debt[i].max(l.debt);
             self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
             self.final_task_error[i] = l.task_error;
             self.max_deviation[i] = self.max_deviation[i].max(l.deviation);
@@ -243,6 +255,8 @@ impl Accumulator {
         Figures {
             energy_generated: self.total.value(),
             level_energy_generated: self.level_rise.iter().map(Rise::value).collect(),
+            level_net_rise: self.net_rise.iter().map(Rise::value).collect(),
+            max_debt: self.max_debt.clone(),
             max_level_energy: self.max_level_energy.clone(),
             final_task_error: self.final_task_error.clone(),
             max_deviation: self.max_deviation.clone(),
@@ -276,6 +290,8 @@ impl Figures {
         json!({
             "energy_generated": self.energy_generated,
             "level_energy_generated": self.level_energy_generated,
+            "level_energy_generated_net_of_debt": self.level_net_rise,
+            "max_debt": self.max_debt,
             "max_level_energy": self.max_level_energy,
             "final_task_error": self.final_task_error,
             "max_deviation": self.max_deviation,
@@ -605,6 +621,8 @@ mod tests {
         let mut fig = Figures {
             energy_generated: max_rise(s.iter().map(|x| (x.segment, x.storage))),
             level_energy_generated: vec![],
+            level_net_rise: vec![],
+            max_debt: vec![],
             max_level_energy: vec![],
             final_task_error: vec![],
             max_deviation: vec![],
@@ -635,6 +653,12 @@ mod tests {
         for i in 0..r {
             fig.level_energy_generated
                 .push(max_rise(s.iter().map(|x| (x.segment, x.levels[i].storage))));
+            fig.level_net_rise.push(max_rise(
+                s.iter()
+                    .map(|x| (x.segment, x.levels[i].storage - x.levels[i].debt)),
+            ));
+            fig.max_debt
+                .push(level(i, |x, i| x.levels[i].debt).fold(0.0, f64::max));
             fig.max_level_energy.push(
                 level(i, |x, i| x.levels[i].kinetic + x.levels[i].potential).fold(0.0, f64::max),
             );

@@ -550,8 +550,14 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
         other => bail!("no plots for scenario `{other}`"),
     }
     conditioning(runs, dir, &mut files)?;
-    if sc.mode == Mode::Sampled {
-        unpaid(runs, dir, &mut files)?;
+    // Continuous time: only where a fade switch left something unpaid.
+    let handed = |r: &PlotRun| {
+        r.samples
+            .iter()
+            .any(|s| s.levels.iter().any(|l| l.unpaid_transfer > 0.0))
+    };
+    if sc.mode == Mode::Sampled || runs.iter().any(handed) {
+        unpaid(sc.mode, runs, dir, &mut files)?;
     }
     if sc.joint_limits.is_some() {
         barrier(sc.mode, runs, dir, &mut files)?;
@@ -941,14 +947,18 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
     Ok(())
 }
 
-/// Sampled mode: the energy each tank could not pay, summed since the start
-/// ([`crate::sim::LevelSample::unpaid_total`], docs/tanks.md §9), one panel
-/// per tank controller: a flat zero is a run in which the tank controller
-/// generated nothing; a step shows when and on which level it did. With
-/// local tanks, in a lighter shade, what each level still owes
+/// The energy each tank could not pay, summed since the start, one panel
+/// per tank controller: in sampled mode its debits
+/// ([`crate::sim::LevelSample::unpaid_total`], docs/tanks.md §9), in
+/// continuous time the kinetic energy fade switches handed a local-tank
+/// level unpaid ([`crate::sim::LevelSample::unpaid_transfer`],
+/// docs/singularities.md §3). A flat zero is a run in which the tank
+/// controller generated nothing; a step shows when and on which level it
+/// did. With local tanks, in a lighter shade, what each level still owes
 /// ([`crate::sim::LevelSample::debt`]): it falls back to zero as the
 /// level's damping pays it back (docs/tanks.md §9, "A debt").
-fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+fn unpaid(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+    let sampled = mode == Mode::Sampled;
     let tanked: Vec<&PlotRun> = runs.iter().filter(|r| r.kind != Kind::Classical).collect();
     if tanked.is_empty() {
         return Ok(());
@@ -966,7 +976,11 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
         |root| {
             let area = title_area(
                 &root,
-                "Debits no tank could pay, summed since the start; light: what is still owed, paid back by damping (grey: steps)",
+                if sampled {
+                    "Debits no tank could pay, summed since the start; light: still owed, paid back by damping (grey: steps)"
+                } else {
+                    "Kinetic energy fade switches left unpaid, summed since the start; light: still owed (grey: steps)"
+                },
             )?;
             for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
                 let first = run.samples.first();
@@ -977,7 +991,7 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                     .map(|s| s.levels.iter().enumerate())
                     .into_iter()
                     .flatten()
-                    .filter(|(i, l)| l.tank.is_some() || *i == 0)
+                    .filter(|(i, l)| l.tank.is_some() || (sampled && *i == 0))
                     .map(|(i, l)| Line {
                         name: if l.tank.is_some() {
                             format!("level {}", i + 1)
@@ -985,7 +999,11 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                             format!("level {} (no tank)", i + 1)
                         },
                         color: color(i),
-                        points: series(&run.samples, |s| s.levels[i].unpaid_total),
+                        points: if sampled {
+                            series(&run.samples, |s| s.levels[i].unpaid_total)
+                        } else {
+                            series(&run.samples, |s| s.levels[i].unpaid_transfer)
+                        },
                     })
                     .collect();
                 // What the local-tank levels still owe (lighter shade).
@@ -1001,7 +1019,7 @@ fn unpaid(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
                     })
                     .collect();
                 lines.extend(owed);
-                if global {
+                if global && sampled {
                     lines.push(Line {
                         name: "global tank".into(),
                         color: color(lines.len()),
