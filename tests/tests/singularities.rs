@@ -436,3 +436,37 @@ fn passes_with_a_band(c: &Case) {
     );
     assert!(ratio < 25.0, "seed {seed} {kind:?}: torque ratio {ratio}");
 }
+
+/// Level 1 has no tank: in sampled mode its spring softens by what its
+/// storage gains (docs/tanks.md §9, "Level 1"), and on planar campaign
+/// seeds 4 and 13 (band `[1e-2, 5e-2]`, local tanks, 1 kHz) the spring had
+/// softened to `σ_1 = 0` and level 1 then rose by 0.34 and 0.51 J. What
+/// it cannot pay it now owes, and damps itself harder until it has paid it
+/// back: its storage rises by at most 1e-2 J, and its storage net of the
+/// debt not at all.
+#[test]
+fn level_1_pays_back_what_its_spring_cannot() {
+    for seed in [4, 13] {
+        let mut c = case(seed, Kind::LocalTanks, Some(BAND));
+        c.scenario.mode = Mode::Sampled;
+        let (s, r) = samples(&c);
+        assert!(r.is_ok(), "seed {seed}: {r:?}");
+        let rise = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.levels[0].storage)));
+        let net = phic_sim::output::max_rise(
+            s.iter()
+                .map(|x| (x.segment, x.levels[0].storage - x.levels[0].debt)),
+        );
+        let owed = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
+        let sigma = s
+            .iter()
+            .map(|x| x.levels[0].spring_scale)
+            .fold(1.0, f64::min);
+        println!("seed {seed}: level 1 rise {rise:.3e} J, net {net:.3e} J, largest debt {owed:.3e} J, min σ₁ {sigma}");
+        assert_eq!(
+            sigma, 0.0,
+            "seed {seed}: level 1's spring never ran out: the test shows nothing"
+        );
+        assert!(rise <= 1e-2, "seed {seed}: level 1 rose by {rise} J");
+        assert!(net <= 1e-12, "seed {seed}: S_1 − D_1 rose by {net} J");
+    }
+}
