@@ -1006,12 +1006,13 @@ fn unpaid(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> 
                         },
                     })
                     .collect();
-                // What the local-tank levels still owe (lighter shade).
+                // What the local-tank levels (and, sampled, level 1) still
+                // owe (lighter shade).
                 let owed: Vec<Line> = first
                     .map(|s| s.levels.iter().enumerate())
                     .into_iter()
                     .flatten()
-                    .filter(|(_, l)| l.tank.is_some())
+                    .filter(|(i, l)| l.tank.is_some() || (sampled && *i == 0))
                     .map(|(i, _)| Line {
                         name: format!("level {} owes", i + 1),
                         color: lighter(color(i)),

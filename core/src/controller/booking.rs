@@ -209,13 +209,26 @@ where
             // Level 1: S_1 = T_1 + σ_1 V_1 changed by port + leak (Storage;
             // Port: σ_1 V_1 + W_1 by port), and no tank pays it: its spring
             // softens by as much (docs/tanks.md §9, "Level 1").
-            let (debit, rest) = match accounting {
+            let (mut debit, mut rest) = match accounting {
                 Accounting::Storage => (port + leak, delivered - v_prev + leak),
                 _ => (port, delivered - v_prev),
             };
+            // A loss pays what the level owes first, as a tank level's
+            // credit does; the rest of it gives the spring back its share.
+            let mut owed = self.state.debt;
+            if debit < zero && owed > zero {
+                let repaid = owed.min(-debit);
+                debit += repaid;
+                rest += repaid;
+                owed -= repaid;
+            }
             let (given, unpaid) = self.spring_softens(debit, rest);
             self.work.booking.spring = given;
             self.work.booking.unpaid = unpaid;
+            // What its spring could not pay (`σ_1 = 0`), level 1 owes, and
+            // its damping pays it back (docs/tanks.md §9, "Level 1").
+            let sum = owed + unpaid;
+            self.work.booking.debt = if sum.is_finite() { sum } else { owed };
             return Ok((zero, zero));
         }
         if let Some(tank) = self.state.tank.as_ref() {

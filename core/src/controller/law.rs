@@ -310,13 +310,25 @@ where
                 self.work.force = -g - damping;
             }
             self.work.torque = self.work.level.projected_torque(&self.work.force);
-            // A local tank level in debt pays it back (booking.rs).
+            // A level in debt pays it back (booking.rs): a local tank level,
+            // and level 1 (no tank) under local tanks, each at the rate of
+            // its own damping `p0_i` (level 1: `ẋ_1ᵀ D_1 ẋ_1`). Under the
+            // global tank level 1 only owes (docs/tanks.md §9, "Level 1").
             let debt = self.work.booking.debt;
-            if let (Some(held), Clutch::Local { .. }, true) = (held, clutch, debt > T::zero()) {
-                let level = &self.work.level;
-                let p0 = self.work.p0;
-                self.work.torque +=
-                    super::booking::debt_damping(level, held.mass, debt, p0, held.h);
+            if let (Some(held), true) = (held, debt > T::zero()) {
+                let p0 = match clutch {
+                    Clutch::Local { .. } => Some(self.work.p0),
+                    Clutch::None if self.under_tanks && global.is_none() => {
+                        let xd = self.work.level.xdot();
+                        Some(xd.dot(&(self.work.damping_matrix * xd)))
+                    }
+                    _ => None,
+                };
+                if let Some(p0) = p0 {
+                    let level = &self.work.level;
+                    self.work.torque +=
+                        super::booking::debt_damping(level, held.mass, debt, p0, held.h);
+                }
             }
         } else {
             self.work.xhat_dot.fill(T::zero());

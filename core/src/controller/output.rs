@@ -67,7 +67,10 @@ pub struct LevelDiagnostics<T> {
     /// D_i` and paid back by the level's own damping (`Ė_i = p0_i`, `β_i =
     /// 0`) and by kinetic energy later switches take away
     /// (docs/singularities.md §3). Either way `S_i − debt` never rises.
-    /// Positive only while the tank is empty.
+    /// Positive only while the tank is empty. Level 1 (no tank) under a
+    /// tank policy in sampled mode: what its softened spring (`σ_1 = 0`)
+    /// could not pay, paid back by its damping the same way (docs/tanks.md
+    /// §9, "Level 1").
     pub debt: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
     /// torque limits let through (1 without limits).

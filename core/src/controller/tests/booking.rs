@@ -57,6 +57,19 @@ fn booking_checks(
                     b.unpaid,
                     b.potential
                 );
+                // What it could not pay level 1 owes, and only that: its
+                // debt grows by at most the unpaid debit, and net of it
+                // `S_1` never rises (docs/tanks.md §9, "Level 1").
+                prop_assert!(b.debt >= 0.0 && b.debt.is_finite());
+                prop_assert!(b.debt <= a.debt + b.unpaid + tol(scale));
+                if acc == crate::controller::Accounting::Storage {
+                    prop_assert!(
+                        b.storage - b.debt <= a.storage - a.debt + tol(scale + a.debt),
+                        "level 1: S − debt {} -> {}",
+                        a.storage - a.debt,
+                        b.storage - b.debt
+                    );
+                }
             } else {
                 prop_assert_eq!(b.unpaid, 0.0);
             }
@@ -222,6 +235,7 @@ proptest! {
                     // up: this period's unpaid rest must still be reported
                     // exactly (found by the fuzz target).
                     let l = ctl.levels_mut();
+                    l.0.state.debt = 10f64.powf(rng.uniform(0.0, 300.0));
                     l.2.state.debt = 10f64.powf(rng.uniform(0.0, 300.0));
                     l.4.state.debt = 10f64.powf(rng.uniform(0.0, 300.0));
                 }
