@@ -129,3 +129,53 @@ fn fallback_torque_is_gravity_plus_joint_damping() {
     assert!((qd.dot(&(tau - g)) + 2.0 * qd.norm_squared()).abs() < 1e-12);
     assert_eq!(fallback_torque(&g, &qd, 0.0), g);
 }
+
+/// Found by the fuzz target (`fuzz/corpus/controller/global-spring-rounding`):
+/// under the global tank with torque limits that scale every level to 0,
+/// a joint sample 1.5e22 rad away moves `x̂_2` so far in one commit that
+/// `V_2` reaches 1.2e41 J. The empty global tank's springs then give that
+/// up, and what is left (6.6e24 J: the rounding of 1.2e41) was formed as
+/// `owed − given`, which rounded to 0: `Σ_{i≥2} (T_i + V_i) + E_g` rose
+/// from 3.1 J to 6.6e24 J with nothing reported. What is left must be
+/// formed from the potentials after the payment and reported.
+#[test]
+fn what_the_global_springs_leave_unpaid_is_reported_at_any_scale() {
+    let model = planar_model();
+    let mut ctl = planar(Kind::GlobalTank);
+    ctl.reset(&model, &paper::planar_q0()).expect("reset");
+    ctl.set_accounting(crate::controller::Accounting::Storage);
+    let max = SVector::<f64, 6>::from([4.14452303e-316, 0.0, 0.0, 1.61895e-319, 0.0, 0.0]);
+    let limits = crate::controller::TorqueLimits::new(max, None).expect("limits");
+    ctl.set_torque_limits(Some(limits));
+    let q = SVector::<f64, 6>::from([
+        0.25,
+        -1.538e22,
+        37.0 / 32.0,
+        -87.0 / 32.0,
+        -87.0 / 32.0,
+        0.0,
+    ]);
+    let qd = SVector::<f64, 6>::zeros();
+    let storage = |d: &crate::controller::Diagnostics<f64>| -> f64 {
+        let levels: f64 = d
+            .levels()
+            .iter()
+            .skip(1)
+            .map(|l| l.kinetic + l.potential)
+            .sum();
+        levels + d.global.map_or(0.0, |g| g.energy)
+    };
+    ctl.step(&model, &q, &qd).expect("step");
+    let mut prev = ctl.output().diagnostics;
+    for _ in 0..4 {
+        ctl.step(&model, &q, &qd).expect("step");
+        let now = ctl.output().diagnostics;
+        let unpaid = now.global.map_or(0.0, |g| g.unpaid);
+        let (a, b) = (storage(&prev), storage(&now));
+        assert!(
+            b <= a + unpaid + 1e-9 * (1.0 + a.abs() + b.abs()),
+            "global: {a} -> {b} J, unpaid {unpaid} J"
+        );
+        prev = now;
+    }
+}
