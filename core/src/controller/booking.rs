@@ -21,6 +21,9 @@ pub(super) struct Booking<T> {
     pub(super) spring: T,
     /// `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq`, the barrier's work on the level.
     pub(super) barrier: T,
+    /// The port debit without this cycle's potential, `W_i − V_i^prev`
+    /// (`+ V_i` is the debit): formed apart, as `V_i` may dwarf it.
+    pub(super) port_rest: T,
 }
 
 /// How hard a level in debt may damp itself: per period it removes what it
@@ -87,6 +90,11 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// as for an empty local tank); returns the potential given up \[J\]
     /// (0 on a level without tank or not scaled).
     fn spring_pays_global(&mut self, debt: T) -> T;
+
+    /// Under the global tank, the level's port debit `W_i + V_i − V_i^prev`
+    /// of the last [`Self::settle`] with this cycle's `V_i` after any
+    /// payment of [`Self::spring_pays_global`] (0 on a level without tank).
+    fn global_port(&self) -> T;
 
     /// This cycle's tank flow parts `(p0_i, p1_i)` (after any payment).
     fn flow_parts(&self) -> (T, T);
@@ -202,6 +210,7 @@ where
             }
         };
         let port = delivered + self.work.potential - v_prev;
+        self.work.booking.port_rest = delivered - v_prev;
         if !(port.is_finite() && leak.is_finite()) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
@@ -292,6 +301,14 @@ where
         let given = self.spring_pays(debt);
         self.work.booking.spring += given;
         given
+    }
+
+    fn global_port(&self) -> T {
+        if self.uses_tank {
+            self.work.booking.port_rest + self.work.potential
+        } else {
+            T::zero()
+        }
     }
 
     fn flow_parts(&self) -> (T, T) {

@@ -444,17 +444,18 @@ where
                 self.barrier_pending = unpaid;
             }
             if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
-                let debit = match self.accounting {
+                let kinetic = match self.accounting {
                     Accounting::Storage => {
                         // The global tank pays e_b, netted with the leak.
                         let net = match barrier_booking {
                             Some((_, e)) => leak + e,
                             None => leak,
                         };
-                        port + net.max(T::zero())
+                        net.max(T::zero())
                     }
-                    _ => port,
+                    _ => T::zero(),
                 };
+                let debit = port + kinetic;
                 let mut booked = *g;
                 self.global_unpaid = booked.settle(debit)?.unpaid;
                 self.global_settled = Some(booked);
@@ -472,6 +473,18 @@ where
                         }
                         if let Some(l) = self.levels.control(i) {
                             left = (left - l.spring_pays_global(left)).max(T::zero());
+                        }
+                    }
+                    if left < owed {
+                        // What is left, formed again from the potentials
+                        // after the payment: `owed − given` would carry the
+                        // rounding of the potentials before it, which may
+                        // dwarf the rest (as a local tank's rest, booking.rs).
+                        let mut paid_port = T::zero();
+                        self.levels.each(|_, l| paid_port += l.global_port());
+                        let rest = paid_port + kinetic - g.energy();
+                        if rest.is_finite() {
+                            left = rest.max(T::zero());
                         }
                     }
                     self.global_unpaid = left;
