@@ -11,6 +11,13 @@ use phic::Error;
 
 use phic::testing::Rng;
 
+/// A configuration within 0.3 of the start and joint velocities within ±2.
+fn random_state(rng: &mut Rng) -> (SVector<f64, 6>, SVector<f64, 6>) {
+    let q = planar_q0::<f64>() + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.uniform(-1.0, 1.0));
+    let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.uniform(-1.0, 1.0));
+    (q, qd)
+}
+
 #[test]
 fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
     let arm = planar_arm::<f64>().expect("arm");
@@ -24,9 +31,7 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
                 ..PlanarParams::default()
             };
             let mut ctl = planar_controller::<f64>(&p, kind, 1e-3).expect("controller");
-            let q = planar_q0::<f64>()
-                + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.uniform(-1.0, 1.0));
-            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.uniform(-1.0, 1.0));
+            let (q, qd) = random_state(&mut rng);
             ctl.reset(&arm, &q).expect("reset");
             // Random tank levels: some can pay, some cannot.
             let mut s = vec![0.0; ctl.state_len()];
@@ -143,9 +148,7 @@ fn a_level_in_debt_pays_it_back_before_it_tracks() {
         let e_min = p.tanks[1].min;
         let mut ctl = planar_controller::<f64>(&p, Kind::LocalTanks, 1e-3).expect("controller");
         for _ in 0..20 {
-            let q = planar_q0::<f64>()
-                + SVector::<f64, 6>::from_fn(|_, _| 0.3 * rng.uniform(-1.0, 1.0));
-            let qd = SVector::<f64, 6>::from_fn(|_, _| 2.0 * rng.uniform(-1.0, 1.0));
+            let (q, qd) = random_state(&mut rng);
             ctl.reset(&arm, &q).expect("reset");
             let mut s = vec![0.0; ctl.state_len()];
             ctl.state(&mut s).expect("state");
