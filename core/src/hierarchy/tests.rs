@@ -533,7 +533,17 @@ macro_rules! shape_tests {
                                 prop_assert!(rel(&a.jbar, &b.jbar) < 1e-12 && rel(&a.jbar_dot, &b.jbar_dot) < 1e-12);
                                 prop_assert!(rel(&a.p, &b.p) < 1e-12 && relv(&a.kappa, &b.kappa) < 1e-12);
                             }
-                            prop_assert!(relv(&td, &tf) < 1e-12);
+                            // τ_μ combines the inverses of M and of the level
+                            // matrices, so the two paths' roundings differ by up
+                            // to ε·κ(M)·κ_levels (seed 2729823510686671255 of the
+                            // wide shape: 1.4e-12 at κ(M) = 48).
+                            let mass = s.mass(&q);
+                            let ev = mass.clone().symmetric_eigenvalues();
+                            let minv = inv(&mass);
+                            let kappa = d[..d.len() - 1].iter().map(|l| level_cond(l, &minv)).fold(1.0, f64::max);
+                            let tol = (16.0 * f64::EPSILON * (ev.max() / ev.min()) * kappa).max(1e-12);
+                            let r = relv(&td, &tf);
+                            prop_assert!(r < tol, "τ_μ: {:e} (tolerance {:e})", r, tol);
                         }
                         (Err(a), Err(b)) => prop_assert_eq!(a, b),
                         (a, b) => prop_assert!(false, "dense {:?} vs selection {:?}", a.err(), b.err()),
