@@ -234,8 +234,9 @@ where
             let (given, unpaid) = self.spring_softens(debit, rest);
             self.work.booking.spring = given;
             self.work.booking.unpaid = unpaid;
-            // What its spring could not pay (`σ_1 = 0`), level 1 owes, and
-            // its damping pays it back (docs/tanks.md §9, "Level 1").
+            // What its spring could not pay (`σ_1 = 0`), level 1 owes: its
+            // losses pay it back, under local tanks also its extra damping
+            // (`finish`; docs/tanks.md §9, "Level 1").
             let sum = owed + unpaid;
             self.work.booking.debt = if sum.is_finite() { sum } else { owed };
             return Ok((zero, zero));
