@@ -230,6 +230,45 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
     }
 }
 
+/// Planar campaign sets whose arm, sampled at 1 kHz under the global tank,
+/// sweeps through singular configurations of levels 3 and 4 within a few
+/// periods (seed 19: `c₄` 0.73 → 0.015 in 4 ms at a kinetic energy of
+/// 10 J). There the held decoupling torque turns `q̇` by more than the
+/// period can follow: its work `w = ½ h² τ_μᵀ M⁻¹ τ_μ` exceeded the kinetic
+/// energy `T` itself, which no damping along `M q̇` can remove, and seeds
+/// 19 and 23 ran away (storage 6e35 J and 2.4e3 J) while 20 and 24
+/// generated 11 J and 1.6 J (all of it reported unpaid). Local tanks passed
+/// them. Claim: under the global tank they complete, the total storage
+/// rises by no more than level 1 (no tank) reports it gained plus 1e-5 J,
+/// and the torque stays within 30 × its start transient.
+const FAST_CROSSING_SEEDS: [u64; 4] = [19, 20, 23, 24];
+
+#[test]
+fn the_global_tank_sampled_passes_fast_crossings() {
+    for seed in FAST_CROSSING_SEEDS {
+        let mut c = case(seed, Kind::GlobalTank, Some(BAND));
+        c.scenario.mode = Mode::Sampled;
+        let (s, r) = samples(&c);
+        let mut acc = phic_sim::output::Accumulator::default();
+        s.iter().for_each(|x| acc.push(x));
+        let f = acc.figures();
+        let s1 = f.level_energy_generated[0];
+        let start: Vec<Sample> = s.iter().take_while(|x| x.t <= 0.1).cloned().collect();
+        let ratio = peak_torque(&s) / peak_torque(&start);
+        println!(
+            "seed {seed}: total rise {:.3e} J, level-1 rise {s1:.3e} J, torque peak {ratio:.1} × the start",
+            f.energy_generated
+        );
+        assert!(r.is_ok(), "seed {seed}: {r:?}");
+        assert!(
+            f.energy_generated <= s1 + 1e-5,
+            "seed {seed}: total rise {} J beyond level 1's {s1} J",
+            f.energy_generated
+        );
+        assert!(ratio < 30.0, "seed {seed}: torque peak {ratio} × the start");
+    }
+}
+
 /// Panda campaign seeds whose random reference drives level 2 (the elbow
 /// joint) into an algorithmic singularity (found by
 /// `phic-sim campaign --cases 90 --seed 100 --duration 3`).
