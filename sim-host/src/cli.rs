@@ -703,6 +703,13 @@ fn report(runs: &[Done]) {
                 fmt_list(&f.max_debt)
             );
         }
+        // Sampled mode: where the period could not follow the decoupling.
+        if f.decoupling_limited.0 > 0 {
+            println!(
+                "{:>9}  decoupling held in part in {} samples (down to {:.3} of τ_μ)",
+                "", f.decoupling_limited.0, f.decoupling_limited.1
+            );
+        }
         // Sampled mode: what the measured booking could not charge to a tank.
         if f.unpaid_booked.iter().any(|&u| u > 0.0) || f.unpaid_booked_global > 0.0 {
             println!(

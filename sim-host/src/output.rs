@@ -110,6 +110,9 @@ pub struct Figures {
     /// alone (sampled mode; [`Sample::clamped_joints`] > 0), and the first
     /// such time \[s\].
     pub clamped: (u64, Option<f64>),
+    /// Samples in which `step` held less than the whole `τ_μ`
+    /// ([`Sample::decoupling_scale`] < 1), and the smallest share held.
+    pub decoupling_limited: (u64, f64),
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -179,6 +182,7 @@ pub struct Accumulator {
     unpaid_booked_global: f64,
     joint_range: Vec<[f64; 2]>,
     clamped: (u64, Option<f64>),
+    decoupling_limited: (u64, f64),
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -224,6 +228,11 @@ impl Accumulator {
         self.unpaid_booked_global = x.global_unpaid_total;
         if x.clamped_joints > 0 {
             self.clamped = (self.clamped.0 + 1, self.clamped.1.or(Some(x.t)));
+        }
+        if x.decoupling_scale < 1.0 {
+            let (n, least) = self.decoupling_limited;
+            let least = if n == 0 { 1.0 } else { least };
+            self.decoupling_limited = (n + 1, least.min(x.decoupling_scale));
         }
         for (range, q) in self.joint_range.iter_mut().zip(&x.q) {
             *range = [range[0].min(*q), range[1].max(*q)];
@@ -271,6 +280,10 @@ impl Accumulator {
             unpaid_booked_global: self.unpaid_booked_global,
             joint_range: self.joint_range.clone(),
             clamped: self.clamped,
+            decoupling_limited: match self.decoupling_limited {
+                (0, _) => (0, 1.0),
+                limited => limited,
+            },
         }
     }
 }
@@ -307,6 +320,8 @@ impl Figures {
             "joint_range": self.joint_range,
             "clamped_samples": self.clamped.0,
             "first_clamp_t": self.clamped.1,
+            "decoupling_limited_samples": self.decoupling_limited.0,
+            "min_decoupling_scale": self.decoupling_limited.1,
         })
     }
 }
@@ -390,6 +405,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
         "S[J]",
         "unpaid_global[J]",
         "decoupling_hold[J]",
+        "decoupling_scale",
     ] {
         header.push(name.into());
     }
@@ -473,6 +489,7 @@ impl CsvStream {
         row.push(f(x.storage));
         row.push(f(x.global_unpaid));
         row.push(f(x.decoupling_hold));
+        row.push(f(x.decoupling_scale));
         if let Some((v, p)) = x.barrier {
             row.push(f(v));
             row.push(f(p));
@@ -647,6 +664,10 @@ mod tests {
             clamped: (
                 s.iter().filter(|x| x.clamped_joints > 0).count() as u64,
                 s.iter().find(|x| x.clamped_joints > 0).map(|x| x.t),
+            ),
+            decoupling_limited: (
+                s.iter().filter(|x| x.decoupling_scale < 1.0).count() as u64,
+                s.iter().map(|x| x.decoupling_scale).fold(1.0, f64::min),
             ),
         };
         let last_seg = s.last().map_or(0, |x| x.segment);

@@ -170,6 +170,10 @@ pub struct Sample {
     /// the coming period, which `step` removes \[J\]
     /// (`phic::controller::Diagnostics::decoupling_hold`; 0 in continuous mode).
     pub decoupling_hold: f64,
+    /// The fraction of `τ_μ` that `step` held: below 1 where the period
+    /// could not follow the turn of the full `τ_μ`
+    /// (`phic::controller::Diagnostics::decoupling_scale`; 1 in continuous mode).
+    pub decoupling_scale: f64,
     /// Joint-limit barrier: `(V_b [J], q̇ᵀ τ_b [W])`, if one is set
     /// (`V_b` is part of `storage`).
     pub barrier: Option<(f64, f64)>,
@@ -240,6 +244,7 @@ impl Sample {
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
             global_unpaid_total: 0.0,
             decoupling_hold: d.decoupling_hold,
+            decoupling_scale: d.decoupling_scale,
             barrier: d.barrier.map(|b| (b.potential, b.power)),
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
             barrier_reserve: d.barrier.map_or(0.0, |b| b.reserve),

@@ -510,10 +510,21 @@ where
             }),
             None => None,
         };
-        let mut torque = self.dynamics.gravity + self.hierarchy.tau_mu();
         // Under zero-order hold the springs act at their own
-        // force's midpoint (hold.rs).
+        // force's midpoint, and the held τ_μ, which lengthens q̇ by
+        // ½ h² τ_μᵀ M⁻¹ τ_μ, is compensated and limited to the turn the
+        // period can follow (hold.rs).
         let held = period.filter(|_| self.compensates_hold());
+        let hold = match held {
+            Some(h) => self.hold_compensation(qd, h)?,
+            None => super::hold::HoldCompensation {
+                damping: SVector::zeros(),
+                work: T::zero(),
+                scale: T::one(),
+            },
+        };
+        let tau_mu = self.hierarchy.tau_mu() * hold.scale;
+        let mut torque = self.dynamics.gravity + tau_mu;
         let chol = self.hierarchy.mass_cholesky();
         let mass = &self.dynamics.mass;
         self.levels.try_each(|_, l| {
@@ -523,13 +534,8 @@ where
         })?;
         self.free_damping = self.free_motion_damping();
         torque += self.free_damping;
-        // The held τ_μ lengthens q̇ by ½ h² τ_μᵀ M⁻¹ τ_μ (hold.rs).
-        let (hold_damping, decoupling_hold) = match held {
-            Some(h) => self.hold_compensation(qd, h)?,
-            None => (SVector::zeros(), T::zero()),
-        };
-        self.hold_damping = hold_damping;
-        torque += hold_damping;
+        self.hold_damping = hold.damping;
+        torque += hold.damping;
         // Joint-limit barrier (crate::barrier): outside the hierarchy.
         // Held, its spring force is the secant over the period's motion
         // (crate::barrier, docs/joint_limits.md §6).
@@ -548,8 +554,9 @@ where
             potential: T::zero(),
             tanks: T::zero(),
             storage: T::zero(),
-            coriolis_power: qd.dot(self.hierarchy.tau_mu()),
-            decoupling_hold,
+            coriolis_power: qd.dot(&tau_mu),
+            decoupling_hold: hold.work,
+            decoupling_scale: hold.scale,
             barrier: barrier.map(|b| {
                 let mut diag = b.diagnostics();
                 if let Some((work, hold)) = barrier_booking {
@@ -597,7 +604,7 @@ where
         self.output = Output {
             torque,
             gravity: self.dynamics.gravity,
-            tau_mu: *self.hierarchy.tau_mu(),
+            tau_mu,
             diagnostics: d,
         };
         self.evaluated = true;

@@ -1,6 +1,7 @@
 //! What the zero-order hold changes in `step` (docs/tanks.md §9): the held
 //! spring acts where its own force moves the level by mid-period, and the
-//! held decoupling torque's lengthening of `q̇` is removed.
+//! held decoupling torque's lengthening of `q̇` is removed, and the torque
+//! itself limited where the period cannot follow its turn.
 //!
 //! **The spring at the force's midpoint.** A spring force held over the
 //! period is not the spring's integral: from `x̂` it delivers
@@ -58,6 +59,24 @@
 //! `ω_μ² = τ_μᵀ M⁻¹ τ_μ / 2T`, and couples none: the hierarchy is unchanged.
 //! Its work is negative and belongs to no level's port: it lands in the
 //! levels' kinetic leaks, where the leak of `τ_μ` it cancels lands too.
+//!
+//! **Where the period cannot follow.** The compensation predicts the end
+//! of the period from the held `τ_μ`; it is exact only while the period
+//! resolves the turn, `h ω_μ ≪ 1` (`w/T = (h ω_μ)²`). Where an arm sweeps
+//! through a singular configuration within a few periods (planar campaign
+//! seed 19 at 1 kHz: `c₄` 0.73 → 0.015 in 4 ms at `T` ≈ 10 J), `w` exceeded
+//! `T` itself, which no damping along `M q̇` can remove (`γ = 1` stops the
+//! robot and `h M⁻¹ τ_μ` alone still carries `w > T`). The held `τ_μ` is
+//! then limited to the turn the period can follow,
+//!
+//! ```text
+//! s = min(1, ½ / (h ω_μ)) = min(1, √(T / 4w)),   τ_μ ← s τ_μ,   w ← s² w ≤ ¼ T
+//! ```
+//!
+//! (`Diagnostics::decoupling_scale`; `h ω_μ ≤ ½`, `γ ≤ 0.134`). `s τ_μ` is
+//! still workless at the sample; what the levels then exchange, which the
+//! full `τ_μ` would have kept apart, is in their kinetic leaks, which the
+//! measured booking charges to the tanks like any other.
 //!
 //! **Where.** Both apply in [`Controller::step`] under the tank policies
 //! with a measured booking ([`Accounting::Port`], [`Accounting::Storage`]).
@@ -126,14 +145,13 @@ where
         !matches!(self.policy, Policy::Classical) && self.accounting != Accounting::Euler
     }
 
-    /// The hold compensation `τ_h = −(γ/h) M q̇` of this evaluation and the
-    /// predicted hold work `w = ½ h² τ_μᵀ M⁻¹ τ_μ` \[J\] it removes, from the
-    /// decomposition's `τ_μ` and Cholesky factor of `M` (module doc).
+    /// The hold compensation of this evaluation (module doc), from the
+    /// decomposition's `τ_μ` and Cholesky factor of `M`.
     pub(super) fn hold_compensation(
         &self,
         qd: &SVector<T, N>,
         h: T,
-    ) -> Result<(SVector<T, N>, T), Error> {
+    ) -> Result<HoldCompensation<T, N>, Error> {
         let tau_mu = self.hierarchy.tau_mu();
         let mut a = *tau_mu;
         self.hierarchy.mass_cholesky().solve_mut(&mut a);
@@ -144,6 +162,38 @@ where
         if !(w.is_finite() && kinetic.is_finite()) {
             return Err(Error::NonFinite(Quantity::Torque));
         }
-        Ok((momentum * (-trim(w, kinetic) / h), w.max(T::zero())))
+        let (work, scale) = follow(w.max(T::zero()), kinetic);
+        Ok(HoldCompensation {
+            damping: momentum * (-trim(work, kinetic) / h),
+            work,
+            scale,
+        })
+    }
+}
+
+/// What [`Controller::hold_compensation`] gives one evaluation.
+pub(super) struct HoldCompensation<T: Real, const N: usize> {
+    /// `τ_h = −(γ/h) M q̇` \[N·m\].
+    pub(super) damping: SVector<T, N>,
+    /// The held `s τ_μ`'s work `s² w` \[J\] that `τ_h` removes.
+    pub(super) work: T,
+    /// The fraction `s ∈ [0, 1]` of `τ_μ` that is held.
+    pub(super) scale: T,
+}
+
+/// The largest share of the kinetic energy `T` the held decoupling may add
+/// per period, `w/T = (h ω_μ)² ≤ ¼`: it turns `q̇` (in the metric `M`) by
+/// at most ½ rad (module doc).
+const MOST_TURN_SQUARED: f64 = 0.25;
+
+/// The held decoupling's work `s² w` and scale `s = min(1, √(T / 4w))`
+/// from its unlimited work `w ≥ 0` and the kinetic energy `kinetic` (module
+/// doc; `s = 0` for `w > 0` at rest).
+pub(super) fn follow<T: Real>(w: T, kinetic: T) -> (T, T) {
+    let most = kinetic * nalgebra::convert::<f64, T>(MOST_TURN_SQUARED);
+    if w <= most {
+        (w, T::one())
+    } else {
+        (most, (most / w).sqrt())
     }
 }

@@ -150,6 +150,11 @@ pub struct Diagnostics<T> {
     /// removes with a damping along `M q̇` under the tank policies and a
     /// measured booking (docs/tanks.md §9; 0 where it is not applied).
     pub decoupling_hold: T,
+    /// The fraction `s ∈ [0, 1]` of `τ_μ` that
+    /// [`Controller::step`](super::Controller::step) holds: below 1 where
+    /// the period cannot follow the turn the full `τ_μ` would give `q̇`
+    /// (`h ω_μ > ½`, docs/tanks.md §9); 1 elsewhere and in continuous time.
+    pub decoupling_scale: T,
     /// The joint-limit barrier, if set ([`Controller::set_joint_limits`](super::Controller::set_joint_limits));
     /// its potential is part of [`Diagnostics::storage`].
     pub barrier: Option<crate::barrier::BarrierDiagnostics<T>>,
@@ -208,6 +213,7 @@ impl<T: Real, const N: usize> Default for Output<T, N> {
                 storage: T::zero(),
                 coriolis_power: T::zero(),
                 decoupling_hold: T::zero(),
+                decoupling_scale: T::one(),
                 barrier: None,
                 clamped_joints: 0,
             },
