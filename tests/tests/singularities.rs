@@ -509,3 +509,51 @@ fn level_1_pays_back_what_its_spring_cannot() {
         assert!(net <= 1e-12, "seed {seed}: S_1 − D_1 rose by {net} J");
     }
 }
+
+/// Sampled at 1 kHz (the firmware path), random planar sets of the
+/// campaign (seeds 0–59, band `[1e-2, 5e-2]`; most of them fade a level,
+/// some reach the limit of the held decoupling). Local tanks: every run
+/// completes and no level's storage net of its debt, `S_i − D_i`, rises
+/// (what the measured booking could not charge to a tank the level owes,
+/// docs/tanks.md §9 "A debt"; measured ≤ 2.2e-14 J on seeds 30–329).
+/// Global tank: every run completes and the total storage rises by no more
+/// than the booking reports unpaid (measured on seeds 30–329: 79 of 300
+/// rise by more than 1e-3 J, up to 7.1 J on seed 51, all of it reported;
+/// docs/singularities.md §5).
+#[test]
+fn sampled_random_sets_owe_or_report_what_they_generate() {
+    let (mut worst_local, mut worst_global) = (0.0_f64, 0.0_f64);
+    for seed in 0..60 {
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let mut c = case(seed, kind, Some(BAND));
+            c.scenario.mode = Mode::Sampled;
+            let (s, r) = samples(&c);
+            assert!(r.is_ok(), "seed {seed} {kind:?}: {r:?}");
+            let mut acc = phic_sim::output::Accumulator::default();
+            s.iter().for_each(|x| acc.push(x));
+            let f = acc.figures();
+            if kind == Kind::LocalTanks {
+                for (i, rise) in f.level_net_rise.iter().enumerate() {
+                    assert!(
+                        *rise <= 1e-9,
+                        "seed {seed}: level {} S_i − D_i rose by {rise} J",
+                        i + 1
+                    );
+                    worst_local = worst_local.max(*rise);
+                }
+            } else {
+                let unpaid: f64 = s
+                    .iter()
+                    .map(|x| x.global_unpaid + x.levels.iter().map(|l| l.unpaid).sum::<f64>())
+                    .sum();
+                assert!(
+                    f.energy_generated <= unpaid + 1e-9,
+                    "seed {seed}: total rise {} J > {unpaid} J reported",
+                    f.energy_generated
+                );
+                worst_global = worst_global.max(f.energy_generated);
+            }
+        }
+    }
+    println!("local: worst S_i − D_i rise {worst_local:.3e} J; global: worst total rise {worst_global:.3e} J (reported)");
+}
