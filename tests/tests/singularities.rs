@@ -512,17 +512,16 @@ fn level_1_pays_back_what_its_spring_cannot() {
 
 /// Sampled at 1 kHz (the firmware path), random planar sets of the
 /// campaign (seeds 0–59, band `[1e-2, 5e-2]`; most of them fade a level,
-/// some reach the limit of the held decoupling). Local tanks: every run
-/// completes and no level's storage net of its debt, `S_i − D_i`, rises
-/// (what the measured booking could not charge to a tank the level owes,
-/// docs/tanks.md §9 "A debt"; measured ≤ 2.2e-14 J on seeds 30–329).
-/// Global tank: every run completes and the total storage rises by no more
-/// than the booking reports unpaid (measured on seeds 30–329: 79 of 300
-/// rise by more than 1e-3 J, up to 7.1 J on seed 51, all of it reported;
-/// docs/singularities.md §5).
+/// some reach the limit of the held decoupling). Under both policies every
+/// run completes and the total storage net of what is owed, `S − Σ D`,
+/// never rises: what the measured booking could not charge to a tank is
+/// owed and paid back (docs/tanks.md §9 "A debt"). With local tanks no
+/// level's `S_i − D_i` rises either (measured ≤ 2.2e-14 J on seeds 30–329).
+/// Under the global tank the total rose by up to 7.1 J (seed 51), all of it
+/// reported unpaid but owed by nobody.
 #[test]
-fn sampled_random_sets_owe_or_report_what_they_generate() {
-    let (mut worst_local, mut worst_global) = (0.0_f64, 0.0_f64);
+fn sampled_random_sets_owe_what_they_generate() {
+    let (mut worst_local, mut worst_net) = (0.0_f64, 0.0_f64);
     for seed in 0..60 {
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let mut c = case(seed, kind, Some(BAND));
@@ -532,6 +531,18 @@ fn sampled_random_sets_owe_or_report_what_they_generate() {
             let mut acc = phic_sim::output::Accumulator::default();
             s.iter().for_each(|x| acc.push(x));
             let f = acc.figures();
+            let net = phic_sim::output::max_rise(s.iter().map(|x| {
+                (
+                    x.segment,
+                    x.storage - x.levels.iter().map(|l| l.debt).sum::<f64>(),
+                )
+            }));
+            assert!(
+                net <= 1e-9,
+                "seed {seed} {kind:?}: S − Σ D rose by {net} J (S by {} J)",
+                f.energy_generated
+            );
+            worst_net = worst_net.max(net);
             if kind == Kind::LocalTanks {
                 for (i, rise) in f.level_net_rise.iter().enumerate() {
                     assert!(
@@ -541,19 +552,10 @@ fn sampled_random_sets_owe_or_report_what_they_generate() {
                     );
                     worst_local = worst_local.max(*rise);
                 }
-            } else {
-                let unpaid: f64 = s
-                    .iter()
-                    .map(|x| x.global_unpaid + x.levels.iter().map(|l| l.unpaid).sum::<f64>())
-                    .sum();
-                assert!(
-                    f.energy_generated <= unpaid + 1e-9,
-                    "seed {seed}: total rise {} J > {unpaid} J reported",
-                    f.energy_generated
-                );
-                worst_global = worst_global.max(f.energy_generated);
             }
         }
     }
-    println!("local: worst S_i − D_i rise {worst_local:.3e} J; global: worst total rise {worst_global:.3e} J (reported)");
+    println!(
+        "worst S − Σ D rise {worst_net:.3e} J; local: worst S_i − D_i rise {worst_local:.3e} J"
+    );
 }
