@@ -10,7 +10,7 @@
 //! tank level `S_i` (Storage) or `V_i + E_i + W_i` (Port) does not rise by
 //! more than the reported unpaid debit (≥ 0, finite), net of its debt not at
 //! all (the debt ≥ 0, only while the tank is empty), and the same for the
-//! global tank; on `Err` state and output unchanged.
+//! global tank (its debt too); on `Err` state and output unchanged.
 //! With an arbitrary fade band (docs/singularities.md), arbitrary
 //! configurations carry levels into algorithmic singularities: a faded level
 //! owns no motion and only dissipates, the reported unpaid transfers are
@@ -412,10 +412,33 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
         let (va, ma) = sum(a, false);
         let (vb, mb) = sum(b, true);
         let (before, after) = (va + ga.energy, vb + gb.energy);
+        let mag = ma + mb + ga.energy + gb.energy + ga.debt;
         assert!(
-            after <= before + gb.unpaid + eps * (ma + mb + ga.energy + gb.energy),
+            after <= before + gb.unpaid + eps * mag,
             "global: {before:?} -> {after:?} (unpaid {:?})",
             gb.unpaid
+        );
+        // What it could not pay the global tank owes: only while empty, by
+        // at most the unpaid debit, and net of it the storage never rises.
+        assert!(gb.debt.is_finite() && gb.debt >= T::zero());
+        assert!(
+            gb.debt == T::zero() || gb.energy == T::zero(),
+            "global debt {:?} with E {:?}",
+            gb.debt,
+            gb.energy
+        );
+        assert!(
+            gb.debt <= ga.debt + gb.unpaid + eps * mag,
+            "global debt {:?} -> {:?} (unpaid {:?})",
+            ga.debt,
+            gb.debt,
+            gb.unpaid
+        );
+        assert!(
+            after - gb.debt <= before - ga.debt + eps * mag,
+            "global: S − D {:?} -> {:?}",
+            before - ga.debt,
+            after - gb.debt
         );
     }
 }

@@ -703,6 +703,12 @@ fn report(runs: &[Done]) {
                 fmt_list(&f.max_debt)
             );
         }
+        if f.max_global_debt > 0.0 {
+            println!(
+                "{:>9}  net of every debt the storage rose by {:.3e} J (the global tank owed up to {:.3e} J)",
+                "", f.net_rise, f.max_global_debt
+            );
+        }
         // Sampled mode: where the period could not follow the decoupling.
         if f.decoupling_limited.0 > 0 {
             println!(

@@ -71,6 +71,13 @@ pub struct Figures {
     pub level_net_rise: Vec<f64>,
     /// Per level, the largest debt `D_i` of the run \[J\].
     pub max_debt: Vec<f64>,
+    /// Largest rise of the total storage net of every debt,
+    /// `S − Σ_i D_i − D_g` \[J\] (equal to [`Self::energy_generated`] where
+    /// nothing is owed).
+    pub net_rise: f64,
+    /// The global tank's largest debt `D_g` of the run \[J\] (sampled mode;
+    /// 0 without).
+    pub max_global_debt: f64,
     /// `max_t (T_i + V_i)` \[J\].
     pub max_level_energy: Vec<f64>,
     /// Final `‖x_i − x_i^d‖`.
@@ -168,6 +175,8 @@ pub struct Accumulator {
     level_rise: Vec<Rise>,
     net_rise: Vec<Rise>,
     max_debt: Vec<f64>,
+    net_total: Rise,
+    max_global_debt: f64,
     max_level_energy: Vec<f64>,
     final_task_error: Vec<f64>,
     max_deviation: Vec<f64>,
@@ -224,6 +233,10 @@ impl Accumulator {
         }
         self.samples += 1;
         self.total.push(x.segment, x.storage);
+        let owed: f64 = x.levels.iter().map(|l| l.debt).sum();
+        self.net_total
+            .push(x.segment, x.storage - owed - x.global_debt);
+        self.max_global_debt = self.max_global_debt.max(x.global_debt);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;
         if x.clamped_joints > 0 {
@@ -266,6 +279,8 @@ impl Accumulator {
             level_energy_generated: self.level_rise.iter().map(Rise::value).collect(),
             level_net_rise: self.net_rise.iter().map(Rise::value).collect(),
             max_debt: self.max_debt.clone(),
+            net_rise: self.net_total.value(),
+            max_global_debt: self.max_global_debt,
             max_level_energy: self.max_level_energy.clone(),
             final_task_error: self.final_task_error.clone(),
             max_deviation: self.max_deviation.clone(),
@@ -305,6 +320,8 @@ impl Figures {
             "level_energy_generated": self.level_energy_generated,
             "level_energy_generated_net_of_debt": self.level_net_rise,
             "max_debt": self.max_debt,
+            "energy_generated_net_of_debt": self.net_rise,
+            "max_global_debt": self.max_global_debt,
             "max_level_energy": self.max_level_energy,
             "final_task_error": self.final_task_error,
             "max_deviation": self.max_deviation,
@@ -404,6 +421,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
         "E_global[J]",
         "S[J]",
         "unpaid_global[J]",
+        "debt_global[J]",
         "decoupling_hold[J]",
         "decoupling_scale",
     ] {
@@ -488,6 +506,7 @@ impl CsvStream {
         row.push(x.global_tank.map(f).unwrap_or_default());
         row.push(f(x.storage));
         row.push(f(x.global_unpaid));
+        row.push(f(x.global_debt));
         row.push(f(x.decoupling_hold));
         row.push(f(x.decoupling_scale));
         if let Some((v, p)) = x.barrier {
@@ -640,6 +659,11 @@ mod tests {
             level_energy_generated: vec![],
             level_net_rise: vec![],
             max_debt: vec![],
+            net_rise: max_rise(s.iter().map(|x| {
+                let owed: f64 = x.levels.iter().map(|l| l.debt).sum();
+                (x.segment, x.storage - owed - x.global_debt)
+            })),
+            max_global_debt: s.iter().map(|x| x.global_debt).fold(0.0, f64::max),
             max_level_energy: vec![],
             final_task_error: vec![],
             max_deviation: vec![],

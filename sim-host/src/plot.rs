@@ -954,9 +954,10 @@ fn conditioning(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result
 /// level unpaid ([`crate::sim::LevelSample::unpaid_transfer`],
 /// docs/singularities.md §3). A flat zero is a run in which the tank
 /// controller generated nothing; a step shows when and on which level it
-/// did. With local tanks, in a lighter shade, what each level still owes
-/// ([`crate::sim::LevelSample::debt`]): it falls back to zero as the
-/// level's damping pays it back (docs/tanks.md §9, "A debt").
+/// did. In a lighter shade, what each level still owes
+/// ([`crate::sim::LevelSample::debt`]) and, sampled, the global tank
+/// ([`crate::sim::Sample::global_debt`]): it falls back to zero as the
+/// damping pays it back (docs/tanks.md §9, "A debt").
 fn unpaid(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
     let sampled = mode == Mode::Sampled;
     let tanked: Vec<&PlotRun> = runs.iter().filter(|r| r.kind != Kind::Classical).collect();
@@ -1021,10 +1022,16 @@ fn unpaid(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> 
                     .collect();
                 lines.extend(owed);
                 if global && sampled {
+                    let c = color(lines.len());
                     lines.push(Line {
                         name: "global tank".into(),
-                        color: color(lines.len()),
+                        color: c,
                         points: series(&run.samples, |s| s.global_unpaid_total),
+                    });
+                    lines.push(Line {
+                        name: "global tank owes".into(),
+                        color: lighter(c),
+                        points: series(&run.samples, |s| s.global_debt),
                     });
                 }
                 panel(a, &label(run), "[J]", &lines, &[], &marks)?;

@@ -166,6 +166,9 @@ pub struct Sample {
     pub global_unpaid: f64,
     /// Sampled mode: [`Sample::global_unpaid`] summed since the start \[J\].
     pub global_unpaid_total: f64,
+    /// Sampled mode: what the global tank owes, `D_g` \[J\]
+    /// (`phic::controller::GlobalDiagnostics::debt`; 0 without).
+    pub global_debt: f64,
     /// Sampled mode: kinetic energy the held decoupling torque would add over
     /// the coming period, which `step` removes \[J\]
     /// (`phic::controller::Diagnostics::decoupling_hold`; 0 in continuous mode).
@@ -243,6 +246,7 @@ impl Sample {
             global_tank: d.global.map(|g| g.energy),
             global_unpaid: d.global.map_or(0.0, |g| g.unpaid),
             global_unpaid_total: 0.0,
+            global_debt: d.global.map_or(0.0, |g| g.debt),
             decoupling_hold: d.decoupling_hold,
             decoupling_scale: d.decoupling_scale,
             barrier: d.barrier.map(|b| (b.potential, b.power)),

@@ -518,7 +518,9 @@ fn level_1_pays_back_what_its_spring_cannot() {
 /// owed and paid back (docs/tanks.md §9 "A debt"). With local tanks no
 /// level's `S_i − D_i` rises either (measured ≤ 2.2e-14 J on seeds 30–329).
 /// Under the global tank the total rose by up to 7.1 J (seed 51), all of it
-/// reported unpaid but owed by nobody.
+/// reported unpaid but owed by nobody; now the global tank owes it
+/// (`GlobalDiagnostics::debt`, up to 5.9 J there, paid back by the end of
+/// every run).
 #[test]
 fn sampled_random_sets_owe_what_they_generate() {
     let (mut worst_local, mut worst_net) = (0.0_f64, 0.0_f64);
@@ -534,7 +536,7 @@ fn sampled_random_sets_owe_what_they_generate() {
             let net = phic_sim::output::max_rise(s.iter().map(|x| {
                 (
                     x.segment,
-                    x.storage - x.levels.iter().map(|l| l.debt).sum::<f64>(),
+                    x.storage - x.global_debt - x.levels.iter().map(|l| l.debt).sum::<f64>(),
                 )
             }));
             assert!(
@@ -543,6 +545,13 @@ fn sampled_random_sets_owe_what_they_generate() {
                 f.energy_generated
             );
             worst_net = worst_net.max(net);
+            if kind == Kind::GlobalTank {
+                let end = s.last().map_or(0.0, |x| x.global_debt);
+                assert!(
+                    end <= 1e-9,
+                    "seed {seed}: the global tank still owes {end} J at the end"
+                );
+            }
             if kind == Kind::LocalTanks {
                 for (i, rise) in f.level_net_rise.iter().enumerate() {
                     assert!(

@@ -34,6 +34,13 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// The global tank after booking the last period (step path only).
     pub(super) global_settled: Option<Tank<T>>,
     pub(super) global_unpaid: T,
+    /// What the global tank owes after the last committed booking \[J\]
+    /// (`step` only; docs/tanks.md §9, "A debt"): what neither it nor the
+    /// springs could pay, paid back from what it holds before it pays out.
+    pub(super) global_debt: T,
+    /// The global tank's debt after this evaluation's booking (made
+    /// `global_debt` by the commit of the step).
+    pub(super) global_debt_next: T,
     pub(super) limits: Option<TorqueLimits<T, N>>,
     /// The free-motion damping `τ_f` of the last evaluation (zero unless a
     /// level is faded out, docs/singularities.md §2).
@@ -122,6 +129,8 @@ where
             prev_modes: [true; MAX_LEVELS],
             global_settled: None,
             global_unpaid: T::zero(),
+            global_debt: T::zero(),
+            global_debt_next: T::zero(),
             limits: None,
             free_damping: SVector::zeros(),
             hold_damping: SVector::zeros(),
@@ -266,6 +275,8 @@ where
         if let Some(g) = self.global.as_mut() {
             g.reset();
         }
+        self.global_debt = T::zero();
+        self.global_debt_next = T::zero();
         Ok(())
     }
 
@@ -334,6 +345,7 @@ where
             if let (Some(g), Some(booked)) = (self.global.as_mut(), self.global_settled.take()) {
                 *g = booked;
             }
+            self.global_debt = self.global_debt_next;
         } else if let (Some(g), Some(flow)) = (self.global.as_mut(), self.global_flow.as_ref()) {
             g.commit(flow, h);
         }
@@ -407,6 +419,7 @@ where
         // Sampled mode: book the period that just ended (docs/tanks.md §9).
         self.global_settled = None;
         self.global_unpaid = T::zero();
+        self.global_debt_next = self.global_debt;
         self.barrier_pending = T::zero();
         self.barrier_reserve_next = self.barrier_reserve;
         let mut barrier_booking = None;
@@ -496,6 +509,21 @@ where
                             p1 += b;
                         });
                     }
+                }
+                // What is left the tank owes, and what it holds now pays the
+                // debt first (docs/tanks.md §9, "A debt"), as a local tank.
+                let sum = self.global_debt + self.global_unpaid;
+                let owed = if sum.is_finite() {
+                    sum
+                } else {
+                    self.global_debt
+                };
+                if let Some(booked) = self.global_settled.as_mut() {
+                    let repaid = owed.min(booked.energy());
+                    if repaid > T::zero() {
+                        booked.set_energy(booked.energy() - repaid)?;
+                    }
+                    self.global_debt_next = owed - repaid;
                 }
             }
         }
@@ -591,6 +619,10 @@ where
                 power: flow.power,
                 rate: flow.rate,
                 unpaid: self.global_unpaid,
+                debt: match period {
+                    Some(_) => self.global_debt_next,
+                    None => self.global_debt,
+                },
             });
             d.tanks += g.energy();
             d.storage += g.energy();

@@ -120,6 +120,11 @@ pub struct GlobalDiagnostics<T> {
     pub rate: T,
     /// The part of this cycle's debit the global tank could not pay \[J\] (≥ 0).
     pub unpaid: T,
+    /// What the global tank owes \[J\] (≥ 0; `step` only, docs/tanks.md §9
+    /// "A debt"): its unpaid debits not yet paid back. `D_g > 0` only while
+    /// `E_g = 0`; the total storage net of it, `S − D_g`, does not rise
+    /// through a booking.
+    pub debt: T,
 }
 
 /// Everything a cycle reports.

@@ -185,8 +185,9 @@ where
 
     /// Writes the controller state into `out` (length [`Controller::state_len`]).
     ///
-    /// Layout: per tank level `i` (in order) `x̂_i` followed by `E_i` for a
-    /// local tank; then `E_g` for the global tank.
+    /// Layout: per tank level `i` (in order) `x̂_i` followed by `E_i − D_i`
+    /// for a local tank; then `E_g − D_g` for the global tank (`D` what the
+    /// tank owes, 0 unless it is empty).
     pub fn state(&self, out: &mut [T]) -> Result<(), Error> {
         self.check_len(out.len())?;
         let (chunks, at) = self.layout();
@@ -196,7 +197,7 @@ where
             }
         });
         if let (Some(g), Some(o)) = (self.global.as_ref(), out.get_mut(at)) {
-            *o = g.energy();
+            *o = g.energy() - self.global_debt;
         }
         Ok(())
     }
@@ -206,8 +207,10 @@ where
     ///
     /// A local tank's entry is `E_i − D_i`: a negative value is the level's
     /// debt on an empty tank (docs/singularities.md §3), paid back by the
-    /// level's damping before the tank refills. Tank energies above
-    /// `E^max` (and a global tank's below 0) are clamped for the evaluation,
+    /// level's damping before the tank refills; a negative global entry is
+    /// the global tank's debt (sampled mode: `step` books one; continuous
+    /// time creates none, and its rates are those of an empty tank). Tank
+    /// energies above `E^max` are clamped for the evaluation,
     /// which gives the same rates as the unclamped value (at or above `E^max`
     /// the valve is open for inflow, at or below `0 ≤ E^min` the clutch is
     /// disengaged). An integrator stage may step past the limits by its
@@ -231,6 +234,8 @@ where
         if let (Some(g), Some(e)) = (self.global.as_mut(), s.get(at)) {
             let clamped = e.max(T::zero()).min(g.params().e_max());
             g.set_energy(clamped)?;
+            self.global_debt = (-*e).max(T::zero());
+            self.global_debt_next = self.global_debt;
         }
         Ok(())
     }

@@ -162,6 +162,25 @@ fn booking_checks(
             "global: {before} -> {after} (unpaid {})",
             gb.unpaid
         );
+        // What it could not pay the global tank owes, and only that: the
+        // debt is positive only while the tank is empty, grows by at most
+        // the unpaid debit, and net of it the storage never rises
+        // (docs/tanks.md §9, "A debt").
+        let scale = before.abs() + after.abs() + ga.debt;
+        prop_assert!(gb.debt >= 0.0 && gb.debt.is_finite());
+        prop_assert!(
+            gb.debt == 0.0 || gb.energy == 0.0,
+            "global: debt {} with E_g {}",
+            gb.debt,
+            gb.energy
+        );
+        prop_assert!(gb.debt <= ga.debt + gb.unpaid + tol(scale));
+        prop_assert!(
+            after - gb.debt <= before - ga.debt + tol(scale),
+            "global: S − D_g {} -> {}",
+            before - ga.debt,
+            after - gb.debt
+        );
         // What the global tank cannot pay, the springs of the levels the
         // torque limits scaled give up, the lowest level first: with such a
         // level, an unpaid debit is left only once they hold nothing
@@ -821,5 +840,40 @@ proptest! {
         check_debt_damping(l.0.hierarchy(), &rows_except(&all, 0), &mass, &mut rng)?;
         check_debt_damping(l.1.hierarchy(), &rows_except(&all, 1), &mass, &mut rng)?;
         check_debt_damping(l.2.hierarchy(), &rows_except(&all, 2), &mass, &mut rng)?;
+    }
+}
+
+/// The global tank's debt is its state entry below zero, `E_g − D_g`, as a
+/// local tank's (docs/tanks.md §9, "A debt"): it round-trips through
+/// `set_state` / `state`, the tank then holds nothing, `step` reports the
+/// debt and commits it, and `reset` forgives it with the tank refilled.
+#[test]
+fn the_global_debt_is_the_tank_entry_below_zero() {
+    let model = planar_model();
+    let mut rng = Rng::new(23);
+    for _ in 0..16 {
+        let mut c = planar(Kind::GlobalTank);
+        let (q, qd) = planar_random(&mut rng, &model, &mut c, Kind::GlobalTank, 0.5);
+        let mut s = vec![0.0; c.state_len()];
+        c.state(&mut s).expect("state");
+        let at = s.len() - 1;
+        let debt = rng.uniform(1e-6, 3.0);
+        s[at] = -debt;
+        c.set_state(&s).expect("a debt is a valid state");
+        let mut back = vec![0.0; s.len()];
+        c.state(&mut back).expect("state");
+        assert_eq!(back, s);
+        assert_eq!(c.global_tank().map(Tank::energy), Some(0.0));
+        // The first step after set_state books nothing: the debt stays.
+        let out = *c.step(&model, &q, &qd).expect("step");
+        let g = out.diagnostics.global.expect("global");
+        assert_eq!((g.debt, g.energy), (debt, 0.0));
+        c.state(&mut back).expect("state");
+        assert_eq!(back[at], -debt);
+        c.reset(&model, &q).expect("reset");
+        c.state(&mut back).expect("state");
+        let init = c.global_tank().map(Tank::energy).expect("global");
+        assert!(init > 0.0);
+        assert_eq!(back[at], init);
     }
 }
