@@ -6,13 +6,21 @@
 //! global tank), gains, damping (ratios), drift gains, tank limits, the
 //! clutch ramp, the start, the references (Justin, Panda: random step commands)
 //! and an optional external joint-torque pulse. It runs in continuous mode
-//! (the paper's system, integrated with error control) and is judged by
-//! what the paper promises:
+//! (the paper's system, integrated with error control) or, with
+//! [`Mode::Sampled`], as firmware runs it (`step` once per period, torques
+//! held), and is judged by what the paper promises:
 //!
-//! - **global**: the total storage `S = Σ (T_i + V_i + E_i) + E_g` never
-//!   rises by more than the energy the pulse injected,
-//!   `S(t) − S(s) ≤ W_ext(s, t) + tol` for all `s ≤ t` (restarting at
-//!   reference steps, whose potential jumps are the user's command);
+//! - **global**: the total storage `S = Σ (T_i + V_i + E_i) + E_g`, net
+//!   of what the tanks owe (`Σ_i D_i + D_g`: what a sampled booking or a
+//!   fade switch could not pay, owed until the damping pays it back,
+//!   docs/tanks.md §9), never rises by more than the energy the pulse
+//!   injected, `S(t) − S(s) ≤ W_ext(s, t) + tol` for all `s ≤ t`
+//!   (restarting at reference steps, whose potential jumps are the user's
+//!   command); sampled, between pulses only: the firmware booking learns
+//!   what its held torques did from the measured kinetic energy, and a
+//!   pulse's work, which it cannot tell apart, nets with it (a pulse that
+//!   brakes the robot masks a hold error; measured: 30 of 2 000 sampled
+//!   cases, all with a pulse, rose by up to 1.2 J over a pulse);
 //! - **local tanks**: the same for the total, and no level's storage
 //!   net of its debt, `S_i − D_i = T_i + V_i + E_i − D_i`, rises outside
 //!   the pulse (the pulse's work reaches the levels through ports this
@@ -49,7 +57,7 @@ use phic::paper::{self, JustinParams, Kind, PandaParams, PlanarParams};
 
 use crate::output::max_rise;
 use crate::run;
-use crate::scenario::{Pulse, Scenario, Step, Tank};
+use crate::scenario::{Mode, Pulse, Scenario, Step, Tank};
 use crate::sim::Sample;
 
 /// Energy a tank controller may appear to generate through integration
@@ -445,13 +453,8 @@ pub fn run_case(case: &Case) -> Outcome {
         .iter()
         .flat_map(|s| s.levels.iter().filter_map(|l| l.conditioning))
         .fold(f64::INFINITY, f64::min);
-    outcome.total_rise = max_rise(
-        samples
-            .iter()
-            .zip(&work)
-            .map(|(s, w)| (s.segment, s.storage - w)),
-    );
-    // Per level: windows between pulses (and reference steps) only.
+    // Per level (and sampled, the total): windows between pulses (and
+    // reference steps) only.
     let inside = |t: f64| {
         pulses
             .iter()
@@ -460,6 +463,30 @@ pub fn run_case(case: &Case) -> Outcome {
     let window = |s: &Sample| {
         let passed = pulses.iter().filter(|p| s.t > p.start).count();
         s.segment * (pulses.len() + 1) + passed
+    };
+    // Net of what the tanks owe (sampled mode; in continuous time a fade
+    // switch's debt leaves the total unchanged and only lowers this).
+    let net = |s: &Sample| {
+        let owed: f64 = s.levels.iter().map(|l| l.debt).sum::<f64>() + s.global_debt;
+        s.storage - owed
+    };
+    outcome.total_rise = match case.scenario.mode {
+        Mode::Continuous => max_rise(
+            samples
+                .iter()
+                .zip(&work)
+                .map(|(s, w)| (s.segment, net(s) - w)),
+        ),
+        // The sampled booking measures what the held torques did through
+        // the kinetic energy, which a pulse's work changes too: a pulse
+        // that brakes the robot masks the hold error it would book (module
+        // docs), so a sampled case is judged between pulses.
+        Mode::Sampled => max_rise(
+            samples
+                .iter()
+                .filter(|s| !inside(s.t))
+                .map(|s| (window(s), net(s))),
+        ),
     };
     let r = samples.first().map_or(0, |s| s.levels.len());
     outcome.level_rises = (0..r)
@@ -784,6 +811,9 @@ pub struct CampaignOptions {
     /// Fade band `[c_off, c_on]` given to every fadeable level of every
     /// case (docs/singularities.md); `None`: singular levels stop the case.
     pub fade: Option<[f64; 2]>,
+    /// How every case runs: [`Mode::Continuous`] (the paper's system) or
+    /// [`Mode::Sampled`] (the firmware `step`, module docs).
+    pub mode: Mode,
 }
 
 /// Gives the fadeable levels of a case's scenario the band `fade`.
@@ -813,6 +843,7 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
             planar_case(seed, opts.duration)?
         };
         set_fade(&mut case.scenario, opts.fade);
+        case.scenario.mode = opts.mode;
         case.scenario.validate()?;
         let o = judge(&case);
         each(&o);

@@ -226,11 +226,11 @@ pub enum Command {
         #[arg(short = 'o', long = "out", value_name = "FILE")]
         out: Option<PathBuf>,
     },
-    /// The passivity campaign: random valid parameter sets on both models
-    /// and all three controllers (continuous mode), judged by the paper's
-    /// promises; prints one line per case that stops or breaks a promise and
-    /// a JSON summary. Fails (exit status 2) if a tank controller generated
-    /// energy.
+    /// The passivity campaign: random valid parameter sets on the three
+    /// models and all three controllers (continuous mode, or `--mode
+    /// sampled`), judged by the paper's promises; prints one line per case
+    /// that stops or breaks a promise and a JSON summary. Fails (exit
+    /// status 2) if a tank controller generated energy.
     Campaign {
         /// Number of valid cases (one in eight on the Justin-like body).
         #[arg(long, default_value_t = 1000)]
@@ -249,6 +249,11 @@ pub enum Command {
         /// (docs/singularities.md); default: singular levels stop a case.
         #[arg(long, value_name = "C_OFF,C_ON", value_parser = fade_band)]
         fade: Option<[f64; 2]>,
+        /// `continuous` (the paper's system, error-controlled) or `sampled`
+        /// (the firmware `step` at each case's rate, torques held; judged
+        /// net of what the tanks owe, docs/tanks.md §9).
+        #[arg(long, value_enum, default_value_t = Mode::Continuous)]
+        mode: Mode,
     },
 }
 
@@ -348,12 +353,14 @@ pub fn execute(cli: Cli) -> Result<()> {
             duration,
             invalid,
             fade,
+            mode,
         }) => campaign(&crate::campaign::CampaignOptions {
             cases,
             seed,
             duration,
             invalid,
             fade,
+            mode,
         }),
     }
 }
@@ -514,6 +521,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "invalid_sets_refused": tally.invalid_refused,
         "judged_after_refining_the_tolerances": tally.refined,
         "fade_band": opts.fade,
+        "mode": opts.mode,
         "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
         "worst_unpaid_transfer_local_J": tally.worst_unpaid,
         "worst_debt_local_J": tally.worst_debt,

@@ -1,12 +1,13 @@
 //! The passivity campaign (issue: every accepted input keeps the guarantee):
-//! seeded random valid parameter sets on both models and all three
-//! controllers, run in continuous mode. The tank controllers never generate
+//! seeded random valid parameter sets on the three models and all three
+//! controllers, run in continuous mode (and once sampled). The tank controllers never generate
 //! energy beyond the stated tolerance (`phic_sim::campaign::tolerance`), the
 //! classical law does on some, and every invalid set is refused with its
 //! typed error. See `phic_sim::campaign` for what is drawn and judged; the
 //! long run is `cargo run --release -p phic-sim -- campaign --cases 10000`.
 
 use phic_sim::campaign::{self, CampaignOptions};
+use phic_sim::scenario::Mode;
 
 #[test]
 fn passivity_campaign() {
@@ -17,6 +18,7 @@ fn passivity_campaign() {
         duration: 3.0,
         invalid: 200,
         fade: None,
+        mode: Mode::Continuous,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
@@ -60,6 +62,7 @@ fn passivity_campaign_with_fading() {
         duration: 3.0,
         invalid: 0,
         fade: Some([1e-2, 5e-2]),
+        mode: Mode::Continuous,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
@@ -73,6 +76,41 @@ fn passivity_campaign_with_fading() {
         [0, 0, 0],
         "cases still stop at singularities"
     );
+    assert!(
+        tally.faded[1] + tally.faded[2] > 0,
+        "no tank case faded a level: the test shows nothing"
+    );
+}
+
+/// The same cases sampled, as firmware runs them (`step` once per period,
+/// torques held; `--mode sampled`): every tank case runs to its end, and
+/// net of what the tanks owe (`Σ D_i + D_g`: what a booking could not pay,
+/// paid back by the damping, docs/tanks.md §9) neither the total storage
+/// nor, with local tanks, any level's storage rises (measured over 200
+/// cases, seeds 0–199: ≤ 2.8e-14 J).
+#[test]
+fn passivity_campaign_sampled() {
+    let opts = CampaignOptions {
+        cases: 56,
+        seed: 0,
+        duration: 3.0,
+        invalid: 0,
+        fade: Some([1e-2, 5e-2]),
+        mode: Mode::Sampled,
+    };
+    let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
+    println!("{tally:#?}");
+    assert!(
+        tally.violations.is_empty(),
+        "tank controllers generated energy: {:#?}",
+        tally.violations
+    );
+    assert_eq!(
+        tally.singular[1..],
+        [0, 0],
+        "tank cases stop at singularities"
+    );
+    assert_eq!(tally.stopped[1..], [0, 0], "tank cases stopped");
     assert!(
         tally.faded[1] + tally.faded[2] > 0,
         "no tank case faded a level: the test shows nothing"
