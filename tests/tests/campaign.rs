@@ -54,15 +54,17 @@ fn passivity_campaign() {
 /// the tank controllers still generate nothing — the total never rises, and
 /// no local-tank level's storage net of its debt rises: what a fade switch
 /// handed a level unpaid, it owes (`Outcome::violates`).
-#[test]
-fn passivity_campaign_with_fading() {
+/// The 56 cases of seeds 0–55 with the fade band `[1e-2, 5e-2]`, run in
+/// `mode`: no tank controller generated energy, and some tank case faded
+/// a level (else the tests below show nothing). Returns the tally.
+fn faded_campaign(mode: Mode) -> campaign::Tally {
     let opts = CampaignOptions {
         cases: 56,
         seed: 0,
         duration: 3.0,
         invalid: 0,
         fade: Some([1e-2, 5e-2]),
-        mode: Mode::Continuous,
+        mode,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
@@ -71,14 +73,20 @@ fn passivity_campaign_with_fading() {
         "tank controllers generated energy: {:#?}",
         tally.violations
     );
+    assert!(
+        tally.faded[1] + tally.faded[2] > 0,
+        "no tank case faded a level: the test shows nothing"
+    );
+    tally
+}
+
+#[test]
+fn passivity_campaign_with_fading() {
+    let tally = faded_campaign(Mode::Continuous);
     assert_eq!(
         tally.singular,
         [0, 0, 0],
         "cases still stop at singularities"
-    );
-    assert!(
-        tally.faded[1] + tally.faded[2] > 0,
-        "no tank case faded a level: the test shows nothing"
     );
 }
 
@@ -90,31 +98,13 @@ fn passivity_campaign_with_fading() {
 /// cases, seeds 0–199: ≤ 2.8e-14 J).
 #[test]
 fn passivity_campaign_sampled() {
-    let opts = CampaignOptions {
-        cases: 56,
-        seed: 0,
-        duration: 3.0,
-        invalid: 0,
-        fade: Some([1e-2, 5e-2]),
-        mode: Mode::Sampled,
-    };
-    let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
-    println!("{tally:#?}");
-    assert!(
-        tally.violations.is_empty(),
-        "tank controllers generated energy: {:#?}",
-        tally.violations
-    );
+    let tally = faded_campaign(Mode::Sampled);
     assert_eq!(
         tally.singular[1..],
         [0, 0],
         "tank cases stop at singularities"
     );
     assert_eq!(tally.stopped[1..], [0, 0], "tank cases stopped");
-    assert!(
-        tally.faded[1] + tally.faded[2] > 0,
-        "no tank case faded a level: the test shows nothing"
-    );
 }
 
 #[test]
