@@ -466,10 +466,7 @@ pub fn run_case(case: &Case) -> Outcome {
     };
     // Net of what the tanks owe (sampled mode; in continuous time a fade
     // switch's debt leaves the total unchanged and only lowers this).
-    let net = |s: &Sample| {
-        let owed: f64 = s.levels.iter().map(|l| l.debt).sum::<f64>() + s.global_debt;
-        s.storage - owed
-    };
+    let net = Sample::net_storage;
     outcome.total_rise = match case.scenario.mode {
         Mode::Continuous => max_rise(
             samples

@@ -233,9 +233,7 @@ impl Accumulator {
         }
         self.samples += 1;
         self.total.push(x.segment, x.storage);
-        let owed: f64 = x.levels.iter().map(|l| l.debt).sum();
-        self.net_total
-            .push(x.segment, x.storage - owed - x.global_debt);
+        self.net_total.push(x.segment, x.net_storage());
         self.max_global_debt = self.max_global_debt.max(x.global_debt);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;

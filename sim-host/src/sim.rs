@@ -201,6 +201,13 @@ pub struct Sample {
 }
 
 impl Sample {
+    /// The total storage net of what the tanks owe, `S − Σ_i D_i − D_g`
+    /// \[J\] (docs/tanks.md §9, "A debt"; `S` where nothing is owed).
+    pub fn net_storage(&self) -> f64 {
+        let owed: f64 = self.levels.iter().map(|l| l.debt).sum();
+        self.storage - owed - self.global_debt
+    }
+
     fn from_diag(
         t: f64,
         segment: usize,

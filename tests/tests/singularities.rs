@@ -533,12 +533,7 @@ fn sampled_random_sets_owe_what_they_generate() {
             let mut acc = phic_sim::output::Accumulator::default();
             s.iter().for_each(|x| acc.push(x));
             let f = acc.figures();
-            let net = phic_sim::output::max_rise(s.iter().map(|x| {
-                (
-                    x.segment,
-                    x.storage - x.global_debt - x.levels.iter().map(|l| l.debt).sum::<f64>(),
-                )
-            }));
+            let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
             assert!(
                 net <= 1e-9,
                 "seed {seed} {kind:?}: S − Σ D rose by {net} J (S by {} J)",
