@@ -545,11 +545,7 @@ where
         let held = period.filter(|_| self.compensates_hold());
         let hold = match held {
             Some(h) => self.hold_compensation(qd, h)?,
-            None => super::hold::HoldCompensation {
-                damping: SVector::zeros(),
-                work: T::zero(),
-                scale: T::one(),
-            },
+            None => super::hold::HoldCompensation::none(),
         };
         let tau_mu = self.hierarchy.tau_mu() * hold.scale;
         let mut torque = self.dynamics.gravity + tau_mu;

@@ -181,6 +181,18 @@ pub(super) struct HoldCompensation<T: Real, const N: usize> {
     pub(super) scale: T,
 }
 
+impl<T: Real, const N: usize> HoldCompensation<T, N> {
+    /// Nothing held (continuous time, `Accounting::Euler`, the classical
+    /// law): no `τ_h`, all of `τ_μ`.
+    pub(super) fn none() -> Self {
+        Self {
+            damping: SVector::zeros(),
+            work: T::zero(),
+            scale: T::one(),
+        }
+    }
+}
+
 /// The largest share of the kinetic energy `T` the held decoupling may add
 /// per period, `w/T = (h ω_μ)² ≤ ¼`: it turns `q̇` (in the metric `M`) by
 /// at most ½ rad (module doc).
