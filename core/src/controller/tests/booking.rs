@@ -11,14 +11,46 @@ use super::*;
 /// §9, "An empty tank"); so does level 1's `S_1 = T_1 + σ_1 V_1` (Storage) or
 /// `σ_1 V_1 + W_1` (Port), whose spring softens instead (it has no tank); the global tank's
 /// `Σ_{i≥2} (T_i + V_i) + E_g` likewise; every tank in `[0, E^max]`; the
-/// delivered energy is what the held torque did.
+/// delivered energy is what the held torque did; a tank that owes closes
+/// its clutch on nothing but the inflow that pays its debt back first.
 fn booking_checks(
     acc: crate::controller::Accounting,
     prev: &crate::controller::Diagnostics<f64>,
     now: &crate::controller::Diagnostics<f64>,
-    tanks: &[Tank<f64>],
+    tanks: &[(Site, Tank<f64>)],
 ) -> Result<(), TestCaseError> {
-    for t in tanks {
+    // A tank that owes `D` (and so holds `E = 0`) plans from its entry
+    // `E − D`, as continuous time evaluates the law (docs/tanks.md §9, "A
+    // debt"): it pays out (`β > 0`) only from the period's predicted inflow
+    // beyond what repays the debt and lifts it back to `E^min`.
+    let owes_nothing_it_spends = |site: Site, debt: f64, beta: f64, power: f64| {
+        let e_min = tanks
+            .iter()
+            .find(|(s, _)| *s == site)
+            .map_or(0.0, |(_, t)| t.params().e_min());
+        debt == 0.0 || beta == 0.0 || H * power >= debt + e_min - 1e-10 * (1.0 + debt + e_min)
+    };
+    for (i, l) in now.levels().iter().enumerate() {
+        let site = Site::Level(u8::try_from(i + 1).unwrap_or(u8::MAX));
+        prop_assert!(
+            l.tank.is_none() || owes_nothing_it_spends(site, l.debt, l.beta, l.tank_power),
+            "level {}: owes {} J and pays out (β {}, h p {} J)",
+            i + 1,
+            l.debt,
+            l.beta,
+            H * l.tank_power
+        );
+    }
+    if let Some(g) = now.global {
+        prop_assert!(
+            owes_nothing_it_spends(Site::GlobalTank, g.debt, g.beta, g.power),
+            "global: owes {} J and pays out (β {}, h p {} J)",
+            g.debt,
+            g.beta,
+            H * g.power
+        );
+    }
+    for (_, t) in tanks {
         // A measured booking may take a tank below E^min: range only.
         let check = t.check_step(t.energy(), false);
         prop_assert!(check.is_ok(), "{check:?}");
@@ -266,7 +298,7 @@ proptest! {
                             prop_assert!(o.torque.iter().all(|t| t.is_finite()));
                             let d = o.diagnostics;
                             if let Some(p) = prev.as_ref() {
-                                booking_checks(acc, p, &d, &tanks_of(&ctl))?;
+                                booking_checks(acc, p, &d, &ctl.tanks())?;
                             }
                             prev = Some(d);
                         }
@@ -292,7 +324,7 @@ proptest! {
                     Ok(o) => {
                         let d = o.diagnostics;
                         if let Some(p) = prev.as_ref() {
-                            booking_checks(acc, p, &d, &tanks_of(&ctl))?;
+                            booking_checks(acc, p, &d, &ctl.tanks())?;
                         }
                         prev = Some(d);
                     }
