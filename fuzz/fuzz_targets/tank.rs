@@ -42,6 +42,13 @@ enum Op {
         h: Val,
         commit: bool,
     },
+    /// `plan` of a tank that owes `debt` (checked, not committed).
+    PlanOwing {
+        debt: Val,
+        p0: Val,
+        p1: Val,
+        h: Val,
+    },
     /// `commit` of an arbitrary flow (misuse, but must keep 0 ≤ E ≤ E_max, no NaN).
     CommitRaw {
         rate: Val,
@@ -186,7 +193,7 @@ fn run<T: F>(input: &Input) {
             }
             Op::Plan { p0, p1, h, commit } => {
                 let (p0, p1, h) = (T::of(p0.get()), T::of(p1.get()), T::of(h.get()));
-                let r = tank.plan(p0, p1, h);
+                let r = tank.plan(zero, p0, p1, h);
                 assert_eq!(tank.energy(), e, "plan mutated");
                 if !(fin(h) && h > zero) {
                     assert_eq!(
@@ -239,6 +246,50 @@ fn run<T: F>(input: &Input) {
                     if f.alpha > zero && f.alpha < one {
                         assert!(e_max - e1 <= tol, "valve but missed E_max: {e1:?}");
                     }
+                }
+            }
+            Op::PlanOwing { debt, p0, p1, h } => {
+                // A tank that owes plans from its entry ℓ = E − D: it pays
+                // out (β > 0) only from the inflow beyond the debt and
+                // E^min, and never below its energy while ℓ ≤ E^min.
+                let (d, p0, p1, h) = (
+                    T::of(debt.get()),
+                    T::of(p0.get()),
+                    T::of(p1.get()),
+                    T::of(h.get()),
+                );
+                let r = tank.plan(d, p0, p1, h);
+                assert_eq!(tank.energy(), e, "plan mutated");
+                if !(fin(h) && h > zero) {
+                    continue;
+                }
+                if !(fin(p0) && fin(p1) && fin(d)) {
+                    assert_eq!(r, Err(Error::NonFinite(Quantity::ControllerState)));
+                    continue;
+                }
+                let Ok(f) = r else { continue };
+                assert!(f.beta >= zero && f.beta <= one, "β {:?}", f.beta);
+                let owed = if d > zero { d } else { zero };
+                let entry = e - owed;
+                if !(fin(entry) && fin(h * f.power)) {
+                    continue;
+                }
+                let tol = (e_max + owed + h * (p0.abs() + p1.abs()) + T::MIN_POSITIVE)
+                    * T::of(8.0)
+                    * T::EPS;
+                if owed > zero && f.beta > zero {
+                    assert!(
+                        entry + h * f.power >= e_min - tol,
+                        "owes {owed:?}, pays out: E {e:?}, h p {:?}",
+                        h * f.power
+                    );
+                }
+                if entry <= e_min && p0 >= zero {
+                    assert!(
+                        f.rate >= zero,
+                        "owes {owed:?}, paid out below E: {:?}",
+                        f.rate
+                    );
                 }
             }
             Op::CommitRaw { rate, h } => {

@@ -533,7 +533,15 @@ where
         };
         let global_flow = match global_tank.as_ref() {
             Some(g) => Some(match period {
-                Some(h) => g.plan(p0, p1, h)?,
+                // From the entry `E_g − D_g` after the booking (the Euler
+                // tank books no debt), as a local tank.
+                Some(h) => {
+                    let owed = match self.global_settled {
+                        Some(_) => self.global_debt_next,
+                        None => T::zero(),
+                    };
+                    g.plan(owed, p0, p1, h)?
+                }
                 None => g.evaluate(g.energy(), p0, p1),
             }),
             None => None,

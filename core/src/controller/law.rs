@@ -264,7 +264,16 @@ where
                         field: Field::LocalTank,
                     })?;
                 let flow = match period {
-                    Some(h) => tank.plan(self.work.p0, self.work.p1, h)?,
+                    // From the entry `E_i − D_i` after the booking, so a
+                    // level that owes pays it back before it tracks again
+                    // (the Euler tank books no debt).
+                    Some(h) => {
+                        let owed = match booked {
+                            Some(_) => self.work.booking.debt,
+                            None => T::zero(),
+                        };
+                        tank.plan(owed, self.work.p0, self.work.p1, h)?
+                    }
                     // At the integrated coordinate `E_i − D_i`: a level in
                     // debt has `β = 0` whatever `E^min` (docs/singularities.md §3).
                     None => {

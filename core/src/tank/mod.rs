@@ -90,7 +90,11 @@
 //!    continuous law; without it a sampled tank at `E_min` alternates
 //!    between `β = 0` and a full scaled payout every other period (a
 //!    period-2 chatter of the torque). The tank never pays out below `E_k`
-//!    there: `Ė ≥ 0`.
+//!    there: `Ė ≥ 0`. **A tank that owes** `D > 0` (its debits were larger
+//!    than it held, docs/tanks.md §9 "A debt"; then `E_k = 0`) plans from
+//!    its entry `ℓ_k = E_k − D` in place of `E_k`, as the continuous law is
+//!    evaluated at `ℓ`: `p* = (E_min − ℓ_k)/h`, so it spends only the inflow
+//!    beyond what pays the debt back and lifts it to `E_min`.
 //! 4. **Valve clamp.** If `p > 0` and `E_k ≥ E_max` or `E_k + h p > E_max`,
 //!    the valve discards the excess: `Ė = (E_max − E_k)/h` and
 //!    `α = 1 − Ė/p ∈ (0, 1]` (the fraction of the inflow that is dissipated),
@@ -350,11 +354,14 @@ impl<T: Real> Tank<T> {
         }
     }
 
-    /// Discrete-time law over one control period `h` \[s\] from the stored
-    /// energy (module docs, steps 1–4): nominal clutch, scaled down when a
-    /// full step would cross `E^min`, at or below `E^min` no payout beyond
-    /// this period's inflow above it (the sliding clutch), valve
-    /// opened so that the tank lands on `E^max`.
+    /// Discrete-time law over one control period `h` \[s\] from the tank's
+    /// entry `ℓ = E − D` \[J\] (module docs, steps 1–4): nominal clutch,
+    /// scaled down when a full step would cross `E^min`, at or below
+    /// `E^min` no payout beyond this period's inflow above it (the sliding
+    /// clutch), valve opened so that the tank lands on `E^max`. `debt` is
+    /// what the tank owes (`D ≥ 0`, docs/tanks.md §9 "A debt"; 0 for a
+    /// tank that owes nothing; a negative value counts as 0): it is paid
+    /// back before the clutch closes on anything.
     ///
     /// Does not change the tank; apply the result with [`Tank::commit`] and
     /// the same `h`.
@@ -362,9 +369,9 @@ impl<T: Real> Tank<T> {
     /// # Errors
     ///
     /// `h` NaN, ±∞ or `≤ 0`: [`Error::InvalidParameter`] with
-    /// [`Field::Period`] (level 0). `p0` or `p1` NaN/±∞, or `p(β)`
+    /// [`Field::Period`] (level 0). `p0`, `p1` or `debt` NaN/±∞, or `p(β)`
     /// overflowing: [`Error::NonFinite`]`(`[`Quantity::ControllerState`]`)`.
-    pub fn plan(&self, p0: T, p1: T, h: T) -> Result<Flow<T>, Error> {
+    pub fn plan(&self, debt: T, p0: T, p1: T, h: T) -> Result<Flow<T>, Error> {
         let zero = T::zero();
         let one = T::one();
         if !(h.is_finite() && h > zero) {
@@ -373,10 +380,16 @@ impl<T: Real> Tank<T> {
                 field: Field::Period,
             });
         }
-        if !(p0.is_finite() && p1.is_finite()) {
+        if !(p0.is_finite() && p1.is_finite() && debt.is_finite()) {
             return Err(Error::NonFinite(Quantity::ControllerState));
         }
-        let e = self.energy;
+        // The entry ℓ = E − D: a tank that owes plans as one below E^min by
+        // its debt (step 3).
+        let e = if debt > zero {
+            self.energy - debt
+        } else {
+            self.energy
+        };
         let e_min = self.params.e_min;
         let e_max = self.params.e_max;
 

@@ -95,16 +95,16 @@ fn period_and_inputs<T: Real + Debug>() {
         field: Field::Period,
     });
     for h in [0.0, -1e-3, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        assert_eq!(tank.plan(c(1.0), c(1.0), c(h)), period, "h = {h}");
+        assert_eq!(tank.plan(c(0.0), c(1.0), c(1.0), c(h)), period, "h = {h}");
     }
     let nonfinite = Err(Error::NonFinite(Quantity::ControllerState));
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        assert_eq!(tank.plan(c(bad), c(1.0), c(1e-3)), nonfinite);
-        assert_eq!(tank.plan(c(1.0), c(bad), c(1e-3)), nonfinite);
+        assert_eq!(tank.plan(c(0.0), c(bad), c(1.0), c(1e-3)), nonfinite);
+        assert_eq!(tank.plan(c(0.0), c(1.0), c(bad), c(1e-3)), nonfinite);
     }
     // Overflow of p(β) = p0 + β p1.
     let big: T = T::max_value().unwrap();
-    assert_eq!(tank.plan(big, big, c(1e-3)), nonfinite);
+    assert_eq!(tank.plan(c(0.0), big, big, c(1e-3)), nonfinite);
     // Nothing changed.
     assert_eq!(tank.energy(), c(1.0));
 }
@@ -290,7 +290,7 @@ fn check_step<T: Real + Debug>(
     let one = T::one();
     let (e_min, e_max) = (tank.params().e_min(), tank.params().e_max());
     let e = tank.energy();
-    let f = match tank.plan(p0, p1, h) {
+    let f = match tank.plan(c(0.0), p0, p1, h) {
         Ok(f) => f,
         Err(err) => {
             // only an overflow of p(β) may fail for finite inputs
@@ -415,7 +415,7 @@ fn drain_and_fill<T: Real + Debug>() {
     let beta_eq = 0.5 / 10.5;
     for k in 0..1000 {
         let e = tank.energy();
-        let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
+        let f = tank.plan(c(0.0), c(0.5), c(-10.5), h).unwrap();
         tank.commit(&f, h);
         assert!(tank.energy() >= c(0.2));
         if f.beta > T::zero() && f.beta < T::one() {
@@ -428,20 +428,20 @@ fn drain_and_fill<T: Real + Debug>() {
     }
     assert_eq!(tank.energy(), c(0.2));
     // at E_min: β = β_eq, the tank neither fills nor pays
-    let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
+    let f = tank.plan(c(0.0), c(0.5), c(-10.5), h).unwrap();
     assert!((f.beta.to_subset().unwrap_or(f64::NAN) - beta_eq).abs() < 1e-6);
     assert!(f.rate.abs() <= c::<T>(16.0) * eps::<T>());
     // below it, p0 refills the deficit first: β = 0 while h p0 cannot
     tank.set_energy(c(0.1)).unwrap();
-    let f = tank.plan(c(0.5), c(-10.5), h).unwrap();
+    let f = tank.plan(c(0.0), c(0.5), c(-10.5), h).unwrap();
     assert_eq!((f.beta, f.rate), (T::zero(), c(0.5)));
     // filling stops at E_max with the valve
     for _ in 0..10_000 {
-        let f = tank.plan(c(1000.0), c(0.0), h).unwrap();
+        let f = tank.plan(c(0.0), c(1000.0), c(0.0), h).unwrap();
         tank.commit(&f, h);
     }
     assert_eq!(tank.energy(), c(2.0));
-    let f = tank.plan(c(1000.0), c(0.0), h).unwrap();
+    let f = tank.plan(c(0.0), c(1000.0), c(0.0), h).unwrap();
     assert_eq!((f.alpha, f.rate), (T::one(), T::zero()));
 }
 
@@ -480,7 +480,7 @@ fn filippov_sliding<T: Real + Debug>() {
     assert_eq!((f.beta, f.rate), (zero, c(0.5)));
     // The discrete-time law on the threshold is the same sliding clutch:
     // β = −p0/p1, no flow.
-    let f = tank.plan(c(0.5), c(-2.0), c(1e-3)).unwrap();
+    let f = tank.plan(c(0.0), c(0.5), c(-2.0), c(1e-3)).unwrap();
     assert_eq!(f.beta, c(0.25));
     assert!(f.rate.abs() <= c::<T>(4.0) * eps::<T>());
 
@@ -550,6 +550,48 @@ fn settle_books<T: Real + Debug>() {
     }
 }
 
+/// A tank that owes `D` plans from its entry `E − D` (docs/tanks.md §9,
+/// "A debt"): the inflow pays the debt back and refills to `E^min` before
+/// the clutch closes on anything, as the continuous law evaluated at `E − D`.
+fn plan_owing<T: Real + Debug>() {
+    let mut tank = Tank::new(params::<T>(1.0, 0.2, 2.0, 0.0).unwrap());
+    tank.set_energy(T::zero()).unwrap();
+    let h: T = c(1e-3);
+    let zero = T::zero();
+    // Without a debt an empty tank spends this period's inflow beyond
+    // E^min (h p0 = 0.5 J > 0.2 J): the sliding clutch of step 3.
+    let f = tank.plan(zero, c(500.0), c(-1000.0), h).unwrap();
+    assert!(f.beta > zero);
+    // Owing 0.4 J, the inflow repays it first: 0.5 J < 0.4 + 0.2 J, no payout.
+    let f = tank.plan(c(0.4), c(500.0), c(-1000.0), h).unwrap();
+    assert_eq!((f.beta, f.rate), (zero, c(500.0)));
+    // Owing 0.1 J: what is left beyond 0.1 + 0.2 J may be spent, and the
+    // entry lands on E^min, `E − D + h p = E^min`.
+    let f = tank.plan(c(0.1), c(500.0), c(-1000.0), h).unwrap();
+    assert!(f.beta > zero && f.beta < T::one());
+    let landed = h * f.power - c(0.1);
+    assert!(
+        (landed - c(0.2)).abs() <= c::<T>(64.0) * eps::<T>(),
+        "{landed:?}"
+    );
+    // A negative debt counts as none; a non-finite one is refused.
+    assert_eq!(
+        tank.plan(c(-1.0), c(500.0), c(-1000.0), h),
+        tank.plan(zero, c(500.0), c(-1000.0), h)
+    );
+    for bad in [c::<T>(f64::NAN), c(f64::INFINITY)] {
+        assert_eq!(
+            tank.plan(bad, c(500.0), c(-1000.0), h),
+            Err(Error::NonFinite(Quantity::ControllerState))
+        );
+    }
+    // A ramp is 0 at E^min and below: a tank in debt keeps β = 0.
+    let mut ramped = Tank::new(params::<T>(1.0, 0.2, 2.0, 0.1).unwrap());
+    ramped.set_energy(T::zero()).unwrap();
+    let f = ramped.plan(c(0.1), c(500.0), c(-1000.0), h).unwrap();
+    assert_eq!(f.beta, zero);
+}
+
 macro_rules! both {
     ($($f:ident),*) => {
         $(mod $f {
@@ -575,5 +617,6 @@ both!(
     invariants,
     drain_and_fill,
     filippov_sliding,
-    settle_books
+    settle_books,
+    plan_owing
 );
