@@ -130,6 +130,12 @@ pub struct Outcome {
     pub level_rises: Vec<f64>,
     /// Per level, the largest debt `D_i` of the run \[J\].
     pub debts: Vec<f64>,
+    /// The largest debt `D_g` of the global tank over the run \[J\]
+    /// (sampled mode only; continuous time creates none).
+    pub global_debt: f64,
+    /// What the tanks still owed at the end of the run, `Σ_i D_i + D_g`
+    /// \[J\] (energy generated that their damping has not paid back yet).
+    pub owed_at_end: f64,
     /// Work of the external pulse \[J\] (0 without one).
     pub external_work: f64,
     /// A non-finite storage was recorded.
@@ -425,6 +431,8 @@ pub fn run_case(case: &Case) -> Outcome {
         faded: false,
         unpaid: vec![],
         debts: vec![],
+        global_debt: 0.0,
+        owed_at_end: 0.0,
     };
     let mut samples = Vec::new();
     let result = run::run_streaming(&case.scenario, case.kind, false, &mut |x: &Sample| {
@@ -504,6 +512,10 @@ pub fn run_case(case: &Case) -> Outcome {
                 .fold(0.0, f64::max)
         })
         .collect();
+    outcome.global_debt = samples.iter().map(|s| s.global_debt).fold(0.0, f64::max);
+    outcome.owed_at_end = samples.last().map_or(0.0, |s| {
+        s.levels.iter().map(|l| l.debt).sum::<f64>() + s.global_debt
+    });
     outcome
 }
 
@@ -740,6 +752,11 @@ pub struct Tally {
     pub worst_unpaid: f64,
     /// Largest debt a local-tank level owed at once, over the campaign \[J\].
     pub worst_debt: f64,
+    /// Largest debt the global tank owed at once, over the campaign \[J\].
+    pub worst_global_debt: f64,
+    /// Largest `Σ_i D_i + D_g` left owed at the end of a run, under local
+    /// tanks and under the global tank \[J\].
+    pub worst_owed_at_end: [f64; 2],
 }
 
 fn slot(kind: Kind) -> usize {
@@ -787,8 +804,15 @@ impl Tally {
                     self.classical_generating += 1;
                 }
             }
-            Kind::LocalTanks => self.worst_tank_rise[0] = self.worst_tank_rise[0].max(worst),
-            Kind::GlobalTank => self.worst_tank_rise[1] = self.worst_tank_rise[1].max(o.total_rise),
+            Kind::LocalTanks => {
+                self.worst_tank_rise[0] = self.worst_tank_rise[0].max(worst);
+                self.worst_owed_at_end[0] = self.worst_owed_at_end[0].max(o.owed_at_end);
+            }
+            Kind::GlobalTank => {
+                self.worst_tank_rise[1] = self.worst_tank_rise[1].max(o.total_rise);
+                self.worst_global_debt = self.worst_global_debt.max(o.global_debt);
+                self.worst_owed_at_end[1] = self.worst_owed_at_end[1].max(o.owed_at_end);
+            }
         }
     }
 }

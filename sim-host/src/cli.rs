@@ -525,6 +525,8 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
         "worst_unpaid_transfer_local_J": tally.worst_unpaid,
         "worst_debt_local_J": tally.worst_debt,
+        "worst_debt_global_J": tally.worst_global_debt,
+        "worst_owed_at_end_J": { "local": tally.worst_owed_at_end[0], "global": tally.worst_owed_at_end[1] },
         "seconds": start.elapsed().as_secs_f64(),
     });
     println!("{}", serde_json::to_string_pretty(&summary)?);
