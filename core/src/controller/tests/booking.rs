@@ -119,6 +119,22 @@ fn booking_checks(
             b.debt
         );
         prop_assert!(b.debt <= a.debt + b.unpaid + tol(scale));
+        if acc == crate::controller::Accounting::Storage {
+            // Kinetic energy that leaves the level without a port (a
+            // negative leak) pays its debt back, as it came (docs/tanks.md
+            // §9, "A debt"; a switch's rule in continuous time,
+            // docs/singularities.md §3).
+            let carried = (a.debt + b.kinetic_leak.min(0.0)).max(0.0);
+            prop_assert!(
+                b.debt <= carried + b.unpaid + tol(scale + a.debt),
+                "level {}: debt {} -> {} with leak {} (unpaid {})",
+                i + 1,
+                a.debt,
+                b.debt,
+                b.kinetic_leak,
+                b.unpaid
+            );
+        }
         match acc {
             crate::controller::Accounting::Storage => {
                 prop_assert!(
@@ -207,6 +223,19 @@ fn booking_checks(
             gb.energy
         );
         prop_assert!(gb.debt <= ga.debt + gb.unpaid + tol(scale));
+        if kin {
+            // ... and the kinetic energy that leaves the levels under it
+            // without a port pays it back, as a local tank's.
+            let leak: f64 = now.levels().iter().skip(1).map(|l| l.kinetic_leak).sum();
+            let carried = (ga.debt + leak.min(0.0)).max(0.0);
+            prop_assert!(
+                gb.debt <= carried + gb.unpaid + tol(scale),
+                "global: debt {} -> {} with leak {leak} (unpaid {})",
+                ga.debt,
+                gb.debt,
+                gb.unpaid
+            );
+        }
         prop_assert!(
             after - gb.debt <= before - ga.debt + tol(scale),
             "global: S − D_g {} -> {}",
