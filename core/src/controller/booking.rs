@@ -265,15 +265,18 @@ where
                 unpaid
             };
             self.work.booking.unpaid = unpaid;
-            // The level owes what is left, and what its tank holds now pays
-            // the debt first (docs/tanks.md §9, "A debt"). Formed apart from
-            // the period's unpaid rest, which a large debt would swallow.
-            let sum = self.state.debt + unpaid;
-            let owed = if sum.is_finite() {
-                sum
-            } else {
-                self.state.debt
+            // Kinetic energy that left the level without a port (a
+            // negative leak) pays its debt back, as it came (docs/tanks.md
+            // §9, "A debt").
+            let carried = match accounting {
+                Accounting::Storage if leak < zero => (self.state.debt + leak).max(zero),
+                _ => self.state.debt,
             };
+            // The level owes what is left, and what its tank holds now pays
+            // the debt first. Formed apart from the period's unpaid rest,
+            // which a large debt would swallow.
+            let sum = carried + unpaid;
+            let owed = if sum.is_finite() { sum } else { carried };
             let repaid = owed.min(t.energy());
             if repaid > zero {
                 t.set_energy(t.energy() - repaid)?;

@@ -456,6 +456,10 @@ where
                 self.barrier_reserve_next = reserve;
                 self.barrier_pending = unpaid;
             }
+            // Kinetic energy that left the levels under the global tank
+            // without a port (a negative net leak) pays its debt back, as a
+            // local tank's (docs/tanks.md §9, "A debt").
+            let mut returned = T::zero();
             if let (Some(g), Some(_)) = (self.global.as_ref(), dq.as_ref()) {
                 let kinetic = match self.accounting {
                     Accounting::Storage => {
@@ -464,6 +468,7 @@ where
                             Some((_, e)) => leak + e,
                             None => leak,
                         };
+                        returned = (-net).max(T::zero());
                         net.max(T::zero())
                     }
                     _ => T::zero(),
@@ -512,12 +517,9 @@ where
                 }
                 // What is left the tank owes, and what it holds now pays the
                 // debt first (docs/tanks.md §9, "A debt"), as a local tank.
-                let sum = self.global_debt + self.global_unpaid;
-                let owed = if sum.is_finite() {
-                    sum
-                } else {
-                    self.global_debt
-                };
+                let carried = (self.global_debt - returned).max(T::zero());
+                let sum = carried + self.global_unpaid;
+                let owed = if sum.is_finite() { sum } else { carried };
                 if let Some(booked) = self.global_settled.as_mut() {
                     let repaid = owed.min(booked.energy());
                     if repaid > T::zero() {
