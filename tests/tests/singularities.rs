@@ -563,3 +563,30 @@ fn sampled_random_sets_owe_what_they_generate() {
         "worst S − Σ D rise {worst_net:.3e} J; local: worst S_i − D_i rise {worst_local:.3e} J"
     );
 }
+
+/// A global tank that owes is paid back by its levels' damping, as a local
+/// tank's debt (docs/tanks.md §9, "The global tank's debt"). Campaign case
+/// 101525 (planar, global tank, sampled at 1 kHz, band): level 2 swings
+/// the wrist joints at up to 77 rad/s, and every swing's hold error lands
+/// in the global tank, which holds nothing. Owed but not damped, the debt
+/// grew for the whole run, to 220 J (the total storage with it, 62 → 277
+/// J: energy the controller generated). Each level under the tank now
+/// damps its share of the debt away, as a local tank level its own.
+#[test]
+fn a_global_tank_that_owes_is_paid_back() {
+    let mut c = campaign::planar_case(101_525, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some(BAND));
+    c.scenario.mode = Mode::Sampled;
+    assert_eq!(c.kind, Kind::GlobalTank);
+    let (s, r) = samples(&c);
+    assert!(r.is_ok(), "{r:?}");
+    let most = s.iter().map(|x| x.global_debt).fold(0.0, f64::max);
+    let end = s.last().map_or(f64::NAN, |x| x.global_debt);
+    let start = s.first().map_or(f64::NAN, |x| x.storage);
+    let top = s.iter().map(|x| x.storage).fold(0.0, f64::max);
+    println!("largest debt {most:.3e} J, at the end {end:.3e} J; storage {start:.3} J, at most {top:.3} J");
+    assert!(most <= 1.0, "the global tank owed up to {most} J");
+    assert!(end <= 1e-9, "the global tank still owes {end} J at the end");
+    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    assert!(net <= 1e-9, "S − Σ D rose by {net} J");
+}
