@@ -191,11 +191,13 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
             f.energy_generated
         );
         assert!(r.is_ok(), "{name}: {r:?}");
-        // Measured: the campaign seeds at most 3.2 ×; the fade scenario,
-        // whose start transient is gentle (28 N·m) and whose level 1, which
-        // cannot fade, reaches c₁ ≈ 0.03 with a period that resolves the
-        // decoupling only to h·ω_μ ≈ 1.4, 101 × (global; 129 × before level 1 owed) and 5.0 × (local;
-        // 43 × before a level in debt damped itself).
+        // Measured: the campaign seeds at most 4.5 × (seed 10, global; 3.2 ×
+        // before the global tank's levels damped its debt); the fade
+        // scenario, whose start transient is gentle (28 N·m) and whose
+        // level 1, which cannot fade, reaches c₁ ≈ 0.03 with a period that
+        // resolves the decoupling only to h·ω_μ ≈ 1.4, 83 × (global; 101 ×
+        // before its levels damped the global debt, 129 × before level 1
+        // owed) and 5.0 × (local; 43 × before a level in debt damped itself).
         let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
         assert!(
             ratio < bound,

@@ -561,8 +561,33 @@ where
         let mut torque = self.dynamics.gravity + tau_mu;
         let chol = self.hierarchy.mass_cholesky();
         let mass = &self.dynamics.mass;
-        self.levels.try_each(|_, l| {
-            let held = held.map(|h| super::hold::Held { h, chol, mass });
+        // What the global tank owes, shared by its levels by their kinetic
+        // energy: each pays its share back with its damping, as a local
+        // tank level its own debt (docs/tanks.md §9, "The global tank's debt").
+        let owed = match (self.global_settled.as_ref(), held) {
+            (Some(_), Some(_)) => self.global_debt_next,
+            _ => T::zero(),
+        };
+        let mut kinetic = T::zero();
+        if owed > T::zero() {
+            self.levels.each(|i, l| {
+                if i > 0 {
+                    kinetic += l.kinetic();
+                }
+            });
+        }
+        self.levels.try_each(|i, l| {
+            let share = if i > 0 && owed > T::zero() && kinetic > T::zero() {
+                owed * (l.kinetic() / kinetic)
+            } else {
+                T::zero()
+            };
+            let held = held.map(|h| super::hold::Held {
+                h,
+                chol,
+                mass,
+                owed: share,
+            });
             torque += l.finish(global_flow, period, qd, held)?;
             Ok::<(), Error>(())
         })?;

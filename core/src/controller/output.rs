@@ -123,7 +123,9 @@ pub struct GlobalDiagnostics<T> {
     /// What the global tank owes \[J\] (≥ 0; `step` only, docs/tanks.md §9
     /// "A debt"): its unpaid debits not yet paid back. `D_g > 0` only while
     /// `E_g = 0`; the total storage net of it, `S − D_g`, does not rise
-    /// through a booking.
+    /// through a booking. While it is positive each level `i ≥ 2` damps
+    /// its share `D_g T_i / Σ_{j≥2} T_j` away, as a local tank level its
+    /// own debt (docs/tanks.md §9, "The global tank's debt").
     pub debt: T,
 }
 
