@@ -277,7 +277,9 @@ fn run<T: F>(input: &Input) {
                 let tol = (e_max + owed + h * (p0.abs() + p1.abs()) + T::MIN_POSITIVE)
                     * T::of(8.0)
                     * T::EPS;
-                if owed > zero && f.beta > zero {
+                // (`p0 < 0`, impossible for an SPD damping, may drain it
+                // anyway: `plan` then only limits the rate.)
+                if owed > zero && f.beta > zero && p0 >= zero {
                     assert!(
                         entry + h * f.power >= e_min - tol,
                         "owes {owed:?}, pays out: E {e:?}, h p {:?}",
