@@ -592,3 +592,28 @@ fn a_global_tank_that_owes_is_paid_back() {
     let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
+
+/// Under the global tank too, level 1 (no tank) damps away what its
+/// softened spring could not pay, as under local tanks (docs/tanks.md §9,
+/// "Level 1"). Campaign case 101193 (planar, global tank, sampled at
+/// 1 kHz, band): level 1 owed up to 4.5 J and, its debt not damped, still
+/// 2.2 J at the end of the run — energy generated and not paid back. Damped,
+/// it owes at most 0.076 J and nothing at the end.
+#[test]
+fn level_1_under_the_global_tank_pays_back_its_debt() {
+    let mut c = campaign::planar_case(101_193, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some(BAND));
+    c.scenario.mode = Mode::Sampled;
+    assert_eq!(c.kind, Kind::GlobalTank);
+    let (s, r) = samples(&c);
+    assert!(r.is_ok(), "{r:?}");
+    let most = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
+    let end = s
+        .last()
+        .map_or(f64::NAN, |x| x.levels[0].debt + x.global_debt);
+    println!("level 1: largest debt {most:.3e} J; owed at the end {end:.3e} J");
+    assert!(most > 1e-3, "level 1 never owed: the test shows nothing");
+    assert!(end <= 1e-2, "{end} J still owed at the end");
+    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    assert!(net <= 1e-9, "S − Σ D rose by {net} J");
+}
