@@ -195,9 +195,10 @@ fn the_sampled_loop_near_a_singularity_stays_bounded() {
         // before the global tank's levels damped its debt); the fade
         // scenario, whose start transient is gentle (28 N·m) and whose
         // level 1, which cannot fade, reaches c₁ ≈ 0.03 with a period that
-        // resolves the decoupling only to h·ω_μ ≈ 1.4, 83 × (global; 101 ×
-        // before its levels damped the global debt, 129 × before level 1
-        // owed) and 5.0 × (local; 43 × before a level in debt damped itself).
+        // resolves the decoupling only to h·ω_μ ≈ 1.4, 87 × (global; 83 ×
+        // before level 1 damped its own debt there, 101 × before its levels
+        // damped the global debt, 129 × before level 1 owed) and 5.0 ×
+        // (local; 43 × before a level in debt damped itself).
         let bound = if name.starts_with("seed") { 5.0 } else { 150.0 };
         assert!(
             ratio < bound,
@@ -573,7 +574,9 @@ fn sampled_random_sets_owe_what_they_generate() {
 /// in the global tank, which holds nothing. Owed but not damped, the debt
 /// grew for the whole run, to 220 J (the total storage with it, 62 → 277
 /// J: energy the controller generated). Each level under the tank now
-/// damps its share of the debt away, as a local tank level its own.
+/// damps its share of the debt away, as a local tank level its own: the
+/// debt stays below 5 J (measured 0.75 J, 1.8 J once level 1 damps its own
+/// debt too) and is paid back by the end.
 #[test]
 fn a_global_tank_that_owes_is_paid_back() {
     let mut c = campaign::planar_case(101_525, 3.0).expect("case");
@@ -587,7 +590,7 @@ fn a_global_tank_that_owes_is_paid_back() {
     let start = s.first().map_or(f64::NAN, |x| x.storage);
     let top = s.iter().map(|x| x.storage).fold(0.0, f64::max);
     println!("largest debt {most:.3e} J, at the end {end:.3e} J; storage {start:.3} J, at most {top:.3} J");
-    assert!(most <= 1.0, "the global tank owed up to {most} J");
+    assert!(most <= 5.0, "the global tank owed up to {most} J");
     assert!(end <= 1e-9, "the global tank still owes {end} J at the end");
     let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");

@@ -321,9 +321,9 @@ where
             self.work.torque = self.work.level.projected_torque(&self.work.force);
             // A level in debt pays it back (booking.rs): a local tank level,
             // a level under the global tank its share of that tank's debt,
-            // and level 1 (no tank) under local tanks, each at the rate of
-            // its own damping `p0_i` (level 1: `ẋ_1ᵀ D_1 ẋ_1`). Under the
-            // global tank level 1 only owes (docs/tanks.md §9, "Level 1").
+            // and level 1 (no tank) under either policy, each at the rate of
+            // its own damping `p0_i` (level 1: `ẋ_1ᵀ D_1 ẋ_1`; docs/tanks.md
+            // §9, "A debt" and "Level 1").
             let debt = match (clutch, held) {
                 (Clutch::Global(_), Some(held)) => held.owed,
                 _ => self.work.booking.debt,
@@ -331,7 +331,7 @@ where
             if let (Some(held), true) = (held, debt > T::zero()) {
                 let p0 = match clutch {
                     Clutch::Local { .. } | Clutch::Global(_) => Some(self.work.p0),
-                    Clutch::None if self.under_tanks && global.is_none() => {
+                    Clutch::None if self.under_tanks => {
                         let xd = self.work.level.xdot();
                         Some(xd.dot(&(self.work.damping_matrix * xd)))
                     }

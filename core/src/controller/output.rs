@@ -69,7 +69,7 @@ pub struct LevelDiagnostics<T> {
     /// (docs/singularities.md §3). Either way `S_i − debt` never rises.
     /// Positive only while the tank is empty. Level 1 (no tank) under a
     /// tank policy in sampled mode: what its softened spring (`σ_1 = 0`)
-    /// could not pay, paid back by its losses and, under local tanks, by
+    /// could not pay, paid back by its losses and (under either policy) by
     /// the same extra damping (docs/tanks.md §9, "Level 1").
     pub debt: T,
     /// The fraction `s_i ∈ [0, 1]` of `τ_i^p` that [`Controller::step`](super::Controller::step)'s
