@@ -567,6 +567,17 @@ fn sampled_random_sets_owe_what_they_generate() {
     );
 }
 
+/// The samples of planar campaign case `seed` as the sampled campaign runs
+/// it (`campaign --mode sampled --fade 1e-2,5e-2`); the case draws the
+/// global tank.
+fn sampled_global_campaign_case(seed: u64) -> (Vec<Sample>, anyhow::Result<()>) {
+    let mut c = campaign::planar_case(seed, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some(BAND));
+    c.scenario.mode = Mode::Sampled;
+    assert_eq!(c.kind, Kind::GlobalTank, "seed {seed}");
+    samples(&c)
+}
+
 /// A global tank that owes is paid back by its levels' damping, as a local
 /// tank's debt (docs/tanks.md §9, "The global tank's debt"). Campaign case
 /// 101525 (planar, global tank, sampled at 1 kHz, band): level 2 swings
@@ -579,11 +590,7 @@ fn sampled_random_sets_owe_what_they_generate() {
 /// debt too) and is paid back by the end.
 #[test]
 fn a_global_tank_that_owes_is_paid_back() {
-    let mut c = campaign::planar_case(101_525, 3.0).expect("case");
-    campaign::set_fade(&mut c.scenario, Some(BAND));
-    c.scenario.mode = Mode::Sampled;
-    assert_eq!(c.kind, Kind::GlobalTank);
-    let (s, r) = samples(&c);
+    let (s, r) = sampled_global_campaign_case(101_525);
     assert!(r.is_ok(), "{r:?}");
     let most = s.iter().map(|x| x.global_debt).fold(0.0, f64::max);
     let end = s.last().map_or(f64::NAN, |x| x.global_debt);
@@ -604,11 +611,7 @@ fn a_global_tank_that_owes_is_paid_back() {
 /// it owes at most 0.076 J and nothing at the end.
 #[test]
 fn level_1_under_the_global_tank_pays_back_its_debt() {
-    let mut c = campaign::planar_case(101_193, 3.0).expect("case");
-    campaign::set_fade(&mut c.scenario, Some(BAND));
-    c.scenario.mode = Mode::Sampled;
-    assert_eq!(c.kind, Kind::GlobalTank);
-    let (s, r) = samples(&c);
+    let (s, r) = sampled_global_campaign_case(101_193);
     assert!(r.is_ok(), "{r:?}");
     let most = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
     let end = s

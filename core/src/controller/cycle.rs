@@ -533,17 +533,15 @@ where
             Some(_) => self.global_settled.or(self.global),
             None => self.global,
         };
+        // What the global tank owes after the booking (the Euler tank books
+        // no debt): it plans from the entry `E_g − D_g`, as a local tank.
+        let global_owed = match self.global_settled {
+            Some(_) => self.global_debt_next,
+            None => T::zero(),
+        };
         let global_flow = match global_tank.as_ref() {
             Some(g) => Some(match period {
-                // From the entry `E_g − D_g` after the booking (the Euler
-                // tank books no debt), as a local tank.
-                Some(h) => {
-                    let owed = match self.global_settled {
-                        Some(_) => self.global_debt_next,
-                        None => T::zero(),
-                    };
-                    g.plan(owed, p0, p1, h)?
-                }
+                Some(h) => g.plan(global_owed, p0, p1, h)?,
                 None => g.evaluate(g.energy(), p0, p1),
             }),
             None => None,
@@ -564,10 +562,7 @@ where
         // What the global tank owes, shared by its levels by their kinetic
         // energy: each pays its share back with its damping, as a local
         // tank level its own debt (docs/tanks.md §9, "The global tank's debt").
-        let owed = match (self.global_settled.as_ref(), held) {
-            (Some(_), Some(_)) => self.global_debt_next,
-            _ => T::zero(),
-        };
+        let owed = held.map_or_else(T::zero, |_| global_owed);
         let mut kinetic = T::zero();
         if owed > T::zero() {
             self.levels.each(|i, l| {
