@@ -513,9 +513,7 @@ pub fn run_case(case: &Case) -> Outcome {
         })
         .collect();
     outcome.global_debt = samples.iter().map(|s| s.global_debt).fold(0.0, f64::max);
-    outcome.owed_at_end = samples.last().map_or(0.0, |s| {
-        s.levels.iter().map(|l| l.debt).sum::<f64>() + s.global_debt
-    });
+    outcome.owed_at_end = samples.last().map_or(0.0, Sample::owed);
     outcome
 }
 

@@ -204,8 +204,13 @@ impl Sample {
     /// The total storage net of what the tanks owe, `S − Σ_i D_i − D_g`
     /// \[J\] (docs/tanks.md §9, "A debt"; `S` where nothing is owed).
     pub fn net_storage(&self) -> f64 {
-        let owed: f64 = self.levels.iter().map(|l| l.debt).sum();
-        self.storage - owed - self.global_debt
+        self.storage - self.owed()
+    }
+
+    /// What the tanks owe, `Σ_i D_i + D_g` \[J\]: energy generated and not
+    /// yet paid back (docs/tanks.md §9, "A debt").
+    pub fn owed(&self) -> f64 {
+        self.levels.iter().map(|l| l.debt).sum::<f64>() + self.global_debt
     }
 
     fn from_diag(
