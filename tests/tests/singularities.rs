@@ -568,14 +568,38 @@ fn sampled_random_sets_owe_what_they_generate() {
 }
 
 /// The samples of planar campaign case `seed` as the sampled campaign runs
-/// it (`campaign --mode sampled --fade 1e-2,5e-2`); the case draws the
-/// global tank.
-fn sampled_global_campaign_case(seed: u64) -> (Vec<Sample>, anyhow::Result<()>) {
+/// it (`campaign --mode sampled --fade 1e-2,5e-2`); the case draws `kind`.
+fn sampled_campaign_case(seed: u64, kind: Kind) -> (Vec<Sample>, anyhow::Result<()>) {
     let mut c = campaign::planar_case(seed, 3.0).expect("case");
     campaign::set_fade(&mut c.scenario, Some(BAND));
     c.scenario.mode = Mode::Sampled;
-    assert_eq!(c.kind, Kind::GlobalTank, "seed {seed}");
+    assert_eq!(c.kind, kind, "seed {seed}");
     samples(&c)
+}
+
+/// What a local level's damping dissipates pays its debt before it refills
+/// the level's tank (docs/tanks.md §9, "A debt"). Campaign case 101885
+/// (planar, local tanks, sampled at 1 kHz, band): level 3 fades out at
+/// t = 0.442 s carrying 11.3 J, and level 4 receives 7.3 J of it, which
+/// its tank (`E^max` = 0.047 J) cannot pay: it owes 7.4 J. Its damping
+/// then dissipated 1.3, 1.1, 0.9 J per period, but that went into the
+/// tank first, capped at `E^max`, so the debt fell by 0.047 J per period
+/// only; once the level was at rest 6.26 J were owed for the rest of the
+/// run — energy generated, by the books, that nothing would pay back.
+#[test]
+fn a_local_level_pays_its_debt_with_what_its_damping_dissipates() {
+    let (s, r) = sampled_campaign_case(101_885, Kind::LocalTanks);
+    assert!(r.is_ok(), "{r:?}");
+    let most = s.iter().map(|x| x.levels[3].debt).fold(0.0, f64::max);
+    let end = s.last().map_or(f64::NAN, Sample::owed);
+    println!("level 4: largest debt {most:.3e} J; owed at the end {end:.3e} J");
+    assert!(
+        most > 1.0,
+        "level 4 never owed much: the test shows nothing"
+    );
+    assert!(end <= 0.1, "{end} J still owed at the end");
+    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
 
 /// A global tank that owes is paid back by its levels' damping, as a local
@@ -590,7 +614,7 @@ fn sampled_global_campaign_case(seed: u64) -> (Vec<Sample>, anyhow::Result<()>) 
 /// debt too) and is paid back by the end.
 #[test]
 fn a_global_tank_that_owes_is_paid_back() {
-    let (s, r) = sampled_global_campaign_case(101_525);
+    let (s, r) = sampled_campaign_case(101_525, Kind::GlobalTank);
     assert!(r.is_ok(), "{r:?}");
     let most = s.iter().map(|x| x.global_debt).fold(0.0, f64::max);
     let end = s.last().map_or(f64::NAN, |x| x.global_debt);
@@ -611,7 +635,7 @@ fn a_global_tank_that_owes_is_paid_back() {
 /// it owes at most 0.076 J and nothing at the end.
 #[test]
 fn level_1_under_the_global_tank_pays_back_its_debt() {
-    let (s, r) = sampled_global_campaign_case(101_193);
+    let (s, r) = sampled_campaign_case(101_193, Kind::GlobalTank);
     assert!(r.is_ok(), "{r:?}");
     let most = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
     let end = s
