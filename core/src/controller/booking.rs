@@ -242,10 +242,26 @@ where
             return Ok((zero, zero));
         }
         if let Some(tank) = self.state.tank.as_ref() {
-            let debit = match accounting {
+            let mut debit = match accounting {
                 Accounting::Storage => port + leak.max(zero),
                 _ => port,
             };
+            // Kinetic energy that left the level without a port (a
+            // negative leak) pays its debt back, as it came (docs/tanks.md
+            // §9, "A debt").
+            let mut carried = match accounting {
+                Accounting::Storage if leak < zero => (self.state.debt + leak).max(zero),
+                _ => self.state.debt,
+            };
+            // What the level dissipated (a credit) pays what it owes before
+            // it refills the tank, which could take at most `E^max` of it.
+            let credit_repaid = if debit < zero && carried > zero {
+                carried.min(-debit)
+            } else {
+                zero
+            };
+            debit += credit_repaid;
+            carried -= credit_repaid;
             let mut t = *tank;
             let energy = t.energy();
             let Settlement { unpaid, .. } = t.settle(debit)?;
@@ -259,19 +275,12 @@ where
                 let rest = match accounting {
                     Accounting::Storage => delivered - v_prev + leak.max(zero),
                     _ => delivered - v_prev,
-                };
+                } + credit_repaid;
                 (rest - energy + self.work.potential).max(zero)
             } else {
                 unpaid
             };
             self.work.booking.unpaid = unpaid;
-            // Kinetic energy that left the level without a port (a
-            // negative leak) pays its debt back, as it came (docs/tanks.md
-            // §9, "A debt").
-            let carried = match accounting {
-                Accounting::Storage if leak < zero => (self.state.debt + leak).max(zero),
-                _ => self.state.debt,
-            };
             // The level owes what is left, and what its tank holds now pays
             // the debt first. Formed apart from the period's unpaid rest,
             // which a large debt would swallow.
