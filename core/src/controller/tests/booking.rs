@@ -938,3 +938,105 @@ fn the_global_debt_is_the_tank_entry_below_zero() {
         assert_eq!(back[at], init);
     }
 }
+
+/// What the levels dissipate pays a debt before it refills a tank
+/// (docs/tanks.md §9, "A debt"): a tank takes at most `E^max − E` of a
+/// period's credit and drops the rest, so a debt paid from the refilled
+/// tank would fall by at most `E^max` per period however much the levels
+/// dissipate. Planar, `step` at 1 kHz in a closed RK4 loop (torque held),
+/// tanks of `E^max` = 1e-5 J owing 1 J each (local tanks, levels 2–5) or
+/// 1 J in all (the global tank): over 100 periods of a moving arm the
+/// debt must fall by far more than the tanks could have held.
+#[test]
+fn a_credit_pays_the_debt_beyond_the_tanks_capacity() {
+    let model = planar_model();
+    let tiny = paper::TankSpec {
+        init: 5e-6,
+        min: 1e-6,
+        max: 1e-5,
+    };
+    let p = paper::PlanarParams {
+        tanks: [tiny; 4],
+        global_tank: tiny,
+        ..Default::default()
+    };
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        let mut ctl = paper::planar_controller::<f64>(&p, kind, H).expect("planar");
+        let mut q = paper::planar_q0::<f64>();
+        let mut qd = SVector::<f64, 6>::from_fn(|i, _| 0.8 * (i as f64 - 2.5));
+        ctl.reset(&model, &q).expect("reset");
+        if kind == Kind::GlobalTank {
+            let mut s = vec![0.0; ctl.state_len()];
+            ctl.state(&mut s).expect("state");
+            let at = s.len() - 1;
+            s[at] = -1.0;
+            ctl.set_state(&s).expect("a debt is a valid state");
+        } else {
+            let l = ctl.levels_mut();
+            l.1.state.debt = 1.0;
+            l.2.state.debt = 1.0;
+            l.3.state.debt = 1.0;
+            l.4.state.debt = 1.0;
+        }
+        let owed = |d: &crate::controller::Diagnostics<f64>| {
+            d.levels().iter().map(|l| l.debt).sum::<f64>() + d.global.map_or(0.0, |g| g.debt)
+        };
+        let periods = 100;
+        let mut first = None;
+        let mut last = 0.0;
+        // Kinetic energy that left the levels without a port pays debts
+        // back too (a negative leak), and so do the springs: together at
+        // most this much of the fall.
+        let mut leaks = 0.0;
+        // The springs give up potential for a debt too (summed since the
+        // reset).
+        let springs = |d: &crate::controller::Diagnostics<f64>| {
+            d.levels().iter().map(|l| l.spring_payment).sum::<f64>()
+        };
+        let mut spring_first = None;
+        let mut spring_last = 0.0;
+        for _ in 0..periods {
+            let out = *ctl.step(&model, &q, &qd).expect("step");
+            let owes = owed(&out.diagnostics);
+            spring_first.get_or_insert(springs(&out.diagnostics));
+            spring_last = springs(&out.diagnostics);
+            if first.is_some() {
+                leaks += out
+                    .diagnostics
+                    .levels()
+                    .iter()
+                    .map(|l| (-l.kinetic_leak).max(0.0))
+                    .sum::<f64>();
+            }
+            first.get_or_insert(owes);
+            last = owes;
+            let tau = out.torque;
+            crate::model::rk4_step(&mut q, &mut qd, H, |_, q, v| {
+                let mut d = crate::model::Dynamics::<f64, 6>::default();
+                model.dynamics(q, v, &mut d)?;
+                let chol = d
+                    .mass
+                    .cholesky()
+                    .ok_or(Error::MassMatrixNotPositiveDefinite)?;
+                Ok::<_, Error>(chol.solve(&(tau - d.coriolis * v - d.gravity)))
+            })
+            .expect("plant");
+        }
+        let first = first.unwrap_or(0.0);
+        let capacity = 4.0 * periods as f64 * tiny.max;
+        let given = spring_last - spring_first.unwrap_or(0.0);
+        leaks += given;
+        std::println!(
+            "{kind:?}: owed {first:.4} J → {last:.4} J (the tanks could hold {capacity:.1e} J, leaks and springs paid at most {leaks:.4} J)"
+        );
+        assert!(
+            first > 0.9,
+            "{kind:?}: the debt is not in place ({first} J)"
+        );
+        assert!(
+            first - last > capacity + leaks + 0.1,
+            "{kind:?}: the debt fell by {} J only: not by what the levels dissipated",
+            first - last
+        );
+    }
+}
