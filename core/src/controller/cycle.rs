@@ -473,7 +473,18 @@ where
                     }
                     _ => T::zero(),
                 };
-                let debit = port + kinetic;
+                // What the levels dissipated (a credit) pays the debt before
+                // it refills the tank, which could take at most `E^max` of it
+                // (as a local tank's, booking.rs).
+                let mut debit = port + kinetic;
+                let mut carried = (self.global_debt - returned).max(T::zero());
+                let credit_repaid = if debit < T::zero() && carried > T::zero() {
+                    carried.min(-debit)
+                } else {
+                    T::zero()
+                };
+                debit += credit_repaid;
+                carried -= credit_repaid;
                 let mut booked = *g;
                 self.global_unpaid = booked.settle(debit)?.unpaid;
                 self.global_settled = Some(booked);
@@ -500,7 +511,7 @@ where
                         // dwarf the rest (as a local tank's rest, booking.rs).
                         let mut paid_port = T::zero();
                         self.levels.each(|_, l| paid_port += l.global_port());
-                        let rest = paid_port + kinetic - g.energy();
+                        let rest = paid_port + kinetic + credit_repaid - g.energy();
                         if rest.is_finite() {
                             left = rest.max(T::zero());
                         }
@@ -517,7 +528,6 @@ where
                 }
                 // What is left the tank owes, and what it holds now pays the
                 // debt first (docs/tanks.md §9, "A debt"), as a local tank.
-                let carried = (self.global_debt - returned).max(T::zero());
                 let sum = carried + self.global_unpaid;
                 let owed = if sum.is_finite() { sum } else { carried };
                 if let Some(booked) = self.global_settled.as_mut() {
