@@ -60,6 +60,18 @@ pub(super) fn debt_damping<T: Real, const N: usize, const M: usize>(
     }
 }
 
+/// What a credit (a negative debit `debit` \[J\]: energy the levels
+/// dissipated) repays of a debt `owed` \[J\] before it reaches a tank,
+/// which would take at most `E^max − E` of it (docs/tanks.md §9, "A
+/// debt"): `min(owed, −debit)`, 0 for a debit or no debt.
+pub(super) fn credit_repaid<T: Real>(debit: T, owed: T) -> T {
+    if debit < T::zero() && owed > T::zero() {
+        owed.min(-debit)
+    } else {
+        T::zero()
+    }
+}
+
 /// A level's side of the measured booking and of the commit of a step.
 pub trait LevelBooking<T: Real, const N: usize> {
     /// Sampled mode, after `LevelLaw::prepare`: books the last period
@@ -225,12 +237,10 @@ where
             // A loss pays what the level owes first, as a tank level's
             // credit does; the rest of it gives the spring back its share.
             let mut owed = self.state.debt;
-            if debit < zero && owed > zero {
-                let repaid = owed.min(-debit);
-                debit += repaid;
-                rest += repaid;
-                owed -= repaid;
-            }
+            let repaid = credit_repaid(debit, owed);
+            debit += repaid;
+            rest += repaid;
+            owed -= repaid;
             let (given, unpaid) = self.spring_softens(debit, rest);
             self.work.booking.spring = given;
             self.work.booking.unpaid = unpaid;
@@ -254,14 +264,10 @@ where
                 _ => self.state.debt,
             };
             // What the level dissipated (a credit) pays what it owes before
-            // it refills the tank, which could take at most `E^max` of it.
-            let credit_repaid = if debit < zero && carried > zero {
-                carried.min(-debit)
-            } else {
-                zero
-            };
-            debit += credit_repaid;
-            carried -= credit_repaid;
+            // it refills the tank.
+            let repaid_by_credit = credit_repaid(debit, carried);
+            debit += repaid_by_credit;
+            carried -= repaid_by_credit;
             let mut t = *tank;
             let energy = t.energy();
             let Settlement { unpaid, .. } = t.settle(debit)?;
@@ -275,7 +281,7 @@ where
                 let rest = match accounting {
                     Accounting::Storage => delivered - v_prev + leak.max(zero),
                     _ => delivered - v_prev,
-                } + credit_repaid;
+                } + repaid_by_credit;
                 (rest - energy + self.work.potential).max(zero)
             } else {
                 unpaid

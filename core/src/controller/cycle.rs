@@ -478,13 +478,9 @@ where
                 // (as a local tank's, booking.rs).
                 let mut debit = port + kinetic;
                 let mut carried = (self.global_debt - returned).max(T::zero());
-                let credit_repaid = if debit < T::zero() && carried > T::zero() {
-                    carried.min(-debit)
-                } else {
-                    T::zero()
-                };
-                debit += credit_repaid;
-                carried -= credit_repaid;
+                let repaid_by_credit = super::booking::credit_repaid(debit, carried);
+                debit += repaid_by_credit;
+                carried -= repaid_by_credit;
                 let mut booked = *g;
                 self.global_unpaid = booked.settle(debit)?.unpaid;
                 self.global_settled = Some(booked);
@@ -511,7 +507,7 @@ where
                         // dwarf the rest (as a local tank's rest, booking.rs).
                         let mut paid_port = T::zero();
                         self.levels.each(|_, l| paid_port += l.global_port());
-                        let rest = paid_port + kinetic + credit_repaid - g.energy();
+                        let rest = paid_port + kinetic + repaid_by_credit - g.energy();
                         if rest.is_finite() {
                             left = rest.max(T::zero());
                         }
