@@ -561,6 +561,7 @@ macro_rules! shape_tests {
                     let (lp, _) = $shape::run::<f64>(&s, &(&q + &qd * eps), &qd, false).expect("regular");
                     let (lm, _) = $shape::run::<f64>(&s, &(&q - &qd * eps), &qd, false).expect("regular");
                     let c = s.coriolis(&q, &qd);
+                    let minv = inv(&s.mass(&q));
                     let r = lv.len();
                     for i in 0..r - 1 {
                         let fd = (&lp[i].jbar - &lm[i].jbar) / (2.0 * eps);
@@ -569,7 +570,14 @@ macro_rules! shape_tests {
                         let fd_lam = (lp[i].lambda.as_ref().expect("upper") - lm[i].lambda.as_ref().expect("upper")) / (2.0 * eps);
                         let zi = lv[i].zt.as_ref().expect("upper");
                         let mu_ii = zi.transpose() * &c * zi - lam * &lv[i].jbar_dot * zi;
-                        prop_assert!(rel(&fd_lam, &(&mu_ii + mu_ii.transpose())) < 1e-6, "Λ̇_{}", i + 1);
+                        // Λ_i grows as 1/c_i near a singularity of the level, and the
+                        // difference quotient's error with it: seed 5418903298728256535
+                        // of the wide shape (level 2, κ = 2.2e5) is off by 1.8e-6, the
+                        // other drawn seeds by at most 7e-8 (κ ≤ 1e4). A wrong
+                        // formula is off by O(1).
+                        let tol = 1e-6 * (level_cond(&lv[i], &minv) / 1e4).max(1.0);
+                        let err = rel(&fd_lam, &(&mu_ii + mu_ii.transpose()));
+                        prop_assert!(err < tol, "Λ̇_{}: {:e} (tolerance {:e})", i + 1, err, tol);
                         for j in 0..r - 1 {
                             if i == j { continue; }
                             let zj = lv[j].zt.as_ref().expect("upper");
