@@ -1040,3 +1040,88 @@ fn a_credit_pays_the_debt_beyond_the_tanks_capacity() {
         );
     }
 }
+
+/// In continuous time (`evaluate`) a local level that owes damps its own
+/// motion as `step` does, in the limit `h → 0` of `step`'s `γ_i / h`
+/// (docs/tanks.md §9, "A debt"): `τ_d,i = −(ρ p0_i / 2T_i) M q̇_i`. It
+/// takes `ρ p0_i` \[W\] out of the level's kinetic energy (`q̇ᵀ τ_d,i =
+/// −ρ p0_i`), the state entry `E_i − D_i` gains as much (so the debt falls
+/// `1 + ρ` times as fast as the level's own damping alone would pay it),
+/// it moves no other level (`J̄_j M⁻¹ τ_d,i = 0`, `P_r M⁻¹ τ_d,i = 0` on
+/// the last level), and no other rate changes. Without it a debt was paid
+/// back at `p0_i` only: campaign case 101885 owed several joules for a
+/// second in continuous time that `step` paid back within 30 ms.
+#[test]
+fn in_continuous_time_a_level_in_debt_damps_itself() {
+    let model = planar_model();
+    let mut rng = Rng::new(31);
+    let (lay, _) = layout(&PLANAR_DIMS, Kind::LocalTanks);
+    for _ in 0..32 {
+        let mut c = planar(Kind::LocalTanks);
+        let (q, qd) = planar_random(&mut rng, &model, &mut c, Kind::LocalTanks, 1.0);
+        let i = 1 + rng.index(4);
+        let e = lay[i].and_then(|(_, e)| e).expect("a local tank");
+        let mut s = vec![0.0; c.state_len()];
+        c.state(&mut s).expect("state");
+        let mut evaluate = |entry: f64| {
+            s[e] = entry;
+            c.set_state(&s).expect("set_state");
+            let out = *c.evaluate(&model, &q, &qd).expect("evaluate");
+            let mut r = vec![0.0; s.len()];
+            c.rates(&mut r).expect("rates");
+            (out, r, c.clone())
+        };
+        // An empty tank (`β = 0`) with and without a debt.
+        let (clear, r0, _) = evaluate(0.0);
+        let debt = rng.uniform(1e-3, 5.0);
+        let (owing, r1, c1) = evaluate(-debt);
+        let l = clear.diagnostics.levels()[i];
+        assert_eq!(owing.diagnostics.levels()[i].debt, debt);
+        assert_eq!((l.beta, l.debt), (0.0, 0.0));
+        let p0 = l.tank_power;
+        assert!(p0 > 0.0 && l.kinetic > 0.0, "level {} at rest", i + 1);
+        let dtau = owing.torque - clear.torque;
+        let scale = 16.0 * p0 + qd.abs().dot(&dtau.abs());
+        assert!(
+            (qd.dot(&dtau) + 16.0 * p0).abs() <= 1e-9 * scale,
+            "level {}: q̇ᵀ τ_d = {} against −ρ p0 = {}",
+            i + 1,
+            qd.dot(&dtau),
+            -16.0 * p0
+        );
+        assert!(
+            (r1[e] - r0[e] - 16.0 * p0).abs() <= 1e-9 * scale,
+            "level {}: rate {} → {} with p0 = {p0}",
+            i + 1,
+            r0[e],
+            r1[e]
+        );
+        for (k, (a, b)) in r0.iter().zip(&r1).enumerate() {
+            if k != e {
+                assert_eq!(a, b, "rate {k} moved");
+            }
+        }
+        let mass = c1.dynamics().mass;
+        let l = c1.levels();
+        let all = [
+            rows_of(l.0.hierarchy().jbar()),
+            rows_of(l.1.hierarchy().jbar()),
+            rows_of(l.2.hierarchy().jbar()),
+            rows_of(l.3.hierarchy().jbar()),
+            rows_of(l.4.hierarchy().p()),
+        ];
+        let dir = mass.cholesky().expect("SPD").solve(&dtau);
+        let moved = (rows_of(&SMatrix::<f64, 6, 6>::identity()).iter())
+            .map(|r| (r * dir)[0].abs())
+            .fold(0.0, f64::max);
+        assert!(moved > 0.0, "level {}: no debt damping", i + 1);
+        for row in rows_except(&all, i) {
+            assert!(
+                (row * dir)[0].abs() <= 1e-9 * moved * (1.0 + row.amax()),
+                "level {}: moves another level by {}",
+                i + 1,
+                (row * dir)[0]
+            );
+        }
+    }
+}
