@@ -302,7 +302,8 @@ where
     /// then, for a level whose spring has a switch ([`Spring::switching`]),
     /// its value in the units of `x_i` (e.g. `x̂_5 − x_5^d` of the one-sided
     /// spring of Table I level 5, evaluated at `x̂_i` on tank levels, else at
-    /// `x_i`); last the global tank's `E_g − E^min`, `E_g − E^max` (and
+    /// `x_i`); then, for a level with a fade band, `c_i − c_off` (active) or
+    /// `c_i − c_on` (faded out; docs/singularities.md §2); last the global tank's `E_g − E^min`, `E_g − E^max` (and
     /// `E_g − (E^min + δ)`). The number and order are the same at every
     /// evaluation of one controller.
     pub fn switching(&self, out: &mut [T]) -> usize {
