@@ -106,8 +106,8 @@ use crate::{Error, Real};
 pub const MAX_LEVELS: usize = 8;
 
 /// Most switching functions one level reports (its share of [`Controller::switching`]):
-/// three of a local tank and one of its spring.
-pub const MAX_LEVEL_SWITCHES: usize = 4;
+/// three of a local tank, one of its spring and one of its fade band.
+pub const MAX_LEVEL_SWITCHES: usize = 5;
 
 /// Bound on the number of switching functions of a controller
 /// ([`Controller::switching`]): [`MAX_LEVEL_SWITCHES`] per level and three of
