@@ -133,7 +133,9 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
 /// `E_i − D_i` (docs/singularities.md §3). It round-trips through
 /// `set_state` / `state`, the tank's switching functions are measured at
 /// it, `project_state` keeps it, and the law evaluated at it keeps the
-/// clutch open (`β_i = 0`) with `Ė_i = p0_i ≥ 0` — also with `E^min = 0`,
+/// clutch open (`β_i = 0`) with `Ė_i = p0_i + min(ρ p0_i, D_i / h) ≥ 0`
+/// (its own damping and the debt damping, `ρ = 16`, docs/tanks.md §9) —
+/// also with `E^min = 0`,
 /// where the tank at `E = 0` would otherwise slide with `β_eq > 0` and
 /// track with energy it owes.
 #[test]
@@ -168,7 +170,10 @@ fn a_level_in_debt_pays_it_back_before_it_tracks() {
             assert!(l3.tank_rate >= 0.0 && l3.tank_rate == l3.tank_power);
             let mut r = vec![0.0; s.len()];
             ctl.rates(&mut r).expect("rates");
-            assert_eq!(r[3], l3.tank_rate, "the debt is paid by Ė = p0");
+            assert_eq!(
+                r[3], l3.tank_rate,
+                "the debt is paid by its damping and the debt damping"
+            );
             // Level 3's switching functions are those of E − D: the clutch's
             // E − E^min is first crossed once the debt is paid.
             let mut g = [0.0; phic::controller::MAX_SWITCHES];

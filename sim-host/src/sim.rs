@@ -18,9 +18,10 @@
 //!   their stated tolerances).
 //! - **Events.** The law's switches ([`Controller::switching`]: tank
 //!   thresholds `E^min`, `E^max`, the end of a clutch ramp, the one-sided
-//!   spring) are located on the dense output, the step is shortened to end at
-//!   the crossing, and a tank energy is put exactly onto its threshold
-//!   ([`Controller::snap_to_switch`]) before the integration goes on.
+//!   spring, a fade band) are located on the dense output, the step is
+//!   shortened to end at the crossing, and a tank energy is put exactly onto
+//!   its threshold ([`Controller::snap_to_switch`]) before the integration
+//!   goes on.
 //! - **Sliding.** On `E = E^min` with the paper's switch (`δ = 0`) the core
 //!   returns the Filippov solution (equivalent clutch `β_eq = −p0/p1`,
 //!   `Ė = 0` exactly, [`phic::tank`]), so a tank that reaches its threshold

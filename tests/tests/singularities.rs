@@ -647,3 +647,49 @@ fn level_1_under_the_global_tank_pays_back_its_debt() {
     let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
+
+/// How long after its largest total debt a run takes to owe less than 5 %
+/// of it \[s\] (infinite if it never does), and that debt \[J\].
+fn payback_time(s: &[Sample]) -> (f64, f64) {
+    let (peak, t_peak) =
+        s.iter()
+            .map(|x| (x.owed(), x.t))
+            .fold((0.0, 0.0), |m, x| if x.0 > m.0 { x } else { m });
+    let paid = s
+        .iter()
+        .find(|x| x.t > t_peak && x.owed() < 0.05 * peak)
+        .map_or(f64::INFINITY, |x| x.t - t_peak);
+    (paid, peak)
+}
+
+/// Continuous time pays a fade's debt back as the firmware loop does: a
+/// level in debt damps itself in both, `evaluate` by the limit `h → 0` of
+/// `step`'s damping (docs/tanks.md §9, "A debt"). Campaign case 101885
+/// (planar, local tanks, band `[0.01, 0.05]`): level 3 fades out carrying
+/// about 10 J that levels 4 and 5 cannot pay. Sampled at 1 kHz the debt was
+/// paid back within 30 ms; in continuous time, paid at the levels' own
+/// damping rate `p0_i` alone, level 4 still owed 2 J 0.3 s after the fade
+/// (5 % of the largest debt was reached after 0.5 s). Claim: in both modes
+/// the debts fall below 5 % of their largest within 0.1 s, and the storage
+/// net of the debts never rises.
+#[test]
+fn both_modes_pay_a_fades_debt_back_alike() {
+    let mut c = campaign::planar_case(101_885, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some(BAND));
+    assert_eq!(c.kind, Kind::LocalTanks);
+    for mode in [Mode::Continuous, Mode::Sampled] {
+        c.scenario.mode = mode;
+        let (s, r) = samples(&c);
+        assert!(r.is_ok(), "{mode:?}: {r:?}");
+        let (paid, peak) = payback_time(&s);
+        let top = s.iter().map(|x| x.storage).fold(0.0, f64::max);
+        let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+        println!("{mode:?}: largest debt {peak:.3} J, below 5 % after {paid:.3} s; S − Σ D rose by {net:.2e} J");
+        assert!(peak > 1.0, "{mode:?}: a debt of {peak} J shows nothing");
+        assert!(paid <= 0.1, "{mode:?}: {paid} s to pay back {peak} J");
+        assert!(
+            net <= campaign::tolerance(top),
+            "{mode:?}: S − Σ D rose by {net} J"
+        );
+    }
+}

@@ -60,6 +60,38 @@ pub(super) fn debt_damping<T: Real, const N: usize, const M: usize>(
     }
 }
 
+/// The continuous-time damping of a level in debt `d` \[J\] (`evaluate`;
+/// docs/tanks.md §9, "A debt"): [`debt_damping`]'s rule as a rate, with
+/// the control period `h` \[s\] as its time scale,
+///
+/// ```text
+/// τ_d,i = −c_i M q̇_i,   c_i = P_d / (2 T_i)   [1/s],   P_d = min(ρ p0_i, d / h)   [W]   (ρ = 16)
+/// q̇ᵀ τ_d,i = −2 c_i T_i = −P_d
+/// ```
+///
+/// It takes `P_d` out of the level's own kinetic energy and moves no other
+/// level. `P_d` is what `step` removes per period, `min(d, ρ h p0_i)`,
+/// over `h`, so the torque goes continuously to 0 with the debt, and
+/// `c_i ≤ ρ λ_max(Λ_i⁻¹ D_i)` stays bounded as the level comes to rest.
+/// Returns the torque and `P_d`, which pays the debt back; zeros for a
+/// level at rest or no debt.
+pub(super) fn debt_damping_rate<T: Real, const N: usize, const M: usize>(
+    level: &crate::hierarchy::Level<T, N, M>,
+    mass: &SMatrix<T, N, N>,
+    debt: T,
+    p0: T,
+    h: T,
+) -> (SVector<T, N>, T) {
+    let kinetic = level.kinetic_energy();
+    let ratio = nalgebra::convert::<f64, T>(DEBT_DAMPING_RATIO);
+    let power = (ratio * p0).min(debt / h);
+    if !(kinetic > T::zero() && power > T::zero()) {
+        return (SVector::zeros(), T::zero());
+    }
+    let rate = power / (kinetic + kinetic);
+    (mass * level.qd_level() * (-rate), power)
+}
+
 /// What a credit (a negative debit `debit` \[J\]: energy the levels
 /// dissipated) repays of a debt `owed` \[J\] before it reaches a tank,
 /// which would take at most `E^max − E` of it (docs/tanks.md §9, "A

@@ -586,10 +586,9 @@ where
             let held = held.map(|h| super::hold::Held {
                 h,
                 chol,
-                mass,
                 owed: share,
             });
-            torque += l.finish(global_flow, period, qd, held)?;
+            torque += l.finish(global_flow, period, qd, mass, self.period, held)?;
             Ok::<(), Error>(())
         })?;
         self.free_damping = self.free_motion_damping();

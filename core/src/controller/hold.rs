@@ -83,7 +83,7 @@
 //! [`Accounting::Euler`] (the paper's sampled law), the classical law and
 //! [`Controller::evaluate`] (continuous time, nothing is held) use neither.
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::SVector;
 
 use super::{Accounting, ControlLevels, Controller, Policy};
 use crate::error::{Error, Quantity};
@@ -93,13 +93,12 @@ use crate::model::RobotModel;
 use crate::Real;
 
 /// What a level's law needs under zero-order hold (`step` with
-/// [`Controller::compensates_hold`]): the period, `M` and its Cholesky
-/// factor, and the level's share of what the global tank owes.
+/// [`Controller::compensates_hold`]): the period, the Cholesky factor of
+/// `M`, and the level's share of what the global tank owes.
 #[derive(Copy, Clone)]
 pub struct Held<'a, T: Real, const N: usize> {
     pub(super) h: T,
     pub(super) chol: &'a Cholesky<T, N>,
-    pub(super) mass: &'a SMatrix<T, N, N>,
     /// Under the global tank, a level `i ≥ 2`'s share of its debt,
     /// `D_g T_i / Σ_{j≥2} T_j` \[J\], which the level's damping pays back
     /// as a local tank level's own debt (docs/tanks.md §9, "The global

@@ -67,12 +67,16 @@ pub trait LevelLaw<T: Real, Mdl: ?Sized, const N: usize> {
 
     /// Completes the law with the clutch decision; returns `τ_i^p`. With
     /// `held` (`step` under zero-order hold, `hold.rs`) the spring force is
-    /// the one half-way along the motion it causes over the period.
+    /// the one half-way along the motion it causes over the period. `mass`
+    /// is `M(q)` and `control_period` the controller's `h` \[s\] (also in
+    /// continuous time), for the damping of a level in debt (booking.rs).
     fn finish(
         &mut self,
         clutch_global: Option<Flow<T>>,
         period: Option<T>,
         qd: &SVector<T, N>,
+        mass: &SMatrix<T, N, N>,
+        control_period: T,
         held: Option<Held<'_, T, N>>,
     ) -> Result<SVector<T, N>, Error>;
 
@@ -241,6 +245,8 @@ where
         global: Option<Flow<T>>,
         period: Option<T>,
         qd: &SVector<T, N>,
+        mass: &SMatrix<T, N, N>,
+        control_period: T,
         held: Option<Held<'_, T, N>>,
     ) -> Result<SVector<T, N>, Error> {
         let clutch = match (self.uses_tank, global, &self.state.tank) {
@@ -284,7 +290,7 @@ where
             }
         };
         let active = self.work.level.is_active();
-        let (beta, flow) = if active {
+        let (beta, mut flow) = if active {
             (beta, flow)
         } else {
             // Faded out: x̂ frozen, the tank neither fills nor pays.
@@ -339,9 +345,28 @@ where
                 };
                 if let Some(p0) = p0 {
                     let level = &self.work.level;
-                    self.work.torque +=
-                        super::booking::debt_damping(level, held.mass, debt, p0, held.h);
+                    self.work.torque += super::booking::debt_damping(level, mass, debt, p0, held.h);
                 }
+            }
+            // Continuous time: a local level in debt damps itself by the
+            // same rule as a rate, which pays the debt at the entry
+            // `E_i − D_i` (below 0, so `α = 0` and `Ė = p`).
+            if let (None, Clutch::Local { .. }, true) =
+                (period, clutch, self.state.debt > T::zero())
+            {
+                let (tau, credit) = super::booking::debt_damping_rate(
+                    &self.work.level,
+                    mass,
+                    self.state.debt,
+                    self.work.p0,
+                    control_period,
+                );
+                self.work.torque += tau;
+                flow = flow.map(|f| Flow {
+                    power: f.power + credit,
+                    rate: f.rate + credit,
+                    ..f
+                });
             }
         } else {
             self.work.xhat_dot.fill(T::zero());

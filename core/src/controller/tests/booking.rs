@@ -1041,22 +1041,25 @@ fn a_credit_pays_the_debt_beyond_the_tanks_capacity() {
     }
 }
 
-/// In continuous time (`evaluate`) a local level that owes damps its own
-/// motion as `step` does, in the limit `h → 0` of `step`'s `γ_i / h`
-/// (docs/tanks.md §9, "A debt"): `τ_d,i = −(ρ p0_i / 2T_i) M q̇_i`. It
-/// takes `ρ p0_i` \[W\] out of the level's kinetic energy (`q̇ᵀ τ_d,i =
-/// −ρ p0_i`), the state entry `E_i − D_i` gains as much (so the debt falls
-/// `1 + ρ` times as fast as the level's own damping alone would pay it),
-/// it moves no other level (`J̄_j M⁻¹ τ_d,i = 0`, `P_r M⁻¹ τ_d,i = 0` on
-/// the last level), and no other rate changes. Without it a debt was paid
-/// back at `p0_i` only: campaign case 101885 owed several joules for a
-/// second in continuous time that `step` paid back within 30 ms.
+/// In continuous time (`evaluate`) a local level that owes `D_i` damps its
+/// own motion by `step`'s rule as a rate over the control period `h`
+/// (docs/tanks.md §9, "A debt"): `τ_d,i = −(P_d / 2T_i) M q̇_i` with
+/// `P_d = min(ρ p0_i, D_i / h)`, what `step` removes per period over `h`.
+/// It takes `P_d` \[W\] out of the level's kinetic energy (`q̇ᵀ τ_d,i =
+/// −P_d`), the state entry `E_i − D_i` gains as much (so the debt falls up
+/// to `1 + ρ` times as fast as the level's own damping alone would pay
+/// it), it goes to 0 with the debt (no switch for an integrator to
+/// locate), it moves no other level (`J̄_j M⁻¹ τ_d,i = 0`, `P_r M⁻¹ τ_d,i
+/// = 0` on the last level), and no other rate changes. Without it a debt
+/// was paid back at `p0_i` only: campaign case 101885 owed several joules
+/// for half a second in continuous time that `step` paid back within 65 ms.
 #[test]
 fn in_continuous_time_a_level_in_debt_damps_itself() {
     let model = planar_model();
     let mut rng = Rng::new(31);
     let (lay, _) = layout(&PLANAR_DIMS, Kind::LocalTanks);
-    for _ in 0..32 {
+    let mut both = [false; 2];
+    for k in 0..64 {
         let mut c = planar(Kind::LocalTanks);
         let (q, qd) = planar_random(&mut rng, &model, &mut c, Kind::LocalTanks, 1.0);
         let i = 1 + rng.index(4);
@@ -1071,27 +1074,34 @@ fn in_continuous_time_a_level_in_debt_damps_itself() {
             c.rates(&mut r).expect("rates");
             (out, r, c.clone())
         };
-        // An empty tank (`β = 0`) with and without a debt.
+        // An empty tank (`β = 0`) with and without a debt: large ones, and
+        // (every fourth) one of a few µJ, below what one period removes.
         let (clear, r0, _) = evaluate(0.0);
-        let debt = rng.uniform(1e-3, 5.0);
+        let debt = if k % 4 == 0 {
+            rng.uniform(1e-9, 1e-5)
+        } else {
+            rng.uniform(1e-3, 5.0)
+        };
         let (owing, r1, c1) = evaluate(-debt);
         let l = clear.diagnostics.levels()[i];
         assert_eq!(owing.diagnostics.levels()[i].debt, debt);
         assert_eq!((l.beta, l.debt), (0.0, 0.0));
         let p0 = l.tank_power;
         assert!(p0 > 0.0 && l.kinetic > 0.0, "level {} at rest", i + 1);
+        let removed = (16.0 * p0).min(debt / H);
+        both[usize::from(removed < 16.0 * p0)] = true;
         let dtau = owing.torque - clear.torque;
-        let scale = 16.0 * p0 + qd.abs().dot(&dtau.abs());
+        let scale = removed + qd.abs().dot(&dtau.abs());
         assert!(
-            (qd.dot(&dtau) + 16.0 * p0).abs() <= 1e-9 * scale,
-            "level {}: q̇ᵀ τ_d = {} against −ρ p0 = {}",
+            (qd.dot(&dtau) + removed).abs() <= 1e-9 * scale,
+            "level {}: q̇ᵀ τ_d = {} against −min(ρ p0, D/h) = {}",
             i + 1,
             qd.dot(&dtau),
-            -16.0 * p0
+            -removed
         );
         assert!(
-            (r1[e] - r0[e] - 16.0 * p0).abs() <= 1e-9 * scale,
-            "level {}: rate {} → {} with p0 = {p0}",
+            (r1[e] - r0[e] - removed).abs() <= 1e-9 * scale,
+            "level {}: rate {} → {} with p0 = {p0}, D = {debt}",
             i + 1,
             r0[e],
             r1[e]
@@ -1111,9 +1121,7 @@ fn in_continuous_time_a_level_in_debt_damps_itself() {
             rows_of(l.4.hierarchy().p()),
         ];
         let dir = mass.cholesky().expect("SPD").solve(&dtau);
-        let moved = (rows_of(&SMatrix::<f64, 6, 6>::identity()).iter())
-            .map(|r| (r * dir)[0].abs())
-            .fold(0.0, f64::max);
+        let moved = dir.amax();
         assert!(moved > 0.0, "level {}: no debt damping", i + 1);
         for row in rows_except(&all, i) {
             assert!(
@@ -1124,4 +1132,5 @@ fn in_continuous_time_a_level_in_debt_damps_itself() {
             );
         }
     }
+    assert_eq!(both, [true, true], "both sides of min(ρ p0, D/h) drawn");
 }
