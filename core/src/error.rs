@@ -132,6 +132,9 @@ pub enum Quantity {
     /// An energy of the balance (a level's kinetic or potential energy, a
     /// tank, the total storage) overflowed while the torque stayed finite.
     Energy,
+    /// The external joint torque `τ_ext` given to
+    /// [`Controller::step_with_external`](crate::controller::Controller::step_with_external).
+    ExternalTorque,
 }
 
 /// Everything that can go wrong in `phic`.

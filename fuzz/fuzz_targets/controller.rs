@@ -54,12 +54,14 @@ impl Val {
 
 #[derive(Arbitrary, Debug)]
 enum Op {
-    /// One `step`; `q` relative to the §6 start unless `absolute`.
+    /// One `step` (`step_with_external` with `ext`); `q` relative to the
+    /// §6 start unless `absolute`.
     Step {
         q: [Val; 6],
         qd: [Val; 6],
         absolute: bool,
         repeat: u8,
+        ext: Option<[Val; 6]>,
     },
     /// `set_reference` on level `level % 5 + 1` (first entries of `v`).
     Reference { level: u8, v: [Val; 2] },
@@ -224,14 +226,16 @@ fn run<T: Real>(input: &Input) {
                 qd,
                 absolute,
                 repeat,
+                ext,
             } => {
                 let q: SVector<T, 6> = vec6(q, (!absolute).then_some(&q0));
                 let qd: SVector<T, 6> = vec6(qd, None);
+                let ext: Option<SVector<T, 6>> = ext.as_ref().map(|e| vec6(e, None));
                 for _ in 0..=(repeat % 8) {
                     let before = energies(&ctl);
                     let s0 = snapshot(&ctl);
                     let o0 = *ctl.output();
-                    match step(&mut ctl, &model, &q, &qd) {
+                    match step(&mut ctl, &model, &q, &qd, ext.as_ref()) {
                         Ok(()) => {
                             check_tanks(&ctl, &before, euler);
                             let d = ctl.output().diagnostics;
@@ -330,9 +334,13 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
                     + lb.potential.abs()
                     + lb.delivered.abs()
                     + lb.barrier_work.abs()
+                    + lb.external_work.abs()
                     + T::one();
                 let (before, after) = match acc {
-                    Accounting::Storage => (la.storage, lb.storage - lb.barrier_work),
+                    Accounting::Storage => (
+                        la.storage,
+                        lb.storage - lb.barrier_work - lb.external_work,
+                    ),
                     _ => (la.potential, lb.potential + lb.delivered),
                 };
                 assert!(
@@ -357,10 +365,15 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             + eb.abs()
             + lb.delivered.abs()
             + lb.barrier_work.abs()
+            + lb.external_work.abs()
             + T::one();
         let (before, after) = match acc {
-            // The barrier's work on the level is an external port.
-            Accounting::Storage => (la.storage, lb.storage - lb.barrier_work),
+            // The barrier's and the external torque's work on the level are
+            // external ports.
+            Accounting::Storage => (
+                la.storage,
+                lb.storage - lb.barrier_work - lb.external_work,
+            ),
             _ => (la.potential + ea, lb.potential + eb + lb.delivered),
         };
         assert!(
@@ -400,12 +413,14 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             let mut v = T::zero();
             let mut m = T::one();
             for l in d.levels().iter().skip(1) {
+                // The external torque's work is an external port.
+                let ext = if w { l.external_work } else { T::zero() };
                 let x = match acc {
-                    Accounting::Storage => l.kinetic + l.potential,
+                    Accounting::Storage => l.kinetic + l.potential - ext,
                     _ => l.potential + if w { l.delivered } else { T::zero() },
                 };
                 v += x;
-                m += l.kinetic.abs() + l.potential.abs() + l.delivered.abs();
+                m += l.kinetic.abs() + l.potential.abs() + l.delivered.abs() + ext.abs();
             }
             (v, m)
         };
@@ -456,10 +471,14 @@ fn step<T: Real>(
     model: &PlanarModel<T>,
     q: &SVector<T, 6>,
     qd: &SVector<T, 6>,
+    ext: Option<&SVector<T, 6>>,
 ) -> Result<(), Error> {
     let limits = ctl.torque_limits().copied();
     let capacity = ctl.joint_limits().map(|b| b.reserve_capacity());
-    let o = ctl.step(model, q, qd)?;
+    let o = match ext {
+        Some(e) => ctl.step_with_external(model, q, qd, e)?,
+        None => ctl.step(model, q, qd)?,
+    };
     assert!(
         o.torque.iter().all(|t| t.is_finite()),
         "non-finite torque {:?}",

@@ -16,17 +16,17 @@
 //!   docs/tanks.md §9), never rises by more than the energy the pulse
 //!   injected, `S(t) − S(s) ≤ W_ext(s, t) + tol` for all `s ≤ t`
 //!   (restarting at reference steps, whose potential jumps are the user's
-//!   command); sampled, between pulses only: the firmware booking learns
-//!   what its held torques did from the measured kinetic energy, and a
-//!   pulse's work, which it cannot tell apart, nets with it (a pulse that
-//!   brakes the robot masks a hold error; measured: 30 of 2 000 sampled
-//!   cases, all with a pulse, rose by up to 1.2 J over a pulse);
+//!   command); sampled, the firmware booking is told the pulse's torque
+//!   (`Controller::step_with_external`), so a pulse that brakes the robot
+//!   no longer masks a hold error (docs/tanks.md §9, "External work");
 //! - **local tanks**: the same for the total, and no level's storage
-//!   net of its debt, `S_i − D_i = T_i + V_i + E_i − D_i`, rises outside
-//!   the pulse (the pulse's work reaches the levels through ports this
-//!   check cannot split; `D_i` is the kinetic energy a fade switch handed
-//!   the level that neither its tank nor its spring could pay, owed until
-//!   its damping pays it back, docs/singularities.md §3);
+//!   net of its debt, `S_i − D_i = T_i + V_i + E_i − D_i`, rises: in
+//!   continuous time outside the pulse (the pulse's work reaches the levels
+//!   through ports this check cannot split), sampled across it, net of the
+//!   pulse's work on the level as the booking splits it (`W_ext,i`); `D_i`
+//!   is the kinetic energy a fade switch handed the level that neither its
+//!   tank nor its spring could pay, owed until its damping pays it back,
+//!   docs/singularities.md §3;
 //! - **classical**: nothing is promised; the campaign records how much
 //!   energy it generated (the law is not passive: some cases must show it);
 //! - always: no panic, no non-finite value, and a run that stops does so
@@ -123,10 +123,11 @@ pub struct Outcome {
     pub kind: Kind,
     /// How it ended.
     pub status: Status,
-    /// Largest rise of `S − W_ext` \[J\] (restarting at reference steps).
+    /// Largest rise of `S − Σ D − W_ext` \[J\] (restarting at reference steps).
     pub total_rise: f64,
     /// Per level, the largest rise of `S_i − D_i` (storage net of the
-    /// level's debt) outside the pulse \[J\].
+    /// level's debt) \[J\]: continuous, outside the pulse; sampled, also
+    /// net of the pulse's work on the level (`Σ W_ext,i`).
     pub level_rises: Vec<f64>,
     /// Per level, the largest debt `D_i` of the run \[J\].
     pub debts: Vec<f64>,
@@ -387,7 +388,7 @@ pub fn panda_case(seed: u64, duration: f64) -> Result<Case> {
 /// Work of the pulses up to each sample: `W(t) = Σ τ_p (q_j(min(t, t₁)) −
 /// q_j(t₀))` for a pulse of torque `τ_p` on joint `j` over `[t₀, t₁)`
 /// (exact for a constant torque; the pulse edges lie on the sample grid).
-fn pulse_work(samples: &[Sample], pulses: &[Pulse]) -> Vec<f64> {
+pub fn pulse_work(samples: &[Sample], pulses: &[Pulse]) -> Vec<f64> {
     let at = |t: f64, j: usize| -> f64 {
         // The sample at or just before t (the grid contains the edges).
         let k = samples
@@ -473,35 +474,40 @@ pub fn run_case(case: &Case) -> Outcome {
         s.segment * (pulses.len() + 1) + passed
     };
     // Net of what the tanks owe (sampled mode; in continuous time a fade
-    // switch's debt leaves the total unchanged and only lowers this).
+    // switch's debt leaves the total unchanged and only lowers this) and of
+    // the pulse's work.
     let net = Sample::net_storage;
-    outcome.total_rise = match case.scenario.mode {
-        Mode::Continuous => max_rise(
-            samples
-                .iter()
-                .zip(&work)
-                .map(|(s, w)| (s.segment, net(s) - w)),
-        ),
-        // The sampled booking measures what the held torques did through
-        // the kinetic energy, which a pulse's work changes too: a pulse
-        // that brakes the robot masks the hold error it would book (module
-        // docs), so a sampled case is judged between pulses.
-        Mode::Sampled => max_rise(
-            samples
-                .iter()
-                .filter(|s| !inside(s.t))
-                .map(|s| (window(s), net(s))),
-        ),
-    };
+    outcome.total_rise = max_rise(
+        samples
+            .iter()
+            .zip(&work)
+            .map(|(s, w)| (s.segment, net(s) - w)),
+    );
     let r = samples.first().map_or(0, |s| s.levels.len());
     outcome.level_rises = (0..r)
         .map(|i| {
-            max_rise(
-                samples
-                    .iter()
-                    .filter(|s| !inside(s.t))
-                    .filter_map(|s| s.levels.get(i).map(|l| (window(s), l.storage - l.debt))),
-            )
+            let level = |s: &Sample| {
+                s.levels
+                    .get(i)
+                    .map(|l| (l.storage - l.debt, l.external_work))
+            };
+            match case.scenario.mode {
+                // The pulse's work reaches the levels through ports this
+                // check cannot split: judged between pulses.
+                Mode::Continuous => max_rise(
+                    samples
+                        .iter()
+                        .filter(|s| !inside(s.t))
+                        .filter_map(|s| level(s).map(|(v, _)| (window(s), v))),
+                ),
+                // The booking splits it (`W_ext,i`, told the pulse's
+                // torque): judged across pulses, net of its share.
+                Mode::Sampled => max_rise(
+                    samples
+                        .iter()
+                        .filter_map(|s| level(s).map(|(v, w)| (s.segment, v - w))),
+                ),
+            }
         })
         .collect();
     outcome.debts = (0..r)

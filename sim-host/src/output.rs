@@ -58,7 +58,10 @@ pub fn max_rise(values: impl IntoIterator<Item = (usize, f64)>) -> f64 {
     r.value()
 }
 
-/// Per-run figures of the summary.
+/// Per-run figures of the summary. In sampled mode every storage is taken
+/// net of the external work the booking was told (`Controller::step_with_external`:
+/// the scenario's pulses; [`crate::sim::Sample::external_work`]): energy put
+/// in from outside is not energy generated.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Figures {
     /// Largest rise of the total storage \[J\].
@@ -232,8 +235,11 @@ impl Accumulator {
             ];
         }
         self.samples += 1;
-        self.total.push(x.segment, x.storage);
-        self.net_total.push(x.segment, x.net_storage());
+        // Net of the external work the sampled booking was told (0 in
+        // continuous mode): energy put in from outside is not generated.
+        let ext = x.external_work();
+        self.total.push(x.segment, x.storage - ext);
+        self.net_total.push(x.segment, x.net_storage() - ext);
         self.max_global_debt = self.max_global_debt.max(x.global_debt);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;
@@ -249,8 +255,8 @@ impl Accumulator {
             *range = [range[0].min(*q), range[1].max(*q)];
         }
         for (i, l) in x.levels.iter().enumerate().take(self.level_rise.len()) {
-            self.level_rise[i].push(x.segment, l.storage);
-            self.net_rise[i].push(x.segment, l.storage - l.debt);
+            self.level_rise[i].push(x.segment, l.storage - l.external_work);
+            self.net_rise[i].push(x.segment, l.storage - l.debt - l.external_work);
             self.max_debt[i] = self.max_debt[i].max(l.debt);
             self.max_level_energy[i] = self.max_level_energy[i].max(l.kinetic + l.potential);
             self.final_task_error[i] = l.task_error;
@@ -406,6 +412,7 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
             "spring_scale_{i}[-]",
             "delivered_{i}[J]",
             "kinetic_leak_{i}[J]",
+            "external_work_{i}[J]",
             "unpaid_{i}[J]",
             "debt_{i}[J]",
         ] {
@@ -495,6 +502,8 @@ impl CsvStream {
             // Sampled-mode booking of the last period (0 in continuous mode).
             row.push(f(l.delivered));
             row.push(f(l.kinetic_leak));
+            // Summed since the start (the booking's external port).
+            row.push(f(l.external_work));
             row.push(f(l.unpaid));
             row.push(f(l.debt));
         }

@@ -31,6 +31,7 @@ pub fn options(sc: &Scenario) -> SimOptions {
         duration: sc.duration,
         gravity: sc.gravity,
         pulses: sc.pulses.clone(),
+        external_torque_known: sc.external_torque_known,
         rtol: sc.rtol,
         atol: sc.atol,
         max_steps: sc.max_steps,

@@ -330,6 +330,13 @@ pub struct Scenario {
     /// External joint-torque pulses.
     #[serde(default)]
     pub pulses: Vec<Pulse>,
+    /// Sampled mode: the firmware knows the external torque (joint torque
+    /// sensing or an observer) and tells `step` the pulses' mean torque of
+    /// each period (`Controller::step_with_external`, docs/tanks.md §9,
+    /// "External work"); `false`: a firmware without, whose booking cannot
+    /// tell a pulse's work from a hold error.
+    #[serde(default = "default_true")]
+    pub external_torque_known: bool,
     /// Planar parameters.
     #[serde(default)]
     pub planar: Option<PlanarSection>,
@@ -372,6 +379,10 @@ pub struct JointLimits {
 
 fn default_rtol() -> f64 {
     crate::sim::SimOptions::RTOL
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_atol() -> f64 {

@@ -114,6 +114,10 @@ pub struct LevelSample {
     /// Sampled mode: [`LevelSample::unpaid`] summed since the start \[J\]:
     /// the energy the level generated that its tank could not pay.
     pub unpaid_total: f64,
+    /// Sampled mode: the external torque's work on the level summed since
+    /// the start, `Σ_k W_ext,i,k` \[J\] (the scenario's pulses, told to
+    /// `Controller::step_with_external`; docs/tanks.md §9, "External work").
+    pub external_work: f64,
 }
 
 impl Default for LevelSample {
@@ -140,6 +144,7 @@ impl Default for LevelSample {
             delivered: 0.0,
             kinetic_leak: 0.0,
             unpaid_total: 0.0,
+            external_work: 0.0,
         }
     }
 }
@@ -208,6 +213,13 @@ impl Sample {
         self.storage - self.owed()
     }
 
+    /// Sampled mode: the external torque's work on the robot since the
+    /// start as the booking was told it, `Σ_i` [`LevelSample::external_work`]
+    /// \[J\] (0 in continuous mode).
+    pub fn external_work(&self) -> f64 {
+        self.levels.iter().map(|l| l.external_work).sum()
+    }
+
     /// What the tanks owe, `Σ_i D_i + D_g` \[J\]: energy generated and not
     /// yet paid back (docs/tanks.md §9, "A debt").
     pub fn owed(&self) -> f64 {
@@ -246,6 +258,7 @@ impl Sample {
                 delivered: l.delivered,
                 kinetic_leak: l.kinetic_leak,
                 unpaid_total: 0.0,
+                external_work: l.external_work,
             })
             .collect();
         Self {
@@ -278,16 +291,26 @@ impl Sample {
 #[derive(Default)]
 struct UnpaidTotals {
     levels: Vec<f64>,
+    external: Vec<f64>,
     global: f64,
 }
 
 impl UnpaidTotals {
-    /// Adds this cycle's unpaid debits and writes the totals into `x`.
+    /// Adds this cycle's unpaid debits and external work and writes the
+    /// totals into `x`.
     fn add(&mut self, x: &mut Sample) {
         self.levels.resize(x.levels.len(), 0.0);
-        for (total, l) in self.levels.iter_mut().zip(x.levels.iter_mut()) {
+        self.external.resize(x.levels.len(), 0.0);
+        for ((total, ext), l) in self
+            .levels
+            .iter_mut()
+            .zip(self.external.iter_mut())
+            .zip(x.levels.iter_mut())
+        {
             *total += l.unpaid;
             l.unpaid_total = *total;
+            *ext += l.external_work;
+            l.external_work = *ext;
         }
         self.global += x.global_unpaid;
         x.global_unpaid_total = self.global;
@@ -310,6 +333,9 @@ pub struct SimOptions {
     pub gravity: Gravity,
     /// External joint-torque pulses.
     pub pulses: Vec<Pulse>,
+    /// Sampled mode: `step` is told the pulses' torque of each period
+    /// (`Controller::step_with_external`).
+    pub external_torque_known: bool,
     /// Continuous mode: relative tolerance of the integrator's error norm.
     pub rtol: f64,
     /// Continuous mode: absolute tolerance of the error norm (state units).
@@ -356,6 +382,20 @@ pub fn external<const N: usize>(pulses: &[Pulse], t: f64) -> SVector<f64, N> {
     for p in pulses {
         if t >= p.start && t < p.start + p.length && p.joint < N {
             v[p.joint] += p.torque;
+        }
+    }
+    v
+}
+
+/// The mean external joint torque over `[t0, t1]` (`t0 < t1`), what a
+/// firmware's estimator reports for a period: each pulse weighted by the
+/// part of the interval it covers.
+pub fn external_mean<const N: usize>(pulses: &[Pulse], t0: f64, t1: f64) -> SVector<f64, N> {
+    let mut v = SVector::zeros();
+    for p in pulses {
+        let overlap = (t1.min(p.start + p.length) - t0.max(p.start)).max(0.0);
+        if p.joint < N && overlap > 0.0 {
+            v[p.joint] += p.torque * overlap / (t1 - t0);
         }
     }
     v
@@ -1001,9 +1041,16 @@ where
         if events(t, ctl)? {
             segment += 1;
         }
-        let o = *ctl
-            .step(model, &q, &qd)
-            .map_err(|e| health.explain(t, &e))?;
+        // The booking is told the external torque of the period that just
+        // ended, as a firmware's torque sensing would (docs/tanks.md §9,
+        // "External work").
+        let stepped = if opts.pulses.is_empty() || !opts.external_torque_known || k == 0 {
+            ctl.step(model, &q, &qd)
+        } else {
+            let ext = external_mean::<N>(&opts.pulses, t - h, t);
+            ctl.step_with_external(model, &q, &qd, &ext)
+        };
+        let o = *stepped.map_err(|e| health.explain(t, &e))?;
         health.record(t, &o.diagnostics);
         let mut sample = Sample::from_diag(
             t,

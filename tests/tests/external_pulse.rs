@@ -64,3 +64,45 @@ fn pulse_work_bounds_the_storage() {
         );
     }
 }
+
+/// Sampled, the firmware booking learns what its held torques did from the
+/// kinetic energy the levels gain beyond their own ports (docs/tanks.md §9,
+/// "External work"). Told the external torque of the period
+/// (`Controller::step_with_external`; here the scenario's pulse, which the
+/// simulator knows), it takes the external work out of that, so a pulse
+/// that brakes the robot no longer masks a hold error the booking would
+/// have charged. Campaign case 100326 (planar, global tank, sampled at
+/// 1 kHz, band `[0.01, 0.05]`): joint 6 turns at 13 rad/s against a
+/// −0.83 N·m pulse, and judged across the pulse the total storage net of
+/// the debts and of the pulse's work rose by 0.23 J. Claim: it never
+/// rises (1e-9 J), as in continuous time.
+#[test]
+fn sampled_a_pulse_hides_no_hold_error() {
+    let mut c = phic_sim::campaign::planar_case(100_326, 3.0).expect("case");
+    phic_sim::campaign::set_fade(&mut c.scenario, Some([1e-2, 5e-2]));
+    c.scenario.mode = phic_sim::scenario::Mode::Sampled;
+    assert_eq!(c.kind, Kind::GlobalTank);
+    assert!(!c.scenario.pulses.is_empty(), "case without a pulse");
+    let mut s = Vec::new();
+    run::run_streaming(
+        &c.scenario,
+        c.kind,
+        false,
+        &mut |x: &phic_sim::sim::Sample| {
+            s.push(x.clone());
+            Ok(())
+        },
+    )
+    .expect("run");
+    let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
+    let rise = max_rise(
+        s.iter()
+            .zip(&work)
+            .map(|(x, w)| (x.segment, x.net_storage() - w)),
+    );
+    println!(
+        "largest rise of S − Σ D − W_ext: {rise:.3e} J (pulse work {:.3e} J)",
+        work.last().copied().unwrap_or(0.0)
+    );
+    assert!(rise <= 1e-9, "S − Σ D − W_ext rose by {rise} J");
+}

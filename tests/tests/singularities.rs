@@ -485,19 +485,22 @@ fn passes_with_a_band(c: &Case) {
 /// softened to `σ_1 = 0` and level 1 then rose by 0.34 and 0.51 J. What
 /// it cannot pay it now owes, and damps itself harder until it has paid it
 /// back: its storage rises by at most 1e-2 J, and its storage net of the
-/// debt not at all.
+/// debt not at all. Seed 13's debt is its torque pulse's work, which a
+/// firmware without torque sensing cannot tell from a hold error (told the
+/// torque, its spring keeps 98 %): both run as such a firmware.
 #[test]
 fn level_1_pays_back_what_its_spring_cannot() {
     for seed in [4, 13] {
         let mut c = case(seed, Kind::LocalTanks, Some(BAND));
         c.scenario.mode = Mode::Sampled;
+        c.scenario.external_torque_known = false;
         let (s, r) = samples(&c);
         assert!(r.is_ok(), "seed {seed}: {r:?}");
-        let rise = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.levels[0].storage)));
-        let net = phic_sim::output::max_rise(
-            s.iter()
-                .map(|x| (x.segment, x.levels[0].storage - x.levels[0].debt)),
-        );
+        // Net of the pulse's work on level 1 (told to `step`).
+        let l1 = |x: &Sample| x.levels[0].storage - x.levels[0].external_work;
+        let rise = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, l1(x))));
+        let net =
+            phic_sim::output::max_rise(s.iter().map(|x| (x.segment, l1(x) - x.levels[0].debt)));
         let owed = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
         let sigma = s
             .iter()
@@ -536,10 +539,14 @@ fn sampled_random_sets_owe_what_they_generate() {
             let mut acc = phic_sim::output::Accumulator::default();
             s.iter().for_each(|x| acc.push(x));
             let f = acc.figures();
-            let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+            // Net of the pulses' work, told to `step` (docs/tanks.md §9).
+            let net = phic_sim::output::max_rise(
+                s.iter()
+                    .map(|x| (x.segment, x.net_storage() - x.external_work())),
+            );
             assert!(
                 net <= 1e-9,
-                "seed {seed} {kind:?}: S − Σ D rose by {net} J (S by {} J)",
+                "seed {seed} {kind:?}: S − Σ D − W_ext rose by {net} J (S − W_ext by {} J)",
                 f.energy_generated
             );
             worst_net = worst_net.max(net);
@@ -598,7 +605,10 @@ fn a_local_level_pays_its_debt_with_what_its_damping_dissipates() {
         "level 4 never owed much: the test shows nothing"
     );
     assert!(end <= 0.1, "{end} J still owed at the end");
-    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    let net = phic_sim::output::max_rise(
+        s.iter()
+            .map(|x| (x.segment, x.net_storage() - x.external_work())),
+    );
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
 
@@ -623,7 +633,10 @@ fn a_global_tank_that_owes_is_paid_back() {
     println!("largest debt {most:.3e} J, at the end {end:.3e} J; storage {start:.3} J, at most {top:.3} J");
     assert!(most <= 5.0, "the global tank owed up to {most} J");
     assert!(end <= 1e-9, "the global tank still owes {end} J at the end");
-    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    let net = phic_sim::output::max_rise(
+        s.iter()
+            .map(|x| (x.segment, x.net_storage() - x.external_work())),
+    );
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
 
@@ -632,10 +645,19 @@ fn a_global_tank_that_owes_is_paid_back() {
 /// "Level 1"). Campaign case 101193 (planar, global tank, sampled at
 /// 1 kHz, band): level 1 owed up to 4.5 J and, its debt not damped, still
 /// 2.2 J at the end of the run — energy generated and not paid back. Damped,
-/// it owes at most 0.076 J and nothing at the end.
+/// it owes at most 0.076 J and nothing at the end. What level 1 owes here
+/// is its external torque pulse's work, which a firmware without torque
+/// sensing cannot tell from a hold error (told the torque, level 1 owes
+/// nothing on this case): run as such a firmware.
 #[test]
 fn level_1_under_the_global_tank_pays_back_its_debt() {
-    let (s, r) = sampled_campaign_case(101_193, Kind::GlobalTank);
+    let mut c = campaign::planar_case(101_193, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some(BAND));
+    c.scenario.mode = Mode::Sampled;
+    c.scenario.external_torque_known = false;
+    assert_eq!(c.kind, Kind::GlobalTank);
+    assert!(!c.scenario.pulses.is_empty());
+    let (s, r) = samples(&c);
     assert!(r.is_ok(), "{r:?}");
     let most = s.iter().map(|x| x.levels[0].debt).fold(0.0, f64::max);
     let end = s
@@ -644,7 +666,10 @@ fn level_1_under_the_global_tank_pays_back_its_debt() {
     println!("level 1: largest debt {most:.3e} J; owed at the end {end:.3e} J");
     assert!(most > 1e-3, "level 1 never owed: the test shows nothing");
     assert!(end <= 1e-2, "{end} J still owed at the end");
-    let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+    let net = phic_sim::output::max_rise(
+        s.iter()
+            .map(|x| (x.segment, x.net_storage() - x.external_work())),
+    );
     assert!(net <= 1e-9, "S − Σ D rose by {net} J");
 }
 
@@ -683,7 +708,10 @@ fn both_modes_pay_a_fades_debt_back_alike() {
         assert!(r.is_ok(), "{mode:?}: {r:?}");
         let (paid, peak) = payback_time(&s);
         let top = s.iter().map(|x| x.storage).fold(0.0, f64::max);
-        let net = phic_sim::output::max_rise(s.iter().map(|x| (x.segment, x.net_storage())));
+        let net = phic_sim::output::max_rise(
+            s.iter()
+                .map(|x| (x.segment, x.net_storage() - x.external_work())),
+        );
         println!("{mode:?}: largest debt {peak:.3} J, below 5 % after {paid:.3} s; S − Σ D rose by {net:.2e} J");
         assert!(peak > 1.0, "{mode:?}: a debt of {peak} J shows nothing");
         assert!(paid <= 0.1, "{mode:?}: {paid} s to pay back {peak} J");

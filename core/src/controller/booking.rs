@@ -21,6 +21,8 @@ pub(super) struct Booking<T> {
     pub(super) spring: T,
     /// `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq`, the barrier's work on the level.
     pub(super) barrier: T,
+    /// `W_ext,i = τ_extᵀ Q_i Δq`, the external torque's work on the level.
+    pub(super) external: T,
     /// The port debit without this cycle's potential, `W_i − V_i^prev`
     /// (`+ V_i` is the debit): formed apart, as `V_i` may dwarf it.
     pub(super) port_rest: T,
@@ -118,12 +120,15 @@ pub trait LevelBooking<T: Real, const N: usize> {
     /// `σ_1 = 0`, is its unpaid debit.
     /// With `barrier` (a barrier torque `τ_b` was held over the period) the
     /// barrier's share `W_{b,i} = (Q_iᵀ τ_b)ᵀ Δq` is an external port of the
-    /// level: it is taken out of the kinetic leak.
+    /// level: it is taken out of the kinetic leak; so is, with `external`
+    /// (the period's external torque `τ_ext`), `W_ext,i = τ_extᵀ Q_i Δq` with
+    /// this cycle's decomposition.
     fn settle(
         &mut self,
         dq: Option<&SVector<T, N>>,
         accounting: Accounting,
         barrier: bool,
+        external: Option<&SVector<T, N>>,
     ) -> Result<(T, T), Error>;
 
     /// Under the global tank, after its booking: if the torque limits
@@ -166,6 +171,18 @@ pub trait LevelBooking<T: Real, const N: usize> {
 }
 
 impl<T: Real, const N: usize, const M: usize, Tk, Sp> TaskLevel<T, N, M, Tk, Sp> {
+    /// `τᵀ Q_i Δq` with this cycle's decomposition: `(Z_i τ)ᵀ (J̄_i Δq)`
+    /// above the last level, `τᵀ P_r Δq` on it (an inactive level has
+    /// `Z_i = 0`: no share), without an `N × N` temporary.
+    fn external_share(&self, tau: &SVector<T, N>, dq: &SVector<T, N>) -> T {
+        let level = &self.work.level;
+        if level.is_last() {
+            tau.dot(&(level.p() * dq))
+        } else {
+            level.zt_raw().tr_mul(tau).dot(&(level.jbar() * dq))
+        }
+    }
+
     /// Keeps the level's share of the held barrier torque,
     /// `Q_iᵀ τ_b = J̄_iᵀ (Z_i τ_b)` above the last level, `P_rᵀ τ_b` on it (an
     /// inactive level has `Z_i = 0`: no share), written in place: an
@@ -194,6 +211,7 @@ where
         dq: Option<&SVector<T, N>>,
         accounting: Accounting,
         barrier: bool,
+        external: Option<&SVector<T, N>>,
     ) -> Result<(T, T), Error> {
         let zero = T::zero();
         self.work.settled = None;
@@ -214,6 +232,13 @@ where
             let share = self.state.prev_barrier.dot(dq);
             leak -= share;
             self.work.booking.barrier = share;
+        }
+        if let Some(tau) = external {
+            // W_ext,i = τ_extᵀ Q_i Δq, an external port as the barrier's;
+            // Σ_i Q_i = I gives the whole τ_extᵀ Δq.
+            let share = self.external_share(tau, dq);
+            leak -= share;
+            self.work.booking.external = share;
         }
         self.work.booking.delivered = delivered;
         self.work.booking.leak = leak;

@@ -59,6 +59,9 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// `Q_iᵀ τ_b` are kept by the levels, and `Σ_i Q_i = I` gives the whole:
     /// `W_b = Σ_i W_{b,i}`, docs/tanks.md §9).
     pub(super) barrier_held: bool,
+    /// The external joint torque of the period the current step books
+    /// ([`Controller::step_with_external`]; `None` in [`Controller::step`]).
+    pub(super) external: Option<SVector<T, N>>,
     /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
     /// added to `barrier_unpaid` by the commit of the step).
     pub(super) barrier_pending: T,
@@ -138,6 +141,7 @@ where
             barrier: None,
             barrier_torque: SVector::zeros(),
             barrier_held: false,
+            external: None,
             barrier_pending: T::zero(),
             barrier_unpaid: T::zero(),
             barrier_reserve: T::zero(),
@@ -308,12 +312,61 @@ where
     /// On error nothing of `(x̂, E)` or the output changes; command
     /// [`Controller::fallback_torque`] for that cycle. The next successful
     /// step then books nothing (the torque held before it is unknown).
+    ///
+    /// The booking learns what the held torques did from the kinetic energy
+    /// the levels gained beyond their own work, which external forces change
+    /// too: with an estimate of the external torque use
+    /// [`Controller::step_with_external`].
     pub fn step(
         &mut self,
         model: &Mdl,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
+        self.external = None;
+        self.cycle(model, q, qd)?;
+        Ok(&self.output)
+    }
+
+    /// [`Controller::step`] told the external joint torque `τ_ext` \[N·m, N\]
+    /// that acted over the period that just ended (its mean over
+    /// `[t_{k−1}, t_k]`, e.g. from joint torque sensors or a momentum
+    /// observer; positive where it drives the joint). The booking takes its
+    /// work out of each level's kinetic leak, as the joint-limit barrier's
+    /// (docs/tanks.md §9, "External work"):
+    ///
+    /// ```text
+    /// W_ext,i = τ_extᵀ Q_{i,k} (q_k − q_{k−1})      [J]   (LevelDiagnostics::external_work)
+    /// L_i = T_{i,k} − T_{i,k−1} − W_{i,k−1} − W_{b,i} − W_ext,i,    Σ_i W_ext,i = τ_extᵀ Δq
+    /// ```
+    ///
+    /// so energy an external force put into or took out of a level is
+    /// neither charged to its tank nor netted with a hold error: a level's
+    /// `S_i − D_i` then rises by at most `Σ W_ext,i`, the total by at most
+    /// `Σ τ_extᵀ Δq`. With `τ_ext = 0` this is [`Controller::step`].
+    ///
+    /// # Errors
+    ///
+    /// As [`Controller::step`], and [`Error::NonFinite`] with
+    /// [`Quantity::ExternalTorque`] for a non-finite `τ_ext`.
+    pub fn step_with_external(
+        &mut self,
+        model: &Mdl,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        tau_ext: &SVector<T, N>,
+    ) -> Result<&Output<T, N>, Error> {
+        check_finite(tau_ext, Quantity::ExternalTorque)?;
+        self.external = Some(*tau_ext);
+        let cycle = self.cycle(model, q, qd);
+        self.external = None;
+        cycle?;
+        Ok(&self.output)
+    }
+
+    /// One period of [`Controller::step`] (with the external torque in
+    /// `self.external`, if any).
+    fn cycle(&mut self, model: &Mdl, q: &SVector<T, N>, qd: &SVector<T, N>) -> Result<(), Error> {
         let h = self.period;
         let law = if self.can_fade() {
             self.fading_law(model, q, qd, h)
@@ -352,7 +405,7 @@ where
         self.prev_q = Some(*q);
         self.prev_qd = *qd;
         self.prev_modes = self.active_levels();
-        Ok(&self.output)
+        Ok(())
     }
 
     pub(super) fn law(
@@ -427,8 +480,9 @@ where
             let held = self.barrier_held && dq.is_some();
             let (mut port, mut leak, mut work) = (T::zero(), T::zero(), T::zero());
             let accounting = self.accounting;
+            let external = self.external;
             self.levels.try_each(|_, l| {
-                let (a, b) = l.settle(dq.as_ref(), accounting, held)?;
+                let (a, b) = l.settle(dq.as_ref(), accounting, held, external.as_ref())?;
                 port += a;
                 leak += b;
                 work += l.barrier_work();

@@ -420,6 +420,7 @@ where
             delivered: booking.delivered,
             kinetic_leak: booking.leak,
             barrier_work: booking.barrier,
+            external_work: booking.external,
             unpaid: booking.unpaid,
             debt: if period.is_some() {
                 booking.debt

@@ -38,8 +38,9 @@ pub struct LevelDiagnostics<T> {
     /// [`Controller::step`](super::Controller::step) booked the period, docs/tanks.md §9).
     pub delivered: T,
     /// Kinetic energy the level received over the last period beyond what it
-    /// delivered and beyond the joint-limit barrier's work on it,
-    /// `T_{i,k} − T_{i,k−1} − W_{i,k−1} − W_{b,i,k−1}` \[J\] (same condition).
+    /// delivered and beyond the joint-limit barrier's and the external
+    /// torque's work on it,
+    /// `T_{i,k} − T_{i,k−1} − W_{i,k−1} − W_{b,i,k−1} − W_ext,i` \[J\] (same condition).
     pub kinetic_leak: T,
     /// The joint-limit barrier's work on the level over the last period,
     /// `W_{b,i,k−1} = τ_{b,k−1}ᵀ Q_{i,k−1} (q_k − q_{k−1})` with
@@ -47,6 +48,11 @@ pub struct LevelDiagnostics<T> {
     /// [`crate::barrier::BarrierDiagnostics::work`]) \[J\] (0 without a barrier;
     /// docs/tanks.md §9).
     pub barrier_work: T,
+    /// The external torque's work on the level over the last period,
+    /// `W_ext,i = τ_extᵀ Q_{i,k} (q_k − q_{k−1})` \[J\]
+    /// ([`Controller::step_with_external`](super::Controller::step_with_external);
+    /// 0 otherwise; `Σ_i W_ext,i = τ_extᵀ Δq`; docs/tanks.md §9).
+    pub external_work: T,
     /// The part of this cycle's debit the local tank could not pay because it
     /// was empty, and the spring could not either (its `V_i` given up to 0,
     /// [`Self::spring_payment`]) \[J\] (≥ 0; energy the level generated, owed
@@ -246,6 +252,7 @@ impl<T: Real> LevelDiagnostics<T> {
             delivered: T::zero(),
             kinetic_leak: T::zero(),
             barrier_work: T::zero(),
+            external_work: T::zero(),
             unpaid: T::zero(),
             debt: T::zero(),
             torque_scale: T::one(),

@@ -1134,3 +1134,70 @@ fn in_continuous_time_a_level_in_debt_damps_itself() {
     }
     assert_eq!(both, [true, true], "both sides of min(ρ p0, D/h) drawn");
 }
+
+/// `step_with_external` takes the external torque's work out of each
+/// level's kinetic leak (docs/tanks.md §9, "External work"): per level
+/// `W_ext,i = τ_extᵀ Q_i Δq` with this cycle's decomposition, so the split
+/// adds up to the whole, `Σ_i W_ext,i = τ_extᵀ Δq`, and the leak falls by
+/// the level's share; with `τ_ext = 0` it is `step`, bit for bit; a
+/// non-finite `τ_ext` is refused and changes nothing.
+#[test]
+fn the_external_torque_is_a_port_of_the_booking() {
+    let model = planar_model();
+    let mut rng = Rng::new(41);
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        for _ in 0..16 {
+            let mut c = planar(kind);
+            let (q, qd) = planar_random(&mut rng, &model, &mut c, kind, 1.0);
+            c.step(&model, &q, &qd).expect("step");
+            let dq = SVector::<f64, 6>::from_fn(|_, _| rng.sym(1e-3));
+            let (q1, qd1) = (q + dq, qd + SVector::from_fn(|_, _| rng.sym(0.05)));
+            let tau = SVector::<f64, 6>::from_fn(|_, _| rng.sym(5.0));
+            let plain = *c.clone().step(&model, &q1, &qd1).expect("step");
+            let zero = *c
+                .clone()
+                .step_with_external(&model, &q1, &qd1, &SVector::zeros())
+                .expect("step");
+            assert_eq!(plain, zero, "τ_ext = 0 is step");
+            let mut told = c.clone();
+            let with = *told
+                .step_with_external(&model, &q1, &qd1, &tau)
+                .expect("step");
+            let whole = tau.dot(&dq);
+            let split: f64 = with
+                .diagnostics
+                .levels()
+                .iter()
+                .map(|l| l.external_work)
+                .sum();
+            assert!(
+                (split - whole).abs() <= 1e-12 * (1.0 + tau.abs().dot(&dq.abs())),
+                "{kind:?}: Σ W_ext,i = {split} against τ_extᵀ Δq = {whole}"
+            );
+            for (a, b) in plain
+                .diagnostics
+                .levels()
+                .iter()
+                .zip(with.diagnostics.levels())
+            {
+                assert_eq!(a.external_work, 0.0);
+                assert!((a.kinetic_leak - b.external_work - b.kinetic_leak).abs() <= 1e-12);
+            }
+            // Refused, nothing changes: the next step books as if it had
+            // not been called.
+            let mut bad = tau;
+            bad[2] = f64::NAN;
+            let mut refused = c.clone();
+            assert_eq!(
+                refused
+                    .step_with_external(&model, &q1, &qd1, &bad)
+                    .map(|_| ()),
+                Err(Error::NonFinite(Quantity::ExternalTorque))
+            );
+            let again = *refused
+                .step_with_external(&model, &q1, &qd1, &tau)
+                .expect("step");
+            assert_eq!(again, with);
+        }
+    }
+}

@@ -129,7 +129,12 @@ fn a_level_with_every_switch_keeps_the_order() {
     ctl.evaluate(&model, &q0, &qd).expect("evaluate");
     let mut g = [0.0; MAX_SWITCHES];
     assert_eq!(ctl.switching(&mut g), 5 + 3);
-    let c2 = ctl.levels().1.hierarchy().relative_conditioning().expect("c_2");
+    let c2 = ctl
+        .levels()
+        .1
+        .hierarchy()
+        .relative_conditioning()
+        .expect("c_2");
     assert_eq!(g[4], c2 - 1e-2, "level 2's fade function");
     let mut s = vec![0.0; ctl.state_len()];
     ctl.state(&mut s).expect("state");
