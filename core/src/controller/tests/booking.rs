@@ -861,6 +861,19 @@ fn rows_of<const R: usize, const N: usize>(m: &SMatrix<f64, R, N>) -> Vec<SMatri
     m.row_iter().map(|r| r.into_owned()).collect()
 }
 
+/// Per planar level, the rows of its `J̄_i` (the last level's `P_r`): what
+/// a torque that moves no other level leaves at zero.
+fn planar_rows(c: &PlanarCtl) -> [Vec<SMatrix<f64, 1, 6>>; 5] {
+    let l = c.levels();
+    [
+        rows_of(l.0.hierarchy().jbar()),
+        rows_of(l.1.hierarchy().jbar()),
+        rows_of(l.2.hierarchy().jbar()),
+        rows_of(l.3.hierarchy().jbar()),
+        rows_of(l.4.hierarchy().p()),
+    ]
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(32))]
 
@@ -874,13 +887,7 @@ proptest! {
         c.step(&model, &q, &qd).expect("step");
         let mass = c.dynamics().mass;
         let l = c.levels();
-        let all = [
-            rows_of(l.0.hierarchy().jbar()),
-            rows_of(l.1.hierarchy().jbar()),
-            rows_of(l.2.hierarchy().jbar()),
-            rows_of(l.3.hierarchy().jbar()),
-            rows_of(l.4.hierarchy().p()),
-        ];
+        let all = planar_rows(&c);
         check_debt_damping(l.0.hierarchy(), &rows_except(&all, 0), &mass, &mut rng)?;
         check_debt_damping(l.1.hierarchy(), &rows_except(&all, 1), &mass, &mut rng)?;
         check_debt_damping(l.2.hierarchy(), &rows_except(&all, 2), &mass, &mut rng)?;
@@ -1112,14 +1119,7 @@ fn in_continuous_time_a_level_in_debt_damps_itself() {
             }
         }
         let mass = c1.dynamics().mass;
-        let l = c1.levels();
-        let all = [
-            rows_of(l.0.hierarchy().jbar()),
-            rows_of(l.1.hierarchy().jbar()),
-            rows_of(l.2.hierarchy().jbar()),
-            rows_of(l.3.hierarchy().jbar()),
-            rows_of(l.4.hierarchy().p()),
-        ];
+        let all = planar_rows(&c1);
         let dir = mass.cholesky().expect("SPD").solve(&dtau);
         let moved = dir.amax();
         assert!(moved > 0.0, "level {}: no debt damping", i + 1);
