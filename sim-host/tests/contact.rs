@@ -278,3 +278,52 @@ fn an_unstable_engine_state_is_an_error_not_a_silent_reset() {
         .expect_err("a NaN torque gives a bad acceleration");
     assert!(format!("{err}").contains("unstable"), "{err}");
 }
+
+/// Largest and final distance (m) of the hand from where it started.
+fn hand_excursion(r: &ContactRun) -> (f64, f64) {
+    let h0 = r.samples[0].hand;
+    let d = |x: &contact::ContactSample| {
+        (0..3)
+            .map(|i| (x.hand[i] - h0[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let max = r.samples.iter().map(d).fold(0.0, f64::max);
+    (max, r.samples.last().map_or(f64::NAN, d))
+}
+
+#[test]
+fn a_push_on_the_elbow_does_not_make_the_hand_let_go() {
+    // Property: in `panda-elbow` (30 N on the elbow for 1 s, the hand
+    // holding its position) the tank controllers, told the environment's
+    // joint torque as a torque-sensing firmware is
+    // (`Controller::step_with_external`), book the push's work as the
+    // environment's, not as energy their hold generated: the hand spring
+    // (level 1) keeps its strength, so the hand yields about as much as
+    // under the classical law (within 10 % of its excursion) and returns to
+    // its reference once the push ends (within 0.1 mm). Was red: the loop
+    // called `step`, the booking charged level 1 with the push's 0.45 J,
+    // its spring gave itself up (`σ_1 = 0`) and the hand stayed 2.9 mm off.
+    let cs = contact::scenario("panda-elbow").expect("scenario");
+    let (classical, _) = hand_excursion(&run(&cs, Kind::Classical, 4, None));
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        let r = run(&cs, kind, 4, None);
+        let (max, last) = hand_excursion(&r);
+        assert!(
+            (max - classical).abs() <= 0.1 * classical,
+            "{}: the hand moved {max} m, classical {classical} m",
+            kind.name()
+        );
+        assert!(last <= 1e-4, "{}: the hand ends {last} m off", kind.name());
+        let spring = r
+            .samples
+            .iter()
+            .map(|x| x.level_potential[0])
+            .fold(0.0, f64::max);
+        assert!(
+            spring > 1e-3,
+            "{}: level 1 stored at most {spring} J",
+            kind.name()
+        );
+    }
+}
