@@ -121,6 +121,16 @@ fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
     (g0, tol, e_dt, e_h)
 }
 
+/// `cs` run by a firmware without torque sensing: the loop calls `step`.
+fn without_torque_sensing(cs: &ContactScenario) -> ContactScenario {
+    let mut sets = cs.sets.to_vec();
+    sets.push("external_torque_known=false");
+    ContactScenario {
+        sets: Box::leak(sets.into_boxed_slice()),
+        ..*cs
+    }
+}
+
 #[test]
 fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
     // Property (the claim of the issue): with local tanks (and with the
@@ -130,14 +140,22 @@ fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
     // sampling errors — in every contact scenario. The classical law breaks
     // it in panda-release (taking the wall away after a push) by far more
     // than those errors: the test would fail if the tank bookkeeping or the
-    // work accounting were wrong in either direction.
-    for cs in SCENARIOS.iter() {
+    // work accounting were wrong in either direction. Both with the
+    // environment's torque told to the booking (`step_with_external`) and
+    // without (`step`, a firmware without torque sensing).
+    let unsensed: Vec<ContactScenario> = SCENARIOS.iter().map(without_torque_sensing).collect();
+    for cs in SCENARIOS.iter().chain(&unsensed) {
         for kind in [Kind::LocalTanks, Kind::GlobalTank] {
             let (g, tol, e_dt, e_h) = judged(cs, kind);
             eprintln!(
-                "{:<15} {:<9} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
+                "{:<15} {:<9} {} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
                 cs.name,
-                kind.name()
+                kind.name(),
+                if cs.sets.contains(&"external_torque_known=false") {
+                    "(no torque sensing)"
+                } else {
+                    ""
+                }
             );
             assert!(
                 g <= tol,
@@ -323,6 +341,24 @@ fn a_push_on_the_elbow_does_not_make_the_hand_let_go() {
         assert!(
             spring > 1e-3,
             "{}: level 1 stored at most {spring} J",
+            kind.name()
+        );
+    }
+    // The planar arm pushed on link 4 (`planar-elbow`) goes on to its goal:
+    // its TCP ends within 5 mm of where the classical law ends it (was 61 mm
+    // from it: level 1's spring had given itself up).
+    let cs = contact::scenario("planar-elbow").expect("scenario");
+    let end = |r: &ContactRun| r.samples.last().map(|x| x.hand).expect("samples");
+    let classical = end(&run(&cs, Kind::Classical, 4, None));
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        let tcp = end(&run(&cs, kind, 4, None));
+        let off = (0..3)
+            .map(|i| (tcp[i] - classical[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            off <= 5e-3,
+            "{}: the TCP ends {off} m from the classical's",
             kind.name()
         );
     }

@@ -3,8 +3,12 @@
 //! # The loop (the firmware path)
 //!
 //! At every control instant `t_k = k h` the controller samples MuJoCo's
-//! `(q_k, q̇_k)`, runs [`phic::controller::Controller::step`] once and its
-//! torque `τ_k = g(q_k) + τ_μ + Σ τ_i^p` is held over the period while
+//! `(q_k, q̇_k)`, runs
+//! [`phic::controller::Controller::step_with_external`] once, told the
+//! environment's mean joint torque over the period that just ended (as a
+//! firmware with joint torque sensing is; with the scenario's
+//! `external_torque_known = false`, [`phic::controller::Controller::step`]),
+//! and its torque `τ_k = g(q_k) + τ_μ + Σ τ_i^p` is held over the period while
 //! MuJoCo integrates `substeps` steps of `dt = h / substeps` with gravity
 //! (the controller compensates it with its own `g(q_k)`, as firmware does).
 //! On a failed cycle the controller's safe fallback torque is held instead
@@ -299,6 +303,9 @@ pub struct ContactRun {
     pub timestep: f64,
     /// Control period (s).
     pub period: f64,
+    /// The controller was told the environment's joint torque
+    /// (`step_with_external`), not only `(q, q̇)` (`step`).
+    pub external_torque_known: bool,
 }
 
 /// Summary figures of a run.
@@ -506,6 +513,7 @@ fn cosim<L, const N: usize, const F: usize>(
     hand0: &[f64; 3],
     duration: f64,
     substeps: usize,
+    torque_known: bool,
 ) -> Result<(Vec<ContactSample>, f64)>
 where
     L: ControlLevels<f64, Tree<N, F>, N>,
@@ -534,13 +542,20 @@ where
     let steps = (duration / h).round() as usize;
     let mut samples = Vec::with_capacity(steps + 1);
     let mut work = Work::default();
+    // The environment's mean joint torque over the period that just ended.
+    let mut external = SVector::<f64, N>::zeros();
     let (mut s0, mut h0) = (f64::NAN, f64::NAN);
     for k in 0..=steps {
         let t = k as f64 * h;
         let applied = events.apply(t, h, &mut engine)?;
         engine.forward();
         let (q, qd) = (engine.q(), engine.qd());
-        let (tau, fallback) = match ctl.step(model, &q, &qd) {
+        let stepped = if torque_known {
+            ctl.step_with_external(model, &q, &qd, &external)
+        } else {
+            ctl.step(model, &q, &qd)
+        };
+        let (tau, fallback) = match stepped {
             Ok(out) => (out.torque, false),
             Err(_) => (ctl.fallback_torque(&qd, 1.0), true),
         };
@@ -584,9 +599,11 @@ where
         if k == steps {
             break;
         }
-        let w = engine
+        let period = engine
             .step(&tau, substeps)
             .map_err(|e| anyhow!("{} at t = {t:.4} s: {e}", cs.name))?;
+        external = period.external_torque;
+        let w = period.work;
         work.motor += w.motor;
         work.contact += w.contact;
         work.applied += w.applied;
@@ -626,6 +643,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
                 &hand0.into(),
                 duration,
                 opts.substeps,
+                sc.external_torque_known,
             )?
         }
         Robot::Planar => {
@@ -647,6 +665,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
                 &hand0,
                 duration,
                 opts.substeps,
+                sc.external_torque_known,
             )?
         }
     };
@@ -655,6 +674,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
         samples,
         timestep,
         period,
+        external_torque_known: sc.external_torque_known,
     })
 }
 
@@ -766,7 +786,11 @@ pub fn summary(cs: &ContactScenario, runs: &[ContactRun], check: Option<(f64, f6
         "integrator": "implicitfast (semi-implicit Euler: no velocity-dependent forces in the model)",
         "control_period_s": first.map(|r| r.period),
         "mujoco_timestep_s": first.map(|r| r.timestep),
-        "controller_path": "Controller::step once per period, torque held (gravity compensated with g(q_k))",
+        "controller_path": if first.is_some_and(|r| r.external_torque_known) {
+            "Controller::step_with_external once per period (told the environment's mean joint torque of the period before), torque held (gravity compensated with g(q_k))"
+        } else {
+            "Controller::step once per period, torque held (gravity compensated with g(q_k))"
+        },
         "duration_s": first.and_then(|r| r.samples.last()).map(|x| x.t),
         "wall": cs.wall.map(|w| json!({"axis": w.axis, "sign": w.sign, "face_m": w.face, "removed_at_s": w.removed_at})),
         "push": cs.push.map(|p| json!({"body": p.body, "force_N": p.force, "on_s": p.on, "off_s": p.off})),

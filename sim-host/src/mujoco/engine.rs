@@ -49,6 +49,18 @@ impl Work {
     }
 }
 
+/// What [`Engine::step`] reports of the steps of one control period.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Period<const N: usize> {
+    /// The work done on the robot (J).
+    pub work: Work,
+    /// The environment's joint torque `τ_ext = qfrc_constraint + J_cᵀ F`
+    /// averaged over the steps (N·m, N; tree order): what a joint torque
+    /// sensor, or an observer, would tell the controller of the period
+    /// (`Controller::step_with_external`).
+    pub external_torque: SVector<f64, N>,
+}
+
 /// A MuJoCo model with `N` hinge or slide joints in the order of a phic tree.
 pub struct Engine<const N: usize> {
     data: MjData<Box<MjModel>>,
@@ -193,10 +205,12 @@ impl<const N: usize> Engine<N> {
 
     /// `substeps` MuJoCo steps with the joint torque `tau` (tree order) held,
     /// the applied force of [`Engine::set_applied`]; returns the work done
-    /// on the robot (see the module docs). Errors if MuJoCo reset an
-    /// unstable state ([`Engine::bad_state_warnings`]).
-    pub fn step(&mut self, tau: &SVector<f64, N>, substeps: usize) -> Result<Work> {
+    /// on the robot (see the module docs) and the environment's mean joint
+    /// torque over the steps. Errors if MuJoCo reset an unstable state
+    /// ([`Engine::bad_state_warnings`]).
+    pub fn step(&mut self, tau: &SVector<f64, N>, substeps: usize) -> Result<Period<N>> {
         let mut total = Work::default();
+        let mut external = SVector::<f64, N>::zeros();
         for _ in 0..substeps {
             for i in 0..N {
                 self.data.qfrc_applied_mut()[self.dofs[i]] = tau[i];
@@ -216,24 +230,20 @@ impl<const N: usize> Engine<N> {
             let dq = self.q() - q0;
             let constraint =
                 SVector::<f64, N>::from_fn(|i, _| self.data.qfrc_constraint()[self.dofs[i]]);
-            let applied = match self.applied {
+            let pushed = match self.applied {
                 Some((b, force)) => {
                     let (jacp, _) = self.data.jac_body_com(true, false, b);
-                    let nv = N;
-                    (0..N)
-                        .map(|i| {
-                            let d = self.dofs[i];
-                            let jt_f: f64 = (0..3).map(|r| jacp[r * nv + d] * force[r]).sum();
-                            jt_f * dq[i]
-                        })
-                        .sum()
+                    SVector::<f64, N>::from_fn(|i, _| {
+                        (0..3).map(|r| jacp[r * N + self.dofs[i]] * force[r]).sum()
+                    })
                 }
-                None => 0.0,
+                None => SVector::zeros(),
             };
+            external += constraint + pushed;
             total.add(&Work {
                 motor: tau.dot(&dq),
                 contact: constraint.dot(&dq),
-                applied,
+                applied: pushed.dot(&dq),
             });
         }
         let bad = self.bad_state_warnings();
@@ -242,6 +252,9 @@ impl<const N: usize> Engine<N> {
                 "MuJoCo found an unstable state ({bad} bad qpos/qvel/qacc warnings) and reset it"
             );
         }
-        Ok(total)
+        Ok(Period {
+            work: total,
+            external_torque: external / substeps.max(1) as f64,
+        })
     }
 }
