@@ -85,6 +85,10 @@ pub(crate) struct Body<T: Real> {
     /// Joint frame orientation in the parent's axis frame (the world for a
     /// root), `Q_pᵀ R_origin Q`.
     pub rot: Matrix3<T>,
+    /// `rot ≠ I`: the joint frame is turned against the parent's axis
+    /// frame (`false` for every body of a planar chain, whose product
+    /// `R_p rot` [`KinematicTree::link`] then skips).
+    pub turned: bool,
     /// Joint frame origin in the parent's axis frame, `Q_pᵀ xyz` (m).
     pub trans: Vector3<T>,
     /// Mass (kg).
@@ -219,11 +223,13 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             let ic = Matrix3::from_fn(|r, c| {
                 0.5 * (inertia_entry(&b.inertia, r, c) + inertia_entry(&b.inertia, c, r))
             });
+            let rot: Matrix3<T> = clean(&(qp.transpose() * rot_rpy(&b.origin.rpy) * qi));
             Body {
                 name: b.name,
                 parent: b.parent,
                 kind: b.joint,
-                rot: clean(&(qp.transpose() * rot_rpy(&b.origin.rpy) * qi)),
+                turned: rot != Matrix3::identity(),
+                rot,
                 trans: vec3(&(qp.transpose() * Vector3::from(b.origin.xyz))),
                 mass: nalgebra::convert(b.mass),
                 com: vec3(&(qi.transpose() * Vector3::from(b.com))),
@@ -316,7 +322,11 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         out: &mut Link<T>,
     ) {
         let (rj, pj, vp) = match parent {
-            Some(p) => (p.rot * body.rot, p.pos + p.rot * body.trans, p.v),
+            Some(p) => (
+                if body.turned { p.rot * body.rot } else { p.rot },
+                p.pos + p.rot * body.trans,
+                p.v,
+            ),
             None => (body.rot, body.trans, Sv::zero()),
         };
         let z = Vector3::new(rj.m13, rj.m23, rj.m33);
