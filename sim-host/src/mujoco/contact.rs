@@ -264,6 +264,12 @@ pub struct ContactSample {
     pub level_potential: Vec<f64>,
     /// Per level: local tank `E_i` (J; NaN without).
     pub level_tank: Vec<f64>,
+    /// Per level: what it owes, `D_i` (J; docs/tanks.md §9, "A debt").
+    pub level_debt: Vec<f64>,
+    /// Level 1's spring share `σ_1 ∈ [0, 1]` (docs/tanks.md §9, "Level 1").
+    pub spring_scale_1: f64,
+    /// What the global tank owes, `D_g` (J; NaN without).
+    pub global_debt: f64,
     /// Global tank (J; NaN without).
     pub global_tank: f64,
     /// Work of the environment on the robot so far (J).
@@ -582,7 +588,10 @@ where
                 .iter()
                 .map(|l| l.tank.unwrap_or(f64::NAN))
                 .collect(),
+            level_debt: d.levels().iter().map(|l| l.debt).collect(),
+            spring_scale_1: d.levels().first().map_or(f64::NAN, |l| l.spring_scale),
             global_tank: d.global.map_or(f64::NAN, |g| g.energy),
+            global_debt: d.global.map_or(f64::NAN, |g| g.debt),
             work,
             generated: d.storage - s0 - work.env(),
             mechanical: u + kin,
@@ -706,6 +715,8 @@ pub fn csv_header(levels: usize, joints: usize) -> Vec<String> {
         "hand_y[m]",
         "hand_z[m]",
         "fallback[-]",
+        "sigma_1[-]",
+        "D_global[J]",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -713,6 +724,7 @@ pub fn csv_header(levels: usize, joints: usize) -> Vec<String> {
     for i in 1..=levels {
         h.push(format!("V_{i}[J]"));
         h.push(format!("E_{i}[J]"));
+        h.push(format!("D_{i}[J]"));
     }
     for p in ["q", "qd", "tau"] {
         for j in 1..=joints {
@@ -758,10 +770,18 @@ pub fn write_csv(path: &Path, run: &ContactRun, every: usize) -> Result<()> {
             num(x.hand[1]),
             num(x.hand[2]),
             u8::from(x.fallback).to_string(),
+            num(x.spring_scale_1),
+            num(x.global_debt),
         ];
-        for (v, e) in x.level_potential.iter().zip(&x.level_tank) {
+        for ((v, e), d) in x
+            .level_potential
+            .iter()
+            .zip(&x.level_tank)
+            .zip(&x.level_debt)
+        {
             r.push(num(*v));
             r.push(num(*e));
+            r.push(num(*d));
         }
         for v in x.q.iter().chain(&x.qd).chain(&x.tau) {
             r.push(num(*v));
