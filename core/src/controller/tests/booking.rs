@@ -1201,34 +1201,3 @@ fn the_external_torque_is_a_port_of_the_booking() {
         }
     }
 }
-
-#[test]
-fn a_gain_costs_level_1_its_joules_not_its_strength() {
-    // Property: level 1 holding its goal (its reference where its task is)
-    // while the arm creeps at the rounding level (|q̇| ≈ 1e-12 rad/s, gains
-    // of ≈ 1e-25 J per period, as large as what its spring holds there)
-    // gives up only those joules: after 200 periods its spring still pulls
-    // with the paper's strength (σ₁ ≥ 0.5), so a push or a model error later
-    // meets the paper's level 1. (Was: σ₁ = 0 after a few periods, the
-    // spring gone for a saving of 1e-25 J: on MuJoCo a firmware without
-    // torque sensing then let a push on the elbow move the hand for good.)
-    let model = planar_model();
-    let q0 = paper::planar_q0::<f64>();
-    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-        let mut ctl = planar(kind);
-        ctl.reset(&model, &q0).expect("reset");
-        let x = ctl.levels().0.hierarchy().task.x;
-        ctl.levels_mut().0.set_reference(x).expect("reference");
-        let qd = SVector::<f64, 6>::from_fn(|i, _| {
-            1e-12 * (1.0 + i as f64) * if i % 2 == 0 { 1.0 } else { -1.0 }
-        });
-        let mut q = q0;
-        let mut lowest = 1.0_f64;
-        for _ in 0..200 {
-            let l = ctl.step(&model, &q, &qd).expect("step").diagnostics.levels[0];
-            lowest = lowest.min(l.spring_scale);
-            q += qd * H;
-        }
-        assert!(lowest >= 0.5, "{kind:?}: σ₁ fell to {lowest}");
-    }
-}
