@@ -286,16 +286,16 @@ impl Sample {
     }
 }
 
-/// The sampled loop's unpaid debits summed since the start, per level and
-/// for the global tank.
+/// The sampled loop's running sums since the start: per level its unpaid
+/// debits and the external work on it, and the global tank's unpaid debits.
 #[derive(Default)]
-struct UnpaidTotals {
+struct RunningTotals {
     levels: Vec<f64>,
     external: Vec<f64>,
     global: f64,
 }
 
-impl UnpaidTotals {
+impl RunningTotals {
     /// Adds this cycle's unpaid debits and external work and writes the
     /// totals into `x`.
     fn add(&mut self, x: &mut Sample) {
@@ -1035,7 +1035,7 @@ where
     let mut qd = SVector::<f64, N>::zeros();
     let mut segment = 0;
     let mut health = Health::default();
-    let mut unpaid = UnpaidTotals::default();
+    let mut totals = RunningTotals::default();
     for k in 0..=steps {
         let t = k as f64 * h;
         if events(t, ctl)? {
@@ -1060,7 +1060,7 @@ where
             qd.as_slice(),
             o.torque.as_slice(),
         );
-        unpaid.add(&mut sample);
+        totals.add(&mut sample);
         samples.push(sample)?;
         // Torque held over the period, in the plant's convention.
         let (held, exact) = match opts.gravity {
