@@ -183,6 +183,13 @@ pub enum Command {
         /// MuJoCo steps per 1 ms control period (default 4: dt = 0.25 ms).
         #[arg(long, default_value_t = 4)]
         substeps: usize,
+        /// Override a field of the robot's paper scenario, after the contact
+        /// scenario's own, e.g. `--set external_torque_known=false` (a
+        /// firmware without torque sensing: `step`) or
+        /// `--set 'panda.global_tank={init=7.0,min=1.0,max=7.0}'` (TOML
+        /// values; repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
         /// Skip the plots.
         #[arg(long)]
         no_plots: bool,
@@ -345,8 +352,9 @@ pub fn execute(cli: Cli) -> Result<()> {
             out,
             duration,
             substeps,
+            set,
             no_plots,
-        }) => contact(&scenario, out, duration, substeps, no_plots),
+        }) => contact(&scenario, out, duration, substeps, set, no_plots),
         Some(Command::Campaign {
             cases,
             seed,
@@ -371,15 +379,16 @@ pub fn contact(
     out: Option<PathBuf>,
     duration: Option<f64>,
     substeps: usize,
+    sets: Vec<String>,
     no_plots: bool,
 ) -> Result<()> {
     #[cfg(feature = "mujoco")]
     {
-        crate::mujoco::contact::command(scenario, out, duration, substeps, no_plots)
+        crate::mujoco::contact::command(scenario, out, duration, substeps, sets, no_plots)
     }
     #[cfg(not(feature = "mujoco"))]
     {
-        let _ = (scenario, out, duration, substeps, no_plots);
+        let _ = (scenario, out, duration, substeps, sets, no_plots);
         bail!(
             "this phic-sim was built without MuJoCo: run `eval \"$(bash sim-host/mujoco/setup.sh)\"` \
              and build with `--features mujoco` (docs/contact.md)"

@@ -17,6 +17,7 @@ fn run(cs: &ContactScenario, kind: Kind, substeps: usize, rate: Option<f64>) -> 
             substeps,
             duration: None,
             rate,
+            sets: Vec::new(),
         },
     )
     .expect("co-simulation")
@@ -261,6 +262,13 @@ fn contact_command_writes_csv_json_and_figures() {
     for kind in ["classical", "local", "global"] {
         assert!(summary["controllers"][kind]["max_generated_J"].is_number());
     }
+    let path =
+        |summary: &serde_json::Value| summary["controller_path"].as_str().unwrap().to_string();
+    assert!(
+        path(&summary).starts_with("Controller::step_with_external"),
+        "{}",
+        path(&summary)
+    );
     let font = std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").exists()
         || std::env::var("PHIC_SIM_FONT").is_ok();
     if font {
@@ -268,6 +276,32 @@ fn contact_command_writes_csv_json_and_figures() {
             assert!(dir.join(f).exists(), "no {f}");
         }
     }
+    // `--set` overrides the robot's scenario after the contact scenario's
+    // own: a firmware without torque sensing runs `step`; an unknown field
+    // is an error naming it.
+    let parse = |extra: &[&str]| {
+        let mut args = vec![
+            "phic-sim",
+            "contact",
+            "panda-elbow",
+            "--duration",
+            "0.05",
+            "--no-plots",
+        ];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", dir.to_str().unwrap()]);
+        <phic_sim::cli::Cli as clap::Parser>::try_parse_from(args).unwrap()
+    };
+    phic_sim::cli::execute(parse(&["--set", "external_torque_known=false"])).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        path(&summary).starts_with("Controller::step once"),
+        "{}",
+        path(&summary)
+    );
+    let err = phic_sim::cli::execute(parse(&["--set", "no_such_field=1"])).unwrap_err();
+    assert!(format!("{err:#}").contains("no_such_field"), "{err:#}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

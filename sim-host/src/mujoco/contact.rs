@@ -226,7 +226,7 @@ pub fn scenario(name: &str) -> Result<ContactScenario> {
 }
 
 /// How to run a contact scenario.
-#[derive(Copy, Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct CosimOptions {
     /// MuJoCo steps per control period (`dt = h / substeps`).
     pub substeps: usize,
@@ -234,6 +234,10 @@ pub struct CosimOptions {
     pub duration: Option<f64>,
     /// Control rate (Hz); `None`: the paper scenario's (1 kHz).
     pub rate: Option<f64>,
+    /// Overrides of the paper scenario (`--set` syntax), applied after the
+    /// contact scenario's own, e.g. `external_torque_known=false` (a
+    /// firmware without torque sensing) or other tanks.
+    pub sets: Vec<String>,
 }
 
 impl Default for CosimOptions {
@@ -243,6 +247,7 @@ impl Default for CosimOptions {
             substeps: 4,
             duration: None,
             rate: None,
+            sets: Vec::new(),
         }
     }
 }
@@ -626,7 +631,9 @@ where
 
 /// Runs one controller on a contact scenario.
 pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<ContactRun> {
-    let sc = base_scenario(cs.robot, opts.rate, cs.sets)?;
+    let mut sets: Vec<&str> = cs.sets.to_vec();
+    sets.extend(opts.sets.iter().map(String::as_str));
+    let sc = base_scenario(cs.robot, opts.rate, &sets)?;
     let duration = opts.duration.unwrap_or(cs.duration);
     if !(duration.is_finite() && duration > 0.0) {
         bail!("the duration must be a positive number of seconds");
@@ -830,6 +837,7 @@ pub fn command(
     out: Option<std::path::PathBuf>,
     duration: Option<f64>,
     substeps: usize,
+    sets: Vec<String>,
     no_plots: bool,
 ) -> Result<()> {
     let list: Vec<ContactScenario> = if name == "all" {
@@ -841,6 +849,7 @@ pub fn command(
         substeps,
         duration,
         rate: None,
+        sets,
     };
     let (mcheck, pcheck) = (
         cross_check(run::panda_desc()?, 20, 1)?,
