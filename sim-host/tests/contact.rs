@@ -10,6 +10,17 @@ use phic_sim::mujoco::contact::{
 };
 
 fn run(cs: &ContactScenario, kind: Kind, substeps: usize, rate: Option<f64>) -> ContactRun {
+    run_with(cs, kind, substeps, rate, &[])
+}
+
+/// [`run`] with overrides of the robot's scenario (`--set` syntax).
+fn run_with(
+    cs: &ContactScenario,
+    kind: Kind,
+    substeps: usize,
+    rate: Option<f64>,
+    sets: &[String],
+) -> ContactRun {
     contact::run(
         cs,
         kind,
@@ -17,7 +28,7 @@ fn run(cs: &ContactScenario, kind: Kind, substeps: usize, rate: Option<f64>) -> 
             substeps,
             duration: None,
             rate,
-            sets: Vec::new(),
+            sets: sets.to_vec(),
         },
     )
     .expect("co-simulation")
@@ -96,10 +107,10 @@ fn the_work_of_mujocos_forces_closes_the_energy_balance() {
 ///
 /// A positive `max generated` must moreover be a discretisation effect: it
 /// shrinks (by a quarter at least) when `h` and `dt` are halved.
-fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
-    let base = run(cs, kind, 4, None);
-    let fine_dt = run(cs, kind, 8, None);
-    let fine_h = run(cs, kind, 4, Some(2000.0));
+fn judged(cs: &ContactScenario, kind: Kind, sets: &[String]) -> (f64, f64, f64, f64) {
+    let base = run_with(cs, kind, 4, None, sets);
+    let fine_dt = run_with(cs, kind, 8, None, sets);
+    let fine_h = run_with(cs, kind, 4, Some(2000.0), sets);
     let g = |x: &contact::ContactSample| x.generated;
     let e_dt = max_diff(&base, &fine_dt, g);
     // The h/2 run also has dt/2: remove the engine part.
@@ -122,16 +133,6 @@ fn judged(cs: &ContactScenario, kind: Kind) -> (f64, f64, f64, f64) {
     (g0, tol, e_dt, e_h)
 }
 
-/// `cs` run by a firmware without torque sensing: the loop calls `step`.
-fn without_torque_sensing(cs: &ContactScenario) -> ContactScenario {
-    let mut sets = cs.sets.to_vec();
-    sets.push("external_torque_known=false");
-    ContactScenario {
-        sets: Box::leak(sets.into_boxed_slice()),
-        ..*cs
-    }
-}
-
 #[test]
 fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
     // Property (the claim of the issue): with local tanks (and with the
@@ -144,30 +145,27 @@ fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
     // work accounting were wrong in either direction. Both with the
     // environment's torque told to the booking (`step_with_external`) and
     // without (`step`, a firmware without torque sensing).
-    let unsensed: Vec<ContactScenario> = SCENARIOS.iter().map(without_torque_sensing).collect();
-    for cs in SCENARIOS.iter().chain(&unsensed) {
-        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-            let (g, tol, e_dt, e_h) = judged(cs, kind);
-            eprintln!(
-                "{:<15} {:<9} {} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
-                cs.name,
-                kind.name(),
-                if cs.sets.contains(&"external_torque_known=false") {
-                    "(no torque sensing)"
-                } else {
-                    ""
-                }
-            );
-            assert!(
-                g <= tol,
-                "{} {}: generated {g:e} J > {tol:e} J",
-                cs.name,
-                kind.name()
-            );
+    let unsensed = ["external_torque_known=false".to_string()];
+    for (sets, label) in [(&[][..], ""), (&unsensed[..], "(no torque sensing)")] {
+        for cs in SCENARIOS.iter() {
+            for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+                let (g, tol, e_dt, e_h) = judged(cs, kind, sets);
+                eprintln!(
+                    "{:<15} {:<9} {label} max generated {g:+.2e} J, tolerance {tol:.2e} J (engine {e_dt:.1e}, sampling {e_h:.1e})",
+                    cs.name,
+                    kind.name(),
+                );
+                assert!(
+                    g <= tol,
+                    "{} {} {label}: generated {g:e} J > {tol:e} J",
+                    cs.name,
+                    kind.name()
+                );
+            }
         }
     }
     let cs = contact::scenario("panda-release").unwrap();
-    let (g, tol, _, _) = judged(&cs, Kind::Classical);
+    let (g, tol, _, _) = judged(&cs, Kind::Classical, &[]);
     eprintln!("panda-release classical: max generated {g:+.3e} J, tolerance {tol:.2e} J");
     assert!(
         g > 100.0 * tol && g > 0.5,
