@@ -1,6 +1,8 @@
 //! A fixed number of f64 controller steps, for counting cycles and
 //! instructions with `perf stat` (robust on a shared machine, where wall
-//! times are noisy): `steploop <planar|justin> <classical|local|global> <steps>`.
+//! times are noisy): `steploop <planar|justin> <classical|local|global> <steps> [observed]`
+//! (`observed`: with a momentum observer set, `Controller::set_observer`,
+//! the firmware without torque sensing).
 //!
 //! ```text
 //! cargo bench -p phic --bench steploop --no-run
@@ -11,6 +13,7 @@
 
 use nalgebra::SVector;
 use phic::model::{justin, planar_arm};
+use phic::observer::MomentumObserver;
 use phic::paper::{self, Kind};
 use std::hint::black_box;
 
@@ -26,6 +29,7 @@ fn main() {
         _ => Kind::LocalTanks,
     };
     let steps: usize = steps.parse().unwrap_or(0);
+    let observed = args.get(4).is_some_and(|a| a == "observed");
     if shape == "planar" {
         let model = planar_arm::<f64>().expect("arm");
         let q = paper::planar_q0::<f64>();
@@ -33,6 +37,10 @@ fn main() {
         let mut ctl = paper::planar_controller::<f64>(&paper::PlanarParams::default(), kind, 1e-3)
             .expect("controller");
         ctl.reset(&model, &q).expect("reset");
+        if observed {
+            let o = MomentumObserver::new(100.0, 1e-3).expect("observer");
+            ctl.set_observer(Some(o)).expect("observer");
+        }
         for _ in 0..steps {
             let o = ctl.step(black_box(&model), black_box(&q), black_box(&qd));
             black_box(o.map(|o| o.torque).ok());
@@ -50,6 +58,10 @@ fn main() {
         )
         .expect("controller");
         ctl.reset(&model, &q).expect("reset");
+        if observed {
+            let o = MomentumObserver::new(100.0, 1e-3).expect("observer");
+            ctl.set_observer(Some(o)).expect("observer");
+        }
         for _ in 0..steps {
             let o = ctl.step(black_box(&model), black_box(&q), black_box(&qd));
             black_box(o.map(|o| o.torque).ok());

@@ -30,6 +30,8 @@ pub enum Site {
     Model,
     /// Joint `j` of a robot, counted from 0 (a joint-limit barrier).
     Joint(u16),
+    /// A momentum observer ([`crate::observer::MomentumObserver`]).
+    Observer,
 }
 
 impl fmt::Display for Site {
@@ -43,6 +45,7 @@ impl fmt::Display for Site {
             Site::Frame(k) => write!(f, "frame {k}"),
             Site::Model => f.write_str("the model"),
             Site::Joint(j) => write!(f, "joint {j}"),
+            Site::Observer => f.write_str("the momentum observer"),
         }
     }
 }
@@ -104,6 +107,8 @@ pub enum Field {
     BarrierStiffness,
     /// The damping `d` of a joint-limit barrier (finite, ≥ 0; N·m·s/rad).
     BarrierDamping,
+    /// The gain `K_O` of a momentum observer (`> 0`, `∞` allowed; 1/s).
+    ObserverGain,
 }
 
 /// Which input of a computation was not finite.
@@ -135,6 +140,9 @@ pub enum Quantity {
     /// The external joint torque `τ_ext` given to
     /// [`Controller::step_with_external`](crate::controller::Controller::step_with_external).
     ExternalTorque,
+    /// The torque held over the last period, given to
+    /// [`MomentumObserver::update`](crate::observer::MomentumObserver::update).
+    AppliedTorque,
 }
 
 /// Everything that can go wrong in `phic`.
@@ -292,6 +300,7 @@ impl Field {
             Field::BarrierZone => "barrier zone width δ (finite, > 0, 2δ ≤ q_max − q_min)",
             Field::BarrierStiffness => "barrier stiffness k (finite, ≥ 0)",
             Field::BarrierDamping => "barrier damping d (finite, ≥ 0)",
+            Field::ObserverGain => "observer gain K_O (> 0, ∞ allowed)",
         }
     }
 }

@@ -26,6 +26,7 @@
 //! | [`task`] | tasks (`x_i`, `J_i`, `J̇_i`), springs (potentials), damping designs | tasks.md |
 //! | [`tank`] | clutch `β`, valve `α`, continuous and discrete tank law | tanks.md |
 //! | [`barrier`] | passive joint-limit barrier `τ_b = −∂V_b/∂q − D(q) q̇` | joint_limits.md |
+//! | [`observer`] | generalized-momentum observer of `τ_ext`, for a firmware without torque sensing | observer.md |
 //! | [`controller`] | `τ = g + τ_μ + Σ τ_i^p`, the three policies, diagnostics | tasks.md, tanks.md |
 //! | [`paper`] | Table I and Sect. V-B as ready-made controllers | experiments.md |
 //! | [`linalg`] | bounded symmetric eigen-decomposition | — |
@@ -110,6 +111,7 @@ pub mod error;
 pub mod hierarchy;
 pub mod linalg;
 pub mod model;
+pub mod observer;
 pub mod paper;
 pub mod tank;
 pub mod task;

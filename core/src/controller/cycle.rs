@@ -12,6 +12,7 @@ use crate::barrier::JointLimitBarrier;
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::Hierarchy;
 use crate::model::{Dynamics, RobotModel};
+use crate::observer::MomentumObserver;
 use crate::tank::{Flow, Tank};
 use crate::{Error, Real};
 
@@ -60,8 +61,15 @@ pub struct Controller<T: Real, Mdl: ?Sized, L, const N: usize> {
     /// `W_b = Σ_i W_{b,i}`, docs/tanks.md §9).
     pub(super) barrier_held: bool,
     /// The external joint torque of the period the current step books
-    /// ([`Controller::step_with_external`]; `None` in [`Controller::step`]).
+    /// ([`Controller::step_with_external`], or the observer's estimate in
+    /// [`Controller::step`]; `None` otherwise).
     pub(super) external: Option<SVector<T, N>>,
+    /// The momentum observer [`Controller::step`] books the estimate of, if
+    /// any (crate::observer).
+    pub(super) observer: Option<MomentumObserver<T, N>>,
+    /// The torque the last committed step returned: held over the period
+    /// the next step books (read by the observer).
+    pub(super) held: SVector<T, N>,
     /// This evaluation's hold error `e_b` \[J\] that no tank pays (≥ 0;
     /// added to `barrier_unpaid` by the commit of the step).
     pub(super) barrier_pending: T,
@@ -142,6 +150,8 @@ where
             barrier_torque: SVector::zeros(),
             barrier_held: false,
             external: None,
+            observer: None,
+            held: SVector::zeros(),
             barrier_pending: T::zero(),
             barrier_unpaid: T::zero(),
             barrier_reserve: T::zero(),
@@ -216,6 +226,48 @@ where
         self.barrier_reserve = T::zero();
         self.barrier_reserve_next = T::zero();
         self.evaluated = false;
+    }
+
+    /// The momentum observer, if any: its
+    /// [`MomentumObserver::estimate`] is the external torque the last step
+    /// booked (unless [`Controller::step_with_external`] was told one).
+    pub fn observer(&self) -> Option<&MomentumObserver<T, N>> {
+        self.observer.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) a momentum observer of the external
+    /// torque (docs/observer.md), for a firmware without torque sensing:
+    /// every [`Controller::step`] then runs it on the step's own `M`, `C`,
+    /// `g` (no second model evaluation), with the torque the last step
+    /// returned as the torque held, and books its estimate as
+    /// [`Controller::step_with_external`] books a measured one.
+    /// [`Controller::step_with_external`] books the torque it is told, and
+    /// the observer goes on tracking. The observer starts afresh (reset)
+    /// here and at every step that books nothing (after a reset, a failed
+    /// step or a state change: the torque held before it is unknown).
+    ///
+    /// It assumes the torque each step returned was applied: where the
+    /// firmware held another one (its fallback torque, a drive's own
+    /// clamp), the difference is booked as external work.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidParameter`] at [`Site::Observer`] with
+    /// [`Field::Period`] if the observer's period is not the controller's.
+    pub fn set_observer(&mut self, observer: Option<MomentumObserver<T, N>>) -> Result<(), Error> {
+        if let Some(o) = observer.as_ref() {
+            if o.period() != self.period {
+                return Err(Error::InvalidParameter {
+                    site: Site::Observer,
+                    field: Field::Period,
+                });
+            }
+        }
+        self.observer = observer;
+        if let Some(o) = self.observer.as_mut() {
+            o.reset();
+        }
+        Ok(())
     }
 
     /// The global tank, under [`Policy::GlobalTank`].
@@ -315,8 +367,10 @@ where
     ///
     /// The booking learns what the held torques did from the kinetic energy
     /// the levels gained beyond their own work, which external forces change
-    /// too: with an estimate of the external torque use
-    /// [`Controller::step_with_external`].
+    /// too: with a measured external torque use
+    /// [`Controller::step_with_external`]; without torque sensing, set a
+    /// momentum observer ([`Controller::set_observer`]) and `step` books its
+    /// estimate.
     pub fn step(
         &mut self,
         model: &Mdl,
@@ -324,7 +378,9 @@ where
         qd: &SVector<T, N>,
     ) -> Result<&Output<T, N>, Error> {
         self.external = None;
-        self.cycle(model, q, qd)?;
+        let cycle = self.cycle(model, q, qd);
+        self.external = None;
+        cycle?;
         Ok(&self.output)
     }
 
@@ -405,6 +461,7 @@ where
         self.prev_q = Some(*q);
         self.prev_qd = *qd;
         self.prev_modes = self.active_levels();
+        self.held = self.output.torque;
         Ok(())
     }
 
@@ -421,8 +478,33 @@ where
         // The model checks its outputs; the hierarchy checks them again (it is
         // public API on its own).
         model.dynamics(q, qd, &mut self.dynamics)?;
+        if period.is_some() {
+            self.observe(qd)?;
+        }
         self.levels.try_each(|_, l| l.evaluate_task(model, q, qd))?;
         self.law_from_inputs(q, qd, period)
+    }
+
+    /// One sample of the momentum observer, if any, on this step's `M`, `C`,
+    /// `g` (docs/observer.md): its estimate of the period that just ended
+    /// becomes the external torque the booking is told, unless
+    /// [`Controller::step_with_external`] gave one. Restarts the observer
+    /// when this step books nothing (the torque held before is unknown).
+    /// Out of line: its `N`-vector temporaries stay off the stack of a step
+    /// without an observer.
+    #[inline(never)]
+    fn observe(&mut self, qd: &SVector<T, N>) -> Result<(), Error> {
+        let Some(o) = self.observer.as_mut() else {
+            return Ok(());
+        };
+        if self.prev_q.is_none() {
+            o.reset();
+        }
+        let estimate = *o.observe(&self.dynamics, qd, &self.held)?;
+        if self.external.is_none() {
+            self.external = Some(estimate);
+        }
+        Ok(())
     }
 
     /// [`Self::law`] from the decomposition on, with `M`, `C`, `g` and the

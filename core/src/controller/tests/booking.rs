@@ -1201,3 +1201,83 @@ fn the_external_torque_is_a_port_of_the_booking() {
         }
     }
 }
+
+/// A controller with a momentum observer (`set_observer`) books in `step`
+/// what a firmware gets by running the same observer on its own
+/// (`MomentumObserver::update` with the torque the last step returned) and
+/// telling `step_with_external` the estimate: bit for bit, on a closed loop
+/// of the planar arm under a constant external torque, local and global
+/// tanks, filtered and not. After a failed step the observer starts afresh
+/// (estimate 0, the torque held before it being unknown); an observer of
+/// another period is refused.
+#[test]
+fn a_controller_with_an_observer_books_its_estimate() {
+    use crate::model::rk4_step;
+    use crate::observer::MomentumObserver;
+    let model = planar_model();
+    let ext = SVector::<f64, 6>::from([0.8, -0.5, 0.3, 0.2, -0.1, 0.05]);
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        for gain in [f64::INFINITY, 100.0] {
+            let obs = MomentumObserver::<f64, 6>::new(gain, H).expect("observer");
+            let mut inside = planar(kind);
+            let mut outside = planar(kind);
+            let q0 = paper::planar_q0::<f64>();
+            inside.reset(&model, &q0).expect("reset");
+            outside.reset(&model, &q0).expect("reset");
+            inside.set_observer(Some(obs.clone())).expect("observer");
+            let mut own = obs.clone();
+            let (mut q, mut qd) = (q0, SVector::<f64, 6>::from_fn(|i, _| 0.2 - 0.05 * i as f64));
+            let mut held = SVector::zeros();
+            let mut booked = 0.0;
+            for k in 0..300 {
+                let a = *inside.step(&model, &q, &qd).expect("step");
+                let estimate = *own.update(&model, &q, &qd, &held).expect("update");
+                let b = *outside
+                    .step_with_external(&model, &q, &qd, &estimate)
+                    .expect("step");
+                assert_eq!(a, b, "{kind:?}, K_O {gain}, step {k}");
+                assert_eq!(inside.observer().map(|o| *o.estimate()), Some(estimate));
+                booked += a
+                    .diagnostics
+                    .levels()
+                    .iter()
+                    .map(|l| l.external_work)
+                    .sum::<f64>();
+                held = a.torque;
+                rk4_step(&mut q, &mut qd, H, |_, q, qd| {
+                    let mut acc = SVector::zeros();
+                    model
+                        .forward_dynamics(q, qd, &held, &ext, &mut acc)
+                        .map(|_| acc)
+                })
+                .expect("plant");
+            }
+            assert!(booked.abs() > 1e-6, "{kind:?}: booked {booked} J");
+            // A failed step; the next one books nothing and restarts the
+            // observer.
+            let mut bad = q;
+            bad[1] = f64::NAN;
+            assert!(inside.step(&model, &bad, &qd).is_err());
+            let after = *inside.step(&model, &q, &qd).expect("step");
+            assert_eq!(
+                inside.observer().map(|o| *o.estimate()),
+                Some(SVector::zeros())
+            );
+            assert!(after
+                .diagnostics
+                .levels()
+                .iter()
+                .all(|l| l.external_work == 0.0));
+        }
+    }
+    let mut c = planar(Kind::LocalTanks);
+    let other = MomentumObserver::<f64, 6>::new(100.0, 2.0 * H).expect("observer");
+    assert_eq!(
+        c.set_observer(Some(other)),
+        Err(Error::InvalidParameter {
+            site: Site::Observer,
+            field: Field::Period
+        })
+    );
+    assert!(c.observer().is_none());
+}

@@ -1,0 +1,224 @@
+use nalgebra::{SMatrix, SVector};
+
+type V3 = SVector<f64, 3>;
+use proptest::prelude::*;
+
+use super::MomentumObserver;
+use crate::error::{Field, Quantity, Site};
+use crate::model::{planar_arm, rk4_step, RobotModel};
+use crate::paper::planar_q0;
+use crate::Error;
+
+type V6 = SVector<f64, 6>;
+
+/// A body whose mass matrix does not depend on `q` (so `C = 0`) under a
+/// constant gravity torque: over a period with `τ` held, `p_k − p_{k−1} =
+/// h (τ + τ_ext − g)` exactly, so the unfiltered observer must return
+/// `τ_ext` to rounding.
+struct Constant<const N: usize> {
+    mass: SMatrix<f64, N, N>,
+    gravity: SVector<f64, N>,
+}
+
+impl<const N: usize> RobotModel<f64, N> for Constant<N> {
+    fn mass_matrix(&self, _: &SVector<f64, N>, out: &mut SMatrix<f64, N, N>) -> Result<(), Error> {
+        *out = self.mass;
+        Ok(())
+    }
+    fn coriolis_matrix(
+        &self,
+        _: &SVector<f64, N>,
+        _: &SVector<f64, N>,
+        out: &mut SMatrix<f64, N, N>,
+    ) -> Result<(), Error> {
+        *out = SMatrix::zeros();
+        Ok(())
+    }
+    fn gravity(&self, _: &SVector<f64, N>, out: &mut SVector<f64, N>) -> Result<(), Error> {
+        *out = self.gravity;
+        Ok(())
+    }
+}
+
+fn constant_body() -> Constant<3> {
+    Constant {
+        mass: SMatrix::<f64, 3, 3>::new(2.0, 0.3, 0.1, 0.3, 1.5, -0.2, 0.1, -0.2, 0.8),
+        gravity: SVector::from([4.0, -1.0, 0.5]),
+    }
+}
+
+/// The filter: on the constant body under a constant `τ_ext` switched on
+/// at the first period, `r_k = (1 − e^{−k K_O h}) τ_ext` (the exact sampling of
+/// `ṙ = K_O (τ_ext − r)`), and with `K_O = ∞` `r_k = τ_ext` from the first
+/// period on.
+#[test]
+fn a_constant_external_torque_is_followed_with_the_filters_lag() {
+    let body = constant_body();
+    let h = 1e-3;
+    let ext = SVector::from([1.5, -0.7, 0.2]);
+    let held = SVector::from([3.0, 0.5, -1.0]);
+    let qdd = body
+        .mass
+        .cholesky()
+        .unwrap()
+        .solve(&(held + ext - body.gravity));
+    for gain in [50.0, 400.0, f64::INFINITY] {
+        let mut obs = MomentumObserver::<f64, 3>::new(gain, h).unwrap();
+        let q = V3::zeros();
+        let mut qd = SVector::from([0.1, -0.2, 0.3]);
+        assert_eq!(*obs.update(&body, &q, &qd, &held).unwrap(), V3::zeros());
+        for k in 1..=200 {
+            qd += qdd * h;
+            let r = *obs.update(&body, &q, &qd, &held).unwrap();
+            let share = 1.0 - (-(k as f64) * gain * h).exp();
+            let want = ext * share;
+            assert!(
+                (r - want).norm() <= 1e-9 * ext.norm(),
+                "K_O {gain}, k {k}: r {r:?}, want {want:?}"
+            );
+        }
+    }
+}
+
+/// The planar arm (gravity, Coriolis) moving fast under a held torque and a
+/// constant external torque, integrated finely within each period: the
+/// unfiltered estimate is the period's external torque up to the
+/// trapezoidal rule's error in `β = Cᵀ q̇ − g`, which is second order in `h`
+/// (halving `h` divides it by about 4). Using `C q̇` for `Cᵀ q̇`, or
+/// forgetting `g` or the held torque, leaves an error that does not shrink
+/// with `h`.
+#[test]
+fn on_the_planar_arm_the_estimate_is_second_order_in_the_period() {
+    let model = planar_arm::<f64>().unwrap();
+    let ext = V6::from([2.0, -1.0, 0.5, 0.8, -0.3, 0.1]);
+    let worst = |h: f64| {
+        let mut obs = MomentumObserver::<f64, 6>::new(f64::INFINITY, h).unwrap();
+        let mut q = planar_q0::<f64>();
+        let mut qd = V6::from([1.5, -2.0, 1.0, 2.5, -1.5, 2.0]);
+        let mut held = V6::zeros();
+        obs.update(&model, &q, &qd, &held).unwrap();
+        let mut worst: f64 = 0.0;
+        let steps = (0.2 / h).round() as usize;
+        for _ in 0..steps {
+            // The firmware's torque for this period: gravity and a damper.
+            let mut g = V6::zeros();
+            model.gravity(&q, &mut g).unwrap();
+            held = g - qd * 2.0;
+            let sub = 20;
+            for _ in 0..sub {
+                rk4_step(&mut q, &mut qd, h / f64::from(sub), |_, q, qd| {
+                    let mut a = V6::zeros();
+                    model
+                        .forward_dynamics(q, qd, &held, &ext, &mut a)
+                        .map(|_| a)
+                })
+                .unwrap();
+            }
+            let r = obs.update(&model, &q, &qd, &held).unwrap();
+            worst = worst.max((r - ext).norm());
+        }
+        worst
+    };
+    let (coarse, fine) = (worst(2e-3), worst(1e-3));
+    assert!(coarse < 0.05 * ext.norm(), "h = 2 ms: error {coarse}");
+    let ratio = coarse / fine;
+    assert!(
+        (3.0..5.5).contains(&ratio),
+        "error {coarse} at 2 ms, {fine} at 1 ms: ratio {ratio}, second order gives 4"
+    );
+}
+
+/// Invalid gains and periods are typed errors; `K_O = ∞` is valid.
+#[test]
+fn gains_and_periods_are_validated() {
+    let invalid = |field| {
+        Err::<MomentumObserver<f64, 2>, _>(Error::InvalidParameter {
+            site: Site::Observer,
+            field,
+        })
+    };
+    for gain in [0.0, -1.0, f64::NAN, f64::NEG_INFINITY] {
+        assert_eq!(
+            MomentumObserver::new(gain, 1e-3),
+            invalid(Field::ObserverGain)
+        );
+    }
+    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        assert_eq!(MomentumObserver::new(10.0, h), invalid(Field::Period));
+    }
+    let o = MomentumObserver::<f64, 2>::new(f64::INFINITY, 1e-3).unwrap();
+    assert_eq!(o.gain(), f64::INFINITY);
+    assert_eq!(o.period(), 1e-3);
+}
+
+/// Non-finite inputs are errors naming the input, and leave the observer as
+/// it was; a reset forgets the last sample.
+#[test]
+fn bad_samples_leave_the_observer_unchanged() {
+    let body = constant_body();
+    let mut obs = MomentumObserver::<f64, 3>::new(100.0, 1e-3).unwrap();
+    let (q, held) = (V3::zeros(), SVector::from([1.0, 2.0, 3.0]));
+    obs.update(&body, &q, &V3::zeros(), &held).unwrap();
+    obs.update(&body, &q, &SVector::from([0.1, 0.0, 0.0]), &held)
+        .unwrap();
+    let before = obs.clone();
+    let nan = SVector::from([0.0, f64::NAN, 0.0]);
+    let inf = SVector::from([f64::INFINITY, 0.0, 0.0]);
+    assert_eq!(
+        obs.update(&body, &nan, &held, &held),
+        Err(Error::NonFinite(Quantity::Position))
+    );
+    assert_eq!(
+        obs.update(&body, &q, &inf, &held),
+        Err(Error::NonFinite(Quantity::Velocity))
+    );
+    assert_eq!(
+        obs.update(&body, &q, &q, &nan),
+        Err(Error::NonFinite(Quantity::AppliedTorque))
+    );
+    // A velocity whose momentum overflows.
+    let huge = SVector::from([1e308, 1e308, 0.0]);
+    assert!(obs.update(&body, &q, &huge, &held).is_err());
+    assert_eq!(obs, before);
+    obs.reset();
+    assert_eq!(*obs.estimate(), V3::zeros());
+    assert_eq!(*obs.update(&body, &q, &held, &held).unwrap(), V3::zeros());
+}
+
+proptest! {
+    /// On a random constant body (SPD mass matrix, gravity) with a random
+    /// held torque, external torque and start velocity, the unfiltered
+    /// observer returns the external torque of an exact momentum balance,
+    /// and any finite gain a convex combination of the last estimate and it.
+    #[test]
+    fn the_estimate_is_the_periods_momentum_balance(
+        a in prop::array::uniform9(-1.0f64..1.0),
+        g in prop::array::uniform3(-10.0f64..10.0),
+        tau in prop::array::uniform3(-10.0f64..10.0),
+        ext in prop::array::uniform3(-10.0f64..10.0),
+        v0 in prop::array::uniform3(-3.0f64..3.0),
+        gain in 1.0f64..1e4,
+        h in 1e-4f64..1e-2,
+    ) {
+        let a = SMatrix::<f64, 3, 3>::from_row_slice(&a);
+        let body = Constant {
+            mass: a * a.transpose() + SMatrix::identity() * 0.1,
+            gravity: SVector::from(g),
+        };
+        let (tau, ext) = (SVector::from(tau), SVector::from(ext));
+        let dqd = body.mass.cholesky().unwrap().solve(&((tau + ext - body.gravity) * h));
+        let q = V3::zeros();
+        let v0 = SVector::from(v0);
+        let mut unfiltered = MomentumObserver::<f64, 3>::new(f64::INFINITY, h).unwrap();
+        let mut filtered = MomentumObserver::<f64, 3>::new(gain, h).unwrap();
+        for o in [&mut unfiltered, &mut filtered] {
+            o.update(&body, &q, &v0, &tau).unwrap();
+        }
+        let r = *unfiltered.update(&body, &q, &(v0 + dqd), &tau).unwrap();
+        let scale = (tau + ext - body.gravity).norm() + body.mass.norm() * v0.norm() / h;
+        prop_assert!((r - ext).norm() <= 1e-12 * scale, "r {:?}, ext {:?}", r, ext);
+        let rf = *filtered.update(&body, &q, &(v0 + dqd), &tau).unwrap();
+        let want = ext * (1.0 - (-gain * h).exp());
+        prop_assert!((rf - want).norm() <= 1e-12 * scale);
+    }
+}
