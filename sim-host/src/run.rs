@@ -31,7 +31,7 @@ pub fn options(sc: &Scenario) -> SimOptions {
         duration: sc.duration,
         gravity: sc.gravity,
         pulses: sc.pulses.clone(),
-        external_torque_known: sc.external_torque_known,
+        external_torque: sc.external_torque(),
         rtol: sc.rtol,
         atol: sc.atol,
         max_steps: sc.max_steps,

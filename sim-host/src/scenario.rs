@@ -41,6 +41,37 @@ pub enum Gravity {
     Sampled,
 }
 
+/// What the simulated firmware knows of the external torque when it books
+/// a period (the scenario's `external_torque_known` and `observer_gain`).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub enum ExternalTorque {
+    /// Joint torque sensing: the exact mean of the period
+    /// (`Controller::step_with_external`).
+    Sensed,
+    /// A momentum observer of gain `K_O` \[1/s\] (`phic::observer`) estimates
+    /// it from `(q, q̇)` and the held torque (`step_with_external` with the
+    /// estimate).
+    Observed(f64),
+    /// Nothing (`Controller::step`).
+    Unknown,
+}
+
+impl ExternalTorque {
+    /// How the controller is stepped, for summaries.
+    pub fn describe(self) -> String {
+        match self {
+            Self::Sensed => {
+                "Controller::step_with_external, told the period's mean external torque (torque sensing)"
+                    .into()
+            }
+            Self::Observed(k) => format!(
+                "Controller::step_with_external, told a momentum observer's estimate (K_O = {k} 1/s; no torque sensing)"
+            ),
+            Self::Unknown => "Controller::step (no torque sensing, no observer)".into(),
+        }
+    }
+}
+
 /// How sampled mode books the tanks ([`phic::controller::Accounting`],
 /// docs/tanks.md §9; continuous mode ignores it).
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -337,6 +368,13 @@ pub struct Scenario {
     /// tell a pulse's work from a hold error.
     #[serde(default = "default_true")]
     pub external_torque_known: bool,
+    /// A firmware without torque sensing (`external_torque_known = false`)
+    /// that estimates the external torque with a generalized-momentum
+    /// observer of this gain `K_O` \[1/s\] (`phic::observer`, docs/observer.md;
+    /// `inf`: the unfiltered period mean) and tells `step` its estimate;
+    /// unset: it tells nothing.
+    #[serde(default)]
+    pub observer_gain: Option<f64>,
     /// Planar parameters.
     #[serde(default)]
     pub planar: Option<PlanarSection>,
@@ -773,6 +811,17 @@ impl Scenario {
         if self.substeps == 0 {
             bail!("substeps = 0: must be at least 1");
         }
+        if let Some(k) = self.observer_gain {
+            if self.external_torque_known {
+                bail!(
+                    "observer_gain = {k}: an observer stands in for torque sensing; set \
+                     external_torque_known = false to use it"
+                );
+            }
+            if k.is_nan() || k <= 0.0 {
+                bail!("observer_gain = {k}: must be > 0 (1/s; inf for the unfiltered period mean)");
+            }
+        }
         if self.substeps > MAX_SUBSTEPS {
             bail!(
                 "substeps = {}: above the limit of {MAX_SUBSTEPS}; RK4 sub-steps that \
@@ -936,6 +985,15 @@ impl Scenario {
     /// Control period `h = 1 / rate` \[s\].
     pub fn period(&self) -> f64 {
         1.0 / self.rate
+    }
+
+    /// What the firmware knows of the external torque.
+    pub fn external_torque(&self) -> ExternalTorque {
+        match (self.external_torque_known, self.observer_gain) {
+            (true, _) => ExternalTorque::Sensed,
+            (false, Some(k)) => ExternalTorque::Observed(k),
+            (false, None) => ExternalTorque::Unknown,
+        }
     }
 }
 

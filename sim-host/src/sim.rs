@@ -53,7 +53,7 @@ use phic::controller::{ControlLevels, Controller, Diagnostics, MAX_SWITCHES};
 use phic::model::{Dynamics, KinematicTree, RobotModel, TreeDesc};
 
 use crate::integrator::{Dopri5, Failure, FailureKind, Options, Stats, System};
-use crate::scenario::{Gravity, Mode, Pulse};
+use crate::scenario::{ExternalTorque, Gravity, Mode, Pulse};
 
 /// The model type of the simulator.
 pub type Tree<const N: usize, const F: usize> = KinematicTree<f64, N, F>;
@@ -333,9 +333,10 @@ pub struct SimOptions {
     pub gravity: Gravity,
     /// External joint-torque pulses.
     pub pulses: Vec<Pulse>,
-    /// Sampled mode: `step` is told the pulses' torque of each period
-    /// (`Controller::step_with_external`).
-    pub external_torque_known: bool,
+    /// Sampled mode: what `step` is told of the external torque of each
+    /// period: the pulses' mean (sensed), a momentum observer's estimate, or
+    /// nothing.
+    pub external_torque: ExternalTorque,
     /// Continuous mode: relative tolerance of the integrator's error norm.
     pub rtol: f64,
     /// Continuous mode: absolute tolerance of the error norm (state units).
@@ -1036,6 +1037,13 @@ where
     let mut segment = 0;
     let mut health = Health::default();
     let mut totals = RunningTotals::default();
+    let exact = opts.gravity == Gravity::Exact;
+    if let ExternalTorque::Observed(gain) = opts.external_torque {
+        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, h)
+            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+        ctl.set_observer(Some(observer))
+            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+    }
     for k in 0..=steps {
         let t = k as f64 * h;
         if events(t, ctl)? {
@@ -1043,12 +1051,14 @@ where
         }
         // The booking is told the external torque of the period that just
         // ended, as a firmware's torque sensing would (docs/tanks.md §9,
-        // "External work").
-        let stepped = if opts.pulses.is_empty() || !opts.external_torque_known || k == 0 {
-            ctl.step(model, &q, &qd)
-        } else {
+        // "External work"); with an observer, `step` books its estimate
+        // (docs/observer.md).
+        let sensed = opts.external_torque == ExternalTorque::Sensed;
+        let stepped = if sensed && !opts.pulses.is_empty() && k > 0 {
             let ext = external_mean::<N>(&opts.pulses, t - h, t);
             ctl.step_with_external(model, &q, &qd, &ext)
+        } else {
+            ctl.step(model, &q, &qd)
         };
         let o = *stepped.map_err(|e| health.explain(t, &e))?;
         health.record(t, &o.diagnostics);
@@ -1063,9 +1073,9 @@ where
         totals.add(&mut sample);
         samples.push(sample)?;
         // Torque held over the period, in the plant's convention.
-        let (held, exact) = match opts.gravity {
-            Gravity::Exact => (o.torque - o.gravity, true),
-            Gravity::Sampled => (o.torque, false),
+        let held = match opts.gravity {
+            Gravity::Exact => o.torque - o.gravity,
+            Gravity::Sampled => o.torque,
         };
         let ext0 = external::<N>(&opts.pulses, t);
         if let Some(obs) = observer.as_mut() {

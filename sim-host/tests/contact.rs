@@ -143,10 +143,17 @@ fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
     // it in panda-release (taking the wall away after a push) by far more
     // than those errors: the test would fail if the tank bookkeeping or the
     // work accounting were wrong in either direction. Both with the
-    // environment's torque told to the booking (`step_with_external`) and
-    // without (`step`, a firmware without torque sensing).
+    // environment's torque told to the booking (`step_with_external`),
+    // without (`step`, a firmware without torque sensing), and with a
+    // momentum observer's estimate told instead (whose errors the booking
+    // trusts: a run would show them as generated energy).
     let unsensed = ["external_torque_known=false".to_string()];
-    for (sets, label) in [(&[][..], ""), (&unsensed[..], "(no torque sensing)")] {
+    let observed = [unsensed[0].clone(), "observer_gain=100".to_string()];
+    for (sets, label) in [
+        (&[][..], ""),
+        (&unsensed[..], "(no torque sensing)"),
+        (&observed[..], "(observer, K_O = 100/s)"),
+    ] {
         for cs in SCENARIOS.iter() {
             for kind in [Kind::LocalTanks, Kind::GlobalTank] {
                 let (g, tol, e_dt, e_h) = judged(cs, kind, sets);
@@ -294,9 +301,30 @@ fn contact_command_writes_csv_json_and_figures() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert!(
-        path(&summary).starts_with("Controller::step once"),
+        path(&summary).starts_with("Controller::step (no torque sensing"),
         "{}",
         path(&summary)
+    );
+    phic_sim::cli::execute(parse(&[
+        "--set",
+        "external_torque_known=false",
+        "--set",
+        "observer_gain=100",
+    ]))
+    .unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        path(&summary).contains("momentum observer's estimate (K_O = 100 1/s"),
+        "{}",
+        path(&summary)
+    );
+    // An observer stands in for torque sensing: asked for beside it, it is
+    // an error that says so.
+    let err = phic_sim::cli::execute(parse(&["--set", "observer_gain=100"])).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("external_torque_known = false"),
+        "{err:#}"
     );
     let err = phic_sim::cli::execute(parse(&["--set", "no_such_field=1"])).unwrap_err();
     assert!(format!("{err:#}").contains("no_such_field"), "{err:#}");
@@ -354,44 +382,61 @@ fn a_push_on_the_elbow_does_not_make_the_hand_let_go() {
     // its reference once the push ends (within 0.1 mm). Was red: the loop
     // called `step`, the booking charged level 1 with the push's 0.45 J,
     // its spring gave itself up (`σ_1 = 0`) and the hand stayed 2.9 mm off.
-    let cs = contact::scenario("panda-elbow").expect("scenario");
-    let (classical, _) = hand_excursion(&run(&cs, Kind::Classical, 4, None));
-    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-        let r = run(&cs, kind, 4, None);
-        let (max, last) = hand_excursion(&r);
-        assert!(
-            (max - classical).abs() <= 0.1 * classical,
-            "{}: the hand moved {max} m, classical {classical} m",
-            kind.name()
-        );
-        assert!(last <= 1e-4, "{}: the hand ends {last} m off", kind.name());
-        let spring = r
-            .samples
-            .iter()
-            .map(|x| x.level_potential[0])
-            .fold(0.0, f64::max);
-        assert!(
-            spring > 1e-3,
-            "{}: level 1 stored at most {spring} J",
-            kind.name()
-        );
-    }
-    // The planar arm pushed on link 4 (`planar-elbow`) goes on to its goal:
-    // its TCP ends within 5 mm of where the classical law ends it (was 61 mm
-    // from it: level 1's spring had given itself up).
-    let cs = contact::scenario("planar-elbow").expect("scenario");
-    let end = |r: &ContactRun| r.samples.last().map(|x| x.hand).expect("samples");
-    let classical = end(&run(&cs, Kind::Classical, 4, None));
-    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
-        let tcp = end(&run(&cs, kind, 4, None));
-        let off = (0..3)
-            .map(|i| (tcp[i] - classical[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        assert!(
-            off <= 5e-3,
-            "{}: the TCP ends {off} m from the classical's",
-            kind.name()
-        );
+    //
+    // The same holds for a firmware without torque sensing that tells the
+    // booking a momentum observer's estimate instead (`phic::observer`,
+    // unfiltered and at K_O = 100/s); told nothing, the hand stays 2.9 mm
+    // off (docs/contact.md, "Without torque sensing").
+    let firmwares: [&[&str]; 3] = [
+        &[],
+        &["external_torque_known=false", "observer_gain=inf"],
+        &["external_torque_known=false", "observer_gain=100"],
+    ];
+    for sets in firmwares {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let cs = contact::scenario("panda-elbow").expect("scenario");
+        let (classical, _) = hand_excursion(&run(&cs, Kind::Classical, 4, None));
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let r = run_with(&cs, kind, 4, None, &sets);
+            let (max, last) = hand_excursion(&r);
+            assert!(
+                (max - classical).abs() <= 0.1 * classical,
+                "{} {sets:?}: the hand moved {max} m, classical {classical} m",
+                kind.name()
+            );
+            assert!(
+                last <= 1e-4,
+                "{} {sets:?}: the hand ends {last} m off",
+                kind.name()
+            );
+            let spring = r
+                .samples
+                .iter()
+                .map(|x| x.level_potential[0])
+                .fold(0.0, f64::max);
+            assert!(
+                spring > 1e-3,
+                "{} {sets:?}: level 1 stored at most {spring} J",
+                kind.name()
+            );
+        }
+        // The planar arm pushed on link 4 (`planar-elbow`) goes on to its
+        // goal: its TCP ends within 5 mm of where the classical law ends it
+        // (was 61 mm from it: level 1's spring had given itself up).
+        let cs = contact::scenario("planar-elbow").expect("scenario");
+        let end = |r: &ContactRun| r.samples.last().map(|x| x.hand).expect("samples");
+        let classical = end(&run(&cs, Kind::Classical, 4, None));
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let tcp = end(&run_with(&cs, kind, 4, None, &sets));
+            let off = (0..3)
+                .map(|i| (tcp[i] - classical[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                off <= 5e-3,
+                "{} {sets:?}: the TCP ends {off} m from the classical's",
+                kind.name()
+            );
+        }
     }
 }

@@ -7,7 +7,9 @@
 //! [`phic::controller::Controller::step_with_external`] once, told the
 //! environment's mean joint torque over the period that just ended (as a
 //! firmware with joint torque sensing is; with the scenario's
-//! `external_torque_known = false`, [`phic::controller::Controller::step`]),
+//! `external_torque_known = false`, [`phic::controller::Controller::step`],
+//! and with `observer_gain` as well, `step` with a
+//! [`phic::observer::MomentumObserver`] set, whose estimate it books),
 //! and its torque `τ_k = g(q_k) + τ_μ + Σ τ_i^p` is held over the period while
 //! MuJoCo integrates `substeps` steps of `dt = h / substeps` with gravity
 //! (the controller compensates it with its own `g(q_k)`, as firmware does).
@@ -41,7 +43,7 @@ use serde_json::{json, Value};
 use super::engine::{Engine, Work};
 use super::mjcf::{self, Contact, Integrator, Obstacle, Sphere};
 use crate::run;
-use crate::scenario::Scenario;
+use crate::scenario::{ExternalTorque, Scenario};
 use crate::sim::{Ctl, Tree};
 
 /// The MuJoCo version the `mujoco-rs` 7.0.0 bindings are for.
@@ -314,9 +316,10 @@ pub struct ContactRun {
     pub timestep: f64,
     /// Control period (s).
     pub period: f64,
-    /// The controller was told the environment's joint torque
-    /// (`step_with_external`), not only `(q, q̇)` (`step`).
-    pub external_torque_known: bool,
+    /// What the controller was told of the environment's joint torque: the
+    /// period's mean (`step_with_external`), a momentum observer's estimate,
+    /// or nothing (`step`).
+    pub external_torque: ExternalTorque,
 }
 
 /// Summary figures of a run.
@@ -524,7 +527,7 @@ fn cosim<L, const N: usize, const F: usize>(
     hand0: &[f64; 3],
     duration: f64,
     substeps: usize,
-    torque_known: bool,
+    known: ExternalTorque,
 ) -> Result<(Vec<ContactSample>, f64)>
 where
     L: ControlLevels<f64, Tree<N, F>, N>,
@@ -555,13 +558,21 @@ where
     let mut work = Work::default();
     // The environment's mean joint torque over the period that just ended.
     let mut external = SVector::<f64, N>::zeros();
+    // A firmware without torque sensing may estimate it instead: `step`
+    // then books its observer's estimate.
+    if let ExternalTorque::Observed(gain) = known {
+        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, h)
+            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+        ctl.set_observer(Some(observer))
+            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+    }
     let (mut s0, mut h0) = (f64::NAN, f64::NAN);
     for k in 0..=steps {
         let t = k as f64 * h;
         let applied = events.apply(t, h, &mut engine)?;
         engine.forward();
         let (q, qd) = (engine.q(), engine.qd());
-        let stepped = if torque_known {
+        let stepped = if known == ExternalTorque::Sensed {
             ctl.step_with_external(model, &q, &qd, &external)
         } else {
             ctl.step(model, &q, &qd)
@@ -659,7 +670,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
                 &hand0.into(),
                 duration,
                 opts.substeps,
-                sc.external_torque_known,
+                sc.external_torque(),
             )?
         }
         Robot::Planar => {
@@ -681,7 +692,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
                 &hand0,
                 duration,
                 opts.substeps,
-                sc.external_torque_known,
+                sc.external_torque(),
             )?
         }
     };
@@ -690,7 +701,7 @@ pub fn run(cs: &ContactScenario, kind: Kind, opts: &CosimOptions) -> Result<Cont
         samples,
         timestep,
         period,
-        external_torque_known: sc.external_torque_known,
+        external_torque: sc.external_torque(),
     })
 }
 
@@ -813,11 +824,10 @@ pub fn summary(cs: &ContactScenario, runs: &[ContactRun], check: Option<(f64, f6
         "integrator": "implicitfast (semi-implicit Euler: no velocity-dependent forces in the model)",
         "control_period_s": first.map(|r| r.period),
         "mujoco_timestep_s": first.map(|r| r.timestep),
-        "controller_path": if first.is_some_and(|r| r.external_torque_known) {
-            "Controller::step_with_external once per period (told the environment's mean joint torque of the period before), torque held (gravity compensated with g(q_k))"
-        } else {
-            "Controller::step once per period, torque held (gravity compensated with g(q_k))"
-        },
+        "controller_path": first.map(|r| format!(
+            "{} once per period, torque held (gravity compensated with g(q_k))",
+            r.external_torque.describe()
+        )),
         "duration_s": first.and_then(|r| r.samples.last()).map(|x| x.t),
         "wall": cs.wall.map(|w| json!({"axis": w.axis, "sign": w.sign, "face_m": w.face, "removed_at_s": w.removed_at})),
         "push": cs.push.map(|p| json!({"body": p.body, "force_N": p.force, "on_s": p.on, "off_s": p.off})),
