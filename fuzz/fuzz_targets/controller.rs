@@ -20,6 +20,11 @@
 //! power and dissipation are finite, `V_b ≥ 0`, dissipation `≥ 0`,
 //! `q̇ᵀ τ_b = −V̇_b − dissipation`, its reserve in `[0, E_b^max]`, and the
 //! promises above still hold.
+//! With an arbitrary momentum observer (`phic::observer`; invalid gains must
+//! be refused, valid ones accepted) set in the controller
+//! (`Controller::set_observer`), `step` books its estimate: the estimate is
+//! finite, it is 0 after a step that booked nothing, and the promises above
+//! still hold.
 #![no_main]
 
 use arbitrary::Arbitrary;
@@ -29,6 +34,7 @@ use phic::barrier::JointLimitBarrier;
 use phic::controller::{Accounting, Diagnostics, TorqueLimits};
 use phic::error::Field;
 use phic::model::planar_arm;
+use phic::observer::MomentumObserver;
 use phic::paper::{self, Kind, PlanarController, PlanarModel, PlanarParams};
 use phic::{Error, Real};
 
@@ -85,6 +91,8 @@ struct Input {
     period: Option<Val>,
     fade: Option<(Val, Val)>,
     barrier: Option<BarrierInput>,
+    /// The gain `K_O` of a momentum observer.
+    observer: Option<Val>,
     ops: Vec<Op>,
 }
 
@@ -214,11 +222,27 @@ fn run<T: Real>(input: &Input) {
             Err(_) => assert!(!valid, "valid barrier refused"),
         }
     }
+    if let Some(gain) = input.observer {
+        let gain: T = c(gain.get());
+        match MomentumObserver::<T, 6>::new(gain, c(h)) {
+            Ok(o) => {
+                assert!(gain > T::zero(), "observer gain {gain:?} accepted");
+                ctl.set_observer(Some(o)).expect("the controller's period");
+            }
+            Err(_) => assert!(
+                gain.partial_cmp(&T::zero()) != Some(core::cmp::Ordering::Greater),
+                "observer gain {gain:?} refused"
+            ),
+        }
+    }
     let euler = accounting == Accounting::Euler;
     // Diagnostics of the last successful step, while nothing in between
     // invalidates the comparison (a reference change, set_state, reset or
     // a failed step).
     let mut prev: Option<Diagnostics<T>> = None;
+    // Whether the next step books nothing (`Some(true)`), books a period
+    // (`Some(false)`), or either (after `set_state` or `reset`).
+    let mut fresh = Some(true);
     for op in &input.ops {
         match op {
             Op::Step {
@@ -237,6 +261,17 @@ fn run<T: Real>(input: &Input) {
                     let o0 = *ctl.output();
                     match step(&mut ctl, &model, &q, &qd, ext.as_ref()) {
                         Ok(()) => {
+                            if let Some(o) = ctl.observer() {
+                                let r = o.estimate();
+                                assert!(r.iter().all(|v| v.is_finite()), "estimate {r:?}");
+                                if fresh == Some(true) && ext.is_none() {
+                                    // This step booked nothing (the first, or
+                                    // the one after a failed step): the
+                                    // observer restarted.
+                                    assert!(r.iter().all(|v| *v == T::zero()), "estimate {r:?}");
+                                }
+                            }
+                            fresh = Some(false);
                             check_tanks(&ctl, &before, euler);
                             let d = ctl.output().diagnostics;
                             if let (false, Some(p)) = (euler, prev.as_ref()) {
@@ -246,6 +281,11 @@ fn run<T: Real>(input: &Input) {
                         }
                         Err(_) => {
                             prev = None;
+                            // A refused `τ_ext` changes nothing; any other
+                            // failure leaves the next step booking nothing.
+                            if ext.is_none_or(|e| e.iter().all(|v| v.is_finite())) {
+                                fresh = Some(true);
+                            }
                             assert_eq!(snapshot(&ctl), s0, "state changed by a failed step");
                             assert!(
                                 same_output(&o0, ctl.output()),
@@ -282,6 +322,7 @@ fn run<T: Real>(input: &Input) {
                     .collect();
                 let s0 = snapshot(&ctl);
                 prev = None;
+                fresh = None;
                 match ctl.set_state(&s) {
                     Ok(()) => {
                         for (site, t) in ctl.tanks() {
@@ -297,6 +338,7 @@ fn run<T: Real>(input: &Input) {
                 let q: SVector<T, 6> = vec6(q, Some(&q0));
                 let s0 = snapshot(&ctl);
                 prev = None;
+                fresh = None;
                 if ctl.reset(&model, &q).is_err() {
                     assert_eq!(snapshot(&ctl), s0, "state changed by a failed reset");
                 }
@@ -337,10 +379,9 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
                     + lb.external_work.abs()
                     + T::one();
                 let (before, after) = match acc {
-                    Accounting::Storage => (
-                        la.storage,
-                        lb.storage - lb.barrier_work - lb.external_work,
-                    ),
+                    Accounting::Storage => {
+                        (la.storage, lb.storage - lb.barrier_work - lb.external_work)
+                    }
                     _ => (la.potential, lb.potential + lb.delivered),
                 };
                 assert!(
@@ -370,10 +411,7 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
         let (before, after) = match acc {
             // The barrier's and the external torque's work on the level are
             // external ports.
-            Accounting::Storage => (
-                la.storage,
-                lb.storage - lb.barrier_work - lb.external_work,
-            ),
+            Accounting::Storage => (la.storage, lb.storage - lb.barrier_work - lb.external_work),
             _ => (la.potential + ea, lb.potential + eb + lb.delivered),
         };
         assert!(
