@@ -103,15 +103,21 @@ const PANDA_BUDGET: Budget = Budget {
 /// debt"): measured 11 216 B before it (48 B under the old ceiling),
 /// 11 316 B after (+100 B: `debt` in each level's state, booking and
 /// diagnostics, and in the 8 diagnostics slots), far inside the 16 KiB budget.
+/// Raised to 12 KiB (the fade scenario's to 13 KiB) with the controller's
+/// momentum observer slot (`Controller::set_observer`, docs/observer.md):
+/// measured 11 488 / 12 672 B before it, 11 608 / 12 792 B after (+112 B
+/// static: the unset observer and the torque held; +8 B stack), 8 B under
+/// the fade scenario's old ceiling, which the `defmt` build of `run.sh`
+/// then failed.
 const PLANAR_CEILING: Budget = Budget {
     instructions: 36_000,
-    ram: 11 * 1024 + 512,
+    ram: 12 * 1024,
 };
 /// The planar fade scenario (measured 49.8 k instructions at a mode-switch
 /// step, 33.2 k mean; 11.6 KiB) plus about 10 %, capped at the budget.
 const PLANAR_FADE_CEILING: Budget = Budget {
     instructions: 55_000,
-    ram: 12 * 1024 + 512,
+    ram: 13 * 1024,
 };
 const JUSTIN_CEILING: Budget = Budget {
     instructions: 430_000,
@@ -684,7 +690,10 @@ fn main() -> ! {
     profile::justin(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
     profile::kernels(&qj);
     profile::hierarchy(&qj, &SVector::from_fn(|i, _| 0.05 * (i as f32 - 8.0)));
-    profile::panda(&SVector::from(PANDA_Q0), &SVector::from_fn(|i, _| 0.1 * (i as f32 - 3.0)));
+    profile::panda(
+        &SVector::from(PANDA_Q0),
+        &SVector::from_fn(|i, _| 0.1 * (i as f32 - 3.0)),
+    );
 
     let ok = cal_ok && planar_ok && fade_ok && justin_ok && panda_ok;
     say!(
