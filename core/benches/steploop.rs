@@ -38,7 +38,7 @@ fn main() {
             .expect("controller");
         ctl.reset(&model, &q).expect("reset");
         if observed {
-            let o = MomentumObserver::new(100.0, 1e-3).expect("observer");
+            let o = MomentumObserver::new(100.0, 0.01, 1e-3).expect("observer");
             ctl.set_observer(Some(o)).expect("observer");
         }
         for _ in 0..steps {
@@ -59,7 +59,7 @@ fn main() {
         .expect("controller");
         ctl.reset(&model, &q).expect("reset");
         if observed {
-            let o = MomentumObserver::new(100.0, 1e-3).expect("observer");
+            let o = MomentumObserver::new(100.0, 0.01, 1e-3).expect("observer");
             ctl.set_observer(Some(o)).expect("observer");
         }
         for _ in 0..steps {

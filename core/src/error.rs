@@ -109,6 +109,8 @@ pub enum Field {
     BarrierDamping,
     /// The gain `K_O` of a momentum observer (`> 0`, `∞` allowed; 1/s).
     ObserverGain,
+    /// The dead band `θ` of a momentum observer (finite, `≥ 0`; N·m, N).
+    ObserverThreshold,
 }
 
 /// Which input of a computation was not finite.
@@ -301,6 +303,7 @@ impl Field {
             Field::BarrierStiffness => "barrier stiffness k (finite, ≥ 0)",
             Field::BarrierDamping => "barrier damping d (finite, ≥ 0)",
             Field::ObserverGain => "observer gain K_O (> 0, ∞ allowed)",
+            Field::ObserverThreshold => "observer dead band θ (finite, ≥ 0)",
         }
     }
 }

@@ -27,6 +27,20 @@
 //! `1/K_O`, whose error the booking then takes for the external force's
 //! (docs/observer.md). Whatever the model does not explain (friction, a
 //! payload, a gravity-model error) is external to it.
+//!
+//! The booking trusts what it is told, so the estimate's own error (the
+//! trapezoidal rule's, the lag, noise) would be booked as external work
+//! even in free motion. [`MomentumObserver::external_torque`] therefore
+//! passes on only what lies beyond a dead band `θ` \[N·m, N\], shrunk
+//! continuously towards 0 (soft threshold):
+//!
+//! ```text
+//! τ̂_ext,j = sign(r_j) max(|r_j| − θ, 0)
+//! ```
+//!
+//! Where the estimate's error stays below `θ` the booking is `step`'s, and
+//! in contact it is short of the sensed one by at most `θ` per joint
+//! (booked as if not known).
 
 use nalgebra::SVector;
 
@@ -41,6 +55,8 @@ use crate::{Error, Real};
 pub struct MomentumObserver<T: Real, const N: usize> {
     /// `K_O` \[1/s\].
     gain: T,
+    /// The dead band `θ` \[N·m, N\].
+    threshold: T,
     /// The sample period `h` \[s\].
     period: T,
     /// `a = e^{−K_O h}`.
@@ -53,14 +69,16 @@ pub struct MomentumObserver<T: Real, const N: usize> {
 
 impl<T: Real, const N: usize> MomentumObserver<T, N> {
     /// An observer of gain `K_O` \[1/s\] (`> 0`; `∞` for the unfiltered
-    /// period mean) sampled every `h` \[s\] (finite, `> 0`), with `r = 0` and
-    /// no sample yet.
+    /// period mean) and dead band `θ` \[N·m, N\] (finite, `≥ 0`; above the
+    /// estimate's error in free motion), sampled every `h` \[s\] (finite,
+    /// `> 0`), with `r = 0` and no sample yet.
     ///
     /// # Errors
     ///
     /// [`Error::InvalidParameter`] at [`Site::Observer`] naming
-    /// [`Field::ObserverGain`] (NaN or `≤ 0`) or [`Field::Period`].
-    pub fn new(gain: T, period: T) -> Result<Self, Error> {
+    /// [`Field::ObserverGain`] (NaN or `≤ 0`), [`Field::ObserverThreshold`]
+    /// or [`Field::Period`].
+    pub fn new(gain: T, threshold: T, period: T) -> Result<Self, Error> {
         let invalid = |field| Error::InvalidParameter {
             site: Site::Observer,
             field,
@@ -72,9 +90,13 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
         if gain.partial_cmp(&T::zero()) != Some(core::cmp::Ordering::Greater) {
             return Err(invalid(Field::ObserverGain));
         }
+        if !(threshold.is_finite() && threshold >= T::zero()) {
+            return Err(invalid(Field::ObserverThreshold));
+        }
         let decay = (-(gain * period)).exp();
         Ok(Self {
             gain,
+            threshold,
             period,
             decay,
             last: None,
@@ -87,15 +109,34 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
         self.gain
     }
 
+    /// The dead band `θ` \[N·m, N\].
+    pub fn threshold(&self) -> T {
+        self.threshold
+    }
+
     /// The sample period `h` \[s\].
     pub fn period(&self) -> T {
         self.period
     }
 
     /// The estimate `r` of the last [`MomentumObserver::update`] \[N·m, N\]
-    /// (0 after a reset).
+    /// (0 after a reset), for collision detection and plots.
     pub fn estimate(&self) -> &SVector<T, N> {
         &self.estimate
+    }
+
+    /// The external torque to book \[N·m, N\]: `r` beyond the dead band,
+    /// `sign(r_j) max(|r_j| − θ, 0)` per joint (module documentation), for
+    /// [`Controller::step_with_external`](crate::controller::Controller::step_with_external).
+    pub fn external_torque(&self) -> SVector<T, N> {
+        self.estimate.map(|r| {
+            let a = r.abs();
+            if a > self.threshold {
+                r * ((a - self.threshold) / a)
+            } else {
+                T::zero()
+            }
+        })
     }
 
     /// Forgets the last sample and sets `r = 0` (after a gap in the samples,
@@ -109,9 +150,9 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
     /// applied over the period that just ended (what the firmware
     /// commanded, gravity included; unused at the first sample after a
     /// reset). Returns `r_k`: the estimate of the external torque over that
-    /// period, for [`Controller::step_with_external`](crate::controller::Controller::step_with_external)
-    /// at the same sample. The first sample after a reset only records
-    /// `p_k`, `β_k` and returns `r = 0`.
+    /// period ([`MomentumObserver::external_torque`] is what to book of
+    /// it). The first sample after a reset only records `p_k`, `β_k` and
+    /// returns `r = 0`.
     ///
     /// Evaluates `M`, `C`, `g` with `model`: one more model evaluation per
     /// period than the controller's own.

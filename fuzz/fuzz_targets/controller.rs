@@ -20,8 +20,8 @@
 //! power and dissipation are finite, `V_b ≥ 0`, dissipation `≥ 0`,
 //! `q̇ᵀ τ_b = −V̇_b − dissipation`, its reserve in `[0, E_b^max]`, and the
 //! promises above still hold.
-//! With an arbitrary momentum observer (`phic::observer`; invalid gains must
-//! be refused, valid ones accepted) set in the controller
+//! With an arbitrary momentum observer (`phic::observer`; invalid gains and
+//! dead bands must be refused, valid ones accepted) set in the controller
 //! (`Controller::set_observer`), `step` books its estimate: the estimate is
 //! finite, it is 0 after a step that booked nothing, and the promises above
 //! still hold.
@@ -91,8 +91,8 @@ struct Input {
     period: Option<Val>,
     fade: Option<(Val, Val)>,
     barrier: Option<BarrierInput>,
-    /// The gain `K_O` of a momentum observer.
-    observer: Option<Val>,
+    /// The gain `K_O` and dead band `θ` of a momentum observer.
+    observer: Option<(Val, Val)>,
     ops: Vec<Op>,
 }
 
@@ -222,17 +222,17 @@ fn run<T: Real>(input: &Input) {
             Err(_) => assert!(!valid, "valid barrier refused"),
         }
     }
-    if let Some(gain) = input.observer {
-        let gain: T = c(gain.get());
-        match MomentumObserver::<T, 6>::new(gain, c(h)) {
+    if let Some((gain, th)) = input.observer {
+        let (gain, th): (T, T) = (c(gain.get()), c(th.get()));
+        let valid = gain.partial_cmp(&T::zero()) == Some(core::cmp::Ordering::Greater)
+            && th.is_finite()
+            && th >= T::zero();
+        match MomentumObserver::<T, 6>::new(gain, th, c(h)) {
             Ok(o) => {
-                assert!(gain > T::zero(), "observer gain {gain:?} accepted");
+                assert!(valid, "observer {gain:?}, {th:?} accepted");
                 ctl.set_observer(Some(o)).expect("the controller's period");
             }
-            Err(_) => assert!(
-                gain.partial_cmp(&T::zero()) != Some(core::cmp::Ordering::Greater),
-                "observer gain {gain:?} refused"
-            ),
+            Err(_) => assert!(!valid, "observer {gain:?}, {th:?} refused"),
         }
     }
     let euler = accounting == Accounting::Euler;
@@ -264,6 +264,11 @@ fn run<T: Real>(input: &Input) {
                             if let Some(o) = ctl.observer() {
                                 let r = o.estimate();
                                 assert!(r.iter().all(|v| v.is_finite()), "estimate {r:?}");
+                                let booked = o.external_torque();
+                                assert!(
+                                    booked.iter().zip(r.iter()).all(|(b, r)| b.abs() <= r.abs()),
+                                    "booked {booked:?} beyond the estimate {r:?}"
+                                );
                                 if fresh == Some(true) && ext.is_none() {
                                     // This step booked nothing (the first, or
                                     // the one after a failed step): the

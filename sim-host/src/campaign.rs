@@ -839,6 +839,12 @@ pub struct CampaignOptions {
     /// How every case runs: [`Mode::Continuous`] (the paper's system) or
     /// [`Mode::Sampled`] (the firmware `step`, module docs).
     pub mode: Mode,
+    /// Sampled mode: every case runs as a firmware without torque sensing
+    /// whose controller books a momentum observer's estimate of this gain
+    /// `K_O` \[1/s\] (`Controller::set_observer`, docs/observer.md), and
+    /// compensates gravity with `g(q_k)`; the cases are still judged against
+    /// the pulses' true work. `None`: the sensed firmware.
+    pub observer: Option<f64>,
 }
 
 /// Gives the fadeable levels of a case's scenario the band `fade`.
@@ -869,6 +875,14 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
         };
         set_fade(&mut case.scenario, opts.fade);
         case.scenario.mode = opts.mode;
+        if let Some(gain) = opts.observer {
+            if opts.mode != Mode::Sampled {
+                anyhow::bail!("an observer needs the sampled mode (the continuous law books no external work)");
+            }
+            case.scenario.external_torque_known = false;
+            case.scenario.observer_gain = Some(gain);
+            case.scenario.gravity = crate::scenario::Gravity::Sampled;
+        }
         case.scenario.validate()?;
         let o = judge(&case);
         each(&o);

@@ -261,6 +261,12 @@ pub enum Command {
         /// net of what the tanks owe, docs/tanks.md §9).
         #[arg(long, value_enum, default_value_t = Mode::Continuous)]
         mode: Mode,
+        /// With `--mode sampled`: run every case as a firmware without
+        /// torque sensing whose controller books a momentum observer's
+        /// estimate of gain `K_O` \[1/s\] (`inf`: unfiltered), gravity
+        /// compensated with `g(q_k)` (docs/observer.md).
+        #[arg(long, value_name = "K_O")]
+        observer: Option<f64>,
     },
 }
 
@@ -362,6 +368,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             invalid,
             fade,
             mode,
+            observer,
         }) => campaign(&crate::campaign::CampaignOptions {
             cases,
             seed,
@@ -369,6 +376,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             invalid,
             fade,
             mode,
+            observer,
         }),
     }
 }
@@ -531,6 +539,7 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "judged_after_refining_the_tolerances": tally.refined,
         "fade_band": opts.fade,
         "mode": opts.mode,
+        "observer_gain": opts.observer.map(|k| if k.is_finite() { json!(k) } else { json!("inf") }),
         "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
         "worst_unpaid_transfer_local_J": tally.worst_unpaid,
         "worst_debt_local_J": tally.worst_debt,

@@ -48,10 +48,15 @@ pub enum ExternalTorque {
     /// Joint torque sensing: the exact mean of the period
     /// (`Controller::step_with_external`).
     Sensed,
-    /// A momentum observer of gain `K_O` \[1/s\] (`phic::observer`) estimates
-    /// it from `(q, q̇)` and the held torque (`step_with_external` with the
-    /// estimate).
-    Observed(f64),
+    /// A momentum observer (`phic::observer`, set in the controller)
+    /// estimates it from `(q, q̇)` and the held torque; `step` books the
+    /// estimate beyond the dead band.
+    Observed {
+        /// `K_O` \[1/s\].
+        gain: f64,
+        /// The dead band `θ` \[N·m, N\].
+        threshold: f64,
+    },
     /// Nothing (`Controller::step`).
     Unknown,
 }
@@ -64,8 +69,8 @@ impl ExternalTorque {
                 "Controller::step_with_external, told the period's mean external torque (torque sensing)"
                     .into()
             }
-            Self::Observed(k) => format!(
-                "Controller::step_with_external, told a momentum observer's estimate (K_O = {k} 1/s; no torque sensing)"
+            Self::Observed { gain, threshold } => format!(
+                "Controller::step with a momentum observer set, booking its estimate (K_O = {gain} 1/s, dead band {threshold} N·m; no torque sensing)"
             ),
             Self::Unknown => "Controller::step (no torque sensing, no observer)".into(),
         }
@@ -375,6 +380,11 @@ pub struct Scenario {
     /// unset: it tells nothing.
     #[serde(default)]
     pub observer_gain: Option<f64>,
+    /// The observer's dead band `θ` \[N·m, N\]: what is booked of its
+    /// estimate is shrunk towards 0 by `θ` per joint, so that its error in
+    /// free motion is not booked as external work (docs/observer.md).
+    #[serde(default = "default_observer_threshold")]
+    pub observer_threshold: f64,
     /// Planar parameters.
     #[serde(default)]
     pub planar: Option<PlanarSection>,
@@ -417,6 +427,10 @@ pub struct JointLimits {
 
 fn default_rtol() -> f64 {
     crate::sim::SimOptions::RTOL
+}
+
+fn default_observer_threshold() -> f64 {
+    0.01
 }
 
 fn default_true() -> bool {
@@ -822,6 +836,10 @@ impl Scenario {
                 bail!("observer_gain = {k}: must be > 0 (1/s; inf for the unfiltered period mean)");
             }
         }
+        let th = self.observer_threshold;
+        if !(th.is_finite() && th >= 0.0) {
+            bail!("observer_threshold = {th}: must be finite and ≥ 0 (N·m)");
+        }
         if self.substeps > MAX_SUBSTEPS {
             bail!(
                 "substeps = {}: above the limit of {MAX_SUBSTEPS}; RK4 sub-steps that \
@@ -991,7 +1009,10 @@ impl Scenario {
     pub fn external_torque(&self) -> ExternalTorque {
         match (self.external_torque_known, self.observer_gain) {
             (true, _) => ExternalTorque::Sensed,
-            (false, Some(k)) => ExternalTorque::Observed(k),
+            (false, Some(gain)) => ExternalTorque::Observed {
+                gain,
+                threshold: self.observer_threshold,
+            },
             (false, None) => ExternalTorque::Unknown,
         }
     }

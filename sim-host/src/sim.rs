@@ -1038,9 +1038,9 @@ where
     let mut health = Health::default();
     let mut totals = RunningTotals::default();
     let exact = opts.gravity == Gravity::Exact;
-    if let ExternalTorque::Observed(gain) = opts.external_torque {
-        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, h)
-            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+    if let ExternalTorque::Observed { gain, threshold } = opts.external_torque {
+        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, threshold, h)
+            .map_err(|e| anyhow!("observer: {e}"))?;
         ctl.set_observer(Some(observer))
             .map_err(|e| anyhow!("observer_gain: {e}"))?;
     }

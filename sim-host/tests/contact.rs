@@ -315,7 +315,7 @@ fn contact_command_writes_csv_json_and_figures() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert!(
-        path(&summary).contains("momentum observer's estimate (K_O = 100 1/s"),
+        path(&summary).contains("booking its estimate (K_O = 100 1/s"),
         "{}",
         path(&summary)
     );

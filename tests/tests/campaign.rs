@@ -19,6 +19,7 @@ fn passivity_campaign() {
         invalid: 200,
         fade: None,
         mode: Mode::Continuous,
+        observer: None,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
@@ -55,9 +56,8 @@ fn passivity_campaign() {
 /// no local-tank level's storage net of its debt rises: what a fade switch
 /// handed a level unpaid, it owes (`Outcome::violates`).
 /// The 56 cases of seeds 0–55 with the fade band `[1e-2, 5e-2]`, run in
-/// `mode`: no tank controller generated energy, and some tank case faded
-/// a level (else the tests below show nothing). Returns the tally.
-fn faded_campaign(mode: Mode) -> campaign::Tally {
+/// `mode` (with `observer`: `CampaignOptions::observer`); their tally.
+fn faded_cases(mode: Mode, observer: Option<f64>) -> campaign::Tally {
     let opts = CampaignOptions {
         cases: 56,
         seed: 0,
@@ -65,9 +65,17 @@ fn faded_campaign(mode: Mode) -> campaign::Tally {
         invalid: 0,
         fade: Some([1e-2, 5e-2]),
         mode,
+        observer,
     };
     let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
     println!("{tally:#?}");
+    tally
+}
+
+/// [`faded_cases`] without an observer: no tank controller generated energy, and some tank case faded
+/// a level (else the tests below show nothing). Returns the tally.
+fn faded_campaign(mode: Mode) -> campaign::Tally {
+    let tally = faded_cases(mode, None);
     assert!(
         tally.violations.is_empty(),
         "tank controllers generated energy: {:#?}",
@@ -104,6 +112,22 @@ fn passivity_campaign_sampled() {
         [0, 0],
         "tank cases stop at singularities"
     );
+    assert_eq!(tally.stopped[1..], [0, 0], "tank cases stopped");
+}
+
+/// The same cases run as a firmware without torque sensing whose
+/// controller books a momentum observer's estimate (`K_O` = 100/s, dead
+/// band 0.01 N·m, `Controller::set_observer`, gravity compensated with
+/// `g(q_k)`; docs/observer.md), judged against the pulses' true work. The
+/// booking trusts the estimate, so its errors show here as generated
+/// energy: this bounds them (1 mJ per case). It is not a guarantee: on
+/// 2 000 cases (seeds 100 000–101 999) 79 tank cases rose by up to 0.09 J
+/// (docs/observer.md §3). Every tank case runs to its end.
+#[test]
+fn passivity_campaign_sampled_with_an_observer() {
+    let tally = faded_cases(Mode::Sampled, Some(100.0));
+    let worst = tally.worst_tank_rise[0].max(tally.worst_tank_rise[1]);
+    assert!(worst <= 1e-3, "the observer's booking generated {worst} J");
     assert_eq!(tally.stopped[1..], [0, 0], "tank cases stopped");
 }
 

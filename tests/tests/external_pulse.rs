@@ -113,19 +113,21 @@ fn sampled_a_pulse_hides_no_hold_error() {
 /// sensing one does. Firmware compensates gravity with `g(q_k)` (`gravity =
 /// "sampled"`: the plant the observer watches has gravity). Judged net of
 /// the pulse's true work, the total storage net of the debts rises only by
-/// the observer's error: measured 1.9e-5 J unfiltered and 3.4e-5 J at
-/// `K_O` = 100/s at 1 kHz, 1.4e-9 J unfiltered at 2 kHz; sensed 1.8e-15 J.
-/// Without the observer (nothing told) the braking pulse masks the hold
-/// error: 0.20 J.
+/// what the booking takes of the observer's error. Without a dead band:
+/// measured 1.9e-5 J unfiltered and 3.4e-5 J at `K_O` = 100/s at 1 kHz,
+/// 1.4e-9 J unfiltered at 2 kHz. With the default dead band (0.01 N·m) the
+/// booking is the sensed one's to rounding here (1.8e-15 J). Without the
+/// observer (nothing told) the braking pulse masks the hold error: 0.20 J.
 #[test]
 fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
-    let rise = |gain: Option<f64>, rate: f64| {
+    let rise = |gain: Option<f64>, threshold: f64, rate: f64| {
         let mut c = phic_sim::campaign::planar_case(100_326, 3.0).expect("case");
         phic_sim::campaign::set_fade(&mut c.scenario, Some([1e-2, 5e-2]));
         c.scenario.mode = phic_sim::scenario::Mode::Sampled;
         c.scenario.gravity = phic_sim::scenario::Gravity::Sampled;
         c.scenario.external_torque_known = false;
         c.scenario.observer_gain = gain;
+        c.scenario.observer_threshold = threshold;
         c.scenario.rate = rate;
         c.scenario.validate().expect("valid");
         let mut s = Vec::new();
@@ -146,16 +148,22 @@ fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
                 .map(|(x, w)| (x.segment, x.net_storage() - w)),
         )
     };
-    let blind = rise(None, 1000.0);
+    let blind = rise(None, 0.0, 1000.0);
     assert!(blind > 0.1, "without an observer: {blind} J");
     for gain in [f64::INFINITY, 100.0] {
-        let r = rise(Some(gain), 1000.0);
-        println!("K_O = {gain}: S − Σ D − W_ext rose by {r:.3e} J");
+        let r = rise(Some(gain), 0.0, 1000.0);
+        println!("K_O = {gain}, no dead band: S − Σ D − W_ext rose by {r:.3e} J");
         assert!(r <= 1e-4, "K_O = {gain}: S − Σ D − W_ext rose by {r} J");
+        let r = rise(Some(gain), 0.01, 1000.0);
+        println!("K_O = {gain}, dead band 0.01 N·m: {r:.3e} J");
+        assert!(
+            r <= 1e-12,
+            "K_O = {gain}, dead band: S − Σ D − W_ext rose by {r} J"
+        );
     }
     let (coarse, fine) = (
-        rise(Some(f64::INFINITY), 1000.0),
-        rise(Some(f64::INFINITY), 2000.0),
+        rise(Some(f64::INFINITY), 0.0, 1000.0),
+        rise(Some(f64::INFINITY), 0.0, 2000.0),
     );
     println!("unfiltered: {coarse:.3e} J at 1 kHz, {fine:.3e} J at 2 kHz");
     assert!(

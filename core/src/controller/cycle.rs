@@ -229,8 +229,8 @@ where
     }
 
     /// The momentum observer, if any: its
-    /// [`MomentumObserver::estimate`] is the external torque the last step
-    /// booked (unless [`Controller::step_with_external`] was told one).
+    /// [`MomentumObserver::external_torque`] is the external torque the last
+    /// step booked (unless [`Controller::step_with_external`] was told one).
     pub fn observer(&self) -> Option<&MomentumObserver<T, N>> {
         self.observer.as_ref()
     }
@@ -239,7 +239,8 @@ where
     /// torque (docs/observer.md), for a firmware without torque sensing:
     /// every [`Controller::step`] then runs it on the step's own `M`, `C`,
     /// `g` (no second model evaluation), with the torque the last step
-    /// returned as the torque held, and books its estimate as
+    /// returned as the torque held, and books its estimate beyond the dead
+    /// band ([`MomentumObserver::external_torque`]) as
     /// [`Controller::step_with_external`] books a measured one.
     /// [`Controller::step_with_external`] books the torque it is told, and
     /// the observer goes on tracking. The observer starts afresh (reset)
@@ -486,8 +487,8 @@ where
     }
 
     /// One sample of the momentum observer, if any, on this step's `M`, `C`,
-    /// `g` (docs/observer.md): its estimate of the period that just ended
-    /// becomes the external torque the booking is told, unless
+    /// `g` (docs/observer.md): its estimate of the period that just ended,
+    /// beyond the dead band, becomes the external torque the booking is told, unless
     /// [`Controller::step_with_external`] gave one. Restarts the observer
     /// when this step books nothing (the torque held before is unknown).
     /// Out of line: its `N`-vector temporaries stay off the stack of a step
@@ -500,9 +501,9 @@ where
         if self.prev_q.is_none() {
             o.reset();
         }
-        let estimate = *o.observe(&self.dynamics, qd, &self.held)?;
+        o.observe(&self.dynamics, qd, &self.held)?;
         if self.external.is_none() {
-            self.external = Some(estimate);
+            self.external = Some(o.external_torque());
         }
         Ok(())
     }

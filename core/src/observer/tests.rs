@@ -63,7 +63,7 @@ fn a_constant_external_torque_is_followed_with_the_filters_lag() {
         .unwrap()
         .solve(&(held + ext - body.gravity));
     for gain in [50.0, 400.0, f64::INFINITY] {
-        let mut obs = MomentumObserver::<f64, 3>::new(gain, h).unwrap();
+        let mut obs = MomentumObserver::<f64, 3>::new(gain, 0.0, h).unwrap();
         let q = V3::zeros();
         let mut qd = SVector::from([0.1, -0.2, 0.3]);
         assert_eq!(*obs.update(&body, &q, &qd, &held).unwrap(), V3::zeros());
@@ -92,7 +92,7 @@ fn on_the_planar_arm_the_estimate_is_second_order_in_the_period() {
     let model = planar_arm::<f64>().unwrap();
     let ext = V6::from([2.0, -1.0, 0.5, 0.8, -0.3, 0.1]);
     let worst = |h: f64| {
-        let mut obs = MomentumObserver::<f64, 6>::new(f64::INFINITY, h).unwrap();
+        let mut obs = MomentumObserver::<f64, 6>::new(f64::INFINITY, 0.0, h).unwrap();
         let mut q = planar_q0::<f64>();
         let mut qd = V6::from([1.5, -2.0, 1.0, 2.5, -1.5, 2.0]);
         let mut held = V6::zeros();
@@ -128,7 +128,7 @@ fn on_the_planar_arm_the_estimate_is_second_order_in_the_period() {
     );
 }
 
-/// Invalid gains and periods are typed errors; `K_O = ∞` is valid.
+/// Invalid gains, dead bands and periods are typed errors; `K_O = ∞` is valid.
 #[test]
 fn gains_and_periods_are_validated() {
     let invalid = |field| {
@@ -139,14 +139,20 @@ fn gains_and_periods_are_validated() {
     };
     for gain in [0.0, -1.0, f64::NAN, f64::NEG_INFINITY] {
         assert_eq!(
-            MomentumObserver::new(gain, 1e-3),
+            MomentumObserver::new(gain, 0.0, 1e-3),
             invalid(Field::ObserverGain)
         );
     }
-    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
-        assert_eq!(MomentumObserver::new(10.0, h), invalid(Field::Period));
+    for th in [-1e-3, f64::NAN, f64::INFINITY] {
+        assert_eq!(
+            MomentumObserver::new(10.0, th, 1e-3),
+            invalid(Field::ObserverThreshold)
+        );
     }
-    let o = MomentumObserver::<f64, 2>::new(f64::INFINITY, 1e-3).unwrap();
+    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        assert_eq!(MomentumObserver::new(10.0, 0.0, h), invalid(Field::Period));
+    }
+    let o = MomentumObserver::<f64, 2>::new(f64::INFINITY, 0.0, 1e-3).unwrap();
     assert_eq!(o.gain(), f64::INFINITY);
     assert_eq!(o.period(), 1e-3);
 }
@@ -156,7 +162,7 @@ fn gains_and_periods_are_validated() {
 #[test]
 fn bad_samples_leave_the_observer_unchanged() {
     let body = constant_body();
-    let mut obs = MomentumObserver::<f64, 3>::new(100.0, 1e-3).unwrap();
+    let mut obs = MomentumObserver::<f64, 3>::new(100.0, 0.0, 1e-3).unwrap();
     let (q, held) = (V3::zeros(), SVector::from([1.0, 2.0, 3.0]));
     obs.update(&body, &q, &V3::zeros(), &held).unwrap();
     obs.update(&body, &q, &SVector::from([0.1, 0.0, 0.0]), &held)
@@ -209,8 +215,8 @@ proptest! {
         let dqd = body.mass.cholesky().unwrap().solve(&((tau + ext - body.gravity) * h));
         let q = V3::zeros();
         let v0 = SVector::from(v0);
-        let mut unfiltered = MomentumObserver::<f64, 3>::new(f64::INFINITY, h).unwrap();
-        let mut filtered = MomentumObserver::<f64, 3>::new(gain, h).unwrap();
+        let mut unfiltered = MomentumObserver::<f64, 3>::new(f64::INFINITY, 0.0, h).unwrap();
+        let mut filtered = MomentumObserver::<f64, 3>::new(gain, 0.0, h).unwrap();
         for o in [&mut unfiltered, &mut filtered] {
             o.update(&body, &q, &v0, &tau).unwrap();
         }
@@ -220,5 +226,40 @@ proptest! {
         let rf = *filtered.update(&body, &q, &(v0 + dqd), &tau).unwrap();
         let want = ext * (1.0 - (-gain * h).exp());
         prop_assert!((rf - want).norm() <= 1e-12 * scale);
+    }
+}
+
+proptest! {
+    /// The dead band: what is booked of an estimate `r` is `r` shrunk
+    /// towards 0 by `θ` per joint: 0 where `|r_j| ≤ θ`, the same sign and
+    /// `|r_j| − θ` elsewhere (so never more than `r`, never further from it
+    /// than `θ`); with `θ = 0` it is `r`.
+    #[test]
+    fn the_dead_band_shrinks_the_estimate_by_theta(
+        ext in prop::array::uniform3(-5.0f64..5.0),
+        th in 0.0f64..2.0,
+    ) {
+        let body = constant_body();
+        let held = V3::from([3.0, 0.5, -1.0]);
+        let ext = V3::from(ext);
+        let dqd = body.mass.cholesky().unwrap().solve(&((held + ext - body.gravity) * 1e-3));
+        let q = V3::zeros();
+        let v0 = V3::from([0.1, -0.2, 0.3]);
+        let mut o = MomentumObserver::<f64, 3>::new(f64::INFINITY, th, 1e-3).unwrap();
+        o.update(&body, &q, &v0, &held).unwrap();
+        let r = *o.update(&body, &q, &(v0 + dqd), &held).unwrap();
+        let booked = o.external_torque();
+        for j in 0..3 {
+            if r[j].abs() <= th {
+                prop_assert_eq!(booked[j], 0.0);
+            } else {
+                prop_assert!(booked[j] * r[j] > 0.0);
+                prop_assert!((booked[j].abs() - (r[j].abs() - th)).abs() <= 1e-12 * r[j].abs());
+            }
+        }
+        let mut open = MomentumObserver::<f64, 3>::new(f64::INFINITY, 0.0, 1e-3).unwrap();
+        open.update(&body, &q, &v0, &held).unwrap();
+        open.update(&body, &q, &(v0 + dqd), &held).unwrap();
+        prop_assert_eq!(open.external_torque(), *open.estimate());
     }
 }

@@ -560,9 +560,9 @@ where
     let mut external = SVector::<f64, N>::zeros();
     // A firmware without torque sensing may estimate it instead: `step`
     // then books its observer's estimate.
-    if let ExternalTorque::Observed(gain) = known {
-        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, h)
-            .map_err(|e| anyhow!("observer_gain: {e}"))?;
+    if let ExternalTorque::Observed { gain, threshold } = known {
+        let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, threshold, h)
+            .map_err(|e| anyhow!("observer: {e}"))?;
         ctl.set_observer(Some(observer))
             .map_err(|e| anyhow!("observer_gain: {e}"))?;
     }

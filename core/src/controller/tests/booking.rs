@@ -1205,7 +1205,8 @@ fn the_external_torque_is_a_port_of_the_booking() {
 /// A controller with a momentum observer (`set_observer`) books in `step`
 /// what a firmware gets by running the same observer on its own
 /// (`MomentumObserver::update` with the torque the last step returned) and
-/// telling `step_with_external` the estimate: bit for bit, on a closed loop
+/// telling `step_with_external` the estimate beyond its dead band
+/// (`external_torque`): bit for bit, on a closed loop
 /// of the planar arm under a constant external torque, local and global
 /// tanks, filtered and not. After a failed step the observer starts afresh
 /// (estimate 0, the torque held before it being unknown); an observer of
@@ -1218,7 +1219,7 @@ fn a_controller_with_an_observer_books_its_estimate() {
     let ext = SVector::<f64, 6>::from([0.8, -0.5, 0.3, 0.2, -0.1, 0.05]);
     for kind in [Kind::LocalTanks, Kind::GlobalTank] {
         for gain in [f64::INFINITY, 100.0] {
-            let obs = MomentumObserver::<f64, 6>::new(gain, H).expect("observer");
+            let obs = MomentumObserver::<f64, 6>::new(gain, 0.05, H).expect("observer");
             let mut inside = planar(kind);
             let mut outside = planar(kind);
             let q0 = paper::planar_q0::<f64>();
@@ -1231,12 +1232,16 @@ fn a_controller_with_an_observer_books_its_estimate() {
             let mut booked = 0.0;
             for k in 0..300 {
                 let a = *inside.step(&model, &q, &qd).expect("step");
-                let estimate = *own.update(&model, &q, &qd, &held).expect("update");
+                own.update(&model, &q, &qd, &held).expect("update");
+                let estimate = own.external_torque();
                 let b = *outside
                     .step_with_external(&model, &q, &qd, &estimate)
                     .expect("step");
                 assert_eq!(a, b, "{kind:?}, K_O {gain}, step {k}");
-                assert_eq!(inside.observer().map(|o| *o.estimate()), Some(estimate));
+                assert_eq!(
+                    inside.observer().map(|o| o.external_torque()),
+                    Some(estimate)
+                );
                 booked += a
                     .diagnostics
                     .levels()
@@ -1271,7 +1276,7 @@ fn a_controller_with_an_observer_books_its_estimate() {
         }
     }
     let mut c = planar(Kind::LocalTanks);
-    let other = MomentumObserver::<f64, 6>::new(100.0, 2.0 * H).expect("observer");
+    let other = MomentumObserver::<f64, 6>::new(100.0, 0.0, 2.0 * H).expect("observer");
     assert_eq!(
         c.set_observer(Some(other)),
         Err(Error::InvalidParameter {
