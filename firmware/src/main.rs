@@ -105,8 +105,8 @@ const PANDA_BUDGET: Budget = Budget {
 /// diagnostics, and in the 8 diagnostics slots), far inside the 16 KiB budget.
 /// Raised to 12 KiB (the fade scenario's to 13 KiB) with the controller's
 /// momentum observer slot (`Controller::set_observer`, docs/observer.md):
-/// measured 11 488 / 12 672 B before it, 11 608 / 12 792 B after (+112 B
-/// static: the unset observer and the torque held; +8 B stack), 8 B under
+/// measured 11 488 / 12 672 B before it, 11 612 / 12 796 B after (+116 B
+/// static: the unset observer and the torque held; +8 B stack), 4 B under
 /// the fade scenario's old ceiling, which the `defmt` build of `run.sh`
 /// then failed.
 const PLANAR_CEILING: Budget = Budget {
