@@ -248,8 +248,9 @@ where
     /// step or a state change: the torque held before it is unknown).
     ///
     /// It assumes the torque each step returned was applied: where the
-    /// firmware held another one (its fallback torque, a drive's own
-    /// clamp), the difference is booked as external work.
+    /// firmware held another one (a drive's own clamp), the difference is
+    /// booked as external work. The fallback torque after a failed step is
+    /// not (the next step books nothing and restarts the observer).
     ///
     /// # Errors
     ///
