@@ -630,6 +630,7 @@ pub fn summary(
         "rtol": if sc.mode == Mode::Continuous { Some(sc.rtol) } else { None },
         "atol": if sc.mode == Mode::Continuous { Some(sc.atol) } else { None },
         "gravity": gravity_text(sc),
+        "external_torque": (sc.mode == Mode::Sampled).then(|| sc.external_torque().describe()),
         "q0": sc.q0,
         "step_times": step_times,
         "energy_generated_definition": "max over t of S(t) - min_{s<=t} S(s), the running minimum restarted at reference steps",

@@ -422,6 +422,62 @@ fn parameter_errors_name_the_entry_and_the_value() {
 }
 
 #[test]
+fn a_sampled_run_names_what_the_booking_is_told() {
+    // Property: a sampled run's summary says how the firmware learns the
+    // external torque (sensed; or, without torque sensing, a momentum
+    // observer's estimate with its gain and dead band, or nothing), so a
+    // user reading its energy plots knows what the booking trusted; an
+    // observer beside torque sensing is refused, naming the fix.
+    let cases: [(&[&str], &str); 3] = [
+        (&[], "torque sensing"),
+        (
+            &["external_torque_known=false", "observer_gain=100"],
+            "K_O = 100 1/s, dead band 0.01 N·m",
+        ),
+        (
+            &["external_torque_known=false"],
+            "no torque sensing, no observer",
+        ),
+    ];
+    for (sets, says) in cases {
+        let dir = temp("told");
+        let mut cmd = bin();
+        cmd.args(["run", "planar", "--controller", "local", "--no-plots"])
+            .args(["--set", "mode=\"sampled\"", "--duration", "0.02"])
+            .args(["--out", dir.to_str().expect("dir")]);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let out = cmd.output().expect("run");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        let told = summary["external_torque"]
+            .as_str()
+            .expect("external_torque");
+        assert!(told.contains(says), "{sets:?}: {told}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let out = bin()
+        .args(["run", "planar", "--controller", "local", "--no-plots"])
+        .args(["--set", "observer_gain=100", "--duration", "0.02"])
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("external_torque_known = false"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
 fn run_has_its_own_directory_flags_win_and_the_csv_has_joints() {
     // Property (item 11): `run` writes into out/<scenario>-<controller>, not
     // into compare's out/<scenario>; a flag wins over --set; the CSV has
