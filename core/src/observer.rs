@@ -45,6 +45,7 @@
 use nalgebra::SVector;
 
 use crate::error::{Field, Quantity, Site};
+use crate::linalg::check_finite;
 use crate::model::{Dynamics, RobotModel};
 use crate::{Error, Real};
 
@@ -171,8 +172,8 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
         qd: &SVector<T, N>,
         held: &SVector<T, N>,
     ) -> Result<&SVector<T, N>, Error> {
-        finite(q, Quantity::Position)?;
-        finite(qd, Quantity::Velocity)?;
+        check_finite(q, Quantity::Position)?;
+        check_finite(qd, Quantity::Velocity)?;
         let mut dynamics = Dynamics::default();
         model.dynamics(q, qd, &mut dynamics)?;
         self.observe(&dynamics, qd, held)
@@ -194,8 +195,8 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
         qd: &SVector<T, N>,
         held: &SVector<T, N>,
     ) -> Result<&SVector<T, N>, Error> {
-        finite(qd, Quantity::Velocity)?;
-        finite(held, Quantity::AppliedTorque)?;
+        check_finite(qd, Quantity::Velocity)?;
+        check_finite(held, Quantity::AppliedTorque)?;
         let momentum = dynamics.mass * qd;
         let beta = dynamics.coriolis.tr_mul(qd) - dynamics.gravity;
         let estimate = match self.last.as_ref() {
@@ -207,22 +208,14 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
             }
         };
         // `p_k`, `β_k` are finite when `r_k` is (they enter it).
-        finite(&estimate, Quantity::ExternalTorque)?;
+        check_finite(&estimate, Quantity::ExternalTorque)?;
         if self.last.is_none() {
-            finite(&momentum, Quantity::ExternalTorque)?;
-            finite(&beta, Quantity::ExternalTorque)?;
+            check_finite(&momentum, Quantity::ExternalTorque)?;
+            check_finite(&beta, Quantity::ExternalTorque)?;
         }
         self.last = Some((momentum, beta));
         self.estimate = estimate;
         Ok(&self.estimate)
-    }
-}
-
-fn finite<T: Real, const N: usize>(v: &SVector<T, N>, what: Quantity) -> Result<(), Error> {
-    if crate::linalg::finite(v) {
-        Ok(())
-    } else {
-        Err(Error::NonFinite(what))
     }
 }
 

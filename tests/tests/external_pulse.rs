@@ -83,27 +83,8 @@ fn sampled_a_pulse_hides_no_hold_error() {
     c.scenario.mode = phic_sim::scenario::Mode::Sampled;
     assert_eq!(c.kind, Kind::GlobalTank);
     assert!(!c.scenario.pulses.is_empty(), "case without a pulse");
-    let mut s = Vec::new();
-    run::run_streaming(
-        &c.scenario,
-        c.kind,
-        false,
-        &mut |x: &phic_sim::sim::Sample| {
-            s.push(x.clone());
-            Ok(())
-        },
-    )
-    .expect("run");
-    let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
-    let rise = max_rise(
-        s.iter()
-            .zip(&work)
-            .map(|(x, w)| (x.segment, x.net_storage() - w)),
-    );
-    println!(
-        "largest rise of S − Σ D − W_ext: {rise:.3e} J (pulse work {:.3e} J)",
-        work.last().copied().unwrap_or(0.0)
-    );
+    let (rise, work) = rise_net_of_pulses(&c);
+    println!("largest rise of S − Σ D − W_ext: {rise:.3e} J (pulse work {work:.3e} J)");
     assert!(rise <= 1e-9, "S − Σ D − W_ext rose by {rise} J");
 }
 
@@ -130,23 +111,7 @@ fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
         c.scenario.observer_threshold = threshold;
         c.scenario.rate = rate;
         c.scenario.validate().expect("valid");
-        let mut s = Vec::new();
-        run::run_streaming(
-            &c.scenario,
-            c.kind,
-            false,
-            &mut |x: &phic_sim::sim::Sample| {
-                s.push(x.clone());
-                Ok(())
-            },
-        )
-        .expect("run");
-        let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
-        max_rise(
-            s.iter()
-                .zip(&work)
-                .map(|(x, w)| (x.segment, x.net_storage() - w)),
-        )
+        rise_net_of_pulses(&c).0
     };
     let blind = rise(None, 0.0, 1000.0);
     assert!(blind > 0.1, "without an observer: {blind} J");
@@ -170,4 +135,28 @@ fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
         fine <= coarse / 4.0,
         "unfiltered: {coarse:e} J at 1 kHz, {fine:e} J at 2 kHz"
     );
+}
+
+/// Runs a campaign case and returns the largest rise of its total storage
+/// net of the debts and of the pulses' true work (judged across the
+/// pulses, by segment) \[J\], and that work \[J\].
+fn rise_net_of_pulses(c: &phic_sim::campaign::Case) -> (f64, f64) {
+    let mut s = Vec::new();
+    run::run_streaming(
+        &c.scenario,
+        c.kind,
+        false,
+        &mut |x: &phic_sim::sim::Sample| {
+            s.push(x.clone());
+            Ok(())
+        },
+    )
+    .expect("run");
+    let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
+    let rise = max_rise(
+        s.iter()
+            .zip(&work)
+            .map(|(x, w)| (x.segment, x.net_storage() - w)),
+    );
+    (rise, work.last().copied().unwrap_or(0.0))
 }

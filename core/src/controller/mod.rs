@@ -97,11 +97,6 @@ use fade::LevelFade;
 use law::{LawContext, LevelLaw};
 use state::LevelState;
 
-use nalgebra::SVector;
-
-use crate::error::Quantity;
-use crate::{Error, Real};
-
 /// Maximal number of levels of a controller (the diagnostics are stored inline).
 pub const MAX_LEVELS: usize = 8;
 
@@ -114,13 +109,7 @@ pub const MAX_LEVEL_SWITCHES: usize = 5;
 /// the global tank.
 pub const MAX_SWITCHES: usize = MAX_LEVEL_SWITCHES * MAX_LEVELS + 3;
 
-fn check_finite<T: Real, const N: usize>(v: &SVector<T, N>, what: Quantity) -> Result<(), Error> {
-    if crate::linalg::finite(v) {
-        Ok(())
-    } else {
-        Err(Error::NonFinite(what))
-    }
-}
+use crate::linalg::check_finite;
 
 #[cfg(test)]
 mod tests;

@@ -85,6 +85,18 @@ pub(crate) fn finite<T: Real, const R: usize, const C: usize>(a: &SMatrix<T, R, 
     all_finite_slice(a.as_slice())
 }
 
+/// [`finite`] as a result: [`Error::NonFinite`] naming `what` otherwise.
+pub(crate) fn check_finite<T: Real, const N: usize>(
+    v: &nalgebra::SVector<T, N>,
+    what: crate::error::Quantity,
+) -> Result<(), crate::Error> {
+    if finite(v) {
+        Ok(())
+    } else {
+        Err(crate::Error::NonFinite(what))
+    }
+}
+
 /// `A ← (A + Aᵀ) / 2`, in place.
 pub(crate) fn symmetrize<T: Real, const M: usize>(a: &mut SMatrix<T, M, M>) {
     let h = nalgebra::convert::<f64, T>(0.5);
