@@ -27,6 +27,7 @@ fn dynamics<T: Real, const N: usize>() -> Dynamics<T, N> {
         mass: a * a.transpose() + SMatrix::identity(),
         coriolis: c - c.transpose(),
         gravity: SVector::zeros(),
+        potential: T::zero(),
     }
 }
 

@@ -51,6 +51,12 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
         finite(out.as_slice().iter(), Quantity::Gravity)
     }
 
+    fn potential_energy(&self, q: &SVector<T, N>) -> Result<T, Error> {
+        let u = self.gravity_potential(q)?;
+        finite(core::iter::once(&u), Quantity::Gravity)?;
+        Ok(u)
+    }
+
     fn dynamics(
         &self,
         q: &SVector<T, N>,
@@ -59,7 +65,7 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
     ) -> Result<(), Error> {
         let mut links = [Link::zero(); N];
         self.links(q, Some(qd), &mut links)?;
-        self.joint_space(
+        out.potential = self.joint_space(
             &links,
             Some(&mut out.mass),
             Some(&mut out.coriolis),
@@ -146,7 +152,7 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
     ) -> Result<(), Error> {
         let mut links = [Link::zero(); N];
         self.links(q, Some(qd), &mut links)?;
-        self.joint_space(
+        out.potential = self.joint_space(
             &links,
             Some(&mut out.mass),
             Some(&mut out.coriolis),
@@ -165,14 +171,16 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
 
     /// Steps 2 and 3 of the module documentation from the links of step 1
     /// (with velocities if `coriolis` is wanted): writes whichever of `M`,
-    /// `C`, `g` is given.
+    /// `C`, `g` is given, and returns the potential energy of gravity
+    /// `U = −g_vecᵀ Σ_b h_b` \[J\] (`h_b = m_b c_b`, the bodies' world first
+    /// moments; [`super::gravity`]).
     pub(crate) fn joint_space(
         &self,
         links: &[Link<T>; N],
         mut mass: Option<&mut SMatrix<T, N, N>>,
         mut coriolis: Option<&mut SMatrix<T, N, N>>,
         mut gravity: Option<&mut SVector<T, N>>,
-    ) {
+    ) -> T {
         let moving = coriolis.is_some();
         let pairs = moving || mass.is_some();
         let mut terms = [BodyTerms::zero(); N];
@@ -190,6 +198,10 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
                 t.inertia = inertia;
             }
         }
+        let moment = terms
+            .iter()
+            .fold(nalgebra::Vector3::zeros(), |h, t| h + t.inertia.h);
+        let potential = -moment.dot(&self.gravity);
         self.accumulate(&mut terms);
         if let Some(m) = mass.as_deref_mut() {
             m.as_mut_slice().fill(T::zero());
@@ -223,5 +235,6 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
                 }
             }
         }
+        potential
     }
 }

@@ -1,4 +1,6 @@
-//! Gravity torque `g(q) = ∂V/∂q = −Σ_b J_{com,b}ᵀ m_b g_vec`.
+//! Gravity torque `g(q) = ∂U/∂q = −Σ_b J_{com,b}ᵀ m_b g_vec`, and the
+//! potential energy `U(q) = −Σ_b m_b g_vecᵀ c_b = −g_vecᵀ Σ_b h_b` \[J\] (zero
+//! with every centre of mass at the world origin's height).
 //!
 //! The gravity force on body `b` is, as a spatial force at the world origin,
 //! `W_b = (c_b × m_b g_vec, m_b g_vec) = (h_b × g_vec, m_b g_vec)` (`c_b` the
@@ -35,5 +37,15 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         self.links(q, None, &mut links)?;
         self.joint_space(&links, None, None, Some(out));
         Ok(())
+    }
+
+    /// Potential energy of gravity `U(q) = −g_vecᵀ Σ_b m_b c_b` \[J\]
+    /// (`∂U/∂q = g(q)`).
+    ///
+    /// Errors: `Error::NonFinite(Quantity::Position)` for a non-finite `q`.
+    pub fn gravity_potential(&self, q: &SVector<T, N>) -> Result<T, Error> {
+        let mut links = [Link::zero(); N];
+        self.links(q, None, &mut links)?;
+        Ok(self.joint_space(&links, None, None, None))
     }
 }

@@ -60,7 +60,7 @@ use crate::{Error, Real};
 /// The joint-space dynamics terms at one state `(q, q̇)`.
 ///
 /// Units: `mass` in kg·m² (revolute) / kg (prismatic) and mixed; `coriolis` in
-/// the units of `mass` per second; `gravity` in N·m / N.
+/// the units of `mass` per second; `gravity` in N·m / N; `potential` in J.
 #[derive(Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Dynamics<T: Real, const N: usize> {
@@ -70,6 +70,9 @@ pub struct Dynamics<T: Real, const N: usize> {
     pub coriolis: SMatrix<T, N, N>,
     /// Gravity torque `g(q)`.
     pub gravity: SVector<T, N>,
+    /// Potential energy of gravity `U(q)` \[J\], with `g = ∂U/∂q`
+    /// ([`RobotModel::potential_energy`]).
+    pub potential: T,
 }
 
 impl<T: Real, const N: usize> Default for Dynamics<T, N> {
@@ -78,6 +81,7 @@ impl<T: Real, const N: usize> Default for Dynamics<T, N> {
             mass: SMatrix::identity(),
             coriolis: SMatrix::zeros(),
             gravity: SVector::zeros(),
+            potential: T::zero(),
         }
     }
 }
@@ -92,7 +96,8 @@ impl<T: Real, const N: usize> Dynamics<T, N> {
         if !crate::linalg::all_finite_slice(self.coriolis.as_slice()) {
             return Err(Error::NonFinite(Quantity::Coriolis));
         }
-        if !crate::linalg::all_finite_slice(self.gravity.as_slice()) {
+        if !(crate::linalg::all_finite_slice(self.gravity.as_slice()) && self.potential.is_finite())
+        {
             return Err(Error::NonFinite(Quantity::Gravity));
         }
         Ok(())
@@ -119,7 +124,14 @@ pub trait RobotModel<T: Real, const N: usize> {
     /// Gravity torque `g(q)`.
     fn gravity(&self, q: &SVector<T, N>, out: &mut SVector<T, N>) -> Result<(), Error>;
 
-    /// All three terms at once; implementations may share work between them.
+    /// Potential energy of gravity `U(q)` \[J\], whose gradient is the
+    /// gravity torque: `∂U/∂q = g(q)` (up to a constant of the model's
+    /// choosing). With the kinetic energy it gives the robot's energy
+    /// balance, by which a momentum observer's estimate of the external
+    /// work is confirmed ([`crate::observer`], docs/observer.md §1).
+    fn potential_energy(&self, q: &SVector<T, N>) -> Result<T, Error>;
+
+    /// All four terms at once; implementations may share work between them.
     fn dynamics(
         &self,
         q: &SVector<T, N>,
@@ -128,7 +140,9 @@ pub trait RobotModel<T: Real, const N: usize> {
     ) -> Result<(), Error> {
         self.mass_matrix(q, &mut out.mass)?;
         self.coriolis_matrix(q, qd, &mut out.coriolis)?;
-        self.gravity(q, &mut out.gravity)
+        self.gravity(q, &mut out.gravity)?;
+        out.potential = self.potential_energy(q)?;
+        Ok(())
     }
 }
 

@@ -86,6 +86,29 @@ pub(crate) fn check_all<const N: usize, const F: usize>(
     close(&c, &d.coriolis, 1e-14)?;
     close(&g, &d.gravity, 1e-14)?;
 
+    // U(q) = −g_vecᵀ Σ_b m_b c_b from the bodies' centres of mass, the same
+    // from every entry point, and ∂U/∂q = g (central differences).
+    let potential = |q: &SVector<f64, N>| m.potential_energy(q).unwrap();
+    let mut coms = [nalgebra::Vector3::zeros(); N];
+    m.com_positions(q, &mut coms).unwrap();
+    let by_coms: f64 = -(0..N)
+        .map(|b| m.bodies[b].mass * m.gravity_vector().dot(&coms[b]))
+        .sum::<f64>();
+    let scale = 1.0 + by_coms.abs();
+    prop_assert!(
+        (d.potential - by_coms).abs() <= 1e-13 * scale,
+        "U {} vs {}",
+        d.potential,
+        by_coms
+    );
+    prop_assert_eq!(potential(q), d.potential);
+    let dudq = SVector::<f64, N>::from_fn(|k, _| {
+        let mut e = SVector::<f64, N>::zeros();
+        e[k] = EPS;
+        (potential(&(q + e)) - potential(&(q - e))) / (2.0 * EPS)
+    });
+    close(&dudq, &d.gravity, FD_TOL)?;
+
     // Ṁ = C + Cᵀ against central differences of M along q̇.
     let mdot = (mass(m, &(q + qd * EPS)) - mass(m, &(q - qd * EPS))) / (2.0 * EPS);
     close(&(d.coriolis + d.coriolis.transpose()), &mdot, FD_TOL)?;

@@ -38,6 +38,9 @@ impl<const N: usize> RobotModel<f64, N> for Constant<N> {
         *out = self.gravity;
         Ok(())
     }
+    fn potential_energy(&self, q: &SVector<f64, N>) -> Result<f64, Error> {
+        Ok(self.gravity.dot(q))
+    }
 }
 
 fn constant_body() -> Constant<3> {
