@@ -38,9 +38,10 @@
 //! tank controllers appear to generate at these settings are about 1e-9 J,
 //! and shrink with the tolerances).
 //!
-//! A case whose rise exceeds `tol` is run again with 100× tighter
-//! tolerances and judged on that run ([`judge`]): integration error shrinks
-//! with the tolerances, generated energy does not.
+//! A case whose rise exceeds `tol` is run again with the integration
+//! refined (100× tighter tolerances; in sampled mode 4× as many plant
+//! sub-steps) and judged on that run ([`judge`]): integration error shrinks
+//! with the refinement, generated energy does not.
 //!
 //! A run that stops (a level reaching an algorithmic singularity, a closed
 //! loop too stiff to integrate) is judged up to its stop, and counted apart
@@ -143,9 +144,9 @@ pub struct Outcome {
     pub non_finite: bool,
     /// Largest total storage of the run \[J\] (scales [`tolerance`]).
     pub largest_storage: f64,
-    /// The figures are those of a rerun with 100× tighter integrator
-    /// tolerances ([`judge`]): at [`RTOL`], [`ATOL`] the rise exceeded
-    /// [`tolerance`].
+    /// The figures are those of a rerun with the integration refined
+    /// ([`judge`]: 100× tighter tolerances, 4× the plant sub-steps in
+    /// sampled mode): at first the rise exceeded [`tolerance`].
     pub refined: bool,
     /// Smallest relative conditioning `c_i` seen on any level above the
     /// last ([`phic::hierarchy::Level::relative_conditioning`]); below
@@ -524,11 +525,13 @@ pub fn run_case(case: &Case) -> Outcome {
 }
 
 /// Runs a case and, if a tank controller seems to generate energy, runs it
-/// again with 100× tighter integrator tolerances: a figure is trusted only
-/// when refining the integration does not change it. A rise that is
-/// integration error shrinks with the tolerances (in the long campaign by
-/// 10–1000×); the rerun's figures are returned, marked
-/// [`Outcome::refined`]. A rise that stays is a violation either way.
+/// again with the integration refined: 100× tighter integrator tolerances
+/// (continuous mode), 4× as many RK4 sub-steps of the plant (sampled mode;
+/// the control period is the case's). A figure is trusted only when
+/// refining the integration does not change it. A rise that is integration
+/// error shrinks (in the long campaign by 10–1000×); the rerun's figures
+/// are returned, marked [`Outcome::refined`]. A rise that stays is a
+/// violation either way.
 pub fn judge(case: &Case) -> Outcome {
     let first = run_case(case);
     if !first.violates() {
@@ -537,6 +540,7 @@ pub fn judge(case: &Case) -> Outcome {
     let mut fine = case.clone();
     fine.scenario.rtol = RTOL / 100.0;
     fine.scenario.atol = ATOL / 100.0;
+    fine.scenario.substeps *= 4;
     let mut o = run_case(&fine);
     o.refined = true;
     o
@@ -745,9 +749,8 @@ pub struct Tally {
     pub worst_tank_rise: [f64; 2],
     /// Invalid sets checked (all refused with their error).
     pub invalid_refused: usize,
-    /// Tank cases whose rise at [`RTOL`], [`ATOL`] exceeded the tolerance
-    /// and that were judged on a rerun with 100× tighter tolerances
-    /// ([`judge`]), by seed.
+    /// Tank cases whose rise at first exceeded the tolerance and that were
+    /// judged on a rerun with the integration refined ([`judge`]), by seed.
     pub refined: Vec<u64>,
     /// Cases in which a level faded out, per controller.
     pub faded: [usize; 3],

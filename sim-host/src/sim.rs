@@ -1108,8 +1108,13 @@ where
         for j in 0..opts.substeps {
             let t0 = t + j as f64 * hs;
             let health = &health;
+            // The pulses are constant on a sub-step (their edges lie on the
+            // control grid): taken at its midpoint, not at each RK4 stage,
+            // so that a stage on an edge does not see the next piece (the
+            // plant would then apply a sixth of a sub-step less or more of
+            // the pulse than its work `τ_p Δq` says).
+            let ext = external::<N>(&opts.pulses, t0 + 0.5 * hs);
             rk4_plant(&mut q, &mut qd, hs, |dt, q, qd| {
-                let ext = external::<N>(&opts.pulses, t0 + dt);
                 if exact {
                     acceleration(&plant.free, q, qd, &held, &ext)
                 } else {

@@ -160,3 +160,55 @@ fn rise_net_of_pulses(c: &phic_sim::campaign::Case) -> (f64, f64) {
     );
     (rise, work.last().copied().unwrap_or(0.0))
 }
+
+/// The sampled plant applies a pulse exactly as the campaign judges it:
+/// over every control period the robot's energy `E = ½ q̇ᵀ M q̇ + U`
+/// changes by the held torque's work `τ_kᵀ Δq` plus the pulse's
+/// `τ_p Δq_j`, to the plant's integration error, in the periods where the
+/// pulse starts and ends as in the others (campaign case 100748: joint 1
+/// pushed by 2.3 N·m for 0.236 s, gravity sampled as firmware does):
+/// measured 6.9e-8 J in the worst period (fast motion), bound 1e-6 J. Was
+/// red: the plant's RK4 took the pulse at each stage's time, and a stage on
+/// an edge saw the next piece: at the pulse's end the plant did 1.0e-4 J
+/// less of the pulse's work than `τ_p Δq` says.
+#[test]
+fn the_sampled_plant_applies_a_pulse_as_its_work_says() {
+    use phic::model::RobotModel;
+    let mut c = phic_sim::campaign::planar_case(100_748, 3.0).expect("case");
+    c.scenario.mode = phic_sim::scenario::Mode::Sampled;
+    c.scenario.gravity = phic_sim::scenario::Gravity::Sampled;
+    c.scenario.validate().expect("valid");
+    assert_eq!(c.scenario.pulses.len(), 1);
+    let mut s = Vec::new();
+    run::run_streaming(
+        &c.scenario,
+        c.kind,
+        false,
+        &mut |x: &phic_sim::sim::Sample| {
+            s.push(x.clone());
+            Ok(())
+        },
+    )
+    .expect("run");
+    let model = phic::model::planar_arm::<f64>().expect("model");
+    let energy = |x: &phic_sim::sim::Sample| {
+        let q = nalgebra::SVector::<f64, 6>::from_column_slice(&x.q);
+        let qd = nalgebra::SVector::<f64, 6>::from_column_slice(&x.qd);
+        let mut d = phic::model::Dynamics::default();
+        model.dynamics(&q, &qd, &mut d).expect("dynamics");
+        0.5 * qd.dot(&(d.mass * qd)) + d.potential
+    };
+    let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
+    let mut worst: f64 = 0.0;
+    for k in 1..s.len() {
+        let (a, b) = (&s[k - 1], &s[k]);
+        let held: f64 = (0..6).map(|j| a.tau[j] * (b.q[j] - a.q[j])).sum();
+        let external = energy(b) - energy(a) - held;
+        worst = worst.max((external - (work[k] - work[k - 1])).abs());
+    }
+    println!("largest period error of the pulse's work: {worst:.3e} J");
+    assert!(
+        worst <= 1e-6,
+        "the plant's external work differs by {worst} J"
+    );
+}
