@@ -41,6 +41,30 @@
 //! Where the estimate's error stays below `θ` the booking is `step`'s, and
 //! in contact it is short of the sensed one by at most `θ` per joint
 //! (booked as if not known).
+//!
+//! The estimate is then confirmed by the energy balance of the same model.
+//! Over the period the held torque did the work `τ_{k−1}ᵀ Δq` exactly, so
+//! with `E = ½ q̇ᵀ M q̇ + U` (kinetic energy and the potential of gravity,
+//! [`RobotModel::potential_energy`]) the external forces did
+//!
+//! ```text
+//! W_bal = E_k − E_{k−1} − τ_{k−1}ᵀ (q_k − q_{k−1})                  [J]
+//! ```
+//!
+//! whatever happened inside the period. The booking credits `τ̂_extᵀ Δq` of
+//! external work in all; where that is more than `W_bal`, the excess
+//! `e = τ̂_extᵀ Δq − W_bal > 0` is taken back along the momentum of the
+//! motion, the smallest change of `τ̂_ext` in the metric `M⁻¹` that does it:
+//!
+//! ```text
+//! τ̃_ext = τ̂_ext − e M Δq / (Δqᵀ M Δq),    τ̃_extᵀ Δq = W_bal          [N·m, N]
+//! ```
+//!
+//! Each level's share `τ̃_extᵀ Q_i Δq` falls by `e ΔqᵀM Q_i Δq / ΔqᵀM Δq`,
+//! which is `≥ 0` (twice the level's share of the motion's kinetic metric).
+//! So what the booking is told never adds up to more external work than the
+//! robot's energy shows: the total storage then rises by at most the true
+//! external work, up to the model, whatever the estimate's error.
 
 use nalgebra::SVector;
 
@@ -62,10 +86,32 @@ pub struct MomentumObserver<T: Real, const N: usize> {
     period: T,
     /// `a = e^{−K_O h}`.
     decay: T,
-    /// `(p_{k−1}, β_{k−1})` of the last sample (`None` after a reset).
-    last: Option<(SVector<T, N>, SVector<T, N>)>,
+    /// The last sample (`None` after a reset).
+    last: Option<Sample<T, N>>,
     /// `r_k`, the estimate \[N·m, N\].
     estimate: SVector<T, N>,
+    /// `τ̃_ext`, what to book: `r_k` beyond the dead band, confirmed by the
+    /// energy balance \[N·m, N\].
+    external: SVector<T, N>,
+    /// `W_bal` of the last period \[J\] (0 at the first sample).
+    balance: T,
+    /// `max(0, τ̂_extᵀ Δq − W_bal)`, the external work the balance did not
+    /// confirm \[J\].
+    unconfirmed: T,
+}
+
+/// What the observer keeps of a sample for the next one.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+struct Sample<T: Real, const N: usize> {
+    /// `p = M q̇`.
+    momentum: SVector<T, N>,
+    /// `β = Cᵀ q̇ − g`.
+    beta: SVector<T, N>,
+    /// `q`.
+    position: SVector<T, N>,
+    /// `E = ½ q̇ᵀ M q̇ + U` \[J\].
+    energy: T,
 }
 
 impl<T: Real, const N: usize> MomentumObserver<T, N> {
@@ -102,6 +148,9 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
             decay,
             last: None,
             estimate: SVector::zeros(),
+            external: SVector::zeros(),
+            balance: T::zero(),
+            unconfirmed: T::zero(),
         })
     }
 
@@ -127,17 +176,26 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
     }
 
     /// The external torque to book \[N·m, N\]: `r` beyond the dead band,
-    /// `sign(r_j) max(|r_j| − θ, 0)` per joint (module documentation), for
+    /// `τ̂_ext,j = sign(r_j) max(|r_j| − θ, 0)` per joint, confirmed by the
+    /// energy balance (`τ̃_ext`, module documentation), for
     /// [`Controller::step_with_external`](crate::controller::Controller::step_with_external).
-    pub fn external_torque(&self) -> SVector<T, N> {
-        self.estimate.map(|r| {
-            let a = r.abs();
-            if a > self.threshold {
-                r * ((a - self.threshold) / a)
-            } else {
-                T::zero()
-            }
-        })
+    pub fn external_torque(&self) -> &SVector<T, N> {
+        &self.external
+    }
+
+    /// The energy balance of the last period, `W_bal = E_k − E_{k−1} −
+    /// τ_{k−1}ᵀ Δq` \[J\]: the work of every force the model does not
+    /// have, external or not (0 at the first sample after a reset).
+    pub fn balance(&self) -> T {
+        self.balance
+    }
+
+    /// The external work the estimate beyond the dead band claimed over the
+    /// last period and the energy balance did not confirm,
+    /// `max(0, τ̂_extᵀ Δq − W_bal)` \[J\] (taken back from
+    /// [`Self::external_torque`]).
+    pub fn unconfirmed(&self) -> T {
+        self.unconfirmed
     }
 
     /// Forgets the last sample and sets `r = 0` (after a gap in the samples,
@@ -145,6 +203,9 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
     pub fn reset(&mut self) {
         self.last = None;
         self.estimate = SVector::zeros();
+        self.external = SVector::zeros();
+        self.balance = T::zero();
+        self.unconfirmed = T::zero();
     }
 
     /// One sample at `(q_k, q̇_k)`, with `held` the joint torque `τ_{k−1}`
@@ -176,47 +237,106 @@ impl<T: Real, const N: usize> MomentumObserver<T, N> {
         check_finite(qd, Quantity::Velocity)?;
         let mut dynamics = Dynamics::default();
         model.dynamics(q, qd, &mut dynamics)?;
-        self.observe(&dynamics, qd, held)
+        self.observe(&dynamics, q, qd, held)
     }
 
-    /// [`MomentumObserver::update`] with `M`, `C`, `g` already evaluated at
-    /// `(q_k, q̇_k)`: the equations of the module documentation.
+    /// [`MomentumObserver::update`] with `M`, `C`, `g`, `U` already
+    /// evaluated at `(q_k, q̇_k)`: the equations of the module documentation.
     ///
     /// # Errors
     ///
-    /// [`Error::NonFinite`] for a non-finite `q̇` ([`Quantity::Velocity`]) or
-    /// `held` ([`Quantity::AppliedTorque`]), and with
-    /// [`Quantity::ExternalTorque`] for an estimate that is not finite (a
-    /// non-finite `dynamics`, or an overflow). On error the observer is
-    /// unchanged.
+    /// [`Error::NonFinite`] for a non-finite `q` ([`Quantity::Position`]),
+    /// `q̇` ([`Quantity::Velocity`]) or `held` ([`Quantity::AppliedTorque`]),
+    /// and with [`Quantity::ExternalTorque`] for an estimate or a balance
+    /// that is not finite (a non-finite `dynamics`, or an overflow). On
+    /// error the observer is unchanged.
     pub fn observe(
         &mut self,
         dynamics: &Dynamics<T, N>,
+        q: &SVector<T, N>,
         qd: &SVector<T, N>,
         held: &SVector<T, N>,
     ) -> Result<&SVector<T, N>, Error> {
+        check_finite(q, Quantity::Position)?;
         check_finite(qd, Quantity::Velocity)?;
         check_finite(held, Quantity::AppliedTorque)?;
+        let half = nalgebra::convert::<f64, T>(0.5);
         let momentum = dynamics.mass * qd;
         let beta = dynamics.coriolis.tr_mul(qd) - dynamics.gravity;
-        let estimate = match self.last.as_ref() {
-            None => SVector::zeros(),
-            Some((p, b)) => {
-                let half = nalgebra::convert::<f64, T>(0.5);
-                let mean = (momentum - p) / self.period - held - (b + beta) * half;
-                self.estimate * self.decay + mean * (T::one() - self.decay)
+        let energy = qd.dot(&momentum) * half + dynamics.potential;
+        let (estimate, external, balance, unconfirmed) = match self.last.as_ref() {
+            None => (SVector::zeros(), SVector::zeros(), T::zero(), T::zero()),
+            Some(last) => {
+                let mean =
+                    (momentum - last.momentum) / self.period - held - (last.beta + beta) * half;
+                let estimate = self.estimate * self.decay + mean * (T::one() - self.decay);
+                let dq = q - last.position;
+                let balance = energy - last.energy - held.dot(&dq);
+                let (external, unconfirmed) =
+                    confirmed(self.beyond_band(&estimate), &dq, &dynamics.mass, balance);
+                (estimate, external, balance, unconfirmed)
             }
         };
-        // `p_k`, `β_k` are finite when `r_k` is (they enter it).
+        // `p_k`, `β_k`, `E_k` are finite when `r_k` and `W_bal` are (they
+        // enter them).
         check_finite(&estimate, Quantity::ExternalTorque)?;
+        check_finite(&external, Quantity::ExternalTorque)?;
+        if !(balance.is_finite() && unconfirmed.is_finite()) {
+            return Err(Error::NonFinite(Quantity::ExternalTorque));
+        }
         if self.last.is_none() {
             check_finite(&momentum, Quantity::ExternalTorque)?;
             check_finite(&beta, Quantity::ExternalTorque)?;
+            if !energy.is_finite() {
+                return Err(Error::NonFinite(Quantity::ExternalTorque));
+            }
         }
-        self.last = Some((momentum, beta));
+        self.last = Some(Sample {
+            momentum,
+            beta,
+            position: *q,
+            energy,
+        });
         self.estimate = estimate;
+        self.external = external;
+        self.balance = balance;
+        self.unconfirmed = unconfirmed;
         Ok(&self.estimate)
     }
+
+    /// `τ̂_ext`: `r` shrunk towards 0 by the dead band `θ` per joint.
+    fn beyond_band(&self, estimate: &SVector<T, N>) -> SVector<T, N> {
+        estimate.map(|r| {
+            let a = r.abs();
+            if a > self.threshold {
+                r * ((a - self.threshold) / a)
+            } else {
+                T::zero()
+            }
+        })
+    }
+}
+
+/// `(τ̃_ext, e)`: the external torque `tau` confirmed by the energy balance
+/// `balance` (`W_bal`) of the motion `dq` under the mass matrix `mass`:
+/// `e = max(0, τᵀ Δq − W_bal)` taken back along `M Δq`,
+/// `τ̃ = τ − e M Δq / (Δqᵀ M Δq)` (module documentation). Without motion
+/// (`Δqᵀ M Δq` not positive) `τ` does no work and stays; `e` is then 0.
+fn confirmed<T: Real, const N: usize>(
+    tau: SVector<T, N>,
+    dq: &SVector<T, N>,
+    mass: &nalgebra::SMatrix<T, N, N>,
+    balance: T,
+) -> (SVector<T, N>, T) {
+    let excess = tau.dot(dq) - balance;
+    if excess > T::zero() {
+        let push = mass * dq;
+        let metric = dq.dot(&push);
+        if metric > T::zero() {
+            return (tau - push * (excess / metric), excess);
+        }
+    }
+    (tau, T::zero())
 }
 
 #[cfg(test)]

@@ -265,8 +265,21 @@ fn run<T: Real>(input: &Input) {
                                 let r = o.estimate();
                                 assert!(r.iter().all(|v| v.is_finite()), "estimate {r:?}");
                                 let booked = o.external_torque();
+                                let taken_back = o.unconfirmed();
                                 assert!(
-                                    booked.iter().zip(r.iter()).all(|(b, r)| b.abs() <= r.abs()),
+                                    taken_back >= T::zero() && o.balance().is_finite(),
+                                    "balance {} unconfirmed {taken_back}",
+                                    o.balance()
+                                );
+                                // Unless the energy balance took some of it
+                                // back, what is booked is the estimate
+                                // shrunk by the dead band.
+                                assert!(
+                                    taken_back > T::zero()
+                                        || booked
+                                            .iter()
+                                            .zip(r.iter())
+                                            .all(|(b, r)| b.abs() <= r.abs()),
                                     "booked {booked:?} beyond the estimate {r:?}"
                                 );
                                 if fresh == Some(true) && ext.is_none() {

@@ -118,17 +118,36 @@ fn passivity_campaign_sampled() {
 /// The same cases run as a firmware without torque sensing whose
 /// controller books a momentum observer's estimate (`K_O` = 100/s, dead
 /// band 0.01 N·m, `Controller::set_observer`, gravity compensated with
-/// `g(q_k)`; docs/observer.md), judged against the pulses' true work. The
-/// booking trusts the estimate, so its errors show here as generated
-/// energy: this bounds them (1 mJ per case). It is not a guarantee: on
-/// 2 000 cases (seeds 100 000–101 999) 79 tank cases rose by up to 0.09 J
-/// (docs/observer.md §3). Every tank case runs to its end.
+/// `g(q_k)`; docs/observer.md), judged against the pulses' true work: no
+/// tank controller generates energy, and every tank case runs to its end.
+/// Also three cases of the long campaign that did generate energy before
+/// the estimate was confirmed by the energy balance (observer.md §1): the
+/// booking trusted it, and its errors showed as generated energy: 101525
+/// (global tank) 0.090 J, 101825 (local tanks, the filter's lag at a
+/// pulse's edges) 1.9e-2 J, 100105 (global, no pulse: the estimate's error
+/// in fast motion) 9.2e-3 J.
 #[test]
 fn passivity_campaign_sampled_with_an_observer() {
     let tally = faded_cases(Mode::Sampled, Some(100.0));
-    let worst = tally.worst_tank_rise[0].max(tally.worst_tank_rise[1]);
-    assert!(worst <= 1e-3, "the observer's booking generated {worst} J");
+    assert!(
+        tally.violations.is_empty(),
+        "the observer's booking generated energy: {:#?}",
+        tally.violations
+    );
     assert_eq!(tally.stopped[1..], [0, 0], "tank cases stopped");
+    for seed in [101_525, 101_825, 100_105] {
+        let mut case = campaign::planar_case(seed, 3.0).expect("case");
+        campaign::set_fade(&mut case.scenario, Some([1e-2, 5e-2]));
+        case.scenario.mode = Mode::Sampled;
+        case.scenario.external_torque_known = false;
+        case.scenario.observer_gain = Some(100.0);
+        case.scenario.gravity = phic_sim::scenario::Gravity::Sampled;
+        case.scenario.validate().expect("valid");
+        let o = campaign::judge(&case);
+        println!("{o:?}");
+        assert!(!o.violates(), "seed {seed}: {o:?}");
+        assert_ne!(o.kind, phic::paper::Kind::Classical);
+    }
 }
 
 #[test]

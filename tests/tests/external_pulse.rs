@@ -89,16 +89,18 @@ fn sampled_a_pulse_hides_no_hold_error() {
 }
 
 /// A firmware without torque sensing that runs a momentum observer
-/// (`Controller::set_observer`, docs/observer.md; `step` books its estimate)
-/// books the pulse of [`sampled_a_pulse_hides_no_hold_error`] about as a
-/// sensing one does. Firmware compensates gravity with `g(q_k)` (`gravity =
-/// "sampled"`: the plant the observer watches has gravity). Judged net of
-/// the pulse's true work, the total storage net of the debts rises only by
-/// what the booking takes of the observer's error. Without a dead band:
-/// measured 1.9e-5 J unfiltered and 3.4e-5 J at `K_O` = 100/s at 1 kHz,
-/// 1.4e-9 J unfiltered at 2 kHz. With the default dead band (0.01 N·m) the
-/// booking is the sensed one's to rounding here (1.8e-15 J). Without the
-/// observer (nothing told) the braking pulse masks the hold error: 0.20 J.
+/// (`Controller::set_observer`, docs/observer.md; `step` books its estimate,
+/// confirmed by the energy balance) books the pulse of
+/// [`sampled_a_pulse_hides_no_hold_error`] as a sensing one does. Firmware
+/// compensates gravity with `g(q_k)` (`gravity = "sampled"`: the plant the
+/// observer watches has gravity). Judged net of the pulse's true work, the
+/// total storage net of the debts does not rise, whatever the observer's
+/// gain and dead band: the balance takes back what the estimate claims
+/// beyond the work done. Before the balance, the lag of a slow observer
+/// (`K_O` = 20/s) was booked as the pulse's work: the storage rose by
+/// 3.1e-2 J at 1 kHz and 2.2e-2 J at 2 kHz, and by 1.9e-5 J unfiltered
+/// without a dead band. Without the observer (nothing told) the braking
+/// pulse masks the hold error: 0.20 J.
 #[test]
 fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
     let rise = |gain: Option<f64>, threshold: f64, rate: f64| {
@@ -115,26 +117,20 @@ fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
     };
     let blind = rise(None, 0.0, 1000.0);
     assert!(blind > 0.1, "without an observer: {blind} J");
-    for gain in [f64::INFINITY, 100.0] {
-        let r = rise(Some(gain), 0.0, 1000.0);
-        println!("K_O = {gain}, no dead band: S − Σ D − W_ext rose by {r:.3e} J");
-        assert!(r <= 1e-4, "K_O = {gain}: S − Σ D − W_ext rose by {r} J");
-        let r = rise(Some(gain), 0.01, 1000.0);
-        println!("K_O = {gain}, dead band 0.01 N·m: {r:.3e} J");
-        assert!(
-            r <= 1e-12,
-            "K_O = {gain}, dead band: S − Σ D − W_ext rose by {r} J"
-        );
+    for gain in [f64::INFINITY, 100.0, 20.0] {
+        for threshold in [0.0, 0.01] {
+            for rate in [1000.0, 2000.0] {
+                let r = rise(Some(gain), threshold, rate);
+                println!(
+                    "K_O = {gain}, dead band {threshold} N·m, {rate} Hz: S − Σ D − W_ext rose by {r:.3e} J"
+                );
+                assert!(
+                    r <= 1e-9,
+                    "K_O = {gain}, dead band {threshold}, {rate} Hz: S − Σ D − W_ext rose by {r} J"
+                );
+            }
+        }
     }
-    let (coarse, fine) = (
-        rise(Some(f64::INFINITY), 0.0, 1000.0),
-        rise(Some(f64::INFINITY), 0.0, 2000.0),
-    );
-    println!("unfiltered: {coarse:.3e} J at 1 kHz, {fine:.3e} J at 2 kHz");
-    assert!(
-        fine <= coarse / 4.0,
-        "unfiltered: {coarse:e} J at 1 kHz, {fine:e} J at 2 kHz"
-    );
 }
 
 /// Runs a campaign case and returns the largest rise of its total storage

@@ -481,30 +481,31 @@ where
         // public API on its own).
         model.dynamics(q, qd, &mut self.dynamics)?;
         if period.is_some() {
-            self.observe(qd)?;
+            self.observe(q, qd)?;
         }
         self.levels.try_each(|_, l| l.evaluate_task(model, q, qd))?;
         self.law_from_inputs(q, qd, period)
     }
 
     /// One sample of the momentum observer, if any, on this step's `M`, `C`,
-    /// `g` (docs/observer.md): its estimate of the period that just ended,
-    /// beyond the dead band, becomes the external torque the booking is told, unless
+    /// `g`, `U` (docs/observer.md): its estimate of the period that just
+    /// ended, beyond the dead band and confirmed by the energy balance,
+    /// becomes the external torque the booking is told, unless
     /// [`Controller::step_with_external`] gave one. Restarts the observer
     /// when this step books nothing (the torque held before is unknown).
     /// Out of line: its `N`-vector temporaries stay off the stack of a step
     /// without an observer.
     #[inline(never)]
-    fn observe(&mut self, qd: &SVector<T, N>) -> Result<(), Error> {
+    fn observe(&mut self, q: &SVector<T, N>, qd: &SVector<T, N>) -> Result<(), Error> {
         let Some(o) = self.observer.as_mut() else {
             return Ok(());
         };
         if self.prev_q.is_none() {
             o.reset();
         }
-        o.observe(&self.dynamics, qd, &self.held)?;
+        o.observe(&self.dynamics, q, qd, &self.held)?;
         if self.external.is_none() {
-            self.external = Some(o.external_torque());
+            self.external = Some(*o.external_torque());
         }
         Ok(())
     }

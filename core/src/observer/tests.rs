@@ -263,6 +263,110 @@ proptest! {
         let mut open = MomentumObserver::<f64, 3>::new(f64::INFINITY, 0.0, 1e-3).unwrap();
         open.update(&body, &q, &v0, &held).unwrap();
         open.update(&body, &q, &(v0 + dqd), &held).unwrap();
-        prop_assert_eq!(open.external_torque(), *open.estimate());
+        prop_assert_eq!(open.external_torque(), open.estimate());
+    }
+}
+
+/// The energy balance on the planar arm (gravity, Coriolis) moving fast
+/// under a held damper and an external torque that changes every 30
+/// periods, integrated finely within each period: `W_bal` is the external
+/// torque's work `τ_extᵀ Δq` of each period (the plant's energy theorem,
+/// up to the integration), and what the observer passes on never claims
+/// more work than that. With a slow filter (`K_O = 20/s`) the lagging
+/// estimate claims more work than was done after every change, and that
+/// excess is taken back (`unconfirmed > 0`); where nothing is taken back
+/// the booked torque is the estimate beyond the dead band.
+#[test]
+fn the_balance_is_the_external_work_and_bounds_the_booked_work() {
+    let model = planar_arm::<f64>().unwrap();
+    let h = 1e-3;
+    let mut obs = MomentumObserver::<f64, 6>::new(20.0, 0.01, h).unwrap();
+    let mut q = planar_q0::<f64>();
+    let mut qd = V6::from([1.5, -2.0, 1.0, 2.5, -1.5, 2.0]);
+    let mut held = V6::zeros();
+    obs.update(&model, &q, &qd, &held).unwrap();
+    let (mut taken_back, mut worst_balance): (f64, f64) = (0.0, 0.0);
+    for k in 0..300 {
+        let ext = V6::from_fn(|j, _| if (k / 30 + j) % 2 == 0 { 1.5 } else { -1.0 });
+        let mut g = V6::zeros();
+        model.gravity(&q, &mut g).unwrap();
+        held = g - qd * 0.5;
+        let q0 = q;
+        for _ in 0..20 {
+            rk4_step(&mut q, &mut qd, h / 20.0, |_, q, qd| {
+                let mut a = V6::zeros();
+                model
+                    .forward_dynamics(q, qd, &held, &ext, &mut a)
+                    .map(|_| a)
+            })
+            .unwrap();
+        }
+        let r = *obs.update(&model, &q, &qd, &held).unwrap();
+        let dq = q - q0;
+        let work = ext.dot(&dq);
+        worst_balance = worst_balance.max((obs.balance() - work).abs());
+        let booked = obs.external_torque().dot(&dq);
+        assert!(
+            booked <= obs.balance() + 1e-12,
+            "period {k}: booked {booked} J, balance {} J",
+            obs.balance()
+        );
+        let band = r.map(|x| x.signum() * (x.abs() - 0.01).max(0.0));
+        if obs.unconfirmed() > 0.0 {
+            assert!((booked - obs.balance()).abs() <= 1e-12, "period {k}");
+            assert!((band.dot(&dq) - obs.balance() - obs.unconfirmed()).abs() <= 1e-12);
+        } else {
+            assert!((obs.external_torque() - band).norm() <= 1e-12 * (1.0 + r.norm()));
+        }
+        taken_back = taken_back.max(obs.unconfirmed());
+    }
+    assert!(
+        worst_balance <= 1e-9,
+        "W_bal against τ_extᵀΔq: {worst_balance} J"
+    );
+    assert!(
+        taken_back > 1e-4,
+        "the lag claimed at most {taken_back} J too much"
+    );
+}
+
+proptest! {
+    /// The confirmation moves the estimate along `M Δq` only, by what its
+    /// work exceeds the balance: afterwards its work is at most the
+    /// balance, and the share of the motion of every part of an
+    /// `M`-orthogonal split (`Q M⁻¹`-symmetric projectors `Q`, `I − Q`, as
+    /// the levels' `Q_i`) falls or stays: no level is told of more external
+    /// work than before.
+    #[test]
+    fn the_confirmation_only_takes_work_back(
+        a in prop::array::uniform9(-1.0f64..1.0),
+        jac in prop::array::uniform3(-1.0f64..1.0),
+        tau in prop::array::uniform3(-10.0f64..10.0),
+        dq in prop::array::uniform3(-0.01f64..0.01),
+        balance in -0.1f64..0.1,
+    ) {
+        let a = SMatrix::<f64, 3, 3>::from_row_slice(&a);
+        let mass = a * a.transpose() + SMatrix::identity() * 0.1;
+        let (tau, dq) = (V3::from(tau), V3::from(dq));
+        let (told, excess) = super::confirmed(tau, &dq, &mass, balance);
+        let claimed = tau.dot(&dq);
+        let scale = 1e-12 * (1.0 + claimed.abs() + balance.abs());
+        if claimed <= balance {
+            prop_assert_eq!(told, tau);
+            prop_assert_eq!(excess, 0.0);
+        } else {
+            prop_assert!((excess - (claimed - balance)).abs() <= scale);
+            prop_assert!((told.dot(&dq) - balance).abs() <= scale);
+        }
+        // Q = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹ J for a one-row J: M Q is symmetric.
+        let j = nalgebra::RowVector3::from(jac);
+        let minv = mass.try_inverse().unwrap();
+        let lambda = 1.0 / (j * minv * j.transpose())[(0, 0)];
+        let q_level = minv * j.transpose() * j * lambda;
+        for part in [q_level, SMatrix::identity() - q_level] {
+            let before = tau.dot(&(part * dq));
+            let after = told.dot(&(part * dq));
+            prop_assert!(after <= before + scale, "share {before} → {after}");
+        }
     }
 }

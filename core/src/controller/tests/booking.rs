@@ -1233,13 +1233,13 @@ fn a_controller_with_an_observer_books_its_estimate() {
             for k in 0..300 {
                 let a = *inside.step(&model, &q, &qd).expect("step");
                 own.update(&model, &q, &qd, &held).expect("update");
-                let estimate = own.external_torque();
+                let estimate = *own.external_torque();
                 let b = *outside
                     .step_with_external(&model, &q, &qd, &estimate)
                     .expect("step");
                 assert_eq!(a, b, "{kind:?}, K_O {gain}, step {k}");
                 assert_eq!(
-                    inside.observer().map(|o| o.external_torque()),
+                    inside.observer().map(|o| *o.external_torque()),
                     Some(estimate)
                 );
                 booked += a
