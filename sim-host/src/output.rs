@@ -123,6 +123,12 @@ pub struct Figures {
     /// Samples in which `step` held less than the whole `τ_μ`
     /// ([`Sample::decoupling_scale`] < 1), and the smallest share held.
     pub decoupling_limited: (u64, f64),
+    /// Sampled mode with a momentum observer: the external work the
+    /// robot's energy balance showed over the run, and what the observer's
+    /// estimate claimed beyond it and the booking was not told \[J\]
+    /// ([`Sample::external_balance`], [`Sample::external_unconfirmed`] of
+    /// the last sample; 0 without an observer).
+    pub external_balance: (f64, f64),
 }
 
 /// Online convergence time of one level (see [`Figures::convergence_time`]):
@@ -195,6 +201,7 @@ pub struct Accumulator {
     joint_range: Vec<[f64; 2]>,
     clamped: (u64, Option<f64>),
     decoupling_limited: (u64, f64),
+    external_balance: (f64, f64),
 }
 
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -243,6 +250,7 @@ impl Accumulator {
         self.max_global_debt = self.max_global_debt.max(x.global_debt);
         self.min_global = min_opt(self.min_global, x.global_tank);
         self.unpaid_booked_global = x.global_unpaid_total;
+        self.external_balance = (x.external_balance, x.external_unconfirmed);
         if x.clamped_joints > 0 {
             self.clamped = (self.clamped.0 + 1, self.clamped.1.or(Some(x.t)));
         }
@@ -303,6 +311,7 @@ impl Accumulator {
                 (0, _) => (0, 1.0),
                 limited => limited,
             },
+            external_balance: self.external_balance,
         }
     }
 }
@@ -343,6 +352,8 @@ impl Figures {
             "first_clamp_t": self.clamped.1,
             "decoupling_limited_samples": self.decoupling_limited.0,
             "min_decoupling_scale": self.decoupling_limited.1,
+            "external_balance_J": self.external_balance.0,
+            "external_unconfirmed_J": self.external_balance.1,
         })
     }
 }
@@ -429,6 +440,8 @@ pub fn csv_header(units: &Units, levels: usize, joints: usize, barrier: bool) ->
         "debt_global[J]",
         "decoupling_hold[J]",
         "decoupling_scale",
+        "external_balance[J]",
+        "external_unconfirmed[J]",
     ] {
         header.push(name.into());
     }
@@ -516,6 +529,10 @@ impl CsvStream {
         row.push(f(x.global_debt));
         row.push(f(x.decoupling_hold));
         row.push(f(x.decoupling_scale));
+        // An observer's energy balance and the work it took back, summed
+        // since the start (0 without an observer).
+        row.push(f(x.external_balance));
+        row.push(f(x.external_unconfirmed));
         if let Some((v, p)) = x.barrier {
             row.push(f(v));
             row.push(f(p));
@@ -701,6 +718,9 @@ mod tests {
                 s.iter().filter(|x| x.decoupling_scale < 1.0).count() as u64,
                 s.iter().map(|x| x.decoupling_scale).fold(1.0, f64::min),
             ),
+            external_balance: s
+                .last()
+                .map_or((0.0, 0.0), |x| (x.external_balance, x.external_unconfirmed)),
         };
         let last_seg = s.last().map_or(0, |x| x.segment);
         for i in 0..r {

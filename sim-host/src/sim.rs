@@ -198,6 +198,15 @@ pub struct Sample {
     /// the base `g + τ_μ + …` alone this cycle, which no storage books
     /// (`phic::controller::Diagnostics::clamped_joints`).
     pub clamped_joints: usize,
+    /// Sampled mode with a momentum observer: the external work the
+    /// robot's energy balance showed since the start, `Σ_k W_bal,k` \[J\]
+    /// (`phic::observer::MomentumObserver::balance`; 0 without an observer).
+    pub external_balance: f64,
+    /// Sampled mode with a momentum observer: the external work the
+    /// observer's estimate claimed beyond the balance since the start,
+    /// `Σ_k e_k` \[J\], which the booking was not told
+    /// (`phic::observer::MomentumObserver::unconfirmed`; 0 without).
+    pub external_unconfirmed: f64,
     /// Configuration.
     pub q: Vec<f64>,
     /// Velocity.
@@ -279,6 +288,8 @@ impl Sample {
             barrier_unpaid: d.barrier.map_or(0.0, |b| b.unpaid),
             barrier_reserve: d.barrier.map_or(0.0, |b| b.reserve),
             clamped_joints: d.clamped_joints,
+            external_balance: 0.0,
+            external_unconfirmed: 0.0,
             q: q.to_vec(),
             qd: qd.to_vec(),
             tau: tau.to_vec(),
@@ -287,18 +298,21 @@ impl Sample {
 }
 
 /// The sampled loop's running sums since the start: per level its unpaid
-/// debits and the external work on it, and the global tank's unpaid debits.
+/// debits and the external work on it, the global tank's unpaid debits,
+/// and an observer's energy balance and unconfirmed work.
 #[derive(Default)]
 struct RunningTotals {
     levels: Vec<f64>,
     external: Vec<f64>,
     global: f64,
+    balance: f64,
+    unconfirmed: f64,
 }
 
 impl RunningTotals {
-    /// Adds this cycle's unpaid debits and external work and writes the
-    /// totals into `x`.
-    fn add(&mut self, x: &mut Sample) {
+    /// Adds this cycle's unpaid debits, external work and (with an
+    /// observer) its `(W_bal, e)`, and writes the totals into `x`.
+    fn add(&mut self, x: &mut Sample, observed: Option<(f64, f64)>) {
         self.levels.resize(x.levels.len(), 0.0);
         self.external.resize(x.levels.len(), 0.0);
         for ((total, ext), l) in self
@@ -314,6 +328,12 @@ impl RunningTotals {
         }
         self.global += x.global_unpaid;
         x.global_unpaid_total = self.global;
+        if let Some((balance, unconfirmed)) = observed {
+            self.balance += balance;
+            self.unconfirmed += unconfirmed;
+        }
+        x.external_balance = self.balance;
+        x.external_unconfirmed = self.unconfirmed;
     }
 }
 
@@ -1070,7 +1090,8 @@ where
             qd.as_slice(),
             o.torque.as_slice(),
         );
-        totals.add(&mut sample);
+        let observed = ctl.observer().map(|o| (o.balance(), o.unconfirmed()));
+        totals.add(&mut sample, observed);
         samples.push(sample)?;
         // Torque held over the period, in the plant's convention.
         let held = match opts.gravity {

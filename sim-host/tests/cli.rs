@@ -462,6 +462,19 @@ fn a_sampled_run_names_what_the_booking_is_told() {
             .as_str()
             .expect("external_torque");
         assert!(told.contains(says), "{sets:?}: {told}");
+        // The observer's energy balance and what it took back: columns of
+        // the CSV and figures of the summary (0 without an observer).
+        let csv = std::fs::read_to_string(dir.join("local.csv")).expect("csv");
+        let header = csv.lines().next().expect("header");
+        assert!(
+            header.contains("external_balance[J]") && header.contains("external_unconfirmed[J]"),
+            "{header}"
+        );
+        let local = &summary["controllers"]["local"];
+        assert!(
+            local["external_balance_J"].is_f64() && local["external_unconfirmed_J"].is_f64(),
+            "{local}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
     let out = bin()

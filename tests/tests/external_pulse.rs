@@ -208,3 +208,60 @@ fn the_sampled_plant_applies_a_pulse_as_its_work_says() {
         "the plant's external work differs by {worst} J"
     );
 }
+
+/// What the simulator reports of an observer's energy balance
+/// (`Sample::external_balance`, `external_unconfirmed`; CSV columns of the
+/// same names, summary `external_balance_J`, `external_unconfirmed_J`): on
+/// the pulse case of
+/// [`sampled_a_momentum_observer_stands_in_for_torque_sensing`] with a slow
+/// observer (`K_O` = 20/s, no dead band) the balance summed over the run
+/// is the pulse's true work, in every period the booking was told no more
+/// than the balance showed, and the estimate's lag claimed work the
+/// balance took back.
+#[test]
+fn the_simulator_reports_the_observers_balance() {
+    let mut c = phic_sim::campaign::planar_case(100_326, 3.0).expect("case");
+    phic_sim::campaign::set_fade(&mut c.scenario, Some([1e-2, 5e-2]));
+    c.scenario.mode = phic_sim::scenario::Mode::Sampled;
+    c.scenario.gravity = phic_sim::scenario::Gravity::Sampled;
+    c.scenario.external_torque_known = false;
+    c.scenario.observer_gain = Some(20.0);
+    c.scenario.observer_threshold = 0.0;
+    c.scenario.validate().expect("valid");
+    let mut s = Vec::new();
+    run::run_streaming(
+        &c.scenario,
+        c.kind,
+        false,
+        &mut |x: &phic_sim::sim::Sample| {
+            s.push(x.clone());
+            Ok(())
+        },
+    )
+    .expect("run");
+    let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
+    let last = s.last().expect("samples");
+    let true_work = work.last().copied().unwrap_or(0.0);
+    println!(
+        "balance {:.6e} J, pulse {true_work:.6e} J, booked {:.6e} J, taken back {:.3e} J",
+        last.external_balance,
+        last.external_work(),
+        last.external_unconfirmed
+    );
+    assert!(true_work.abs() > 1e-2, "the pulse did {true_work} J");
+    assert!((last.external_balance - true_work).abs() <= 1e-6);
+    for w in s.windows(2) {
+        let booked = w[1].external_work() - w[0].external_work();
+        let balance = w[1].external_balance - w[0].external_balance;
+        assert!(
+            booked <= balance + 1e-12,
+            "t {}: booked {booked}, balance {balance}",
+            w[1].t
+        );
+    }
+    assert!(
+        last.external_unconfirmed > 1e-3,
+        "taken back {}",
+        last.external_unconfirmed
+    );
+}
