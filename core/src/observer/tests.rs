@@ -370,3 +370,55 @@ proptest! {
         }
     }
 }
+
+/// In `f32`, as a firmware runs it, the balance is a difference of energies
+/// of the size of `|U|`: the planar arm of
+/// [`the_balance_is_the_external_work_and_bounds_the_booked_work`], the
+/// plant in `f64`, the observer fed the `f32` samples. Per period `W_bal`
+/// is the external torque's work to within `8 ε₃₂ (|U| + T)` (measured:
+/// 1.4e-5 J, 2.5 ε₃₂ (|U| + T) with `|U| + T` ≈ 48 J), and what it takes
+/// back of the unfiltered estimate stays of that size (measured 1.2e-5 J
+/// in a period, against the external torque's ≈ 3e-3 J).
+#[test]
+fn in_f32_the_balance_is_good_to_the_rounding_of_the_energy() {
+    let model = planar_arm::<f64>().unwrap();
+    let model32 = planar_arm::<f32>().unwrap();
+    let h = 1e-3;
+    let mut obs = MomentumObserver::<f32, 6>::new(f32::INFINITY, 0.0, h as f32).unwrap();
+    let mut q = planar_q0::<f64>();
+    let mut qd = V6::from([1.5, -2.0, 1.0, 2.5, -1.5, 2.0]);
+    let to32 = |v: &V6| SVector::<f32, 6>::from_fn(|i, _| v[i] as f32);
+    let mut held32 = SVector::<f32, 6>::zeros();
+    obs.update(&model32, &to32(&q), &to32(&qd), &held32)
+        .unwrap();
+    let (mut worst, mut taken, mut scale): (f64, f64, f64) = (0.0, 0.0, 0.0);
+    for k in 0..300 {
+        let ext = V6::from_fn(|j, _| if (k / 30 + j) % 2 == 0 { 1.5 } else { -1.0 });
+        let mut g = V6::zeros();
+        model.gravity(&q, &mut g).unwrap();
+        held32 = to32(&(g - qd * 0.5));
+        let held = V6::from_fn(|i, _| f64::from(held32[i]));
+        let q0 = q;
+        for _ in 0..20 {
+            rk4_step(&mut q, &mut qd, h / 20.0, |_, q, qd| {
+                let mut a = V6::zeros();
+                model
+                    .forward_dynamics(q, qd, &held, &ext, &mut a)
+                    .map(|_| a)
+            })
+            .unwrap();
+        }
+        obs.update(&model32, &to32(&q), &to32(&qd), &held32)
+            .unwrap();
+        let work = ext.dot(&(q - q0));
+        worst = worst.max((f64::from(obs.balance()) - work).abs());
+        taken = taken.max(f64::from(obs.unconfirmed()));
+        let mut d = crate::model::Dynamics::default();
+        model.dynamics(&q, &qd, &mut d).unwrap();
+        scale = scale.max(d.potential.abs() + 0.5 * qd.dot(&(d.mass * qd)));
+    }
+    let bound = 8.0 * f64::from(f32::EPSILON) * scale;
+    std::println!("f32: W_bal off by at most {worst:.3e} J, taken back {taken:.3e} J, ε₃₂(|U| + T) = {:.3e} J", f64::from(f32::EPSILON) * scale);
+    assert!(worst <= bound, "W_bal off by {worst} J, bound {bound} J");
+    assert!(taken <= bound, "taken back {taken} J, bound {bound} J");
+}
