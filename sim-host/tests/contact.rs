@@ -181,6 +181,47 @@ fn tank_controllers_are_passive_at_the_contact_port_and_classical_is_not() {
 }
 
 #[test]
+fn the_observers_energy_balance_follows_the_environments_work() {
+    // Property: a firmware without torque sensing whose momentum observer
+    // is confirmed by the energy balance of phic's model (docs/observer.md
+    // §1) sees in that balance the environment's work in MuJoCo, up to
+    // MuJoCo's own energy error: `|Σ W_bal − W_env| ≤ 1.1 max |H − H(0) −
+    // W_motor − W_env| + 1e-6 J` in every scenario (measured: equal to the
+    // engine's error to 3 digits, 1.5e-3 J on panda-elbow, 0.17 J on
+    // panda-impact). A balance with a wrong sign, a missing potential or a
+    // torque other than the one held would stray by the environment's work
+    // itself (0.06–5 J).
+    let observed = [
+        "external_torque_known=false".to_string(),
+        "observer_gain=100".to_string(),
+    ];
+    for cs in SCENARIOS.iter() {
+        let r = run_with(cs, Kind::LocalTanks, 4, None, &observed);
+        let f = r.figures();
+        eprintln!(
+            "{:<15} W_env {:+.3e} J: balance off by {:.3e} J, engine {:.3e} J, taken back {:.3e} J",
+            cs.name,
+            f.final_env_work,
+            f.max_observer_balance_error,
+            f.max_balance_error,
+            f.observer_unconfirmed
+        );
+        assert!(
+            f.final_env_work.abs() > 1e-2,
+            "{}: nothing to observe",
+            cs.name
+        );
+        assert!(
+            f.max_observer_balance_error <= 1.1 * f.max_balance_error + 1e-6,
+            "{}: the balance strays by {} J, the engine's error is {} J",
+            cs.name,
+            f.max_observer_balance_error,
+            f.max_balance_error
+        );
+    }
+}
+
+#[test]
 fn no_contact_scenario_makes_a_tank_controller_unstable() {
     // Property: in every scenario the tank controllers' runs stay finite,
     // never need the fallback torque, keep the kinetic energy below the

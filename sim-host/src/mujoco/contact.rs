@@ -287,6 +287,12 @@ pub struct ContactSample {
     pub mechanical: f64,
     /// `H(t) − H(0) − W_motor(t) − W_env(t)` (J).
     pub balance_error: f64,
+    /// With a momentum observer: the external work its energy balance (of
+    /// phic's model) showed so far, `Σ_k W_bal,k` (J; 0 without).
+    pub observer_balance: f64,
+    /// With a momentum observer: what its estimate claimed beyond the
+    /// balance so far, `Σ_k e_k` (J; 0 without).
+    pub observer_unconfirmed: f64,
     /// Sum of contact normal forces (N).
     pub contact_force: f64,
     /// Number of contacts.
@@ -345,6 +351,12 @@ pub struct ContactFigures {
     pub final_env_work: f64,
     /// Largest `|balance error|` (J).
     pub max_balance_error: f64,
+    /// With a momentum observer: the largest `|Σ W_bal − W_env|`, how far
+    /// the energy balance of phic's model strays from the environment's
+    /// work in MuJoCo (J; 0 without an observer).
+    pub max_observer_balance_error: f64,
+    /// With a momentum observer: the final `Σ e` (J; 0 without).
+    pub observer_unconfirmed: f64,
     /// Cycles in which the controller failed.
     pub fallback_cycles: usize,
     /// Finite throughout.
@@ -375,6 +387,13 @@ impl ContactRun {
             max_contact_force: fold(&|x| x.contact_force),
             final_env_work: s.last().map_or(f64::NAN, |x| x.work.env()),
             max_balance_error: fold(&|x| x.balance_error.abs()),
+            max_observer_balance_error: match self.external_torque {
+                ExternalTorque::Observed { .. } => {
+                    fold(&|x| (x.observer_balance - x.work.env()).abs())
+                }
+                _ => 0.0,
+            },
+            observer_unconfirmed: s.last().map_or(0.0, |x| x.observer_unconfirmed),
             fallback_cycles: s.iter().filter(|x| x.fallback).count(),
             finite: s.iter().all(|x| {
                 x.storage.is_finite()
@@ -398,6 +417,8 @@ impl ContactFigures {
             "max_contact_force_N": self.max_contact_force,
             "final_environment_work_J": self.final_env_work,
             "max_engine_balance_error_J": self.max_balance_error,
+            "max_observer_balance_error_J": self.max_observer_balance_error,
+            "observer_unconfirmed_J": self.observer_unconfirmed,
             "fallback_cycles": self.fallback_cycles,
             "finite": self.finite,
         })
@@ -567,6 +588,7 @@ where
             .map_err(|e| anyhow!("observer_gain: {e}"))?;
     }
     let (mut s0, mut h0) = (f64::NAN, f64::NAN);
+    let (mut balance, mut unconfirmed) = (0.0, 0.0);
     for k in 0..=steps {
         let t = k as f64 * h;
         let applied = events.apply(t, h, &mut engine)?;
@@ -582,6 +604,10 @@ where
             Err(_) => (ctl.fallback_torque(&qd, 1.0), true),
         };
         let d = ctl.output().diagnostics;
+        if let (Some(o), false) = (ctl.observer(), fallback) {
+            balance += o.balance();
+            unconfirmed += o.unconfirmed();
+        }
         let (u, kin) = engine.mechanical_energy();
         if k == 0 {
             s0 = d.storage;
@@ -612,6 +638,8 @@ where
             generated: d.storage - s0 - work.env(),
             mechanical: u + kin,
             balance_error: (u + kin) - h0 - work.motor - work.env(),
+            observer_balance: balance,
+            observer_unconfirmed: unconfirmed,
             contact_force: cf,
             contacts: nc,
             applied_force: applied,
@@ -726,6 +754,8 @@ pub fn csv_header(levels: usize, joints: usize) -> Vec<String> {
         "generated[J]",
         "H_mujoco[J]",
         "balance_error[J]",
+        "W_bal[J]",
+        "unconfirmed[J]",
         "F_contact[N]",
         "contacts[-]",
         "F_applied[N]",
@@ -781,6 +811,8 @@ pub fn write_csv(path: &Path, run: &ContactRun, every: usize) -> Result<()> {
             num(x.generated),
             num(x.mechanical),
             num(x.balance_error),
+            num(x.observer_balance),
+            num(x.observer_unconfirmed),
             num(x.contact_force),
             x.contacts.to_string(),
             num(x.applied_force),
