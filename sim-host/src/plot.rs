@@ -176,8 +176,11 @@ fn combine(a: &mut Sample, b: &Sample, f: fn(f64, f64) -> f64) {
         l.port_power = f(l.port_power, m.port_power);
         l.conditioning = opt(l.conditioning, m.conditioning);
         l.unpaid_total = f(l.unpaid_total, m.unpaid_total);
+        l.external_work = f(l.external_work, m.external_work);
     }
     a.global_unpaid_total = f(a.global_unpaid_total, b.global_unpaid_total);
+    a.external_balance = f(a.external_balance, b.external_balance);
+    a.external_unconfirmed = f(a.external_unconfirmed, b.external_unconfirmed);
     a.barrier = match (a.barrier, b.barrier) {
         (Some((v, p)), Some((w, r))) => Some((f(v, w), f(p, r))),
         (x, y) => x.or(y),
@@ -561,6 +564,14 @@ pub fn plots(sc: &Scenario, runs: &[PlotRun], dir: &Path) -> Result<Vec<String>>
     }
     if sc.joint_limits.is_some() {
         barrier(sc.mode, runs, dir, &mut files)?;
+    }
+    if sc.mode == Mode::Sampled
+        && matches!(
+            sc.external_torque(),
+            crate::scenario::ExternalTorque::Observed { .. }
+        )
+    {
+        external(runs, dir, &mut files)?;
     }
     Ok(files)
 }
@@ -1034,6 +1045,58 @@ fn unpaid(mode: Mode, runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> 
                         points: series(&run.samples, |s| s.global_debt),
                     });
                 }
+                panel(a, &label(run), "[J]", &lines, &[], &marks)?;
+            }
+        }
+    );
+    Ok(())
+}
+
+/// A momentum observer's booking (docs/observer.md §1), one panel per tank
+/// controller, summed since the start: the external work the booking was
+/// told ([`Sample::external_work`]), the external work the robot's energy
+/// balance showed ([`Sample::external_balance`]) and what the estimate
+/// claimed beyond the balance and the booking was not told
+/// ([`Sample::external_unconfirmed`]). The booked line never lies above
+/// the balance: no period books more than the balance showed.
+fn external(runs: &[PlotRun], dir: &Path, files: &mut Vec<String>) -> Result<()> {
+    let tanked: Vec<&PlotRun> = runs.iter().filter(|r| r.kind != Kind::Classical).collect();
+    if tanked.is_empty() {
+        return Ok(());
+    }
+    let n = tanked.len();
+    let marks = runs
+        .first()
+        .map(|r| r.step_times.clone())
+        .unwrap_or_default();
+    both!(
+        dir,
+        "fig_external",
+        (1000, 260 * n as u32 + 40),
+        files,
+        |root| {
+            let area = title_area(
+                &root,
+                "Observer: external work booked, energy balance, taken back, since the start (grey: steps)",
+            )?;
+            for (a, run) in area.split_evenly((n, 1)).iter().zip(&tanked) {
+                let lines = vec![
+                    Line {
+                        name: "booked (observer, confirmed)".into(),
+                        color: color(0),
+                        points: series(&run.samples, Sample::external_work),
+                    },
+                    Line {
+                        name: "energy balance W_bal".into(),
+                        color: color(1),
+                        points: series(&run.samples, |s| s.external_balance),
+                    },
+                    Line {
+                        name: "taken back".into(),
+                        color: color(2),
+                        points: series(&run.samples, |s| s.external_unconfirmed),
+                    },
+                ];
                 panel(a, &label(run), "[J]", &lines, &[], &marks)?;
             }
         }

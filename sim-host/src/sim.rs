@@ -1059,6 +1059,16 @@ where
     let mut totals = RunningTotals::default();
     let exact = opts.gravity == Gravity::Exact;
     if let ExternalTorque::Observed { gain, threshold } = opts.external_torque {
+        // The observer watches a robot with gravity whose firmware holds
+        // g(q_k) (docs/observer.md): the exact compensation inside the plant
+        // would be an external torque to it, of order h.
+        if exact {
+            return Err(anyhow!(
+                "observer_gain = {gain}: the observer watches a plant with gravity whose held \
+                 torque contains g(q_k), as on a robot; set gravity = \"sampled\" (the exact \
+                 compensation inside the plant would show to it as an external torque)"
+            ));
+        }
         let observer = phic::observer::MomentumObserver::<f64, N>::new(gain, threshold, h)
             .map_err(|e| anyhow!("observer: {e}"))?;
         ctl.set_observer(Some(observer))

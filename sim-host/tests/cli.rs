@@ -431,7 +431,11 @@ fn a_sampled_run_names_what_the_booking_is_told() {
     let cases: [(&[&str], &str); 3] = [
         (&[], "torque sensing"),
         (
-            &["external_torque_known=false", "observer_gain=100"],
+            &[
+                "external_torque_known=false",
+                "observer_gain=100",
+                "gravity=\"sampled\"",
+            ],
             "K_O = 100 1/s, dead band 0.01 N·m",
         ),
         (
@@ -485,6 +489,27 @@ fn a_sampled_run_names_what_the_booking_is_told() {
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("external_torque_known = false"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The observer watches a plant with gravity whose held torque contains
+    // g(q_k); beside the exact compensation inside the plant (the default
+    // `gravity = "exact"`), which it would see as an external torque, it is
+    // refused, naming the fix.
+    let out = bin()
+        .args(["run", "planar", "--controller", "local", "--no-plots"])
+        .args(["--set", "mode=\"sampled\"", "--duration", "0.02"])
+        .args([
+            "--set",
+            "external_torque_known=false",
+            "--set",
+            "observer_gain=100",
+        ])
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("gravity = \"sampled\""),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
@@ -656,6 +681,43 @@ fn compare_panda_writes_csv_json_and_the_figures() {
     // Continuous mode books nothing: no figure of unpaid debits.
     assert!(!dir.join("fig_unpaid.png").exists());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_observed_run_plots_what_the_observer_booked() {
+    // Property: a sampled run whose firmware books a momentum observer's
+    // estimate draws what it booked against the energy balance and what the
+    // balance took back (`fig_external`); a run told the torque does not.
+    for (observed, sets) in [
+        (
+            true,
+            &[
+                "external_torque_known=false",
+                "observer_gain=100",
+                "gravity=\"sampled\"",
+            ][..],
+        ),
+        (false, &[][..]),
+    ] {
+        let dir = temp("external");
+        let mut cmd = bin();
+        cmd.args(["run", "planar", "--controller", "local"])
+            .args(["--set", "mode=\"sampled\"", "--duration", "0.05"])
+            .args(["--out", dir.to_str().expect("dir")]);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let out = cmd.output().expect("run");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for f in ["fig_external.png", "fig_external.svg"] {
+            assert_eq!(dir.join(f).exists(), observed, "{f} with {sets:?}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
 
 #[test]
