@@ -133,10 +133,8 @@ fn sampled_a_momentum_observer_stands_in_for_torque_sensing() {
     }
 }
 
-/// Runs a campaign case and returns the largest rise of its total storage
-/// net of the debts and of the pulses' true work (judged across the
-/// pulses, by segment) \[J\], and that work \[J\].
-fn rise_net_of_pulses(c: &phic_sim::campaign::Case) -> (f64, f64) {
+/// Runs a campaign case and returns its samples, one per control period.
+fn samples(c: &phic_sim::campaign::Case) -> Vec<phic_sim::sim::Sample> {
     let mut s = Vec::new();
     run::run_streaming(
         &c.scenario,
@@ -148,6 +146,14 @@ fn rise_net_of_pulses(c: &phic_sim::campaign::Case) -> (f64, f64) {
         },
     )
     .expect("run");
+    s
+}
+
+/// Runs a campaign case and returns the largest rise of its total storage
+/// net of the debts and of the pulses' true work (judged across the
+/// pulses, by segment) \[J\], and that work \[J\].
+fn rise_net_of_pulses(c: &phic_sim::campaign::Case) -> (f64, f64) {
+    let s = samples(c);
     let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
     let rise = max_rise(
         s.iter()
@@ -175,17 +181,7 @@ fn the_sampled_plant_applies_a_pulse_as_its_work_says() {
     c.scenario.gravity = phic_sim::scenario::Gravity::Sampled;
     c.scenario.validate().expect("valid");
     assert_eq!(c.scenario.pulses.len(), 1);
-    let mut s = Vec::new();
-    run::run_streaming(
-        &c.scenario,
-        c.kind,
-        false,
-        &mut |x: &phic_sim::sim::Sample| {
-            s.push(x.clone());
-            Ok(())
-        },
-    )
-    .expect("run");
+    let s = samples(&c);
     let model = phic::model::planar_arm::<f64>().expect("model");
     let energy = |x: &phic_sim::sim::Sample| {
         let q = nalgebra::SVector::<f64, 6>::from_column_slice(&x.q);
@@ -228,17 +224,7 @@ fn the_simulator_reports_the_observers_balance() {
     c.scenario.observer_gain = Some(20.0);
     c.scenario.observer_threshold = 0.0;
     c.scenario.validate().expect("valid");
-    let mut s = Vec::new();
-    run::run_streaming(
-        &c.scenario,
-        c.kind,
-        false,
-        &mut |x: &phic_sim::sim::Sample| {
-            s.push(x.clone());
-            Ok(())
-        },
-    )
-    .expect("run");
+    let s = samples(&c);
     let work = phic_sim::campaign::pulse_work(&s, &c.scenario.pulses);
     let last = s.last().expect("samples");
     let true_work = work.last().copied().unwrap_or(0.0);
