@@ -8,6 +8,31 @@ fn bin() -> Command {
     Command::new(std::env::var("PHIC_SIM_BIN").unwrap_or(env!("CARGO_BIN_EXE_phic-sim").into()))
 }
 
+/// Runs `run planar --controller local` sampled for `duration` s with the
+/// overrides `sets` (and `--no-plots` unless `plots`) into a fresh
+/// directory named after `tag`, asserts that it succeeded, and returns the
+/// directory.
+fn sampled_planar_run(tag: &str, sets: &[&str], duration: &str, plots: bool) -> std::path::PathBuf {
+    let dir = temp(tag);
+    let mut cmd = bin();
+    cmd.args(["run", "planar", "--controller", "local"])
+        .args(["--set", "mode=\"sampled\"", "--duration", duration])
+        .args(["--out", dir.to_str().expect("dir")]);
+    if !plots {
+        cmd.arg("--no-plots");
+    }
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let out = cmd.output().expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir
+}
+
 /// A fresh temporary directory path (not created).
 fn temp(name: &str) -> std::path::PathBuf {
     static COUNT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
@@ -444,20 +469,7 @@ fn a_sampled_run_names_what_the_booking_is_told() {
         ),
     ];
     for (sets, says) in cases {
-        let dir = temp("told");
-        let mut cmd = bin();
-        cmd.args(["run", "planar", "--controller", "local", "--no-plots"])
-            .args(["--set", "mode=\"sampled\"", "--duration", "0.02"])
-            .args(["--out", dir.to_str().expect("dir")]);
-        for s in sets {
-            cmd.args(["--set", s]);
-        }
-        let out = cmd.output().expect("run");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let dir = sampled_planar_run("told", sets, "0.02", false);
         let summary: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(dir.join("summary.json")).expect("summary"),
         )
@@ -699,20 +711,7 @@ fn an_observed_run_plots_what_the_observer_booked() {
         ),
         (false, &[][..]),
     ] {
-        let dir = temp("external");
-        let mut cmd = bin();
-        cmd.args(["run", "planar", "--controller", "local"])
-            .args(["--set", "mode=\"sampled\"", "--duration", "0.05"])
-            .args(["--out", dir.to_str().expect("dir")]);
-        for s in sets {
-            cmd.args(["--set", s]);
-        }
-        let out = cmd.output().expect("run");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let dir = sampled_planar_run("external", sets, "0.05", true);
         for f in ["fig_external.png", "fig_external.svg"] {
             assert_eq!(dir.join(f).exists(), observed, "{f} with {sets:?}");
         }
