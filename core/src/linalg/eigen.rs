@@ -19,7 +19,7 @@ pub const QL_MAX_ITERATIONS: usize = 30;
 /// The loops run over whole fixed-length columns (`v` is zero where a
 /// column lies outside the trailing block; row `k`, the only one that picks
 /// up anything outside it, is overwritten at the end of the step).
-fn tridiagonalize<T: Real, const M: usize>(
+pub(super) fn tridiagonalize<T: Real, const M: usize>(
     a: &SMatrix<T, M, M>,
     vectors: bool,
 ) -> (SVector<T, M>, SVector<T, M>, SMatrix<T, M, M>) {
@@ -219,33 +219,53 @@ pub fn symmetric_eigenvalues<T: Real, const M: usize>(
     ok.then_some(d)
 }
 
-/// Laguerre steps of [`min_eigenvalue`] at most (the loop stops earlier,
-/// once a step is below `ε` times the Gershgorin width). Measured on 2 000
-/// random symmetric and 2 000 nearly singular SPD matrices per size
-/// (`M` = 3, 12, 17): median 4–8 steps, at most 12; a double eigenvalue
-/// converges linearly, by a factor of about 0.3 per step for `M = 12`.
+/// Laguerre steps of [`min_eigenvalue`] at most, counting every evaluation
+/// of the pivots (the loop stops earlier, once a step is below `ε` times
+/// the Gershgorin width). Measured on 2 000 random SPD and 2 000 nearly
+/// singular ones per size (`M` = 3, 12, 17): median 2 steps, at most 10
+/// (7–8 and 12 with plain steps from the Gershgorin bound alone); a double
+/// eigenvalue 9 and a triple one 8 for `M = 12`, where plain steps approach
+/// it linearly and reach the cap.
 pub const LAGUERRE_MAX_STEPS: usize = 32;
 
 /// Smallest eigenvalue of a symmetric matrix (only the upper triangle is
 /// read): Householder reduction to tridiagonal `T = (d, e)`, then Laguerre's
-/// method on the characteristic polynomial `f(x) = det(T − x I)` from the
-/// Gershgorin lower bound `x₀ = minᵢ (dᵢ − |eᵢ₋₁| − |eᵢ|)`:
+/// method on the characteristic polynomial `f(x) = det(T − x I)`,
 ///
 /// ```text
 /// G = Σⱼ 1/(λⱼ − x) = −f′/f,   H = Σⱼ 1/(λⱼ − x)² = G² − f″/f,
-/// x ← x + M / (G + √((M − 1)(M H − G²))),
+/// x ← x + M / (G + √((M/r − 1)(M H − G²))),
 /// ```
 ///
 /// with `f′/f` and `f″/f` from the pivots of `T − x I = L D Lᵀ`,
 /// `q₀ = d₀ − x`, `qᵢ = dᵢ − x − eᵢ₋₁² / qᵢ₋₁` (`f = Πᵢ qᵢ`) and their
-/// derivatives. All roots of `f` are real, so from the left of them the
-/// iterates rise monotonically to `λ_min` (cubically for a simple one): the
-/// result is a lower bound up to rounding, which keeps the singularity test
-/// that uses it conservative. It stops when a step is below `ε (hi − lo)`,
-/// when a pivot is not positive (`x` has reached `λ_min` within rounding),
-/// or after [`LAGUERRE_MAX_STEPS`] steps of `O(M)`; the accuracy is that of
-/// a backward-stable solver, a few `ε ‖A‖`, for a fraction of the cost of
-/// the full spectrum. `None` if `a` is not finite.
+/// derivatives (one division per entry); a 2 × 2 matrix in closed form.
+/// It starts from `x₀ = 0` where
+/// that is a lower bound (every pivot of `T` positive: a positive definite
+/// matrix, as the hierarchy's are), else from the Gershgorin bound
+/// `minᵢ (dᵢ − |eᵢ₋₁| − |eᵢ|)`.
+///
+/// All roots of `f` are real, so from the left of them the plain step
+/// (`r = 1`) never passes `λ_min` and the iterates rise monotonically to it
+/// (cubically for a simple root): the result is a lower bound up to
+/// rounding, which keeps the singularity test that uses it conservative.
+/// Near a double eigenvalue, or a pair closer together than their distance
+/// from `x` (the two hands of a robot in a symmetric posture), the plain
+/// step goes only a fixed fraction of the way (≈ 0.7 for `M = 12`). So each
+/// step tries the step for the multiplicity `r = ⌊G²/H⌋` (`G²/H = r` at
+/// `r` equal roots and none other), which lands on such a cluster, and
+/// keeps it only if every pivot at the new point is positive (Sturm: no
+/// eigenvalue below it). Otherwise it tries once a point `8 ε (hi − lo)`
+/// short of it, where `G²/H` was within 0.05 of `r` (a true cluster,
+/// passed by rounding), and then goes to the plain step's point, with `r`
+/// halved for the next trial.
+///
+/// It stops when a plain step is below `ε (hi − lo)` or moves `x` no more,
+/// when a pivot is not positive after a plain step (`x` has reached
+/// `λ_min` within rounding), or after [`LAGUERRE_MAX_STEPS`] evaluations of
+/// `O(M)`; the accuracy is that of a backward-stable solver, a few
+/// `ε ‖A‖`, for a fraction of the cost of the full spectrum. `None` if `a`
+/// is not finite.
 pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T> {
     if M == 1 {
         return a.get((0, 0)).copied().filter(|v| v.is_finite());
@@ -253,8 +273,40 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
     if !finite(a) {
         return None;
     }
+    if let (2, Some(p), Some(b), Some(c)) = (M, a.get((0, 0)), a.get((0, 1)), a.get((1, 1))) {
+        // Closed form: λ = m ∓ √(δ² + b²) (m, δ the mean and half the
+        // difference of the diagonal); a positive smaller one as
+        // det / λ_max, which does not cancel as m − √(δ² + b²) does.
+        let two = T::one() + T::one();
+        let (m, delta) = ((*p + *c) / two, (*p - *c) / two);
+        let radius = (delta * delta + *b * *b).sqrt();
+        let direct = m - radius;
+        let min = if direct > T::zero() {
+            (*p * *c - *b * *b) / (m + radius)
+        } else {
+            direct
+        };
+        return min.is_finite().then_some(min);
+    }
     let (d, e, _) = tridiagonalize(a, false);
-    let (d, e) = (d.as_slice(), e.as_slice());
+    Some(laguerre_min(d.as_slice(), e.as_slice())?.0)
+}
+
+/// A cluster step of [`laguerre_min`] on trial.
+#[derive(Copy, Clone)]
+struct Trial<T> {
+    /// The plain step's point, a lower bound to go back to.
+    plain: T,
+    /// The multiplicity tried.
+    multiplicity: T,
+    /// Whether a point just short of the cluster step is still to try.
+    short: bool,
+}
+
+/// The iteration of [`min_eigenvalue`] on the tridiagonal `(d, e)`: the
+/// smallest eigenvalue and the number of evaluations of the pivots. `None`
+/// if the Gershgorin width is not finite.
+pub(crate) fn laguerre_min<T: Real>(d: &[T], e: &[T]) -> Option<(T, usize)> {
     // Gershgorin bounds of the tridiagonal: |e_{i−1}| + |e_i| around d_i.
     let mut lo = T::max_value()?;
     let mut hi = -lo;
@@ -270,40 +322,95 @@ pub fn min_eigenvalue<T: Real, const M: usize>(a: &SMatrix<T, M, M>) -> Option<T
         return None;
     }
     let tol = T::default_epsilon() * width;
+    let short = tol * nalgebra::convert::<f64, T>(8.0);
     let (one, two) = (T::one(), T::one() + T::one());
-    let n = nalgebra::convert::<f64, T>(M as f64);
-    let mut x = lo;
-    for _ in 0..LAGUERRE_MAX_STEPS {
-        // G and H at x from the pivots qᵢ and their derivatives q′ᵢ, q″ᵢ:
-        // f′/f = Σ q′ᵢ/qᵢ, (f′/f)′ = Σ (q″ᵢ/qᵢ − (q′ᵢ/qᵢ)²).
-        let (mut g, mut h) = (T::zero(), T::zero());
-        let (mut q, mut dq, mut ddq) = (one, T::zero(), T::zero());
-        let mut e_prev = T::zero();
-        for (di, ei) in d.iter().zip(e) {
-            let r = one / q;
-            let e2r2 = e_prev * e_prev * r * r;
-            let next_dq = -one + e2r2 * dq;
-            ddq = e2r2 * (ddq - two * dq * dq * r);
-            q = *di - x - e_prev * e_prev * r;
-            dq = next_dq;
-            if q <= T::zero() || !q.is_finite() {
+    let n = nalgebra::convert::<f64, T>(d.len() as f64);
+    let mut x = if T::zero() > lo && laguerre_terms(d, e, T::zero()).is_some() {
+        T::zero()
+    } else {
+        lo
+    };
+    let mut trial: Option<Trial<T>> = None;
+    // The largest multiplicity the next cluster step may try.
+    let mut most = n;
+    for steps in 0..LAGUERRE_MAX_STEPS {
+        let Some((g, h)) = laguerre_terms(d, e, x) else {
+            // An eigenvalue at or below x.
+            match trial.take() {
                 // x is at λ_min within rounding (or past it by rounding).
-                return Some(x);
+                None => return Some((x, steps)),
+                Some(t) if t.short && x - short > t.plain => {
+                    x -= short;
+                    trial = Some(Trial { short: false, ..t });
+                }
+                Some(t) => {
+                    x = t.plain;
+                    most = t.multiplicity / two;
+                }
             }
-            let u = dq / q;
-            g -= u;
-            h += u * u - ddq / q;
-            e_prev = *ei;
+            continue;
+        };
+        if trial.take().is_some() {
+            most = n;
         }
-        let disc = ((n - one) * (n * h - g * g)).max(T::zero());
-        let step = n / (g + disc.sqrt());
-        if !(step > T::zero() && step.is_finite()) {
-            break;
+        let spread = (n * h - g * g).max(T::zero());
+        let plain = n / (g + ((n - one) * spread).sqrt());
+        if !(plain > T::zero() && plain.is_finite()) {
+            return Some((x, steps + 1));
         }
-        x += step;
-        if step <= tol {
-            break;
+        if plain <= tol || x + plain == x {
+            return Some((x + plain, steps + 1));
+        }
+        let estimate = (g * g / h).min(most);
+        // r = ⌊estimate⌋ ∈ [1, M] (no rounding instruction on a small core).
+        let mut r = one;
+        while r + one <= estimate {
+            r += one;
+        }
+        let cluster = if r > one {
+            n / (g + ((n / r - one) * spread).sqrt())
+        } else {
+            plain
+        };
+        if cluster > plain && cluster.is_finite() {
+            trial = Some(Trial {
+                plain: x + plain,
+                multiplicity: r,
+                short: estimate - r < nalgebra::convert::<f64, T>(0.05),
+            });
+            x += cluster;
+        } else {
+            x += plain;
         }
     }
-    Some(x)
+    Some((trial.map_or(x, |t| t.plain), LAGUERRE_MAX_STEPS))
+}
+
+/// `G = −f′/f` and `H = G² − f″/f` of `f(x) = det(T − x I)` from the
+/// pivots `qᵢ` of `T − x I = L D Lᵀ` and their derivatives `q′ᵢ`, `q″ᵢ`:
+/// `f′/f = Σ q′ᵢ/qᵢ`, `(f′/f)′ = Σ (q″ᵢ/qᵢ − (q′ᵢ/qᵢ)²)`. `None` at the
+/// first pivot that is not positive (an eigenvalue at or below `x`).
+fn laguerre_terms<T: Real>(d: &[T], e: &[T], x: T) -> Option<(T, T)> {
+    let (one, two) = (T::one(), T::one() + T::one());
+    let (mut g, mut h) = (T::zero(), T::zero());
+    // r = 1/q of the previous pivot (none before the first: e₋₁ = 0).
+    let (mut r, mut dq, mut ddq) = (one, T::zero(), T::zero());
+    let mut e_prev = T::zero();
+    for (di, ei) in d.iter().zip(e) {
+        let e2 = e_prev * e_prev;
+        let e2r2 = e2 * r * r;
+        let next_dq = -one + e2r2 * dq;
+        ddq = e2r2 * (ddq - two * dq * dq * r);
+        let q = *di - x - e2 * r;
+        dq = next_dq;
+        if q <= T::zero() || !q.is_finite() {
+            return None;
+        }
+        r = one / q;
+        let u = dq * r;
+        g -= u;
+        h += u * u - ddq * r;
+        e_prev = *ei;
+    }
+    Some((g, h))
 }

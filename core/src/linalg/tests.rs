@@ -277,6 +277,41 @@ fn min_eigenvalue_of_multiple_and_clustered_eigenvalues() {
     }
 }
 
+/// The cluster steps of `min_eigenvalue`: a double, a triple and a tight
+/// pair of smallest eigenvalues of a 12 × 12 matrix (the spectrum of the
+/// Justin-like level 1 in its symmetric posture, rounded: its two hands'
+/// smallest mobilities 0.12010 and 0.12083) are found to a few `ε ‖A‖`
+/// within 10 evaluations of the pivots; plain Laguerre steps
+/// approach a double root linearly (by ≈ 0.3 per step) and took 17–32.
+#[test]
+fn min_eigenvalue_takes_few_steps_on_clusters() {
+    let mut state = 12345u64;
+    let seed = SMatrix::<f64, 12, 12>::from_fn(|_, _| {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    });
+    let q = seed.qr().q();
+    let rest = [0.26, 0.27, 0.28, 25.0, 25.0, 53.0, 53.2, 500.0, 500.0];
+    for (low, most) in [
+        ([0.12, 0.12, 0.25], 10),
+        ([0.12, 0.1207, 0.25], 8),
+        ([0.12, 0.12, 0.12], 10),
+        ([1e-9, 1e-9, 0.12], 6),
+        ([0.12, 0.2, 0.25], 8),
+    ] {
+        let spectrum: std::vec::Vec<f64> = low.iter().chain(rest.iter()).copied().collect();
+        let a = q * SMatrix::from_diagonal(&SVector::<f64, 12>::from_vec(spectrum)) * q.transpose();
+        let (d, e, _) = super::eigen::tridiagonalize(&a, false);
+        let (ours, steps) = super::eigen::laguerre_min(d.as_slice(), e.as_slice()).expect("finite");
+        let tol = 4.0 * f64::EPSILON * 500.0;
+        assert!((ours - low[0]).abs() <= tol, "{low:?}: {ours}");
+        assert!(steps <= most, "{low:?}: {steps} steps");
+        assert_eq!(min_eigenvalue(&a), Some(ours));
+    }
+}
+
 #[test]
 fn rejects_non_finite() {
     let mut a = SMatrix::<f64, 3, 3>::identity();
