@@ -325,16 +325,18 @@ pub(crate) fn laguerre_min<T: Real>(d: &[T], e: &[T]) -> Option<(T, usize)> {
     let short = tol * nalgebra::convert::<f64, T>(8.0);
     let (one, two) = (T::one(), T::one() + T::one());
     let n = nalgebra::convert::<f64, T>(d.len() as f64);
-    let mut x = if T::zero() > lo && laguerre_terms(d, e, T::zero()).is_some() {
-        T::zero()
+    // The terms at zero, if it is a lower bound: the first step's.
+    let mut at_zero = if T::zero() > lo {
+        laguerre_terms(d, e, T::zero())
     } else {
-        lo
+        None
     };
+    let mut x = if at_zero.is_some() { T::zero() } else { lo };
     let mut trial: Option<Trial<T>> = None;
     // The largest multiplicity the next cluster step may try.
     let mut most = n;
     for steps in 0..LAGUERRE_MAX_STEPS {
-        let Some((g, h)) = laguerre_terms(d, e, x) else {
+        let Some((g, h)) = at_zero.take().or_else(|| laguerre_terms(d, e, x)) else {
             // An eigenvalue at or below x.
             match trial.take() {
                 // x is at λ_min within rounding (or past it by rounding).
