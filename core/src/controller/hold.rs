@@ -123,17 +123,22 @@ pub(super) fn trim<T: Real>(removed: T, kinetic: T) -> T {
 }
 
 /// How far the held force `F_i⁰` of (16) alone moves level `i` over the
-/// period, `δ̂_i = ½ h² J̄_i M⁻¹ J̄_iᵀ F_i⁰` (module doc), from the level's
-/// `J̄_i` and the factor of `M`.
+/// period, `δ̂_i = ½ h² J̄_i M⁻¹ J̄_iᵀ F_i⁰` (module doc). Above the last
+/// level `J̄_i M⁻¹ J̄_iᵀ = Λ_i⁻¹`, so `δ̂_i = ½ h² Λ_i⁻¹ F_i⁰` by an
+/// `m_i × m_i` solve with the level's inertia; on the last level (which
+/// has no `Λ`) from `J̄_i` and the factor of `M`.
 pub(super) fn force_motion<T: Real, const N: usize, const M: usize>(
     level: &Level<T, N, M>,
     chol: &Cholesky<T, N>,
     force: &SVector<T, M>,
     h: T,
 ) -> SVector<T, M> {
+    let two = T::one() + T::one();
+    if let Some(c) = level.lambda().and_then(Cholesky::new) {
+        return c.solve(force) * (h * h / two);
+    }
     let mut a = level.projected_torque(force);
     chol.solve_mut(&mut a);
-    let two = T::one() + T::one();
     level.jbar() * a * (h * h / two)
 }
 
