@@ -134,12 +134,23 @@ pub(super) fn force_motion<T: Real, const N: usize, const M: usize>(
     h: T,
 ) -> SVector<T, M> {
     let two = T::one() + T::one();
-    if let Some(c) = level.lambda().and_then(Cholesky::new) {
-        return c.solve(force) * (h * h / two);
+    let scale = h * h / two;
+    if let Some(lambda) = level.lambda() {
+        // A one-dimensional level: a division by its inertia.
+        let one_dim = lambda
+            .get((0, 0))
+            .copied()
+            .filter(|l| M == 1 && *l > T::zero());
+        if let Some(l) = one_dim {
+            return force * (scale / l);
+        }
+        if let Some(c) = Cholesky::new(lambda) {
+            return c.solve(force) * scale;
+        }
     }
     let mut a = level.projected_torque(force);
     chol.solve_mut(&mut a);
-    level.jbar() * a * (h * h / two)
+    level.jbar() * a * scale
 }
 
 impl<T, Mdl, L, const N: usize> Controller<T, Mdl, L, N>
