@@ -6,7 +6,7 @@
 use core::hint::black_box;
 
 use nalgebra::{ComplexField, SMatrix, SVector};
-use phic::model::{Dynamics, FrameKinematics, RobotModel, LEFT_HAND, TCP};
+use phic::model::{Dynamics, FrameKinematics, Pass, RobotModel, LEFT_HAND, TCP};
 use phic::task::{Damping, FramePose, FramePosition, Manipulability, Stack, Task, TaskEval};
 
 use crate::{now, stack, ticks_since, INSTR_PER_TICK};
@@ -89,7 +89,7 @@ pub fn planar(q: &SVector<f32, 6>, qd: &SVector<f32, 6>) {
         measure(|| {
             FramePosition::<2>::new(TCP, [0, 1])
                 .expect("task")
-                .evaluate(&model, q, qd, &mut e1)
+                .evaluate(&model, &Pass::new(q, qd), &mut e1)
                 .expect("eval");
             black_box(&e1);
         }),
@@ -100,7 +100,7 @@ pub fn planar(q: &SVector<f32, 6>, qd: &SVector<f32, 6>) {
         measure(|| {
             Manipulability::<2>::new(TCP, [0, 1])
                 .expect("task")
-                .evaluate(&model, q, qd, &mut e5)
+                .evaluate(&model, &Pass::new(q, qd), &mut e5)
                 .expect("eval");
             black_box(&e5);
         }),
@@ -158,7 +158,7 @@ pub fn justin(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
                 FramePose::new(LEFT_HAND),
                 FramePose::new(phic::model::RIGHT_HAND),
             )
-            .evaluate(&model, q, qd, &mut e1)
+            .evaluate(&model, &Pass::new(q, qd), &mut e1)
             .expect("eval");
             black_box(&e1);
         }),
@@ -360,19 +360,29 @@ pub fn hierarchy(q: &SVector<f32, 17>, qd: &SVector<f32, 17>) {
         FramePose::new(LEFT_HAND),
         FramePose::new(phic::model::RIGHT_HAND),
     )
-    .evaluate(&model, q, qd, &mut l1.task)
+    .evaluate(&model, &Pass::new(q, qd), &mut l1.task)
     .expect("eval");
     let t2 = JointTask::<f32, 17, 3>::select([0, 1, 2]).expect("t");
     let mut l2 =
         Level::<f32, 17, 3>::new(Task::<f32, phic::paper::JustinModel<f32>, 17, 3>::structure(&t2));
-    Task::<f32, phic::paper::JustinModel<f32>, 17, 3>::evaluate(&t2, &model, q, qd, &mut l2.task)
-        .expect("e");
+    Task::<f32, phic::paper::JustinModel<f32>, 17, 3>::evaluate(
+        &t2,
+        &model,
+        &Pass::new(q, qd),
+        &mut l2.task,
+    )
+    .expect("e");
     let t3 = JointTask::<f32, 17, 17>::identity();
     let mut l3 = Level::<f32, 17, 17>::new(
         Task::<f32, phic::paper::JustinModel<f32>, 17, 17>::structure(&t3),
     );
-    Task::<f32, phic::paper::JustinModel<f32>, 17, 17>::evaluate(&t3, &model, q, qd, &mut l3.task)
-        .expect("e");
+    Task::<f32, phic::paper::JustinModel<f32>, 17, 17>::evaluate(
+        &t3,
+        &model,
+        &Pass::new(q, qd),
+        &mut l3.task,
+    )
+    .expect("e");
     let _ = Structure::<1>::Dense;
     let mut h = Hierarchy::<f32, 17>::new();
     let mut levels = (l1, l2, l3);

@@ -11,7 +11,7 @@ use super::{
 use crate::barrier::JointLimitBarrier;
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::Hierarchy;
-use crate::model::{Dynamics, RobotModel};
+use crate::model::{Dynamics, Pass, RobotModel};
 use crate::observer::MomentumObserver;
 use crate::tank::{Flow, Tank};
 use crate::{Error, Real};
@@ -328,7 +328,7 @@ where
         self.barrier_reserve_next = T::zero();
         let zero = SVector::zeros();
         self.levels
-            .try_each(|_, l| l.evaluate_task(model, q, &zero))?;
+            .try_each(|_, l| l.evaluate_task(model, &Pass::new(q, &zero)))?;
         self.levels.each(|_, l| l.reset_state());
         if let Some(g) = self.global.as_mut() {
             g.reset();
@@ -478,12 +478,14 @@ where
         check_finite(q, Quantity::Position)?;
         check_finite(qd, Quantity::Velocity)?;
         // The model checks its outputs; the hierarchy checks them again (it is
-        // public API on its own).
-        model.dynamics(q, qd, &mut self.dynamics)?;
+        // public API on its own). The tasks read the model's forward pass.
+        let levels = &mut self.levels;
+        model.dynamics_with(q, qd, &mut self.dynamics, &mut |at| {
+            levels.try_each(|_, l| l.evaluate_task(model, at))
+        })?;
         if period.is_some() {
             self.observe(q, qd)?;
         }
-        self.levels.try_each(|_, l| l.evaluate_task(model, q, qd))?;
         self.law_from_inputs(q, qd, period)
     }
 

@@ -6,6 +6,7 @@ use super::hold::Held;
 use super::{Booking, LevelDiagnostics, Policy, TaskLevel};
 use crate::error::{Field, Quantity, Site};
 use crate::hierarchy::LevelOps;
+use crate::model::Pass;
 use crate::tank::Flow;
 use crate::task::{check_spd, Damping, Spring, Structure, Task};
 use crate::{Error, Real};
@@ -50,13 +51,9 @@ pub trait LevelLaw<T: Real, Mdl: ?Sized, const N: usize> {
     /// configures it (called once by [`Controller::new`]).
     fn configure(&mut self, index: u8, last: bool, policy: &Policy<T>) -> Result<(), Error>;
 
-    /// Evaluates `x_i`, `J_i`, `J̇_i` into the hierarchy workspace.
-    fn evaluate_task(
-        &mut self,
-        model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
-    ) -> Result<(), Error>;
+    /// Evaluates `x_i`, `J_i`, `J̇_i` at the state of `at` into the
+    /// hierarchy workspace.
+    fn evaluate_task(&mut self, model: &Mdl, at: &Pass<'_, T, N>) -> Result<(), Error>;
 
     /// The hierarchy view of the level.
     fn hierarchy_level(&mut self) -> &mut dyn LevelOps<T, N>;
@@ -152,15 +149,10 @@ where
         Ok(())
     }
 
-    fn evaluate_task(
-        &mut self,
-        model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
-    ) -> Result<(), Error> {
+    fn evaluate_task(&mut self, model: &Mdl, at: &Pass<'_, T, N>) -> Result<(), Error> {
         self.params
             .task
-            .evaluate(model, q, qd, &mut self.work.level.task)?;
+            .evaluate(model, at, &mut self.work.level.task)?;
         if !crate::linalg::finite(&self.work.level.task.x) {
             return Err(Error::NonFinite(Quantity::TaskCoordinates));
         }

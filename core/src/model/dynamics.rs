@@ -26,7 +26,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::coriolis::BodyTerms;
 use super::tree::{KinematicTree, Link};
-use super::{Dynamics, FrameId, RobotModel};
+use super::{Dynamics, FrameId, Pass, RobotModel};
 use crate::error::Quantity;
 use crate::{Error, Real};
 
@@ -64,14 +64,23 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
         out: &mut Dynamics<T, N>,
     ) -> Result<(), Error> {
         let mut links = [Link::zero(); N];
-        self.links(q, Some(qd), &mut links)?;
-        out.potential = self.joint_space(
-            &links,
-            Some(&mut out.mass),
-            Some(&mut out.coriolis),
-            Some(&mut out.gravity),
-        );
-        out.check_finite()
+        self.dynamics_from_links(q, qd, out, &mut links)
+    }
+
+    /// Hands `then` the links of the pass that gave `M`, `C`, `g`, `U`. Out
+    /// of line, so that the links leave the stack with it and do not stay
+    /// in the caller's frame for the rest of the cycle.
+    #[inline(never)]
+    fn dynamics_with(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut Dynamics<T, N>,
+        then: &mut dyn FnMut(&Pass<'_, T, N>) -> Result<(), Error>,
+    ) -> Result<(), Error> {
+        let mut links = [Link::zero(); N];
+        self.dynamics_from_links(q, qd, out, &mut links)?;
+        then(&Pass::with_links(q, qd, &links))
     }
 }
 
@@ -151,22 +160,34 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         jac_dot: &mut [SMatrix<T, 6, N>; K],
     ) -> Result<(), Error> {
         let mut links = [Link::zero(); N];
-        self.links(q, Some(qd), &mut links)?;
-        out.potential = self.joint_space(
-            &links,
-            Some(&mut out.mass),
-            Some(&mut out.coriolis),
-            Some(&mut out.gravity),
-        );
-        out.check_finite()?;
+        self.dynamics_from_links(q, qd, out, &mut links)?;
         for ((f, j), jd) in frames.iter().zip(jac.iter_mut()).zip(jac_dot.iter_mut()) {
-            self.frame_jacobian_from(&links, *f, j, jd)?;
+            self.frame_from(&links, *f, j, Some(&mut *jd))?;
             finite(
                 j.as_slice().iter().chain(jd.as_slice().iter()),
                 Quantity::Jacobian,
             )?;
         }
         Ok(())
+    }
+
+    /// Steps 1–3 of the module documentation: the forward pass into `links`,
+    /// then `M`, `C`, `g`, `U` from it into `out`, checked finite.
+    fn dynamics_from_links(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut Dynamics<T, N>,
+        links: &mut [Link<T>; N],
+    ) -> Result<(), Error> {
+        self.links(q, Some(qd), links)?;
+        out.potential = self.joint_space(
+            links,
+            Some(&mut out.mass),
+            Some(&mut out.coriolis),
+            Some(&mut out.gravity),
+        );
+        out.check_finite()
     }
 
     /// Steps 2 and 3 of the module documentation from the links of step 1

@@ -25,7 +25,7 @@ use nalgebra::{
 use super::dynamics::finite;
 use super::spatial::Sv;
 use super::tree::{Frame, KinematicTree, Link};
-use super::{FrameId, FrameKinematics};
+use super::{FrameId, FrameKinematics, Pass};
 use crate::error::Quantity;
 use crate::{Error, Real};
 
@@ -114,21 +114,24 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             .ok_or(Error::UnknownFrame)
     }
 
-    /// Frame Jacobian and `J̇` from the links of a full forward pass (as
+    /// Orientation and origin of `frame`, its Jacobian (into `j`) and, if
+    /// `jdot` is given, `J̇`, from the links of a full forward pass (as
     /// [`Self::frame_walk`] computes them, bit for bit).
-    pub(crate) fn frame_jacobian_from(
+    pub(crate) fn frame_from(
         &self,
         links: &[Link<T>; N],
         frame: FrameId,
         j: &mut SMatrix<T, 6, N>,
-        jdot: &mut SMatrix<T, 6, N>,
-    ) -> Result<(), Error> {
+        mut jdot: Option<&mut SMatrix<T, 6, N>>,
+    ) -> Result<(Matrix3<T>, Vector3<T>), Error> {
         let f = self.frame_of(frame)?;
         let lb = links.get(f.body).ok_or(Error::UnknownFrame)?;
         let support = self.support.get(f.body).ok_or(Error::UnknownFrame)?;
-        let (_, p, pdot) = frame_state(f, lb);
+        let (r, p, pdot) = frame_state(f, lb);
         j.as_mut_slice().fill(T::zero());
-        jdot.as_mut_slice().fill(T::zero());
+        if let Some(jd) = jdot.as_deref_mut() {
+            jd.as_mut_slice().fill(T::zero());
+        }
         for (c, (l, _)) in links
             .iter()
             .zip(support.iter())
@@ -136,9 +139,11 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
             .filter(|(_, (_, &on))| on)
         {
             put_col(j, c, &jac_lin(&l.s, &p), &l.s.a);
-            put_col(jdot, c, &jacdot_lin(&l.s, &l.sdot, &p, &pdot), &l.sdot.a);
+            if let Some(jd) = jdot.as_deref_mut() {
+                put_col(jd, c, &jacdot_lin(&l.s, &l.sdot, &p, &pdot), &l.sdot.a);
+            }
         }
-        Ok(())
+        Ok((r, p))
     }
 
     /// Pose of `frame` and (into `j`) its Jacobian, plus `J̇` if `jdot` is
@@ -212,15 +217,20 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         )
     }
 
+    /// From the links of `at` if it carries the tree's pass
+    /// ([`RobotModel::dynamics_with`](crate::model::RobotModel::dynamics_with)),
+    /// else by one walk along the frame's chain.
     fn frame_pose_jacobian(
         &self,
         frame: FrameId,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<Isometry3<T>, Error> {
-        let (r, p) = self.frame_walk(frame, q, Some(qd), j, Some(&mut *jdot))?;
+        let (r, p) = match at.links() {
+            Some(links) => self.frame_from(links, frame, j, Some(&mut *jdot))?,
+            None => self.frame_walk(frame, at.q(), Some(at.qd()), j, Some(&mut *jdot))?,
+        };
         finite(
             r.as_slice().iter().chain(p.as_slice().iter()),
             Quantity::Position,
@@ -275,17 +285,21 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
     /// out_k = ω_k · Σ_{c ≥ k} (v_c × W^v_c + ω_c × W^ω_c)  +  v_k · Σ_{c < k} W^v_c × ω_c,
     /// ```
     ///
-    /// one walk for `J`, then a backward and a forward sweep: `O(N)`, no
-    /// `N` matrices of partials.
+    /// `J` from the links of `at` if it carries the tree's pass, else by one
+    /// walk, then a backward and a forward sweep: `O(N)`, no `N` matrices
+    /// of partials.
     fn frame_jacobian_gradient(
         &self,
         frame: FrameId,
-        q: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         weights: &mut dyn FnMut(&SMatrix<T, 6, N>) -> Option<SMatrix<T, 6, N>>,
         out: &mut SVector<T, N>,
     ) -> Result<bool, Error> {
         let mut j = SMatrix::<T, 6, N>::zeros();
-        self.frame_walk(frame, q, None, &mut j, None)?;
+        match at.links() {
+            Some(links) => self.frame_from(links, frame, &mut j, None)?,
+            None => self.frame_walk(frame, at.q(), None, &mut j, None)?,
+        };
         finite(j.as_slice().iter(), Quantity::Jacobian)?;
         let Some(w) = weights(&j) else {
             return Ok(false);

@@ -24,6 +24,9 @@
 //! - [`rnea`]: inverse dynamics (recursive Newton–Euler);
 //! - [`dynamics`]: [`RobotModel`] (sharing one kinematic pass between `M`,
 //!   `C`, `g`), forward dynamics, and all terms plus frame Jacobians at once;
+//! - [`Pass`]: the cycle's `(q, q̇)` and the tree's forward pass at it,
+//!   through which the tasks read their frames
+//!   ([`RobotModel::dynamics_with`]);
 //! - [`planar`], [`justin`](mod@justin): the two models of docs/model.md;
 //! - [`urdf`]: URDF export of a description.
 //!
@@ -42,6 +45,7 @@ pub mod gravity;
 mod integrate;
 pub mod justin;
 pub mod kinematics;
+mod pass;
 pub mod planar;
 pub mod rnea;
 mod spatial;
@@ -52,6 +56,7 @@ pub mod urdf;
 
 pub use integrate::rk4_step;
 pub use justin::{justin, JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND};
+pub use pass::Pass;
 pub use planar::{planar_arm, PLANAR_ARM, TCP};
 pub use tree::{BodyDesc, FrameDesc, JointKind, KinematicTree, Placement, TreeDesc};
 
@@ -144,6 +149,23 @@ pub trait RobotModel<T: Real, const N: usize> {
         out.potential = self.potential_energy(q)?;
         Ok(())
     }
+
+    /// [`RobotModel::dynamics`], then `then` with the [`Pass`] at `(q, q̇)`,
+    /// through which the cycle's tasks read the model's forward pass instead
+    /// of computing their frames again. The default hands over a pass with
+    /// nothing computed ([`Pass::new`]); the kinematic tree hands over its
+    /// links. Returns `then`'s result; `then` is not called if the model
+    /// fails.
+    fn dynamics_with(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        out: &mut Dynamics<T, N>,
+        then: &mut dyn FnMut(&Pass<'_, T, N>) -> Result<(), Error>,
+    ) -> Result<(), Error> {
+        self.dynamics(q, qd, out)?;
+        then(&Pass::new(q, qd))
+    }
 }
 
 /// Index of a frame (TCP, hand) attached to a body of a model.
@@ -170,19 +192,20 @@ pub trait FrameKinematics<T: Real, const N: usize> {
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<(), Error>;
 
-    /// Pose, Jacobian and `J̇` of `frame` at once (what a Cartesian task
-    /// needs each cycle); the default calls [`FrameKinematics::frame_pose`]
-    /// and [`FrameKinematics::frame_jacobian`], models may share one pass.
+    /// Pose, Jacobian and `J̇` of `frame` at the state of `at` (what a
+    /// Cartesian task needs each cycle); the default calls
+    /// [`FrameKinematics::frame_pose`] and [`FrameKinematics::frame_jacobian`],
+    /// models may share one pass (the kinematic tree reads the frame off the
+    /// pass of [`RobotModel::dynamics_with`] when `at` carries it).
     fn frame_pose_jacobian(
         &self,
         frame: FrameId,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<Isometry3<T>, Error> {
-        let pose = self.frame_pose(frame, q)?;
-        self.frame_jacobian(frame, q, qd, j, jdot)?;
+        let pose = self.frame_pose(frame, at.q())?;
+        self.frame_jacobian(frame, at.q(), at.qd(), j, jdot)?;
         Ok(pose)
     }
 
@@ -224,19 +247,21 @@ pub trait FrameKinematics<T: Real, const N: usize> {
     /// differentiable there) `out` is not written and the result is
     /// `Ok(false)`, otherwise `Ok(true)`.
     ///
+    /// At the configuration `at.q()` (`q̇` is not used).
+    ///
     /// The default contracts [`FrameKinematics::frame_jacobian_partials`]
     /// (`N` matrices of partials on the stack); models with more structure
     /// override it.
     fn frame_jacobian_gradient(
         &self,
         frame: FrameId,
-        q: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         weights: &mut dyn FnMut(&SMatrix<T, 6, N>) -> Option<SMatrix<T, 6, N>>,
         out: &mut SVector<T, N>,
     ) -> Result<bool, Error> {
         let mut j = SMatrix::<T, 6, N>::zeros();
         let mut partials = [SMatrix::<T, 6, N>::zeros(); N];
-        self.frame_jacobian_partials(frame, q, &mut j, &mut partials)?;
+        self.frame_jacobian_partials(frame, at.q(), &mut j, &mut partials)?;
         let Some(w) = weights(&j) else {
             return Ok(false);
         };

@@ -10,7 +10,7 @@ use nalgebra::{Isometry3, SMatrix, SVector, Translation3, UnitQuaternion, Vector
 use proptest::prelude::*;
 
 use super::tree::{JointKind, KinematicTree, Placement, TreeDesc};
-use super::{justin, planar_arm, Dynamics, FrameId, FrameKinematics, RobotModel};
+use super::{justin, planar_arm, Dynamics, FrameId, FrameKinematics, Pass, RobotModel};
 use super::{JUSTIN, JUSTIN_Q0, LEFT_HAND, RIGHT_HAND, TCP};
 
 /// `‖a − b‖_max ≤ tol · (1 + ‖b‖_max)`.
@@ -272,10 +272,30 @@ proptest! {
                 // The shared pass gives the separate calls' pose and Jacobian.
                 let (mut j1, mut jd1) = (SMatrix::zeros(), SMatrix::zeros());
                 let qd = q.map(|v| 0.5 - v);
-                let pose = m.frame_pose_jacobian(f, q, &qd, &mut j1, &mut jd1).unwrap();
+                let pose = m.frame_pose_jacobian(f, &Pass::new(q, &qd), &mut j1, &mut jd1).unwrap();
                 let (mut j0, mut jd0) = (SMatrix::zeros(), SMatrix::zeros());
                 m.frame_jacobian(f, q, &qd, &mut j0, &mut jd0).unwrap();
                 prop_assert!(pose == m.frame_pose(f, q).unwrap() && j1 == j0 && jd1 == jd0);
+                // Read off the model's forward pass (`dynamics_with`), the
+                // frame and the gradient's `J` are the walk's, bit for bit,
+                // and so are `M`, `C`, `g`, `U`.
+                let w = SMatrix::<f64, 6, N>::from_fn(|r, c| (0.37 * (r * N + c) as f64).sin());
+                let (mut d0, mut d1) = (Dynamics::default(), Dynamics::default());
+                m.dynamics(q, &qd, &mut d0).unwrap();
+                let mut walked = SVector::<f64, N>::zeros();
+                m.frame_jacobian_gradient(f, &Pass::new(q, &qd), &mut |_| Some(w), &mut walked).unwrap();
+                let mut from_pass = None;
+                m.dynamics_with(q, &qd, &mut d1, &mut |at| {
+                    let same = at.q() == q && at.qd() == &qd && at.links().is_some();
+                    let (mut j2, mut jd2) = (SMatrix::zeros(), SMatrix::zeros());
+                    let pose = m.frame_pose_jacobian(f, at, &mut j2, &mut jd2).unwrap();
+                    let mut grad = SVector::<f64, N>::zeros();
+                    m.frame_jacobian_gradient(f, at, &mut |_| Some(w), &mut grad).unwrap();
+                    from_pass = Some((same, pose, j2, jd2, grad));
+                    Ok(())
+                }).unwrap();
+                prop_assert!(from_pass == Some((true, pose, j1, jd1, walked)));
+                prop_assert!(d0 == d1);
                 for (k, dj) in parts.iter().enumerate() {
                     let mut e = SVector::<f64, N>::zeros();
                     e[k] = 1.0;
@@ -288,12 +308,12 @@ proptest! {
                 let w = SMatrix::<f64, 6, N>::from_fn(|r, c| (0.37 * (r * N + c) as f64).sin());
                 let mut grad = SVector::<f64, N>::zeros();
                 let mut seen = SMatrix::<f64, 6, N>::zeros();
-                let done = m.frame_jacobian_gradient(f, q, &mut |jj| { seen = *jj; Some(w) }, &mut grad).unwrap();
+                let done = m.frame_jacobian_gradient(f, &Pass::new(q, q), &mut |jj| { seen = *jj; Some(w) }, &mut grad).unwrap();
                 prop_assert!(done && seen == j);
                 let expect = SVector::<f64, N>::from_fn(|k, _| w.dot(&parts[k]));
                 close(&grad, &expect, 1e-12)?;
                 let mut untouched = SVector::<f64, N>::repeat(7.0);
-                prop_assert!(!m.frame_jacobian_gradient(f, q, &mut |_| None, &mut untouched).unwrap());
+                prop_assert!(!m.frame_jacobian_gradient(f, &Pass::new(q, q), &mut |_| None, &mut untouched).unwrap());
                 prop_assert!(untouched.iter().all(|&x| x == 7.0));
             }
             Ok(())

@@ -5,7 +5,7 @@ use nalgebra::{SMatrix, SVector};
 use super::{Structure, Task, TaskEval};
 use crate::error::{Field, Quantity, Site};
 use crate::linalg::all_finite;
-use crate::model::{FrameId, FrameKinematics};
+use crate::model::{FrameId, FrameKinematics, Pass};
 use crate::{Error, Real};
 
 /// Position of a frame's origin along selected world axes.
@@ -54,13 +54,12 @@ where
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error> {
         let mut j = SMatrix::<T, 6, N>::zeros();
         let mut jd = SMatrix::<T, 6, N>::zeros();
-        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
+        let pose = model.frame_pose_jacobian(self.frame, at, &mut j, &mut jd)?;
         for (k, &a) in self.axes.iter().enumerate() {
             if let (Some(x), Some(p)) = (out.x.get_mut(k), pose.translation.vector.get(a)) {
                 *x = *p;
@@ -115,11 +114,10 @@ where
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, 6>,
     ) -> Result<(), Error> {
-        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut out.j, &mut out.jdot)?;
+        let pose = model.frame_pose_jacobian(self.frame, at, &mut out.j, &mut out.jdot)?;
         let phi = pose.rotation.scaled_axis();
         out.x
             .fixed_rows_mut::<3>(0)
@@ -190,13 +188,14 @@ fn check_finite<T: Real, const N: usize, const M: usize>(
 ///
 /// ```
 /// use nalgebra::SVector;
+/// use phic::model::Pass;
 /// use phic::task::{JointTask, Stack, Task, TaskEval};
 /// let a = JointTask::<f64, 3, 1>::select([0]).unwrap();
 /// let b = JointTask::<f64, 3, 1>::select([2]).unwrap();
 /// let s = Stack::<_, _, 1, 1>::new(a, b);
 /// let mut out = TaskEval::<f64, 3, 2>::default();
 /// let q = SVector::<f64, 3>::new(1.0, 2.0, 3.0);
-/// Task::<f64, (), 3, 2>::evaluate(&s, &(), &q, &q, &mut out).unwrap();
+/// Task::<f64, (), 3, 2>::evaluate(&s, &(), &Pass::new(&q, &q), &mut out).unwrap();
 /// assert_eq!(out.x, SVector::<f64, 2>::new(1.0, 3.0));
 /// ```
 ///
@@ -204,13 +203,14 @@ fn check_finite<T: Real, const N: usize, const M: usize>(
 ///
 /// ```compile_fail
 /// use nalgebra::SVector;
+/// use phic::model::Pass;
 /// use phic::task::{JointTask, Stack, Task, TaskEval};
 /// let a = JointTask::<f64, 3, 1>::select([0]).unwrap();
 /// let b = JointTask::<f64, 3, 1>::select([2]).unwrap();
 /// let s = Stack::<_, _, 1, 1>::new(a, b);
 /// let mut out = TaskEval::<f64, 3, 3>::default();
 /// let q = SVector::<f64, 3>::new(1.0, 2.0, 3.0);
-/// Task::<f64, (), 3, 3>::evaluate(&s, &(), &q, &q, &mut out).unwrap();
+/// Task::<f64, (), 3, 3>::evaluate(&s, &(), &Pass::new(&q, &q), &mut out).unwrap();
 /// ```
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -258,20 +258,19 @@ where
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error> {
         const { assert!(MA + MB == M, "Stack: MA + MB must equal M") };
         // One block at a time, so that only one temporary is alive.
         {
             let mut ea = TaskEval::<T, N, MA>::default();
-            self.a.evaluate(model, q, qd, &mut ea)?;
+            self.a.evaluate(model, at, &mut ea)?;
             copy_rows(&ea, out, 0);
         }
         {
             let mut eb = TaskEval::<T, N, MB>::default();
-            self.b.evaluate(model, q, qd, &mut eb)?;
+            self.b.evaluate(model, at, &mut eb)?;
             copy_rows(&eb, out, MA);
         }
         Ok(())
@@ -352,13 +351,12 @@ where
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, 3>,
     ) -> Result<(), Error> {
         let mut j = SMatrix::<T, 6, N>::zeros();
         let mut jd = SMatrix::<T, 6, N>::zeros();
-        let pose = model.frame_pose_jacobian(self.frame, q, qd, &mut j, &mut jd)?;
+        let pose = model.frame_pose_jacobian(self.frame, at, &mut j, &mut jd)?;
         let r = pose.rotation.to_rotation_matrix();
         let x = self.coordinates(r.matrix());
         let (s1, c1) = x.y.sin_cos();
@@ -381,7 +379,7 @@ where
         out.x = x;
         out.j = einv * jw;
         // ẋ₁, ẋ₂ from ẋ = J q̇; d/dt E⁻¹ entry by entry.
-        let xd = out.j * qd;
+        let xd = out.j * at.qd();
         let (p, y) = (xd.y, xd.z);
         let sec2 = sec * sec;
         let deinv = nalgebra::Matrix3::new(
@@ -422,15 +420,15 @@ pub(crate) mod tests {
     {
         let h = 1e-6;
         let mut e = TaskEval::default();
-        task.evaluate(model, q, qd, &mut e).unwrap();
+        task.evaluate(model, &Pass::new(q, qd), &mut e).unwrap();
         for k in 0..N {
             let mut qp = *q;
             qp[k] += h;
             let mut qm = *q;
             qm[k] -= h;
             let (mut ep, mut em) = (TaskEval::default(), TaskEval::default());
-            task.evaluate(model, &qp, qd, &mut ep).unwrap();
-            task.evaluate(model, &qm, qd, &mut em).unwrap();
+            task.evaluate(model, &Pass::new(&qp, qd), &mut ep).unwrap();
+            task.evaluate(model, &Pass::new(&qm, qd), &mut em).unwrap();
             let fd = (ep.x - em.x) / (2.0 * h);
             let err = (fd - e.j.column(k)).abs().max();
             assert!(err < tol, "J column {k}: {err}");
@@ -452,8 +450,10 @@ pub(crate) mod tests {
     {
         let h = 1e-6;
         let (mut ep, mut em) = (TaskEval::default(), TaskEval::default());
-        task.evaluate(model, &(q + qd * h), qd, &mut ep).unwrap();
-        task.evaluate(model, &(q - qd * h), qd, &mut em).unwrap();
+        task.evaluate(model, &Pass::new(&(q + qd * h), qd), &mut ep)
+            .unwrap();
+        task.evaluate(model, &Pass::new(&(q - qd * h), qd), &mut em)
+            .unwrap();
         let fd = (ep.j - em.j) / (2.0 * h);
         let err = (fd - jdot).abs().max();
         assert!(err < tol, "J̇: {err}");
@@ -470,7 +470,7 @@ pub(crate) mod tests {
         let q0 = SVector::from([0.40, -0.40, 1.7, 0.2611, 0.1244, -1.0355]);
         let qd = SVector::from([0.3, -0.5, 0.2, 0.9, -0.4, 0.1]);
         let mut e = TaskEval::default();
-        t.evaluate(&m, &q0, &qd, &mut e).unwrap();
+        t.evaluate(&m, &Pass::new(&q0, &qd), &mut e).unwrap();
         assert!((e.x[0] - 1.34).abs() < 1e-3);
         check_euclidean(&t, &m, &q0, &qd, 1e-7);
     }
@@ -488,7 +488,8 @@ pub(crate) mod tests {
         let mut e = TaskEval::<f64, 6, 1>::default();
         let q = SVector::zeros();
         assert_eq!(
-            t.evaluate(&planar_arm(), &q, &q, &mut e).unwrap_err(),
+            t.evaluate(&planar_arm(), &Pass::new(&q, &q), &mut e)
+                .unwrap_err(),
             Error::UnknownFrame
         );
     }
@@ -523,9 +524,9 @@ pub(crate) mod tests {
             let q_c = q + dq * 0.2;
             let t = FrameOrientation::at(&m, FrameId(1), &q_c).unwrap();
             let mut e = TaskEval::<f64, 7, 3>::default();
-            t.evaluate(&m, &q_c, &qd, &mut e).unwrap();
+            t.evaluate(&m, &Pass::new(&q_c, &qd), &mut e).unwrap();
             prop_assert!(e.x.abs().max() < 1e-12);
-            t.evaluate(&m, &q, &qd, &mut e).unwrap();
+            t.evaluate(&m, &Pass::new(&q, &qd), &mut e).unwrap();
             prop_assume!(e.x[1].cos() > 0.2);
             let r = m.frame_pose(FrameId(1), &q).unwrap().rotation.to_rotation_matrix();
             let rel = Rotation3::from_euler_angles(e.x[0], e.x[1], e.x[2]);
@@ -554,7 +555,7 @@ pub(crate) mod tests {
             let m = spatial_chain();
             let t = FramePose::new(FrameId(1));
             let mut e = TaskEval::<f64, 7, 6>::default();
-            t.evaluate(&m, &q, &qd, &mut e).unwrap();
+            t.evaluate(&m, &Pass::new(&q, &qd), &mut e).unwrap();
             let pose = m.frame_pose(FrameId(1), &q).unwrap();
             let r = Rotation3::new(Vector3::new(e.x[3], e.x[4], e.x[5]));
             prop_assert!((r.matrix() - pose.rotation.to_rotation_matrix().matrix()).abs().max() < 1e-12);
@@ -576,7 +577,7 @@ pub(crate) mod tests {
             check_jdot(&t, &m, &q, &qd, &e.jdot, 1e-6);
             let both = Stack::<_, _, 6, 6>::new(FramePose::new(FrameId(0)), t);
             let mut e12 = TaskEval::<f64, 7, 12>::default();
-            both.evaluate(&m, &q, &qd, &mut e12).unwrap();
+            both.evaluate(&m, &Pass::new(&q, &qd), &mut e12).unwrap();
             prop_assert_eq!(e12.j.fixed_rows::<6>(6).into_owned(), e.j);
             prop_assert_eq!(e12.x.fixed_rows::<6>(6).into_owned(), e.x);
             check_jdot::<_, _, 7, 12>(&both, &m, &q, &qd, &e12.jdot, 1e-6);

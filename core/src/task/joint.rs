@@ -1,9 +1,10 @@
 //! Joint-space tasks: selections and constant linear combinations of joints.
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::SMatrix;
 
 use super::{Structure, Task, TaskEval};
 use crate::error::{Field, Site};
+use crate::model::Pass;
 use crate::{Error, Real};
 
 /// A joint-space task `x = A q` with a constant `A ∈ R^{M×N}`:
@@ -121,10 +122,10 @@ impl<T: Real, Mdl: ?Sized, const N: usize, const M: usize> Task<T, Mdl, N, M>
     fn evaluate(
         &self,
         _model: &Mdl,
-        q: &SVector<T, N>,
-        _qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error> {
+        let q = at.q();
         match &self.selection {
             Some(idx) => {
                 for (x, &i) in out.x.iter_mut().zip(idx.iter()) {
@@ -143,6 +144,7 @@ impl<T: Real, Mdl: ?Sized, const N: usize, const M: usize> Task<T, Mdl, N, M>
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+    use nalgebra::SVector;
 
     #[test]
     fn planar_orientation_sum() {
@@ -151,14 +153,14 @@ mod tests {
         assert_eq!(Task::<f64, (), 6, 1>::structure(&t), Structure::Dense);
         let q = SVector::from([0.40, -0.40, 1.7, 0.2611, 0.1244, -1.0355]);
         let mut out = TaskEval::default();
-        t.evaluate(&(), &q, &q, &mut out).unwrap();
+        t.evaluate(&(), &Pass::new(&q, &q), &mut out).unwrap();
         assert!((out.x[0] - 0.65).abs() < 1e-12);
         // J against finite differences (exact for a linear map).
         for k in 0..6 {
             let mut qp = q;
             qp[k] += 1e-3;
             let mut o2 = TaskEval::default();
-            t.evaluate(&(), &qp, &q, &mut o2).unwrap();
+            t.evaluate(&(), &Pass::new(&qp, &q), &mut o2).unwrap();
             assert!(((o2.x[0] - out.x[0]) / 1e-3 - out.j[(0, k)]).abs() < 1e-9);
         }
         assert_eq!(out.jdot, SMatrix::<f64, 1, 6>::zeros());
@@ -174,7 +176,7 @@ mod tests {
         let all = JointTask::<f64, 17, 17>::identity();
         let q = SVector::<f64, 17>::from_fn(|i, _| i as f64 * 0.1);
         let mut out = TaskEval::default();
-        all.evaluate(&(), &q, &q, &mut out).unwrap();
+        all.evaluate(&(), &Pass::new(&q, &q), &mut out).unwrap();
         assert_eq!(out.x, q);
         assert_eq!(out.j, SMatrix::<f64, 17, 17>::identity());
         // `linear` with unit rows is recognised as a selection.
@@ -188,7 +190,7 @@ mod tests {
         );
         let q = SVector::<f32, 4>::new(1., 2., 3., 4.);
         let mut out = TaskEval::default();
-        t.evaluate(&(), &q, &q, &mut out).unwrap();
+        t.evaluate(&(), &Pass::new(&q, &q), &mut out).unwrap();
         assert_eq!(out.x, SVector::<f32, 2>::new(4., 2.));
     }
 

@@ -5,7 +5,7 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 use super::{Task, TaskEval};
 use crate::error::{Field, Quantity, Site};
 use crate::linalg::all_finite;
-use crate::model::{FrameId, FrameKinematics};
+use crate::model::{FrameId, FrameKinematics, Pass};
 use crate::{Error, Real};
 
 /// Kinematic manipulability `m_kin(q) = sqrt(det(J_t J_tᵀ))` (`M = 1`,
@@ -76,8 +76,7 @@ where
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        _qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, 1>,
     ) -> Result<(), Error> {
         out.x.fill(T::zero());
@@ -120,7 +119,7 @@ where
             Some(w6)
         };
         let mut grad = SVector::<T, N>::zeros();
-        let regular = model.frame_jacobian_gradient(self.frame, q, &mut weights, &mut grad)?;
+        let regular = model.frame_jacobian_gradient(self.frame, at, &mut weights, &mut grad)?;
         if non_finite {
             return Err(Error::NonFinite(Quantity::Jacobian));
         }
@@ -152,7 +151,7 @@ mod tests {
         let t = Manipulability::<2>::new(FrameId(0), [0, 1]).unwrap();
         let q0 = SVector::from([0.40, -0.40, 1.7, 0.2611, 0.1244, -1.0355]);
         let mut e = TaskEval::default();
-        t.evaluate(&m, &q0, &q0, &mut e).unwrap();
+        t.evaluate(&m, &Pass::new(&q0, &q0), &mut e).unwrap();
         assert!((e.x[0] - 1.89).abs() < 5e-3, "m_kin(q0) = {}", e.x[0]);
         assert_eq!(e.jdot, SMatrix::<f64, 1, 6>::zeros());
         const {
@@ -171,12 +170,12 @@ mod tests {
         let t = Manipulability::<1>::new(FrameId(0), [2]).unwrap();
         let q = SVector::<f64, 6>::zeros();
         let mut e = TaskEval::default();
-        t.evaluate(&m, &q, &q, &mut e).unwrap();
+        t.evaluate(&m, &Pass::new(&q, &q), &mut e).unwrap();
         assert_eq!(e.x[0], 0.0);
         assert_eq!(e.j, SMatrix::<f64, 1, 6>::zeros());
         // 3 rows of a planar arm: det(J_t J_tᵀ) = 0.
         let t = Manipulability::<3>::new(FrameId(0), [0, 1, 2]).unwrap();
-        t.evaluate(&m, &q, &q, &mut e).unwrap();
+        t.evaluate(&m, &Pass::new(&q, &q), &mut e).unwrap();
         assert_eq!(e.x[0], 0.0);
         assert!(e.j.iter().all(|v| *v == 0.0));
     }

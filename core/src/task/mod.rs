@@ -7,6 +7,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use crate::model::Pass;
 use crate::{Error, Real};
 
 mod cartesian;
@@ -73,12 +74,14 @@ pub trait Task<T: Real, Mdl: ?Sized, const N: usize, const M: usize> {
         Structure::Dense
     }
 
-    /// Evaluates `x`, `J` and (if [`Task::PROVIDES_JDOT`]) `J̇` at `(q, q̇)`.
+    /// Evaluates `x`, `J` and (if [`Task::PROVIDES_JDOT`]) `J̇` at the state
+    /// `(q, q̇)` of `at`, reading the model's forward pass off `at` where it
+    /// carries one ([`crate::model::RobotModel::dynamics_with`]; a test or a
+    /// one-off evaluation passes [`Pass::new`]).
     fn evaluate(
         &self,
         model: &Mdl,
-        q: &SVector<T, N>,
-        qd: &SVector<T, N>,
+        at: &Pass<'_, T, N>,
         out: &mut TaskEval<T, N, M>,
     ) -> Result<(), Error>;
 }

@@ -25,7 +25,8 @@ where
     S: Spring<f64, M>,
 {
     let mut e = TaskEval::default();
-    task.evaluate(model, q, &SVector::zeros(), &mut e).unwrap();
+    task.evaluate(model, &Pass::new(q, &SVector::zeros()), &mut e)
+        .unwrap();
     let (v, _) = spring.potential(&e.x, xd);
     assert_eq!(spring.potential(xd, xd).0, 0.0);
     (e.x, v, spring.error(&e.x, xd))
@@ -109,7 +110,8 @@ fn justin_levels() {
     let s1 = StackSpring::<_, _, 6, 6>::new(hand, hand);
     let d1 = Damping::<f64, 12>::modal(zeta).unwrap();
     let mut e1 = TaskEval::<f64, 17, 12>::default();
-    t1.evaluate(&m, &q, &SVector::zeros(), &mut e1).unwrap();
+    t1.evaluate(&m, &Pass::new(&q, &SVector::zeros()), &mut e1)
+        .unwrap();
     let (v1, g1) = s1.potential(&e1.x, &e1.x);
     assert!(v1 < 1e-24 && g1.norm() < 1e-12);
     const { assert!(!<Stack<FramePose, FramePose, 6, 6> as Task<f64, Chain<17, 2>, 17, 12>>::EUCLIDEAN) };
@@ -118,7 +120,8 @@ fn justin_levels() {
     let s2 = LinearSpring::diagonal(SVector::from([150.0, 400.0, 400.0])).unwrap();
     let d2 = Damping::<f64, 3>::modal(zeta).unwrap();
     let mut e2 = TaskEval::<f64, 17, 3>::default();
-    t2.evaluate(&m, &q, &SVector::zeros(), &mut e2).unwrap();
+    t2.evaluate(&m, &Pass::new(&q, &SVector::zeros()), &mut e2)
+        .unwrap();
     // Level 3: all 17 joints, torso as level 2, 50 N·m/rad per arm joint; ζ = 0.7.
     let t3 = JointTask::<f64, 17, 17>::identity();
     let mut k3 = SVector::<f64, 17>::repeat(50.0);
@@ -128,7 +131,8 @@ fn justin_levels() {
     let s3 = LinearSpring::diagonal(k3).unwrap();
     let d3 = Damping::<f64, 17>::modal(zeta).unwrap();
     let mut e3 = TaskEval::<f64, 17, 17>::default();
-    t3.evaluate(&m, &q, &SVector::zeros(), &mut e3).unwrap();
+    t3.evaluate(&m, &Pass::new(&q, &SVector::zeros()), &mut e3)
+        .unwrap();
     assert_eq!(s3.potential(&e3.x, &e3.x).0, 0.0);
     // Damping designs with M = I: Λ_1 = (J_1 J_1ᵀ)⁻¹; level 2 on what level 1
     // leaves free; level 3 (over-full, 2 joints left) with Λ_3 = P_3ᵀ P_3 (PSD).

@@ -1,5 +1,6 @@
 //! Smoke and closed-loop tests of the controller on the paper's set-ups.
 
+use crate::model::Pass;
 use crate::paper::{self, Kind};
 use nalgebra::SVector;
 use std::vec;
@@ -100,11 +101,11 @@ where
         None => {
             let mut e = TaskEval::default();
             lvl.task()
-                .evaluate(model, &(q + qd * eps), qd, &mut e)
+                .evaluate(model, &Pass::new(&(q + qd * eps), qd), &mut e)
                 .expect("task +");
             let vp = lvl.spring().potential(&e.x, xd).0;
             lvl.task()
-                .evaluate(model, &(q - qd * eps), qd, &mut e)
+                .evaluate(model, &Pass::new(&(q - qd * eps), qd), &mut e)
                 .expect("task -");
             let vm = lvl.spring().potential(&e.x, xd).0;
             (vp - vm) / (2.0 * eps)
