@@ -108,19 +108,24 @@ const PANDA_BUDGET: Budget = Budget {
 /// measured 11 488 / 12 672 B before it, 11 612 / 12 796 B after (+116 B
 /// static: the unset observer and the torque held; +8 B stack), 4 B under
 /// the fade scenario's old ceiling, which the `defmt` build of `run.sh`
-/// then failed.
+/// then failed. Instructions lowered from 36 k to 32 k when the tasks began
+/// reading the model's forward pass (`model::Pass`, docs/performance.md
+/// piece 15): measured 32 920 before it, 29 040 after.
 const PLANAR_CEILING: Budget = Budget {
-    instructions: 36_000,
+    instructions: 32_000,
     ram: 12 * 1024,
 };
 /// The planar fade scenario (measured 49.8 k instructions at a mode-switch
-/// step, 33.2 k mean; 11.6 KiB) plus about 10 %, capped at the budget.
+/// step, 33.2 k mean; 11.6 KiB) plus about 10 %, capped at the budget;
+/// instructions lowered from 55 k to 53 k with the shared pass (51 800 →
+/// 47 920).
 const PLANAR_FADE_CEILING: Budget = Budget {
-    instructions: 55_000,
+    instructions: 53_000,
     ram: 13 * 1024,
 };
+/// Lowered from 430 k to 420 k with the shared pass (388 400 → 378 960).
 const JUSTIN_CEILING: Budget = Budget {
-    instructions: 430_000,
+    instructions: 420_000,
     ram: 64 * 1024,
 };
 /// The Panda's measured figures (48.8 k instructions, 15.2 KiB) plus about
