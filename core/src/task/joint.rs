@@ -134,8 +134,12 @@ impl<T: Real, Mdl: ?Sized, const N: usize, const M: usize> Task<T, Mdl, N, M>
             }
             None => out.x.gemv(T::one(), &self.a, q, T::zero()),
         }
-        out.j.copy_from(&self.a);
-        out.jdot.fill(T::zero());
+        // Whole matrices: nalgebra's element-wise `copy_from` cost ≈ 10
+        // instructions per entry (17 × 17 on the Justin-like level 3).
+        for (d, s) in out.j.as_mut_slice().iter_mut().zip(self.a.as_slice()) {
+            *d = *s;
+        }
+        out.jdot.as_mut_slice().fill(T::zero());
         Ok(())
     }
 }
