@@ -80,7 +80,7 @@ impl<T: Real, const N: usize, const F: usize> RobotModel<T, N> for KinematicTree
     ) -> Result<(), Error> {
         let mut links = [Link::zero(); N];
         self.dynamics_from_links(q, qd, out, &mut links)?;
-        then(&Pass::with_links(q, qd, &links))
+        then(&Pass::with_links(q, qd, &links, self.address()))
     }
 }
 

@@ -108,6 +108,12 @@ impl<T: Real, const N: usize, const F: usize> KinematicTree<T, N, F> {
         Ok(())
     }
 
+    /// This tree's address, which a [`Pass`] it filled carries, so that
+    /// another tree does not read its links.
+    pub(crate) fn address(&self) -> usize {
+        core::ptr::from_ref(self) as usize
+    }
+
     fn frame_of(&self, frame: FrameId) -> Result<&Frame<T>, Error> {
         self.frames
             .get(usize::from(frame.0))
@@ -227,7 +233,7 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         j: &mut SMatrix<T, 6, N>,
         jdot: &mut SMatrix<T, 6, N>,
     ) -> Result<Isometry3<T>, Error> {
-        let (r, p) = match at.links() {
+        let (r, p) = match at.links_of(self.address()) {
             Some(links) => self.frame_from(links, frame, j, Some(&mut *jdot))?,
             None => self.frame_walk(frame, at.q(), Some(at.qd()), j, Some(&mut *jdot))?,
         };
@@ -296,7 +302,7 @@ impl<T: Real, const N: usize, const F: usize> FrameKinematics<T, N> for Kinemati
         out: &mut SVector<T, N>,
     ) -> Result<bool, Error> {
         let mut j = SMatrix::<T, 6, N>::zeros();
-        match at.links() {
+        match at.links_of(self.address()) {
             Some(links) => self.frame_from(links, frame, &mut j, None)?,
             None => self.frame_walk(frame, at.q(), None, &mut j, None)?,
         };

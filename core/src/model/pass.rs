@@ -12,7 +12,9 @@
 //! same result bit for bit.
 //!
 //! The pass borrows: it lives on the stack of the model's pass while the
-//! tasks run, and no per-cycle kinematic state is kept between cycles.
+//! tasks run, and no per-cycle kinematic state is kept between cycles. It
+//! knows which tree filled it: handed to another model, it is not read
+//! (that model computes its own frames from `(q, q̇)`).
 //!
 //! [`RobotModel::dynamics_with`]: super::RobotModel::dynamics_with
 //! [`FrameKinematics::frame_pose_jacobian`]: super::FrameKinematics::frame_pose_jacobian
@@ -28,8 +30,9 @@ use crate::Real;
 pub struct Pass<'a, T: Real, const N: usize> {
     q: &'a SVector<T, N>,
     qd: &'a SVector<T, N>,
-    /// The kinematic tree's links at `(q, q̇)`, every body's.
-    links: Option<&'a [Link<T>; N]>,
+    /// The kinematic tree's links at `(q, q̇)`, every body's, and the
+    /// address of the tree that computed them.
+    links: Option<(&'a [Link<T>; N], usize)>,
 }
 
 impl<'a, T: Real, const N: usize> Pass<'a, T, N> {
@@ -39,17 +42,19 @@ impl<'a, T: Real, const N: usize> Pass<'a, T, N> {
         Self { q, qd, links: None }
     }
 
-    /// The tree's forward pass at `(q, q̇)` (`links` as
-    /// `KinematicTree::links` computes them from this `q` and `q̇`).
+    /// The forward pass at `(q, q̇)` of the tree at address `origin`
+    /// (`links` as `KinematicTree::links` computes them from this `q` and
+    /// `q̇`).
     pub(crate) fn with_links(
         q: &'a SVector<T, N>,
         qd: &'a SVector<T, N>,
         links: &'a [Link<T>; N],
+        origin: usize,
     ) -> Self {
         Self {
             q,
             qd,
-            links: Some(links),
+            links: Some((links, origin)),
         }
     }
 
@@ -63,8 +68,10 @@ impl<'a, T: Real, const N: usize> Pass<'a, T, N> {
         self.qd
     }
 
-    /// The tree's links at `(q, q̇)`, if a pass computed them.
-    pub(crate) fn links(&self) -> Option<&'a [Link<T>; N]> {
+    /// The links at `(q, q̇)`, if the tree at address `origin` computed
+    /// them (a pass handed to another model is not read: it walks).
+    pub(crate) fn links_of(&self, origin: usize) -> Option<&'a [Link<T>; N]> {
         self.links
+            .and_then(|(links, by)| (by == origin).then_some(links))
     }
 }

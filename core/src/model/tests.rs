@@ -286,7 +286,7 @@ proptest! {
                 m.frame_jacobian_gradient(f, &Pass::new(q, &qd), &mut |_| Some(w), &mut walked).unwrap();
                 let mut from_pass = None;
                 m.dynamics_with(q, &qd, &mut d1, &mut |at| {
-                    let same = at.q() == q && at.qd() == &qd && at.links().is_some();
+                    let same = at.q() == q && at.qd() == &qd && at.links_of(m.address()).is_some();
                     let (mut j2, mut jd2) = (SMatrix::zeros(), SMatrix::zeros());
                     let pose = m.frame_pose_jacobian(f, at, &mut j2, &mut jd2).unwrap();
                     let mut grad = SVector::<f64, N>::zeros();
@@ -449,5 +449,37 @@ fn non_finite_state_is_an_error() {
     assert_eq!(
         m.frame_jacobian(FrameId(7), &ok, &ok, &mut j, &mut jd),
         Err(Error::UnknownFrame)
+    );
+}
+
+/// A pass filled by one tree and handed to another with as many joints is
+/// not read by the other: it walks its own chain (reading the first tree's
+/// links would give the first tree's frame).
+#[test]
+fn a_pass_of_another_tree_is_not_read() {
+    let a = justin::<f64>().unwrap();
+    let b = KinematicTree::<f64, 17, 2>::new(&skewed()).unwrap();
+    let q = SVector::<f64, 17>::from_fn(|i, _| 0.1 * i as f64 - 0.5);
+    let qd = q.map(|v| 0.3 - v);
+    let frame = |m: &KinematicTree<f64, 17, 2>, at: &Pass<'_, f64, 17>| {
+        let (mut j, mut jd) = (SMatrix::zeros(), SMatrix::zeros());
+        let pose = m
+            .frame_pose_jacobian(LEFT_HAND, at, &mut j, &mut jd)
+            .unwrap();
+        (pose, j, jd)
+    };
+    let walked = frame(&b, &Pass::new(&q, &qd));
+    let (mut own, mut other) = (None, None);
+    let mut d = Dynamics::default();
+    a.dynamics_with(&q, &qd, &mut d, &mut |at| {
+        own = Some(frame(&a, at));
+        other = Some(frame(&b, at));
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(other, Some(walked));
+    assert_ne!(
+        own, other,
+        "the two trees must differ for this test to mean anything"
     );
 }
