@@ -49,7 +49,7 @@
 
 use anyhow::{anyhow, Result};
 use nalgebra::SVector;
-use phic::controller::{ControlLevels, Controller, Diagnostics, MAX_SWITCHES};
+use phic::controller::{ControlLevels, Controller, Diagnostics, MAX_LEVELS, MAX_SWITCHES};
 use phic::model::{Dynamics, KinematicTree, RobotModel, TreeDesc};
 
 use crate::integrator::{Dopri5, Failure, FailureKind, Options, Stats, System};
@@ -903,6 +903,19 @@ where
     let mut segment = 0;
     if events(0.0, ctl)? {
         segment += 1;
+    }
+    // A fadeable level that starts at or below its band: its switching
+    // function starts beyond its threshold, and events are sign changes, so
+    // no event would show it (the firmware's first `step` fades it at once).
+    // At rest a switch moves no kinetic energy; a switch may change the
+    // conditioning of the levels below, hence the rounds (one per level at
+    // most). An error (a level singular at the start) is left to the first
+    // evaluation below, which reports it with its time.
+    for _ in 0..MAX_LEVELS {
+        match ctl.update_modes(&plant.model, &q0, &SVector::zeros(), &mut y0[2 * N..]) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => {}
+        }
     }
     let mut sys = Loop {
         plant,

@@ -721,3 +721,55 @@ fn both_modes_pay_a_fades_debt_back_alike() {
         );
     }
 }
+
+/// A level that starts at or below its `c_off` (here the planar preset's
+/// levels 2–4 with the band `[0.5, 0.9]`: `c₂ = 0.058` and `c₃ = 0.45` at
+/// `q0`) is faded from the first sample on, in continuous mode as the
+/// firmware's first `step` fades it. The integrator's events only see a
+/// switching function change sign, so one that starts beyond its threshold
+/// needs the mode update at the start: without it, level 2 stayed active
+/// below its band for 0.18 s of the continuous run (until an unrelated
+/// event), while the sampled run faded it at once. Property: at no sample
+/// of either mode is a fadeable level active with `c_i ≤ c_off` (at a
+/// sample the event has been handled), and both modes start with level 2
+/// out.
+#[test]
+fn a_level_that_starts_below_its_band_is_faded_from_the_start() {
+    const C_OFF: f64 = 0.5;
+    for mode in ["continuous", "sampled"] {
+        let sets = [
+            format!("mode=\"{mode}\""),
+            "duration=0.3".to_string(),
+            format!("planar.fade=[{C_OFF}, 0.9]"),
+        ];
+        let scenario = phic_sim::scenario::Scenario::load("planar", None, &sets).expect("scenario");
+        for kind in Kind::ALL {
+            let c = Case {
+                scenario: scenario.clone(),
+                kind,
+                ..case(0, kind, None)
+            };
+            let (s, r) = samples(&c);
+            assert!(r.is_ok(), "{mode} {kind:?}: {r:?}");
+            let first = &s[0].levels;
+            assert!(
+                first[1].conditioning.is_some_and(|c| c < C_OFF),
+                "{mode}: the scenario no longer starts below the band: {:?}",
+                first[1].conditioning
+            );
+            assert!(!first[1].active, "{mode} {kind:?}: level 2 active at t = 0");
+            for x in &s {
+                // Levels 2–4 have the band (level 1 and the last cannot fade).
+                for (i, l) in x.levels.iter().enumerate().take(4).skip(1) {
+                    let c = l.conditioning.unwrap_or(f64::INFINITY);
+                    assert!(
+                        !(l.active && c <= C_OFF),
+                        "{mode} {kind:?} t = {}: level {} active at c = {c}",
+                        x.t,
+                        i + 1
+                    );
+                }
+            }
+        }
+    }
+}

@@ -294,6 +294,13 @@ where
     /// first). Returns how many levels switched (0: nothing changed). The
     /// law is left evaluated at the new modes (rates, output).
     ///
+    /// Call it at the start too (after [`Controller::reset`], at rest, until
+    /// it returns 0, since a switch changes the conditioning of the levels
+    /// below): a level
+    /// that starts at or below its `c_off` has a switching function that
+    /// starts beyond its threshold, which no sign change, and so no event,
+    /// will show.
+    ///
     /// [`Controller::step`] does the same by itself at every sample.
     pub fn update_modes(
         &mut self,
