@@ -665,7 +665,10 @@ fn posture<const N: usize>(
         // With no direction left (Σ m_i = n above it) the posture level's
         // inertia P_rᵀ M P_r is rounding and a modal design has nothing to
         // diagonalise: constant damping 2ζ√K (per unit inertia) instead; the
-        // level's torque P_rᵀ F is rounding either way.
+        // level's torque P_rᵀ F is rounding either way. Not with a fade
+        // band: while level 2 is out the posture owns its directions, and a
+        // damping designed per unit inertia there (the light wrist of a
+        // six-joint arm) is more than a sampled loop can hold (h d / m ≫ 2).
         let damping = if empty_posture::<N>(sec) {
             Damping::isotropic(2.0 * sec.damping_ratio * sec.posture_stiffness.sqrt())?
         } else {
@@ -682,9 +685,10 @@ fn posture<const N: usize>(
     .map_err(level_err(index as u8))
 }
 
-/// Whether the template leaves the posture level no direction on `N` joints.
+/// Whether the template leaves the posture level no direction on `N`
+/// joints, ever: with a fade band it takes level 2's while that is out.
 pub fn empty_posture<const N: usize>(sec: &RobotSection) -> bool {
-    sec.template.dims().iter().sum::<usize>() >= N
+    sec.template.dims().iter().sum::<usize>() >= N && sec.fade.is_none()
 }
 
 /// The body index of `sec.joint` (0 when the template has none).

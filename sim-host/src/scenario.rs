@@ -647,10 +647,15 @@ impl Scenario {
         if let Some(r) = &self.robot {
             let dims: usize = r.template.dims().iter().sum();
             if dims >= self.q0.len() {
+                let what = if r.fade.is_some() {
+                    "while level 2 is active (it holds nothing then); robot.fade gives it \
+                     level 2's directions while that is faded out (modal damping)"
+                } else {
+                    "(it holds nothing; constant damping, its torque is rounding)"
+                };
                 notes.push(format!(
                     "template {} fills the robot's {} joints above the posture level: the \
-                     posture level has no direction left (it holds nothing; constant damping, \
-                     its torque is rounding)",
+                     posture level has no direction left {what}",
                     r.template.name(),
                     self.q0.len()
                 ));

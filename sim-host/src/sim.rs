@@ -37,8 +37,9 @@
 //!   [`SimOptions::min_step`]; otherwise the run stops with an error that says
 //!   whether it diverged (state not finite) or stalled, at which time, which
 //!   active level was near a singularity (its conditioning
-//!   `λ_min(J̄_i M⁻¹ J̄_iᵀ)` fallen far below its initial value; a faded-out
-//!   level commands nothing and is no cause), and which tanks slid on their
+//!   `λ_min(J̄_i M⁻¹ J̄_iᵀ)` fallen three orders of magnitude below its
+//!   initial value, or two below `NEAR_SINGULAR`; a faded-out level
+//!   commands nothing and is no cause), and which tanks slid on their
 //!   threshold `E^min` (a sliding clutch can swing within microseconds), from
 //!   the last good sample.
 //!
@@ -50,6 +51,7 @@
 use anyhow::{anyhow, Result};
 use nalgebra::SVector;
 use phic::controller::{ControlLevels, Controller, Diagnostics, MAX_LEVELS, MAX_SWITCHES};
+use phic::hierarchy::NEAR_SINGULAR;
 use phic::model::{Dynamics, KinematicTree, RobotModel, TreeDesc};
 
 use crate::integrator::{Dopri5, Failure, FailureKind, Options, Stats, System};
@@ -584,9 +586,13 @@ impl Health {
         self.t_last = t;
     }
 
-    /// The active level (1-based) whose conditioning fell most relative to
-    /// its initial value, if by more than three orders of magnitude: (level,
-    /// last, initial).
+    /// The active level (1-based) nearest to a singularity, if one is:
+    /// (level, last, initial). A level is when its conditioning has fallen
+    /// below `max(10⁻³ c_i(0), 10⁻² NEAR_SINGULAR)`: three orders of
+    /// magnitude below its start, or two below [`NEAR_SINGULAR`], whichever
+    /// it reaches first, so that a level that started inside the
+    /// near-singular band (a task of mixed units, or a start near the
+    /// singularity) is named too. The one furthest below its bound is named.
     fn singular(&self) -> Option<(usize, f64, f64)> {
         let mut worst: Option<(usize, f64, f64, f64)> = None;
         for (i, (now, init)) in self.last.iter().zip(&self.initial).enumerate() {
@@ -595,7 +601,8 @@ impl Health {
             }
             if let (Some(now), Some(init)) = (now, init) {
                 if *init > 0.0 {
-                    let ratio = now / init;
+                    let bound = (1e-3 * init).max(1e-2 * NEAR_SINGULAR);
+                    let ratio = now / bound;
                     if worst.is_none_or(|w| ratio < w.3) {
                         worst = Some((i + 1, *now, *init, ratio));
                     }
@@ -603,7 +610,7 @@ impl Health {
             }
         }
         worst
-            .filter(|w| w.3 < 1e-3)
+            .filter(|w| w.3 < 1.0)
             .map(|(i, now, init, _)| (i, now, init))
     }
 

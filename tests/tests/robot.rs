@@ -416,3 +416,98 @@ fn bad_names_and_dimensions_name_the_entry() {
         "{e:#}"
     );
 }
+
+/// The six-joint UR5-like arm (`urdf/data/ur5_like.urdf`, a robot the
+/// library was not written for) with its example hierarchy: tool position,
+/// tool orientation, posture (no direction left while both are active). The
+/// start has the wrist 0.3 rad from its singularity (`q5 = 0`), and the
+/// first step turns the tool towards it.
+fn ur5_like(sets: &[&str]) -> Scenario {
+    let cfg = root().join("sim-host/robots/ur5_like-position_orientation_posture.toml");
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Scenario::load("robot", Some(&cfg), &sets).expect("ur5_like scenario")
+}
+
+#[test]
+fn without_a_band_the_six_joint_arm_stops_at_its_wrist_singularity() {
+    // Property: the run stops at the wrist singularity and says that level 2
+    // (the orientation below the position) is near a singularity; a stall
+    // there is never reported as a loop that is merely too stiff.
+    let sc = ur5_like(&[]);
+    for kind in Kind::ALL {
+        let e = run::run(&sc, kind, false).expect_err("the wrist singularity stops the run");
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("level 2 is near a singularity") || msg.contains("level 2 singular"),
+            "{kind:?}: {msg}"
+        );
+    }
+}
+
+#[test]
+fn the_six_joint_arm_passes_its_wrist_singularity_by_fading_its_orientation() {
+    // Property: with the fade band [1e-4, 5e-4] on level 2 the arm passes
+    // its wrist singularity in continuous time and on the firmware path
+    // (sampled at 1 kHz): every run completes; level 2 fades out; the tank
+    // controllers generate no energy (net of what the tanks owe, within the
+    // campaign's tolerance; local tanks per level); the tool position
+    // (level 1) holds while the orientation is out; torques stay bounded.
+    for mode in ["continuous", "sampled"] {
+        let sc = ur5_like(&["robot.fade=[1e-4, 5e-4]", &format!("mode=\"{mode}\"")]);
+        for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+            let r = run::run(&sc, kind, false).unwrap_or_else(|e| panic!("{mode} {kind:?}: {e:#}"));
+            let s = &r.samples;
+            let f = figures(&r);
+            let end = s.last().map_or(0.0, |x| x.t);
+            assert!(
+                (end - sc.duration).abs() < 1e-9,
+                "{mode} {kind:?}: ended at {end}"
+            );
+            let faded: Vec<_> = s.iter().filter(|x| !x.levels[1].active).collect();
+            assert!(!faded.is_empty(), "{mode} {kind:?}: level 2 never faded");
+            let largest = s.iter().map(|x| x.storage).fold(0.0, f64::max);
+            let tol = tolerance(largest);
+            assert!(
+                f.net_rise <= tol,
+                "{mode} {kind:?}: net rise {}",
+                f.net_rise
+            );
+            if kind == Kind::LocalTanks {
+                assert!(
+                    f.level_net_rise.iter().all(|v| *v <= tol),
+                    "{mode}: level net rises {:?}",
+                    f.level_net_rise
+                );
+            }
+            let worst_position = faded
+                .iter()
+                .map(|x| x.levels[0].task_error)
+                .fold(0.0, f64::max);
+            println!(
+                "{mode} {kind:?}: {} of {} samples faded, tool position error while faded ≤ {worst_position:.2e} m, net rise {:.2e} J",
+                faded.len(),
+                s.len(),
+                f.net_rise
+            );
+            assert!(
+                worst_position < 1e-3,
+                "{mode} {kind:?}: the tool moved {worst_position} m while the orientation was out"
+            );
+            let peak = |xs: &[phic_sim::sim::Sample]| {
+                xs.iter()
+                    .flat_map(|x| x.tau.iter())
+                    .fold(0.0, |m: f64, t| m.max(t.abs()))
+            };
+            let start: Vec<_> = s.iter().take_while(|x| x.t <= 0.6).cloned().collect();
+            let ratio = peak(s) / peak(&start);
+            println!(
+                "{mode} {kind:?}: torque peak {:.3e} N·m, {ratio:.2} × the first 0.6 s",
+                peak(s)
+            );
+            assert!(
+                ratio < 5.0,
+                "{mode} {kind:?}: torque peak {ratio} × the start"
+            );
+        }
+    }
+}

@@ -525,10 +525,15 @@ where
         self.hierarchy
             .decompose(&mut self.levels, &self.dynamics, qd)?;
 
-        let last_dim = match L::COUNT.checked_sub(1) {
-            Some(i) => self.levels.control_ref(i).map_or(0, |l| l.dim()),
-            None => 0,
-        };
+        // What the active levels above the last take; a faded level's
+        // directions fall to the last level (docs/singularities.md §2).
+        let last = L::COUNT.saturating_sub(1);
+        let mut taken = 0;
+        self.levels.each_ref(|i, l| {
+            if i < last && l.is_active() {
+                taken += l.dim();
+            }
+        });
         let (dq, prev) = match (period, self.accounting, self.prev_q.as_ref()) {
             (None, _, _) | (_, Accounting::Euler, _) | (_, _, None) => (None, None),
             (Some(_), _, Some(prev)) => (Some(q - prev), Some(prev)),
@@ -544,7 +549,7 @@ where
         let ctx = LawContext {
             chol: self.hierarchy.mass_cholesky(),
             mass: &self.dynamics.mass,
-            free: N.saturating_sub(L::DIM.saturating_sub(last_dim)),
+            free: N.saturating_sub(taken),
             dq: motion,
             same_modes: self.prev_modes == self.active_levels(),
             measured: period.is_some() && self.accounting != Accounting::Euler,
@@ -732,7 +737,7 @@ where
             torque += l.finish(global_flow, period, qd, mass, self.period, held)?;
             Ok::<(), Error>(())
         })?;
-        self.free_damping = self.free_motion_damping();
+        self.free_damping = Self::free_motion_damping(&mut self.levels, held.map(|h| (h, chol)));
         torque += self.free_damping;
         self.hold_damping = hold.damping;
         torque += hold.damping;

@@ -1,6 +1,8 @@
 //! Fading levels out and back in near algorithmic singularities (docs/singularities.md).
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
+
+use crate::linalg::Cholesky;
 
 use super::{Accounting, ControlLevels, Controller, Output, TaskLevel, MAX_LEVELS};
 use crate::error::{Field, Site};
@@ -38,11 +40,20 @@ pub trait LevelFade<T: Real, const N: usize> {
     /// `P_iᵀ v` with the level's projector (used with the last level's `P_r`).
     fn project_tr(&self, v: &SVector<T, N>) -> SVector<T, N>;
 
-    /// On a faded level: `J_iᵀ D_i J_i u` for the last level's joint
-    /// velocity `u = P_r q̇` (docs/singularities.md §2), recording its power
-    /// `−(J_i u)ᵀ D_i (J_i u)` as the level's port power; `None` on an
-    /// active level.
-    fn faded_damping(&mut self, u: &SVector<T, N>) -> Option<SVector<T, N>>;
+    /// The level's projector `P_i` (used with the last level's `P_r`).
+    fn projector(&self) -> &SMatrix<T, N, N>;
+
+    /// On a faded level: `tr(D_i J_i P_r M⁻¹ P_rᵀ J_iᵀ)` \[1/s\] with the
+    /// last level's projector `p_r` and `M = L Lᵀ` (`chol`), a bound on the
+    /// fastest rate `λ_max(M⁻¹ P_rᵀ J_iᵀ D_i J_i P_r)` at which its
+    /// free-motion damping changes the velocity; 0 on an active level.
+    fn faded_rate(&self, p_r: &SMatrix<T, N, N>, chol: &Cholesky<T, N>) -> T;
+
+    /// On a faded level: `s J_iᵀ D_i J_i u` for the last level's joint
+    /// velocity `u = P_r q̇` (docs/singularities.md §2) and the scale `s` of
+    /// the held damping, recording its power `−s (J_i u)ᵀ D_i (J_i u)` as
+    /// the level's port power; `None` on an active level.
+    fn faded_damping(&mut self, u: &SVector<T, N>, scale: T) -> Option<SVector<T, N>>;
 
     /// A mode switch handed `received` \[J\] of kinetic energy to this level:
     /// its local tank pays what it holds above `E^min`, with `spring` its
@@ -103,12 +114,27 @@ where
         self.work.level.p().tr_mul(v)
     }
 
-    fn faded_damping(&mut self, u: &SVector<T, N>) -> Option<SVector<T, N>> {
+    fn projector(&self) -> &SMatrix<T, N, N> {
+        self.work.level.p()
+    }
+
+    fn faded_rate(&self, p_r: &SMatrix<T, N, N>, chol: &Cholesky<T, N>) -> T {
+        if self.work.level.is_active() {
+            return T::zero();
+        }
+        // W = L⁻¹ P_rᵀ J_iᵀ, so that J_i P_r M⁻¹ P_rᵀ J_iᵀ = Wᵀ W.
+        let mut w: SMatrix<T, N, M> = p_r.tr_mul(&self.work.level.task.j.transpose());
+        chol.solve_lower_mut(&mut w);
+        let g: SMatrix<T, M, M> = w.tr_mul(&w);
+        self.work.damping_matrix.component_mul(&g).sum()
+    }
+
+    fn faded_damping(&mut self, u: &SVector<T, N>, scale: T) -> Option<SVector<T, N>> {
         if self.work.level.is_active() {
             return None;
         }
         let ju = self.work.level.task.j * u;
-        let dju = self.work.damping_matrix * ju;
+        let dju = self.work.damping_matrix * ju * scale;
         self.work.diag.port_power = -ju.dot(&dju);
         Some(self.work.level.task.j.tr_mul(&dju))
     }
@@ -373,29 +399,65 @@ where
     /// While levels are faded out, the motion they would own falls to the
     /// last level, and part of it to no task at all: each faded level `k`
     /// damps it in its own task directions,
-    /// `τ_f = −P_rᵀ Σ_k J_kᵀ D_k J_k P_r q̇` (docs/singularities.md §2).
+    /// `τ_f = −s P_rᵀ Σ_k J_kᵀ D_k J_k P_r q̇` (docs/singularities.md §2).
     /// In the range of `P_rᵀ` it changes only the last level's kinetic
-    /// energy, and only downwards: `q̇ᵀ τ_f = −Σ_k ‖J_k P_r q̇‖²_{D_k} ≤ 0`.
-    pub(super) fn free_motion_damping(&mut self) -> SVector<T, N> {
+    /// energy, and only downwards: `q̇ᵀ τ_f = −s Σ_k ‖J_k P_r q̇‖²_{D_k} ≤ 0`.
+    ///
+    /// `s = 1` in continuous time. Held over a period `h` (`held`, with
+    /// `M = L Lᵀ`), the damping alone maps `q̇` to `(I − h s M⁻¹ B) q̇`,
+    /// `B = P_rᵀ Σ_k J_kᵀ D_k J_k P_r`, which takes kinetic energy only while
+    /// `h s λ_max(M⁻¹ B) ≤ 2`; `D_k` was designed for the level's own
+    /// inertia, which grows without bound towards its singularity, and acts
+    /// here on what the last level owns (the light wrist of a six-joint
+    /// arm: `h λ_max ≈ 10²` at 1 kHz, and the run diverged). So
+    ///
+    /// ```text
+    /// s = min(1, 1 / (h ρ)),   ρ = Σ_k tr(D_k J_k P_r M⁻¹ P_rᵀ J_kᵀ) ≥ λ_max(M⁻¹ B)   [1/s]
+    /// ```
+    ///
+    /// which damps no mode past rest within one period.
+    pub(super) fn free_motion_damping(
+        levels: &mut L,
+        held: Option<(T, &Cholesky<T, N>)>,
+    ) -> SVector<T, N> {
         let Some(last) = L::COUNT.checked_sub(1) else {
             return SVector::zeros();
         };
-        let u = match self.levels.control_ref(last) {
-            Some(l) => l.level_velocity(),
-            None => return SVector::zeros(),
+        if !levels.any(|l| !l.is_active()) {
+            return SVector::zeros();
+        }
+        let Some(last_level) = levels.control_ref(last) else {
+            return SVector::zeros();
         };
+        let u = last_level.level_velocity();
+        let mut scale = T::one();
+        if let Some((h, chol)) = held {
+            let p_r = last_level.projector();
+            let mut rate = T::zero();
+            levels.each_ref(|i, l| {
+                if i < last {
+                    rate += l.faded_rate(p_r, chol);
+                }
+            });
+            let x = h * rate;
+            if x > T::one() {
+                scale = T::one() / x;
+            } else if !x.is_finite() {
+                scale = T::zero();
+            }
+        }
         let mut sum = SVector::<T, N>::zeros();
         let mut any = false;
-        self.levels.each(|i, l| {
+        levels.each(|i, l| {
             if i >= last {
                 return;
             }
-            if let Some(v) = l.faded_damping(&u) {
+            if let Some(v) = l.faded_damping(&u, scale) {
                 sum += v;
                 any = true;
             }
         });
-        match (any, self.levels.control_ref(last)) {
+        match (any, levels.control_ref(last)) {
             (true, Some(l)) => -l.project_tr(&sum),
             _ => SVector::zeros(),
         }

@@ -26,7 +26,9 @@ enum Clutch<T> {
 pub struct LawContext<'a, T: Real, const N: usize> {
     pub(super) chol: &'a crate::linalg::Cholesky<T, N>,
     pub(super) mass: &'a SMatrix<T, N, N>,
-    /// Joints the levels above the last leave free, `n − Σ_{i<r} m_i`.
+    /// Joints the active levels above the last leave free,
+    /// `n − Σ_{i<r, active} m_i` (a faded level's directions fall to the
+    /// last level).
     pub(super) free: usize,
     /// `Δq = q_k − q_{k−1}` of the period the measured booking books, if it
     /// agrees with the measured velocities (`None`: no booking this cycle,
@@ -630,6 +632,8 @@ where
                 sym.get(i).copied().unwrap_or_else(T::zero)
             }))
         };
+        // With no direction left (`free = 0`) the factor is zero: nothing
+        // to damp.
         let (f, rank) =
             crate::linalg::psd_factor_of_columns(&diag, column, ctx.free).ok_or(fail)?;
         self.params

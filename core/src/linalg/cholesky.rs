@@ -179,7 +179,9 @@ impl<T: Real, const N: usize> Cholesky<T, N> {
 /// the factors' norms, not with `tr(A)`: in `f32` a locked direction of the
 /// remaining inertia can read `−1.3·10⁻⁶` against `tr = 1.2`. So only a
 /// diagonal entry below `−√ε max_i a_ii` marks `a` as indefinite: `None`
-/// then, and if `a` is not finite.
+/// then, and if `a` is not finite. `rank = 0` asks for nothing: the zero
+/// factor, `(0, 0)`, for any finite `a` (a rounding-level `M P_r` with no
+/// direction left need not look semi-definite).
 pub fn psd_factor<T: Real, const N: usize>(
     a: &SMatrix<T, N, N>,
     rank: usize,
@@ -206,6 +208,12 @@ pub(crate) fn psd_factor_of_columns<T: Real, const N: usize>(
     if !finite(diag) {
         return None;
     }
+    let mut f = SMatrix::<T, N, N>::zeros();
+    if rank == 0 {
+        // Nothing to factor: a rounding-level matrix (what an over-full
+        // hierarchy leaves its last level) need not even look semi-definite.
+        return Some((f, 0));
+    }
     let n = nalgebra::convert::<f64, T>(N as f64);
     let trace = diag.iter().fold(T::zero(), |acc, d| acc + *d);
     let tol = n * T::default_epsilon() * trace.abs();
@@ -215,7 +223,6 @@ pub(crate) fn psd_factor_of_columns<T: Real, const N: usize>(
         return None;
     }
     let [mut w] = diag.data.0;
-    let mut f = SMatrix::<T, N, N>::zeros();
     let mut used = 0;
     for j in 0..rank.min(N) {
         let mut best: Option<(usize, T)> = None;

@@ -344,3 +344,20 @@ fn symmetry_and_spd_checks() {
     let indefinite = SMatrix::<f64, 2, 2>::new(1.0, 2.0, 2.0, 1.0);
     assert!(is_symmetric(&indefinite) && !is_spd(&indefinite));
 }
+
+#[test]
+fn psd_factor_of_rank_zero_is_the_zero_factor() {
+    // Property: asked for no direction, the factor is zero even for a
+    // matrix that reads indefinite (the rounding-level remaining inertia
+    // of a last level the levels above leave nothing: a modal design there
+    // must give no damping, not fail); a non-finite matrix is still refused.
+    let mut a = SMatrix::<f64, 6, 6>::zeros();
+    a[(0, 0)] = -1e-17;
+    a[(1, 1)] = 3e-18;
+    assert!(psd_factor(&a, 1).is_none(), "reads indefinite");
+    let (f, r) = psd_factor(&a, 0).expect("rank 0");
+    assert_eq!(r, 0);
+    assert_eq!(f, SMatrix::<f64, 6, 6>::zeros());
+    a[(2, 2)] = f64::NAN;
+    assert!(psd_factor(&a, 0).is_none());
+}
