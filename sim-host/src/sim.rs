@@ -41,7 +41,8 @@
 //!   initial value, or two below `NEAR_SINGULAR`; a faded-out level
 //!   commands nothing and is no cause), and which tanks slid on their
 //!   threshold `E^min` (a sliding clutch can swing within microseconds), from
-//!   the last good sample.
+//!   the last good sample, or from the integrator's last accepted state when
+//!   a step stalls (up to a period later, nearer to the singularity).
 //!
 //! # Sampled mode (as on a robot)
 //!
@@ -774,6 +775,17 @@ where
         )
     }
 
+    /// Records in `health` the diagnostics at `(t, y)`, the integrator's
+    /// last accepted state when a step stalls: up to a period past the last
+    /// control instant, and nearer to the singularity it may have stalled
+    /// at. Nothing if the law cannot be evaluated there.
+    fn record_at(&mut self, health: &mut Health, t: f64, y: &[f64]) {
+        let ext = self.ext;
+        if t > health.t_last && self.eval(y, &ext).is_ok() {
+            health.record(t, &self.ctl.output().diagnostics);
+        }
+    }
+
     /// The law at `y`: returns `(τ, q̈)` (τ in the plant-with-gravity convention).
     fn eval(
         &mut self,
@@ -986,9 +998,13 @@ where
         let t_stop = breaks.get(next_break).copied().unwrap_or(t_end);
         let budget = opts.max_steps.saturating_sub(used).max(1);
         let modes = sys.ctl.active_levels();
-        let info = integ
-            .step(&mut sys, t_stop, budget)
-            .map_err(|f| health.failure(&f, opts))?;
+        let info = match integ.step(&mut sys, t_stop, budget) {
+            Ok(info) => info,
+            Err(f) => {
+                sys.record_at(&mut health, integ.t(), integ.y());
+                return Err(health.failure(&f, opts));
+            }
+        };
         // A level that faded in or out at the step's end (an event at t1)
         // had its old mode before t1: the control instants inside the step
         // are evaluated with it.
@@ -1002,6 +1018,7 @@ where
                 not_finite: false,
                 error: None,
             };
+            sys.record_at(&mut health, integ.t(), integ.y());
             return Err(health.failure(&f, opts));
         }
         // The control instants in (t0, t1].

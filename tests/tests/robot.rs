@@ -432,15 +432,20 @@ fn ur5_like(sets: &[&str]) -> Scenario {
 fn without_a_band_the_six_joint_arm_stops_at_its_wrist_singularity() {
     // Property: the run stops at the wrist singularity and says that level 2
     // (the orientation below the position) is near a singularity; a stall
-    // there is never reported as a loop that is merely too stiff.
-    let sc = ur5_like(&[]);
-    for kind in Kind::ALL {
-        let e = run::run(&sc, kind, false).expect_err("the wrist singularity stops the run");
-        let msg = format!("{e:#}");
-        assert!(
-            msg.contains("level 2 is near a singularity") || msg.contains("level 2 singular"),
-            "{kind:?}: {msg}"
-        );
+    // there is never reported as a loop that is merely too stiff. At any
+    // control rate: the stall (t = 0.5237 s) lies up to a period past the
+    // last control instant, where c_2 is still 3.6e-5 at 250 Hz, so the
+    // diagnosis reads the integrator's last accepted state.
+    for rate in [1000.0, 250.0] {
+        let sc = ur5_like(&[&format!("rate={rate}")]);
+        for kind in Kind::ALL {
+            let e = run::run(&sc, kind, false).expect_err("the wrist singularity stops the run");
+            let msg = format!("{e:#}");
+            assert!(
+                msg.contains("level 2 is near a singularity") || msg.contains("level 2 singular"),
+                "{rate} Hz {kind:?}: {msg}"
+            );
+        }
     }
 }
 
