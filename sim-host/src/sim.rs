@@ -559,21 +559,38 @@ struct Health {
     /// for the global tank, and the clutch.
     sliding: Vec<(Option<usize>, f64)>,
     t_last: f64,
+    /// The time of `last` and `active`: `t_last`, or later (a stalled
+    /// step's last accepted state, [`Health::record_conditioning`]).
+    t_conditioning: f64,
 }
 
 impl Health {
     fn record(&mut self, t: f64, d: &Diagnostics<f64>) {
+        self.record_conditioning(t, d);
+        self.sliding = Self::sliding_tanks(d);
+        self.t_last = t;
+    }
+
+    /// Only the levels' conditioning and modes at `t`: a stalled step's
+    /// last accepted state, which tells how near a singularity the run got
+    /// but not which tanks slid over the period (a sliding clutch swings, so
+    /// one state may show none).
+    fn record_conditioning(&mut self, t: f64, d: &Diagnostics<f64>) {
         let c: Vec<Option<f64>> = d.levels().iter().map(|l| l.conditioning).collect();
         if self.initial.is_empty() {
             self.initial = c.clone();
         }
         self.last = c;
         self.active = d.levels().iter().map(|l| l.active).collect();
+        self.t_conditioning = t;
+    }
+
+    /// The tanks sliding on `E^min` in `d`.
+    fn sliding_tanks(d: &Diagnostics<f64>) -> Vec<(Option<usize>, f64)> {
         // A clutch ramp (δ > 0) has no sliding mode: there `Ė = p0 + β p1`
         // is not zero for a β inside (0, 1).
         let slides = |beta: f64, rate: f64| beta > 0.0 && beta < 1.0 && rate == 0.0;
-        self.sliding = d
-            .levels()
+        d.levels()
             .iter()
             .enumerate()
             .filter(|(_, l)| l.tank.is_some() && slides(l.beta, l.tank_rate))
@@ -583,8 +600,7 @@ impl Health {
                     .filter(|g| slides(g.beta, g.rate))
                     .map(|g| (None, g.beta)),
             )
-            .collect();
-        self.t_last = t;
+            .collect()
     }
 
     /// The active level (1-based) nearest to a singularity, if one is:
@@ -619,7 +635,7 @@ impl Health {
         self.singular().map(|(i, now, init)| {
             format!(
                 "level {i} is near a singularity (conditioning {now:.1e} at t = {:.4} s, {init:.1e} at the start)",
-                self.t_last
+                self.t_conditioning
             )
         })
     }
@@ -775,14 +791,14 @@ where
         )
     }
 
-    /// Records in `health` the diagnostics at `(t, y)`, the integrator's
+    /// Records in `health` the conditioning at `(t, y)`, the integrator's
     /// last accepted state when a step stalls: up to a period past the last
     /// control instant, and nearer to the singularity it may have stalled
     /// at. Nothing if the law cannot be evaluated there.
     fn record_at(&mut self, health: &mut Health, t: f64, y: &[f64]) {
         let ext = self.ext;
         if t > health.t_last && self.eval(y, &ext).is_ok() {
-            health.record(t, &self.ctl.output().diagnostics);
+            health.record_conditioning(t, &self.ctl.output().diagnostics);
         }
     }
 
