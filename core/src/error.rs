@@ -86,12 +86,12 @@ pub enum Field {
     Geometry,
     /// The number of levels or their dimensions.
     Dimensions,
-    /// A local tank where none may be: on level 1, or under a policy other
-    /// than [`crate::controller::Policy::LocalTanks`] (missing under it:
-    /// also this field).
+    /// A local tank where none may be: on level 1 without a fade band, or
+    /// under a policy other than [`crate::controller::Policy::LocalTanks`]
+    /// (missing under it: also this field).
     LocalTank,
-    /// The fade band of a level (`0 < c_off < c_on ≤ 1`, finite; only on a
-    /// level below the first and above the last, docs/singularities.md).
+    /// The fade band of a level (`0 < c_off < c_on ≤ 1`, finite; not on the
+    /// last level, docs/singularities.md).
     Fade,
     /// A per-joint torque limit (finite, ≥ 0; N·m or N).
     TorqueLimit,
@@ -292,10 +292,10 @@ impl Field {
             Field::Inertia => "mass or rotational inertia",
             Field::Geometry => "placement, centre of mass or gravity vector",
             Field::Dimensions => "dimensions",
-            Field::LocalTank => "local tank (only under Policy::LocalTanks, never on level 1)",
-            Field::Fade => {
-                "fade band (0 < c_off < c_on <= 1, only on levels between the first and the last)"
+            Field::LocalTank => {
+                "local tank (only under Policy::LocalTanks, on level 1 only with a fade band)"
             }
+            Field::Fade => "fade band (0 < c_off < c_on <= 1, not on the last level)",
             Field::TorqueLimit => "torque limit (finite, ≥ 0)",
             Field::SlewLimit => "torque slew limit (finite, ≥ 0)",
             Field::JointLimit => "joint-limit bounds (q_min < q_max, not NaN)",

@@ -6,7 +6,7 @@ use nalgebra::SVector;
 use phic::controller::MAX_LEVELS;
 use phic::error::{Field, Site};
 use phic::model::planar::planar_arm;
-use phic::paper::{planar_controller, planar_q0, Kind, PlanarParams};
+use phic::paper::{planar_controller, planar_q0, FirstLevelFade, Kind, PlanarParams, TankSpec};
 use phic::Error;
 
 use phic::testing::Rng;
@@ -125,6 +125,110 @@ fn a_mode_switch_moves_kinetic_energy_and_the_tanks_pay_for_it() {
             let mut s2 = vec![0.0; n];
             ctl.state(&mut s2).expect("state");
             assert_eq!(s, s2);
+        }
+    }
+}
+
+/// Level 1 may fade too, as a tank level (docs/singularities.md §2,
+/// "Level 1"): faded out, it hands its kinetic energy to the levels below,
+/// which are then decomposed with `P = I`, and its storage (its spring at the
+/// anchor `x̂_1`) stays put; faded back in, it takes kinetic energy again,
+/// which its tank (local tanks) or the global tank pays. The total storage
+/// never rises, nor (local tanks) any level's storage net of its debt.
+#[test]
+fn level_1_fades_out_and_back_in_and_pays_what_it_receives() {
+    let arm = planar_arm::<f64>().expect("arm");
+    let mut rng = Rng::new(11);
+    for kind in [Kind::LocalTanks, Kind::GlobalTank] {
+        for case in 0..40 {
+            // Out: a band above every ordinary conditioning. In: one below.
+            let out = case % 2 == 0;
+            let band = if out { [0.999, 0.9999] } else { [0.001, 0.002] };
+            let p = PlanarParams {
+                fade_first: Some(FirstLevelFade {
+                    band,
+                    drift_gain: 10.0,
+                    tank: TankSpec {
+                        init: 0.4,
+                        min: 0.04,
+                        max: 0.4,
+                    },
+                }),
+                ..PlanarParams::default()
+            };
+            let mut ctl = planar_controller::<f64>(&p, kind, 1e-3).expect("controller");
+            let (q, qd) = random_state(&mut rng);
+            ctl.reset(&arm, &q).expect("reset");
+            if !out {
+                // Level 1 out (no transfer: only the mode), to come back.
+                let mut modes = [true; MAX_LEVELS];
+                modes[0] = false;
+                ctl.set_active_levels(&modes).expect("level 1 may fade");
+            }
+            let mut s = vec![0.0; ctl.state_len()];
+            ctl.state(&mut s).expect("state");
+            if kind == Kind::LocalTanks {
+                // Level 1's tank (after its x̂_1) sometimes nearly empty.
+                let e1 = 2;
+                s[e1] *= 0.5 * (1.0 + rng.uniform(-1.0, 1.0));
+                ctl.set_state(&s).expect("set");
+            }
+            let before = *ctl.evaluate(&arm, &q, &qd).expect("law");
+            let d0 = before.diagnostics;
+            assert_eq!(d0.levels()[0].active, out);
+            let switched = ctl.update_modes(&arm, &q, &qd, &mut s).expect("modes");
+            assert_eq!(switched, 1, "{kind:?}: level 1 alone switches");
+            let after = ctl.output().diagnostics;
+            let l1 = after.levels()[0];
+            assert_eq!(l1.active, !out);
+            let tol = 1e-12 * (1.0 + d0.kinetic);
+            assert!(
+                (after.kinetic - d0.kinetic).abs() <= tol,
+                "Σ T_i = ½ q̇ᵀ M q̇"
+            );
+            if out {
+                assert_eq!(l1.kinetic, 0.0);
+                assert!(l1.port_power <= 0.0, "a faded level only damps");
+                // It keeps its spring at x̂_1 and its tank; only T_1 left.
+                let b = d0.levels()[0];
+                assert!((l1.storage - (b.storage - b.kinetic)).abs() <= tol);
+                // Level 2 now sees the whole joint space: P_2 = I, and it
+                // owns all of its task velocity (w_2 = 0).
+                let l2 = ctl.levels().1.hierarchy();
+                assert_eq!(l2.p(), &nalgebra::SMatrix::<f64, 6, 6>::identity());
+                assert_eq!(l2.w().norm(), 0.0);
+            } else {
+                assert!(l1.kinetic > 0.0);
+            }
+            assert!(after.storage - after.global.map_or(0.0, |g| g.debt) <= d0.storage + tol);
+            if kind == Kind::LocalTanks {
+                for (i, (a, b)) in after.levels().iter().zip(d0.levels()).enumerate() {
+                    assert!(
+                        a.storage - a.debt <= b.storage - b.debt + tol,
+                        "level {}: S − D {} -> {}",
+                        i + 1,
+                        b.storage - b.debt,
+                        a.storage - a.debt
+                    );
+                }
+                if !out {
+                    // Level 1 paid its kinetic energy: from its tank down to
+                    // E^min (0.04 J), then from its spring, then from what
+                    // the tank holds below E^min; the rest it owes.
+                    let (a, b) = (after.levels()[0], d0.levels()[0]);
+                    let (e0, e1) = (b.tank.expect("tank"), a.tank.expect("tank"));
+                    let spare = (e0 - 0.04).max(0.0);
+                    if a.kinetic <= spare {
+                        assert!((e0 - e1 - a.kinetic).abs() <= tol, "E_1 {e0} -> {e1}");
+                    }
+                    let paid = e0 - e1 + a.spring_payment + a.debt;
+                    assert!(
+                        (paid - a.kinetic).abs() <= tol,
+                        "T_1 = {} paid {paid} (E_1 {e0} -> {e1})",
+                        a.kinetic
+                    );
+                }
+            }
         }
     }
 }

@@ -17,7 +17,7 @@ use phic::task::{
 use phic_urdf::{Options, RobotParts};
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::{validate_tank, Scenario, Step, Tank};
+use crate::scenario::{validate_tank, FirstFade, Scenario, Step, Tank};
 use crate::sim::{Ctl, Plant, Sample, SimOptions, Tree};
 
 /// Parses `--lock joint=value` arguments.
@@ -160,6 +160,13 @@ impl Template {
     fn point(self) -> bool {
         self == Template::PosePointPosture
     }
+
+    fn position_first(self) -> bool {
+        matches!(
+            self,
+            Template::PositionOrientationPosture | Template::PositionJointPosture
+        )
+    }
 }
 
 fn default_gravity() -> [f64; 3] {
@@ -217,6 +224,13 @@ pub struct RobotSection {
     /// singular level stops the run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fade: Option<[f64; 2]>,
+    /// Fade band of level 1 where it is a position (`position_*`
+    /// templates: at the arm's kinematic singularities, e.g. stretched
+    /// towards a goal out of reach) with the drift gain and tank it then
+    /// needs (docs/singularities.md §2, "Level 1"); absent: level 1 as in
+    /// the paper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade_first: Option<FirstFade>,
     /// Local tanks of levels 2.. (one per level below the first) \[J\].
     pub tanks: Vec<Tank>,
     /// The global tank \[J\].
@@ -361,6 +375,23 @@ pub fn validate(sec: &RobotSection, steps: &[Step]) -> Result<usize> {
         );
     }
     crate::scenario::validate_fade("robot.fade", sec.fade)?;
+    if let Some(f) = &sec.fade_first {
+        if !t.position_first() {
+            bail!(
+                "robot.fade_first is not used by template {name}: its level 1 is a pose, whose \
+                 orientation lives on SO(3) and can have no tank, which a fading level needs \
+                 (docs/singularities.md §2); choose a position_* template, or remove it"
+            );
+        }
+        crate::scenario::validate_fade("robot.fade_first.band", Some(f.band))?;
+        positive("robot.fade_first.drift_gain", f.drift_gain)?;
+        validate_tank(
+            "robot.fade_first.tank",
+            &f.tank,
+            sec.clutch_ramp,
+            "local tank of level 1",
+        )?;
+    }
     sec.axis()?;
     positive("robot.position_stiffness", sec.position_stiffness)?;
     for (entry, v) in [
@@ -625,14 +656,32 @@ fn pose_level<const N: usize>(sec: &RobotSection, t: &Targets) -> Result<PoseLev
     .map_err(level_err(1))
 }
 
-fn position_level<const N: usize>(sec: &RobotSection, t: &Targets) -> Result<PositionLevel<N>> {
+fn position_level<const N: usize>(
+    sec: &RobotSection,
+    kind: Kind,
+    t: &Targets,
+) -> Result<PositionLevel<N>> {
     (|| -> Result<_, phic::Error> {
-        Ok(TaskLevel::new(
+        let level = TaskLevel::new(
             FramePosition::<3>::new(FRAME, [0, 1, 2])?,
             LinearSpring::isotropic(sec.position_stiffness)?,
             Damping::modal(sec.damping_ratio)?,
             t.position,
-        ))
+        );
+        Ok(match &sec.fade_first {
+            None => level,
+            Some(f) => {
+                let level = level
+                    .with_fade(f.band[0], f.band[1])
+                    .with_drift_gain(SMatrix::<f64, 3, 3>::identity() * f.drift_gain);
+                match kind {
+                    Kind::LocalTanks => {
+                        level.with_tank(TankSpec::from(f.tank).params(sec.clutch_ramp)?)
+                    }
+                    _ => level,
+                }
+            }
+        })
     })()
     .map_err(level_err(1))
 }
@@ -686,9 +735,9 @@ fn posture<const N: usize>(
 }
 
 /// Whether the template leaves the posture level no direction on `N`
-/// joints, ever: with a fade band it takes level 2's while that is out.
+/// joints, ever: with a fade band it takes the directions of a level that is out.
 pub fn empty_posture<const N: usize>(sec: &RobotSection) -> bool {
-    sec.template.dims().iter().sum::<usize>() >= N && sec.fade.is_none()
+    sec.template.dims().iter().sum::<usize>() >= N && sec.fade.is_none() && sec.fade_first.is_none()
 }
 
 /// The body index of `sec.joint` (0 when the template has none).
@@ -760,7 +809,11 @@ impl<const N: usize> Levels<N> for PositionOrientationPosture<N> {
             lower(level.with_optional_fade(sec.fade_band()), sec, kind, 2)
         })()
         .map_err(level_err(2))?;
-        Ok((position_level(sec, &t)?, l2, posture(sec, kind, q0, 3)?))
+        Ok((
+            position_level(sec, kind, &t)?,
+            l2,
+            posture(sec, kind, q0, 3)?,
+        ))
     }
     fn set(ctl: &mut Ctl<Self, N, 2>, t: &Targets) -> Result<(), phic::Error> {
         let l = ctl.levels_mut();
@@ -838,7 +891,7 @@ impl<const N: usize> Levels<N> for PositionJointPosture<N> {
         let t = targets(sec, model, q0)?;
         let j = joint_index::<N>(sec)?;
         Ok((
-            position_level(sec, &t)?,
+            position_level(sec, kind, &t)?,
             joint_level(sec, kind, j, &t)?,
             posture(sec, kind, q0, 3)?,
         ))

@@ -2,7 +2,7 @@
 //! binary, with file overrides (`--config`) and `--set key=value` overrides.
 
 use anyhow::{anyhow, bail, Context, Result};
-use phic::paper::{JustinParams, PandaParams, PlanarParams, TankSpec};
+use phic::paper::{FirstLevelFade, JustinParams, PandaParams, PlanarParams, TankSpec};
 use serde::{Deserialize, Serialize};
 
 /// The embedded planar scenario (Sect. V-A, Table I).
@@ -163,6 +163,11 @@ pub struct PlanarSection {
     /// absent: a singular level stops the run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fade: Option<[f64; 2]>,
+    /// Fade band of level 1 (the TCP) with the drift gain and tank it then
+    /// needs (docs/singularities.md §2, "Level 1"); absent: level 1 as in
+    /// the paper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fade_first: Option<FirstFade>,
     /// Local tanks, levels 2–5.
     pub tanks: [Tank; 4],
     /// Global tank.
@@ -185,6 +190,30 @@ impl PlanarSection {
             global_tank: self.global_tank.into(),
             clutch_ramp: self.clutch_ramp,
             fade: self.fade,
+            fade_first: self.fade_first.map(Into::into),
+        }
+    }
+}
+
+/// A fade band for level 1 with what it then needs (fields of
+/// [`FirstLevelFade`]).
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FirstFade {
+    /// `[c_off, c_on]`.
+    pub band: [f64; 2],
+    /// `K_P,1` \[1/s\].
+    pub drift_gain: f64,
+    /// Level 1's local tank (local tanks only).
+    pub tank: Tank,
+}
+
+impl From<FirstFade> for FirstLevelFade {
+    fn from(f: FirstFade) -> Self {
+        FirstLevelFade {
+            band: f.band,
+            drift_gain: f.drift_gain,
+            tank: f.tank.into(),
         }
     }
 }
@@ -1088,6 +1117,21 @@ pub(crate) fn validate_fade(entry: &str, fade: Option<[f64; 2]>) -> Result<()> {
 
 fn validate_planar(p: &PlanarSection) -> Result<()> {
     validate_fade("planar.fade", p.fade)?;
+    if let Some(f) = &p.fade_first {
+        validate_fade("planar.fade_first.band", Some(f.band))?;
+        positive(
+            "planar.fade_first.drift_gain",
+            f.drift_gain,
+            "drift gain K_P",
+            "level 1",
+        )?;
+        validate_tank(
+            "planar.fade_first.tank",
+            &f.tank,
+            p.clutch_ramp,
+            "local tank of level 1",
+        )?;
+    }
     for (i, v) in p.tcp_goal.iter().enumerate() {
         finite(&format!("planar.tcp_goal[{i}]"), *v)?;
     }

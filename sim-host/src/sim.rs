@@ -646,7 +646,9 @@ impl Health {
         if level <= 1 {
             ". Level 1 has no level above it: its own task Jacobian lost rank there \
              (a kinematic singularity, such as an arm stretched towards a goal out of \
-             reach); a reachable goal or another start avoids it"
+             reach); a reachable goal or another start avoids it, or a fade band on level \
+             1 (planar.fade_first, robot.fade_first on a position_* template) lets it pass \
+             (docs/singularities.md §2)"
         } else {
             ". The task hierarchy has no decomposition there (the level lost directions \
              it needs to the levels above); other goals or starts avoid it, or a fade \

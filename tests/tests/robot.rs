@@ -243,6 +243,27 @@ fn the_robot_path_fades_level_2_like_the_panda_scenario() {
         &["robot.fade=[0.2, 0.1]"],
         "robot.fade = [0.2, 0.1]",
     );
+    // Level 1 fades only as a position (a fading level needs a tank, and a
+    // pose's orientation can have none), with a valid band and tank.
+    let first = |band: &str, tank: &str| {
+        format!("robot.fade_first={{band={band},drift_gain=5.0,tank={tank}}}")
+    };
+    let tank = "{init=0.5,min=0.1,max=5.0}";
+    refused(
+        "pose_joint_posture",
+        &[&first("[0.01,0.05]", tank)],
+        "robot.fade_first is not used by template pose_joint_posture",
+    );
+    refused(
+        "position_joint_posture",
+        &[&first("[0.05,0.01]", tank)],
+        "robot.fade_first.band = [0.05, 0.01]",
+    );
+    refused(
+        "position_joint_posture",
+        &[&first("[0.01,0.05]", "{init=0.5,min=6.0,max=5.0}")],
+        "robot.fade_first.tank",
+    );
 }
 
 #[test]
@@ -511,6 +532,84 @@ fn the_six_joint_arm_passes_its_wrist_singularity_by_fading_its_orientation() {
             );
             assert!(
                 ratio < 5.0,
+                "{mode} {kind:?}: torque peak {ratio} × the start"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_six_joint_arm_reaching_out_of_reach_passes_with_a_fade_band_on_its_position() {
+    // Property: with a fade band on level 1 (the tool position; with its
+    // drift gain and tank, docs/singularities.md §2 "Level 1"), the arm
+    // told to reach 1.2 m out (beyond its reach) at 0.5 s and back at 2.5 s
+    // completes on the firmware path (sampled at 1 kHz) under both tank
+    // policies, and in continuous time with local tanks; no energy is
+    // generated (net of what the tanks owe, within the campaign's
+    // tolerance; local tanks per level); under the global tank level 1
+    // fades out at its kinematic singularity (and back in); torques stay
+    // within 8× the first 0.6 s (measured ≤ 5.3×). Without the band the
+    // sampled global-tank run diverges near that singularity (t ≈ 2.8 s);
+    // with it, the continuous global-tank run stalls at t = 0.816 s (level
+    // 2 out, the integrator's steps too small): both open, see
+    // docs/singularities.md §5.
+    let steps = "steps=[{time=0.5,hand=[1.2,0.0,0.3],rotation=[0.0,0.0,0.0]},\
+                 {time=2.5,hand=[0.0,0.0,0.0],rotation=[0.0,0.0,0.0]}]";
+    let first = "robot.fade_first={band=[0.01,0.05],drift_gain=5.0,\
+                 tank={init=0.5,min=0.1,max=5.0}}";
+    let cases = [
+        ("sampled", Kind::LocalTanks),
+        ("sampled", Kind::GlobalTank),
+        ("continuous", Kind::LocalTanks),
+    ];
+    for (mode, kind) in cases {
+        let sc = ur5_like(&[
+            steps,
+            first,
+            "robot.fade=[1e-4, 5e-4]",
+            &format!("mode=\"{mode}\""),
+        ]);
+        {
+            let r = run::run(&sc, kind, false).unwrap_or_else(|e| panic!("{mode} {kind:?}: {e:#}"));
+            let s = &r.samples;
+            let f = figures(&r);
+            let end = s.last().map_or(0.0, |x| x.t);
+            assert!(
+                (end - sc.duration).abs() < 1e-9,
+                "{mode} {kind:?}: ended at {end}"
+            );
+            let faded = s.iter().filter(|x| !x.levels[0].active).count();
+            if kind == Kind::GlobalTank {
+                assert!(faded > 0, "{mode}: level 1 never faded");
+            }
+            let largest = s.iter().map(|x| x.storage).fold(0.0, f64::max);
+            let tol = tolerance(largest);
+            assert!(
+                f.net_rise <= tol,
+                "{mode} {kind:?}: net rise {}",
+                f.net_rise
+            );
+            if kind == Kind::LocalTanks {
+                assert!(
+                    f.level_net_rise.iter().all(|v| *v <= tol),
+                    "{mode}: level net rises {:?}",
+                    f.level_net_rise
+                );
+            }
+            let peak = |xs: &[phic_sim::sim::Sample]| {
+                xs.iter()
+                    .flat_map(|x| x.tau.iter())
+                    .fold(0.0, |m: f64, t| m.max(t.abs()))
+            };
+            let start: Vec<_> = s.iter().take_while(|x| x.t <= 0.6).cloned().collect();
+            let ratio = peak(s) / peak(&start);
+            println!(
+                "{mode} {kind:?}: level 1 out in {faded} of {} samples, net rise {:.2e} J, torque peak {ratio:.2} × the first 0.6 s",
+                s.len(),
+                f.net_rise
+            );
+            assert!(
+                ratio < 8.0,
                 "{mode} {kind:?}: torque peak {ratio} × the start"
             );
         }

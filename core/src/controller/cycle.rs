@@ -638,11 +638,11 @@ where
                     // parts.
                     let owed = self.global_unpaid;
                     let mut left = owed;
-                    for i in (1..L::COUNT).rev() {
+                    for i in (0..L::COUNT).rev() {
                         if left <= T::zero() {
                             break;
                         }
-                        if let Some(l) = self.levels.control(i) {
+                        if let Some(l) = self.levels.control(i).filter(|l| l.uses_tank()) {
                             left = (left - l.spring_pays_global(left)).max(T::zero());
                         }
                     }
@@ -717,14 +717,14 @@ where
         let owed = held.map_or_else(T::zero, |_| global_owed);
         let mut kinetic = T::zero();
         if owed > T::zero() {
-            self.levels.each(|i, l| {
-                if i > 0 {
+            self.levels.each(|_, l| {
+                if l.uses_tank() {
                     kinetic += l.kinetic();
                 }
             });
         }
-        self.levels.try_each(|i, l| {
-            let share = if i > 0 && owed > T::zero() && kinetic > T::zero() {
+        self.levels.try_each(|_, l| {
+            let share = if l.uses_tank() && owed > T::zero() && kinetic > T::zero() {
                 owed * (l.kinetic() / kinetic)
             } else {
                 T::zero()

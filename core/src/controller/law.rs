@@ -87,6 +87,10 @@ pub trait LevelLaw<T: Real, Mdl: ?Sized, const N: usize> {
 
     /// Kinetic energy `T_i` of the last evaluation \[J\].
     fn kinetic(&self) -> T;
+
+    /// Whether the level has a tank under the policy (its own or the
+    /// global one): levels `i ≥ 2`, and level 1 with a fade band.
+    fn uses_tank(&self) -> bool;
 }
 
 impl<T, Mdl, const N: usize, const M: usize, Tk, Sp> LevelLaw<T, Mdl, N>
@@ -114,11 +118,16 @@ where
             return Err(invalid(Field::Reference));
         }
         self.under_tanks = !matches!(policy, Policy::Classical);
-        self.uses_tank = index >= 2 && self.under_tanks;
-        if self.state.tank.is_some() && (index == 1 || !matches!(policy, Policy::LocalTanks)) {
-            // Level 1 has no tank in the paper's design (nothing above it to
-            // track), and the other policies would not use it: a tank the
-            // user believes in but that does nothing is refused.
+        // Level 1 has no tank in the paper's design (nothing above it to
+        // track), unless it may fade: then, as every fadeable level, it needs
+        // an anchor `x̂_1` that stays put while it is out and a tank that
+        // pays the kinetic energy it receives when it comes back
+        // (docs/singularities.md §2, "Level 1").
+        let tank_level = index >= 2 || (self.params.fade.is_some() && !last);
+        self.uses_tank = tank_level && self.under_tanks;
+        if self.state.tank.is_some() && (!tank_level || !matches!(policy, Policy::LocalTanks)) {
+            // The other policies would not use it: a tank the user believes
+            // in but that does nothing is refused.
             return Err(invalid(Field::LocalTank));
         }
         if self.uses_tank {
@@ -136,7 +145,7 @@ where
         if let Some((off, on)) = self.params.fade {
             let band_ok =
                 off.is_finite() && on.is_finite() && T::zero() < off && off < on && on <= T::one();
-            if !band_ok || index < 2 || last {
+            if !band_ok || last {
                 return Err(invalid(Field::Fade));
             }
         }
@@ -441,6 +450,10 @@ where
 
     fn kinetic(&self) -> T {
         self.work.level.kinetic_energy()
+    }
+
+    fn uses_tank(&self) -> bool {
+        self.uses_tank
     }
 }
 

@@ -21,7 +21,8 @@ pub struct TaskLevel<T: Real, const N: usize, const M: usize, Tk, Sp> {
     pub(super) work: Workspace<T, N, M>,
     /// The level's number `i` (from 1), set by [`Controller::new`](super::Controller::new).
     pub(super) index: u8,
-    /// Whether the level runs with a tank (`i ≥ 2` under a tank policy).
+    /// Whether the level runs with a tank (`i ≥ 2`, or level 1 with a fade
+    /// band, under a tank policy).
     pub(super) uses_tank: bool,
     /// Whether the controller runs a tank policy (local or global tanks):
     /// then `step` books every level's sampled exchange, level 1's included.
@@ -209,8 +210,11 @@ where
     /// (docs/singularities.md): it becomes inactive when its relative
     /// conditioning `c_i` ([`Level::relative_conditioning`]) falls to
     /// `c_off`, and active again when `c_i` (of `J_i P_i`) has risen to
-    /// `c_on`. Requires `0 < c_off < c_on ≤ 1`, a level below the first and
-    /// above the last ([`Controller::new`](super::Controller::new) checks, [`Field::Fade`]).
+    /// `c_on`. Requires `0 < c_off < c_on ≤ 1` and a level above the last
+    /// ([`Controller::new`](super::Controller::new) checks, [`Field::Fade`]).
+    /// On level 1 it makes the level a tank level under the tank policies:
+    /// it then needs a drift gain, and under local tanks a tank
+    /// (docs/singularities.md §2, "Level 1").
     pub fn with_fade(mut self, c_off: T, c_on: T) -> Self {
         self.params.fade = Some((c_off, c_on));
         self
@@ -222,7 +226,8 @@ where
     }
 
     /// Sets the drift-compensation gain `K_P,i` (SPD; s⁻¹ in the units of
-    /// `x`), needed by every level `i ≥ 2` of a tank policy.
+    /// `x`), needed by every level `i ≥ 2` of a tank policy and by a level
+    /// 1 with a fade band.
     pub fn with_drift_gain(mut self, kp: SMatrix<T, M, M>) -> Self {
         self.params.drift = Some(kp);
         self

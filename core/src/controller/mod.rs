@@ -6,10 +6,11 @@
 //! `κ_i`, `w_i`; the task's spring gives the potential `V_i` and its gradient
 //! `G_i`; the damping design gives `D_i`. Then:
 //!
-//! - **Classical** (eqs. 5–6), and level 1 under every policy:
-//!   `F_i = −G_i(x_i − x_i^d) − D_i ẋ_i`.
+//! - **Classical** (eqs. 5–6), and level 1 under every policy (unless it
+//!   may fade): `F_i = −G_i(x_i − x_i^d) − D_i ẋ_i`.
 //! - **With a tank** (levels `i ≥ 2` under [`Policy::LocalTanks`] or
-//!   [`Policy::GlobalTank`], docs/tanks.md §3, §5):
+//!   [`Policy::GlobalTank`], docs/tanks.md §3, §5; and a level 1 with a
+//!   fade band, docs/singularities.md §2):
 //!
 //! ```text
 //! ŵ_i  = w_i + K_P,i (x_i − x̂_i)                  drift-compensated higher-level velocity

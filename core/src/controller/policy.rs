@@ -9,10 +9,12 @@ use crate::tank::TankParams;
 pub enum Policy<T> {
     /// The classical, non-passive law (5)–(6).
     Classical,
-    /// One tank per level `i ≥ 2` (Sect. III); each such level needs
+    /// One tank per level `i ≥ 2` (Sect. III), and on a level 1 with a fade
+    /// band; each such level needs
     /// [`TaskLevel::with_tank`](super::TaskLevel::with_tank).
     LocalTanks,
-    /// One tank for all levels `i ≥ 2` (Sect. IV) with these parameters; each
+    /// One tank for all levels `i ≥ 2` (Sect. IV; and a level 1 with a fade
+    /// band) with these parameters; each
     /// such level needs a drift gain ([`TaskLevel::with_drift_gain`](super::TaskLevel::with_drift_gain)).
     GlobalTank(TankParams<T>),
 }

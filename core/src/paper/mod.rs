@@ -99,6 +99,22 @@ impl TankSpec {
     }
 }
 
+/// A fade band for level 1 (docs/singularities.md §2, "Level 1"). Level 1
+/// has no tank in the paper; one that may fade needs, as every fadeable
+/// level, an anchor `x̂_1` that stays put while it is out, held by its drift
+/// gain, and a tank that pays the kinetic energy it receives when it comes
+/// back (its own under local tanks, the global one under the global tank).
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FirstLevelFade {
+    /// `[c_off, c_on]` (relative conditioning, `0 < c_off < c_on ≤ 1`).
+    pub band: [f64; 2],
+    /// `K_P,1` \[1/s\] (per task coordinate).
+    pub drift_gain: f64,
+    /// Level 1's local tank (used under local tanks only).
+    pub tank: TankSpec,
+}
+
 pub(super) fn c<T: Real>(v: f64) -> T {
     nalgebra::convert(v)
 }

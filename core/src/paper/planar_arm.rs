@@ -2,7 +2,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::{band, c, policy, Kind, TankSpec};
+use super::{band, c, policy, FirstLevelFade, Kind, TankSpec};
 use crate::controller::{Controller, TaskLevel};
 use crate::model::{planar, KinematicTree, TCP};
 use crate::task::{
@@ -41,6 +41,9 @@ pub struct PlanarParams {
     /// docs/singularities.md); `None`: a level that reaches an algorithmic
     /// singularity stops the controller with [`Error::SingularLevel`].
     pub fade: Option<[f64; 2]>,
+    /// Fade band of level 1 (the TCP, at the arm's kinematic singularities)
+    /// with the drift gain and tank it then needs; `None`: as in the paper.
+    pub fade_first: Option<FirstLevelFade>,
 }
 
 impl Default for PlanarParams {
@@ -84,6 +87,7 @@ impl Default for PlanarParams {
             },
             clutch_ramp: 0.0,
             fade: None,
+            fade_first: None,
         }
     }
 }
@@ -142,12 +146,22 @@ pub fn planar_controller<T: Real>(
     // p.tanks[i] belongs to level i + 2 (local tanks only).
     let tank = |i: usize| p.tanks.get(i).filter(|_| kind == Kind::LocalTanks);
     let l1 = (|| -> Result<_, Error> {
-        Ok(TaskLevel::new(
+        let level = TaskLevel::new(
             FramePosition::<2>::new(TCP, [0, 1])?,
             LinearSpring::isotropic(c(p.stiffness[0]))?,
             Damping::isotropic(c(p.damping[0]))?,
             SVector::from([c(p.tcp_goal[0]), c(p.tcp_goal[1])]),
-        ))
+        );
+        Ok(match &p.fade_first {
+            None => level,
+            Some(f) => {
+                let tank = Some(&f.tank).filter(|_| kind == Kind::LocalTanks);
+                level
+                    .with_fade(c(f.band[0]), c(f.band[1]))
+                    .with_drift_gain(SMatrix::<T, 2, 2>::identity() * c::<T>(f.drift_gain))
+                    .with_optional_tank(tank.map(|t| t.params(r)).transpose()?)
+            }
+        })
     })()
     .map_err(|e| e.at_level(1))?;
     let sum = JointTask::linear(SMatrix::<T, 1, 6>::from_fn(|_, j| {

@@ -117,13 +117,58 @@ fn parameter_errors_name_level_and_field() {
         invalid(2, Field::LocalTank)
     );
     assert_eq!(build((tcp(), no_tank, j6(&global)), global), Ok(()));
-    // A tank on level 1, under any policy.
+    // A tank on level 1 without a fade band, under any policy.
     for p in [Policy::Classical, local, global] {
         assert_eq!(
             build((tcp().with_tank(tank()), j1(&p), j6(&p)), p),
             invalid(1, Field::LocalTank)
         );
     }
+    // A fadeable level 1 is a tank level (docs/singularities.md §2, "Level
+    // 1"): its drift gain under both tank policies, its own tank under
+    // local tanks; the classical law needs neither.
+    let fading = || tcp().with_fade(0.01, 0.05);
+    let kp = || SMatrix::<f64, 2, 2>::identity() * 10.0;
+    for p in [local, global] {
+        assert_eq!(
+            build((tanked(fading(), &p), j1(&p), j6(&p)), p),
+            invalid(1, Field::DriftGain)
+        );
+        assert_eq!(
+            build(
+                (tanked(fading().with_drift_gain(kp()), &p), j1(&p), j6(&p)),
+                p
+            ),
+            Ok(())
+        );
+    }
+    assert_eq!(
+        build(
+            (fading().with_drift_gain(kp()), j1(&local), j6(&local)),
+            local
+        ),
+        invalid(1, Field::LocalTank)
+    );
+    assert_eq!(
+        build(
+            (
+                fading().with_drift_gain(kp()).with_tank(tank()),
+                j1(&global),
+                j6(&global)
+            ),
+            global
+        ),
+        invalid(1, Field::LocalTank)
+    );
+    assert_eq!(
+        build((fading(), j1_bare(), j6_bare()), Policy::Classical),
+        Ok(())
+    );
+    // The last level never fades (it takes what is left).
+    assert_eq!(
+        build((tcp(), j1(&local), j6(&local).with_fade(0.01, 0.05)), local),
+        invalid(3, Field::Fade)
+    );
     // A local tank under a policy that would not use it is refused, not
     // silently dropped (issue: API traps).
     for p in [Policy::Classical, global] {
