@@ -538,6 +538,32 @@ fn the_six_joint_arm_passes_its_wrist_singularity_by_fading_its_orientation() {
     }
 }
 
+/// The six-joint arm told to reach 1.2 m out (beyond its reach) at 0.5 s
+/// and back at 2.5 s, its orientation with the fade band [1e-4, 5e-4].
+const OUT_OF_REACH: &str = "steps=[{time=0.5,hand=[1.2,0.0,0.3],rotation=[0.0,0.0,0.0]},\
+                            {time=2.5,hand=[0.0,0.0,0.0],rotation=[0.0,0.0,0.0]}]";
+
+#[test]
+fn held_dampers_of_the_last_level_share_one_period() {
+    // Property: on the firmware path (sampled at 1 kHz, global tank) the
+    // dampers that act on the last level's motion within one period — the
+    // faded orientation's free-motion damping and the posture's payment of
+    // the global tank's debt — together never take more than that motion:
+    // the run completes and generates nothing net of the debt. Each was
+    // bounded alone (no mode damped past rest), and together they reversed
+    // the wrist's motion: at t = 2.645 s, with the orientation out, the
+    // posture's kinetic energy grew twofold per period (h P / 2T ≈ 1 from
+    // each) and the run diverged at t = 2.835 s (1.2e8 J).
+    let sc = ur5_like(&[OUT_OF_REACH, "robot.fade=[1e-4, 5e-4]", "mode=\"sampled\""]);
+    let r = run::run(&sc, Kind::GlobalTank, false).unwrap_or_else(|e| panic!("{e:#}"));
+    let s = &r.samples;
+    let end = s.last().map_or(0.0, |x| x.t);
+    assert!((end - sc.duration).abs() < 1e-9, "ended at {end}");
+    let f = figures(&r);
+    let largest = s.iter().map(|x| x.storage).fold(0.0, f64::max);
+    assert!(f.net_rise <= tolerance(largest), "net rise {}", f.net_rise);
+}
+
 #[test]
 fn the_six_joint_arm_reaching_out_of_reach_passes_with_a_fade_band_on_its_position() {
     // Property: with a fade band on level 1 (the tool position; with its
@@ -548,13 +574,10 @@ fn the_six_joint_arm_reaching_out_of_reach_passes_with_a_fade_band_on_its_positi
     // generated (net of what the tanks owe, within the campaign's
     // tolerance; local tanks per level); under the global tank level 1
     // fades out at its kinematic singularity (and back in); torques stay
-    // within 8× the first 0.6 s (measured ≤ 5.3×). Without the band the
-    // sampled global-tank run diverges near that singularity (t ≈ 2.8 s);
-    // with it, the continuous global-tank run stalls at t = 0.816 s (level
-    // 2 out, the integrator's steps too small): both open, see
-    // docs/singularities.md §5.
-    let steps = "steps=[{time=0.5,hand=[1.2,0.0,0.3],rotation=[0.0,0.0,0.0]},\
-                 {time=2.5,hand=[0.0,0.0,0.0],rotation=[0.0,0.0,0.0]}]";
+    // within 8× the first 0.6 s (measured ≤ 5.3×). With the band the
+    // continuous global-tank run stalls at t = 0.816 s (level 2 out, the
+    // integrator's steps too small): open, see docs/singularities.md §5.
+    let steps = OUT_OF_REACH;
     let first = "robot.fade_first={band=[0.01,0.05],drift_gain=5.0,\
                  tank={init=0.5,min=0.1,max=5.0}}";
     let cases = [

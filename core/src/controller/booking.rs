@@ -45,20 +45,20 @@ const DEBT_DAMPING_RATIO: f64 = 16.0;
 /// `ρ` times what its own damping dissipates over the period (`p0_i` the
 /// flow part of [`crate::tank`], W), and couples no other level. Its work
 /// is part of the level's port: the next booking credits it against the
-/// debt.
+/// debt. Returns `τ_d,i` and the fraction `γ_i` of `q̇_i` it takes.
 pub(super) fn debt_damping<T: Real, const N: usize, const M: usize>(
     level: &crate::hierarchy::Level<T, N, M>,
     mass: &SMatrix<T, N, N>,
     debt: T,
     p0: T,
     h: T,
-) -> SVector<T, N> {
+) -> (SVector<T, N>, T) {
     let ratio = nalgebra::convert::<f64, T>(DEBT_DAMPING_RATIO);
     let gamma = super::hold::trim(debt.min(ratio * h * p0), level.kinetic_energy());
     if gamma > T::zero() {
-        mass * level.qd_level() * (-gamma / h)
+        (mass * level.qd_level() * (-gamma / h), gamma)
     } else {
-        SVector::zeros()
+        (SVector::zeros(), T::zero())
     }
 }
 

@@ -49,6 +49,10 @@ pub trait LevelFade<T: Real, const N: usize> {
     /// free-motion damping changes the velocity; 0 on an active level.
     fn faded_rate(&self, p_r: &SMatrix<T, N, N>, chol: &Cholesky<T, N>) -> T;
 
+    /// The fraction of the level's velocity its held debt damping takes
+    /// this period (0 without one).
+    fn debt_trim(&self) -> T;
+
     /// On a faded level: `s J_iᵀ D_i J_i u` for the last level's joint
     /// velocity `u = P_r q̇` (docs/singularities.md §2) and the scale `s` of
     /// the held damping, recording its power `−s (J_i u)ᵀ D_i (J_i u)` as
@@ -127,6 +131,10 @@ where
         chol.solve_lower_mut(&mut w);
         let g: SMatrix<T, M, M> = w.tr_mul(&w);
         self.work.damping_matrix.component_mul(&g).sum()
+    }
+
+    fn debt_trim(&self) -> T {
+        self.work.debt_trim
     }
 
     fn faded_damping(&mut self, u: &SVector<T, N>, scale: T) -> Option<SVector<T, N>> {
@@ -412,10 +420,14 @@ where
     /// arm: `h λ_max ≈ 10²` at 1 kHz, and the run diverged). So
     ///
     /// ```text
-    /// s = min(1, 1 / (h ρ)),   ρ = Σ_k tr(D_k J_k P_r M⁻¹ P_rᵀ J_kᵀ) ≥ λ_max(M⁻¹ B)   [1/s]
+    /// s = min(1, (1 − γ_r) / (h ρ)),   ρ = Σ_k tr(D_k J_k P_r M⁻¹ P_rᵀ J_kᵀ) ≥ λ_max(M⁻¹ B)   [1/s]
     /// ```
     ///
-    /// which damps no mode past rest within one period.
+    /// which damps no mode past rest within one period, together with the
+    /// last level's own held debt damping, which takes the fraction `γ_r`
+    /// of the same velocity `P_r q̇` (booking.rs). Each bounded alone, the
+    /// two reversed a six-joint arm's wrist motion every period (each
+    /// `h P / 2T ≈ 1`) and the run diverged.
     pub(super) fn free_motion_damping(
         levels: &mut L,
         held: Option<(T, &Cholesky<T, N>)>,
@@ -439,9 +451,10 @@ where
                     rate += l.faded_rate(p_r, chol);
                 }
             });
+            let budget = (T::one() - last_level.debt_trim()).max(T::zero());
             let x = h * rate;
-            if x > T::one() {
-                scale = T::one() / x;
+            if x > budget {
+                scale = budget / x;
             } else if !x.is_finite() {
                 scale = T::zero();
             }

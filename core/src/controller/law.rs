@@ -252,6 +252,7 @@ where
         control_period: T,
         held: Option<Held<'_, T, N>>,
     ) -> Result<SVector<T, N>, Error> {
+        self.work.debt_trim = T::zero();
         let clutch = match (self.uses_tank, global, &self.state.tank) {
             (false, _, _) => Clutch::None,
             (true, Some(flow), _) => Clutch::Global(flow),
@@ -348,7 +349,9 @@ where
                 };
                 if let Some(p0) = p0 {
                     let level = &self.work.level;
-                    self.work.torque += super::booking::debt_damping(level, mass, debt, p0, held.h);
+                    let (tau, gamma) = super::booking::debt_damping(level, mass, debt, p0, held.h);
+                    self.work.torque += tau;
+                    self.work.debt_trim = gamma;
                 }
             }
             // Continuous time: a local level in debt damps itself by the

@@ -121,6 +121,9 @@ pub(super) struct Workspace<T: Real, const N: usize, const M: usize> {
     pub(super) xhat_dot: SVector<T, M>,
     pub(super) force: SVector<T, M>,
     pub(super) torque: SVector<T, N>,
+    /// The fraction `γ_i ∈ [0, 1]` of the level's velocity `q̇_i` that its
+    /// held debt damping takes this period (`step`; 0 without a debt).
+    pub(super) debt_trim: T,
     pub(super) flow: Option<Flow<T>>,
     pub(super) diag: LevelDiagnostics<T>,
     /// The local tank after booking the last period (step path only).
@@ -188,6 +191,7 @@ where
                 xhat_dot: SVector::zeros(),
                 force: SVector::zeros(),
                 torque: SVector::zeros(),
+                debt_trim: T::zero(),
                 flow: None,
                 diag: LevelDiagnostics::zeroed(),
                 settled: None,
