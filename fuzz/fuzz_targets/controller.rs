@@ -11,8 +11,9 @@
 //! more than the reported unpaid debit (≥ 0, finite), net of its debt not at
 //! all (the debt ≥ 0, only while the tank is empty), and the same for the
 //! global tank (its debt too); on `Err` state and output unchanged.
-//! With an arbitrary fade band (docs/singularities.md), arbitrary
-//! configurations carry levels into algorithmic singularities: a faded level
+//! With an arbitrary fade band (docs/singularities.md; on levels 2–4, and on
+//! level 1 too for half the policies), arbitrary configurations carry
+//! levels into algorithmic and kinematic singularities: a faded level
 //! owns no motion and only dissipates, the reported unpaid transfers are
 //! finite and non-negative, and the loop keeps all the promises above.
 //! With an arbitrary joint-limit barrier (docs/joint_limits.md; invalid
@@ -142,9 +143,25 @@ fn run<T: Real>(input: &Input) {
         1 => Kind::LocalTanks,
         _ => Kind::GlobalTank,
     };
+    // The upper half of `policy` also fades level 1 (a tank level then,
+    // docs/singularities.md §2 "Level 1"), with the same band; the byte
+    // layout of the committed seeds stays as it was.
+    let fade = input.fade.map(|(a, b)| [a.get(), b.get()]);
+    let first_fades = fade.is_some() && input.policy >= 128;
     let params = PlanarParams {
         clutch_ramp: input.ramp.get(),
-        fade: input.fade.map(|(a, b)| [a.get(), b.get()]),
+        fade,
+        fade_first: fade
+            .filter(|_| first_fades)
+            .map(|band| paper::FirstLevelFade {
+                band,
+                drift_gain: 10.0,
+                tank: paper::TankSpec {
+                    init: 0.4,
+                    min: 0.04,
+                    max: 0.4,
+                },
+            }),
         ..PlanarParams::default()
     };
     let h = input.period.map_or(1e-3, Val::get);
@@ -293,7 +310,7 @@ fn run<T: Real>(input: &Input) {
                             check_tanks(&ctl, &before, euler);
                             let d = ctl.output().diagnostics;
                             if let (false, Some(p)) = (euler, prev.as_ref()) {
-                                check_booking(accounting, p, &d);
+                                check_booking(accounting, p, &d, first_fades);
                             }
                             prev = Some(d);
                         }
@@ -368,7 +385,14 @@ fn run<T: Real>(input: &Input) {
 /// The measured booking's promise between two consecutive successful steps
 /// (same references): the storage pays what the level delivered, up to the
 /// unpaid debit and rounding (relative to the magnitudes involved).
-fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T>) {
+/// `first_fades`: level 1 has a fade band, so it is a tank level (under the
+/// global tank its storage is the global tank's to pay, checked there).
+fn check_booking<T: Real>(
+    acc: Accounting,
+    a: &Diagnostics<T>,
+    b: &Diagnostics<T>,
+    first_fades: bool,
+) {
     let eps: T = c(64.0 * f64::from(f32::EPSILON));
     let eps = if core::mem::size_of::<T>() == 8 {
         eps * c(1e-8)
@@ -387,7 +411,7 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
             // (σ₁ V₁) by what its storage would gain (beyond the barrier's
             // work on it, an external port); what is left once σ₁ = 0 is its
             // unpaid debit.
-            if i == 0 && tank_policy && acc != Accounting::Euler {
+            if i == 0 && tank_policy && !first_fades && acc != Accounting::Euler {
                 let mag = la.kinetic.abs()
                     + lb.kinetic.abs()
                     + la.potential.abs()
@@ -468,7 +492,8 @@ fn check_booking<T: Real>(acc: Accounting, a: &Diagnostics<T>, b: &Diagnostics<T
         let sum = |d: &Diagnostics<T>, w: bool| -> (T, T) {
             let mut v = T::zero();
             let mut m = T::one();
-            for l in d.levels().iter().skip(1) {
+            // The global tank's levels: 2.., and level 1 when it may fade.
+            for l in d.levels().iter().skip(usize::from(!first_fades)) {
                 // The external torque's work is an external port.
                 let ext = if w { l.external_work } else { T::zero() };
                 let x = match acc {
