@@ -155,6 +155,8 @@ pub struct Outcome {
     pub min_conditioning: f64,
     /// A level faded out at some point (docs/singularities.md).
     pub faded: bool,
+    /// Level 1 faded out at some point (`CampaignOptions::fade_first`).
+    pub faded_first: bool,
     /// Per level, the kinetic energy handed to it by fade switches that its
     /// local tank could not pay, at the end of the run \[J\]
     /// ([`phic::controller::LevelDiagnostics::unpaid_transfer`]).
@@ -431,6 +433,7 @@ pub fn run_case(case: &Case) -> Outcome {
         min_conditioning: f64::INFINITY,
         refined: false,
         faded: false,
+        faded_first: false,
         unpaid: vec![],
         debts: vec![],
         global_debt: 0.0,
@@ -455,6 +458,9 @@ pub fn run_case(case: &Case) -> Outcome {
     outcome.non_finite = samples.iter().any(|s| !s.storage.is_finite());
     outcome.largest_storage = samples.iter().map(|s| s.storage).fold(0.0, f64::max);
     outcome.faded = samples.iter().any(|s| s.levels.iter().any(|l| !l.active));
+    outcome.faded_first = samples
+        .iter()
+        .any(|s| s.levels.first().is_some_and(|l| !l.active));
     outcome.unpaid = samples
         .last()
         .map(|s| s.levels.iter().map(|l| l.unpaid_transfer).collect())
@@ -754,6 +760,8 @@ pub struct Tally {
     pub refined: Vec<u64>,
     /// Cases in which a level faded out, per controller.
     pub faded: [usize; 3],
+    /// Cases in which level 1 faded out, per controller.
+    pub faded_first: [usize; 3],
     /// Largest unpaid kinetic energy a local-tank level received in fade
     /// switches, over the campaign \[J\] (summed over a run).
     pub worst_unpaid: f64,
@@ -781,6 +789,9 @@ impl Tally {
         self.cases[k] += 1;
         if o.refined {
             self.refined.push(o.seed);
+        }
+        if o.faded_first {
+            self.faded_first[k] += 1;
         }
         if o.faded {
             self.faded[k] += 1;
@@ -839,6 +850,10 @@ pub struct CampaignOptions {
     /// Fade band `[c_off, c_on]` given to every fadeable level of every
     /// case (docs/singularities.md); `None`: singular levels stop the case.
     pub fade: Option<[f64; 2]>,
+    /// With `fade`: the planar cases' level 1 (the TCP) fades too, as a tank
+    /// level with the case's level-2 drift gain and tank
+    /// ([`set_fade_first`], docs/singularities.md §2, "Level 1").
+    pub fade_first: bool,
     /// How every case runs: [`Mode::Continuous`] (the paper's system) or
     /// [`Mode::Sampled`] (the firmware `step`, module docs).
     pub mode: Mode,
@@ -863,6 +878,19 @@ pub fn set_fade(sc: &mut Scenario, fade: Option<[f64; 2]>) {
     }
 }
 
+/// Gives level 1 of a planar case's scenario the band `fade`, with the
+/// drift gain and local tank of its level 2 (random valid sets, drawn for
+/// level 2), which a fading level 1 needs.
+pub fn set_fade_first(sc: &mut Scenario, fade: Option<[f64; 2]>) {
+    if let (Some(p), Some(band)) = (sc.planar.as_mut(), fade) {
+        p.fade_first = Some(crate::scenario::FirstFade {
+            band,
+            drift_gain: p.drift_gain[0],
+            tank: p.tanks[0],
+        });
+    }
+}
+
 /// Runs a campaign; `each` sees every outcome as it comes (for progress and
 /// logs).
 pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> Result<Tally> {
@@ -877,6 +905,9 @@ pub fn run_campaign(opts: &CampaignOptions, mut each: impl FnMut(&Outcome)) -> R
             planar_case(seed, opts.duration)?
         };
         set_fade(&mut case.scenario, opts.fade);
+        if opts.fade_first {
+            set_fade_first(&mut case.scenario, opts.fade);
+        }
         case.scenario.mode = opts.mode;
         if let Some(gain) = opts.observer {
             if opts.mode != Mode::Sampled {

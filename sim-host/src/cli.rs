@@ -256,6 +256,11 @@ pub enum Command {
         /// (docs/singularities.md); default: singular levels stop a case.
         #[arg(long, value_name = "C_OFF,C_ON", value_parser = fade_band)]
         fade: Option<[f64; 2]>,
+        /// With `--fade`: the planar cases' level 1 (the TCP) fades too, as
+        /// a tank level with the case's level-2 drift gain and tank
+        /// (docs/singularities.md §2, "Level 1").
+        #[arg(long, requires = "fade")]
+        fade_first: bool,
         /// `continuous` (the paper's system, error-controlled) or `sampled`
         /// (the firmware `step` at each case's rate, torques held; judged
         /// net of what the tanks owe, docs/tanks.md §9).
@@ -367,6 +372,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             duration,
             invalid,
             fade,
+            fade_first,
             mode,
             observer,
         }) => campaign(&crate::campaign::CampaignOptions {
@@ -375,6 +381,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             duration,
             invalid,
             fade,
+            fade_first,
             mode,
             observer,
         }),
@@ -538,9 +545,11 @@ pub fn campaign(opts: &crate::campaign::CampaignOptions) -> Result<()> {
         "invalid_sets_refused": tally.invalid_refused,
         "judged_after_refining_the_tolerances": tally.refined,
         "fade_band": opts.fade,
+        "fade_first": opts.fade_first,
         "mode": opts.mode,
         "observer_gain": opts.observer.map(|k| if k.is_finite() { json!(k) } else { json!("inf") }),
         "cases_with_a_faded_level": { "classical": tally.faded[0], "local": tally.faded[1], "global": tally.faded[2] },
+        "cases_with_level_1_faded": { "classical": tally.faded_first[0], "local": tally.faded_first[1], "global": tally.faded_first[2] },
         "worst_unpaid_transfer_local_J": tally.worst_unpaid,
         "worst_debt_local_J": tally.worst_debt,
         "worst_debt_global_J": tally.worst_global_debt,

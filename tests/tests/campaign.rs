@@ -18,6 +18,7 @@ fn passivity_campaign() {
         duration: 3.0,
         invalid: 200,
         fade: None,
+        fade_first: false,
         mode: Mode::Continuous,
         observer: None,
     };
@@ -64,6 +65,7 @@ fn faded_cases(mode: Mode, observer: Option<f64>) -> campaign::Tally {
         duration: 3.0,
         invalid: 0,
         fade: Some([1e-2, 5e-2]),
+        fade_first: false,
         mode,
         observer,
     };
@@ -164,4 +166,38 @@ fn invalid_panda_sets_are_refused_with_their_level_and_field() {
         kinds.insert(format!("{e:?} {}", elbow >= 7));
     }
     assert!(kinds.len() >= 8, "{kinds:#?}");
+}
+
+/// Level 1 fading on random sets (docs/singularities.md §2, "Level 1"):
+/// the 56 cases of seeds 0–55 in continuous time, with the band
+/// `[5e-2, 2e-1]` on every fadeable level and on the planar TCP (a tank
+/// level then, with its case's level-2 drift gain and tank). Level 1 fades
+/// in some tank cases, and the tank controllers generate nothing (the
+/// total, and each local level net of its debt). (Sampled at 1 kHz the same
+/// kind of sets owe up to 10⁴ J when level 1 is out: the lower levels'
+/// constant damping, drawn for their projected inertia, is more than the
+/// period holds without the projection — open, docs/singularities.md §5.)
+#[test]
+fn a_fading_level_1_generates_nothing_on_random_sets() {
+    let opts = CampaignOptions {
+        cases: 56,
+        seed: 0,
+        duration: 3.0,
+        invalid: 0,
+        fade: Some([5e-2, 2e-1]),
+        fade_first: true,
+        mode: Mode::Continuous,
+        observer: None,
+    };
+    let tally = campaign::run_campaign(&opts, |o| println!("{o:?}")).expect("campaign");
+    println!("{tally:#?}");
+    assert!(
+        tally.violations.is_empty(),
+        "tank controllers generated energy: {:#?}",
+        tally.violations
+    );
+    assert!(
+        tally.faded_first[1] + tally.faded_first[2] > 0,
+        "level 1 faded in no tank case: the test shows nothing"
+    );
 }
