@@ -173,10 +173,7 @@ fn invalid_panda_sets_are_refused_with_their_level_and_field() {
 /// `[5e-2, 2e-1]` on every fadeable level and on the planar TCP (a tank
 /// level then, with its case's level-2 drift gain and tank). Level 1 fades
 /// in some tank cases, and the tank controllers generate nothing (the
-/// total, and each local level net of its debt). (Sampled at 1 kHz the same
-/// kind of sets owe up to 10⁴ J when level 1 is out: the lower levels'
-/// constant damping, drawn for their projected inertia, is more than the
-/// period holds without the projection — open, docs/singularities.md §5.)
+/// total, and each local level net of its debt).
 #[test]
 fn a_fading_level_1_generates_nothing_on_random_sets() {
     let opts = CampaignOptions {

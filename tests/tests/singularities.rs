@@ -773,3 +773,34 @@ fn a_level_that_starts_below_its_band_is_faded_from_the_start() {
         }
     }
 }
+
+#[test]
+fn a_level_left_lighter_by_a_fade_is_damped_within_the_period() {
+    // Property: on the firmware path (sampled at 1 kHz, local tanks), a
+    // level whose damping was drawn for its projected inertia stays damped
+    // within the period once a level above it fades out and leaves it
+    // lighter: no kinetic energy is pumped in by the held damping, so what
+    // the levels owe stays small. Planar campaign set 600025 with the band
+    // [5e-2, 2e-1] on levels 1–4: the TCP fades out at t = 0.191 s, and
+    // level 2 (the joint sum, 11.7 N·m·s/rad) then owns the whole joint
+    // space. Before `step` bounded each level's held damping by the period,
+    // level 2's velocity flipped sign every sample and the levels owed up
+    // to 2.2e4 J (measured 0.76 J with the bound).
+    let mut c = campaign::planar_case(600025, 3.0).expect("case");
+    campaign::set_fade(&mut c.scenario, Some([5e-2, 2e-1]));
+    campaign::set_fade_first(&mut c.scenario, Some([5e-2, 2e-1]));
+    c.scenario.mode = Mode::Sampled;
+    let r = run::run(&c.scenario, Kind::LocalTanks, false).expect("run");
+    assert!(
+        r.samples.iter().any(|s| !s.levels[0].active),
+        "level 1 never faded: the test shows nothing"
+    );
+    let debt = r
+        .samples
+        .iter()
+        .map(|s| s.levels.iter().map(|l| l.debt).sum::<f64>())
+        .fold(0.0, f64::max);
+    let kinetic = r.samples.iter().map(|s| s.kinetic).fold(0.0, f64::max);
+    println!("largest debt {debt:.3e} J, largest kinetic energy {kinetic:.3e} J");
+    assert!(debt < 2.0, "the levels owed {debt} J");
+}

@@ -45,16 +45,19 @@ const DEBT_DAMPING_RATIO: f64 = 16.0;
 /// `ρ` times what its own damping dissipates over the period (`p0_i` the
 /// flow part of [`crate::tank`], W), and couples no other level. Its work
 /// is part of the level's port: the next booking credits it against the
-/// debt. Returns `τ_d,i` and the fraction `γ_i` of `q̇_i` it takes.
+/// debt. `γ_i` is at most `room`, the share of the period the level's own
+/// damping leaves (`1 − h s_i ρ_i`, law.rs `hold_damping`), so that the two
+/// together damp no mode past rest. Returns `τ_d,i` and `γ_i`.
 pub(super) fn debt_damping<T: Real, const N: usize, const M: usize>(
     level: &crate::hierarchy::Level<T, N, M>,
     mass: &SMatrix<T, N, N>,
     debt: T,
     p0: T,
     h: T,
+    room: T,
 ) -> (SVector<T, N>, T) {
     let ratio = nalgebra::convert::<f64, T>(DEBT_DAMPING_RATIO);
-    let gamma = super::hold::trim(debt.min(ratio * h * p0), level.kinetic_energy());
+    let gamma = super::hold::trim(debt.min(ratio * h * p0), level.kinetic_energy()).min(room);
     if gamma > T::zero() {
         (mass * level.qd_level() * (-gamma / h), gamma)
     } else {

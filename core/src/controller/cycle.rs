@@ -552,6 +552,7 @@ where
             free: N.saturating_sub(taken),
             dq: motion,
             same_modes: self.prev_modes == self.active_levels(),
+            held: period.filter(|_| self.compensates_hold()),
             measured: period.is_some() && self.accounting != Accounting::Euler,
         };
         let (mut p0, mut p1) = (T::zero(), T::zero());

@@ -38,6 +38,10 @@ pub struct LawContext<'a, T: Real, const N: usize> {
     /// step that held the torque: then every `J̄_i` of this decomposition
     /// continues the one kept at the commit.
     pub(super) same_modes: bool,
+    /// [`Controller::step`] under zero-order hold (tank policies with a
+    /// measured booking): its period `h` \[s\], which bounds every level's
+    /// held damping (docs/tanks.md §9, "Damping the period can hold").
+    pub(super) held: Option<T>,
     /// Whether this is [`Controller::step`] with a measured booking: then a
     /// level without a tank holds its spring at the share `σ_i` the booking
     /// left (docs/tanks.md §9, "Level 1"); else at 1, the paper's law.
@@ -232,6 +236,11 @@ where
                 .matrix(&SMatrix::zeros(), &stiffness, &mut self.work.damping_matrix)
                 .map_err(|_| Error::DampingDesign { level: self.index })?;
         }
+        self.work.damping_fraction = T::zero();
+        let constant = !matches!(self.params.damping, Damping::Modal { .. });
+        if let (Some(h), Some(&a), true) = (ctx.held, self.work.level.mobility(), constant) {
+            self.hold_damping(h, &a);
+        }
         self.evaluate_spring();
         if self.uses_tank {
             self.tank_flow_parts();
@@ -349,7 +358,9 @@ where
                 };
                 if let Some(p0) = p0 {
                     let level = &self.work.level;
-                    let (tau, gamma) = super::booking::debt_damping(level, mass, debt, p0, held.h);
+                    let room = (T::one() - self.work.damping_fraction).max(T::zero());
+                    let (tau, gamma) =
+                        super::booking::debt_damping(level, mass, debt, p0, held.h, room);
                     self.work.torque += tau;
                     self.work.debt_trim = gamma;
                 }
@@ -535,6 +546,53 @@ where
             .potential(&self.work.level.task.x, &self.params.reference);
         self.work.full_spring = (v, g);
         self.rescale_spring(self.work.spring_scale);
+    }
+
+    /// Bounds the level's damping to what the period `h` can hold
+    /// (docs/tanks.md §9, "Damping the period can hold"): held over the
+    /// period, the damping alone maps the level's velocity `κ_i` to
+    /// `(I − h Λ_i⁻¹ D_i) κ_i`, which overshoots rest once
+    /// `h λ_max(Λ_i⁻¹ D_i) > 1` and grows past 2. So
+    ///
+    /// ```text
+    /// D_i ← s_i D_i,   s_i = min(1, 1 / (h ρ_i)),   ρ_i = λ_max(Λ_i⁻¹ D_i) = λ_max(Lᵀ D_i L)   [1/s]
+    /// ```
+    ///
+    /// (`L Lᵀ = A_i = Λ_i⁻¹`), which damps no mode past rest. The trace
+    /// `tr(A_i D_i) ≥ ρ_i` decides first, at `m_i²` multiply-adds; only
+    /// where `h tr(A_i D_i) > 1` is `ρ_i` formed (as `−λ_min(−Lᵀ D_i L)`, a
+    /// certified bound). `h s_i ρ_i` (or its trace bound) is kept as the
+    /// share of the period the damping takes, which the debt damping does
+    /// not exceed. Only for a constant damping: chosen for the level's
+    /// inertia with the levels above it active, it can exceed the period
+    /// once one of them fades out, when the level owns directions where it
+    /// is lighter. A modal design follows the inertia (`2ζ ω_j` per mode,
+    /// redesigned every cycle); its limit is the spring's own `ω_j h`, the
+    /// user's gains.
+    fn hold_damping(&mut self, h: T, a: &SMatrix<T, M, M>) {
+        let trace = h * a.component_mul(&self.work.damping_matrix).sum();
+        if !(trace.is_finite() && trace >= T::zero()) {
+            return;
+        }
+        if trace <= T::one() {
+            self.work.damping_fraction = trace;
+            return;
+        }
+        let Some(chol) = crate::linalg::Cholesky::new(a) else {
+            return;
+        };
+        let l = chol.l();
+        let mut s: SMatrix<T, M, M> = -(l.transpose() * self.work.damping_matrix * l);
+        crate::linalg::symmetrize(&mut s);
+        let Some(x) = crate::linalg::min_eigenvalue(&s).map(|v| -v * h) else {
+            return;
+        };
+        if x > T::one() {
+            self.work.damping_matrix /= x;
+            self.work.damping_fraction = T::one();
+        } else {
+            self.work.damping_fraction = x.max(T::zero());
+        }
     }
 
     /// Holds this cycle's spring at the share `sigma` of `full_spring`.

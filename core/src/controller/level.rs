@@ -124,6 +124,9 @@ pub(super) struct Workspace<T: Real, const N: usize, const M: usize> {
     /// The fraction `γ_i ∈ [0, 1]` of the level's velocity `q̇_i` that its
     /// held debt damping takes this period (`step`; 0 without a debt).
     pub(super) debt_trim: T,
+    /// The share `h s_i ρ_i ∈ [0, 1]` of the period the level's held
+    /// damping takes (`step` above the last level; 0 otherwise).
+    pub(super) damping_fraction: T,
     pub(super) flow: Option<Flow<T>>,
     pub(super) diag: LevelDiagnostics<T>,
     /// The local tank after booking the last period (step path only).
@@ -192,6 +195,7 @@ where
                 force: SVector::zeros(),
                 torque: SVector::zeros(),
                 debt_trim: T::zero(),
+                damping_fraction: T::zero(),
                 flow: None,
                 diag: LevelDiagnostics::zeroed(),
                 settled: None,

@@ -823,7 +823,7 @@ fn check_debt_damping<const N: usize, const M: usize>(
     let kinetic = level.kinetic_energy();
     let debt = kinetic * rng.uniform(0.0, 0.9);
     let p0 = rng.uniform(0.0, 2.0) * debt / H;
-    let (tau, _) = crate::controller::booking::debt_damping(level, mass, debt, p0, H);
+    let (tau, _) = crate::controller::booking::debt_damping(level, mass, debt, p0, H, 1.0);
     let removed = debt.min(16.0 * H * p0);
     let chol = mass.cholesky().expect("SPD");
     let v = level.qd_level() + chol.solve(&tau) * H;
@@ -838,7 +838,8 @@ fn check_debt_damping<const N: usize, const M: usize>(
         prop_assert!((row * dir)[0].abs() <= 1e-9 * scale * (1.0 + row.amax()));
     }
     // A debt beyond the level's kinetic energy stops it, no more.
-    let (all, _) = crate::controller::booking::debt_damping(level, mass, 2.0 * kinetic, 1e9, H);
+    let (all, _) =
+        crate::controller::booking::debt_damping(level, mass, 2.0 * kinetic, 1e9, H, 1.0);
     let v = level.qd_level() + chol.solve(&all) * H;
     prop_assert!(v.amax() <= 1e-9 * scale);
     Ok(())
