@@ -237,9 +237,10 @@ where
                 .map_err(|_| Error::DampingDesign { level: self.index })?;
         }
         self.work.damping_fraction = T::zero();
-        let constant = !matches!(self.params.damping, Damping::Modal { .. });
-        if let (Some(h), Some(&a), true) = (ctx.held, self.work.level.mobility(), constant) {
-            self.hold_damping(h, &a);
+        if !matches!(self.params.damping, Damping::Modal { .. }) {
+            if let (Some(h), Some(a)) = (ctx.held, self.work.level.mobility()) {
+                self.hold_damping(h, a);
+            }
         }
         self.evaluate_spring();
         if self.uses_tank {
@@ -555,43 +556,54 @@ where
     /// `h λ_max(Λ_i⁻¹ D_i) > 1` and grows past 2. So
     ///
     /// ```text
-    /// D_i ← s_i D_i,   s_i = min(1, 1 / (h ρ_i)),   ρ_i = λ_max(Λ_i⁻¹ D_i) = λ_max(Lᵀ D_i L)   [1/s]
+    /// D_i ← s_i D_i,   s_i = min(1, 1 / (h ρ_i)),   ρ_i = λ_max(Λ_i⁻¹ D_i) = λ_max(L⁻¹ D_i L⁻ᵀ)   [1/s]
     /// ```
     ///
-    /// (`L Lᵀ = A_i = Λ_i⁻¹`), which damps no mode past rest. The trace
-    /// `tr(A_i D_i) ≥ ρ_i` decides first, at `m_i²` multiply-adds; only
-    /// where `h tr(A_i D_i) > 1` is `ρ_i` formed (as `−λ_min(−Lᵀ D_i L)`, a
-    /// certified bound). `h s_i ρ_i` (or its trace bound) is kept as the
-    /// share of the period the damping takes, which the debt damping does
-    /// not exceed. Only for a constant damping: chosen for the level's
-    /// inertia with the levels above it active, it can exceed the period
-    /// once one of them fades out, when the level owns directions where it
-    /// is lighter. A modal design follows the inertia (`2ζ ω_j` per mode,
-    /// redesigned every cycle); its limit is the spring's own `ω_j h`, the
-    /// user's gains.
-    fn hold_damping(&mut self, h: T, a: &SMatrix<T, M, M>) {
-        let trace = h * a.component_mul(&self.work.damping_matrix).sum();
-        if !(trace.is_finite() && trace >= T::zero()) {
+    /// (`L Lᵀ = Λ_i`), which damps no mode past rest. The bound
+    /// `tr(D_i) tr(Λ_i⁻¹) ≥ ρ_i` (`mobility`, from the decomposition)
+    /// decides first; only where `h tr(D_i) tr(Λ_i⁻¹) > 1` is `ρ_i` formed
+    /// (as `−λ_min(−L⁻¹ D_i L⁻ᵀ)`, a certified bound). The share of the
+    /// period the damping takes (`h s_i ρ_i`, or its bound) is kept: the
+    /// debt damping does not exceed what it leaves. Only for a constant
+    /// damping: chosen for the level's inertia with the levels above it
+    /// active, it can exceed the period once one of them fades out, when
+    /// the level owns directions where it is lighter. A modal design
+    /// follows the inertia (`2ζ ω_j` per mode, redesigned every cycle); its
+    /// limit is the spring's own `ω_j h`, the user's gains.
+    #[cold]
+    #[inline(never)]
+    fn hold_damping(&mut self, h: T, mobility: T) {
+        let bound = h * self.work.damping_matrix.trace() * mobility;
+        if !(bound.is_finite() && bound >= T::zero()) {
             return;
         }
-        if trace <= T::one() {
-            self.work.damping_fraction = trace;
+        if bound <= T::one() {
+            self.work.damping_fraction = bound;
             return;
         }
-        let Some(chol) = crate::linalg::Cholesky::new(a) else {
+        let Some(chol) = self
+            .work
+            .level
+            .lambda()
+            .and_then(crate::linalg::Cholesky::new)
+        else {
             return;
         };
-        let l = chol.l();
-        let mut s: SMatrix<T, M, M> = -(l.transpose() * self.work.damping_matrix * l);
-        crate::linalg::symmetrize(&mut s);
-        let Some(x) = crate::linalg::min_eigenvalue(&s).map(|v| -v * h) else {
+        // X = L⁻¹ D L⁻ᵀ (D symmetric), negated for λ_min.
+        let mut x = self.work.damping_matrix;
+        chol.solve_lower_mut(&mut x);
+        x.transpose_mut();
+        chol.solve_lower_mut(&mut x);
+        x.neg_mut();
+        crate::linalg::symmetrize(&mut x);
+        let Some(rate) = crate::linalg::min_eigenvalue(&x).map(|v| -v * h) else {
             return;
         };
-        if x > T::one() {
-            self.work.damping_matrix /= x;
+        if rate > T::one() {
+            self.work.damping_matrix /= rate;
             self.work.damping_fraction = T::one();
         } else {
-            self.work.damping_fraction = x.max(T::zero());
+            self.work.damping_fraction = rate.max(T::zero());
         }
     }
 

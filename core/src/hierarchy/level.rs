@@ -19,8 +19,8 @@ pub struct Level<T: Real, const N: usize, const M: usize> {
     pub(super) jbar: SMatrix<T, M, N>,
     pub(super) jbar_dot: SMatrix<T, M, N>,
     pub(super) lambda: SMatrix<T, M, M>,
-    /// `A_i = J̄_i M⁻¹ J̄_iᵀ = Λ_i⁻¹` (levels above the last, active).
-    pub(super) mobility: SMatrix<T, M, M>,
+    /// `tr(J̄_i M⁻¹ J̄_iᵀ) = tr(Λ_i⁻¹)` (levels above the last, active).
+    pub(super) mobility: T,
     pub(super) zt: SMatrix<T, N, M>,
     pub(super) p: SMatrix<T, N, N>,
     pub(super) xdot: SVector<T, M>,
@@ -49,7 +49,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             jbar: SMatrix::zeros(),
             jbar_dot: SMatrix::zeros(),
             lambda: SMatrix::zeros(),
-            mobility: SMatrix::zeros(),
+            mobility: T::zero(),
             zt: SMatrix::zeros(),
             p: SMatrix::identity(),
             xdot: SVector::zeros(),
@@ -103,10 +103,10 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
         (!self.last).then_some(&self.zt)
     }
 
-    /// `A_i = J̄_i M⁻¹ J̄_iᵀ = Λ_i⁻¹` (None on the last level and on inactive
-    /// levels).
-    pub fn mobility(&self) -> Option<&SMatrix<T, M, M>> {
-        (!self.last && self.active).then_some(&self.mobility)
+    /// `tr(J̄_i M⁻¹ J̄_iᵀ) = tr(Λ_i⁻¹)` (None on the last level and on
+    /// inactive levels).
+    pub fn mobility(&self) -> Option<T> {
+        (!self.last && self.active).then_some(self.mobility)
     }
 
     /// `Z_iᵀ` as stored (zero on the last level and on inactive levels).

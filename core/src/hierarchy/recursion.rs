@@ -138,7 +138,7 @@ impl<T: Real, const N: usize, const M: usize> Level<T, N, M> {
             return Err(Error::SingularLevel { level });
         }
         self.lambda = lambda;
-        self.mobility = a;
+        self.mobility = a.trace();
         self.zt = y * self.lambda;
 
         // Exact J̄̇ (needed by τ_μ on every level above the last).
